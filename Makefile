@@ -1,0 +1,38 @@
+# rkbcal: every target does its own set-up on a fresh Debian machine (as root).
+PY      ?= python3
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+CASE    ?= cases/smoke.toml
+WORKDIR ?= work
+SEED    ?= 0
+PYTEST_ARGS ?=
+
+.PHONY: install liggghts test run full-run bench clean
+
+liggghts:
+	@test -x /usr/bin/liggghts || (apt-get update && apt-get install -y liggghts)
+
+$(BIN)/rkbcal: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	@touch $@
+
+install: liggghts $(BIN)/rkbcal
+
+test: install
+	$(BIN)/pytest -q $(PYTEST_ARGS)
+
+# the main job on the default case: one raising-cylinder run, printed
+run: install
+	$(BIN)/rkbcal run $(CASE) --workdir $(WORKDIR) --seed $(SEED)
+
+# the calibration chain (stages that exist so far; resumes whatever finished)
+full-run: run
+
+bench: install
+	$(BIN)/python bench/bench_run.py
+	$(BIN)/python bench/bench_optimizers.py
+
+clean:
+	rm -rf $(WORKDIR) .pytest_cache

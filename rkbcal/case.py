@@ -1,0 +1,577 @@
+"""Case files: TOML in, frozen typed dataclasses out, validated before anything runs.
+
+Units: SI everywhere inside rkbcal. The one exception in the file is the clump
+sphere table, which is in millimetres as in the paper's Table 1.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+try:  # Python 3.11+
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib
+
+from .errors import InputError
+
+# Hertz in LIGGGHTS refuses softer materials (see liggghts-notes.md).
+YOUNGS_MODULUS_FLOOR = 5e6
+# epsd and epsd3 need a rolling viscous damping that the case does not carry.
+ROLLING_MODELS = ("epsd2", "cdt")
+# Packing fraction used only to check that the cylinder can hold the beans.
+FILL_PACKING = 0.55
+
+
+# --------------------------------------------------------------------------- factors
+@dataclass(frozen=True)
+class Factor:
+    """One calibratable DEM parameter (paper Table 2)."""
+
+    name: str
+    symbol: str
+    default: float
+    low: float
+    high: float
+    kind: str  # restitution | friction | poisson | youngs_modulus
+    description: str = ""
+
+    @property
+    def centre(self) -> float:
+        return 0.5 * (self.low + self.high)
+
+    @property
+    def half_range(self) -> float:
+        return 0.5 * (self.high - self.low)
+
+
+# Canonical factor table: name -> (symbol, kind, description). Table 2 order A..H.
+FACTOR_TABLE: dict[str, tuple[str, str, str]] = {
+    "poisson_bean": ("A", "poisson", "Poisson's ratio of the bean"),
+    "youngs_modulus_bean": ("B", "youngs_modulus", "Young's modulus of the bean, Pa"),
+    "static_friction_pp": ("C", "friction", "coefficient of static friction bean-bean"),
+    "rolling_friction_pp": ("D", "friction", "coefficient of rolling friction bean-bean"),
+    "restitution_pp": ("E", "restitution", "coefficient of restitution bean-bean"),
+    "static_friction_pw": ("F", "friction", "coefficient of static friction bean-wall"),
+    "rolling_friction_pw": ("G", "friction", "coefficient of rolling friction bean-wall"),
+    "restitution_pw": ("H", "restitution", "coefficient of restitution bean-wall"),
+}
+SYMBOL_TO_NAME = {sym: name for name, (sym, _, _) in FACTOR_TABLE.items()}
+
+
+# --------------------------------------------------------------------------- sections
+@dataclass(frozen=True)
+class Bean:
+    spheres: tuple[tuple[float, float, float, float], ...]  # x, y, z, r in m
+    density: float  # kg/m3
+
+    @property
+    def sphere_radius_max(self) -> float:
+        return max(s[3] for s in self.spheres)
+
+    @property
+    def bounding_radius(self) -> float:
+        """Radius of the sphere about the clump centroid enclosing every sphere."""
+        cx, cy, cz = (sum(s[i] for s in self.spheres) / len(self.spheres) for i in range(3))
+        return max(math.dist((cx, cy, cz), s[:3]) + s[3] for s in self.spheres)
+
+    @property
+    def length(self) -> float:
+        return 2.0 * self.bounding_radius
+
+    @property
+    def volume_estimate(self) -> float:
+        """Clump volume by Monte Carlo on a fixed grid (deterministic), m3."""
+        import numpy as np
+
+        sph = np.asarray(self.spheres)
+        lo = (sph[:, :3] - sph[:, 3:]).min(axis=0)
+        hi = (sph[:, :3] + sph[:, 3:]).max(axis=0)
+        n = 60
+        axes = [lo[i] + (np.arange(n) + 0.5) * (hi[i] - lo[i]) / n for i in range(3)]
+        g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        inside = np.zeros(len(g), bool)
+        for x, y, z, r in sph:
+            inside |= ((g - (x, y, z)) ** 2).sum(axis=1) <= r * r
+        return float(inside.mean() * np.prod(hi - lo))
+
+
+@dataclass(frozen=True)
+class Wall:
+    poisson: float
+    shear_modulus: float  # Pa
+    density: float  # kg/m3
+
+    @property
+    def youngs_modulus(self) -> float:
+        return 2.0 * self.shear_modulus * (1.0 + self.poisson)
+
+
+@dataclass(frozen=True)
+class Geometry:
+    cylinder_diameter: float  # inner, m
+    cylinder_height: float  # m
+    wall_segments: int  # facets around the circumference
+    wall_rings: int  # facet rings along the height (1 is exact for a cylinder)
+    floor: str  # "plane" (primitive z = 0) or "mesh" (square STL plate)
+    floor_radius: float  # half-width of the floor and the box, m (0 = derive from bean count)
+
+
+@dataclass(frozen=True)
+class Process:
+    bean_count: int
+    lift_speed: float  # m/s
+    ke_threshold: float  # J, total translational + rotational
+    hold_time: float  # s the KE must stay below the threshold
+    check_interval: float  # s between stop checks
+    max_time: float  # s simulated, cap
+    clearance: float  # m the cylinder bottom must be above the top bean
+    settle_ke_threshold: float  # J, end of settling before the lift
+    fill_max_time: float  # s simulated allowed for inserting all beans
+    settle_max_time: float  # s simulated allowed for settling
+    measurement_moment: float | None  # s; if set, stop at this fixed moment instead
+
+
+@dataclass(frozen=True)
+class Numerics:
+    timestep_fraction: float  # of the Rayleigh time
+    skin: float  # neighbour skin, m
+    dump_interval: float  # s between intermediate dumps (0 = final dump only)
+    ke_log_interval: float  # s between rows of the KE time series
+
+
+@dataclass(frozen=True)
+class Run:
+    repeats: int
+    mpi_ranks: int
+    timeout: float  # wall-clock seconds per simulation
+    alpha: float  # significance level for the statistics stages
+
+
+@dataclass(frozen=True)
+class Lab:
+    repose_angles: tuple[float, ...]  # degrees
+    repose_angle_mean: float  # degrees
+
+    @property
+    def has_readings(self) -> bool:
+        return len(self.repose_angles) > 0
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    description: str
+    path: str
+    bean: Bean
+    wall: Wall
+    factors: tuple[Factor, ...]
+    rolling_model: str
+    geometry: Geometry
+    process: Process
+    numerics: Numerics
+    run: Run
+    lab: Lab
+    raw: Mapping[str, Any] = field(repr=False, compare=False, default_factory=dict)
+
+    # -- factors
+    def factor(self, key: str) -> Factor:
+        for f in self.factors:
+            if key in (f.name, f.symbol):
+                return f
+        allowed = ", ".join(f"{f.name} ({f.symbol})" for f in self.factors)
+        raise InputError(f"unknown factor {key!r}; allowed: {allowed}", file=self.path)
+
+    def defaults(self) -> dict[str, float]:
+        return {f.name: f.default for f in self.factors}
+
+    def point(self, values: Mapping[str, float] | None = None) -> dict[str, float]:
+        """Full parameter set: defaults overridden by values (keyed by name or symbol)."""
+        p = self.defaults()
+        for key, value in (values or {}).items():
+            f = self.factor(key)
+            _check_factor_value(self.path, f"point.{f.name}", f.kind, float(value))
+            p[f.name] = float(value)
+        return p
+
+    # -- derived numerics
+    def rayleigh_time(self, point: Mapping[str, float]) -> float:
+        """Rayleigh time of the smallest sphere at this point, s."""
+        nu = point["poisson_bean"]
+        shear = point["youngs_modulus_bean"] / (2.0 * (1.0 + nu))
+        r = min(s[3] for s in self.bean.spheres)
+        return math.pi * r * math.sqrt(self.bean.density / shear) / (0.1631 * nu + 0.8766)
+
+    def timestep(self, point: Mapping[str, float]) -> float:
+        return self.numerics.timestep_fraction * self.rayleigh_time(point)
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> "Case":
+        return load_case_dict(apply_overrides(self.raw, overrides, self.path), self.path)
+
+
+# --------------------------------------------------------------------------- loading
+SCHEMA: dict[str, dict[str, tuple[type, bool]]] = {
+    # section -> field -> (type, required)
+    "case": {"name": (str, True), "description": (str, False)},
+    "bean": {"spheres_mm": (list, True), "density": (float, True)},
+    "wall": {"poisson": (float, True), "shear_modulus": (float, True), "density": (float, True)},
+    "contact": {"rolling_model": (str, False)},
+    "geometry": {
+        "cylinder_diameter": (float, True),
+        "cylinder_height": (float, True),
+        "wall_segments": (int, False),
+        "wall_rings": (int, False),
+        "floor": (str, False),
+        "floor_radius": (float, False),
+    },
+    "process": {
+        "bean_count": (int, True),
+        "lift_speed": (float, True),
+        "ke_threshold": (float, True),
+        "hold_time": (float, False),
+        "check_interval": (float, False),
+        "max_time": (float, True),
+        "clearance": (float, False),
+        "settle_ke_threshold": (float, False),
+        "fill_max_time": (float, False),
+        "settle_max_time": (float, False),
+        "measurement_moment": (float, False),
+    },
+    "numerics": {
+        "timestep_fraction": (float, False),
+        "skin": (float, False),
+        "dump_interval": (float, False),
+        "ke_log_interval": (float, False),
+    },
+    "run": {"repeats": (int, False), "mpi_ranks": (int, False), "timeout": (float, False), "alpha": (float, False)},
+    "lab": {"repose_angles": (list, False), "repose_angle_mean": (float, False)},
+    "factors": {},  # handled separately
+}
+FACTOR_FIELDS = {"symbol": (str, False), "default": (float, True), "low": (float, True), "high": (float, True)}
+OPTIONAL_SECTIONS = {"contact", "numerics", "run", "lab"}
+
+
+def load_case(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Case:
+    path = Path(path)
+    spath = str(path)
+    if not path.is_file():
+        raise InputError("case file not found", file=spath)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"not valid TOML: {exc}", file=spath) from None
+    if overrides:
+        raw = apply_overrides(raw, overrides, spath)
+    return load_case_dict(raw, spath)
+
+
+def apply_overrides(raw: Mapping[str, Any], overrides: Mapping[str, Any], path: str) -> dict:
+    """Apply `--set` overrides: a factor name or symbol sets its default; a dotted
+    `section.field` sets that field."""
+    raw = copy.deepcopy(dict(raw))
+    for key, value in overrides.items():
+        name = SYMBOL_TO_NAME.get(key, key)
+        if name in FACTOR_TABLE:
+            raw.setdefault("factors", {}).setdefault(name, {})["default"] = value
+            continue
+        if "." not in key:
+            allowed = ", ".join(list(FACTOR_TABLE) + ["<section>.<field>"])
+            raise InputError(f"unknown override {key!r}; allowed: {allowed}", file=path, field="--set")
+        section, fname = key.split(".", 1)
+        if section not in SCHEMA or (section != "factors" and fname not in SCHEMA[section]):
+            raise InputError(f"unknown override {key!r}", file=path, field="--set")
+        raw.setdefault(section, {})[fname] = value
+    return raw
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """`name=value` from the command line; the value is parsed as a TOML value."""
+    if "=" not in text:
+        raise InputError(f"--set expects name=value, got {text!r}", field="--set")
+    key, value = text.split("=", 1)
+    key = key.strip()
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return key, parsed
+
+
+def _get(raw: Mapping, section: str, name: str, path: str, default: Any = None):
+    ftype, required = SCHEMA[section][name]
+    sec = raw.get(section, {})
+    if name not in sec:
+        if required:
+            raise InputError("missing required field", file=path, field=f"{section}.{name}")
+        return default
+    return _typed(sec[name], ftype, path, f"{section}.{name}")
+
+
+def _typed(value: Any, ftype: type, path: str, where: str):
+    if ftype is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(f"value {value!r} has the wrong type; allowed: a number", file=path, field=where)
+        value = float(value)
+        if not math.isfinite(value):
+            raise InputError(f"value {value!r} is not finite; allowed: a finite number", file=path, field=where)
+        return value
+    if ftype is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise InputError(f"value {value!r} has the wrong type; allowed: an integer", file=path, field=where)
+        return value
+    if not isinstance(value, ftype):
+        raise InputError(
+            f"value {value!r} has the wrong type; allowed: {ftype.__name__}", file=path, field=where
+        )
+    return value
+
+
+def _range(path: str, where: str, value: float, lo: float | None, hi: float | None,
+           lo_open: bool = False, hi_open: bool = False, unit: str = "") -> None:
+    bad = (lo is not None and (value < lo or (lo_open and value == lo))) or (
+        hi is not None and (value > hi or (hi_open and value == hi))
+    )
+    if bad:
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        lo_s = "-inf" if lo is None else f"{lo:g}"
+        hi_s = "inf" if hi is None else f"{hi:g}"
+        raise InputError(f"value {value:g}{unit} is out of range; allowed: {left}{lo_s}, {hi_s}{right}{unit}",
+                         file=path, field=where)
+
+
+def _check_factor_value(path: str, where: str, kind: str, value: float) -> None:
+    if kind == "restitution":
+        _range(path, where, value, 0.0, 1.0, lo_open=True)
+    elif kind == "friction":
+        _range(path, where, value, 0.0, None)
+    elif kind == "poisson":
+        _range(path, where, value, 0.0, 0.5, lo_open=True, hi_open=True)
+    elif kind == "youngs_modulus":
+        _range(path, where, value, YOUNGS_MODULUS_FLOOR, None, unit=" Pa")
+
+
+def _check_unknown(raw: Mapping, path: str) -> None:
+    for section, body in raw.items():
+        if section not in SCHEMA:
+            raise InputError(f"unknown section; allowed: {', '.join(SCHEMA)}", file=path, field=section)
+        if not isinstance(body, dict):
+            raise InputError("expected a table", file=path, field=section)
+        if section == "factors":
+            for fname, fbody in body.items():
+                if fname not in FACTOR_TABLE:
+                    raise InputError(f"unknown factor; allowed: {', '.join(FACTOR_TABLE)}",
+                                     file=path, field=f"factors.{fname}")
+                if not isinstance(fbody, dict):
+                    raise InputError("expected a table with default, low, high",
+                                     file=path, field=f"factors.{fname}")
+                for key in fbody:
+                    if key not in FACTOR_FIELDS:
+                        raise InputError(f"unknown field; allowed: {', '.join(FACTOR_FIELDS)}",
+                                         file=path, field=f"factors.{fname}.{key}")
+            continue
+        for key in body:
+            if key not in SCHEMA[section]:
+                raise InputError(f"unknown field; allowed: {', '.join(SCHEMA[section])}",
+                                 file=path, field=f"{section}.{key}")
+    for section in SCHEMA:
+        if section not in raw and section not in OPTIONAL_SECTIONS:
+            raise InputError("missing required section", file=path, field=section)
+
+
+def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
+    _check_unknown(raw, path)
+
+    # bean
+    spheres_raw = _get(raw, "bean", "spheres_mm", path)
+    spheres = []
+    for i, row in enumerate(spheres_raw):
+        where = f"bean.spheres_mm[{i}]"
+        if not isinstance(row, list) or len(row) != 4:
+            raise InputError(f"value {row!r} is not a [x, y, z, r] row in mm", file=path, field=where)
+        x, y, z, r = (_typed(v, float, path, where) for v in row)
+        _range(path, where + ".r", r, 0.0, None, lo_open=True, unit=" mm")
+        spheres.append((x * 1e-3, y * 1e-3, z * 1e-3, r * 1e-3))
+    if not spheres:
+        raise InputError("value [] has no spheres; allowed: 1 or more [x, y, z, r] rows", file=path,
+                         field="bean.spheres_mm")
+    density = _get(raw, "bean", "density", path)
+    _range(path, "bean.density", density, 0.0, None, lo_open=True, unit=" kg/m3")
+    bean = Bean(spheres=tuple(spheres), density=density)
+
+    # wall
+    wall = Wall(
+        poisson=_get(raw, "wall", "poisson", path),
+        shear_modulus=_get(raw, "wall", "shear_modulus", path),
+        density=_get(raw, "wall", "density", path),
+    )
+    _range(path, "wall.poisson", wall.poisson, 0.0, 0.5, lo_open=True, hi_open=True)
+    _range(path, "wall.density", wall.density, 0.0, None, lo_open=True, unit=" kg/m3")
+    _range(path, "wall.youngs_modulus (from shear_modulus)", wall.youngs_modulus, YOUNGS_MODULUS_FLOOR, None,
+           unit=" Pa")
+
+    # factors: every one of Table 2 must be present
+    fraw = raw.get("factors", {})
+    factors = []
+    for name, (symbol, kind, desc) in FACTOR_TABLE.items():
+        if name not in fraw:
+            raise InputError("missing required factor", file=path, field=f"factors.{name}")
+        body = fraw[name]
+        vals = {}
+        for key in ("default", "low", "high"):
+            where = f"factors.{name}.{key}"
+            if key not in body:
+                raise InputError("missing required field", file=path, field=where)
+            vals[key] = _typed(body[key], float, path, where)
+            _check_factor_value(path, where, kind, vals[key])
+        sym = body.get("symbol", symbol)
+        if sym != symbol:
+            raise InputError(f"value {sym!r} does not match the paper's symbol; allowed: {symbol!r}",
+                             file=path, field=f"factors.{name}.symbol")
+        if not vals["low"] < vals["high"]:
+            raise InputError(f"low {vals['low']:g} must be below high {vals['high']:g}",
+                             file=path, field=f"factors.{name}")
+        factors.append(Factor(name=name, symbol=symbol, kind=kind, description=desc, **vals))
+
+    rolling_model = _get(raw, "contact", "rolling_model", path, "epsd2")
+    if rolling_model not in ROLLING_MODELS:
+        raise InputError(f"value {rolling_model!r} is not allowed; allowed: {', '.join(ROLLING_MODELS)}",
+                         file=path, field="contact.rolling_model")
+
+    # geometry
+    geometry = Geometry(
+        cylinder_diameter=_get(raw, "geometry", "cylinder_diameter", path),
+        cylinder_height=_get(raw, "geometry", "cylinder_height", path),
+        wall_segments=_get(raw, "geometry", "wall_segments", path, 48),
+        wall_rings=_get(raw, "geometry", "wall_rings", path, 1),
+        floor=_get(raw, "geometry", "floor", path, "plane"),
+        floor_radius=_get(raw, "geometry", "floor_radius", path, 0.0),
+    )
+    if geometry.floor not in ("plane", "mesh"):
+        raise InputError(f"value {geometry.floor!r} is not allowed; allowed: plane, mesh",
+                         file=path, field="geometry.floor")
+    _range(path, "geometry.wall_segments", geometry.wall_segments, 8, 720)
+    _range(path, "geometry.wall_rings", geometry.wall_rings, 1, 200)
+    _range(path, "geometry.floor_radius", geometry.floor_radius, 0.0, None, unit=" m")
+    # insertion needs room for a whole bean inside the tube
+    min_d = 2.0 * bean.length
+    if geometry.cylinder_diameter < min_d:
+        raise InputError(
+            f"value {geometry.cylinder_diameter:g} m is smaller than the bean; allowed: >= {min_d:.4g} m "
+            f"(twice the bean length {bean.length * 1e3:.3g} mm)", file=path, field="geometry.cylinder_diameter")
+    if geometry.cylinder_height < min_d:
+        raise InputError(f"value {geometry.cylinder_height:g} m is out of range; allowed: >= {min_d:.4g} m",
+                         file=path, field="geometry.cylinder_height")
+
+    # process
+    proc = raw.get("process", {})
+    process = Process(
+        bean_count=_get(raw, "process", "bean_count", path),
+        lift_speed=_get(raw, "process", "lift_speed", path),
+        ke_threshold=_get(raw, "process", "ke_threshold", path),
+        hold_time=_get(raw, "process", "hold_time", path, 0.1),
+        check_interval=_get(raw, "process", "check_interval", path, 0.05),
+        max_time=_get(raw, "process", "max_time", path),
+        clearance=_get(raw, "process", "clearance", path, 0.005),
+        settle_ke_threshold=_get(raw, "process", "settle_ke_threshold", path, 1e-5),
+        fill_max_time=_get(raw, "process", "fill_max_time", path, 3.0),
+        settle_max_time=_get(raw, "process", "settle_max_time", path, 2.0),
+        measurement_moment=_get(raw, "process", "measurement_moment", path, None) if "measurement_moment" in proc
+        else None,
+    )
+    _range(path, "process.bean_count", process.bean_count, 1, 1_000_000)
+    _range(path, "process.lift_speed", process.lift_speed, 0.0, 10.0, lo_open=True, unit=" m/s")
+    _range(path, "process.ke_threshold", process.ke_threshold, 0.0, None, lo_open=True, unit=" J")
+    _range(path, "process.settle_ke_threshold", process.settle_ke_threshold, 0.0, None, lo_open=True, unit=" J")
+    _range(path, "process.check_interval", process.check_interval, 0.0, None, lo_open=True, unit=" s")
+    _range(path, "process.hold_time", process.hold_time, 0.0, None, unit=" s")
+    _range(path, "process.max_time", process.max_time, 0.0, None, lo_open=True, unit=" s")
+    _range(path, "process.clearance", process.clearance, 0.0, None, unit=" m")
+    _range(path, "process.fill_max_time", process.fill_max_time, 0.0, None, lo_open=True, unit=" s")
+    _range(path, "process.settle_max_time", process.settle_max_time, 0.0, None, unit=" s")
+    if process.measurement_moment is not None:
+        _range(path, "process.measurement_moment", process.measurement_moment, 0.0, process.max_time,
+               lo_open=True, unit=" s")
+    fill_height = process.bean_count * bean.volume_estimate / (
+        FILL_PACKING * math.pi * (0.5 * geometry.cylinder_diameter) ** 2)
+    if fill_height > geometry.cylinder_height:
+        raise InputError(
+            f"value {process.bean_count} beans needs a fill of about {fill_height * 1e3:.0f} mm; allowed: a "
+            f"count that fits the {geometry.cylinder_height * 1e3:.0f} mm cylinder", file=path,
+            field="process.bean_count")
+
+    numerics = Numerics(
+        timestep_fraction=_get(raw, "numerics", "timestep_fraction", path, 0.14),
+        skin=_get(raw, "numerics", "skin", path, 0.002),
+        dump_interval=_get(raw, "numerics", "dump_interval", path, 0.0),
+        ke_log_interval=_get(raw, "numerics", "ke_log_interval", path, 0.01),
+    )
+    _range(path, "numerics.timestep_fraction", numerics.timestep_fraction, 0.0, 1.0, lo_open=True)
+    _range(path, "numerics.skin", numerics.skin, 0.0, None, lo_open=True, unit=" m")
+    _range(path, "numerics.dump_interval", numerics.dump_interval, 0.0, None, unit=" s")
+    _range(path, "numerics.ke_log_interval", numerics.ke_log_interval, 0.0, None, lo_open=True, unit=" s")
+
+    run = Run(
+        repeats=_get(raw, "run", "repeats", path, 3),
+        mpi_ranks=_get(raw, "run", "mpi_ranks", path, 1),
+        timeout=_get(raw, "run", "timeout", path, 3600.0),
+        alpha=_get(raw, "run", "alpha", path, 0.05),
+    )
+    _range(path, "run.repeats", run.repeats, 1, 1000)
+    _range(path, "run.mpi_ranks", run.mpi_ranks, 1, 4096)
+    _range(path, "run.timeout", run.timeout, 0.0, None, lo_open=True, unit=" s")
+    _range(path, "run.alpha", run.alpha, 0.0, 1.0, lo_open=True, hi_open=True)
+
+    readings = _get(raw, "lab", "repose_angles", path, [])
+    angles = []
+    for i, a in enumerate(readings):
+        a = _typed(a, float, path, f"lab.repose_angles[{i}]")
+        _range(path, f"lab.repose_angles[{i}]", a, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
+        angles.append(a)
+    mean = _get(raw, "lab", "repose_angle_mean", path, None)
+    if mean is None:
+        mean = sum(angles) / len(angles) if angles else float("nan")
+    else:
+        _range(path, "lab.repose_angle_mean", mean, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
+    lab = Lab(repose_angles=tuple(angles), repose_angle_mean=mean)
+
+    case = Case(
+        name=_get(raw, "case", "name", path),
+        description=_get(raw, "case", "description", path, ""),
+        path=path,
+        bean=bean,
+        wall=wall,
+        factors=tuple(factors),
+        rolling_model=rolling_model,
+        geometry=geometry,
+        process=process,
+        numerics=numerics,
+        run=run,
+        lab=lab,
+        raw=copy.deepcopy(dict(raw)),
+    )
+    return case
+
+
+def case_summary(case: Case) -> dict[str, Any]:
+    """Plain data for `rkbcal check`."""
+    point = case.defaults()
+    return {
+        "name": case.name,
+        "bean_count": case.process.bean_count,
+        "spheres_per_bean": len(case.bean.spheres),
+        "bean_length_mm": round(case.bean.length * 1e3, 3),
+        "bean_volume_mm3": round(case.bean.volume_estimate * 1e9, 1),
+        "rayleigh_time_s": case.rayleigh_time(point),
+        "timestep_s": case.timestep(point),
+        "timestep_fraction": case.numerics.timestep_fraction,
+        "rolling_model": case.rolling_model,
+        "factors": {f.symbol: dataclasses.asdict(f) for f in case.factors},
+    }

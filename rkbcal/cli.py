@@ -1,0 +1,132 @@
+"""The command line: a thin click layer. Only this module prints or exits."""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+
+import click
+
+from . import __version__
+from .errors import InputError
+
+EXIT_BAD_INPUT = 2
+
+
+class _Group(click.Group):
+    """Map rkbcal's InputError to one line on stderr and exit code 2."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except InputError as exc:
+            click.echo(f"rkbcal: error: {exc}", err=True)
+            ctx.exit(EXIT_BAD_INPUT)
+
+
+@click.group(cls=_Group)
+@click.version_option(__version__, prog_name="rkbcal")
+def main():
+    """Calibrate DEM parameters of crop seeds against a measured angle of repose (LIGGGHTS, RCM)."""
+
+
+def _load(case_path, sets=()):
+    from .case import load_case, parse_override
+
+    overrides = dict(parse_override(s) for s in sets)
+    return load_case(case_path, overrides)
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+@main.command()
+@click.argument("case_path", metavar="CASE", type=click.Path())
+@click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
+              help="Override a factor (name or symbol, e.g. C=0.3) or a field (process.lift_speed=0.02).")
+def check(case_path, sets):
+    """Validate CASE and print the derived time step and bean count."""
+    from .case import case_summary
+
+    case = _load(case_path, sets)
+    s = case_summary(case)
+    if case.numerics.timestep_fraction > 0.2:
+        click.echo(f"rkbcal: warning: {case_path}: numerics.timestep_fraction: {case.numerics.timestep_fraction:g} "
+                   f"is above 0.2 of the Rayleigh time; contacts may be under-resolved", err=True)
+    click.echo(f"case: {s['name']} ({case_path}) is valid")
+    click.echo(f"beans: {s['bean_count']} x {s['spheres_per_bean']} spheres "
+               f"(bean length {s['bean_length_mm']} mm, volume {s['bean_volume_mm3']} mm3)")
+    click.echo(f"rayleigh time: {s['rayleigh_time_s']:.4g} s; time step: {s['timestep_s']:.4g} s "
+               f"({s['timestep_fraction']:g} of Rayleigh)")
+    click.echo(f"rolling model: {s['rolling_model']}")
+    for sym, f in s["factors"].items():
+        click.echo(f"  {sym} {f['name']:<22} default {f['default']:<10g} levels {f['low']:g} .. {f['high']:g}")
+
+
+RESULT_KEYS = ("status", "repose_angle", "repose_angle_left", "repose_angle_right", "repose_angle_std",
+               "repose_angle_radial", "fit_r2", "bean_count", "beans_lost", "sim_time", "stop_reason",
+               "ke_final", "wall_time", "peak_memory_mb", "liggghts_version", "job_id", "cached")
+
+
+@main.command()
+@click.argument("case_path", metavar="CASE", type=click.Path())
+@click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
+              help="Override a factor (name or symbol, e.g. C=0.3) or a field (process.lift_speed=0.02).")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Repeat seed.")
+@click.option("--workdir", default="work", show_default=True, type=click.Path(), help="Work directory.")
+@click.option("--mpi", "ranks", default=None, type=click.IntRange(min=1), help="MPI ranks (mpirun -np K).")
+@click.option("--timeout", default=None, type=click.FloatRange(min=1), help="Wall-clock limit, s.")
+@click.option("--retry-failed", is_flag=True, help="Rerun a job whose record says failed or timeout.")
+@click.option("--json", "as_json", is_flag=True, help="Print result.json instead of a summary.")
+def run(case_path, sets, seed, workdir, ranks, timeout, retry_failed, as_json):
+    """Run one raising-cylinder simulation of CASE and print its repose angle."""
+    from .jobs import VALID, job_dir, run_job
+
+    case = _load(case_path, sets)
+    result = run_job(case, case.defaults(), seed, workdir, ranks=ranks, timeout=timeout,
+                     retry_failed=retry_failed)
+    path = job_dir(workdir, result["job_id"])
+    if as_json:
+        click.echo(json.dumps(result, indent=2, sort_keys=True))
+    else:
+        for key in RESULT_KEYS:
+            click.echo(f"{key}: {_fmt(result.get(key))}")
+        click.echo(f"job: {path}")
+    if result["status"] != VALID:
+        last = (result.get("log_tail") or "").strip().splitlines()[-1:] or [""]
+        raise InputError(f"run {result['status']}: {result['message']} (log tail: {last[0].strip()!r}; "
+                         f"full record in {path / 'result.json'})", file=case_path)
+
+
+@main.command()
+@click.argument("dump", required=False, type=click.Path())
+@click.option("--boundary", type=click.Path(), help="CSV of traced boundary points (side,x,y).")
+@click.option("--floor", "floor_z", default=0.0, show_default=True, help="Floor height, m.")
+@click.option("--views", default=4, show_default=True, type=click.IntRange(min=1), help="View directions.")
+@click.option("--json", "as_json", is_flag=True)
+def angle(dump, boundary, floor_z, views, as_json):
+    """Repose angle of a pile from a LIGGGHTS DUMP, or from a --boundary CSV (the lab method)."""
+    from . import pile
+
+    if bool(dump) == bool(boundary):
+        raise InputError("give either a DUMP file or --boundary CSV, not both or neither", field="angle")
+    if boundary:
+        res = pile.boundary_angle(boundary)
+    else:
+        res = pile.repose_angle(pile.read_dump(dump).atoms, floor_z=floor_z, n_views=views)
+    data = res.to_dict()
+    if as_json:
+        click.echo(json.dumps(data, indent=2, sort_keys=True, default=float))
+        return
+    for key, value in data.items():
+        if isinstance(value, (list, tuple, dict)):
+            continue
+        click.echo(f"{key}: {_fmt(value)}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

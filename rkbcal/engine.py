@@ -1,0 +1,187 @@
+"""The one place that starts LIGGGHTS: an argument list (never a shell), its own
+process group, a wall-clock timeout, and the log parsed into plain data."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import InputError
+
+DEFAULT_BINARY = "/usr/bin/liggghts"
+ENV_BINARY = "RKBCAL_LIGGGHTS"
+LOG_NAME = "log.liggghts"
+STDOUT_NAME = "stdout.txt"
+
+
+def find_liggghts(binary: str | None = None) -> str:
+    """Resolve the engine: explicit path, $RKBCAL_LIGGGHTS, /usr/bin/liggghts, then PATH."""
+    candidates = [binary] if binary else [os.environ.get(ENV_BINARY), DEFAULT_BINARY, shutil.which("liggghts")]
+    for cand in candidates:
+        if cand and os.path.isfile(cand) and os.access(cand, os.X_OK):
+            return cand
+    wanted = binary or os.environ.get(ENV_BINARY) or DEFAULT_BINARY
+    raise InputError(
+        f"LIGGGHTS engine not found at {wanted!r}; allowed: an executable liggghts "
+        f"(apt-get install -y liggghts, or set {ENV_BINARY})", field="engine")
+
+
+def find_mpirun() -> str:
+    path = shutil.which("mpirun")
+    if not path:
+        raise InputError("mpirun not found; allowed: Open MPI's mpirun on PATH (apt-get install -y openmpi-bin)",
+                         field="run.mpi_ranks")
+    return path
+
+
+def command(binary: str, deck: str, ranks: int = 1) -> list[str]:
+    """The argument list for one run, with or without MPI."""
+    core = [binary, "-in", deck, "-log", LOG_NAME, "-echo", "none"]
+    if ranks <= 1:
+        return core
+    mpi = [find_mpirun(), "-np", str(int(ranks)), "--bind-to", "none"]
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        mpi.append("--allow-run-as-root")  # CI and the dev machines run as root
+    return mpi + core
+
+
+@dataclass(frozen=True)
+class EngineRun:
+    returncode: int | None
+    timed_out: bool
+    wall_time: float  # s
+    peak_memory_mb: float  # peak RSS of the largest process in the run's tree
+    argv: tuple[str, ...]
+
+
+def _kill_group(pgid: int, grace: float = 5.0) -> None:
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(pgid, sig)
+        except ProcessLookupError:
+            return
+        deadline = time.monotonic() + grace
+        while time.monotonic() < deadline:
+            try:
+                os.killpg(pgid, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.05)
+
+
+def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600.0,
+        binary: str | None = None) -> EngineRun:
+    """Run LIGGGHTS on `deck` inside `job_dir`; never raises for a failed run."""
+    import subprocess
+
+    argv = command(find_liggghts(binary), deck, ranks)
+    job_dir = Path(job_dir)
+    start = time.monotonic()
+    with open(job_dir / STDOUT_NAME, "wb") as out:
+        proc = subprocess.Popen(argv, cwd=job_dir, stdout=out, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        timed_out = False
+        status = None
+        rusage = None
+        try:
+            while True:
+                pid, status, rusage = os.wait4(proc.pid, os.WNOHANG)
+                if pid:
+                    break
+                if time.monotonic() - start > timeout:
+                    timed_out = True
+                    _kill_group(proc.pid)
+                    _, status, rusage = os.wait4(proc.pid, 0)
+                    break
+                time.sleep(0.05)
+        except BaseException:  # Ctrl-C or a stage being stopped: leave nothing running
+            _kill_group(proc.pid)
+            try:
+                os.wait4(proc.pid, 0)
+            except ChildProcessError:
+                pass
+            raise
+        finally:
+            proc.returncode = os.waitstatus_to_exitcode(status) if status is not None else -1
+    wall = time.monotonic() - start
+    # ru_maxrss is in kB on Linux; wait4 reports the max over the waited tree
+    peak = (rusage.ru_maxrss / 1024.0) if rusage is not None else float("nan")
+    return EngineRun(proc.returncode, timed_out, wall, peak, tuple(argv))
+
+
+@dataclass(frozen=True)
+class LogInfo:
+    version: str
+    errors: tuple[str, ...]
+    warnings: int
+    markers: dict = field(default_factory=dict)  # RKBCAL key -> value printed by the deck
+    rayleigh_fraction_max: float = float("nan")
+
+
+_VERSION = re.compile(r"LIGGGHTS \(Version ([^)]*)\)")
+_MARKER = re.compile(r"^RKBCAL (\w+) (\S+)\s*$", re.M)
+
+
+def version_of(text: str) -> str:
+    m = _VERSION.search(text)
+    return m.group(1).split(",")[0].strip() if m else "unknown"
+
+
+def parse_log(text: str) -> LogInfo:
+    markers = {}
+    for key, value in _MARKER.findall(text):
+        try:
+            markers[key] = float(value) if key != "stop_reason" else value
+        except ValueError:
+            markers[key] = value
+    errors = tuple(line.strip() for line in text.splitlines() if line.startswith("ERROR"))
+    return LogInfo(version=version_of(text), errors=errors, warnings=text.count("WARNING"), markers=markers,
+                   rayleigh_fraction_max=_rayleigh_fraction(text))
+
+
+def _rayleigh_fraction(text: str) -> float:
+    """Largest ts[1] (f_ts[1], the step as a fraction of the Rayleigh time) in the thermo tables."""
+    best = float("nan")
+    col = None
+    for line in text.splitlines():
+        parts = line.split()
+        if parts[:1] == ["Step"]:
+            col = parts.index("ts[1]") if "ts[1]" in parts else None
+            width = len(parts)
+            continue
+        if col is None or len(parts) != width:
+            if line.startswith("Loop time"):
+                col = None
+            continue
+        try:
+            val = float(parts[col])
+        except ValueError:
+            continue
+        best = val if best != best else max(best, val)
+    return best
+
+
+def tail(path: str | Path, lines: int = 25) -> str:
+    try:
+        text = Path(path).read_text(errors="replace")
+    except OSError:
+        return ""
+    return "\n".join(text.splitlines()[-lines:])
+
+
+def engine_version(binary: str | None = None) -> str:
+    """Version string of the engine, from a throwaway run of an empty deck."""
+    import subprocess
+    import tempfile
+
+    exe = find_liggghts(binary)
+    with tempfile.TemporaryDirectory() as tmp:
+        Path(tmp, "in.empty").write_text("")
+        out = subprocess.run([exe, "-in", "in.empty", "-log", "none"], cwd=tmp, capture_output=True, text=True,
+                             timeout=60, stdin=subprocess.DEVNULL)
+    return version_of(out.stdout + out.stderr)

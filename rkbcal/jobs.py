@@ -1,0 +1,201 @@
+"""Job directories: one per (case, design point, seed), named by a content hash.
+
+Like signac: the directory name is a hash of everything that determines the
+result (the rendered deck, the meshes, the clump file, the MPI layout), the
+parameters sit next to the outputs as params.json, and a job with a result.json
+is never run again. Only this module decides whether a run is needed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+from . import __version__, deck, engine, geometry
+from .case import Case
+from .errors import InputError
+from .util import atomic_write_json, atomic_write_text
+
+DECK_NAME = "in.rcm"
+RESULT_NAME = "result.json"
+PARAMS_NAME = "params.json"
+FINAL_DUMP = "post/final.dump"
+# statuses whose result stands; "failed" and "timeout" are kept as records too,
+# and rerun only on request (a deterministic crash would only crash again)
+VALID = "ok"
+STATUSES = ("ok", "not_settled", "short_insertion", "bad_dump", "failed", "timeout")
+RETRYABLE = ("failed", "timeout")
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    job_id: str
+    files: dict  # name -> text
+    params: dict  # everything the job stands for, as plain JSON data
+
+
+def job_spec(case: Case, point: Mapping[str, float], seed: int, ranks: int | None = None) -> JobSpec:
+    ranks = int(ranks or case.run.mpi_ranks)
+    full = case.point(point)
+    dp = deck.deck_params(case, full, seed)
+    files = {DECK_NAME: deck.render_deck(dp), deck.CYLINDER_FILE: geometry.cylinder_stl(case),
+             deck.CLUMP_FILE: geometry.clump_text(case)}
+    if case.geometry.floor == "mesh":
+        files[deck.FLOOR_FILE] = geometry.floor_stl(case)
+    digest = hashlib.sha256()
+    for name in sorted(files):
+        digest.update(name.encode() + b"\0" + files[name].encode() + b"\0")
+    digest.update(f"ranks={ranks}".encode())  # the domain decomposition changes the trajectory
+    job_id = digest.hexdigest()[:16]
+    params = {
+        "job_id": job_id,
+        "case": case.name,
+        "seed": int(seed),
+        "seed_primes": [dp.seed_template, dp.seed_distribution, dp.seed_insert],
+        "mpi_ranks": ranks,
+        "point": full,
+        "symbols": {f.name: f.symbol for f in case.factors},
+        "timestep": dp.timestep,
+        "rayleigh_time": case.rayleigh_time(full),
+        "bean_count": case.process.bean_count,
+        "lift_speed": case.process.lift_speed,
+        "ke_threshold": case.process.ke_threshold,
+        "measurement_moment": case.process.measurement_moment,
+        "rolling_model": case.rolling_model,
+        "rkbcal_version": __version__,
+    }
+    return JobSpec(job_id, files, params)
+
+
+def job_dir(workdir: str | Path, job_id: str) -> Path:
+    return Path(workdir) / "jobs" / job_id
+
+
+def load_result(path: str | Path) -> dict | None:
+    """result.json of a job directory, or None if the job has not finished."""
+    p = Path(path) / RESULT_NAME
+    if not p.is_file():
+        return None
+    try:
+        return json.loads(p.read_text())
+    except (json.JSONDecodeError, OSError):
+        return None  # a torn write cannot happen (atomic), but a hand-edited file can
+
+
+def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Path, *,
+            ranks: int | None = None, timeout: float | None = None, binary: str | None = None,
+            retry_failed: bool = False) -> dict:
+    """Run one RCM simulation unless its job directory already holds a result."""
+    spec = job_spec(case, point, seed, ranks)
+    final = job_dir(workdir, spec.job_id)
+    cached = load_result(final)
+    if cached is not None and not (retry_failed and cached.get("status") in RETRYABLE):
+        return {**cached, "cached": True}
+    exe = engine.find_liggghts(binary)  # a missing engine is bad input, not a failed run
+
+    # run in a private scratch dir and rename it into place: a job dir that exists
+    # with a result.json is always complete
+    scratch = final.parent / f".{spec.job_id}.{socket.gethostname()}.{os.getpid()}.tmp"
+    if scratch.exists():
+        shutil.rmtree(scratch)
+    (scratch / "post").mkdir(parents=True)
+    for name, text in spec.files.items():
+        (scratch / name).write_text(text)
+    atomic_write_json(scratch / PARAMS_NAME, spec.params)
+
+    started = time.time()
+    er = engine.run(scratch, DECK_NAME, ranks=spec.params["mpi_ranks"],
+                    timeout=float(timeout or case.run.timeout), binary=exe)
+    result = analyse(scratch, case, er)
+    result.update({"job_id": spec.job_id, "seed": int(seed), "mpi_ranks": spec.params["mpi_ranks"],
+                   "point": spec.params["point"], "started_at": started, "finished_at": time.time(),
+                   "host": socket.gethostname(), "argv": list(er.argv)})
+    atomic_write_json(scratch / RESULT_NAME, result)
+    if final.exists():  # an earlier half-written or retried directory
+        shutil.rmtree(final)
+    os.replace(scratch, final)
+    return {**result, "cached": False}
+
+
+def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
+    """Turn a finished engine run into result.json data (never raises)."""
+    from . import pile
+
+    log_path = path / engine.LOG_NAME
+    log_text = log_path.read_text(errors="replace") if log_path.exists() else ""
+    info = engine.parse_log(log_text)
+    m = info.markers
+    per_bean = len(case.bean.spheres)
+    res: dict[str, Any] = {
+        "status": "ok",
+        "message": "",
+        "liggghts_version": info.version,
+        "wall_time": round(er.wall_time, 3),
+        "peak_memory_mb": round(er.peak_memory_mb, 1),
+        "returncode": er.returncode,
+        "beans_requested": case.process.bean_count,
+        "beans_inserted": int(m["inserted_spheres"] // per_bean) if "inserted_spheres" in m else None,
+        "bean_count": None,
+        "beans_lost": None,
+        "sim_time": m.get("sim_time"),
+        "lift_start_time": m.get("lift_start_time"),
+        "stop_reason": m.get("stop_reason"),
+        "ke_final": m.get("ke_total"),
+        "cylinder_gap": m.get("cylinder_gap"),
+        "rayleigh_fraction": info.rayleigh_fraction_max,
+        "warnings": info.warnings,
+        "repose_angle": None,
+        "repose_angle_left": None,
+        "repose_angle_right": None,
+        "repose_angle_std": None,
+        "repose_angle_radial": None,
+        "fit_r2": None,
+        "pile": None,
+        "log_tail": "",
+    }
+    stdout = path / engine.STDOUT_NAME
+
+    def fail(status: str, message: str) -> dict:
+        res["status"] = status
+        res["message"] = message
+        res["log_tail"] = engine.tail(log_path if log_text else stdout)
+        return res
+
+    if er.timed_out:
+        return fail("timeout", f"wall-clock timeout after {er.wall_time:.0f} s")
+    if er.returncode != 0 or info.errors or "stop_reason" not in m:
+        why = info.errors[0] if info.errors else f"exit code {er.returncode}, no stop marker in the log"
+        return fail("failed", f"LIGGGHTS failed: {why}")
+    try:
+        dump = pile.read_dump(path / FINAL_DUMP)
+    except InputError as exc:
+        return fail("bad_dump", str(exc))
+    atoms = dump.atoms
+    beans = int(atoms["mol"].nunique()) if "mol" in atoms else int(len(atoms) // per_bean)
+    res["bean_count"] = beans
+    if res["beans_inserted"] is not None:
+        res["beans_lost"] = res["beans_inserted"] - beans
+    try:
+        angle = pile.repose_angle(atoms, floor_z=0.0)
+        res.update({"repose_angle": angle.mean, "repose_angle_left": angle.left, "repose_angle_right": angle.right,
+                    "repose_angle_std": angle.std, "repose_angle_radial": angle.radial, "fit_r2": angle.r2,
+                    "pile": angle.to_dict()})
+    except InputError as exc:
+        return fail("bad_dump", f"no repose angle: {exc}")
+    if (res["beans_inserted"] or 0) < case.process.bean_count:
+        return fail("short_insertion", f"only {res['beans_inserted']} of {case.process.bean_count} beans inserted")
+    if (res["cylinder_gap"] is not None and res["cylinder_gap"] < 0
+            and case.process.measurement_moment is not None):
+        return fail("not_settled", f"the cylinder had not cleared the pile at the measurement moment "
+                                   f"{case.process.measurement_moment} s (gap {res['cylinder_gap']:.4f} m)")
+    if m.get("stop_reason") == "max_time":
+        return fail("not_settled", f"kinetic energy {m.get('ke_total')} J not below "
+                                   f"{case.process.ke_threshold} J by max_time {case.process.max_time} s")
+    return res
