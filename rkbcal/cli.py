@@ -128,5 +128,21 @@ def angle(dump, boundary, floor_z, views, as_json):
         click.echo(f"{key}: {_fmt(value)}")
 
 
+def _register_stage_commands() -> None:
+    """Stage commands live beside their stages (one click module per group of stages)."""
+    import importlib
+
+    for mod in ("cli_doe", "cli_calib"):
+        try:
+            module = importlib.import_module(f"{__package__}.{mod}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__package__}.{mod}":
+                raise
+            continue
+        module.register(main)
+
+
+_register_stage_commands()
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

@@ -16,6 +16,7 @@ from .errors import InputError
 DEFAULT_BINARY = "/usr/bin/liggghts"
 ENV_BINARY = "RKBCAL_LIGGGHTS"
 LOG_NAME = "log.liggghts"
+_ACTIVE: set[int] = set()  # process groups of runs in flight, for kill_all
 STDOUT_NAME = "stdout.txt"
 
 
@@ -74,6 +75,12 @@ def _kill_group(pgid: int, grace: float = 5.0) -> None:
             time.sleep(0.05)
 
 
+def kill_all() -> None:
+    """Stop every run this process started (Ctrl-C in a stage with --jobs N)."""
+    for pgid in list(_ACTIVE):
+        _kill_group(pgid, grace=2.0)
+
+
 def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600.0,
         binary: str | None = None) -> EngineRun:
     """Run LIGGGHTS on `deck` inside `job_dir`; never raises for a failed run."""
@@ -85,6 +92,7 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
     with open(job_dir / STDOUT_NAME, "wb") as out:
         proc = subprocess.Popen(argv, cwd=job_dir, stdout=out, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
+        _ACTIVE.add(proc.pid)
         timed_out = False
         status = None
         rusage = None
@@ -107,6 +115,7 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
                 pass
             raise
         finally:
+            _ACTIVE.discard(proc.pid)
             proc.returncode = os.waitstatus_to_exitcode(status) if status is not None else -1
     wall = time.monotonic() - start
     # ru_maxrss is in kB on Linux; wait4 reports the max over the waited tree
