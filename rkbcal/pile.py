@@ -420,22 +420,13 @@ def repose_angle(
                 raise
 
 
-def _repose_angle(
-    atoms: pd.DataFrame,
-    floor_z: float = 0.0,
-    *,
-    n_views: int = 4,
-    bin_width: float | None = None,
-    band: tuple = DEFAULT_BAND,
-) -> PileAngle:
-    """Angle of repose of a pile of spheres on the floor ``z = floor_z``.
-
-    ``atoms`` needs columns x, y, z, radius (m); ``mol`` (clump id), if present,
-    keeps the spheres of a bean together when strays are dropped. ``n_views``
-    side views have azimuths equally spaced over 180°. ``bin_width`` defaults to
-    ``DEFAULT_BIN_DIAMETERS`` median sphere diameters. ``band`` is the fitted
-    height range as fractions of the apex height.
-    """
+def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_width: float | None,
+                  band: tuple) -> PileAngle:
+    """The measurement at one bin width (``None``: ``DEFAULT_BIN_DIAMETERS`` median
+    sphere diameters). ``atoms`` needs columns x, y, z, radius (m); ``mol`` (clump
+    id), if present, keeps the spheres of a bean together when strays are dropped.
+    ``n_views`` side views have azimuths equally spaced over 180°; ``band`` is the
+    fitted height range as fractions of the apex height."""
     x, y, z, rad, mol = _pile_arrays(atoms)
     if len(x) < MIN_PILE_SPHERES:
         raise InputError(f"too few spheres to measure a pile: {len(x)} (need {MIN_PILE_SPHERES})")

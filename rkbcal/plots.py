@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -24,6 +23,7 @@ from scipy import stats  # noqa: E402
 from .designs import coded_column  # noqa: E402
 from .errors import InputError  # noqa: E402
 from .rsm import QuadraticModel, ScreeningResult  # noqa: E402
+from .util import atomic_write_bytes  # noqa: E402
 
 __all__ = ["pareto_chart", "surface_contour"]
 
@@ -37,19 +37,7 @@ def _save(fig, path: str | os.PathLike) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=150, bbox_inches="tight")
     plt.close(fig)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(buf.getvalue())
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 
