@@ -132,7 +132,7 @@ def _register_stage_commands() -> None:
     """Stage commands live beside their stages (one click module per group of stages)."""
     import importlib
 
-    for mod in ("cli_doe", "cli_calib"):
+    for mod in ("cli_doe", "cli_calib", "cli_lab"):
         try:
             module = importlib.import_module(f"{__package__}.{mod}")
         except ModuleNotFoundError as exc:
