@@ -56,7 +56,8 @@ class EngineRun:
     returncode: int | None
     timed_out: bool
     wall_time: float  # s
-    peak_memory_mb: float  # peak RSS of the largest process in the run's tree
+    peak_memory_mb: float  # peak RSS (VmHWM) of the largest process in the run's tree
+    peak_memory_total_mb: float  # sum of the per-process peaks (all MPI ranks)
     argv: tuple[str, ...]
 
 
@@ -96,8 +97,10 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
         timed_out = False
         status = None
         rusage = None
+        memory = _MemoryProbe(proc.pid)
         try:
             while True:
+                memory.sample()
                 pid, status, rusage = os.wait4(proc.pid, os.WNOHANG)
                 if pid:
                     break
@@ -118,9 +121,72 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
             _ACTIVE.discard(proc.pid)
             proc.returncode = os.waitstatus_to_exitcode(status) if status is not None else -1
     wall = time.monotonic() - start
-    # ru_maxrss is in kB on Linux; wait4 reports the max over the waited tree
-    peak = (rusage.ru_maxrss / 1024.0) if rusage is not None else float("nan")
-    return EngineRun(proc.returncode, timed_out, wall, peak, tuple(argv))
+    return EngineRun(proc.returncode, timed_out, wall, memory.peak_mb, memory.total_mb, tuple(argv))
+
+
+class _MemoryProbe:
+    """Peak RSS of a process group from /proc/<pid>/status VmHWM.
+
+    Not wait4's ru_maxrss: that survives exec, so it reports the Python driver's
+    own size at fork for any engine smaller than the driver."""
+
+    def __init__(self, pgid: int, scan_every: float = 0.5):
+        self.pgid = pgid
+        self.peaks: dict[int, int] = {}  # pid -> VmHWM kB
+        self.scan_every = scan_every
+        self._members = {pgid}
+        self._last_scan = 0.0
+
+    def sample(self) -> None:
+        now = time.monotonic()
+        if now - self._last_scan > self.scan_every:
+            self._last_scan = now
+            self._members |= _group_members(self.pgid)
+        for pid in list(self._members):
+            hwm = _vm_hwm_kb(pid)
+            if hwm is None:
+                continue
+            self.peaks[pid] = max(self.peaks.get(pid, 0), hwm)
+
+    @property
+    def peak_mb(self) -> float:
+        return max(self.peaks.values()) / 1024.0 if self.peaks else float("nan")
+
+    @property
+    def total_mb(self) -> float:
+        return sum(self.peaks.values()) / 1024.0 if self.peaks else float("nan")
+
+
+def _vm_hwm_kb(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _group_members(pgid: int) -> set[int]:
+    members = set()
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return members
+    for name in entries:
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat") as fh:
+                stat = fh.read()
+            # the command may hold spaces and parentheses: fields start after the last ')'
+            fields = stat.rsplit(")", 1)[1].split()
+            if int(fields[2]) == pgid:
+                members.add(int(name))
+        except (OSError, ValueError, IndexError):
+            continue
+    return members
 
 
 @dataclass(frozen=True)

@@ -139,6 +139,7 @@ def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
         "liggghts_version": info.version,
         "wall_time": round(er.wall_time, 3),
         "peak_memory_mb": round(er.peak_memory_mb, 1),
+        "peak_memory_total_mb": round(er.peak_memory_total_mb, 1),
         "returncode": er.returncode,
         "beans_requested": case.process.bean_count,
         "beans_inserted": int(m["inserted_spheres"] // per_bean) if "inserted_spheres" in m else None,
