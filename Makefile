@@ -15,7 +15,7 @@ liggghts:
 $(BIN)/rkbcal: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install -q -e '.[test,render]'
 	@touch $@
 
 install: liggghts $(BIN)/rkbcal

@@ -7,6 +7,7 @@ sphere table, which is in millimetres as in the paper's Table 1.
 from __future__ import annotations
 
 import copy
+import functools
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -86,19 +87,24 @@ class Bean:
 
     @property
     def volume_estimate(self) -> float:
-        """Clump volume by Monte Carlo on a fixed grid (deterministic), m3."""
-        import numpy as np
+        """Clump volume by a fixed midpoint grid (deterministic), m3."""
+        return _clump_volume(self.spheres)
 
-        sph = np.asarray(self.spheres)
-        lo = (sph[:, :3] - sph[:, 3:]).min(axis=0)
-        hi = (sph[:, :3] + sph[:, 3:]).max(axis=0)
-        n = 60
-        axes = [lo[i] + (np.arange(n) + 0.5) * (hi[i] - lo[i]) / n for i in range(3)]
-        g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        inside = np.zeros(len(g), bool)
-        for x, y, z, r in sph:
-            inside |= ((g - (x, y, z)) ** 2).sum(axis=1) <= r * r
-        return float(inside.mean() * np.prod(hi - lo))
+
+@functools.lru_cache(maxsize=64)  # a 216k-point grid: once per clump, not once per job
+def _clump_volume(spheres: tuple) -> float:
+    import numpy as np
+
+    sph = np.asarray(spheres)
+    lo = (sph[:, :3] - sph[:, 3:]).min(axis=0)
+    hi = (sph[:, :3] + sph[:, 3:]).max(axis=0)
+    n = 60
+    axes = [lo[i] + (np.arange(n) + 0.5) * (hi[i] - lo[i]) / n for i in range(3)]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    inside = np.zeros(len(g), bool)
+    for x, y, z, r in sph:
+        inside |= ((g - (x, y, z)) ** 2).sum(axis=1) <= r * r
+    return float(inside.mean() * np.prod(hi - lo))
 
 
 @dataclass(frozen=True)

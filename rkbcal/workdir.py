@@ -122,17 +122,28 @@ def run_points(case: Case, design: pd.DataFrame, workdir: str | Path, *, repeats
                jobs_n: int = 1, ranks: int | None = None, timeout: float | None = None,
                progress: Callable[[int, int, dict], None] | None = None) -> pd.DataFrame:
     """Run every design point (natural columns by symbol) `repeats` times, seeds 0..repeats-1,
-    at most `jobs_n` at a time. Finished jobs come back from their directories at once.
+    at most `jobs_n` at a time. Finished jobs come back from their directories at once, and
+    the engine is looked up only if some job has no result yet.
+
+    A setting that occurs several times in the design (centre points) gets fresh seeds for
+    each occurrence (repeats..2*repeats-1 for the second, ...), so replicates differ.
 
     Returns one row per simulation, in design order, whatever order they finished in."""
     repeats = int(repeats or case.run.repeats)
     symbols = [f.symbol for f in case.factors if f.symbol in design.columns]
-    engine.find_liggghts()  # fail fast, before any job directory is made
     tasks = []
+    seen: dict[tuple, int] = {}
     for _, row in design.iterrows():
         point = {s: float(row[s]) for s in symbols}
+        # a design point repeated in the design (CCD centre runs) is a replicate, not the same
+        # simulation: its n-th occurrence takes the seeds after those of the earlier ones
+        key = tuple(round(point[s], 12) for s in symbols)
+        occurrence = seen.get(key, 0)
+        seen[key] = occurrence + 1
         for rep in range(repeats):
-            tasks.append((int(row["point"]), rep, rep, point))
+            tasks.append((int(row["point"]), rep, occurrence * repeats + rep, point))
+    if pending_jobs(case, [(t[3], t[2]) for t in tasks], workdir, ranks=ranks):
+        engine.find_liggghts()  # fail fast, before any job directory is made
 
     def one(task):
         pnum, rep, seed, point = task
@@ -165,6 +176,17 @@ def run_points(case: Case, design: pd.DataFrame, workdir: str | Path, *, repeats
                 row[key] = r.get(key)
         rows.append(row)
     return pd.DataFrame(rows, columns=["point", "repeat", "seed", *symbols, *RUN_COLUMNS[3:]])
+
+
+def pending_jobs(case: Case, points_seeds: Sequence[tuple[Mapping[str, float], int]], workdir: str | Path, *,
+                 ranks: int | None = None) -> int:
+    """How many of (point, seed) have no result.json yet (cached runs need no engine)."""
+    n = 0
+    for point, seed in points_seeds:
+        spec = jobs.job_spec(case, point, seed, ranks)
+        if jobs.load_result(jobs.job_dir(workdir, spec.job_id)) is None:
+            n += 1
+    return n
 
 
 def valid_runs(runs: pd.DataFrame, where: str) -> pd.DataFrame:

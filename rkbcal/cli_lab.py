@@ -1,0 +1,104 @@
+"""CLI for the lab readings and the process study: `rkbcal lab`, `rkbcal study` (a thin click layer)."""
+
+from __future__ import annotations
+
+import click
+
+from .cli_common import num as _f
+from .cli_common import progress
+from .lab import DEFAULT_SPREAD
+from .stages.study import (DEFAULT_DUMP_INTERVAL, DEFAULT_FIXED_MOMENT, DEFAULT_SPEEDS, DEFAULT_TOLERANCE,
+                           SPEED_RULES)
+
+
+@click.command("lab")
+@click.argument("inputs", metavar="LAB_DIR_OR_CSVS", nargs=-1, required=True, type=click.Path())
+@click.option("--out", "out_dir", default="lab-out", show_default=True, type=click.Path(file_okay=False),
+              help="Output folder (summary.csv, readings.csv, repose.csv, case-fragment.toml, dimensions.png).")
+@click.option("--spread", default=DEFAULT_SPREAD, show_default=True, type=click.FloatRange(min=0, min_open=True),
+              help="Suggested factor levels: mean -/+ SPREAD sd of the readings.")
+def lab_cmd(inputs, out_dir, spread):
+    """Lab readings (one CSV per test, see docs/lab.md) -> summary table and a case fragment."""
+    from .lab import analyse_lab
+
+    out = analyse_lab(list(inputs), out_dir, spread=spread)
+    click.echo(f"lab: {len(out.inputs)} file(s), {len(out.readings)} readings")
+    click.echo(f"{'quantity':<24} {'pair':<13} {'mean':>10} {'sd':>9} {'n':>4} {'95% CI':>21} unit")
+    for r in out.summary.itertuples():
+        ci = f"{_f(r.ci95_low)}..{_f(r.ci95_high)}"
+        click.echo(f"{r.quantity:<24} {r.pair:<13} {_f(r.mean):>10} {_f(r.sd):>9} {r.n:>4} {ci:>21} {r.unit}")
+    for note in out.notes:
+        click.echo(f"note: {note}")
+    click.echo(f"files: {out_dir}/ ({', '.join(p.name for p in out.files.values())})")
+
+
+@click.command("study")
+@click.argument("case_path", metavar="CASE", type=click.Path(dir_okay=False))
+@click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
+              help="Work directory (holds case.toml, jobs/ and study/).")
+@click.option("--speeds", default=",".join(f"{s:g}" for s in DEFAULT_SPEEDS), show_default=True,
+              metavar="V1,V2,...", help="Lift speeds of the sweep, m/s.")
+@click.option("--repeats", default=None, type=click.IntRange(min=1),
+              help="Seeds per speed (default: the case's run.repeats; the ANOVA needs 2 or more).")
+@click.option("--jobs", "jobs_n", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Simulations run concurrently.")
+@click.option("--moment-dump-interval", "dump_interval", default=DEFAULT_DUMP_INTERVAL, show_default=True,
+              type=click.FloatRange(min=0, min_open=True), help="Seconds between dumps of the moment run.")
+@click.option("--fixed-moment", default=DEFAULT_FIXED_MOMENT, show_default=True,
+              type=click.FloatRange(min=0, min_open=True), help="End of the moment run, s (the paper's 12 s).")
+@click.option("--tolerance", default=DEFAULT_TOLERANCE, show_default=True,
+              type=click.FloatRange(min=0, min_open=True),
+              help="RPA tolerance, deg: for a stable RPA and for a speed to match the slowest.")
+@click.option("--speed-rule", default="tolerance", show_default=True, type=click.Choice(SPEED_RULES),
+              help="tolerance: fastest speed within --tolerance of the slowest; ttest: fastest speed not "
+                   "significantly different from the slowest (Welch, needs 2+ repeats).")
+@click.option("--alpha", default=None, type=click.FloatRange(0, 1, min_open=True, max_open=True),
+              help="Significance level (default: the case's run.alpha).")
+@click.option("--mpi", "ranks", default=None, type=click.IntRange(min=1), help="MPI ranks per simulation.")
+@click.option("--timeout", default=None, type=click.FloatRange(min=1), help="Wall-clock limit per run, s.")
+@click.option("--quiet", is_flag=True, help="No per-run progress lines on stderr.")
+def study_cmd(case_path, workdir, speeds, repeats, jobs_n, dump_interval, fixed_moment, tolerance, speed_rule, alpha,
+              ranks, timeout, quiet):
+    """Lift-speed sweep (Figure 8) and measurement-moment run (Figure 10); writes W/study/."""
+    from .stages.study import study
+
+    out = study(case_path, workdir, speeds=speeds, repeats=repeats, jobs_n=jobs_n, dump_interval=dump_interval,
+                fixed_moment=fixed_moment, tolerance=tolerance, speed_rule=speed_rule, alpha=alpha, ranks=ranks,
+                timeout=timeout, progress=None if quiet else _study_progress)
+    n_ok = int((out.runs["status"] == "ok").sum())
+    click.echo(f"study: case {out.case_name}, {len(out.speeds)} speeds x {out.repeats} repeats "
+               f"({n_ok} valid, {len(out.failed)} failed)")
+    click.echo(f"{'speed m/s':>9} {'n':>3} {'RPA mean':>9} {'sd':>7} {'delta':>7} {'t rest s':>9} {'wall s':>8} "
+               f"{'mem MB':>7}")
+    for r in out.summary.itertuples():
+        click.echo(f"{r.speed:>9g} {r.n_valid:>3} {_f(r.repose_angle_mean):>9} {_f(r.repose_angle_sd):>7} "
+                   f"{_f(r.delta_vs_slowest, '+.3g'):>7} {_f(r.time_to_rest_mean):>9} {_f(r.wall_time_mean):>8} "
+                   f"{_f(r.peak_memory_mb_mean):>7}")
+    a = out.anova
+    click.echo(f"one-way ANOVA: F {_f(a['F'])}, p {_f(a['p'])} (df {_f(a['df_between'])}, {_f(a['df_within'])})")
+    m = out.moment
+    click.echo(f"moment: tube clear {_f(m['t_clear'])} s, KE < threshold from {_f(m['t_ke'])} s, RPA stable from "
+               f"{_f(m['t_rpa'])} s -> t* {_f(m['t_star'])} s (RPA {_f(m['rpa_at_t_star'])}); adaptive stop "
+               f"{_f(m['adaptive_stop'])} s (RPA {_f(m['rpa_at_adaptive_stop'])}); fixed moment "
+               f"{_f(m['fixed_moment'])} s (RPA {_f(m['rpa_at_fixed_moment'])})")
+    for r in out.recommendation.itertuples():
+        if r.item in ("lift_speed", "measurement_moment"):
+            click.echo(f"recommended {r.item}: {_f(r.value)} {r.unit} ({r.rule})")
+    if out.speed.get("speed") == out.speed.get("speed") and m["t_star"] == m["t_star"]:
+        click.echo(f"use: --set process.lift_speed={_f(out.speed['speed'])} "
+                   f"--set process.measurement_moment={_f(m['t_star'])}")
+    for f in out.failed:
+        click.echo(f"failed: speed {f['speed']:g} seed {f['seed']} {f['status']} job {f['job_id']}: {f['message']}")
+    for note in out.notes:
+        click.echo(f"note: {note}")
+    folder = next(iter(out.files.values())).parent
+    click.echo(f"files: {folder}/ ({', '.join(p.name for p in out.files.values())})")
+
+
+def _study_progress(done: int, total: int, result: dict) -> None:
+    progress(done, total, result, label=f"{result.get('part')} {result.get('speed'):g} m/s")
+
+
+def register(main) -> None:
+    for cmd in (lab_cmd, study_cmd):
+        main.add_command(cmd)

@@ -1,0 +1,531 @@
+"""Lab readings of the beans (paper section 2.1 and 3.1) -> summary table + case fragment.
+
+One CSV per test, recognised by its file name (``docs/lab.md`` has the full
+reference):
+
+==========================  ============================  ====================================
+file name                   columns                       derived value (per data row)
+==========================  ============================  ====================================
+``restitution_bean*.csv``   ``H_m,h_m`` (or ``H,h``,      restitution, Eq. 1: sqrt(h / H)
+``restitution_acrylic*``    ``H_mm,h_mm``, ``H_cm,h_cm``)
+``slip_bean*.csv``          ``alpha_deg`` (or ``alpha``)  static friction: tan(alpha)
+``slip_acrylic*.csv``
+``rolling_bean*.csv``       ``d_i,d_h,theta_deg`` (or     rolling friction, Eq. 2:
+``rolling_acrylic*.csv``    ``d_i_mm,d_h_mm``, ...)       d_i sin(theta) / (d_i cos(theta) + d_h)
+``density*.csv``            ``mass_g,volume_ml``          particle density, kg/m3
+``tkw*.csv``                ``mass_g``                    thousand-kernel weight, g
+``dimensions*.csv``         ``L_mm,W_mm,T_mm``            length, width, thickness, mm
+``repose*.csv``             ``side,x,y`` (one photograph) left and right flank angles, deg
+==========================  ============================  ====================================
+
+``*`` is an optional ``_suffix`` (``restitution_bean_day2.csv``); files of one
+kind are pooled. Other columns (a ``note``, a ``sample`` number) are ignored.
+Bad readings raise :class:`InputError` naming the file, the line (1-based line
+of the file, the header is line 1) and data row (1-based, blank lines not
+counted), and the column.
+
+Pure functions (``restitution``, ``static_friction``, ``rolling_friction``,
+``particle_density``, ``describe``, ``suggest_levels``) carry the formulas;
+:func:`analyse_lab` reads the files and writes ``summary.csv``,
+``readings.csv``, ``repose.csv``, ``case-fragment.toml`` and ``dimensions.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from . import pile
+from .errors import InputError
+from .util import atomic_write_bytes, atomic_write_csv, atomic_write_text
+
+__all__ = [
+    "restitution", "static_friction", "rolling_friction", "particle_density", "describe", "suggest_levels",
+    "classify", "collect_files", "read_readings", "analyse_lab", "LabOutput", "KINDS", "DEFAULT_SPREAD",
+    "FACTOR_OF",
+]
+
+DEFAULT_SPREAD = 2.0  # suggested screening levels: mean -/+ DEFAULT_SPREAD * sd
+MIN_HALF_WIDTH = 0.10  # ... but never narrower than -/+ 10 % of the mean (n = 1 or sd = 0)
+RESTITUTION_FLOOR = 0.01  # restitution levels are clipped to [0.01, 1]; friction levels to >= 0
+
+PAIRS = {"bean": "bean-bean", "acrylic": "bean-acrylic"}
+# (quantity, pair) -> case factor name, symbol (paper Table 2)
+FACTOR_OF = {
+    ("static_friction", "bean-bean"): ("static_friction_pp", "C"),
+    ("rolling_friction", "bean-bean"): ("rolling_friction_pp", "D"),
+    ("restitution", "bean-bean"): ("restitution_pp", "E"),
+    ("static_friction", "bean-acrylic"): ("static_friction_pw", "F"),
+    ("rolling_friction", "bean-acrylic"): ("rolling_friction_pw", "G"),
+    ("restitution", "bean-acrylic"): ("restitution_pw", "H"),
+}
+UNITS = {"restitution": "-", "static_friction": "-", "rolling_friction": "-", "density": "kg/m3",
+         "thousand_kernel_weight": "g", "length": "mm", "width": "mm", "thickness": "mm", "repose_angle": "deg"}
+SUMMARY_COLUMNS = ["quantity", "pair", "mean", "sd", "n", "ci95_low", "ci95_high", "unit", "min", "max"]
+READING_COLUMNS = ["quantity", "pair", "value", "unit", "file", "line", "note"]
+REPOSE_COLUMNS = ["photo", "file", "left", "right", "mean", "left_r2", "right_r2", "n_left", "n_right"]
+
+
+# --------------------------------------------------------------------------- formulas
+def restitution(H: float, h: float) -> float:
+    """Coefficient of restitution from drop height H and rebound height h, Eq. 1: sqrt(h/H)."""
+    return math.sqrt(h / H)
+
+
+def static_friction(alpha_deg: float) -> float:
+    """Coefficient of static friction from the slip angle of the inclined sheet: tan(alpha)."""
+    return math.tan(math.radians(alpha_deg))
+
+
+def rolling_friction(d_i: float, d_h: float, theta_deg: float) -> float:
+    """Coefficient of rolling friction, Eq. 2: d_i sin(theta) / (d_i cos(theta) + d_h).
+
+    d_i: distance rolled down the slope from the start to the shaft; d_h: distance
+    rolled on the horizontal sheet; any length unit, the same for both."""
+    th = math.radians(theta_deg)
+    return d_i * math.sin(th) / (d_i * math.cos(th) + d_h)
+
+
+def particle_density(mass_g: float, volume_ml: float) -> float:
+    """Particle density in kg/m3 from a mass in g and the displaced water volume in ml (cm3)."""
+    return 1000.0 * mass_g / volume_ml
+
+
+def describe(values: Iterable[float]) -> dict:
+    """mean, sample sd (ddof 1), n, Student-t 95 % confidence interval of the mean, min, max.
+
+    With one value sd and the interval are NaN."""
+    from scipy import stats
+
+    v = np.asarray(list(values), dtype=float)
+    n = int(len(v))
+    if n == 0:
+        return {"mean": math.nan, "sd": math.nan, "n": 0, "ci95_low": math.nan, "ci95_high": math.nan,
+                "min": math.nan, "max": math.nan}
+    mean = float(v.mean())
+    sd = float(v.std(ddof=1)) if n > 1 else math.nan
+    if n > 1:
+        half = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
+        lo, hi = mean - half, mean + half
+    else:
+        lo = hi = math.nan
+    return {"mean": mean, "sd": sd, "n": n, "ci95_low": lo, "ci95_high": hi, "min": float(v.min()),
+            "max": float(v.max())}
+
+
+def suggest_levels(quantity: str, mean: float, sd: float, spread: float = DEFAULT_SPREAD) -> tuple[float, float]:
+    """Screening levels (low, high) from the measured readings.
+
+    Rule: mean -/+ ``spread`` * sd, the half-width at least 10 % of the mean
+    (so one reading or identical readings still give a range), then clipped to the
+    physical range: restitution [0.01, 1], friction >= 0. Values are rounded to 4
+    significant digits.
+    """
+    half = spread * sd if (sd == sd and sd > 0) else 0.0
+    half = max(half, MIN_HALF_WIDTH * abs(mean))
+    lo, hi = mean - half, mean + half
+    if quantity == "restitution":
+        lo, hi = max(lo, RESTITUTION_FLOOR), min(hi, 1.0)
+    else:
+        lo = max(lo, 0.0)
+    lo, hi = _sig(lo), _sig(hi)
+    if not lo < hi:  # only when the mean sits on a physical bound
+        raise InputError(f"cannot suggest levels for {quantity}: mean {mean:g} leaves no range inside the "
+                         f"physical bounds", field=quantity)
+    return lo, hi
+
+
+def _sig(v: float, digits: int = 4) -> float:
+    return float(f"{v:.{digits}g}")
+
+
+# --------------------------------------------------------------------------- files
+@dataclass(frozen=True)
+class Kind:
+    """One test type: how its file is named and read."""
+
+    name: str  # restitution | slip | rolling | density | tkw | dimensions | repose
+    pattern: re.Pattern
+    # column groups; each group lists alternatives (tuples of column names that go together)
+    columns: tuple = ()
+
+
+KINDS = (
+    Kind("restitution", re.compile(r"^restitution_(bean|acrylic)(_.*)?$"),
+         ((("H_m", "h_m"), ("H_mm", "h_mm"), ("H_cm", "h_cm"), ("H", "h")),)),
+    Kind("slip", re.compile(r"^slip_(bean|acrylic)(_.*)?$"), ((("alpha_deg",), ("alpha",)),)),
+    Kind("rolling", re.compile(r"^rolling_(bean|acrylic)(_.*)?$"),
+         ((("d_i", "d_h"), ("d_i_m", "d_h_m"), ("d_i_mm", "d_h_mm"), ("d_i_cm", "d_h_cm")),
+          (("theta_deg",), ("theta",)))),
+    Kind("density", re.compile(r"^density(_.*)?$"),
+         ((("mass_g",),), (("volume_ml",), ("volume_cm3",)))),
+    Kind("tkw", re.compile(r"^tkw(_.*)?$"), ((("mass_g",), ("tkw_g",)),)),
+    Kind("dimensions", re.compile(r"^dimensions(_.*)?$"), ((("L_mm", "W_mm", "T_mm"), ("L", "W", "T")),)),
+    Kind("repose", re.compile(r"^repose(_.*)?$")),
+)
+ALLOWED_NAMES = ("restitution_bean, restitution_acrylic, slip_bean, slip_acrylic, rolling_bean, "
+                 "rolling_acrylic, density, tkw, dimensions, repose_<photo> (each .csv, optional _suffix)")
+
+
+def classify(path: str | Path) -> tuple[Kind, str | None]:
+    """(kind, pair) of a lab file from its name; pair is 'bean-bean' / 'bean-acrylic' or None."""
+    p = Path(path)
+    stem = p.stem.lower() if p.suffix.lower() == ".csv" else None
+    for kind in KINDS:
+        m = kind.pattern.match(stem) if stem is not None else None
+        if m:
+            pair = PAIRS[m.group(1)] if kind.name in ("restitution", "slip", "rolling") else None
+            return kind, pair
+    raise InputError(f"file name not recognised; allowed: {ALLOWED_NAMES}", file=str(path))
+
+
+def collect_files(inputs: Sequence[str | Path]) -> list[Path]:
+    """A directory (its *.csv, sorted; other files such as a README are ignored) or CSV files."""
+    if not inputs:
+        raise InputError("no lab files given; allowed: a directory of CSVs or CSV files", field="lab")
+    files: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() == ".csv")
+            if not found:
+                raise InputError("no .csv files in the directory", file=str(p))
+            files.extend(found)
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise InputError("no such file or directory", file=str(p))
+    seen = set()
+    out = []
+    for f in files:
+        key = f.resolve()
+        if key not in seen:
+            seen.add(key)
+            out.append(f)
+    return out
+
+
+@dataclass(frozen=True)
+class Row:
+    line: int  # 1-based line of the file (header = line 1)
+    data_row: int  # 1-based data row, blank lines not counted
+    values: dict  # logical column -> float
+
+
+def _where(row_line: int, data_row: int) -> str:
+    return f"line {row_line} (data row {data_row})"
+
+
+def read_readings(path: str | Path, groups: Sequence[Sequence[Sequence[str]]]) -> tuple[list[str], list[Row]]:
+    """Read the numeric columns of one lab CSV.
+
+    ``groups``: per logical group the alternative column-name tuples (the first
+    alternative present in the header wins). Returns the chosen column names and
+    the rows; blank lines are skipped; every chosen cell must be a finite number.
+    """
+    name = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputError("not a UTF-8 text file", file=name) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}", file=name) from None
+    try:
+        records = list(csv.reader(io.StringIO(text)))
+    except csv.Error as exc:
+        raise InputError(f"not a readable CSV: {exc}", file=name) from None
+    numbered = [(i + 1, r) for i, r in enumerate(records) if any(c.strip() for c in r)]
+    if not numbered:
+        raise InputError("empty file, no header", file=name)
+    header_line, header = numbered[0]
+    header = [h.strip() for h in header]
+    chosen: list[str] = []
+    for alts in groups:
+        pick = next((a for a in alts if all(c in header for c in a)), None)
+        if pick is None:
+            want = " or ".join(",".join(a) for a in alts)
+            missing = next(c for c in alts[0] if c not in header)
+            raise InputError(f"missing column; allowed: {want} (have: {','.join(header)})", file=name,
+                             field=missing)
+        chosen.extend(pick)
+    index = {c: header.index(c) for c in chosen}
+    rows: list[Row] = []
+    for k, (line, rec) in enumerate(numbered[1:], start=1):
+        vals = {}
+        for col, j in index.items():
+            cell = rec[j].strip() if j < len(rec) else ""
+            if cell == "":
+                raise InputError(f"{_where(line, k)}: empty cell", file=name, field=col)
+            try:
+                v = float(cell)
+            except ValueError:
+                raise InputError(f"{_where(line, k)}: non-numeric value {cell!r}", file=name, field=col) from None
+            if not math.isfinite(v):
+                raise InputError(f"{_where(line, k)}: non-finite value {cell!r}", file=name, field=col)
+            vals[col] = v
+        rows.append(Row(line, k, vals))
+    if not rows:
+        raise InputError("no data rows below the header", file=name)
+    return chosen, rows
+
+
+def _bad(path, row: Row, col: str, message: str) -> InputError:
+    return InputError(f"{_where(row.line, row.data_row)}: {message}", file=str(path), field=col)
+
+
+# --------------------------------------------------------------------------- per kind
+def _read_restitution(path, kind) -> list[tuple[float, int]]:
+    (c_H, c_h), rows = read_readings(path, kind.columns)
+    out = []
+    for r in rows:
+        H, h = r.values[c_H], r.values[c_h]
+        if H <= 0:
+            raise _bad(path, r, c_H, f"value {H:g} out of range; allowed: drop height H > 0")
+        if h < 0:
+            raise _bad(path, r, c_h, f"value {h:g} out of range; allowed: rebound height h >= 0")
+        if h > H:
+            raise _bad(path, r, c_h, f"value {h:g} out of range; allowed: rebound height h <= drop height "
+                                     f"H = {H:g}")
+        out.append((restitution(H, h), r.line))
+    return out
+
+
+def _angle_ok(path, r: Row, col: str) -> float:
+    a = r.values[col]
+    if not 0.0 < a < 90.0:
+        raise _bad(path, r, col, f"value {a:g} out of range; allowed: an angle in (0, 90) deg")
+    return a
+
+
+def _read_slip(path, kind) -> list[tuple[float, int]]:
+    (c_a,), rows = read_readings(path, kind.columns)
+    return [(static_friction(_angle_ok(path, r, c_a)), r.line) for r in rows]
+
+
+def _read_rolling(path, kind) -> list[tuple[float, int]]:
+    (c_i, c_h, c_t), rows = read_readings(path, kind.columns)
+    out = []
+    for r in rows:
+        d_i, d_h = r.values[c_i], r.values[c_h]
+        if d_i <= 0:
+            raise _bad(path, r, c_i, f"value {d_i:g} out of range; allowed: d_i > 0")
+        if d_h < 0:
+            raise _bad(path, r, c_h, f"value {d_h:g} out of range; allowed: d_h >= 0")
+        out.append((rolling_friction(d_i, d_h, _angle_ok(path, r, c_t)), r.line))
+    return out
+
+
+def _positive(path, r: Row, col: str) -> float:
+    v = r.values[col]
+    if v <= 0:
+        raise _bad(path, r, col, f"value {v:g} out of range; allowed: > 0")
+    return v
+
+
+def _read_density(path, kind) -> list[tuple[float, int]]:
+    (c_m, c_v), rows = read_readings(path, kind.columns)
+    return [(particle_density(_positive(path, r, c_m), _positive(path, r, c_v)), r.line) for r in rows]
+
+
+def _read_tkw(path, kind) -> list[tuple[float, int]]:
+    (c_m,), rows = read_readings(path, kind.columns)
+    return [(_positive(path, r, c_m), r.line) for r in rows]
+
+
+def _read_dimensions(path, kind) -> dict[str, list[tuple[float, int]]]:
+    cols, rows = read_readings(path, kind.columns)
+    out = {"length": [], "width": [], "thickness": []}
+    for r in rows:
+        for q, c in zip(out, cols):
+            out[q].append((_positive(path, r, c), r.line))
+    return out
+
+
+# --------------------------------------------------------------------------- the command
+@dataclass
+class LabOutput:
+    summary: pd.DataFrame  # SUMMARY_COLUMNS, one row per quantity and pair
+    readings: pd.DataFrame  # READING_COLUMNS, one row per derived reading
+    repose: pd.DataFrame  # REPOSE_COLUMNS, one row per photograph
+    fragment: str  # the TOML fragment
+    files: dict[str, Path]
+    inputs: list[Path]
+    spread: float
+    notes: list[str] = field(default_factory=list)
+
+
+QUANTITY_ORDER = ["restitution", "static_friction", "rolling_friction", "density", "thousand_kernel_weight",
+                  "length", "width", "thickness", "repose_angle"]
+
+
+def analyse_lab(inputs: Sequence[str | Path], out_dir: str | Path = "lab-out", *,
+                spread: float = DEFAULT_SPREAD) -> LabOutput:
+    """Read every lab file, derive the readings, write the summary, fragment and histogram."""
+    if not (spread > 0 and math.isfinite(spread)):
+        raise InputError(f"value {spread:g} out of range; allowed: > 0", field="--spread")
+    files = collect_files(inputs)
+    classified = [(f, *classify(f)) for f in files]  # every name checked before anything is read
+    readings: list[dict] = []
+    photos: list[dict] = []
+    notes: list[str] = []
+
+    def add(quantity, pair, values, path, note=""):
+        for v, line in values:
+            readings.append({"quantity": quantity, "pair": pair, "value": v, "unit": UNITS[quantity],
+                             "file": str(path), "line": line, "note": note})
+
+    for path, kind, pair in classified:
+        if kind.name == "restitution":
+            add("restitution", pair, _read_restitution(path, kind), path)
+        elif kind.name == "slip":
+            add("static_friction", pair, _read_slip(path, kind), path)
+        elif kind.name == "rolling":
+            add("rolling_friction", pair, _read_rolling(path, kind), path)
+        elif kind.name == "density":
+            add("density", "bean", _read_density(path, kind), path)
+        elif kind.name == "tkw":
+            add("thousand_kernel_weight", "bean", _read_tkw(path, kind), path)
+        elif kind.name == "dimensions":
+            for q, vals in _read_dimensions(path, kind).items():
+                add(q, "bean", vals, path)
+        elif kind.name == "repose":
+            b = pile.boundary_angle(path)
+            for side, a in (("left", b.left), ("right", b.right)):
+                if not 0.0 < a < 90.0:
+                    raise InputError(f"{side} flank angle {a:g} deg out of range; allowed: (0, 90) deg",
+                                     file=str(path), field=side)
+            photos.append({"photo": len(photos) + 1, "file": str(path), **b.to_dict()})
+            add("repose_angle", "bean", [(b.left, None)], path, "left flank")
+            add("repose_angle", "bean", [(b.right, None)], path, "right flank")
+
+    rd = pd.DataFrame(readings, columns=READING_COLUMNS)
+    rd["line"] = rd["line"].astype("Int64")  # blank for the repose flanks (a fit over the file)
+    rows = []
+    for q in QUANTITY_ORDER:
+        sub = rd[rd["quantity"] == q]
+        for pair in dict.fromkeys(sub["pair"]):  # file order
+            vals = sub.loc[sub["pair"] == pair, "value"]
+            rows.append({"quantity": q, "pair": pair, **describe(vals), "unit": UNITS[q]})
+    summary = pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
+    repose = pd.DataFrame(photos, columns=REPOSE_COLUMNS)
+
+    measured = {(r.quantity, r.pair) for r in summary.itertuples()}
+    for (q, pair), (fname, sym) in FACTOR_OF.items():
+        if (q, pair) not in measured:
+            notes.append(f"no {q.replace('_', ' ')} {pair} readings: factor {sym} ({fname}) not in the fragment")
+    if repose.empty:
+        notes.append("no repose_*.csv photographs: the fragment has no [lab] table")
+    elif len(repose) < 3:
+        notes.append(f"{len(repose)} repose photograph(s); the paper uses 3 tests x 2 flanks")
+    one = summary[summary["n"] < 2]
+    for r in one.itertuples():
+        notes.append(f"{r.quantity} {r.pair}: a single reading, no sd or confidence interval")
+
+    out = Path(out_dir)
+    fragment = case_fragment(summary, repose, spread=spread, sources=[str(f) for f in files])
+    paths = {"summary": out / "summary.csv", "readings": out / "readings.csv", "fragment": out / "case-fragment.toml"}
+    atomic_write_csv(paths["summary"], summary)
+    atomic_write_csv(paths["readings"], rd)
+    atomic_write_text(paths["fragment"], fragment)
+    if not repose.empty:
+        paths["repose"] = out / "repose.csv"
+        atomic_write_csv(paths["repose"], repose)
+    dims = {q: rd.loc[rd["quantity"] == q, "value"].to_numpy() for q in ("length", "width", "thickness")}
+    if all(len(v) for v in dims.values()):
+        paths["dimensions"] = out / "dimensions.png"
+        dimensions_figure(dims, paths["dimensions"])
+    else:
+        notes.append("no dimensions.csv: no dimensions.png")
+    return LabOutput(summary, rd, repose, fragment, paths, files, spread, notes)
+
+
+def _toml_float(v: float) -> str:
+    s = f"{v:.6g}"
+    return s if any(ch in s for ch in ".en") else s + ".0"
+
+
+def case_fragment(summary: pd.DataFrame, repose: pd.DataFrame, *, spread: float = DEFAULT_SPREAD,
+                  sources: Sequence[str] = ()) -> str:
+    """TOML to paste into a case: ``[lab]`` and one ``[factors.<name>]`` per measured pair."""
+    get = {(r.quantity, r.pair): r for r in summary.itertuples()}
+    lines = [
+        "# Generated by `rkbcal lab`" + (f" from {len(sources)} file(s)" if sources else "") + ".",
+        "# Paste over the case's [lab] table and the [factors.*] tables of the same name",
+        "# (TOML does not allow a table twice). Factors A (poisson_bean) and B (youngs_modulus_bean)",
+        "# are not measured in the lab (the paper takes them from the EDEM database and literature).",
+        f"# Levels rule: low/high = mean -/+ {spread:g} sd of the readings, half-width at least",
+        f"# {MIN_HALF_WIDTH:.0%} of the mean, clipped to the physical range (restitution "
+        f"[{RESTITUTION_FLOOR:g}, 1], friction >= 0);",
+        "# default = the measured mean.",
+    ]
+    for q, label in (("density", "bean.density"), ("thousand_kernel_weight", "thousand-kernel weight"),
+                     ("length", "bean length"), ("width", "bean width"), ("thickness", "bean thickness")):
+        r = get.get((q, "bean"))
+        if r is not None:
+            sd = "" if math.isnan(r.sd) else f", sd {r.sd:.4g}"
+            hint = " (set [bean] density to this)" if q == "density" else ""
+            lines.append(f"# measured {label}: {r.mean:.5g} {r.unit}{sd}, n {r.n}{hint}")
+    if not repose.empty:
+        angles = [a for p in repose.itertuples() for a in (p.left, p.right)]
+        lines += ["", "[lab]",
+                  f"# {len(repose)} photograph(s) x 2 flanks (left, right per photograph)",
+                  "repose_angles = [" + ", ".join(f"{a:.2f}" for a in angles) + "]",
+                  f"repose_angle_mean = {float(np.mean(angles)):.3f}"]
+    for (q, pair), (fname, sym) in FACTOR_OF.items():
+        r = get.get((q, pair))
+        if r is None:
+            continue
+        lo, hi = suggest_levels(q, r.mean, r.sd, spread)
+        default = min(max(_sig(r.mean), lo), hi)
+        sd = "n/a" if math.isnan(r.sd) else f"{r.sd:.4g}"
+        lines += ["", f"[factors.{fname}]",
+                  f"# {q.replace('_', ' ')} {pair}: mean {r.mean:.4g}, sd {sd}, n {r.n}, "
+                  f"readings {r.min:.4g}..{r.max:.4g}",
+                  f'symbol = "{sym}"',
+                  f"default = {_toml_float(default)}",
+                  f"low = {_toml_float(lo)}",
+                  f"high = {_toml_float(hi)}"]
+    return "\n".join(lines) + "\n"
+
+
+def dimensions_figure(dims: dict, path: str | Path) -> Path:
+    """Histograms of L, W, T with the fitted normal curve (paper Figure 7)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy import stats
+
+    labels = {"length": "Length L", "width": "Width W", "thickness": "Thickness T"}
+    colours = {"length": "#1b9e77", "width": "#d95f02", "thickness": "#7570b3"}
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.4))
+    for ax, (q, v) in zip(axes, dims.items()):
+        v = np.asarray(v, dtype=float)
+        bins = max(5, min(25, int(math.ceil(math.sqrt(len(v))))))
+        counts, edges, _ = ax.hist(v, bins=bins, color=colours[q], edgecolor="black", linewidth=0.5, alpha=0.8)
+        if len(v) > 1 and v.std(ddof=1) > 0:
+            mu, sd = float(v.mean()), float(v.std(ddof=1))
+            xs = np.linspace(edges[0], edges[-1], 200)
+            ax.plot(xs, stats.norm.pdf(xs, mu, sd) * len(v) * (edges[1] - edges[0]), color="black", linewidth=1.2,
+                    label="normal fit")
+            ax.set_title(f"{labels[q]}: {mu:.2f} ± {sd:.2f} mm (n={len(v)})", fontsize=10)
+        else:
+            ax.set_title(f"{labels[q]}: {float(v.mean()):.2f} mm (n={len(v)})", fontsize=10)
+        ax.set_xlabel(f"{labels[q]} / mm")
+        ax.set_ylabel("number of beans")
+        ax.grid(alpha=0.3)
+    fig.suptitle("Dimension distributions of the beans", fontsize=11)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=130)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return Path(path)

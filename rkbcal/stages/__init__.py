@@ -1,0 +1,134 @@
+"""The DOE stages of the calibration (paper section 2.3 / 3.3): screen -> ascent -> ccd.
+
+Each stage is a function taking plain data (paths, numbers) and returning a
+dataclass; it writes its CSVs under ``W/<stage>/`` atomically and never prints.
+Simulations go through :func:`rkbcal.workdir.run_points` (job directories are
+content-hashed, so a stage run twice on the same W only re-analyses).
+
+Helpers shared by the stages live here.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from .. import jobs
+from ..case import Case
+from ..designs import Factor, coded_column
+from ..errors import InputError
+from ..workdir import CASE_NAME, RUN_COLUMNS, init_workdir, workdir_case
+
+Progress = Callable[[int, int, dict], None]
+
+__all__ = ["stage_case", "parse_factors", "code_frame", "external_runs", "tidy_natural", "failed_runs", "physical_check",
+           "Progress"]
+
+
+def stage_case(workdir: str | Path, case_path: str | Path | None = None, *, first: bool = False) -> tuple[Case, list[str]]:
+    """The case a stage works on, and notes for the user.
+
+    The first stage (``first=True``) copies ``case_path`` into W (replacing a
+    different one, with a note); later stages read W's copy and take
+    ``case_path`` only when W has none.  A later stage given a case that
+    differs from W's is refused: its results would not belong to W.
+    """
+    notes: list[str] = []
+    target = Path(workdir) / CASE_NAME
+    if first and case_path is not None:
+        if target.is_file() and Path(case_path).is_file() and target.read_text() != Path(case_path).read_text():
+            notes.append(f"{target} replaced by {case_path}; outputs of later stages in W predate it")
+        return init_workdir(workdir, case_path), notes
+    if case_path is not None and target.is_file() and Path(case_path).is_file() \
+            and target.read_text() != Path(case_path).read_text():
+        raise InputError(f"the work directory already holds a different {CASE_NAME}; allowed: the same case, "
+                         f"or a fresh --workdir", file=str(case_path), field="case")
+    return workdir_case(workdir, case_path), notes
+
+
+def parse_factors(case: Case, spec: str | Sequence[str] | None) -> list[str] | None:
+    """``"C,D"`` or ``["static_friction_pp", "D"]`` -> symbols in case order (None if spec is None)."""
+    if spec is None:
+        return None
+    items = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else [str(s).strip() for s in spec]
+    items = [s for s in items if s]
+    if not items:
+        raise InputError("empty factor list; allowed: symbols or names, e.g. C,D", field="--factors")
+    wanted = {case.factor(s).symbol for s in items}
+    return [f.symbol for f in case.factors if f.symbol in wanted]
+
+
+def code_frame(frame: pd.DataFrame, factors: Sequence[Factor], levels: Iterable[float] = (),
+               tol: float = 0.0) -> tuple[pd.DataFrame, int]:
+    """Add ``<S>_coded`` columns coded with ``factors``; values within ``tol`` of a design
+    level are set to it (published tables round natural values). Returns (frame, n snapped)."""
+    out = frame.copy()
+    levels = list(levels)
+    snapped = 0
+    for f in factors:
+        coded = f.to_coded(out[f.symbol].to_numpy(dtype=float))
+        if tol > 0:
+            for level in levels:
+                near = (np.abs(coded - level) <= tol) & (np.abs(coded - level) > 1e-9)
+                snapped += int(near.sum())
+                coded = np.where(np.abs(coded - level) <= tol, level, coded)
+        out[coded_column(f.symbol)] = np.round(coded, 12) + 0.0  # no 0.9999999999999998 in the CSVs
+    return out, snapped
+
+
+def external_runs(ext: pd.DataFrame, symbols: Sequence[str]) -> pd.DataFrame:
+    """Frame from workdir.read_results -> runs.csv layout (one row per observation)."""
+    out = pd.DataFrame({"point": ext["point"].astype(int)})
+    out["repeat"] = out.groupby("point").cumcount()
+    out["seed"] = ext["seed"].astype(int)
+    for s in symbols:
+        out[s] = ext[s].astype(float)
+    for col in RUN_COLUMNS[3:]:
+        out[col] = ext[col] if col in ext.columns else None
+    out["message"] = ""
+    return out.sort_values(["point", "repeat"], kind="stable").reset_index(drop=True)
+
+
+def tidy_natural(design: pd.DataFrame, symbols: Sequence[str], digits: int = 12) -> pd.DataFrame:
+    """Round natural columns to ``digits`` significant digits: (0.2 + 0.4) / 2 is 0.3, not
+    0.30000000000000004, so the same setting reached by two stages (the PB centre, the ascent
+    start) renders the same deck and is one job."""
+    out = design.copy()
+    for s in symbols:
+        out[s] = [float(f"{float(v):.{digits}g}") for v in out[s]]
+    return out
+
+
+def failed_runs(runs: pd.DataFrame) -> list[dict]:
+    bad = runs[(runs["status"] != jobs.VALID) | runs["repose_angle"].isna()]
+    return [{"point": int(r.point), "seed": int(r.seed), "status": str(r.status), "job_id": str(r.job_id),
+             "message": str(r.message or "")} for r in bad.itertuples()]
+
+
+def physical_check(case: Case, design: pd.DataFrame, symbols: Sequence[str], where: str) -> None:
+    """Refuse a design with a point outside the physical range (negative friction, ...)."""
+    for row in design.itertuples(index=False):
+        values = {s: float(getattr(row, s)) for s in symbols}
+        try:
+            case.point(values)
+        except InputError as exc:
+            shown = ", ".join(f"{s}={v:.6g}" for s, v in values.items())
+            raise InputError(f"design point {int(row.point)} ({shown}) is not physical: {exc}; "
+                             f"allowed: a region inside the physical ranges", file=where) from None
+
+
+def point_ok(case: Case, values: Mapping[str, float]) -> bool:
+    try:
+        case.point(values)
+    except InputError:
+        return False
+    return True
+
+
+def finite(value) -> float:
+    v = float(value)
+    return v if math.isfinite(v) else math.nan
