@@ -14,8 +14,24 @@ from .errors import InputError
 EXIT_BAD_INPUT = 2
 
 
+# Stage commands live beside their stages and are imported on first use, so that
+# `rkbcal run` does not pay for statsmodels and matplotlib at start-up.
+LAZY_COMMANDS = {"screen": "cli_doe", "ascent": "cli_doe", "ccd": "cli_doe", "optimize": "cli_calib",
+                 "validate": "cli_calib", "lab": "cli_lab", "study": "cli_lab"}
+
+
 class _Group(click.Group):
-    """Map rkbcal's InputError to one line on stderr and exit code 2."""
+    """Map rkbcal's InputError to one line on stderr and exit code 2; load stage commands lazily."""
+
+    def list_commands(self, ctx):
+        return sorted(set(super().list_commands(ctx)) | set(LAZY_COMMANDS))
+
+    def get_command(self, ctx, name):
+        if name not in self.commands and name in LAZY_COMMANDS:
+            import importlib
+
+            importlib.import_module(f"{__package__}.{LAZY_COMMANDS[name]}").register(self)
+        return super().get_command(ctx, name)
 
     def invoke(self, ctx):
         try:
@@ -128,21 +144,6 @@ def angle(dump, boundary, floor_z, views, as_json):
         click.echo(f"{key}: {_fmt(value)}")
 
 
-def _register_stage_commands() -> None:
-    """Stage commands live beside their stages (one click module per group of stages)."""
-    import importlib
-
-    for mod in ("cli_doe", "cli_calib", "cli_lab"):
-        try:
-            module = importlib.import_module(f"{__package__}.{mod}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"{__package__}.{mod}":
-                raise
-            continue
-        module.register(main)
-
-
-_register_stage_commands()
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
