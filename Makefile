@@ -7,18 +7,22 @@ WORKDIR ?= work
 SEED    ?= 0
 PYTEST_ARGS ?=
 
-.PHONY: install liggghts test run full-run bench clean
+.PHONY: install liggghts system-deps test run full-run bench clean
 
 liggghts:
 	@test -x /usr/bin/liggghts || (apt-get update && apt-get install -y liggghts)
 
+# other system packages the tests use (each script is idempotent)
+system-deps: liggghts
+	@for s in scripts/install-*.sh; do if [ -e "$$s" ]; then bash "$$s" || exit 1; fi; done
+
 $(BIN)/rkbcal: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test,render]'
+	$(BIN)/pip install -q -e '.[test,render,bench]'
 	@touch $@
 
-install: liggghts $(BIN)/rkbcal
+install: system-deps $(BIN)/rkbcal
 
 test: install
 	$(BIN)/pytest -q $(PYTEST_ARGS)

@@ -17,21 +17,35 @@ EXIT_BAD_INPUT = 2
 # Stage commands live beside their stages and are imported on first use, so that
 # `rkbcal run` does not pay for statsmodels and matplotlib at start-up.
 LAZY_COMMANDS = {"screen": "cli_doe", "ascent": "cli_doe", "ccd": "cli_doe", "optimize": "cli_calib",
-                 "validate": "cli_calib", "lab": "cli_lab", "study": "cli_lab"}
+                 "validate": "cli_calib", "lab": "cli_lab", "study": "cli_lab", "report": "cli_report",
+                 "calibrate": "cli_calibrate"}
 
 
 class _Group(click.Group):
     """Map rkbcal's InputError to one line on stderr and exit code 2; load stage commands lazily."""
 
     def list_commands(self, ctx):
-        return sorted(set(super().list_commands(ctx)) | set(LAZY_COMMANDS))
+        return sorted(set(super().list_commands(ctx)) | {n for n in LAZY_COMMANDS if self._load(n)})
 
     def get_command(self, ctx, name):
-        if name not in self.commands and name in LAZY_COMMANDS:
-            import importlib
-
-            importlib.import_module(f"{__package__}.{LAZY_COMMANDS[name]}").register(self)
+        self._load(name)
         return super().get_command(ctx, name)
+
+    def _load(self, name) -> bool:
+        if name in self.commands:
+            return True
+        if name not in LAZY_COMMANDS:
+            return False
+        import importlib
+
+        module = f"{__package__}.{LAZY_COMMANDS[name]}"
+        try:
+            importlib.import_module(module).register(self)
+        except ModuleNotFoundError as exc:
+            if exc.name != module:
+                raise
+            return False
+        return name in self.commands
 
     def invoke(self, ctx):
         try:
