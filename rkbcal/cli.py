@@ -18,7 +18,7 @@ EXIT_BAD_INPUT = 2
 # `rkbcal run` does not pay for statsmodels and matplotlib at start-up.
 LAZY_COMMANDS = {"screen": "cli_doe", "ascent": "cli_doe", "ccd": "cli_doe", "optimize": "cli_calib",
                  "validate": "cli_calib", "lab": "cli_lab", "study": "cli_lab", "report": "cli_report",
-                 "calibrate": "cli_calibrate"}
+                 "full-run": "cli_report", "calibrate": "cli_calibrate"}
 
 
 class _Group(click.Group):
