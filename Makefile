@@ -31,8 +31,24 @@ test: install
 run: install
 	$(BIN)/rkbcal run $(CASE) --workdir $(WORKDIR) --seed $(SEED)
 
-# the calibration chain (stages that exist so far; resumes whatever finished)
-full-run: run
+# the calibration chain lab -> screen -> ascent -> ccd -> optimize -> validate, then the HTML report;
+# unattended, resumes whatever finished before. `make full-run` is the smoke chain (minutes);
+# `make full-run CASE=cases/rkb.toml [LAB=cases/lab-example]` is the paper's (hours, see docs/report.md).
+LAB              ?=
+JOBS             ?= $(shell nproc 2>/dev/null || echo 1)
+PRESET           ?= $(if $(findstring smoke,$(notdir $(CASE))),smoke,paper)
+FULL_RUN_WORKDIR ?= $(WORKDIR)/$(basename $(notdir $(CASE)))
+REPEATS          ?=
+STEPS            ?=
+CENTER_POINTS    ?=
+VALIDATE_REPEATS ?=
+FULL_RUN_ARGS    ?=
+FULL_RUN_OPTS     = --workdir $(FULL_RUN_WORKDIR) --preset $(PRESET) --jobs $(JOBS) $(if $(LAB),--lab $(LAB)) \
+                    $(if $(REPEATS),--repeats $(REPEATS)) $(if $(STEPS),--steps $(STEPS)) \
+                    $(if $(CENTER_POINTS),--center-points $(CENTER_POINTS)) \
+                    $(if $(VALIDATE_REPEATS),--validate-repeats $(VALIDATE_REPEATS)) $(FULL_RUN_ARGS)
+full-run: install
+	$(BIN)/rkbcal full-run $(CASE) $(strip $(FULL_RUN_OPTS))
 
 bench: install
 	$(BIN)/python bench/bench_run.py

@@ -9,6 +9,7 @@ import warnings
 import click
 
 from . import __version__
+from .cli_common import run_options as _run_options
 from .errors import InputError
 
 EXIT_BAD_INPUT = 2
@@ -108,10 +109,9 @@ RESULT_KEYS = ("status", "repose_angle", "repose_angle_left", "repose_angle_righ
               help="Override a factor (name or symbol, e.g. C=0.3) or a field (process.lift_speed=0.02).")
 @click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Repeat seed.")
 @click.option("--workdir", default="work", show_default=True, type=click.Path(), help="Work directory.")
-@click.option("--mpi", "ranks", default=None, type=click.IntRange(min=1), help="MPI ranks (mpirun -np K).")
-@click.option("--timeout", default=None, type=click.FloatRange(min=1), help="Wall-clock limit, s.")
 @click.option("--retry-failed", is_flag=True, help="Rerun a job whose record says failed or timeout.")
 @click.option("--json", "as_json", is_flag=True, help="Print result.json instead of a summary.")
+@_run_options("run", jobs=False, quiet=False, retries=False)
 def run(case_path, sets, seed, workdir, ranks, timeout, retry_failed, as_json):
     """Run one raising-cylinder simulation of CASE and print its repose angle."""
     from .jobs import VALID, job_dir, run_job

@@ -8,6 +8,7 @@ import pandas as pd
 
 from .cli_common import num
 from .cli_common import progress as _progress
+from .cli_common import run_options
 
 from .stages.optimize import REGIONS, SPACES, THRESHOLD_COLUMN
 from .stages.validate import POINTS
@@ -77,13 +78,10 @@ def optimize_cmd(workdir, case_path, seeds, iterations, population, region, spac
               help="Which row of optimize/summary.csv to simulate.")
 @click.option("--repeats", default=None, type=click.IntRange(min=1),
               help="Simulations per point, seeds 0..N-1 (default: the case's run.repeats).")
-@click.option("--jobs", "jobs_n", default=1, show_default=True, type=click.IntRange(min=1),
-              help="Simulations run concurrently.")
 @click.option("--alpha", default=None, type=click.FloatRange(0, 1, min_open=True, max_open=True),
               help="Significance level of the t-tests (default: the case's run.alpha).")
-@click.option("--timeout", default=None, type=click.FloatRange(min=1), help="Wall-clock limit per run, s.")
 @click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
-@click.option("--quiet", is_flag=True, help="No per-run progress lines on stderr.")
+@run_options("validate", forward=("jobs_n", "timeout", "quiet"))
 def validate_cmd(workdir, case_path, point, repeats, jobs_n, alpha, timeout, no_render, quiet):
     """Simulate the optimum and compare it with the lab angle (relative error, t-tests); draw the pile."""
     from .stages.validate import validate_stage

@@ -1,10 +1,29 @@
-"""Printing helpers shared by the click modules."""
+"""Printing helpers and the run options shared by the click modules.
+
+``run_options(stage)`` is the one definition of the options of every command that
+runs simulations (--jobs, --mpi, --timeout, --retries, --backend and the SLURM
+options, --quiet). The command it wraps runs inside a *run context*: the chosen
+backend, retries and ranks as process-wide defaults (``backends.using``), W locked
+with its ``W/<stage>/stage.log`` open (``lock.session``), a progress display,
+and SIGTERM/SIGHUP turned into a clean stop (every run killed or cancelled,
+finished runs kept, exit code 143) as Ctrl-C is (exit code 130).
+"""
 
 from __future__ import annotations
 
+import functools
 import math
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO
 
 import click
+
+from .errors import InputError
 
 
 def num(v, fmt: str = ".4g", nan: str = "nan") -> str:
@@ -16,12 +35,313 @@ def num(v, fmt: str = ".4g", nan: str = "nan") -> str:
     return nan if math.isnan(v) else format(v, fmt)
 
 
-def progress(done: int, total: int, result: dict, label: str = "") -> None:
-    """One stderr line per finished simulation."""
+def run_line(done: int, total: int, result: dict, label: str = "") -> str:
+    """``[done/total] label status angle job ID (cached) message`` for one finished simulation."""
     angle = result.get("repose_angle")
     shown = f"{angle:.2f} deg" if isinstance(angle, (int, float)) else "-"
     tail = " (cached)" if result.get("cached") else ""
     msg = f" {result.get('message')}" if result.get("status") != "ok" and result.get("message") else ""
+    if result.get("status") == "ok" and str(result.get("message") or "").startswith("retry "):
+        msg = f" ({result['message']})"
     label = f"{label} " if label else ""
-    click.echo(f"[{done}/{total}] {label}{result.get('status')} {shown} job {result.get('job_id')}{tail}{msg}",
-               err=True)
+    return f"[{done}/{total}] {label}{result.get('status')} {shown} job {result.get('job_id')}{tail}{msg}"
+
+
+_DISPLAY: "ProgressDisplay | None" = None
+
+
+def progress(done: int, total: int, result: dict, label: str = "") -> None:
+    """The progress callback the stage CLIs pass to their stages: the run context's display
+    if there is one, else one stderr line per finished simulation."""
+    if _DISPLAY is not None:
+        _DISPLAY(done, total, result, label)
+    else:
+        click.echo(run_line(done, total, result, label), err=True)
+
+
+def _clock(seconds: float | None) -> str:
+    if seconds is None or not math.isfinite(seconds):
+        return "?"
+    s = int(round(seconds))
+    h, rest = divmod(s, 3600)
+    m, s = divmod(rest, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+class ProgressDisplay:
+    """Runs done / total, running (and queued), failed, elapsed and ETA.
+
+    On a terminal: one status line kept at the bottom (redrawn every second) with each
+    finished run printed above it. Not on a terminal (a log, CI, a pipe): no status line,
+    just the ``[done/total] ...`` line of each finished run. ETA = elapsed / runs simulated
+    (not cached) x runs left."""
+
+    def __init__(self, stage: str, *, stream: IO[str] | None = None, tty: bool | None = None, backend=None,
+                 refresh: float = 1.0, width: int = 24):
+        self.stage = stage
+        self.stream = stream or sys.stderr
+        self.tty = bool(self.stream.isatty()) if tty is None else tty
+        self.backend = backend
+        self.width = width
+        self.started = time.monotonic()
+        self.done = self.total = self.failed = self.cached = 0
+        self._mutex = threading.Lock()
+        self._stop = threading.Event()
+        self._shown = False
+        self._thread = None
+        if self.tty and refresh > 0:
+            self._thread = threading.Thread(target=self._tick, args=(refresh,), name="rkbcal-progress", daemon=True)
+            self._thread.start()
+
+    def __call__(self, done: int, total: int, result: dict, label: str = "") -> None:
+        with self._mutex:
+            self.done, self.total = done, total
+            self.cached += bool(result.get("cached"))
+            self.failed += result.get("status") != "ok"
+            line = run_line(done, total, result, label)
+            if self.tty:
+                self._clear()
+                self.stream.write(line + "\n")
+                if done < total:
+                    self._draw()
+            else:
+                self.stream.write(line + "\n")
+            self.stream.flush()
+
+    def counts(self) -> dict:
+        if self.backend is not None:
+            return self.backend.counts()
+        from . import engine
+
+        return {"running": engine.active_runs(), "queued": 0}
+
+    def status(self) -> str:
+        elapsed = time.monotonic() - self.started
+        fresh = self.done - self.cached
+        left = max(0, self.total - self.done)
+        eta = elapsed / fresh * left if fresh > 0 else (0.0 if self.total and not left else None)
+        c = self.counts()
+        frac = self.done / self.total if self.total else 0.0
+        fill = int(round(frac * self.width))
+        bar = "#" * fill + "-" * (self.width - fill)
+        queued = f", {c['queued']} queued" if c.get("queued") else ""
+        total = self.total or "?"
+        return (f"{self.stage} [{bar}] {self.done}/{total} done, {c.get('running', 0)} running{queued}, "
+                f"{self.failed} failed | elapsed {_clock(elapsed)}, eta {_clock(eta)}")
+
+    def _clear(self) -> None:
+        if self._shown:
+            self.stream.write("\r\x1b[2K")
+            self._shown = False
+
+    def _draw(self) -> None:
+        self.stream.write(self.status())
+        self._shown = True
+
+    def _busy(self) -> bool:
+        """Runs are under way (not before the first, not once all are back: the command's own
+        output then has the terminal to itself)."""
+        if self.total and self.done >= self.total:
+            return False
+        c = self.counts()
+        return bool(self.total > self.done or c.get("running") or c.get("queued"))
+
+    def _tick(self, every: float) -> None:
+        while not self._stop.wait(every):
+            with self._mutex:
+                self._clear()
+                if self._busy():
+                    self._draw()
+                self.stream.flush()
+
+    def close(self, outcome: str = "") -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        with self._mutex:
+            if self.tty:
+                self._clear()
+                if self.total:
+                    elapsed = _clock(time.monotonic() - self.started)
+                    self.stream.write(f"{self.stage}: {self.done}/{self.total} runs ({self.cached} cached, "
+                                      f"{self.failed} failed) in {elapsed}{outcome}\n")
+                self.stream.flush()
+
+
+# --------------------------------------------------------------------------- run options
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM / SIGHUP of the driver: stop like Ctrl-C."""
+
+    signum = signal.SIGTERM
+
+
+def _peek_ranks(kwargs: dict) -> int:
+    """MPI ranks of the command's case, for the default of --jobs (1 when unknown)."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+
+    paths = [kwargs.get("case_path")]
+    if kwargs.get("workdir"):
+        paths.append(Path(kwargs["workdir"]) / "case.toml")
+    for p in paths:
+        if not p:
+            continue
+        try:
+            with open(p, "rb") as fh:
+                return max(1, int(tomllib.load(fh).get("run", {}).get("mpi_ranks", 1)))
+        except (OSError, ValueError, TypeError, tomllib.TOMLDecodeError):
+            continue
+    return 1
+
+
+SLURM_OPTIONS = ("partition", "time_limit", "mem", "sbatch_args")
+
+
+def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: bool = True, quiet: bool = True,
+                retries: bool = True, forward: tuple[str, ...] | None = None):
+    """Decorator: the run options of a command that simulates, and its run context.
+
+    ``forward``: the option names (``jobs_n``, ``ranks``, ``timeout``, ``quiet``) the command
+    function takes (default: all of those defined); the others reach the runs through
+    ``backends.using`` (e.g. --mpi for a stage whose function has no ``ranks``)."""
+    defined = [n for n, on in (("jobs_n", jobs), ("ranks", mpi), ("timeout", timeout), ("quiet", quiet)) if on]
+    forward = tuple(defined if forward is None else forward)
+
+    def deco(func):
+        @functools.wraps(func)
+        def wrapper(**kwargs):
+            be_name = kwargs.pop("backend", "local")
+            n_retries = kwargs.pop("retries", None)
+            slurm = {k: kwargs.pop(k, None) for k in SLURM_OPTIONS}
+            ranks = kwargs.get("ranks")
+            backend = make_backend(be_name, ranks_given=ranks is not None, **slurm)
+            if jobs and kwargs.get("jobs_n") is None:
+                kwargs["jobs_n"] = backend.default_jobs(ranks or _peek_ranks(kwargs))
+            workdir = kwargs.get("workdir") or "work"
+            detail = (f"backend {backend.describe()}" + (f" jobs {kwargs['jobs_n']}" if jobs else "")
+                      + (f" mpi {ranks}" if ranks else "") + (f" retries {n_retries}" if retries else ""))
+            call = {k: v for k, v in kwargs.items() if k in forward or k not in defined}
+            ctx = run_context(stage, workdir, backend=backend, retries=n_retries if retries else None,
+                              ranks=ranks, quiet=bool(kwargs.get("quiet")), detail=detail)
+            ctx.display = quiet and not kwargs.get("quiet")  # a command without --quiet prints its own lines
+            with ctx:
+                return func(**call)
+
+        opts = [click.option("--backend", type=click.Choice(["local", "slurm"]), default="local", show_default=True,
+                             help="Where runs execute: this machine, or one sbatch job per run on SLURM."),
+                click.option("--partition", default=None, help="SLURM partition (--backend slurm)."),
+                click.option("--time-limit", default=None, metavar="LIMIT",
+                             help="SLURM time limit per run, e.g. 30 or 1:00:00 (default: --timeout + 2 min)."),
+                click.option("--mem", default=None, metavar="SIZE", help="SLURM memory per run, e.g. 2G."),
+                click.option("--sbatch-args", default=None, metavar="'ARGS'",
+                             help="More sbatch options, e.g. '--qos=short --account=x' (not --ntasks, --time, "
+                                  "--partition, --mem: use --mpi, --time-limit, --partition, --mem).")]
+        if retries:
+            opts.insert(0, click.option("--retries", default=1, show_default=True, type=click.IntRange(min=0),
+                                        help="Retries of a failed run (error, timeout, short insertion, not "
+                                             "settled), each with seed + 1000 x attempt."))
+        if quiet:
+            opts.insert(0, click.option("--quiet", is_flag=True, help="No progress on stderr (stage.log is "
+                                                                      "still written)."))
+        if timeout:
+            opts.insert(0, click.option("--timeout", default=None, type=click.FloatRange(min=1),
+                                        help="Wall-clock limit per run, s (default: the case's run.timeout)."))
+        if mpi:
+            opts.insert(0, click.option("--mpi", "ranks", default=None, type=click.IntRange(min=1),
+                                        help="MPI ranks per simulation (mpirun -np K; default: the case's "
+                                             "run.mpi_ranks)."))
+        if jobs:
+            opts.insert(0, click.option("--jobs", "jobs_n", default=None, type=click.IntRange(min=1),
+                                        help="Simulations run concurrently (default: cores // ranks per run "
+                                             "locally; every pending run with --backend slurm)."))
+        for opt in reversed(opts):
+            wrapper = opt(wrapper)
+        return wrapper
+
+    return deco
+
+
+def make_backend(name: str = "local", *, ranks_given: bool = False, partition=None, time_limit=None, mem=None,
+                 sbatch_args=None):
+    """The backend of --backend and its options; SLURM options without --backend slurm are refused
+    (they would be silently ignored)."""
+    from . import backends
+
+    given = {k: v for k, v in (("--partition", partition), ("--time-limit", time_limit), ("--mem", mem),
+                               ("--sbatch-args", sbatch_args)) if v is not None}
+    if name != "slurm":
+        if given:
+            raise InputError(f"{', '.join(given)} only apply to SLURM runs; allowed: add --backend slurm",
+                             field=next(iter(given)))
+        return backends.LOCAL
+    return backends.SlurmBackend(partition=partition, time_limit=time_limit, mem=mem, sbatch_args=sbatch_args,
+                                 ranks_given=ranks_given)
+
+
+class run_context:  # noqa: N801 -- used as a context manager
+    """Settings + lock + stage.log + progress display + clean stop on SIGINT/SIGTERM/SIGHUP."""
+
+    def __init__(self, stage: str, workdir: str | os.PathLike, *, backend=None, retries: int | None = None,
+                 ranks: int | None = None, quiet: bool = False, detail: str = ""):
+        self.stage, self.workdir, self.backend = stage, Path(workdir), backend
+        self.retries, self.ranks, self.quiet, self.detail = retries, ranks, quiet, detail
+        self.display = not quiet
+        self._stack = None
+
+    def __enter__(self):
+        from contextlib import ExitStack
+
+        from . import backends, engine, lock
+        from .workdir import clean_workdir
+
+        global _DISPLAY
+        stack = ExitStack()
+        try:
+            stack.enter_context(backends.using(self.backend, retries=self.retries, ranks=self.ranks))
+            self.session = stack.enter_context(lock.session(self.workdir, self.stage, detail=self.detail,
+                                                            on_first=clean_workdir))
+            engine.clear_stop()
+            if threading.current_thread() is threading.main_thread():
+                for sig in (signal.SIGTERM, signal.SIGHUP):
+                    old = signal.signal(sig, _terminate)
+                    stack.callback(signal.signal, sig, old)
+            if self.display:
+                _DISPLAY = ProgressDisplay(self.stage, backend=self.backend)
+        except BaseException:
+            stack.close()
+            raise
+        self._stack = stack
+        return self
+
+    def __exit__(self, etype, exc, tb):
+        global _DISPLAY
+        display, _DISPLAY = _DISPLAY, None
+        if isinstance(exc, KeyboardInterrupt):
+            from . import backends
+
+            backends.stop_everything()  # a stage that did not catch it (or it came between runs)
+        if display is not None:
+            display.close("" if exc is None else " (interrupted)" if isinstance(exc, KeyboardInterrupt)
+                          else " (stopped)")
+        session = getattr(self, "session", None)
+        self._stack.__exit__(etype, exc, tb)  # settings, signal handlers, the end line of stage.log, the lock
+        if isinstance(exc, InputError) and session is not None and session.failed \
+                and "failed runs:" not in str(exc) \
+                and not any(str(f.get("job_id")) in str(exc) for f in session.failed):
+            raise InputError(f"{exc}; failed runs: {session.failed_summary()} (log tails in "
+                             f"{session.log_path})") from None
+        if isinstance(exc, KeyboardInterrupt):
+            code = 143 if isinstance(exc, Terminated) else 130
+            what = "terminated" if code == 143 else "interrupted"
+            c = session.counts if session is not None else {"runs": 0, "failed": 0}
+            click.echo(f"rkbcal: {what}: every run was stopped; {c['runs'] - c['failed']} finished run(s) are "
+                       f"kept in {self.workdir / 'jobs'}; run the same command again to resume", err=True)
+            raise click.exceptions.Exit(code)
+        return False
+
+
+def _terminate(signum, frame):
+    raise Terminated()

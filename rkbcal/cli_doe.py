@@ -6,6 +6,7 @@ import click
 
 from .cli_common import num as _f
 from .cli_common import progress as _progress
+from .cli_common import run_options
 from .stages.ascent import DEFAULT_STEP, DEFAULT_STEPS
 from .stages.ccd import DEFAULT_CENTER_POINTS
 
@@ -14,16 +15,11 @@ def _common(func):
     opts = [
         click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
                      help="Work directory (holds case.toml, jobs/ and one folder per stage)."),
-        click.option("--jobs", "jobs_n", default=1, show_default=True, type=click.IntRange(min=1),
-                     help="Simulations run concurrently."),
         click.option("--repeats", default=None, type=click.IntRange(min=1),
                      help="Repeats per design point, each with its own seed (default: the case's run.repeats)."),
         click.option("--results", default=None, type=click.Path(dir_okay=False),
                      help="Analyse this CSV instead of simulating (factor columns by symbol or name in natural "
                           "units, repose_angle in deg, optional seed/point)."),
-        click.option("--mpi", "ranks", default=None, type=click.IntRange(min=1), help="MPI ranks per simulation."),
-        click.option("--timeout", default=None, type=click.FloatRange(min=1), help="Wall-clock limit per run, s."),
-        click.option("--quiet", is_flag=True, help="No per-run progress lines on stderr."),
     ]
     for opt in reversed(opts):
         func = opt(func)
@@ -48,6 +44,7 @@ def _runs_line(stage: str, out) -> str:
 @click.command("screen")
 @click.argument("case_path", metavar="CASE", required=False, type=click.Path(dir_okay=False))
 @_common
+@run_options("screen")
 @click.option("--alpha", default=None, type=click.FloatRange(0, 1, min_open=True, max_open=True),
               help="Significance level (default: the case's run.alpha).")
 @click.option("--center-points", default=1, show_default=True, type=click.IntRange(min=0),
@@ -78,6 +75,7 @@ def screen_cmd(case_path, workdir, jobs_n, repeats, results, ranks, timeout, qui
 
 @click.command("ascent")
 @_common
+@run_options("ascent")
 @click.option("--case", "case_path", default=None, type=click.Path(dir_okay=False),
               help="Case file, when the work directory holds none.")
 @click.option("--step", default=DEFAULT_STEP, show_default=True, type=click.FloatRange(min=0, min_open=True),
@@ -117,6 +115,7 @@ def ascent_cmd(workdir, jobs_n, repeats, results, ranks, timeout, quiet, case_pa
 
 @click.command("ccd")
 @_common
+@run_options("ccd")
 @click.option("--case", "case_path", default=None, type=click.Path(dir_okay=False),
               help="Case file, when the work directory holds none.")
 @click.option("--center-points", default=DEFAULT_CENTER_POINTS, show_default=True, type=click.IntRange(min=1),

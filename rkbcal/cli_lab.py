@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from .cli_common import num as _f
-from .cli_common import progress
+from .cli_common import progress, run_options
 from .lab import DEFAULT_SPREAD
 from .stages.study import (DEFAULT_DUMP_INTERVAL, DEFAULT_FIXED_MOMENT, DEFAULT_SPEEDS, DEFAULT_TOLERANCE,
                            SPEED_RULES)
@@ -40,8 +40,6 @@ def lab_cmd(inputs, out_dir, spread):
               metavar="V1,V2,...", help="Lift speeds of the sweep, m/s.")
 @click.option("--repeats", default=None, type=click.IntRange(min=1),
               help="Seeds per speed (default: the case's run.repeats; the ANOVA needs 2 or more).")
-@click.option("--jobs", "jobs_n", default=1, show_default=True, type=click.IntRange(min=1),
-              help="Simulations run concurrently.")
 @click.option("--moment-dump-interval", "dump_interval", default=DEFAULT_DUMP_INTERVAL, show_default=True,
               type=click.FloatRange(min=0, min_open=True), help="Seconds between dumps of the moment run.")
 @click.option("--fixed-moment", default=DEFAULT_FIXED_MOMENT, show_default=True,
@@ -54,9 +52,7 @@ def lab_cmd(inputs, out_dir, spread):
                    "significantly different from the slowest (Welch, needs 2+ repeats).")
 @click.option("--alpha", default=None, type=click.FloatRange(0, 1, min_open=True, max_open=True),
               help="Significance level (default: the case's run.alpha).")
-@click.option("--mpi", "ranks", default=None, type=click.IntRange(min=1), help="MPI ranks per simulation.")
-@click.option("--timeout", default=None, type=click.FloatRange(min=1), help="Wall-clock limit per run, s.")
-@click.option("--quiet", is_flag=True, help="No per-run progress lines on stderr.")
+@run_options("study")
 def study_cmd(case_path, workdir, speeds, repeats, jobs_n, dump_interval, fixed_moment, tolerance, speed_rule, alpha,
               ranks, timeout, quiet):
     """Lift-speed sweep (Figure 8) and measurement-moment run (Figure 10); writes W/study/."""

@@ -1,12 +1,23 @@
 """The one place that starts LIGGGHTS: an argument list (never a shell), its own
-process group, a wall-clock timeout, and the log parsed into plain data."""
+process group, a wall-clock timeout, and the log parsed into plain data.
+
+Nothing is left running: a run is killed (its whole process group) on timeout,
+on Ctrl-C / SIGTERM of the driver (``stop_all``), and -- through
+``setpriv --pdeathsig TERM`` when util-linux has it -- when the driver dies by
+SIGKILL. Each run also leaves ``engine.pid`` (process group, host, boot id,
+start time) in its scratch directory, so a later driver can find and kill an
+orphan that outlived its parent (``kill_recorded``).
+"""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
 import signal
+import socket
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +28,14 @@ DEFAULT_BINARY = "/usr/bin/liggghts"
 ENV_BINARY = "RKBCAL_LIGGGHTS"
 LOG_NAME = "log.liggghts"
 _ACTIVE: set[int] = set()  # process groups of runs in flight, for kill_all
+_STOP = threading.Event()  # set by stop_all: no new run starts, a killed run raises Interrupted
 STDOUT_NAME = "stdout.txt"
+PID_NAME = "engine.pid"  # written next to the run: who to kill if the driver died
+ENV_NO_PDEATHSIG = "RKBCAL_NO_PDEATHSIG"  # set to 1 to start runs without setpriv --pdeathsig
+
+
+class Interrupted(Exception):
+    """A run stopped because the driver is stopping (Ctrl-C, SIGTERM, scancel): not a result."""
 
 
 def find_liggghts(binary: str | None = None) -> str:
@@ -59,6 +77,52 @@ class EngineRun:
     peak_memory_mb: float  # peak RSS (VmHWM) of the largest process in the run's tree
     peak_memory_total_mb: float  # sum of the per-process peaks (all MPI ranks)
     argv: tuple[str, ...]
+    note: str = ""  # what the backend knows beyond the exit code (e.g. "SLURM job 12 TIMEOUT")
+    host: str = ""  # where it ran ("" = this host)
+    backend_job_id: str | None = None  # e.g. the SLURM job id
+
+    def to_dict(self) -> dict:
+        return {"returncode": self.returncode, "timed_out": self.timed_out, "wall_time": self.wall_time,
+                "peak_memory_mb": self.peak_memory_mb, "peak_memory_total_mb": self.peak_memory_total_mb,
+                "argv": list(self.argv), "note": self.note, "host": self.host or socket.gethostname(),
+                "backend_job_id": self.backend_job_id}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EngineRun":
+        def num(v):
+            return float("nan") if v is None else float(v)
+
+        return cls(returncode=d.get("returncode"), timed_out=bool(d.get("timed_out")),
+                   wall_time=num(d.get("wall_time")), peak_memory_mb=num(d.get("peak_memory_mb")),
+                   peak_memory_total_mb=num(d.get("peak_memory_total_mb")), argv=tuple(d.get("argv") or ()),
+                   note=str(d.get("note") or ""), host=str(d.get("host") or ""),
+                   backend_job_id=d.get("backend_job_id"))
+
+
+def _terminate(pid: int, grace: float = 5.0):
+    """SIGTERM the run's group, reap its leader (SIGKILL after `grace` s), then SIGKILL whatever
+    of the group is left; returns the leader's (status, rusage). Reaping as we go matters: a
+    zombie leader still counts as a member of its group."""
+    result = None
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(pid, sig)
+        except ProcessLookupError:
+            pass
+        deadline = time.monotonic() + grace
+        while time.monotonic() < deadline:
+            got, status, rusage = os.wait4(pid, os.WNOHANG)
+            if got:
+                result = (status, rusage)
+                break
+            time.sleep(0.02)
+        if result is not None:
+            break
+    if result is None:
+        _, status, rusage = os.wait4(pid, 0)
+        result = (status, rusage)
+    _kill_group(pid, grace=1.0)  # ranks the leader left behind
+    return result
 
 
 def _kill_group(pgid: int, grace: float = 5.0) -> None:
@@ -76,22 +140,67 @@ def _kill_group(pgid: int, grace: float = 5.0) -> None:
             time.sleep(0.05)
 
 
-def kill_all() -> None:
-    """Stop every run this process started (Ctrl-C in a stage with --jobs N)."""
+_STOP_HOOKS: list = []  # callables run by stop_all (the SLURM backend's scancel)
+
+
+def stop_all() -> None:
+    """Stop every run this process started and start no new one (Ctrl-C, SIGTERM of a stage):
+    the runs in flight raise Interrupted instead of returning a result. clear_stop() re-arms."""
+    _STOP.set()
+    for hook in list(_STOP_HOOKS):
+        try:
+            hook()
+        except Exception:  # noqa: BLE001 -- stopping must go on with the other runs
+            pass
     for pgid in list(_ACTIVE):
         _kill_group(pgid, grace=2.0)
 
 
+kill_all = stop_all  # the old name
+
+
+def clear_stop() -> None:
+    _STOP.clear()
+
+
+def stopping() -> bool:
+    return _STOP.is_set()
+
+
+def active_runs() -> int:
+    return len(_ACTIVE)
+
+
+def _pdeathsig_prefix() -> list[str]:
+    """``setpriv --pdeathsig TERM --``: the kernel sends SIGTERM to the run when the thread that
+    started it dies (the driver killed by SIGKILL). An exec wrapper, because preexec_fn is not
+    safe with threads; the run keeps its pid (setpriv execs)."""
+    if os.environ.get(ENV_NO_PDEATHSIG) or not sys_is_linux():
+        return []
+    path = shutil.which("setpriv")
+    return [path, "--pdeathsig", "TERM", "--"] if path else []
+
+
+def sys_is_linux() -> bool:
+    import sys
+
+    return sys.platform.startswith("linux")
+
+
 def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600.0,
         binary: str | None = None) -> EngineRun:
-    """Run LIGGGHTS on `deck` inside `job_dir`; never raises for a failed run."""
+    """Run LIGGGHTS on `deck` inside `job_dir`; never raises for a failed run.
+
+    Raises Interrupted when stop_all() stopped it (or was called before it started)."""
     import subprocess
 
     argv = command(find_liggghts(binary), deck, ranks)
     job_dir = Path(job_dir)
+    if _STOP.is_set():
+        raise Interrupted("the driver is stopping")
     start = time.monotonic()
     with open(job_dir / STDOUT_NAME, "wb") as out:
-        proc = subprocess.Popen(argv, cwd=job_dir, stdout=out, stderr=subprocess.STDOUT,
+        proc = subprocess.Popen(_pdeathsig_prefix() + argv, cwd=job_dir, stdout=out, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
         _ACTIVE.add(proc.pid)
         timed_out = False
@@ -99,29 +208,86 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
         rusage = None
         memory = _MemoryProbe(proc.pid)
         try:
+            write_pid_record(job_dir / PID_NAME, proc.pid)
             while True:
                 memory.sample()
                 pid, status, rusage = os.wait4(proc.pid, os.WNOHANG)
                 if pid:
                     break
+                if _STOP.is_set():  # stop_all may have looked at _ACTIVE before this run was in it
+                    status, rusage = _terminate(proc.pid, grace=2.0)
+                    break
                 if time.monotonic() - start > timeout:
                     timed_out = True
-                    _kill_group(proc.pid)
-                    _, status, rusage = os.wait4(proc.pid, 0)
+                    status, rusage = _terminate(proc.pid)
                     break
                 time.sleep(0.05)
         except BaseException:  # Ctrl-C or a stage being stopped: leave nothing running
-            _kill_group(proc.pid)
             try:
-                os.wait4(proc.pid, 0)
+                _terminate(proc.pid)
             except ChildProcessError:
                 pass
             raise
         finally:
             _ACTIVE.discard(proc.pid)
             proc.returncode = os.waitstatus_to_exitcode(status) if status is not None else -1
+            _kill_group(proc.pid, grace=1.0)  # ranks or helpers the leader left behind
     wall = time.monotonic() - start
-    return EngineRun(proc.returncode, timed_out, wall, memory.peak_mb, memory.total_mb, tuple(argv))
+    if _STOP.is_set() and not timed_out:
+        raise Interrupted(f"run stopped by the driver (exit code {proc.returncode})")
+    return EngineRun(proc.returncode, timed_out, wall, memory.peak_mb, memory.total_mb, tuple(argv),
+                     host=socket.gethostname())
+
+
+# --------------------------------------------------------------------------- orphans
+
+def _boot_id() -> str:
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return ""
+
+
+def _start_ticks(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return int(fh.read().rsplit(")", 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def write_pid_record(path: str | Path, pgid: int) -> None:
+    from .util import atomic_write_json
+
+    atomic_write_json(path, {"pgid": pgid, "host": socket.gethostname(), "boot_id": _boot_id(),
+                             "start_ticks": _start_ticks(pgid), "driver_pid": os.getpid()})
+
+
+def kill_recorded(path: str | Path) -> str:
+    """Kill the process group an ``engine.pid`` record names, if it still runs on this host.
+
+    Returns "killed", "gone" (nothing left), "remote" (recorded on another host: cannot tell)
+    or "none" (no readable record). The leader's start time guards against a reused pid."""
+    try:
+        rec = json.loads(Path(path).read_text())
+        pgid = int(rec["pgid"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return "none"
+    if rec.get("host") != socket.gethostname():
+        return "remote"
+    if rec.get("boot_id") and rec.get("boot_id") != _boot_id():
+        return "gone"
+    ticks = _start_ticks(pgid)
+    if ticks is not None and rec.get("start_ticks") is not None and ticks != rec["start_ticks"]:
+        return "gone"  # the pid now belongs to another process
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return "gone"
+    except PermissionError:
+        return "gone"
+    _kill_group(pgid, grace=3.0)
+    return "killed"
 
 
 class _MemoryProbe:

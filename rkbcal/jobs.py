@@ -26,11 +26,13 @@ from .util import atomic_write_json, atomic_write_text
 DECK_NAME = "in.rcm"
 RESULT_NAME = "result.json"
 PARAMS_NAME = "params.json"
+ENGINE_NAME = "engine.json"  # the engine's outcome, written as soon as it ended (see _adopt)
 FINAL_DUMP = "post/final.dump"
 # statuses whose result stands; "failed" and "timeout" are kept as records too,
 # and rerun only on request (a deterministic crash would only crash again)
 VALID = "ok"
-STATUSES = ("ok", "not_settled", "short_insertion", "bad_dump", "failed", "timeout")
+STATUSES = ("ok", "not_settled", "short_insertion", "lost_beans", "bad_dump", "failed", "timeout")
+LOST_TOLERANCE = 0.01  # fraction of the beans that may leave the box (deleted: thermo lost ignore)
 RETRYABLE = ("failed", "timeout")
 
 
@@ -91,37 +93,92 @@ def load_result(path: str | Path) -> dict | None:
 
 def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Path, *,
             ranks: int | None = None, timeout: float | None = None, binary: str | None = None,
-            retry_failed: bool = False) -> dict:
-    """Run one RCM simulation unless its job directory already holds a result."""
+            retry_failed: bool = False, backend=None) -> dict:
+    """Run one RCM simulation unless its job directory already holds a result.
+
+    ``backend``: a :class:`rkbcal.backends.Backend`, "local" or "slurm" (None: the one the CLI
+    chose, else local). ``ranks`` None: the CLI's --mpi, else the case's run.mpi_ranks.
+    A finished run whose driver died before recording it (a scratch dir holding engine.json)
+    is analysed and kept, not rerun. Raises engine.Interrupted if the driver is stopping."""
+    from . import backends, lock
+
+    settings = backends.settings()
+    be = backends.resolve(backend)
+    if ranks is None:
+        ranks = settings.ranks
     spec = job_spec(case, point, seed, ranks)
     final = job_dir(workdir, spec.job_id)
     cached = load_result(final)
     if cached is not None and not (retry_failed and cached.get("status") in RETRYABLE):
-        return {**cached, "cached": True}
+        out = {**cached, "cached": True}
+        lock.record(workdir, out)
+        return out
+    adopted = _adopt(case, spec, final)
+    if adopted is not None:
+        lock.record(workdir, adopted)
+        return adopted
     exe = engine.find_liggghts(binary)  # a missing engine is bad input, not a failed run
+    run_timeout = float(timeout or case.run.timeout)
+    be.prepare(ranks=spec.params["mpi_ranks"], timeout=run_timeout)
 
     # run in a private scratch dir and rename it into place: a job dir that exists
     # with a result.json is always complete
     scratch = final.parent / f".{spec.job_id}.{socket.gethostname()}.{os.getpid()}.tmp"
     if scratch.exists():
         shutil.rmtree(scratch)
-    (scratch / "post").mkdir(parents=True)
-    for name, text in spec.files.items():
-        (scratch / name).write_text(text)
-    atomic_write_json(scratch / PARAMS_NAME, spec.params)
+    try:
+        (scratch / "post").mkdir(parents=True)
+        for name, text in spec.files.items():
+            (scratch / name).write_text(text)
+        atomic_write_json(scratch / PARAMS_NAME, spec.params)
+        started = time.time()
+        er = be.run(scratch, DECK_NAME, ranks=spec.params["mpi_ranks"], timeout=run_timeout, binary=exe)
+        atomic_write_json(scratch / ENGINE_NAME, {**er.to_dict(), "started_at": started, "backend": be.name})
+    except BaseException:  # stopped or refused before the engine finished: nothing worth keeping
+        if not (scratch / ENGINE_NAME).is_file():
+            shutil.rmtree(scratch, ignore_errors=True)
+        raise
+    result = _record(scratch, final, case, spec, er, started, be.name)
+    out = {**result, "cached": False}
+    lock.record(workdir, out)
+    return out
 
-    started = time.time()
-    er = engine.run(scratch, DECK_NAME, ranks=spec.params["mpi_ranks"],
-                    timeout=float(timeout or case.run.timeout), binary=exe)
+
+def _record(scratch: Path, final: Path, case: Case, spec: JobSpec, er: engine.EngineRun, started: float,
+            backend: str) -> dict:
+    """Analyse a finished scratch dir, write its result.json and rename it into place."""
     result = analyse(scratch, case, er)
-    result.update({"job_id": spec.job_id, "seed": int(seed), "mpi_ranks": spec.params["mpi_ranks"],
+    result.update({"job_id": spec.job_id, "seed": int(spec.params["seed"]), "mpi_ranks": spec.params["mpi_ranks"],
                    "point": spec.params["point"], "started_at": started, "finished_at": time.time(),
-                   "host": socket.gethostname(), "argv": list(er.argv)})
+                   "host": er.host or socket.gethostname(), "argv": list(er.argv), "backend": backend,
+                   "backend_job_id": er.backend_job_id})
     atomic_write_json(scratch / RESULT_NAME, result)
     if final.exists():  # an earlier half-written or retried directory
         shutil.rmtree(final)
     os.replace(scratch, final)
-    return {**result, "cached": False}
+    return result
+
+
+def _adopt(case: Case, spec: JobSpec, final: Path) -> dict | None:
+    """A scratch dir of this job whose engine finished (engine.json) but whose driver died
+    before analysing it: analyse it now instead of running again."""
+    parent = final.parent
+    if not parent.is_dir():
+        return None
+    for scratch in sorted(parent.glob(f".{spec.job_id}.*.tmp")):
+        rec = scratch / ENGINE_NAME
+        try:
+            data = json.loads(rec.read_text())
+            same = (scratch / DECK_NAME).read_text() == spec.files[DECK_NAME]
+        except (OSError, ValueError):
+            continue
+        if not same:
+            continue
+        er = engine.EngineRun.from_dict(data)
+        result = _record(scratch, final, case, spec, er, float(data.get("started_at") or time.time()),
+                         str(data.get("backend") or "local"))
+        return {**result, "cached": False, "adopted": True}
+    return None
 
 
 def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
@@ -163,17 +220,20 @@ def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
     }
     stdout = path / engine.STDOUT_NAME
 
+    note = f" ({er.note})" if er.note else ""
+
     def fail(status: str, message: str) -> dict:
         res["status"] = status
         res["message"] = message
-        res["log_tail"] = engine.tail(log_path if log_text else stdout)
+        src = log_path if log_text else stdout if stdout.is_file() and stdout.stat().st_size else path / "slurm.out"
+        res["log_tail"] = engine.tail(src)
         return res
 
     if er.timed_out:
-        return fail("timeout", f"wall-clock timeout after {er.wall_time:.0f} s")
+        return fail("timeout", f"wall-clock timeout after {er.wall_time:.0f} s{note}")
     if er.returncode != 0 or info.errors or "stop_reason" not in m:
         why = info.errors[0] if info.errors else f"exit code {er.returncode}, no stop marker in the log"
-        return fail("failed", f"LIGGGHTS failed: {why}")
+        return fail("failed", f"LIGGGHTS failed: {why}{note}")
     try:
         dump = pile.read_dump(path / FINAL_DUMP)
     except InputError as exc:
@@ -192,6 +252,9 @@ def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
         return fail("bad_dump", f"no repose angle: {exc}")
     if (res["beans_inserted"] or 0) < case.process.bean_count:
         return fail("short_insertion", f"only {res['beans_inserted']} of {case.process.bean_count} beans inserted")
+    if (res["beans_lost"] or 0) > LOST_TOLERANCE * case.process.bean_count:
+        return fail("lost_beans", f"{res['beans_lost']} of {res['beans_inserted']} beans left the simulation box "
+                                  f"(more than {100 * LOST_TOLERANCE:g} %): the pile is incomplete")
     if (res["cylinder_gap"] is not None and res["cylinder_gap"] < 0
             and case.process.measurement_moment is not None):
         return fail("not_settled", f"the cylinder had not cleared the pile at the measurement moment "

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import math
 import shutil
-from concurrent.futures import ThreadPoolExecutor
+import sys
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 import pandas as pd
 
-from . import engine, jobs
+from . import engine, jobs, lock
 from .case import Case, load_case
 from .errors import InputError
 from .util import atomic_write_text
@@ -118,17 +119,46 @@ def _numeric_column(raw: pd.DataFrame, col: str, path: Path) -> pd.Series:
     return values.astype(float)
 
 
+RETRY_SEED_STEP = 1000  # attempt k of a run uses seed + 1000 k
+
+
+def retry_seed(seed: int, attempt: int) -> int:
+    """The seed of retry `attempt` (0 = the first try) of a run: deterministic, so an interrupted
+    stage resumed later asks for exactly the jobs an uninterrupted one ran."""
+    return int(seed) + RETRY_SEED_STEP * int(attempt)
+
+
 def run_points(case: Case, design: pd.DataFrame, workdir: str | Path, *, repeats: int | None = None,
-               jobs_n: int = 1, ranks: int | None = None, timeout: float | None = None,
-               progress: Callable[[int, int, dict], None] | None = None) -> pd.DataFrame:
+               jobs_n: int | None = 1, ranks: int | None = None, timeout: float | None = None,
+               progress: Callable[[int, int, dict], None] | None = None, retries: int | None = None,
+               backend=None, stage: str | None = None) -> pd.DataFrame:
     """Run every design point (natural columns by symbol) `repeats` times, seeds 0..repeats-1,
-    at most `jobs_n` at a time. Finished jobs come back from their directories at once, and
-    the engine is looked up only if some job has no result yet.
+    at most `jobs_n` at a time (None: the backend's default, cores // ranks locally). Finished
+    jobs come back from their directories at once, and the engine is looked up only if some
+    job has no result yet.
 
     A setting that occurs several times in the design (centre points) gets fresh seeds for
     each occurrence (repeats..2*repeats-1 for the second, ...), so replicates differ.
 
+    A run whose status is not ok is retried up to `retries` times (None: the CLI's --retries,
+    else 0) with seed + 1000 * attempt; the row of the last attempt is kept, with its seed and
+    `attempt`. `backend`: see jobs.run_job. `stage` names W/<stage>/stage.log (None: the
+    calling stage module's STAGE, else "runs"); W is locked against other writers meanwhile.
+
+    `progress(done, total, result)` is called once per finished attempt (total grows with the
+    retries); `result` also holds `design_point`, `repeat` and `attempt`.
+
     Returns one row per simulation, in design order, whatever order they finished in."""
+    from . import backends
+
+    settings = backends.settings()
+    be = backends.resolve(backend)
+    ranks = ranks if ranks is not None else settings.ranks
+    n_retries = int(retries if retries is not None else settings.retries if settings.retries is not None else 0)
+    if n_retries < 0:
+        raise InputError(f"value {n_retries} is out of range; allowed: >= 0", field="--retries")
+    if stage is None:
+        stage = sys._getframe(1).f_globals.get("STAGE") or "runs"
     repeats = int(repeats or case.run.repeats)
     symbols = [f.symbol for f in case.factors if f.symbol in design.columns]
     tasks = []
@@ -142,40 +172,78 @@ def run_points(case: Case, design: pd.DataFrame, workdir: str | Path, *, repeats
         seen[key] = occurrence + 1
         for rep in range(repeats):
             tasks.append((int(row["point"]), rep, occurrence * repeats + rep, point))
-    if pending_jobs(case, [(t[3], t[2]) for t in tasks], workdir, ranks=ranks):
-        engine.find_liggghts()  # fail fast, before any job directory is made
+    run_ranks = int(ranks or case.run.mpi_ranks)
+    workers = max(1, int(jobs_n)) if jobs_n else be.default_jobs(run_ranks)
 
-    def one(task):
-        pnum, rep, seed, point = task
-        return jobs.run_job(case, point, seed, workdir, ranks=ranks, timeout=timeout)
+    with lock.session(workdir, stage, on_first=clean_workdir):
+        if pending_jobs(case, [(t[3], t[2]) for t in tasks], workdir, ranks=ranks):
+            engine.find_liggghts()  # fail fast, before any job directory is made
+            be.prepare(ranks=run_ranks, timeout=float(timeout or case.run.timeout))
+        if not engine.active_runs():
+            engine.clear_stop()  # a new batch: re-arm after an earlier interrupted one
 
-    results: list[dict | None] = [None] * len(tasks)
-    done = 0
-    with ThreadPoolExecutor(max_workers=max(1, int(jobs_n))) as pool:
-        futures = {pool.submit(one, t): i for i, t in enumerate(tasks)}
+        def one(i, attempt):
+            pnum, rep, seed, point = tasks[i]
+            return jobs.run_job(case, point, retry_seed(seed, attempt), workdir, ranks=ranks, timeout=timeout,
+                                backend=backend)
+
+        results: list[dict | None] = [None] * len(tasks)
+        attempts = [0] * len(tasks)
+        first: list[dict | None] = [None] * len(tasks)
+        done, total = 0, len(tasks)
+        pool = ThreadPoolExecutor(max_workers=min(workers, max(1, len(tasks))))
+        futures = {pool.submit(one, i, 0): i for i in range(len(tasks))}
         try:
-            from concurrent.futures import as_completed
-
-            for fut in as_completed(futures):
-                i = futures[fut]
-                results[i] = fut.result()
-                done += 1
-                if progress:
-                    progress(done, len(tasks), results[i])
+            while futures:
+                finished, _ = wait(list(futures), return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    i = futures.pop(fut)
+                    r = fut.result()
+                    done += 1
+                    a = attempts[i]
+                    if a == 0:
+                        first[i] = r
+                    if r.get("status") != jobs.VALID and a < n_retries:
+                        attempts[i] = a + 1
+                        total += 1
+                        futures[pool.submit(one, i, a + 1)] = i
+                    elif a:
+                        r = {**r, "message": _retry_note(r, a, first[i])}
+                    results[i] = r
+                    if progress:
+                        pnum, rep, _, _ = tasks[i]
+                        progress(done, total, {**r, "design_point": pnum, "repeat": rep, "attempt": a})
         except BaseException:
             for fut in futures:
                 fut.cancel()
-            engine.kill_all()
+            engine.stop_all()
+            pool.shutdown(wait=True, cancel_futures=True)
+            if not engine.active_runs():
+                engine.clear_stop()
             raise
+        pool.shutdown(wait=True)
     rows = []
-    for (pnum, rep, seed, point), r in zip(tasks, results):
-        row = {"point": pnum, "repeat": rep, "seed": seed}
+    for (pnum, rep, seed, point), r, a in zip(tasks, results, attempts):
+        row = {"point": pnum, "repeat": rep, "seed": retry_seed(seed, a)}
         row.update({s: point[s] for s in symbols})
         for key in RUN_COLUMNS:
             if key not in row:
                 row[key] = r.get(key)
+        row["attempt"] = a
         rows.append(row)
-    return pd.DataFrame(rows, columns=["point", "repeat", "seed", *symbols, *RUN_COLUMNS[3:]])
+    columns = ["point", "repeat", "seed", *symbols, *RUN_COLUMNS[3:]]
+    if n_retries:
+        columns.append("attempt")
+    return pd.DataFrame(rows, columns=columns)
+
+
+def _retry_note(last: dict, attempt: int, first: dict | None) -> str:
+    """The message of a retried run: which attempt, what the first one was, then its own message."""
+    note = f"retry {attempt} (seed +{RETRY_SEED_STEP * attempt})"
+    if first is not None:
+        note += f" after job {first.get('job_id')} {first.get('status')}"
+    own = str(last.get("message") or "")
+    return f"{note}: {own}" if own else note
 
 
 def pending_jobs(case: Case, points_seeds: Sequence[tuple[Mapping[str, float], int]], workdir: str | Path, *,
@@ -194,7 +262,10 @@ def valid_runs(runs: pd.DataFrame, where: str) -> pd.DataFrame:
     if ok.empty:
         failed = runs[runs["status"] != jobs.VALID]
         detail = "; ".join(f"{r.job_id}: {r.status} {r.message}" for r in failed.head(3).itertuples())
-        raise InputError(f"all {len(runs)} runs failed ({detail})", file=where)
+        more = f"; {len(failed) - 3} more" if len(failed) > 3 else ""
+        log = Path(where).parent / lock.LOG_NAME
+        tails = f"; log tails in {log}" if log.is_file() else ""
+        raise InputError(f"all {len(runs)} runs failed ({detail}{more}{tails})", file=where)
     return ok
 
 
@@ -220,8 +291,48 @@ def measured_angle(case: Case) -> float:
 
 
 def remove_stale_tmp(workdir: str | Path) -> None:
-    """Scratch dirs of runs killed mid-way (they never hold a result)."""
-    root = Path(workdir) / "jobs"
+    """Scratch dirs of runs killed mid-way (they never hold a result): see clean_workdir."""
+    clean_workdir(workdir)
+
+
+def clean_workdir(workdir: str | Path) -> dict:
+    """What a killed driver left in W (call with W locked; lock.hold calls it for the first holder).
+
+    * scratch dirs ``jobs/.<id>.<host>.<pid>.tmp`` of other processes: their orphan run is killed
+      (the ``engine.pid`` record; a SLURM job is cancelled), then the dir is removed -- unless its
+      engine finished (``engine.json``): jobs.run_job adopts it instead of running again;
+    * temp files of interrupted atomic writes (``.<name>.*.tmp``) in W and its stage folders.
+
+    Returns counts by what was done."""
+    import os
+    import socket
+
+    from . import backends
+
+    done = {"killed": 0, "cancelled": 0, "removed": 0, "kept": 0, "temp_files": 0}
+    w = Path(workdir)
+    mine = f".{socket.gethostname()}.{os.getpid()}.tmp"
+    root = w / "jobs"
     if root.is_dir():
-        for p in root.glob(".*.tmp"):
+        for p in sorted(root.glob(".*.tmp")):
+            if not p.is_dir():
+                continue
+            if p.name.endswith(mine):
+                continue  # a run of this very process
+            how = backends.cleanup_scratch(p)
+            if how in done:
+                done[how] += 1
+            if (p / jobs.ENGINE_NAME).is_file():
+                done["kept"] += 1
+                continue
             shutil.rmtree(p, ignore_errors=True)
+            done["removed"] += 1
+    for folder in [w, *(d for d in w.iterdir() if d.is_dir() and d.name != "jobs")] if w.is_dir() else []:
+        for f in folder.glob(".*.tmp"):
+            if f.is_file():
+                try:
+                    f.unlink()
+                    done["temp_files"] += 1
+                except OSError:
+                    pass
+    return done

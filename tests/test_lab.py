@@ -263,6 +263,10 @@ def test_cli_lab_bad_reading_exit_2_one_line(tmp_path):
 
 
 def test_cli_registered_in_main():
+    import click
+
     from rkbcal.cli import main
 
-    assert {"lab", "study"} <= set(main.commands)
+    ctx = click.Context(main)
+    assert {"lab", "study"} <= set(main.list_commands(ctx))
+    assert main.get_command(ctx, "lab").name == "lab" and main.get_command(ctx, "study").name == "study"

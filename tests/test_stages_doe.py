@@ -377,8 +377,12 @@ def test_failed_runs_are_skipped_and_listed(fake_engine, tmp_path):
     assert all(f["status"] == "failed" for f in out.failed)
     runs = pd.read_csv(tmp_path / "screen" / "runs.csv")
     assert (runs["status"] == "failed").sum() == 6
-    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 2, "--quiet")
+    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 2, "--quiet", "--retries", "0")
     assert res.exit_code == 0 and res.output.count("failed: point") == 6
+    # the CLI's default retries each failed run once with seed + 1000: here they all pass
+    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 2, "--quiet")
+    assert res.exit_code == 0 and res.output.count("failed: point") == 0
+    assert "(26 valid, 0 failed)" in res.output
 
 
 def test_all_failed_runs_exit_2(fake_engine, tmp_path):

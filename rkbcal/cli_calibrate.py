@@ -1,0 +1,101 @@
+"""CLI for `rkbcal calibrate`: direct GP-based calibration on DEM runs (a thin click layer)."""
+
+from __future__ import annotations
+
+import click
+
+from .cli_common import num
+from .cli_common import progress as _progress
+from .cli_common import run_options
+
+
+def _f(v, fmt=".4g") -> str:
+    return num(v, fmt, nan="-")
+
+
+@click.command("calibrate")
+@click.argument("case_path", metavar="CASE", required=False, type=click.Path(dir_okay=False))
+@click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
+              help="Work directory (holds case.toml, jobs/ and one folder per stage).")
+@click.option("--budget", default=40, show_default=True, type=click.IntRange(min=1),
+              help="Most DEM runs this stage may make (design, search, repeats, confirmation).")
+@click.option("--tolerance", default=0.01, show_default=True, type=click.FloatRange(0, 1, min_open=True, max_open=True),
+              help="Relative error |RPA - RPA_measured| / RPA_measured to reach (0.01 = 1 %).")
+@run_options("calibrate", retries=False)
+@click.option("--batch", default=None, type=click.IntRange(min=1),
+              help="Runs chosen per round (default: the batch of the calibration already in W, else --jobs). "
+                   "Decisions depend on it, so a resume keeps it.")
+@click.option("--factors", default=None, metavar="C,D",
+              help="Factors to calibrate (symbols or names); default W/screen/significant.csv, else C,D.")
+@click.option("--initial", default=None, type=click.IntRange(min=0),
+              help="Size of the first space-filling design (default 2k+1, less the reused points in the box).")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0),
+              help="Seed of the first design, the candidate points and the GP restarts.")
+@click.option("--results", default=None, type=click.Path(dir_okay=False),
+              help="Extra observations (CSV: factor columns by symbol or name, repose_angle) used as data.")
+@click.option("--scale", default="auto", show_default=True, type=click.Choice(["auto", "linear"]),
+              help="auto: search a positive factor spanning high/low >= 4 on a log scale.")
+@click.option("--case", "case_opt", default=None, type=click.Path(dir_okay=False),
+              help="Same as CASE.")
+def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors, initial, seed, results, scale,
+                  case_opt, ranks, timeout, quiet):
+    """Calibrate the significant factors directly on DEM runs with a Gaussian-process surrogate.
+
+    Stops when the posterior gives the best point a >= 95 % probability of meeting the tolerance and a
+    confirmation run agrees (status converged), or when the budget is spent (status not_converged,
+    exit code 0; the best point so far is in W/calibrate/summary.csv)."""
+    from .errors import InputError
+    from .stages.calibrate import calibrate
+
+    if case_path and case_opt and case_path != case_opt:
+        raise InputError("CASE and --case differ; give one", field="case")
+    header_done = []
+
+    def on_step(row):
+        if not header_done:
+            click.echo(f"{'iter':>4} {'runs':>4} " + " ".join(f"{s:>9}" for s in symbols_of(row))
+                       + f" {'pred':>7} {'sd':>6} {'RE %':>6} {'P':>6} {'noise':>6}  next")
+            header_done.append(True)
+        click.echo(f"{int(row['iteration']):>4} {int(row['runs_used']):>4} "
+                   + " ".join(f"{_f(row[s], '.5g'):>9}" for s in symbols_of(row))
+                   + f" {_f(row['predicted_repose_angle'], '.4g'):>7} {_f(row['predicted_sd'], '.2g'):>6}"
+                   f" {_f(100 * row['relative_error_predicted'], '.2f'):>6} {_f(row['probability'], '.3f'):>6}"
+                   f" {_f(row['noise_sd'], '.2g'):>6}  {row.get('action') or ''}")
+
+    def symbols_of(row):
+        return [k for k in row if len(k) == 1 and k.isupper()]
+
+    out = calibrate(case_path or case_opt, workdir, factors=factors, budget=budget, tolerance=tolerance,
+                    jobs=jobs_n, batch=batch, initial=initial, seed=seed, results=results, scale=scale,
+                    ranks=ranks, timeout=timeout, progress=None if quiet else _progress, on_step=on_step)
+    box = ", ".join(f"{r.symbol} {_f(r.low)}..{_f(r.high)} ({r.scale})" for r in out.box.itertuples())
+    click.echo(f"calibrate: case {out.case_name}, {box}; target {_f(out.target)} deg +- {100 * out.tolerance:g} % "
+               f"({_f(out.tolerance * out.target, '.3g')} deg)")
+    s = out.summary.iloc[0]
+    click.echo(f"status: {out.status} ({out.reason})")
+    best = ", ".join(f"{k}={_f(v, '.5g')}" for k, v in out.best.items())
+    click.echo(f"best: {best}: predicted {_f(out.predicted)} +- {_f(out.predicted_sd, '.2g')} deg "
+               f"(P {_f(out.probability, '.3f')}), simulated mean {_f(out.simulated)} deg "
+               f"(sd {_f(out.simulated_sd, '.2g')}, n {out.n_at_best}), RE {_f(100 * out.relative_error, '.2f')} %")
+    click.echo(f"runs: {out.runs_used} of a budget of {out.budget} ({out.runs_new} new, {len(out.failed)} failed), "
+               f"{out.runs_reused} reused; seed scatter: GP {_f(out.noise_sd, '.2g')} deg, repeats "
+               f"{_f(out.noise_sd_repeats, '.2g')} deg (df {out.noise_df})")
+    if len(out.solutions):
+        span = ", ".join(f"{k} {_f(out.solutions[k].min(), '.4g')}..{_f(out.solutions[k].max(), '.4g')}"
+                         for k in out.symbols)
+        sure = int((out.solutions["probability"] >= 0.95).sum())
+        click.echo(f"solutions: {len(out.solutions)} points where the posterior mean is {_f(out.target)} deg "
+                   f"({int(out.solutions['branch'].nunique())} branch(es)); span {span}; {sure} with P >= 0.95 "
+                   f"(one angle does not identify {len(out.symbols)} factors)")
+    else:
+        click.echo(f"solutions: none: the posterior mean does not reach {_f(out.target)} deg in the box")
+    for f in out.failed:
+        click.echo(f"failed: point {f['point']} seed {f['seed']} {f['status']} job {f['job_id']}: {f['message']}")
+    for note in out.notes:
+        click.echo(f"note: {note}")
+    click.echo(f"kernel: {s['kernel']}")
+    click.echo(f"files: {out.files['summary'].parent}/ ({', '.join(p.name for p in out.files.values())})")
+
+
+def register(main) -> None:
+    main.add_command(calibrate_cmd)

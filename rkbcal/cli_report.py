@@ -1,0 +1,84 @@
+"""CLI for the whole chain and its report: `rkbcal full-run`, `rkbcal report` (a thin click layer)."""
+
+from __future__ import annotations
+
+import click
+
+from .cli_common import progress as _progress
+from .errors import InputError
+from .pipeline import PRESETS
+
+
+@click.command("report")
+@click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
+              help="Work directory (holds case.toml and the stages' folders).")
+@click.option("--out", default=None, type=click.Path(),
+              help="Output folder (report.html inside) or a .html path [default: W/report].")
+def report_cmd(workdir, out):
+    """One self-contained HTML report of W: case, lab, every stage's tables and figures, cost, versions."""
+    from .report import write_report
+
+    res = write_report(workdir, out)
+    _print_report(res)
+
+
+def _print_report(res) -> None:
+    for name, text in res.key_figures:
+        click.echo(f"{name}: {text}")
+    shown = ", ".join(f"{k} {v}" for k, v in res.sections.items())
+    click.echo(f"sections: {shown}")
+    click.echo(f"report: {res.path}")
+
+
+@click.command("full-run")
+@click.argument("case_path", metavar="CASE", type=click.Path(dir_okay=False))
+@click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
+              help="Work directory; a second call resumes (finished simulations are never rerun).")
+@click.option("--lab", default=None, type=click.Path(exists=True),
+              help="Folder (or CSV) of lab readings, analysed into W/lab/ first (see docs/lab.md).")
+@click.option("--preset", default="paper", show_default=True, type=click.Choice(sorted(PRESETS)),
+              help="paper: the case's repeats, 8 ascent steps, 5 CCD centre points; smoke: 1 repeat, 3 steps, "
+                   "2 centre points, 2 validation repeats.")
+@click.option("--jobs", "jobs_n", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Simulations run concurrently.")
+@click.option("--repeats", default=None, type=click.IntRange(min=1),
+              help="Repeats per point in screen, ascent and ccd (overrides the preset).")
+@click.option("--steps", default=None, type=click.IntRange(min=2), help="Points on the ascent path.")
+@click.option("--step", default=None, type=click.FloatRange(min=0, min_open=True),
+              help="Coded move of the ascent's base factor per step (default 0.5).")
+@click.option("--center-points", default=None, type=click.IntRange(min=1), help="Centre runs of the CCD.")
+@click.option("--validate-repeats", default=None, type=click.IntRange(min=1),
+              help="Simulations at the recommended point (default: preset, else the case's run.repeats).")
+@click.option("--factors", default=None, metavar="C,D",
+              help="Force the ascent's factors instead of the rule (significant, topped up by |t| to two).")
+@click.option("--mpi", "ranks", default=None, type=click.IntRange(min=1), help="MPI ranks per simulation.")
+@click.option("--timeout", default=None, type=click.FloatRange(min=1), help="Wall-clock limit per run, s.")
+@click.option("--quiet", is_flag=True, help="No per-run progress lines on stderr.")
+def full_run_cmd(case_path, workdir, lab, preset, jobs_n, repeats, steps, step, center_points, validate_repeats,
+                 factors, ranks, timeout, quiet):
+    """lab -> screen -> ascent -> ccd -> optimize -> validate on W unattended, then W/report/report.html."""
+    from .pipeline import full_run, load_record
+    from .report import write_report
+
+    options = {"ascent_steps": steps, "ascent_step": step, "ccd_center_points": center_points,
+               "validate_repeats": validate_repeats, "factors": factors, "ranks": ranks, "timeout": timeout}
+    try:
+        full_run(case_path, workdir, lab=lab, jobs=jobs_n, repeats=repeats, quiet=quiet, preset=preset,
+                 stage_options=options, echo=click.echo,
+                 progress=lambda d, t, r: _progress(d, t, r, label=r.get("stage", "")))
+    except InputError:
+        # the chain stopped at a stage: the report still shows what finished (and the stopped stage)
+        if (load_record(workdir) or {}).get("status") == "failed":
+            try:
+                res = write_report(workdir)
+                click.echo(f"report (partial): {res.path}")
+            except InputError:
+                pass
+        raise
+    click.echo("== report")
+    _print_report(write_report(workdir))
+
+
+def register(main) -> None:
+    for cmd in (report_cmd, full_run_cmd):
+        main.add_command(cmd)

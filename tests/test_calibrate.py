@@ -1,0 +1,329 @@
+"""Stage `calibrate` (issue 7): GP-based sequential calibration on DEM runs.
+
+A fake engine (``jobs.run_job`` replaced, as in test_stages_doe.py) writes real job
+directories with a known response, so the decisions, resume, budget and reuse are
+tested in seconds; ``@pytest.mark.liggghts`` runs a small real calibration of
+cases/smoke.toml.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from rkbcal import engine, jobs
+from rkbcal.case import load_case
+from rkbcal.cli import main
+from rkbcal.errors import InputError
+from rkbcal.stages import calibrate as cal
+from rkbcal.util import atomic_write_json
+
+ROOT = Path(__file__).resolve().parent.parent
+RKB = ROOT / "cases" / "rkb.toml"
+SMOKE = ROOT / "cases" / "smoke.toml"
+TARGET = 22.1
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def quadratic(point: dict) -> float:
+    """A noiseless quadratic in C, D (natural units) crossing 22.1 deg inside the smoke/rkb box."""
+    c = (point["static_friction_pp"] - 0.1) / 0.6
+    d = (point["rolling_friction_pp"] - 0.02) / 0.2
+    return 18.0 + 12.0 * c + 6.0 * d + 4.0 * c * c - 2.0 * c * d
+
+
+class FakeEngine:
+    """Replaces jobs.run_job: the same job ids and directories, a synthetic angle, no LIGGGHTS."""
+
+    def __init__(self, response=quadratic, noise: float = 0.0, fail=None, stop_after: int | None = None):
+        self.response, self.noise, self.fail, self.stop_after = response, noise, fail, stop_after
+        self.started = 0
+        self.calls: list[tuple] = []
+
+    def __call__(self, case, point, seed, workdir, *, ranks=None, timeout=None, **_):
+        spec = jobs.job_spec(case, point, seed, ranks)
+        d = jobs.job_dir(workdir, spec.job_id)
+        cached = jobs.load_result(d)
+        if cached is not None:
+            return {**cached, "cached": True}
+        if self.stop_after is not None and self.started >= self.stop_after:
+            raise KeyboardInterrupt("interrupted by the test")
+        self.started += 1
+        full = spec.params["point"]
+        self.calls.append((round(full["static_friction_pp"], 12), round(full["rolling_friction_pp"], 12), seed))
+        bad = bool(self.fail and self.fail(full, seed))
+        eps = 0.0
+        if self.noise:
+            h = int(hashlib.sha256(spec.job_id.encode()).hexdigest()[:15], 16)
+            eps = float(np.random.default_rng(h).normal(0.0, self.noise))
+        result = {"status": "failed" if bad else "ok", "message": "synthetic failure" if bad else "",
+                  "repose_angle": None if bad else self.response(full) + eps, "job_id": spec.job_id,
+                  "seed": int(seed), "point": full, "wall_time": 0.01, "bean_count": case.process.bean_count,
+                  "mpi_ranks": spec.params["mpi_ranks"]}
+        d.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(d / jobs.PARAMS_NAME, spec.params)
+        atomic_write_json(d / jobs.RESULT_NAME, result)
+        return {**result, "cached": False}
+
+
+@pytest.fixture
+def fake(monkeypatch):
+    def install(**kw):
+        f = FakeEngine(**kw)
+        monkeypatch.setattr(jobs, "run_job", f)
+        monkeypatch.setattr(engine, "find_liggghts", lambda binary=None: "/bin/true")
+        return f
+
+    return install
+
+
+def cli(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def one_error_line(res) -> str:
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("rkbcal: error: "), res.stderr
+    return lines[0]
+
+
+# --------------------------------------------------------------------------- the acquisition pieces
+
+
+def test_target_ei_matches_monte_carlo():
+    rng = np.random.default_rng(0)
+    for mu, sd, eps in ((22.5, 0.4, 0.6), (21.0, 1.0, 1.5), (22.1, 0.2, 0.1), (30.0, 2.0, 3.0)):
+        f = rng.normal(mu, sd, 400_000)
+        mc = np.mean(np.maximum(eps - np.abs(f - TARGET), 0.0))
+        assert cal.target_ei(mu, sd, TARGET, eps) == pytest.approx(mc, abs=3e-3)
+    assert cal.target_ei(22.3, 0.0, TARGET, 0.5) == pytest.approx(0.3)
+
+
+def test_log_prob_within_tails_and_t():
+    from scipy.stats import norm, t
+
+    p = np.exp(cal.log_prob_within([22.1, 22.4, 30.0], [0.1, 0.2, 0.5], TARGET, 0.221))
+    expect = [norm.cdf(2.21) - norm.cdf(-2.21), norm.cdf((22.321 - 22.4) / 0.2) - norm.cdf((21.879 - 22.4) / 0.2)]
+    assert p[:2] == pytest.approx(expect, rel=1e-9)
+    assert 0 < p[2] < 1e-30  # 16 sd away: tiny but not zero
+    pt = np.exp(cal.log_prob_within(22.1, 0.1, TARGET, 0.221, df=3))
+    assert pt == pytest.approx(t.cdf(2.21, 3) - t.cdf(-2.21, 3)) and pt < p[0]
+
+
+def test_box_log_scale_round_trip():
+    box = cal.Box([0.1, 0.02, 0.2], [0.7, 0.22, 0.4])
+    assert box.log.tolist() == [True, True, False]  # a factor spanning >= 4x is searched on a log scale
+    u = np.array([[0.0, 0.5, 1.0], [1.0, 0.0, 0.25]])
+    assert box.unit(box.natural(u)) == pytest.approx(u)
+    assert box.natural([0.5, 0.5, 0.5]) == pytest.approx([math.sqrt(0.07), math.sqrt(0.0044), 0.3])
+    assert cal.Box([0.1], [0.7], "linear").log.tolist() == [False]
+
+
+# --------------------------------------------------------------------------- the stage on a fake engine
+
+
+def test_noiseless_quadratic_reaches_the_target_contour(fake, tmp_path):
+    f = fake()
+    out = cal.calibrate(SMOKE, tmp_path, factors="C,D", seed=0)
+    assert out.status == "converged" and out.converged
+    assert out.runs_used < 20 and out.runs_used == f.started == out.runs_new
+    case = load_case(SMOKE)
+    true = quadratic(case.point(out.best))
+    assert abs(true - TARGET) / TARGET <= 0.01
+    assert out.relative_error <= 0.01 and out.probability >= cal.CONFIDENCE
+    # the identifiability view: a curve of solutions, each predicting the target
+    sol = out.solutions
+    assert len(sol) > 20 and set(sol["branch"]) >= {0}
+    assert np.allclose(sol["predicted_repose_angle"], TARGET, atol=0.01)
+    assert {"C", "D", "C_coded", "D_coded", "posterior_sd", "probability"} <= set(sol.columns)
+    exact = np.array([quadratic(case.point({"C": c, "D": d})) for c, d in zip(sol["C"], sol["D"])])
+    sure = sol["probability"].to_numpy() >= 0.95
+    assert sure.any() and np.all(np.abs(exact[sure] - TARGET) <= 0.221)
+    for name in ("runs.csv", "reused.csv", "trace.csv", "solutions.csv", "summary.csv", "calibrate.json"):
+        assert (tmp_path / "calibrate" / name).is_file(), name
+    assert (tmp_path / "calibrate" / "surface.png").read_bytes()[:8] == PNG
+    summary = pd.read_csv(tmp_path / "calibrate" / "summary.csv")
+    assert summary.loc[0, "status"] == "converged" and summary.loc[0, "runs_used"] == out.runs_used
+    trace = pd.read_csv(tmp_path / "calibrate" / "trace.csv")
+    assert list(trace["runs_used"]) == sorted(trace["runs_used"]) and trace["action"].iloc[-1] == "stop"
+    assert {"runs_used", "relative_error_predicted", "probability"} <= set(trace.columns)
+    runs = pd.read_csv(tmp_path / "calibrate" / "runs.csv")
+    assert len(runs) == out.runs_used and set(runs["kind"]) <= set(cal.KINDS)
+    assert "confirm" in set(runs["kind"])
+    # every run is its own job: (point, seed) pairs distinct, and each has its job directory
+    assert not runs.duplicated(["C", "D", "seed"]).any()
+    for r in runs.itertuples():
+        res = jobs.load_result(jobs.job_dir(tmp_path, r.job_id))
+        assert res is not None and res["seed"] == r.seed and res["repose_angle"] == pytest.approx(r.repose_angle)
+
+
+def test_deterministic_for_a_seed(fake, tmp_path):
+    fake(noise=0.3)
+    a = cal.calibrate(RKB, tmp_path / "a", factors="C,D", seed=3, budget=25)
+    fake(noise=0.3)
+    b = cal.calibrate(RKB, tmp_path / "b", factors="C,D", seed=3, budget=25)
+    cols = ["iteration", "kind", "C", "D", "seed", "repose_angle", "job_id"]
+    pd.testing.assert_frame_equal(a.runs[cols], b.runs[cols])
+    assert a.best == b.best and a.status == b.status
+    ta = (tmp_path / "a" / "calibrate" / "trace.csv").read_text()
+    assert ta == (tmp_path / "b" / "calibrate" / "trace.csv").read_text()
+    fake(noise=0.3)
+    c = cal.calibrate(RKB, tmp_path / "c", factors="C,D", seed=4, budget=25)
+    assert not a.runs[["C", "D"]].head(5).equals(c.runs[["C", "D"]].head(5))  # another seed, another design
+
+
+def test_resume_after_interruption_reuses_every_run(fake, tmp_path):
+    ref = fake(noise=0.3)
+    full = cal.calibrate(RKB, tmp_path / "ref", factors="C,D", seed=1, budget=30, jobs=2)
+    n = full.runs_used
+    assert n > 8
+    w = tmp_path / "w"
+    first = fake(noise=0.3, stop_after=7)
+    with pytest.raises(KeyboardInterrupt):
+        cal.calibrate(RKB, w, factors="C,D", seed=1, budget=30, jobs=2)
+    assert first.started == 7
+    again = fake(noise=0.3)
+    out = cal.calibrate(RKB, w, factors="C,D", seed=1, budget=30, jobs=1)  # --jobs changed: batch 2 kept
+    assert any(n_.startswith("batch 2 as the calibration already in W") for n_ in out.notes)
+    assert again.started == n - 7  # nothing that finished before the interruption is run again
+    assert out.runs_used == n and out.runs_new == n - 7
+    cols = ["kind", "C", "D", "seed", "repose_angle"]
+    pd.testing.assert_frame_equal(out.runs[cols], full.runs[cols])  # the same decisions
+    assert out.best == full.best and out.status == full.status
+    # a third call simulates nothing
+    third = fake(noise=0.3)
+    again3 = cal.calibrate(RKB, w, factors="C,D", seed=1, budget=30, jobs=2)
+    assert third.started == 0 and again3.runs_new == 0 and again3.best == full.best
+    assert ref.started == n
+
+
+def test_budget_too_small_is_a_status_not_an_error(fake, tmp_path):
+    fake(noise=0.3)
+    res = cli("calibrate", RKB, "--workdir", tmp_path, "--factors", "C,D", "--budget", "6", "--quiet")
+    assert res.exit_code == 0, res.output
+    assert "status: not_converged" in res.output and "budget of 6 runs spent" in res.output
+    s = pd.read_csv(tmp_path / "calibrate" / "summary.csv").iloc[0]
+    assert s["status"] == "not_converged" and s["runs_used"] == 6 and s["budget"] == 6
+    assert 0.1 <= s["C"] <= 0.7 and 0.02 <= s["D"] <= 0.22  # the best point so far
+    assert math.isfinite(s["predicted_repose_angle"]) and math.isfinite(s["simulated_repose_angle"])
+    assert s["reason"].startswith("budget of 6 runs spent")
+    assert len(pd.read_csv(tmp_path / "calibrate" / "runs.csv")) == 6
+
+
+def test_cli_converges_and_prints_the_trace(fake, tmp_path):
+    fake()
+    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "30")
+    assert res.exit_code == 0, res.output
+    out = res.stdout
+    assert "note: no W/screen/significant.csv: calibrating C,D" in out
+    assert "status: converged" in out and "best: C=" in out and "solutions:" in out
+    assert "iter" in out.splitlines()[0] and "confirm" in out
+    assert "[1/30] ok" in res.stderr  # per-run progress on stderr
+
+
+def test_reuses_runs_of_earlier_stages_and_their_factors(fake, tmp_path):
+    """After screen + ascent, calibrate takes C, D from significant.csv and reuses every matching run."""
+    from rkbcal.stages.ascent import ascent
+    from rkbcal.stages.screen import screen
+
+    fake(response=lambda p: 10.0 + 40.0 * p["static_friction_pp"] + 60.0 * p["rolling_friction_pp"])
+    screen(SMOKE, tmp_path)
+    (tmp_path / "screen" / "significant.csv").write_text("symbol,name\nC,static_friction_pp\nD,rolling_friction_pp\n")
+    a = ascent(tmp_path, steps=4, step=0.5)
+    f = fake(response=lambda p: 10.0 + 40.0 * p["static_friction_pp"] + 60.0 * p["rolling_friction_pp"])
+    out = cal.calibrate(None, tmp_path, budget=25)
+    assert out.symbols == ["C", "D"]
+    assert any("significant.csv" in n for n in out.notes)
+    # the PB centre (other factors at their defaults) and every ascent step are data
+    n_ascent = len(a.runs)
+    assert out.runs_reused == n_ascent  # the ascent's start is the PB centre: one job, counted once
+    assert set(out.reused["source"]) <= {"screen", "ascent"}
+    assert f.started == out.runs_new == out.runs_used
+    # reused points count toward the first design
+    assert int(out.summary.loc[0, "initial_points"]) == max(0, 5 - len(a.design))
+
+
+def test_failed_runs_are_recorded_and_replanned(fake, tmp_path):
+    fake(fail=lambda p, seed: p["static_friction_pp"] > 0.5)
+    out = cal.calibrate(SMOKE, tmp_path, factors="C,D", budget=25)
+    assert out.failed and all(f["status"] == "failed" for f in out.failed)
+    runs = pd.read_csv(tmp_path / "calibrate" / "runs.csv")
+    assert (runs["status"] == "failed").sum() == len(out.failed)
+    assert out.status == "converged"
+
+
+def test_bad_input_is_one_line(fake, tmp_path):
+    fake()
+    line = one_error_line(cli("calibrate", SMOKE, "--workdir", tmp_path, "--factors", "Z"))
+    assert "unknown factor 'Z'" in line
+    line = one_error_line(cli("calibrate", "--workdir", tmp_path / "empty"))
+    assert "no case.toml" in line
+    cli("calibrate", SMOKE, "--workdir", tmp_path / "w", "--budget", "3", "--quiet")
+    line = one_error_line(cli("calibrate", RKB, "--workdir", tmp_path / "w"))
+    assert "different case.toml" in line
+    with pytest.raises(InputError, match="tolerance"):
+        cal.calibrate(SMOKE, tmp_path / "t", tolerance=1.5)
+    with pytest.raises(InputError, match="budget"):
+        cal.calibrate(SMOKE, tmp_path / "t", budget=0)
+    nothing = tmp_path / "nothing"
+    (nothing / "screen").mkdir(parents=True)
+    (nothing / "screen" / "significant.csv").write_text("symbol,name\n")
+    line = one_error_line(cli("calibrate", SMOKE, "--workdir", nothing))
+    assert "no factor was significant" in line
+
+
+def test_external_results_are_observations(fake, tmp_path):
+    f = fake(response=lambda p: 22.1 + 0.0 * p["static_friction_pp"])
+    table6 = ROOT / "tests" / "data" / "paper" / "table6.csv"
+    out = cal.calibrate(RKB, tmp_path, factors="C,D", results=table6, budget=12)
+    assert out.runs_reused == 13 and set(out.reused["source"]) == {"external"}
+    assert int(out.summary.loc[0, "initial_points"]) == 0  # 7 of its 9 distinct points lie in the box
+    assert f.started == out.runs_used
+
+
+# --------------------------------------------------------------------------- the real engine
+
+
+@pytest.mark.liggghts
+def test_smoke_calibrate_on_liggghts(tmp_path):
+    """A small real calibration: runs through job directories, a status either way, and a rerun
+    that simulates nothing. (The smoke pile is too small for a meaningful angle.)"""
+    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "6", "--jobs", "2", "--initial", "4",
+              "--quiet")
+    assert res.exit_code == 0, res.output
+    s = pd.read_csv(tmp_path / "calibrate" / "summary.csv").iloc[0]
+    assert s["status"] in cal.STATUSES and s["runs_used"] <= 6
+    runs = pd.read_csv(tmp_path / "calibrate" / "runs.csv")
+    assert len(runs) == s["runs_used"]
+    for r in runs.itertuples():
+        assert jobs.load_result(jobs.job_dir(tmp_path, r.job_id)) is not None
+    again = cal.calibrate(None, tmp_path, budget=6, jobs=2, initial=4)
+    assert again.runs_new == 0 and again.best == {k: float(s[k]) for k in again.symbols}
+
+
+@pytest.mark.parametrize("factors", ["C", "C,D,E"])
+def test_one_and_three_factors(fake, tmp_path, factors):
+    """k = 1 (roots, a line plot) and k = 3 (sampled level set, a slice plot) work the same way."""
+    fake(response=lambda p: quadratic(p) + 2.0 * (p["restitution_pp"] - 0.25))
+    out = cal.calibrate(SMOKE, tmp_path, factors=factors, budget=25)
+    k = len(factors.split(","))
+    assert out.symbols == factors.split(",") and len(out.best) == k
+    assert out.status == "converged" and out.relative_error <= 0.01
+    assert len(out.solutions) and np.allclose(out.solutions["predicted_repose_angle"], TARGET, atol=0.05)
+    assert (tmp_path / "calibrate" / "surface.png").read_bytes()[:8] == PNG
+
+
+def test_budget_of_one_run_reports_that_run(fake, tmp_path):
+    fake()
+    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "1", "--quiet")
+    assert res.exit_code == 0, res.output
+    s = pd.read_csv(tmp_path / "calibrate" / "summary.csv").iloc[0]
+    assert s["status"] == "not_converged" and s["runs_used"] == 1 and s["n_at_best"] == 1
+    assert "no surrogate" in res.stdout and "solutions: none" in res.stdout
