@@ -335,11 +335,14 @@ def _vm_hwm_kb(pid: int) -> int | None:
 
 
 def _group_members(pgid: int) -> set[int]:
-    members = set()
+    """The run's processes: its process group and every descendant of its leader.
+
+    Descendants too, because Open MPI starts the ranks in process groups of their own."""
+    group, parent = set(), {}
     try:
         entries = os.listdir("/proc")
     except OSError:
-        return members
+        return group
     for name in entries:
         if not name.isdigit():
             continue
@@ -348,10 +351,17 @@ def _group_members(pgid: int) -> set[int]:
                 stat = fh.read()
             # the command may hold spaces and parentheses: fields start after the last ')'
             fields = stat.rsplit(")", 1)[1].split()
+            parent[int(name)] = int(fields[1])
             if int(fields[2]) == pgid:
-                members.add(int(name))
+                group.add(int(name))
         except (OSError, ValueError, IndexError):
             continue
+    members = set(group) | {pgid}
+    grown = True
+    while grown:
+        kids = {pid for pid, ppid in parent.items() if ppid in members and pid not in members}
+        members |= kids
+        grown = bool(kids)
     return members
 
 
