@@ -52,23 +52,30 @@ def _batch(w: Path, *, jobs_n: int, ranks: int = 1, backend=None) -> tuple[float
     return wall, runs, results
 
 
-def _row(label: str, wall: float, results: list[dict]) -> str:
+def _row(label: str, wall: float, results: list[dict], la: tuple[float, float]) -> str:
     per = [r["wall_time"] for r in results]
     return (f"| {label} | {wall:.1f} | {statistics.mean(per):.1f} | {RUNS / wall * 60:.2f} | "
-            f"{', '.join(f'{x:.1f}' for x in per)} |")
+            f"{', '.join(f'{x:.1f}' for x in per)} | {la[0]:.2f} / {la[1]:.2f} |")
+
+
+def _loaded(fn):
+    """fn() and the 1-minute load average before and after it (this benchmark's own runs included)."""
+    before = load()
+    out = fn()
+    return out, (before, load())
 
 
 def bench_jobs() -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        t1, _, r1 = _batch(Path(tmp, "j1"), jobs_n=1)
-        t2, _, r2 = _batch(Path(tmp, "j2"), jobs_n=2)
-        tm, _, rm = _batch(Path(tmp, "m2"), jobs_n=1, ranks=2)
+        (t1, _, r1), l1 = _loaded(lambda: _batch(Path(tmp, "j1"), jobs_n=1))
+        (t2, _, r2), l2 = _loaded(lambda: _batch(Path(tmp, "j2"), jobs_n=2))
+        (tm, _, rm), lm = _loaded(lambda: _batch(Path(tmp, "m2"), jobs_n=1, ranks=2))
     print(f"\n### Throughput: {RUNS} smoke runs (cases/smoke.toml, 100 beans), {backends.cores()} cores\n")
-    print("| layout | batch wall s | mean run wall s | runs / min | per-run wall s |")
-    print("|---|---:|---:|---:|---|")
-    print(_row("--jobs 1 (1 rank)", t1, r1))
-    print(_row("--jobs 2 (1 rank each)", t2, r2))
-    print(_row("--jobs 1 --mpi 2", tm, rm))
+    print("| layout | batch wall s | mean run wall s | runs / min | per-run wall s | load before / after |")
+    print("|---|---:|---:|---:|---|---|")
+    print(_row("--jobs 1 (1 rank)", t1, r1, l1))
+    print(_row("--jobs 2 (1 rank each)", t2, r2, l2))
+    print(_row("--jobs 1 --mpi 2", tm, rm, lm))
     print(f"\nspeed-up --jobs 2 / --jobs 1 = **{t1 / t2:.2f}x** (target >= 1.8x); "
           f"2 jobs x 1 rank vs 1 job x 2 ranks = **{tm / t2:.2f}x** in favour of "
           f"{'jobs' if tm > t2 else 'ranks'}")
