@@ -91,11 +91,13 @@ def rkb(case_path: str = "cases/rkb.toml", ranks=(1, 2), workdir: str = "work-be
         r = jobs.run_job(case, case.defaults(), 0, ROOT / workdir, ranks=k)
         rows.append((k, r))
     print(f"\n### One `{case_path}` run ({case.process.bean_count} beans) on 1 and 2 MPI ranks\n")
-    print("| ranks | status | beans | lost | simulated s | wall s | peak RSS MB | repose angle deg (L / R / sd) | cached |")
-    print("|---:|---|---:|---:|---:|---:|---:|---|---|")
+    print("| ranks | status | beans | lost | simulated s | wall s | peak RSS per rank MB | peak RSS all ranks MB "
+          "| repose angle deg (L / R / sd) | cached |")
+    print("|---:|---|---:|---:|---:|---:|---:|---:|---|---|")
     for k, r in rows:
         print(f"| {k} | {r['status']} | {r['bean_count']} | {r['beans_lost']} | {r['sim_time']:.2f} | "
-              f"{r['wall_time']:.0f} | {r['peak_memory_mb']:.0f} | {r['repose_angle']:.2f} "
+              f"{r['wall_time']:.0f} | {r['peak_memory_mb']:.0f} | {r['peak_memory_total_mb']:.0f} | "
+              f"{r['repose_angle']:.2f} "
               f"({r['repose_angle_left']:.2f} / {r['repose_angle_right']:.2f} / {r['repose_angle_std']:.2f}) | "
               f"{r['cached']} |")
     if len(rows) == 2:

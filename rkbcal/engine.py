@@ -206,7 +206,7 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
         timed_out = False
         status = None
         rusage = None
-        memory = _MemoryProbe(proc.pid)
+        memory = _MemoryProbe(proc.pid, engine_name=Path(argv[argv.index("-in") - 1]).name)
         try:
             write_pid_record(job_dir / PID_NAME, proc.pid)
             while True:
@@ -296,10 +296,13 @@ class _MemoryProbe:
     Not wait4's ru_maxrss: that survives exec, so it reports the Python driver's
     own size at fork for any engine smaller than the driver."""
 
-    def __init__(self, pgid: int, scan_every: float = 0.5):
+    def __init__(self, pgid: int, scan_every: float = 0.5, engine_name: str | None = None):
         self.pgid = pgid
         self.peaks: dict[int, int] = {}  # pid -> VmHWM kB
+        self.names: dict[int, str] = {}  # pid -> /proc comm
         self.scan_every = scan_every
+        # /proc comm is the executable's name cut to 15 characters
+        self.engine_name = engine_name[:15] if engine_name else None
         self._members = {pgid}
         self._last_scan = 0.0
 
@@ -308,19 +311,37 @@ class _MemoryProbe:
         if now - self._last_scan > self.scan_every:
             self._last_scan = now
             self._members |= _group_members(self.pgid)
+            for pid in self._members:  # again each scan: the leader is setpriv until it execs
+                self.names[pid] = _comm(pid) or self.names.get(pid, "")
         for pid in list(self._members):
             hwm = _vm_hwm_kb(pid)
             if hwm is None:
                 continue
             self.peaks[pid] = max(self.peaks.get(pid, 0), hwm)
 
+    def _engine_peaks(self) -> list[int]:
+        """The ranks' peaks. Not the MPI helpers: a 1-rank run starts a singleton orted,
+        mpirun runs beside its ranks; neither is the engine's memory."""
+        ranks = [kb for pid, kb in self.peaks.items() if self.engine_name and self.names.get(pid) == self.engine_name]
+        return ranks or list(self.peaks.values())
+
     @property
     def peak_mb(self) -> float:
-        return max(self.peaks.values()) / 1024.0 if self.peaks else float("nan")
+        peaks = self._engine_peaks()
+        return max(peaks) / 1024.0 if peaks else float("nan")
 
     @property
     def total_mb(self) -> float:
-        return sum(self.peaks.values()) / 1024.0 if self.peaks else float("nan")
+        peaks = self._engine_peaks()
+        return sum(peaks) / 1024.0 if peaks else float("nan")
+
+
+def _comm(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/comm") as fh:
+            return fh.read().strip()
+    except OSError:
+        return ""
 
 
 def _vm_hwm_kb(pid: int) -> int | None:

@@ -132,6 +132,7 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
             (scratch / name).write_text(text)
         atomic_write_json(scratch / PARAMS_NAME, spec.params)
         started = time.time()
+        _prefetch_analysis()
         er = be.run(scratch, DECK_NAME, ranks=spec.params["mpi_ranks"], timeout=run_timeout, binary=exe)
         atomic_write_json(scratch / ENGINE_NAME, {**er.to_dict(), "started_at": started, "backend": be.name})
     except BaseException:  # stopped or refused before the engine finished: nothing worth keeping
@@ -142,6 +143,23 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
     out = {**result, "cached": False}
     lock.record(workdir, out)
     return out
+
+
+def _prefetch_analysis() -> None:
+    """Import the pile analysis (numpy, scipy, pandas: ~0.5 s) while the engine runs, not after."""
+    import sys
+    import threading
+
+    if "rkbcal.pile" in sys.modules:
+        return
+
+    def load():
+        try:
+            from . import pile  # noqa: F401
+        except Exception:  # analyse() imports it again and reports any error there
+            pass
+
+    threading.Thread(target=load, name="rkbcal-prefetch", daemon=True).start()
 
 
 def _record(scratch: Path, final: Path, case: Case, spec: JobSpec, er: engine.EngineRun, started: float,

@@ -11,9 +11,10 @@ import shutil
 import sys
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
-import pandas as pd
+if TYPE_CHECKING:  # pandas costs 0.3 s to import; `rkbcal run` never needs it
+    import pandas as pd
 
 from . import engine, jobs, lock
 from .case import Case, load_case
@@ -62,6 +63,8 @@ def require(path: Path, produced_by: str) -> Path:
 
 
 def read_csv(path: Path, required: Sequence[str] = ()) -> pd.DataFrame:
+    import pandas as pd
+
     try:
         frame = pd.read_csv(path)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
@@ -77,6 +80,8 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
     """External results (EDEM runs, the paper's tables): one column per factor named by
     its name or symbol (natural units), `repose_angle` in degrees, optional seed/point.
     Factors not given are taken at the case default. Returns columns by symbol."""
+    import pandas as pd
+
     path = Path(path)
     if not path.is_file():
         raise InputError("results file not found", file=str(path))
@@ -111,6 +116,8 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
 
 
 def _numeric_column(raw: pd.DataFrame, col: str, path: Path) -> pd.Series:
+    import pandas as pd
+
     values = pd.to_numeric(raw[col], errors="coerce")
     bad = values.index[values.isna()]
     if len(bad):
@@ -234,6 +241,8 @@ def run_points(case: Case, design: pd.DataFrame, workdir: str | Path, *, repeats
     columns = ["point", "repeat", "seed", *symbols, *RUN_COLUMNS[3:]]
     if n_retries:
         columns.append("attempt")
+    import pandas as pd
+
     return pd.DataFrame(rows, columns=columns)
 
 

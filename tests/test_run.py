@@ -31,7 +31,9 @@ def test_smoke_run_is_a_valid_pile(smoke_run, smoke_case):
     assert 10.0 < r["repose_angle"] < 50.0
     assert r["sim_time"] < smoke_case.process.max_time
     assert r["liggghts_version"].startswith("LIGGGHTS-PUBLIC")
-    assert r["peak_memory_mb"] > 1 and r["wall_time"] > 0
+    assert 10 < r["peak_memory_mb"] < 1000 and r["wall_time"] > 0
+    # one rank: the total is that rank, not the singleton orted Open MPI starts beside it
+    assert r["peak_memory_total_mb"] == r["peak_memory_mb"]
     assert r["rayleigh_fraction"] == pytest.approx(smoke_case.numerics.timestep_fraction, abs=0.01)
 
 
