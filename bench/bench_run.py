@@ -10,7 +10,6 @@ side in one invocation.
 
 from __future__ import annotations
 
-import shutil
 import statistics
 import subprocess
 import sys
