@@ -79,9 +79,8 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rkbcal import engine, jobs  # noqa: E402
+from rkbcal import testing  # noqa: E402
 from rkbcal.case import load_case  # noqa: E402
-from rkbcal.util import atomic_write_json  # noqa: E402
 
 CASE = ROOT / "cases" / "rkb.toml"
 PAPER = ROOT / "tests" / "data" / "paper"
@@ -167,39 +166,21 @@ def emulator_rpa(point: dict) -> float:
     return y
 
 
-class EmulatorEngine:
+class EmulatorEngine(testing.SyntheticEngine):
     """Replaces jobs.run_job: real job ids and directories, the emulator's angle plus seed noise."""
 
+    wall_time = 0.0
+
     def __init__(self, bench_seed: int, noise: float):
+        super().__init__()
         self.bench_seed = int(bench_seed)
         self.noise = float(noise)
-        self.started = 0
 
-    def __call__(self, case, point, seed, workdir, *, ranks=None, timeout=None, **_):
-        spec = jobs.job_spec(case, point, seed, ranks)
-        d = jobs.job_dir(workdir, spec.job_id)
-        cached = jobs.load_result(d)
-        if cached is not None:
-            return {**cached, "cached": True}
-        self.started += 1
+    def respond(self, case, spec, seed, job_dir):
         full = spec.params["point"]
         h = int(hashlib.sha256(f"{self.bench_seed}:{spec.job_id}".encode()).hexdigest()[:15], 16)
         eps = float(np.random.default_rng(h).normal(0.0, self.noise))
-        angle = emulator_rpa(full) + eps
-        result = {"status": "ok", "message": "", "repose_angle": angle, "job_id": spec.job_id, "seed": int(seed),
-                  "point": full, "wall_time": 0.0, "bean_count": case.process.bean_count,
-                  "mpi_ranks": spec.params["mpi_ranks"], "emulator_true": emulator_rpa(full)}
-        d.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(d / jobs.PARAMS_NAME, spec.params)
-        atomic_write_json(d / jobs.RESULT_NAME, result)
-        return {**result, "cached": False}
-
-
-def install(bench_seed: int, noise: float) -> EmulatorEngine:
-    fake = EmulatorEngine(bench_seed, noise)
-    jobs.run_job = fake
-    engine.find_liggghts = lambda binary=None: "/bin/true"
-    return fake
+        return {"repose_angle": emulator_rpa(full) + eps, "emulator_true": emulator_rpa(full)}
 
 
 def true_re(values: dict) -> float:
@@ -218,8 +199,8 @@ def run_chain(bench_seed: int, noise: float, jobs_n: int, keep: Path | None = No
     from rkbcal.stages.screen import screen
     from rkbcal.stages.validate import validate_stage
 
-    install(bench_seed, noise)
-    with tempfile.TemporaryDirectory(prefix="bench-cal-chain-") as tmp:
+    with testing.installed(EmulatorEngine(bench_seed, noise)), \
+            tempfile.TemporaryDirectory(prefix="bench-cal-chain-") as tmp:
         w = keep or Path(tmp)
         s = screen(CASE, w, jobs=jobs_n)
         note = ""
@@ -253,8 +234,7 @@ def run_calibrate(bench_seed: int, noise: float, jobs_n: int, budget: int, keep:
                   **kw) -> dict:
     from rkbcal.stages.calibrate import calibrate
 
-    install(bench_seed, noise)
-    with tempfile.TemporaryDirectory(prefix="bench-cal-gp-") as tmp:
+    with testing.installed(EmulatorEngine(bench_seed, noise)), tempfile.TemporaryDirectory(prefix="bench-cal-gp-") as tmp:
         w = keep or Path(tmp)
         out = calibrate(CASE, w, factors="C,D", budget=budget, jobs=jobs_n, seed=bench_seed, plots=keep is not None,
                         **kw)

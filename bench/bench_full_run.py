@@ -33,9 +33,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import bench_chain  # noqa: E402
-from rkbcal import engine, jobs, pipeline, report  # noqa: E402
+from rkbcal import engine, pipeline, report, testing  # noqa: E402
 from rkbcal.case import load_case  # noqa: E402
-from rkbcal.util import atomic_write_json  # noqa: E402
 
 SMOKE = ROOT / "cases" / "smoke.toml"
 RKB = ROOT / "cases" / "rkb.toml"
@@ -77,49 +76,33 @@ def smoke(jobs_n: int, keep: str | None) -> None:
     print(f"\nwork directory: {w}")
 
 
-class _PaperLikeEngine:
+class _PaperLikeEngine(testing.SyntheticEngine):
     """jobs.run_job stand-in: the paper's first-order screening model (Table 4, coded), no LIGGGHTS."""
 
     COEF = {"C": 8.76, "D": 4.29}  # Table 4's significant ones; the rest is noise of the size of Table 4's MSE
+    wall_time = 0.0
 
     def __init__(self, case):
+        super().__init__()
         self.factors = {f.name: f for f in case.factors}
-        self.started = 0
 
-    def __call__(self, case, point, seed, workdir, *, ranks=None, timeout=None, **_):
-        spec = jobs.job_spec(case, point, seed, ranks)
-        d = jobs.job_dir(workdir, spec.job_id)
-        cached = jobs.load_result(d)
-        if cached is not None:
-            return {**cached, "cached": True}
-        self.started += 1
+    def respond(self, case, spec, seed, job_dir):
         coded = {self.factors[n].symbol: (v - self.factors[n].centre) / self.factors[n].half_range
                  for n, v in spec.params["point"].items()}
         y = 29.74 + 1.5 * math.sin(1.7 * seed + 3.0 * sum(coded.values()))
         y += sum(c * coded[s] for s, c in self.COEF.items())
-        res = {"status": "ok", "message": "", "repose_angle": y, "job_id": spec.job_id, "seed": int(seed),
-               "wall_time": 0.0, "mpi_ranks": 1}
-        d.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(d / jobs.PARAMS_NAME, spec.params)
-        atomic_write_json(d / jobs.RESULT_NAME, res)
-        return {**res, "cached": False}
+        return {"repose_angle": y, "mpi_ranks": 1}
 
 
 def paper_counts() -> tuple[list[dict], int, dict]:
     """Distinct simulations per stage of the paper preset on cases/rkb.toml (synthetic engine)."""
     case = load_case(RKB)
-    fake = _PaperLikeEngine(case)
-    real_run_job, real_find = jobs.run_job, engine.find_liggghts
-    jobs.run_job, engine.find_liggghts = fake, (lambda binary=None: "/bin/true")
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            out = pipeline.full_run(RKB, tmp, preset="paper", stage_options={"optimize_seeds": 1,
-                                                                             "optimize_iterations": 100})
-            rows = [{"stage": s.stage, "simulations": s.simulations, "new": s.new_jobs} for s in out.stages
-                    if s.stage not in ("lab", "optimize")]
-            return rows, out.simulations, dict(out.decisions)
-    finally:
-        jobs.run_job, engine.find_liggghts = real_run_job, real_find
+    with testing.installed(_PaperLikeEngine(case)), tempfile.TemporaryDirectory() as tmp:
+        out = pipeline.full_run(RKB, tmp, preset="paper", stage_options={"optimize_seeds": 1,
+                                                                         "optimize_iterations": 100})
+        rows = [{"stage": s.stage, "simulations": s.simulations, "new": s.new_jobs} for s in out.stages
+                if s.stage not in ("lab", "optimize")]
+        return rows, out.simulations, dict(out.decisions)
 
 
 def paper(single: float | None, source: str | None, measure: bool, jobs_n: int) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from .cli_common import progress as _progress
+from .cli_common import run_options
 from .errors import InputError
 from .pipeline import PRESETS
 
@@ -39,8 +40,6 @@ def _print_report(res) -> None:
 @click.option("--preset", default="paper", show_default=True, type=click.Choice(sorted(PRESETS)),
               help="paper: the case's repeats, 8 ascent steps, 5 CCD centre points; smoke: 1 repeat, 3 steps, "
                    "2 centre points, 2 validation repeats.")
-@click.option("--jobs", "jobs_n", default=1, show_default=True, type=click.IntRange(min=1),
-              help="Simulations run concurrently.")
 @click.option("--repeats", default=None, type=click.IntRange(min=1),
               help="Repeats per point in screen, ascent and ccd (overrides the preset).")
 @click.option("--steps", default=None, type=click.IntRange(min=2), help="Points on the ascent path.")
@@ -51,9 +50,7 @@ def _print_report(res) -> None:
               help="Simulations at the recommended point (default: preset, else the case's run.repeats).")
 @click.option("--factors", default=None, metavar="C,D",
               help="Force the ascent's factors instead of the rule (significant, topped up by |t| to two).")
-@click.option("--mpi", "ranks", default=None, type=click.IntRange(min=1), help="MPI ranks per simulation.")
-@click.option("--timeout", default=None, type=click.FloatRange(min=1), help="Wall-clock limit per run, s.")
-@click.option("--quiet", is_flag=True, help="No per-run progress lines on stderr.")
+@run_options("pipeline")
 def full_run_cmd(case_path, workdir, lab, preset, jobs_n, repeats, steps, step, center_points, validate_repeats,
                  factors, ranks, timeout, quiet):
     """lab -> screen -> ascent -> ccd -> optimize -> validate on W unattended, then W/report/report.html."""

@@ -21,7 +21,7 @@ from typing import Any, Mapping
 from . import __version__, deck, engine, geometry
 from .case import Case
 from .errors import InputError
-from .util import atomic_write_json, atomic_write_text
+from .util import atomic_write_json
 
 DECK_NAME = "in.rcm"
 RESULT_NAME = "result.json"

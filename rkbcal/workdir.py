@@ -35,7 +35,7 @@ def stage_dir(workdir: str | Path, stage: str) -> Path:
 
 def init_workdir(workdir: str | Path, case_path: str | Path) -> Case:
     """Validate the case and copy it into W (the first stage does this)."""
-    case = load_case(case_path)
+    load_case(case_path)  # bad input stops here, before W exists
     w = Path(workdir)
     w.mkdir(parents=True, exist_ok=True)
     target = w / CASE_NAME

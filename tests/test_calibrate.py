@@ -17,12 +17,11 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal import engine, jobs
+from rkbcal import jobs, testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
 from rkbcal.stages import calibrate as cal
-from rkbcal.util import atomic_write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 RKB = ROOT / "cases" / "rkb.toml"
@@ -38,47 +37,29 @@ def quadratic(point: dict) -> float:
     return 18.0 + 12.0 * c + 6.0 * d + 4.0 * c * c - 2.0 * c * d
 
 
-class FakeEngine:
-    """Replaces jobs.run_job: the same job ids and directories, a synthetic angle, no LIGGGHTS."""
+class FakeEngine(testing.SyntheticEngine):
+    """The quadratic plus optional per-job noise, failures, and a Ctrl-C after `stop_after` runs."""
 
     def __init__(self, response=quadratic, noise: float = 0.0, fail=None, stop_after: int | None = None):
-        self.response, self.noise, self.fail, self.stop_after = response, noise, fail, stop_after
-        self.started = 0
-        self.calls: list[tuple] = []
+        super().__init__(lambda point, seed: response(point), fail)
+        self.noise, self.stop_after = noise, stop_after
 
-    def __call__(self, case, point, seed, workdir, *, ranks=None, timeout=None, **_):
-        spec = jobs.job_spec(case, point, seed, ranks)
-        d = jobs.job_dir(workdir, spec.job_id)
-        cached = jobs.load_result(d)
-        if cached is not None:
-            return {**cached, "cached": True}
+    def before_run(self, spec, seed):
         if self.stop_after is not None and self.started >= self.stop_after:
             raise KeyboardInterrupt("interrupted by the test")
-        self.started += 1
-        full = spec.params["point"]
-        self.calls.append((round(full["static_friction_pp"], 12), round(full["rolling_friction_pp"], 12), seed))
-        bad = bool(self.fail and self.fail(full, seed))
-        eps = 0.0
-        if self.noise:
+
+    def respond(self, case, spec, seed, job_dir):
+        out = super().respond(case, spec, seed, job_dir)
+        if self.noise and out["repose_angle"] is not None:
             h = int(hashlib.sha256(spec.job_id.encode()).hexdigest()[:15], 16)
-            eps = float(np.random.default_rng(h).normal(0.0, self.noise))
-        result = {"status": "failed" if bad else "ok", "message": "synthetic failure" if bad else "",
-                  "repose_angle": None if bad else self.response(full) + eps, "job_id": spec.job_id,
-                  "seed": int(seed), "point": full, "wall_time": 0.01, "bean_count": case.process.bean_count,
-                  "mpi_ranks": spec.params["mpi_ranks"]}
-        d.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(d / jobs.PARAMS_NAME, spec.params)
-        atomic_write_json(d / jobs.RESULT_NAME, result)
-        return {**result, "cached": False}
+            out["repose_angle"] += float(np.random.default_rng(h).normal(0.0, self.noise))
+        return out
 
 
 @pytest.fixture
 def fake(monkeypatch):
     def install(**kw):
-        f = FakeEngine(**kw)
-        monkeypatch.setattr(jobs, "run_job", f)
-        monkeypatch.setattr(engine, "find_liggghts", lambda binary=None: "/bin/true")
-        return f
+        return testing.install(monkeypatch, FakeEngine(**kw))
 
     return install
 

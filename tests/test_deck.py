@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from rkbcal import deck, geometry
-from rkbcal.case import load_case
 
 POINT = {"A": 0.27, "B": 14.5e6, "C": 0.321, "D": 0.0456, "E": 0.211, "F": 0.432, "G": 0.0789, "H": 0.345}
 

@@ -20,10 +20,9 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal import engine, jobs, pipeline
+from rkbcal import pipeline, testing
 from rkbcal.cli import main
 from rkbcal.errors import InputError
-from rkbcal.util import atomic_write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 RKB = ROOT / "cases" / "rkb.toml"
@@ -47,37 +46,20 @@ def c_only_response(point: dict, seed: int) -> float:
     return 12.0 + 30.0 * c + 20.0 * point["rolling_friction_pp"] + noise
 
 
-class FakeEngine:
-    """Replaces jobs.run_job: same job ids and directories, a synthetic result, no LIGGGHTS."""
+class FakeEngine(testing.SyntheticEngine):
+    """A synthetic response, with the wall time and ranks the report's cost table reads."""
 
     def __init__(self, response=linear_response, ranks: int = 1, wall: float = 36.0):
-        self.response = response
-        self.started = 0
-        self.ranks = ranks
-        self.wall = wall
+        super().__init__(response)
+        self.ranks, self.wall_time = ranks, wall
 
-    def __call__(self, case, point, seed, workdir, *, ranks=None, timeout=None, **_):
-        spec = jobs.job_spec(case, point, seed, ranks)
-        d = jobs.job_dir(workdir, spec.job_id)
-        cached = jobs.load_result(d)
-        if cached is not None:
-            return {**cached, "cached": True}
-        self.started += 1
-        full = spec.params["point"]
-        result = {"status": "ok", "message": "", "repose_angle": self.response(full, seed), "job_id": spec.job_id,
-                  "seed": int(seed), "point": full, "wall_time": self.wall, "mpi_ranks": self.ranks,
-                  "bean_count": case.process.bean_count, "liggghts_version": "3.8.0 (fake)"}
-        d.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(d / jobs.PARAMS_NAME, spec.params)
-        atomic_write_json(d / jobs.RESULT_NAME, result)
-        return {**result, "cached": False}
+    def respond(self, case, spec, seed, job_dir):
+        return {**super().respond(case, spec, seed, job_dir), "mpi_ranks": self.ranks,
+                "liggghts_version": "3.8.0 (fake)"}
 
 
 def install_fake(monkeypatch, **kw) -> FakeEngine:
-    fake = FakeEngine(**kw)
-    monkeypatch.setattr(jobs, "run_job", fake)
-    monkeypatch.setattr(engine, "find_liggghts", lambda binary=None: "/bin/true")
-    return fake
+    return testing.install(monkeypatch, FakeEngine(**kw))
 
 
 FAST = {"optimize_seeds": 2, "optimize_iterations": 200}
@@ -195,8 +177,12 @@ def test_stage_failure_is_recorded_and_cli_exits_2(monkeypatch, tmp_path):
 def test_cli_full_run_prints_the_chain_and_the_report(fake_engine, tmp_path):
     w = tmp_path / "w"
     res = CliRunner().invoke(main, ["full-run", str(SMOKE), "--workdir", str(w), "--preset", "smoke", "--jobs", "2",
-                                    "--validate-repeats", "3", "--steps", "3", "--center-points", "3"])
+                                    "--validate-repeats", "3", "--steps", "3", "--center-points", "3",
+                                    "--retries", "0", "--backend", "local"])
     assert res.exit_code == 0, res.output + res.stderr
+    # the stage commands' run options (backend, retries) reach the chain's runs
+    start = (w / "pipeline" / "stage.log").read_text().splitlines()[0]
+    assert "backend local jobs 2" in start and "retries 0" in start, start
     out = res.stdout
     for stage in ("screen", "ascent", "ccd", "optimize", "validate"):
         assert f"== {stage}" in out

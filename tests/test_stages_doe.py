@@ -22,7 +22,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal import designs, engine, jobs
+from rkbcal import designs, engine, jobs, testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
@@ -30,7 +30,6 @@ from rkbcal.rsm import QuadraticModel, eval_polynomial
 from rkbcal.stages.ascent import ascent
 from rkbcal.stages.ccd import ccd
 from rkbcal.stages.screen import screen
-from rkbcal.util import atomic_write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 RKB = ROOT / "cases" / "rkb.toml"
@@ -67,37 +66,11 @@ def synthetic_angle(point: dict, seed: int) -> float:
     return 10.0 + 40.0 * c + 60.0 * d + 0.2 * math.sin(7.0 * seed + 3.0 * c)
 
 
-class FakeEngine:
-    """Replaces jobs.run_job: same job ids and directories, a synthetic result, no LIGGGHTS."""
-
-    def __init__(self):
-        self.started = 0
-        self.fail = lambda point, seed: False
-
-    def __call__(self, case, point, seed, workdir, *, ranks=None, timeout=None, **_):
-        spec = jobs.job_spec(case, point, seed, ranks)
-        d = jobs.job_dir(workdir, spec.job_id)
-        cached = jobs.load_result(d)
-        if cached is not None:
-            return {**cached, "cached": True}
-        self.started += 1
-        full = spec.params["point"]
-        bad = self.fail(full, seed)
-        result = {"status": "failed" if bad else "ok", "message": "synthetic failure" if bad else "",
-                  "repose_angle": None if bad else synthetic_angle(full, seed), "job_id": spec.job_id,
-                  "seed": int(seed), "point": full, "wall_time": 0.01, "bean_count": case.process.bean_count}
-        d.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(d / jobs.PARAMS_NAME, spec.params)
-        atomic_write_json(d / jobs.RESULT_NAME, result)
-        return {**result, "cached": False}
-
-
 @pytest.fixture
 def fake_engine(monkeypatch):
-    fake = FakeEngine()
-    fake.real_run_job = jobs.run_job
-    monkeypatch.setattr(jobs, "run_job", fake)
-    monkeypatch.setattr(engine, "find_liggghts", lambda binary=None: "/bin/true")
+    real_run_job = jobs.run_job
+    fake = testing.install(monkeypatch, testing.SyntheticEngine(synthetic_angle))
+    fake.real_run_job = real_run_job
     return fake
 
 

@@ -16,12 +16,12 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal import engine, jobs
+from rkbcal import jobs, testing
 from rkbcal.case import load_case
 from rkbcal.errors import InputError
 from rkbcal.geometry import layout
 from rkbcal.stages import study as st
-from rkbcal.util import atomic_write_json, atomic_write_text
+from rkbcal.util import atomic_write_text
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "cases" / "smoke.toml"
@@ -261,29 +261,18 @@ def fake_ke(t):
 FAKE_ANGLES = [(1.0, 40.0), (2.0, 38.0), (3.0, 32.0), (4.0, 30.0)]  # from time -> angle of the dumped cone
 
 
-class FakeEngine:
+class FakeEngine(testing.SyntheticEngine):
     """jobs.run_job without LIGGGHTS: real job dirs; the moment run gets ke.dat and dumps."""
-
-    def __init__(self):
-        self.started = 0
 
     @staticmethod
     def angle(speed, seed):
         return 30.0 - 40.0 * speed + 0.2 * math.sin(7.0 * seed + 100 * speed)
 
-    def __call__(self, case, point, seed, workdir, *, ranks=None, timeout=None, **_):
-        spec = jobs.job_spec(case, point, seed, ranks)
-        d = jobs.job_dir(workdir, spec.job_id)
-        cached = jobs.load_result(d)
-        if cached is not None:
-            return {**cached, "cached": True}
-        self.started += 1
+    def respond(self, case, spec, seed, d):
         v = case.process.lift_speed
-        d.mkdir(parents=True, exist_ok=True)
         (d / "post").mkdir(exist_ok=True)
         fixed = case.process.measurement_moment
-        result = {"status": "ok", "message": "", "job_id": spec.job_id, "seed": int(seed), "point": spec.params["point"],
-                  "wall_time": 1.0 / v, "peak_memory_mb": 40.0, "lift_start_time": 0.7, "cached": False}
+        result = {"wall_time": 1.0 / v, "peak_memory_mb": 40.0, "lift_start_time": 0.7}
         if fixed is None:
             result.update({"repose_angle": self.angle(v, seed), "sim_time": 0.7 + 0.03 / v + 0.2,
                            "stop_reason": "settled"})
@@ -305,17 +294,12 @@ class FakeEngine:
                 (d / "post" / f"dump.{step}.txt").write_text(dump_text(atoms, step))
             (d / jobs.FINAL_DUMP).write_text(dump_text(cone(30.0), int(steps[-1]) + 7))
             result.update({"repose_angle": 30.0, "sim_time": float(t[-1]), "stop_reason": "fixed_moment"})
-        atomic_write_json(d / jobs.PARAMS_NAME, spec.params)
-        atomic_write_json(d / jobs.RESULT_NAME, result)
         return result
 
 
 @pytest.fixture
 def fake_engine(monkeypatch):
-    fake = FakeEngine()
-    monkeypatch.setattr(jobs, "run_job", fake)
-    monkeypatch.setattr(engine, "find_liggghts", lambda binary=None: "/bin/true")
-    return fake
+    return testing.install(monkeypatch, FakeEngine())
 
 
 def test_fake_study_end_to_end(fake_engine, tmp_path):
