@@ -130,24 +130,25 @@ def read_dump(path: str | os.PathLike) -> Dump:
     A final snapshot cut short (the run was killed while writing) is skipped
     when an earlier complete one exists; with none complete, InputError.
     """
-    name = str(path)
-    lines = _read_lines(path)
-    snaps = _scan_snapshots(lines, name)
-    complete = [s for s in snaps if s.problem is None]
-    if not complete:
-        raise InputError(snaps[-1].problem, file=name)
-    return _parse_snapshot(lines, complete[-1], name)
+    lines, complete = _complete_snapshots(path)
+    return _parse_snapshot(lines, complete[-1], str(path))
 
 
 def read_dumps(path: str | os.PathLike) -> list[Dump]:
     """Return every complete snapshot of a dump, in file order."""
+    lines, complete = _complete_snapshots(path)
+    return [_parse_snapshot(lines, s, str(path)) for s in complete]
+
+
+def _complete_snapshots(path) -> tuple[list[str], list[_Snapshot]]:
+    """The dump's lines and its complete snapshots (InputError naming the problem when none is)."""
     name = str(path)
     lines = _read_lines(path)
     snaps = _scan_snapshots(lines, name)
     complete = [s for s in snaps if s.problem is None]
     if not complete:
         raise InputError(snaps[-1].problem, file=name)
-    return [_parse_snapshot(lines, s, name) for s in complete]
+    return lines, complete
 
 
 def _read_lines(path) -> list[str]:
