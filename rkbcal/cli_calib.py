@@ -8,7 +8,7 @@ import pandas as pd
 
 from .cli_common import num
 from .cli_common import progress as _progress
-from .cli_common import run_options
+from .cli_common import case_option, echo_footer, run_options
 
 from .stages.optimize import REGIONS, SPACES, THRESHOLD_COLUMN
 from .stages.validate import POINTS
@@ -20,13 +20,11 @@ def _f(v, fmt=".6g") -> str:
 
 _workdir = click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
                         help="Work directory (holds case.toml, ccd/model.json, ...).")
-_case = click.option("--case", "case_path", default=None, type=click.Path(dir_okay=False),
-                     help="Case file, when the work directory holds none.")
 
 
 @click.command("optimize")
 @_workdir
-@_case
+@case_option
 @click.option("--seeds", default=5, show_default=True, type=click.IntRange(min=1),
               help="Runs per algorithm, seeds 0..N-1.")
 @click.option("--iterations", default=1000, show_default=True, type=click.IntRange(min=1))
@@ -66,14 +64,12 @@ def optimize_cmd(workdir, case_path, seeds, iterations, population, region, spac
     rec = ", ".join(f"{s}={_f(v, '.5g')}" for s, v in out.recommended.items())
     click.echo(f"recommended: {rec} (rule: {RULE}); the optimisers' answers differ only by where on the "
                f"solution set they landed")
-    for note in out.notes:
-        click.echo(f"note: {note}")
-    click.echo(f"files: {out.paths['summary'].parent}/ ({', '.join(p.name for p in out.paths.values())})")
+    echo_footer(out.notes, out.paths)
 
 
 @click.command("validate")
 @_workdir
-@_case
+@case_option
 @click.option("--point", default="recommended", show_default=True, type=click.Choice(POINTS),
               help="Which row of optimize/summary.csv to simulate.")
 @click.option("--repeats", default=None, type=click.IntRange(min=1),
@@ -102,9 +98,7 @@ def validate_cmd(workdir, case_path, point, repeats, jobs_n, alpha, timeout, no_
         click.echo(f"  verdict: {r['verdict']}")
     if out.render_backend:
         click.echo(f"pile image: {out.paths['pile']} ({out.render_backend})")
-    for note in out.notes:
-        click.echo(f"note: {note}")
-    click.echo(f"files: {out.paths['summary'].parent}/ ({', '.join(p.name for p in out.paths.values())})")
+    echo_footer(out.notes, out.paths)
 
 
 def register(main) -> None:

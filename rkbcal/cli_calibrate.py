@@ -6,7 +6,7 @@ import click
 
 from .cli_common import num
 from .cli_common import progress as _progress
-from .cli_common import run_options
+from .cli_common import echo_footer, run_options
 
 
 def _f(v, fmt=".4g") -> str:
@@ -89,12 +89,8 @@ def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors,
                    f"(one angle does not identify {len(out.symbols)} factors)")
     else:
         click.echo(f"solutions: none: the posterior mean does not reach {_f(out.target)} deg in the box")
-    for f in out.failed:
-        click.echo(f"failed: point {f['point']} seed {f['seed']} {f['status']} job {f['job_id']}: {f['message']}")
-    for note in out.notes:
-        click.echo(f"note: {note}")
     click.echo(f"kernel: {s['kernel']}")
-    click.echo(f"files: {out.files['summary'].parent}/ ({', '.join(p.name for p in out.files.values())})")
+    echo_footer(out.notes, out.files, out.failed)
 
 
 def register(main) -> None:

@@ -35,6 +35,20 @@ def num(v, fmt: str = ".4g", nan: str = "nan") -> str:
     return nan if math.isnan(v) else format(v, fmt)
 
 
+case_option = click.option("--case", "case_path", default=None, type=click.Path(dir_okay=False),
+                           help="Case file, when the work directory holds none.")
+
+
+def echo_footer(notes, files, failed=()) -> None:
+    """The end of a stage's printout: its failed runs, its notes, and the folder of its files."""
+    for f in failed:
+        click.echo(f"failed: point {f['point']} seed {f['seed']} {f['status']} job {f['job_id']}: {f['message']}")
+    for note in notes:
+        click.echo(f"note: {note}")
+    folder = next(iter(files.values())).parent
+    click.echo(f"files: {folder}/ ({', '.join(p.name for p in files.values())})")
+
+
 def run_line(done: int, total: int, result: dict, label: str = "") -> str:
     """``[done/total] label status angle job ID (cached) message`` for one finished simulation."""
     angle = result.get("repose_angle")

@@ -6,7 +6,7 @@ import click
 
 from .cli_common import num as _f
 from .cli_common import progress as _progress
-from .cli_common import run_options
+from .cli_common import case_option, echo_footer, run_options
 from .stages.ascent import DEFAULT_STEP, DEFAULT_STEPS
 from .stages.ccd import DEFAULT_CENTER_POINTS
 
@@ -27,12 +27,7 @@ def _common(func):
 
 
 def _footer(out) -> None:
-    for f in out.failed:
-        click.echo(f"failed: point {f['point']} seed {f['seed']} {f['status']} job {f['job_id']}: {f['message']}")
-    for note in out.notes:
-        click.echo(f"note: {note}")
-    folder = next(iter(out.files.values())).parent
-    click.echo(f"files: {folder}/ ({', '.join(p.name for p in out.files.values())})")
+    echo_footer(out.notes, out.files, out.failed)
 
 
 def _runs_line(stage: str, out) -> str:
@@ -76,8 +71,7 @@ def screen_cmd(case_path, workdir, jobs_n, repeats, results, ranks, timeout, qui
 @click.command("ascent")
 @_common
 @run_options("ascent")
-@click.option("--case", "case_path", default=None, type=click.Path(dir_okay=False),
-              help="Case file, when the work directory holds none.")
+@case_option
 @click.option("--step", default=DEFAULT_STEP, show_default=True, type=click.FloatRange(min=0, min_open=True),
               help="Coded move of the base factor (largest |coefficient|) per step.")
 @click.option("--steps", default=DEFAULT_STEPS, show_default=True, type=click.IntRange(min=2),
@@ -116,8 +110,7 @@ def ascent_cmd(workdir, jobs_n, repeats, results, ranks, timeout, quiet, case_pa
 @click.command("ccd")
 @_common
 @run_options("ccd")
-@click.option("--case", "case_path", default=None, type=click.Path(dir_okay=False),
-              help="Case file, when the work directory holds none.")
+@case_option
 @click.option("--center-points", default=DEFAULT_CENTER_POINTS, show_default=True, type=click.IntRange(min=1),
               help="Centre runs of the CCD.")
 @click.option("--factors", default=None, metavar="C,D",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from .cli_common import num as _f
-from .cli_common import progress, run_options
+from .cli_common import echo_footer, progress, run_options
 from .lab import DEFAULT_SPREAD
 from .stages.study import (DEFAULT_DUMP_INTERVAL, DEFAULT_FIXED_MOMENT, DEFAULT_SPEEDS, DEFAULT_TOLERANCE,
                            SPEED_RULES)
@@ -27,9 +27,7 @@ def lab_cmd(inputs, out_dir, spread):
     for r in out.summary.itertuples():
         ci = f"{_f(r.ci95_low)}..{_f(r.ci95_high)}"
         click.echo(f"{r.quantity:<24} {r.pair:<13} {_f(r.mean):>10} {_f(r.sd):>9} {r.n:>4} {ci:>21} {r.unit}")
-    for note in out.notes:
-        click.echo(f"note: {note}")
-    click.echo(f"files: {out_dir}/ ({', '.join(p.name for p in out.files.values())})")
+    echo_footer(out.notes, out.files)
 
 
 @click.command("study")
@@ -85,10 +83,7 @@ def study_cmd(case_path, workdir, speeds, repeats, jobs_n, dump_interval, fixed_
                    f"--set process.measurement_moment={_f(m['t_star'])}")
     for f in out.failed:
         click.echo(f"failed: speed {f['speed']:g} seed {f['seed']} {f['status']} job {f['job_id']}: {f['message']}")
-    for note in out.notes:
-        click.echo(f"note: {note}")
-    folder = next(iter(out.files.values())).parent
-    click.echo(f"files: {folder}/ ({', '.join(p.name for p in out.files.values())})")
+    echo_footer(out.notes, out.files)
 
 
 def _study_progress(done: int, total: int, result: dict) -> None:
