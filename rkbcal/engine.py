@@ -194,7 +194,8 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
     Raises Interrupted when stop_all() stopped it (or was called before it started)."""
     import subprocess
 
-    argv = command(find_liggghts(binary), deck, ranks)
+    exe = find_liggghts(binary)
+    argv = command(exe, deck, ranks)
     job_dir = Path(job_dir)
     if _STOP.is_set():
         raise Interrupted("the driver is stopping")
@@ -206,7 +207,7 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
         timed_out = False
         status = None
         rusage = None
-        memory = _MemoryProbe(proc.pid, engine_name=Path(argv[argv.index("-in") - 1]).name)
+        memory = _MemoryProbe(proc.pid, engine_name=Path(exe).name)
         try:
             write_pid_record(job_dir / PID_NAME, proc.pid)
             while True:
