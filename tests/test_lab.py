@@ -16,6 +16,7 @@ except ModuleNotFoundError:  # pragma: no cover
 
 from rkbcal import lab
 from rkbcal.case import load_case, load_case_dict
+from rkbcal.cli import main
 from rkbcal.errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -31,17 +32,7 @@ def write(folder: Path, name: str, text: str) -> Path:
 
 
 def cli(*args):
-    import click
-
-    from rkbcal.cli_lab import register
-    from rkbcal.cli import _Group
-
-    @click.group(cls=_Group)
-    def group():
-        pass
-
-    register(group)
-    return CliRunner().invoke(group, [str(a) for a in args])
+    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 # --------------------------------------------------------------------------- formulas, by hand

@@ -18,6 +18,7 @@ from click.testing import CliRunner
 
 from rkbcal import jobs, testing
 from rkbcal.case import load_case
+from rkbcal.cli import main
 from rkbcal.errors import InputError
 from rkbcal.geometry import layout
 from rkbcal.stages import study as st
@@ -30,17 +31,7 @@ R = 2.825e-3
 
 
 def cli(*args):
-    import click
-
-    from rkbcal.cli import _Group
-    from rkbcal.cli_lab import register
-
-    @click.group(cls=_Group)
-    def group():
-        pass
-
-    register(group)
-    return CliRunner().invoke(group, [str(a) for a in args])
+    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 def runs_frame(data: dict[float, list], status: dict | None = None) -> pd.DataFrame:
