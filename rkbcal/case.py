@@ -21,9 +21,23 @@ except ModuleNotFoundError:  # pragma: no cover
 
 from . import rolling
 from .errors import InputError
+from .limits import MAX_MPI_RANKS, MAX_REPEATS, MIN_TIMEOUT
 
 # Hertz in LIGGGHTS refuses softer materials (see liggghts-notes.md).
 YOUNGS_MODULUS_FLOOR = 5e6
+# Upper bounds of the factors that have no natural one: far above any seed or wall
+# material (steel is 2e11 Pa; friction and rolling friction of grains are below ~1.5),
+# they catch a unit slip or a typo (1e308) before it overflows the coding.
+YOUNGS_MODULUS_CEILING = 1e12
+FRICTION_CEILING = 10.0
+# Upper bounds of set-up fields with no natural one, far beyond any raising-cylinder test:
+# they keep a typo (1e308) from overflowing the derived numbers (fill height, box, steps).
+MAX_SPHERES = 200  # spheres per bean clump
+MAX_SPHERE_MM = 1000.0  # |x|, |y|, |z|, r of a clump sphere, mm
+MIN_SPHERE_MM = 0.01  # r of a clump sphere, mm: smaller makes a vanishing time step and bean mass
+MAX_DENSITY = 1e5  # kg/m3 (osmium is 2.26e4)
+MAX_LENGTH = 10.0  # m: tube, floor, clearance, skin
+MAX_SIM_TIME = 86400.0  # s simulated: process times and intervals
 # epsd and epsd3 need a rolling viscous damping that the case does not carry.
 ROLLING_MODELS = ("epsd2", "cdt")
 # epsd2 by data (docs/instrument.md): with cdt, EDEM's constant directional torque, the KE stop
@@ -303,11 +317,16 @@ def load_case(path: str | Path, overrides: Mapping[str, Any] | None = None) -> C
     path = Path(path)
     spath = str(path)
     if not path.is_file():
-        raise InputError("case file not found", file=spath)
+        raise InputError("is a directory, not a case file; allowed: a case .toml file" if path.is_dir()
+                         else "case file not found", file=spath)
     try:
         raw = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"not valid TOML: {exc}", file=spath) from None
+        raise InputError(f"not valid TOML: {' '.join(str(exc).split())}", file=spath) from None
+    except RecursionError:
+        raise InputError("not valid TOML: nested too deeply", file=spath) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}", file=spath) from None
     if overrides:
         raw = apply_overrides(raw, overrides, spath)
     return load_case_dict(raw, spath)
@@ -320,15 +339,22 @@ def apply_overrides(raw: Mapping[str, Any], overrides: Mapping[str, Any], path: 
     for key, value in overrides.items():
         name = SYMBOL_TO_NAME.get(key, key)
         if name in FACTOR_TABLE:
-            raw.setdefault("factors", {}).setdefault(name, {})["default"] = value
+            table = raw.setdefault("factors", {})
+            if not isinstance(table, dict) or not isinstance(table.setdefault(name, {}), dict):
+                raise InputError("expected a table with default, low, high", file=path, field=f"factors.{name}")
+            table[name]["default"] = value
             continue
         if "." not in key:
             allowed = ", ".join(list(FACTOR_TABLE) + ["<section>.<field>"])
             raise InputError(f"unknown override {key!r}; allowed: {allowed}", file=path, field="--set")
         section, fname = key.split(".", 1)
         if section not in SCHEMA or (section != "factors" and fname not in SCHEMA[section]):
-            raise InputError(f"unknown override {key!r}", file=path, field="--set")
-        raw.setdefault(section, {})[fname] = value
+            allowed = ", ".join(f"{section}.{f}" for f in SCHEMA[section]) if section in SCHEMA and SCHEMA[section] \
+                else ", ".join(list(FACTOR_TABLE) + [f"{s}.<field>" for s in SCHEMA if s != "factors"])
+            raise InputError(f"unknown override {key!r}; allowed: {allowed}", file=path, field="--set")
+        if not isinstance(raw.setdefault(section, {}), dict):
+            raise InputError("expected a table", file=path, field=section)
+        raw[section][fname] = value
     return raw
 
 
@@ -340,7 +366,7 @@ def parse_override(text: str) -> tuple[str, Any]:
     key = key.strip()
     try:
         parsed = tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):
         parsed = value.strip()
     return key, parsed
 
@@ -376,17 +402,35 @@ def _typed(value: Any, ftype: type, path: str, where: str):
     return value
 
 
-def _range(path: str, where: str, value: float, lo: float | None, hi: float | None,
-           lo_open: bool = False, hi_open: bool = False, unit: str = "") -> None:
-    bad = (lo is not None and (value < lo or (lo_open and value == lo))) or (
+def range_problem(value: float, lo: float | None, hi: float | None, lo_open: bool = False,
+                  hi_open: bool = False, unit: str = "") -> str | None:
+    """``value X is out of range; allowed: [lo, hi]`` when value is outside, else None."""
+    value = float(value)
+    bad = math.isnan(value) or (lo is not None and (value < lo or (lo_open and value == lo))) or (
         hi is not None and (value > hi or (hi_open and value == hi))
     )
-    if bad:
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
-        lo_s = "-inf" if lo is None else f"{lo:g}"
-        hi_s = "inf" if hi is None else f"{hi:g}"
-        raise InputError(f"value {value:g}{unit} is out of range; allowed: {left}{lo_s}, {hi_s}{right}{unit}",
+    if not bad:
+        return None
+    left = "(" if lo_open else "["
+    right = ")" if hi_open else "]"
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    return f"value {value:g}{unit} is out of range; allowed: {left}{lo_s}, {hi_s}{right}{unit}"
+
+
+def _range(path: str, where: str, value: float, lo: float | None, hi: float | None,
+           lo_open: bool = False, hi_open: bool = False, unit: str = "") -> None:
+    problem = range_problem(value, lo, hi, lo_open, hi_open, unit)
+    if problem:
+        raise InputError(problem, file=path, field=where)
+
+
+def _at_most(path: str, where: str, value: float, hi: float, unit: str = "",
+             why: str = "far beyond any raising-cylinder test") -> None:
+    """The upper bound of a field whose own range is open above (kept apart so that its
+    lower-bound message stays ``allowed: [lo, inf]``)."""
+    if float(value) > hi:
+        raise InputError(f"value {float(value):g}{unit} is out of range ({why}); allowed: <= {hi:g}{unit}",
                          file=path, field=where)
 
 
@@ -402,15 +446,35 @@ def _agree(path: str, where: str, value, lab_where: str, lab_value):
     return value if value is not None else lab_value
 
 
-def _check_factor_value(path: str, where: str, kind: str, value: float) -> None:
+def factor_value_problem(kind: str, value: float) -> str | None:
+    """Why ``value`` is not a physical value of a factor of this kind (None when it is one): the
+    one set of factor ranges, for case files, ``--set``, design points and ``--results`` files."""
     if kind == "restitution":
-        _range(path, where, value, 0.0, 1.0, lo_open=True)
-    elif kind == "friction":
-        _range(path, where, value, 0.0, None)
-    elif kind == "poisson":
-        _range(path, where, value, 0.0, 0.5, lo_open=True, hi_open=True)
-    elif kind == "youngs_modulus":
-        _range(path, where, value, YOUNGS_MODULUS_FLOOR, None, unit=" Pa")
+        return range_problem(value, 0.0, 1.0, lo_open=True)
+    if kind == "friction":
+        return range_problem(value, 0.0, None) or _ceiling(value, 0.0, FRICTION_CEILING, "",
+                                                           "no grain has a friction coefficient that large")
+    if kind == "poisson":
+        return range_problem(value, 0.0, 0.5, lo_open=True, hi_open=True)
+    if kind == "youngs_modulus":
+        problem = range_problem(value, YOUNGS_MODULUS_FLOOR, None, unit=" Pa")
+        if problem and YOUNGS_MODULUS_FLOOR <= float(value) * 1e6 <= YOUNGS_MODULUS_CEILING:
+            problem += f" (it looks like MPa: {float(value):g} MPa is {float(value) * 1e6:g} Pa; give it in Pa)"
+        return problem or _ceiling(value, YOUNGS_MODULUS_FLOOR, YOUNGS_MODULUS_CEILING, " Pa",
+                                   "stiffer than any seed or wall material")
+    return None
+
+
+def _ceiling(value: float, lo: float, hi: float, unit: str, why: str) -> str | None:
+    if float(value) <= hi:
+        return None
+    return f"value {float(value):g}{unit} is out of range ({why}); allowed: [{lo:g}, {hi:g}]{unit}"
+
+
+def _check_factor_value(path: str, where: str, kind: str, value: float) -> None:
+    problem = factor_value_problem(kind, value)
+    if problem:
+        raise InputError(problem, file=path, field=where)
 
 
 def _check_unknown(raw: Mapping, path: str) -> None:
@@ -447,18 +511,29 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     # bean
     spheres_raw = _get(raw, "bean", "spheres_mm", path)
     spheres = []
+    if len(spheres_raw) > MAX_SPHERES:
+        raise InputError(f"{len(spheres_raw)} spheres; allowed: 1..{MAX_SPHERES} [x, y, z, r] rows", file=path,
+                         field="bean.spheres_mm")
     for i, row in enumerate(spheres_raw):
         where = f"bean.spheres_mm[{i}]"
         if not isinstance(row, list) or len(row) != 4:
             raise InputError(f"value {row!r} is not a [x, y, z, r] row in mm", file=path, field=where)
         x, y, z, r = (_typed(v, float, path, where) for v in row)
         _range(path, where + ".r", r, 0.0, None, lo_open=True, unit=" mm")
+        if 0 < r < MIN_SPHERE_MM:
+            raise InputError(f"value {r:g} mm is out of range; allowed: r >= {MIN_SPHERE_MM:g} mm", file=path,
+                             field=where + ".r")
+        for name, v in zip("xyzr", (x, y, z, r)):
+            if abs(v) > MAX_SPHERE_MM:
+                raise InputError(f"value {v:g} mm is out of range; allowed: |{name}| <= {MAX_SPHERE_MM:g} mm",
+                                 file=path, field=f"{where}.{name}")
         spheres.append((x * 1e-3, y * 1e-3, z * 1e-3, r * 1e-3))
     if not spheres:
         raise InputError("value [] has no spheres; allowed: 1 or more [x, y, z, r] rows", file=path,
                          field="bean.spheres_mm")
     density = _get(raw, "bean", "density", path)
     _range(path, "bean.density", density, 0.0, None, lo_open=True, unit=" kg/m3")
+    _at_most(path, "bean.density", density, MAX_DENSITY, " kg/m3", "denser than any material")
     bean = Bean(spheres=tuple(spheres), density=density)
 
     # wall
@@ -469,8 +544,11 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     )
     _range(path, "wall.poisson", wall.poisson, 0.0, 0.5, lo_open=True, hi_open=True)
     _range(path, "wall.density", wall.density, 0.0, None, lo_open=True, unit=" kg/m3")
+    _at_most(path, "wall.density", wall.density, MAX_DENSITY, " kg/m3", "denser than any material")
     _range(path, "wall.youngs_modulus (from shear_modulus)", wall.youngs_modulus, YOUNGS_MODULUS_FLOOR, None,
            unit=" Pa")
+    _at_most(path, "wall.youngs_modulus (from shear_modulus)", wall.youngs_modulus, YOUNGS_MODULUS_CEILING, " Pa",
+             "stiffer than any wall material")
 
     # factors: every one of Table 2 must be present
     fraw = raw.get("factors", {})
@@ -514,6 +592,7 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     for where, v in (("lab.tube_diameter", lab_d), ("lab.tube_height", lab_h)):
         if v is not None:
             _range(path, where, v, 0.0, None, lo_open=True, unit=" m")
+            _at_most(path, where, v, MAX_LENGTH, " m")
     geometry = Geometry(
         cylinder_diameter=_agree(path, "geometry.cylinder_diameter", _get(raw, "geometry", "cylinder_diameter", path),
                                  "lab.tube_diameter", lab_d),
@@ -530,6 +609,10 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     _range(path, "geometry.wall_segments", geometry.wall_segments, 8, 720)
     _range(path, "geometry.wall_rings", geometry.wall_rings, 1, 200)
     _range(path, "geometry.floor_radius", geometry.floor_radius, 0.0, None, unit=" m")
+    _at_most(path, "geometry.floor_radius", geometry.floor_radius, MAX_LENGTH, " m")
+    for where, v in (("geometry.cylinder_diameter", geometry.cylinder_diameter),
+                     ("geometry.cylinder_height", geometry.cylinder_height)):
+        _at_most(path, where, v, MAX_LENGTH, " m")
     # insertion needs room for a whole bean inside the tube
     min_d = 2.0 * bean.length
     if geometry.cylinder_diameter < min_d:
@@ -550,7 +633,11 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     if lab_mass is not None:
         _range(path, "lab.fill_mass", lab_mass, 0.0, None, lo_open=True, unit=" kg")
         bean_mass = bean.density * bean.volume_estimate
-        lab_n = max(1, int(round(lab_mass / bean_mass)))
+        beans = lab_mass / bean_mass if bean_mass > 0 else math.inf
+        if not 0.5 <= beans <= 1_000_000:  # also catches an overflow to inf
+            raise InputError(f"value {lab_mass:g} kg is about {beans:.3g} beans of {bean_mass * 1e3:.3g} g; "
+                             f"allowed: a fill of 1..1e+06 beans", file=path, field="lab.fill_mass")
+        lab_n = max(1, int(round(beans)))
     process = Process(
         bean_count=_agree(path, "process.bean_count", _get(raw, "process", "bean_count", path),
                           "lab.fill_mass" if lab_mass is not None else "lab.bean_count", lab_n),
@@ -576,6 +663,11 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     _range(path, "process.clearance", process.clearance, 0.0, None, unit=" m")
     _range(path, "process.fill_max_time", process.fill_max_time, 0.0, None, lo_open=True, unit=" s")
     _range(path, "process.settle_max_time", process.settle_max_time, 0.0, None, unit=" s")
+    for name in ("ke_threshold", "settle_ke_threshold"):
+        _at_most(path, f"process.{name}", getattr(process, name), 1e6, " J", "no bean pile holds that much energy")
+    _at_most(path, "process.clearance", process.clearance, MAX_LENGTH, " m")
+    for name in ("check_interval", "hold_time", "max_time", "fill_max_time", "settle_max_time"):
+        _at_most(path, f"process.{name}", getattr(process, name), MAX_SIM_TIME, " s", "more than a simulated day")
     if process.measurement_moment is not None:
         _range(path, "process.measurement_moment", process.measurement_moment, 0.0, process.max_time,
                lo_open=True, unit=" s")
@@ -597,6 +689,9 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     _range(path, "numerics.skin", numerics.skin, 0.0, None, lo_open=True, unit=" m")
     _range(path, "numerics.dump_interval", numerics.dump_interval, 0.0, None, unit=" s")
     _range(path, "numerics.ke_log_interval", numerics.ke_log_interval, 0.0, None, lo_open=True, unit=" s")
+    _at_most(path, "numerics.skin", numerics.skin, MAX_LENGTH, " m")
+    for name in ("dump_interval", "ke_log_interval"):
+        _at_most(path, f"numerics.{name}", getattr(numerics, name), MAX_SIM_TIME, " s", "more than a simulated day")
 
     run = Run(
         repeats=_get(raw, "run", "repeats", path, 3),
@@ -604,9 +699,10 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         timeout=_get(raw, "run", "timeout", path, 3600.0),
         alpha=_get(raw, "run", "alpha", path, 0.05),
     )
-    _range(path, "run.repeats", run.repeats, 1, 1000)
-    _range(path, "run.mpi_ranks", run.mpi_ranks, 1, 4096)
-    _range(path, "run.timeout", run.timeout, 0.0, None, lo_open=True, unit=" s")
+    _range(path, "run.repeats", run.repeats, 1, MAX_REPEATS)
+    _range(path, "run.mpi_ranks", run.mpi_ranks, 1, MAX_MPI_RANKS)
+    _range(path, "run.timeout", run.timeout, MIN_TIMEOUT, None, unit=" s")  # as --timeout
+    _at_most(path, "run.timeout", run.timeout, 1e7, " s", "more than 100 days of wall clock")
     _range(path, "run.alpha", run.alpha, 0.0, 1.0, lo_open=True, hi_open=True)
 
     readings = _get(raw, "lab", "repose_angles", path, [])
@@ -624,8 +720,12 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
               tube_stated=lab_d is not None and lab_h is not None,
               fill_stated=lab_n is not None, fill_mass=lab_mass)
 
+    name = _get(raw, "case", "name", path)
+    if not name.strip() or len(name) > 200:
+        raise InputError(f"value {name[:40]!r} is {'empty' if not name.strip() else 'too long'}; allowed: a name of "
+                         f"1..200 characters (it names the jobs' decks)", file=path, field="case.name")
     case = Case(
-        name=_get(raw, "case", "name", path),
+        name=name,
         description=_get(raw, "case", "description", path, ""),
         path=path,
         bean=bean,

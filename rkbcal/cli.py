@@ -8,8 +8,10 @@ import sys
 import click
 
 from . import __version__
+from .cli_common import Finite
 from .cli_common import run_options as _run_options
 from .errors import InputError
+from .limits import MAX_SEED, MAX_VIEWS
 
 EXIT_BAD_INPUT = 2
 
@@ -21,8 +23,37 @@ LAZY_COMMANDS = {"screen": "cli_doe", "ascent": "cli_doe", "ccd": "cli_doe", "op
                  "full-run": "cli_report", "calibrate": "cli_calibrate"}
 
 
+class OneLineUsageError(click.UsageError):
+    """A click usage error (bad option value, missing argument, unknown option or command)
+    shown as rkbcal shows bad input: one line ``rkbcal: error: ...``, exit code 2."""
+
+    def __init__(self, exc: click.UsageError):
+        super().__init__(exc.format_message(), exc.ctx)
+        self.exit_code = EXIT_BAD_INPUT
+
+    def show(self, file=None) -> None:
+        ctx = self.ctx
+        where = ctx.command_path.split(" ", 1)[1] + ": " if ctx is not None and " " in ctx.command_path else ""
+        hint = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+        message = " ".join(self.format_message().split())  # one line, whatever click wrapped
+        click.echo(f"rkbcal: error: {where}{message}{hint}", err=True)
+
+
+def _one_line(exc: click.UsageError) -> click.UsageError:
+    if isinstance(exc, (OneLineUsageError, click.exceptions.NoArgsIsHelpError)):
+        return exc  # `rkbcal` alone shows the help, as every click program does
+    return OneLineUsageError(exc)
+
+
 class _Group(click.Group):
-    """Map rkbcal's InputError to one line on stderr and exit code 2; load stage commands lazily."""
+    """Map rkbcal's InputError, and click's usage errors, to one line on stderr and exit code 2;
+    load stage commands lazily."""
+
+    def make_context(self, info_name, args, parent=None, **extra):
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except click.UsageError as exc:  # `rkbcal --bogus`
+            raise _one_line(exc) from None
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | {n for n in LAZY_COMMANDS if self._load(n)})
@@ -51,8 +82,10 @@ class _Group(click.Group):
         try:
             return super().invoke(ctx)
         except InputError as exc:
-            click.echo(f"rkbcal: error: {exc}", err=True)
+            click.echo(f"rkbcal: error: {' '.join(str(exc).split())}", err=True)
             ctx.exit(EXIT_BAD_INPUT)
+        except click.UsageError as exc:  # a sub-command's options and arguments
+            raise _one_line(exc) from None
 
 
 @click.group(cls=_Group)
@@ -114,7 +147,8 @@ RESULT_KEYS = ("status", "repose_angle", "repose_angle_left", "repose_angle_righ
 @click.argument("case_path", metavar="CASE", type=click.Path())
 @click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
               help="Override a factor (name or symbol, e.g. C=0.3) or a field (process.lift_speed=0.02).")
-@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Repeat seed.")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, MAX_SEED),
+              help="Repeat seed.")
 @click.option("--workdir", default="work", show_default=True, type=click.Path(), help="Work directory.")
 @click.option("--retry-failed", is_flag=True, help="Rerun a job whose record says failed or timeout.")
 @click.option("--json", "as_json", is_flag=True, help="Print result.json instead of a summary.")
@@ -143,8 +177,10 @@ def run(case_path, sets, seed, workdir, ranks, timeout, retry_failed, as_json):
 @main.command()
 @click.argument("dump", required=False, type=click.Path())
 @click.option("--boundary", type=click.Path(), help="CSV of traced boundary points (side,x,y).")
-@click.option("--floor", "floor_z", default=0.0, show_default=True, help="Floor height, m.")
-@click.option("--views", default=4, show_default=True, type=click.IntRange(min=1), help="View directions.")
+@click.option("--floor", "floor_z", default=0.0, show_default=True, type=Finite(-1000, 1000),
+              help="Floor height, m.")
+@click.option("--views", default=4, show_default=True, type=click.IntRange(1, MAX_VIEWS),
+              help="View directions.")
 @click.option("--json", "as_json", is_flag=True)
 def angle(dump, boundary, floor_z, views, as_json):
     """Repose angle of a pile from a LIGGGHTS DUMP, or from a --boundary CSV (the lab method)."""
@@ -155,7 +191,11 @@ def angle(dump, boundary, floor_z, views, as_json):
     if boundary:
         res = pile.boundary_angle(boundary)
     else:
-        res = pile.repose_angle(pile.read_dump(dump).atoms, floor_z=floor_z, n_views=views)
+        atoms = pile.read_dump(dump).atoms
+        try:
+            res = pile.repose_angle(atoms, floor_z=floor_z, n_views=views)
+        except InputError as exc:  # the measurement's own messages name no file
+            raise (InputError(str(exc), file=dump) if exc.file is None else exc) from None
     data = res.to_dict()
     if as_json:
         click.echo(json.dumps(data, indent=2, sort_keys=True, default=float))

@@ -8,7 +8,8 @@ import pandas as pd
 
 from .cli_common import num
 from .cli_common import progress as _progress
-from .cli_common import case_option, echo_footer, run_options
+from .cli_common import Finite, case_option, echo_footer, run_options
+from .limits import MAX_ITERATIONS, MAX_OPT_SEEDS, MAX_POPULATION, MAX_REPEATS, MIN_POPULATION
 
 from .stages.optimize import REGIONS, SPACES, THRESHOLD_COLUMN
 from .stages.validate import POINTS
@@ -25,10 +26,10 @@ _workdir = click.option("--workdir", default="work", show_default=True, type=cli
 @click.command("optimize")
 @_workdir
 @case_option
-@click.option("--seeds", default=5, show_default=True, type=click.IntRange(min=1),
+@click.option("--seeds", default=5, show_default=True, type=click.IntRange(1, MAX_OPT_SEEDS),
               help="Runs per algorithm, seeds 0..N-1.")
-@click.option("--iterations", default=1000, show_default=True, type=click.IntRange(min=1))
-@click.option("--population", default=30, show_default=True, type=click.IntRange(min=4))
+@click.option("--iterations", default=1000, show_default=True, type=click.IntRange(1, MAX_ITERATIONS))
+@click.option("--population", default=30, show_default=True, type=click.IntRange(MIN_POPULATION, MAX_POPULATION))
 @click.option("--region", default="factorial", show_default=True, type=click.Choice(REGIONS),
               help="factorial: the CCD's coded [-1, 1] box (as the paper); axial: [-alpha, alpha].")
 @click.option("--space", default="coded", show_default=True, type=click.Choice(SPACES),
@@ -72,9 +73,9 @@ def optimize_cmd(workdir, case_path, seeds, iterations, population, region, spac
 @case_option
 @click.option("--point", default="recommended", show_default=True, type=click.Choice(POINTS),
               help="Which row of optimize/summary.csv to simulate.")
-@click.option("--repeats", default=None, type=click.IntRange(min=1),
+@click.option("--repeats", default=None, type=click.IntRange(1, MAX_REPEATS),
               help="Simulations per point, seeds 0..N-1 (default: the case's run.repeats).")
-@click.option("--alpha", default=None, type=click.FloatRange(0, 1, min_open=True, max_open=True),
+@click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
               help="Significance level of the t-tests (default: the case's run.alpha).")
 @click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
 @run_options("validate", forward=("jobs_n", "timeout", "quiet"))

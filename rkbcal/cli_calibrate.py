@@ -6,7 +6,8 @@ import click
 
 from .cli_common import num
 from .cli_common import progress as _progress
-from .cli_common import RESULTS_CONVENTION, echo_footer, run_options
+from .cli_common import RESULTS_CONVENTION, Finite, echo_footer, run_options
+from .limits import MAX_BUDGET, MAX_SEED
 
 
 def _f(v, fmt=".4g") -> str:
@@ -17,19 +18,19 @@ def _f(v, fmt=".4g") -> str:
 @click.argument("case_path", metavar="CASE", required=False, type=click.Path(dir_okay=False))
 @click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
               help="Work directory (holds case.toml, jobs/ and one folder per stage).")
-@click.option("--budget", default=40, show_default=True, type=click.IntRange(min=1),
+@click.option("--budget", default=40, show_default=True, type=click.IntRange(1, MAX_BUDGET),
               help="Most DEM runs this stage may make (design, search, repeats, confirmation).")
-@click.option("--tolerance", default=0.01, show_default=True, type=click.FloatRange(0, 1, min_open=True, max_open=True),
+@click.option("--tolerance", default=0.01, show_default=True, type=Finite(0, 1, min_open=True, max_open=True),
               help="Relative error |RPA - RPA_measured| / RPA_measured to reach (0.01 = 1 %).")
 @run_options("calibrate", retries=False)
-@click.option("--batch", default=None, type=click.IntRange(min=1),
+@click.option("--batch", default=None, type=click.IntRange(1, MAX_BUDGET),
               help="Runs chosen per round (default: the batch of the calibration already in W, else --jobs). "
                    "Decisions depend on it, so a resume keeps it.")
 @click.option("--factors", default=None, metavar="C,D",
               help="Factors to calibrate (symbols or names); default W/screen/significant.csv, else C,D.")
-@click.option("--initial", default=None, type=click.IntRange(min=0),
+@click.option("--initial", default=None, type=click.IntRange(0, MAX_BUDGET),
               help="Size of the first space-filling design (default 2k+1, less the reused points in the box).")
-@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0),
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, MAX_SEED),
               help="Seed of the first design, the candidate points and the GP restarts.")
 @click.option("--results", default=None, type=click.Path(dir_okay=False),
               help="Extra observations (CSV: factor columns by symbol or name, repose_angle) used as data.")

@@ -19,11 +19,31 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import IO
+from typing import IO, Callable
 
 import click
 
 from .errors import InputError
+from .limits import MAX_MPI_RANKS, MAX_RETRIES, MIN_TIMEOUT
+
+
+class Finite(click.FloatRange):
+    """A number option, optionally bounded, that refuses nan and inf (click's FloatRange lets
+    nan through every bound: nan < 1 is false)."""
+
+    def __init__(self, min=None, max=None, min_open=False, max_open=False):
+        super().__init__(min, max, min_open=min_open, max_open=max_open)
+
+    def convert(self, value, param, ctx):
+        try:
+            f = float(value)
+        except (TypeError, ValueError):
+            return super().convert(value, param, ctx)  # click's own "is not a valid float"
+        if not math.isfinite(f):
+            self.fail(f"{value!r} is not a finite number; allowed: a finite number"
+                      + (f" in the range {self._describe_range()}" if self.min is not None or self.max is not None
+                         else ""), param, ctx)
+        return super().convert(value, param, ctx)
 
 
 def num(v, fmt: str = ".4g", nan: str = "nan") -> str:
@@ -215,12 +235,16 @@ SLURM_OPTIONS = ("partition", "time_limit", "mem", "sbatch_args")
 
 
 def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: bool = True, quiet: bool = True,
-                retries: bool = True, forward: tuple[str, ...] | None = None):
+                retries: bool = True, forward: tuple[str, ...] | None = None,
+                check: Callable[[dict, object], None] | None = None):
     """Decorator: the run options of a command that simulates, and its run context.
 
     ``forward``: the option names (``jobs_n``, ``ranks``, ``timeout``, ``quiet``) the command
     function takes (default: all of those defined); the others reach the runs through
-    ``backends.using`` (e.g. --mpi for a stage whose function has no ``ranks``)."""
+    ``backends.using`` (e.g. --mpi for a stage whose function has no ``ranks``).
+
+    ``check(kwargs, case)``: the command's own checks of its options, run by :func:`preflight`
+    before W is locked (``case`` is the case it found, or None)."""
     defined = [n for n, on in (("jobs_n", jobs), ("ranks", mpi), ("timeout", timeout), ("quiet", quiet)) if on]
     forward = tuple(defined if forward is None else forward)
 
@@ -238,6 +262,7 @@ def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: boo
             detail = (f"backend {backend.describe()}" + (f" jobs {kwargs['jobs_n']}" if jobs else "")
                       + (f" mpi {ranks}" if ranks else "") + (f" retries {n_retries}" if retries else ""))
             call = {k: v for k, v in kwargs.items() if k in forward or k not in defined}
+            preflight(kwargs, check)  # bad input stops here: no W, no lock file, no stage.log
             ctx = run_context(stage, workdir, backend=backend, retries=n_retries if retries else None,
                               ranks=ranks, quiet=bool(kwargs.get("quiet")), detail=detail)
             ctx.display = quiet and not kwargs.get("quiet")  # a command without --quiet prints its own lines
@@ -254,17 +279,18 @@ def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: boo
                              help="More sbatch options, e.g. '--qos=short --account=x' (not --ntasks, --time, "
                                   "--partition, --mem: use --mpi, --time-limit, --partition, --mem).")]
         if retries:
-            opts.insert(0, click.option("--retries", default=1, show_default=True, type=click.IntRange(min=0),
+            opts.insert(0, click.option("--retries", default=1, show_default=True,
+                                        type=click.IntRange(0, MAX_RETRIES),
                                         help="Retries of a failed run (error, timeout, short insertion, not "
                                              "settled), each with seed + 1000 x attempt."))
         if quiet:
             opts.insert(0, click.option("--quiet", is_flag=True, help="No progress on stderr (stage.log is "
                                                                       "still written)."))
         if timeout:
-            opts.insert(0, click.option("--timeout", default=None, type=click.FloatRange(min=1),
+            opts.insert(0, click.option("--timeout", default=None, type=Finite(min=MIN_TIMEOUT),
                                         help="Wall-clock limit per run, s (default: the case's run.timeout)."))
         if mpi:
-            opts.insert(0, click.option("--mpi", "ranks", default=None, type=click.IntRange(min=1),
+            opts.insert(0, click.option("--mpi", "ranks", default=None, type=click.IntRange(1, MAX_MPI_RANKS),
                                         help="MPI ranks per simulation (mpirun -np K; default: the case's "
                                              "run.mpi_ranks)."))
         if jobs:
@@ -276,6 +302,40 @@ def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: boo
         return wrapper
 
     return deco
+
+
+def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None) -> None:
+    """Validate what a simulating command was given before its run context takes W's lock
+    (which creates W, ``W/.rkbcal.lock`` and ``W/<stage>/stage.log``): the work directory's
+    path, the case (CASE or --case, with any --set; else W's own case.toml), and against it a
+    --results file and a --factors list; --speeds. The command validates them again, in
+    full, when it runs."""
+    from . import lock
+    from .case import load_case, parse_override
+
+    workdir = kwargs.get("workdir") or "work"
+    lock.check_workdir(workdir)
+    case_path = kwargs.get("case_path") or kwargs.get("case_opt")
+    case = None
+    if case_path:
+        overrides = dict(parse_override(t) for t in kwargs.get("sets") or ())
+        case = load_case(case_path, overrides)
+    elif (Path(workdir) / "case.toml").is_file():
+        case = load_case(Path(workdir) / "case.toml")
+    if case is not None and kwargs.get("results"):
+        from .workdir import read_results
+
+        read_results(kwargs["results"], case, convention=kwargs.get("results_convention"))
+    if case is not None and kwargs.get("factors"):
+        from .stages import parse_factors
+
+        parse_factors(case, kwargs["factors"])
+    if kwargs.get("speeds") is not None:
+        from .stages.study import parse_speeds
+
+        parse_speeds(kwargs["speeds"])
+    if check is not None:
+        check(kwargs, case)
 
 
 def make_backend(name: str = "local", *, ranks_given: bool = False, partition=None, time_limit=None, mem=None,

@@ -6,7 +6,8 @@ import click
 
 from .cli_common import num as _f
 from .cli_common import progress as _progress
-from .cli_common import RESULTS_CONVENTION, case_option, echo_footer, run_options
+from .cli_common import RESULTS_CONVENTION, Finite, case_option, echo_footer, run_options
+from .limits import MAX_CENTER_POINTS, MAX_REPEATS, MAX_STEPS
 from .stages.ascent import DEFAULT_STEP, DEFAULT_STEPS
 from .stages.ccd import DEFAULT_CENTER_POINTS
 
@@ -15,7 +16,7 @@ def _common(func):
     opts = [
         click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
                      help="Work directory (holds case.toml, jobs/ and one folder per stage)."),
-        click.option("--repeats", default=None, type=click.IntRange(min=1),
+        click.option("--repeats", default=None, type=click.IntRange(1, MAX_REPEATS),
                      help="Repeats per design point, each with its own seed (default: the case's run.repeats)."),
         click.option("--results", default=None, type=click.Path(dir_okay=False),
                      help="Analyse this CSV instead of simulating (factor columns by symbol or name in natural "
@@ -41,9 +42,9 @@ def _runs_line(stage: str, out) -> str:
 @click.argument("case_path", metavar="CASE", required=False, type=click.Path(dir_okay=False))
 @_common
 @run_options("screen")
-@click.option("--alpha", default=None, type=click.FloatRange(0, 1, min_open=True, max_open=True),
+@click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
               help="Significance level (default: the case's run.alpha).")
-@click.option("--center-points", default=1, show_default=True, type=click.IntRange(min=0),
+@click.option("--center-points", default=1, show_default=True, type=click.IntRange(0, MAX_CENTER_POINTS),
               help="Centre points added to the Plackett-Burman design.")
 def screen_cmd(case_path, workdir, jobs_n, repeats, results, results_convention, ranks, timeout, quiet, alpha, center_points):
     """Plackett-Burman screening of the case's factors (copies CASE into the work directory;
@@ -73,13 +74,13 @@ def screen_cmd(case_path, workdir, jobs_n, repeats, results, results_convention,
 @_common
 @run_options("ascent")
 @case_option
-@click.option("--step", default=DEFAULT_STEP, show_default=True, type=click.FloatRange(min=0, min_open=True),
+@click.option("--step", default=DEFAULT_STEP, show_default=True, type=Finite(min=0, min_open=True),
               help="Coded move of the base factor (largest |coefficient|) per step.")
-@click.option("--steps", default=DEFAULT_STEPS, show_default=True, type=click.IntRange(min=2),
+@click.option("--steps", default=DEFAULT_STEPS, show_default=True, type=click.IntRange(2, MAX_STEPS),
               help="Points on the path, the start included (Table 5 has 8).")
 @click.option("--factors", default=None, metavar="C,D",
               help="Factors to move (symbols or names), instead of the screening's significant ones.")
-@click.option("--alpha", default=None, type=click.FloatRange(0, 1, min_open=True, max_open=True),
+@click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
               help="Move the factors with screening p < ALPHA instead of W/screen/significant.csv.")
 @click.option("--direction", default="auto", show_default=True, type=click.Choice(["auto", "up", "down"]),
               help="auto: toward the measured RPA from the first-order model's prediction at the start.")
@@ -112,11 +113,12 @@ def ascent_cmd(workdir, jobs_n, repeats, results, results_convention, ranks, tim
 @_common
 @run_options("ccd")
 @case_option
-@click.option("--center-points", default=DEFAULT_CENTER_POINTS, show_default=True, type=click.IntRange(min=1),
+@click.option("--center-points", default=DEFAULT_CENTER_POINTS, show_default=True,
+              type=click.IntRange(1, MAX_CENTER_POINTS),
               help="Centre runs of the CCD.")
 @click.option("--factors", default=None, metavar="C,D",
               help="Factors of the model when the region comes from --results (default: those that vary).")
-@click.option("--alpha", default=None, type=click.FloatRange(0, 1, min_open=True, max_open=True),
+@click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
               help="Significance level for marking model terms (default: the case's run.alpha).")
 def ccd_cmd(workdir, jobs_n, repeats, results, results_convention, ranks, timeout, quiet, case_path, center_points, factors, alpha):
     """Rotatable central composite design over the ascent's region; fits the quadratic model."""

@@ -5,8 +5,9 @@ from __future__ import annotations
 import click
 
 from .cli_common import progress as _progress
-from .cli_common import run_options
+from .cli_common import Finite, run_options
 from .errors import InputError
+from .limits import MAX_CENTER_POINTS, MAX_REPEATS, MAX_STEPS
 from .pipeline import PRESETS
 
 
@@ -31,6 +32,13 @@ def _print_report(res) -> None:
     click.echo(f"report: {res.path}")
 
 
+def _check_full_run(kwargs, case) -> None:
+    from .pipeline import check_factors
+
+    if case is not None:
+        check_factors(case, kwargs.get("factors"))
+
+
 @click.command("full-run")
 @click.argument("case_path", metavar="CASE", type=click.Path(dir_okay=False))
 @click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
@@ -40,17 +48,18 @@ def _print_report(res) -> None:
 @click.option("--preset", default="paper", show_default=True, type=click.Choice(sorted(PRESETS)),
               help="paper: the case's repeats, 8 ascent steps, 5 CCD centre points; smoke: 1 repeat, 3 steps, "
                    "2 centre points, 2 validation repeats.")
-@click.option("--repeats", default=None, type=click.IntRange(min=1),
+@click.option("--repeats", default=None, type=click.IntRange(1, MAX_REPEATS),
               help="Repeats per point in screen, ascent and ccd (overrides the preset).")
-@click.option("--steps", default=None, type=click.IntRange(min=2), help="Points on the ascent path.")
-@click.option("--step", default=None, type=click.FloatRange(min=0, min_open=True),
+@click.option("--steps", default=None, type=click.IntRange(2, MAX_STEPS), help="Points on the ascent path.")
+@click.option("--step", default=None, type=Finite(min=0, min_open=True),
               help="Coded move of the ascent's base factor per step (default 0.5).")
-@click.option("--center-points", default=None, type=click.IntRange(min=1), help="Centre runs of the CCD.")
-@click.option("--validate-repeats", default=None, type=click.IntRange(min=1),
+@click.option("--center-points", default=None, type=click.IntRange(1, MAX_CENTER_POINTS),
+              help="Centre runs of the CCD.")
+@click.option("--validate-repeats", default=None, type=click.IntRange(1, MAX_REPEATS),
               help="Simulations at the recommended point (default: preset, else the case's run.repeats).")
 @click.option("--factors", default=None, metavar="C,D",
               help="Force the ascent's factors instead of the rule (significant, topped up by |t| to two).")
-@run_options("pipeline")
+@run_options("pipeline", check=_check_full_run)
 def full_run_cmd(case_path, workdir, lab, preset, jobs_n, repeats, steps, step, center_points, validate_repeats,
                  factors, ranks, timeout, quiet):
     """lab -> screen -> ascent -> ccd -> optimize -> validate on W unattended, then W/report/report.html."""

@@ -18,7 +18,11 @@ import numpy as np
 
 from . import rolling
 from .case import Case
+from .errors import InputError
 from .geometry import Box, layout
+from .limits import check_seed
+
+MAX_ENGINE_STEPS = 1e12  # time steps of one run: beyond it the run would never end (and int() of inf fails)
 
 TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "templates"
 if not TEMPLATE_DIR.is_dir():  # installed without the source tree
@@ -101,8 +105,7 @@ def seed_primes(seed: int, count: int = 3) -> tuple[int, ...]:
 
     Seed s takes the primes numbered count*s ... count*s+count-1 above 10000, so no
     two seeds share a prime."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    seed = check_seed(seed)  # the sieve below grows with the seed: bounded by limits.MAX_SEED
     need = count * (seed + 1)
     limit = 20000
     while True:
@@ -124,7 +127,12 @@ def deck_params(case: Case, point: Mapping[str, float], seed: int) -> DeckParams
     dt = case.timestep(point)
 
     def steps(seconds: float) -> int:
-        return max(1, int(round(seconds / dt)))
+        n = seconds / dt if dt > 0 else math.inf
+        if not n <= MAX_ENGINE_STEPS:  # a tiny sphere or density makes a tiny Rayleigh time
+            raise InputError(f"{seconds:g} s of simulated time is {n:.3g} time steps of {dt:.3g} s; allowed: at most "
+                             f"{MAX_ENGINE_STEPS:g} steps (a larger time step: larger spheres, denser or softer beans, "
+                             f"or numerics.timestep_fraction)", file=case.path, field="numerics.timestep_fraction")
+        return max(1, int(round(n)))
 
     check = steps(proc.check_interval)
     s1, s2, s3 = seed_primes(seed)

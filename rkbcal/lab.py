@@ -49,7 +49,7 @@ import pandas as pd
 
 from . import pile
 from .errors import InputError
-from .util import atomic_write_bytes, atomic_write_csv, atomic_write_text
+from .util import atomic_write_bytes, atomic_write_csv, atomic_write_text, ensure_dir
 
 __all__ = [
     "restitution", "static_friction", "rolling_friction", "particle_density", "describe", "suggest_levels",
@@ -59,6 +59,7 @@ __all__ = [
 
 DEFAULT_SPREAD = 2.0  # suggested screening levels: mean -/+ DEFAULT_SPREAD * sd
 MIN_HALF_WIDTH = 0.10  # ... but never narrower than -/+ 10 % of the mean (n = 1 or sd = 0)
+MAX_READING = 1e9  # |value| of any cell read: beyond it a typo (1e200), and the statistics would overflow
 RESTITUTION_FLOOR = 0.01  # restitution levels are clipped to [0.01, 1]; friction levels to >= 0
 
 PAIRS = {"bean": "bean-bean", "acrylic": "bean-acrylic"}
@@ -276,6 +277,9 @@ def read_readings(path: str | Path, groups: Sequence[Sequence[Sequence[str]]]) -
                 raise InputError(f"{_where(line, k)}: non-numeric value {cell!r}", file=name, field=col) from None
             if not math.isfinite(v):
                 raise InputError(f"{_where(line, k)}: non-finite value {cell!r}", file=name, field=col)
+            if abs(v) > MAX_READING:
+                raise InputError(f"{_where(line, k)}: value {cell} is out of range; allowed: a reading within "
+                                 f"+-{MAX_READING:g}", file=name, field=col)
             vals[col] = v
         rows.append(Row(line, k, vals))
     if not rows:
@@ -371,12 +375,19 @@ def _read_setup(path, kind) -> Setup:
     if len(rows) != 1:
         raise InputError(f"{len(rows)} data rows; allowed: exactly 1 (the lab's tube and fill)", file=str(path))
     r = rows[0]
+    from .case import MAX_LENGTH
+
+    for c in cols[:2]:
+        if _positive(path, r, c) > MAX_LENGTH * 1e3:
+            raise _bad(path, r, c, f"value {r.values[c]:g} mm out of range; allowed: (0, {MAX_LENGTH * 1e3:g}] mm")
     d, h = (_positive(path, r, c) * 1e-3 for c in cols[:2])
     fill_col = cols[2]
     fill = _positive(path, r, fill_col)
     if fill_col == "bean_count":
         if not float(fill).is_integer():
             raise _bad(path, r, fill_col, f"value {fill:g} is not a whole number of beans")
+        if fill > 1_000_000:
+            raise _bad(path, r, fill_col, f"value {fill:g} out of range; allowed: 1..1000000 beans")
         return Setup(d, h, int(fill), None, str(path))
     return Setup(d, h, None, fill * 1e-3, str(path))
 
@@ -472,8 +483,8 @@ def analyse_lab(inputs: Sequence[str | Path], out_dir: str | Path = "lab-out", *
     for r in one.itertuples():
         notes.append(f"{r.quantity} {r.pair}: a single reading, no sd or confidence interval")
 
-    out = Path(out_dir)
     fragment = case_fragment(summary, repose, spread=spread, sources=[str(f) for f in files], setup=setup)
+    out = ensure_dir(out_dir, field="--out", hint="an output folder in a writable place")  # before any file
     paths = {"summary": out / "summary.csv", "readings": out / "readings.csv", "fragment": out / "case-fragment.toml"}
     atomic_write_csv(paths["summary"], summary)
     atomic_write_csv(paths["readings"], rd)

@@ -30,9 +30,13 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 from .errors import InputError
+from .util import ensure_dir
 
 LOCK_NAME = ".rkbcal.lock"
 LOG_NAME = "stage.log"
+# what W's own entries must be (workdir.CASE_NAME, the lock, jobs.job_dir's folder): another kind is refused
+WORKDIR_ENTRIES = {"case.toml": "file", LOCK_NAME: "file", "jobs": "directory"}
+WORKDIR_HINT = "a directory for rkbcal's work in a writable place (a new one, or one rkbcal wrote)"
 _MUTEX = threading.RLock()
 _HELD: dict[str, "_Held"] = {}  # realpath of W -> lock held by this process
 _SESSIONS: dict[str, list["Session"]] = {}  # realpath of W -> open sessions, innermost last
@@ -78,6 +82,41 @@ def is_locked(workdir: str | Path) -> bool:
     return False
 
 
+def check_workdir(workdir: str | Path) -> Path:
+    """Validate W without creating anything: a directory (or a path one can be made at), whose
+    case.toml, lock file and jobs/ are of the right kind. The one check of every work directory:
+    :func:`hold` (which creates W) runs it, and so do the commands before they take the lock."""
+    from .util import first_existing
+
+    w = Path(workdir)
+    if not w.exists():
+        anc = first_existing(w)
+        problem = (f"{anc} is a file, not a directory" if not anc.is_dir()
+                   else f"{anc} is not writable" if not os.access(anc, os.W_OK | os.X_OK) else None)
+        if problem:
+            raise InputError(f"{problem}; allowed: {WORKDIR_HINT}", file=str(w), field="workdir")
+        return w
+    if not w.is_dir():
+        raise InputError(f"is a file, not a directory; allowed: {WORKDIR_HINT}", file=str(w), field="workdir")
+    for name, kind in WORKDIR_ENTRIES.items():
+        p = w / name
+        if not (p.exists() or p.is_symlink()):
+            continue
+        ok = p.is_file() if kind == "file" else p.is_dir()
+        if not ok:
+            other = "a directory" if kind == "file" else "a file" if p.exists() else "a broken link"
+            raise InputError(f"is {other}, not a {kind}; allowed: a work directory whose {name} is a {kind} "
+                             f"(remove it), or another --workdir", file=str(p), field="workdir")
+    if not os.access(w, os.W_OK | os.X_OK):
+        raise InputError(f"is not writable; allowed: {WORKDIR_HINT}", file=str(w), field="workdir")
+    return w
+
+
+def prepare_workdir(workdir: str | Path) -> Path:
+    """:func:`check_workdir`, then create W (InputError, one line, where it cannot be made)."""
+    return ensure_dir(check_workdir(workdir), field="workdir", hint=WORKDIR_HINT)
+
+
 @contextmanager
 def hold(workdir: str | Path, what: str = "rkbcal",
          on_first: Callable[[Path], None] | None = None) -> Iterator[Path]:
@@ -90,8 +129,12 @@ def hold(workdir: str | Path, what: str = "rkbcal",
             held.count += 1
             first = False
         else:
-            w.mkdir(parents=True, exist_ok=True)
-            fd = os.open(w / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            prepare_workdir(w)
+            try:
+                fd = os.open(w / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            except OSError as exc:
+                raise InputError(f"cannot create the lock file: {exc.strerror or exc}; allowed: {WORKDIR_HINT}",
+                                 file=str(w / LOCK_NAME), field="workdir") from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
@@ -207,6 +250,8 @@ def session(workdir: str | Path, stage: str, *, what: str | None = None, detail:
             yield existing
         return
     with hold(workdir, what or f"rkbcal {stage}", on_first) as w:
+        ensure_dir(w / stage, field="workdir", hint=f"a work directory whose {stage} is a folder (remove the file), "
+                                                    f"or another --workdir")
         s = Session(w, stage, w / stage / LOG_NAME)
         s.write(f"start {stage} pid {os.getpid()} host {socket.gethostname()}"
                 + (f" {detail}" if detail else "") + f" argv {' '.join(sys.argv)}")

@@ -52,6 +52,7 @@ from __future__ import annotations
 import gzip
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,6 +86,9 @@ DEFAULT_BIN_DIAMETERS = 1.0
 # Fit band, fractions of the apex height: above the toe, below the shoulder.
 DEFAULT_BAND = (0.15, 0.85)
 
+MAX_COORD = 1e4  # m: |x|, |y|, |z|, radius and box bounds of a dump (a pile is under a metre across)
+MAX_TRACE = 1e9  # |x|, |y| of a traced boundary, in its own unit (pixels, mm)
+MAX_FLOOR = 1000.0  # m: |floor_z| (a pile is a fraction of a metre; beyond this it is a typo)
 MIN_PILE_SPHERES = 30  # fewer spheres than this cannot make a measurable pile
 MIN_FIT_POINTS = 4  # envelope points needed for one flank line
 AXIS_TOP_FRACTION = 0.3  # spheres in the upper 30 % of the pile locate the axis
@@ -94,6 +98,8 @@ _HINGE_TRIALS = 200  # plateau-edge positions tried per flank
 
 # Integer-valued per-atom quantities of LAMMPS/LIGGGHTS dumps.
 _INT_COLUMNS = {"id", "type", "mol", "proc", "procp1", "ix", "iy", "iz"}
+# positions and radii, m (scaled xs, ys, zs are fractions of the box)
+_LENGTH_COLUMNS = {"x", "y", "z", "xu", "yu", "zu", "radius"}
 
 
 # --------------------------------------------------------------------------- dumps
@@ -197,6 +203,10 @@ def _scan_snapshots(lines: list[str], name: str) -> list[_Snapshot]:
             snap.columns = head.split()[2:]
             if not snap.columns:
                 raise InputError(f"line {i + 1}: 'ITEM: ATOMS' header lists no columns", file=name)
+            twice = next((c for k, c in enumerate(snap.columns) if c in snap.columns[:k]), None)
+            if twice is not None:
+                raise InputError(f"line {i + 1}: 'ITEM: ATOMS' header lists column {twice!r} twice; allowed: each "
+                                 f"column once", file=name, field=twice)
             end = nxt
             while end > i + 1 and not lines[end - 1].strip():
                 end -= 1  # trailing blank lines are not atom rows
@@ -251,6 +261,9 @@ def _header_box(data: list[str], i: int, name: str) -> tuple | None:
             lo, hi = (float(v) for v in line.split()[:2])
         except ValueError:
             raise InputError(f"line {i + k + 2}: box bounds need two numbers 'lo hi'", file=name) from None
+        if not all(math.isfinite(v) and abs(v) <= MAX_COORD for v in (lo, hi)):
+            raise InputError(f"line {i + k + 2}: box bounds {lo:g} {hi:g} are out of range; allowed: finite bounds "
+                             f"within +-{MAX_COORD:g} m", file=name)
         box.append((lo, hi))
     return tuple(box)
 
@@ -285,6 +298,15 @@ def _parse_snapshot(lines: list[str], snap: _Snapshot, name: str) -> Dump:
             file=name,
             field=cols[c],
         )
+
+    big = np.zeros_like(bad)
+    for c, col in enumerate(cols):
+        if col in _LENGTH_COLUMNS:
+            big[:, c] = np.abs(values[:, c]) > MAX_COORD
+    if big.any():
+        r, c = np.argwhere(big)[0]
+        raise InputError(f"line {first + r + 1}: value {tokens[r * ncol + c]} m is out of range; allowed: "
+                         f"|{cols[c]}| <= {MAX_COORD:g} m", file=name, field=cols[c])
 
     atoms = pd.DataFrame(values, columns=cols)
     for col in cols:
@@ -411,6 +433,7 @@ def repose_angle(
     are tried in turn until every flank has enough envelope points; the width used is
     reported in ``PileAngle.bin_width``. See :func:`_repose_angle` for the method.
     """
+    _check_views_floor(n_views, floor_z)
     if bin_width is not None:
         return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=bin_width, band=band)
     diameter = 2.0 * float(np.median(_pile_arrays(atoms)[3])) if len(atoms) else 0.0
@@ -420,6 +443,19 @@ def repose_angle(
         except SparseFlank:
             if i == len(AUTO_BIN_DIAMETERS) - 1:
                 raise
+
+
+def _check_views_floor(n_views, floor_z) -> None:
+    from .limits import MAX_VIEWS, check_int
+
+    check_int(n_views, 1, MAX_VIEWS, field="n_views")
+    try:
+        z = float(floor_z)
+    except (TypeError, ValueError):
+        raise InputError(f"value {floor_z!r} is not a number; allowed: a floor height in m", field="floor_z") from None
+    if not (math.isfinite(z) and abs(z) <= MAX_FLOOR):
+        raise InputError(f"value {z:g} m is out of range; allowed: a floor height in [-{MAX_FLOOR:g}, {MAX_FLOOR:g}] m",
+                         field="floor_z")
 
 
 def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_width: float | None,
@@ -432,8 +468,7 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
     x, y, z, rad, mol = _pile_arrays(atoms)
     if len(x) < MIN_PILE_SPHERES:
         raise InputError(f"too few spheres to measure a pile: {len(x)} (need {MIN_PILE_SPHERES})")
-    if n_views < 1:
-        raise InputError(f"n_views must be at least 1, got {n_views}", field="n_views")
+    _check_views_floor(n_views, floor_z)
     lo_frac, hi_frac = (float(b) for b in band)
     if not 0.0 <= lo_frac < hi_frac <= 1.0:
         raise InputError(f"band must satisfy 0 <= low < high <= 1, got {band}", field="band")
@@ -511,6 +546,9 @@ def _pile_arrays(atoms: pd.DataFrame):
         v = pd.to_numeric(atoms[c], errors="coerce").to_numpy(dtype=float)
         if not np.all(np.isfinite(v)):
             raise InputError("non-numeric or non-finite value in atoms table", field=c)
+        if np.any(np.abs(v) > MAX_COORD):
+            raise InputError(f"value {float(v[np.abs(v) > MAX_COORD][0]):g} m is out of range; allowed: "
+                             f"|{c}| <= {MAX_COORD:g} m", field=c)
         cols[c] = v
     if np.any(cols["radius"] <= 0):
         raise InputError("sphere radius must be > 0 m", field="radius")
@@ -701,15 +739,21 @@ def boundary_angle(csv_path: str | os.PathLike) -> BoundaryAngle:
     if not p.is_file():
         raise InputError("no such file" if not p.exists() else "not a file", file=name)
     try:
-        # Blank lines are kept, then dropped, so index + 2 stays the file line.
-        table = pd.read_csv(
-            p, dtype=str, keep_default_na=False, skipinitialspace=True,
-            skip_blank_lines=False, encoding="utf-8-sig",
-        )
+        # Blank lines are kept, then dropped, so index + 2 stays the file line. index_col=False:
+        # a row with more fields than the header is refused, not taken as an index.
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", pd.errors.ParserWarning)
+            table = pd.read_csv(
+                p, dtype=str, keep_default_na=False, skipinitialspace=True,
+                skip_blank_lines=False, encoding="utf-8-sig", index_col=False,
+            )
     except pd.errors.EmptyDataError:
         raise InputError("empty file, no boundary points", file=name) from None
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise InputError(f"not a readable CSV: {str(exc).splitlines()[0]}", file=name) from None
+    if any(issubclass(w.category, pd.errors.ParserWarning) for w in caught):
+        raise InputError(f"rows have more fields than the header's {len(table.columns)} columns; allowed: one "
+                         f"field per header column", file=name)
     table.columns = [str(c).strip().lower() for c in table.columns]
     table = table[(table.apply(lambda col: col.str.strip()) != "").any(axis=1)]
     if table.empty:
@@ -760,6 +804,11 @@ def _numeric(table: pd.DataFrame, col: str, name: str, rows=None) -> np.ndarray:
         cell = raw.loc[row]
         what = "empty cell" if cell == "" else f"non-numeric value {cell!r}"
         raise InputError(f"line {row + 2}: {what}", file=name, field=col)
+    big = np.abs(vals.to_numpy(dtype=float)) > MAX_TRACE
+    if big.any():
+        row = int(raw.index[np.flatnonzero(big)[0]])
+        raise InputError(f"line {row + 2}: value {raw.loc[row]} is out of range; allowed: |{col}| <= {MAX_TRACE:g} "
+                         f"(pixels or mm of the photograph)", file=name, field=col)
     return vals.to_numpy(dtype=float)
 
 

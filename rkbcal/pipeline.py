@@ -38,7 +38,7 @@ from typing import Any, Callable, Mapping
 
 import pandas as pd
 
-from . import __version__, jobs
+from . import __version__, jobs, lock
 from .errors import InputError
 from .util import atomic_write_json
 from .workdir import CASE_NAME
@@ -134,6 +134,20 @@ def make_settings(preset: str = "paper", stage_options: Mapping[str, Any] | None
     return replace(s, **opts)
 
 
+def check_factors(case, spec) -> list[str] | None:
+    """The forced ascent factors (``--factors``) of a full run: factors of the case, two or more
+    (the CCD fits a quadratic model in them). None when not forced."""
+    if spec is None:
+        return None
+    from .stages import parse_factors
+
+    forced = parse_factors(case, spec)
+    if len(forced) < 2:
+        raise InputError(f"value {spec!r} gives {len(forced)} factor; allowed: 2 or more factors (the CCD fits a "
+                         f"quadratic model in them), e.g. C,D", field="--factors")
+    return forced
+
+
 def choose_factors(effects: pd.DataFrame, significant: list[str], minimum: int = 2) -> tuple[list[str], str]:
     """:data:`FACTOR_RULE`: (symbols, the sentence saying why)."""
     if len(significant) >= minimum:
@@ -189,14 +203,15 @@ def full_run(case_path: str | Path, workdir: str | Path, *, lab: str | Path | No
     if jobs_n < 1:
         raise InputError(f"value {jobs} is out of range; allowed: >= 1", field="--jobs")
     case_path = Path(case_path)
-    w = Path(workdir)
+    w = lock.check_workdir(workdir)
     case = load_case(case_path)  # one-line error for a bad case, before anything is written
+    check_factors(case, settings.factors)  # a typo must not wait for the screening's simulations
     target = w / CASE_NAME
     if target.is_file() and target.read_text() != case_path.read_text():
         raise InputError(f"the work directory already holds a different {CASE_NAME} (case "
                          f"{load_case(target).name!r}); allowed: the same case, or a fresh --workdir",
                          file=str(case_path), field="case")
-    w.mkdir(parents=True, exist_ok=True)
+    lock.prepare_workdir(w)
 
     t_start = time.perf_counter()
     records: list[StageRecord] = []

@@ -545,6 +545,8 @@ def report_path(workdir: str | Path, out: str | Path | None = None) -> Path:
     if out is None:
         return Path(workdir) / "report" / REPORT_NAME
     out = Path(out)
+    if out.is_dir():  # an existing folder, whatever its name
+        return out / REPORT_NAME
     return out if out.suffix.lower() in (".html", ".htm") else out / REPORT_NAME
 
 

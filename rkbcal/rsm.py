@@ -61,8 +61,24 @@ def _response(df: pd.DataFrame, response: str) -> np.ndarray:
     y = pd.to_numeric(df[response], errors="coerce").to_numpy(dtype=float)
     bad = np.flatnonzero(~np.isfinite(y))
     if bad.size:
-        raise InputError(f"non-numeric or missing response in row(s) {list(bad[:10] + 1)}", field=response)
+        raise InputError(f"non-numeric or missing response in row(s) {[int(i) + 1 for i in bad[:10]]}",
+                         field=response)
     return y
+
+
+class ConstantResponse(InputError):
+    """Every observation of the response is the same: there is no variation to fit (the
+    sums of squares would be rounding noise, some of them negative)."""
+
+
+def check_varying(df: pd.DataFrame, response: str = "repose_angle") -> None:
+    """ConstantResponse when every value of the response is the same (external results:
+    a file like that is bad input; the fits themselves accept it, with zero sums of squares)."""
+    y = _response(df, response)
+    spread = float(np.max(y) - np.min(y)) if len(y) else 0.0
+    if len(y) > 1 and spread <= 1e-9 * max(1.0, float(np.max(np.abs(y)))):
+        raise ConstantResponse(f"all {len(y)} values are {float(y[0]):g}: a constant response has no effects to "
+                               f"fit; allowed: results whose {response} varies", field=response)
 
 
 def _coded_from_frame(
@@ -114,6 +130,7 @@ def _pure_error(y: np.ndarray, groups: np.ndarray) -> tuple[float, int]:
 
 
 def _f_row(ss: float, df: int, mse: float, df_resid: int) -> dict[str, float]:
+    ss = max(float(ss), 0.0)  # a sum of squares; a difference of two may come out -1e-30
     ms = ss / df if df > 0 else math.nan
     if df > 0 and df_resid > 0 and mse > 0:
         f = ms / mse
@@ -124,6 +141,7 @@ def _f_row(ss: float, df: int, mse: float, df_resid: int) -> dict[str, float]:
 
 
 def _plain_row(ss: float, df: int) -> dict[str, float]:
+    ss = max(float(ss), 0.0)  # as in _f_row
     return {"sum_sq": ss, "df": df, "mean_sq": ss / df if df > 0 else math.nan, "F": math.nan, "p": math.nan}
 
 

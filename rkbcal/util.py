@@ -1,12 +1,15 @@
-"""Small shared helpers: atomic writes."""
+"""Small shared helpers: atomic writes, output folders, numbers shown in messages."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
 from typing import Any
+
+from .errors import InputError
 
 
 _UMASK = os.umask(0)
@@ -18,10 +21,72 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
+def shown(value: Any) -> str:
+    """A value for an error message: numpy scalars as plain Python numbers (never
+    ``np.float64(nan)``), an empty cell as ``empty``, text quoted."""
+    if hasattr(value, "item") and not isinstance(value, (str, bytes)):
+        try:
+            value = value.item()
+        except (TypeError, ValueError):
+            pass
+    if value is None:
+        return "empty"
+    if isinstance(value, float):
+        return "empty" if math.isnan(value) else format(value, "g")
+    if isinstance(value, (int, bool)):
+        return str(value)
+    return repr(str(value))
+
+
+def first_existing(path: str | os.PathLike) -> Path:
+    """The path itself, or its nearest ancestor that exists."""
+    p = Path(os.path.abspath(os.fspath(path)))
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def path_problem(path: str | os.PathLike, exc: OSError | None = None) -> str:
+    """Why a directory cannot be made or written at ``path``, in words (the first existing
+    ancestor that is a file, read-only, or refuses new entries)."""
+    p = Path(os.path.abspath(os.fspath(path)))
+    if p.exists() and not p.is_dir():
+        return "is a file, not a directory"
+    anc = first_existing(p)
+    if anc != p and not anc.is_dir():
+        return f"{anc} is a file, not a directory"
+    if not os.access(anc, os.W_OK | os.X_OK):
+        return f"{anc} is not writable"
+    why = (exc.strerror if exc is not None and exc.strerror else str(exc)) if exc is not None else "not writable"
+    return f"cannot create or write it in {anc} ({why})" if anc != p else f"cannot write in it ({why})"
+
+
+def ensure_dir(path: str | os.PathLike, *, field: str | None = None,
+               hint: str = "a directory in a writable place") -> Path:
+    """Make the directory ``path`` (and its parents); InputError, one line, when it is a file,
+    lies under a file, or cannot be made or written (/proc, /sys, a read-only mount)."""
+    p = Path(path)
+    if p.is_dir() and os.access(p, os.W_OK | os.X_OK):
+        return p
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{path_problem(p, exc)}; allowed: {hint}", file=str(p), field=field) from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise InputError(f"{path_problem(p)}; allowed: {hint}", file=str(p), field=field)
+    return p
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    ensure_dir(path.parent)
+    if path.is_dir():
+        raise InputError("is a directory, not a file; allowed: a file path", file=str(path))
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise InputError(f"cannot write: {path_problem(path.parent, exc)}; allowed: a writable place",
+                         file=str(path)) from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -29,11 +94,13 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(exc, OSError):  # disk full, a directory in the way, ...: nothing half-written is left
+            raise InputError(f"cannot write: {exc.strerror or exc}", file=str(path)) from None
         raise
 
 

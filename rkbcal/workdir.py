@@ -16,10 +16,11 @@ from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 if TYPE_CHECKING:  # pandas costs 0.3 s to import; `rkbcal run` never needs it
     import pandas as pd
 
-from . import engine, jobs, lock
+from . import engine, jobs, limits, lock
 from .case import Case, load_case
 from .errors import InputError
-from .util import atomic_write_text
+from .limits import MAX_REPEATS, MAX_RETRIES, check_int, check_seed
+from .util import atomic_write_text, ensure_dir, shown
 
 CASE_NAME = "case.toml"
 RUN_COLUMNS = ("point", "repeat", "seed", "status", "repose_angle", "repose_angle_left", "repose_angle_right",
@@ -28,16 +29,15 @@ RUN_COLUMNS = ("point", "repeat", "seed", "status", "repose_angle", "repose_angl
 
 
 def stage_dir(workdir: str | Path, stage: str) -> Path:
-    p = Path(workdir) / stage
-    p.mkdir(parents=True, exist_ok=True)
-    return p
+    lock.prepare_workdir(workdir)
+    return ensure_dir(Path(workdir) / stage, field="workdir",
+                      hint=f"a work directory whose {stage} is a folder (remove the file), or another --workdir")
 
 
 def init_workdir(workdir: str | Path, case_path: str | Path) -> Case:
     """Validate the case and copy it into W (the first stage does this)."""
     load_case(case_path)  # bad input stops here, before W exists
-    w = Path(workdir)
-    w.mkdir(parents=True, exist_ok=True)
+    w = lock.prepare_workdir(workdir)
     target = w / CASE_NAME
     text = Path(case_path).read_text()
     if not target.exists() or target.read_text() != text:
@@ -47,7 +47,7 @@ def init_workdir(workdir: str | Path, case_path: str | Path) -> Case:
 
 def workdir_case(workdir: str | Path, case_path: str | Path | None = None) -> Case:
     """The case of W; a W with no case takes --case CASE (and keeps a copy)."""
-    target = Path(workdir) / CASE_NAME
+    target = Path(lock.check_workdir(workdir)) / CASE_NAME
     if target.is_file():
         return load_case(target)
     if case_path is None:
@@ -56,19 +56,32 @@ def workdir_case(workdir: str | Path, case_path: str | Path | None = None) -> Ca
     return init_workdir(workdir, case_path)
 
 
-def require(path: Path, produced_by: str) -> Path:
+def require(path: Path, produced_by: str, *, results_option: bool = False) -> Path:
+    """``path``, which stage ``produced_by`` writes; InputError saying how to get it. Only a
+    caller whose command has ``--results`` (``results_option``) suggests it."""
     if not path.is_file():
-        raise InputError(f"missing; allowed: run `rkbcal {produced_by}` first (or pass --results)", file=str(path))
+        other = " (or pass --results)" if results_option else ""
+        what = "is not a file" if path.exists() else "missing"
+        raise InputError(f"{what}; allowed: run `rkbcal {produced_by}` first{other}", file=str(path))
     return path
 
 
 def read_csv(path: Path, required: Sequence[str] = ()) -> pd.DataFrame:
+    import warnings
+
     import pandas as pd
 
     try:
-        frame = pd.read_csv(path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise InputError(f"not a readable CSV: {str(exc).splitlines()[0]}", file=str(path)) from None
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", pd.errors.ParserWarning)
+            # index_col=False: a row with more fields than the header is an error, not an index
+            frame = pd.read_csv(path, index_col=False)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError, OSError) as exc:  # UnicodeDecodeError too
+        why = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise InputError(f"not a readable CSV: {why}", file=str(path)) from None
+    if any(issubclass(w.category, pd.errors.ParserWarning) for w in caught):
+        raise InputError(f"rows have more fields than the header's {len(frame.columns)} columns; allowed: one "
+                         f"field per header column", file=str(path))
     for col in required:
         if col not in frame.columns:
             raise InputError(f"missing column; allowed columns include: {', '.join(required)}",
@@ -80,42 +93,96 @@ ROLLING_COLUMN = "rolling_convention"
 ROLLING_FACTORS = ("D", "G")  # the coefficients whose meaning depends on the convention
 
 
+# columns a --results file may carry besides the factors (by symbol or name) and their
+# <S>_coded columns: what the paper's tables (tests/data/paper, tests/data/stages) and the
+# stages' own runs.csv hold; anything else is refused, since a misspelt factor would
+# otherwise be silently taken at the case default
+RESULT_EXTRA_COLUMNS = tuple(dict.fromkeys(("repose_angle", "seed", "point", "repeat", "attempt", "rolling_convention",
+                                            "relative_error_percent", *RUN_COLUMNS)))
+MAX_POINT = 10**9
+
+
+def result_columns(case: Case) -> list[str]:
+    """Every column a --results file may have, in the order the message lists them."""
+    from .designs import coded_column
+
+    out = [f.symbol for f in case.factors] + [f.name for f in case.factors]
+    out += [coded_column(f.symbol) for f in case.factors]
+    return out + [c for c in RESULT_EXTRA_COLUMNS if c not in out]
+
+
+def _header(path: Path) -> list[str]:
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            return next(csv.reader(fh), [])
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return []
+
+
 def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = None,
                  convention: str | None = None) -> pd.DataFrame:
     """External results (EDEM runs, the paper's tables): one column per factor named by
     its name or symbol (natural units), `repose_angle` in degrees, optional seed/point.
     Factors not given are taken at the case default. Returns columns by symbol.
 
+    Every cell is checked before anything is analysed: factor values against the case's
+    physical ranges (``case.factor_value_problem``: B in Pa, so the paper's MPa is refused),
+    seed and point whole numbers, no unknown column (see :func:`result_columns`).
+
     A file that gives rolling friction (D or G) must say what those numbers mean, by a
     `rolling_convention` column or by `convention` (--results-convention): "edem" or
     "liggghts" (rkbcal.rolling). It must be the case's, so that no fit mixes the two."""
     import pandas as pd
 
+    from .case import factor_value_problem
+
     path = Path(path)
     if not path.is_file():
-        raise InputError("results file not found", file=str(path))
+        raise InputError("is a directory, not a results file" if path.is_dir() else "results file not found",
+                         file=str(path))
     raw = read_csv(path, required=("repose_angle",))
+    header = _header(path) or [str(c) for c in raw.columns]
+    dup = next((h for i, h in enumerate(header) if h in header[:i]), None)
+    if dup is not None:
+        raise InputError(f"column {dup!r} appears twice; allowed: each column once", file=str(path), field=dup)
+    allowed = result_columns(case)
+    unknown = [str(c) for c in raw.columns if str(c) not in allowed]
+    if unknown:
+        raise InputError(f"unknown column {unknown[0]!r}; allowed: {', '.join(allowed)}", file=str(path),
+                         field=unknown[0])
+    if raw.empty:
+        raise InputError("no data rows below the header; allowed: one row per run", file=str(path))
     _check_convention(raw, path, case, convention)
     out = pd.DataFrame(index=raw.index)
     given = []
     for f in case.factors:
+        if f.symbol in raw.columns and f.name in raw.columns:
+            raise InputError(f"factor {f.symbol} is given twice, as {f.symbol} and as {f.name}; allowed: one column",
+                             file=str(path), field=f.name)
         col = f.symbol if f.symbol in raw.columns else f.name if f.name in raw.columns else None
         if col is None:
             if symbols and f.symbol in symbols:
                 raise InputError(f"missing column for factor {f.symbol} ({f.name})", file=str(path), field=f.symbol)
             out[f.symbol] = f.default
             continue
-        out[f.symbol] = _numeric_column(raw, col, path)
+        values = _numeric_column(raw, col, path)
+        for i, v in values.items():
+            problem = factor_value_problem(f.kind, v)
+            if problem:
+                raise InputError(f"row {int(i) + 2}: {problem}", file=str(path), field=col)
+        out[f.symbol] = values
         given.append(f.symbol)
     out["repose_angle"] = _numeric_column(raw, "repose_angle", path)
     bad = out.index[(out["repose_angle"] <= 0) | (out["repose_angle"] >= 90)]
     if len(bad):
         i = int(bad[0])
-        raise InputError(f"row {i + 2}: value {out.loc[i, 'repose_angle']!r} out of range; allowed: (0, 90) deg",
+        raise InputError(f"row {i + 2}: value {shown(out.loc[i, 'repose_angle'])} out of range; allowed: (0, 90) deg",
                          file=str(path), field="repose_angle")
-    out["seed"] = raw["seed"].astype(int) if "seed" in raw.columns else 0
+    out["seed"] = _integer_column(raw, "seed", path, 0, None, seed=True) if "seed" in raw.columns else 0
     if "point" in raw.columns:
-        out["point"] = raw["point"].astype(int)
+        out["point"] = _integer_column(raw, "point", path, 0, MAX_POINT)
     else:  # group identical factor settings into points
         keys = out[[f.symbol for f in case.factors]].round(12).astype(str).agg("|".join, axis=1)
         out["point"] = pd.factorize(keys)[0] + 1
@@ -164,14 +231,47 @@ def _check_convention(raw: pd.DataFrame, path: Path, case: Case, stated: str | N
 
 
 def _numeric_column(raw: pd.DataFrame, col: str, path: Path) -> pd.Series:
+    """A column of finite numbers; InputError naming the first bad cell (row = line of the file)."""
+    import numpy as np
+    import pandas as pd
+
+    values = pd.to_numeric(raw[col], errors="coerce").astype(float)
+    bad = values.index[~np.isfinite(values.to_numpy())]
+    if len(bad):
+        i = int(bad[0])
+        cell = raw.loc[i, col]
+        if isinstance(cell, float) and math.isnan(cell) or (isinstance(cell, str) and not cell.strip()):
+            what = "empty cell"
+        elif math.isinf(values.loc[i]):
+            what = f"value {shown(cell)} is not finite"
+        else:
+            what = f"value {shown(cell)} is not a number"
+        raise InputError(f"row {i + 2}: {what}; allowed: a finite number in every row", file=str(path), field=col)
+    return values
+
+
+def _integer_column(raw: pd.DataFrame, col: str, path: Path, lo: int, hi: int | None, *,
+                    seed: bool = False) -> pd.Series:
+    """A column of whole numbers in [lo, hi] (a seed: limits.check_seed); InputError naming the cell."""
     import pandas as pd
 
     values = pd.to_numeric(raw[col], errors="coerce")
-    bad = values.index[values.isna()]
-    if len(bad):
-        i = int(bad[0])
-        raise InputError(f"row {i + 2}: value {raw.loc[i, col]!r} is not a number", file=str(path), field=col)
-    return values.astype(float)
+    out = []
+    for i, v in values.items():
+        cell = raw.loc[i, col]
+        where = f"row {int(i) + 2}: "
+        if pd.isna(v) or (isinstance(cell, str) and not cell.strip()):
+            what = "empty cell" if pd.isna(cell) or not str(cell).strip() else f"value {shown(cell)} is not an integer"
+            raise InputError(f"{where}{what}; allowed: a whole number in every row", file=str(path), field=col)
+        v = float(v)
+        if not v.is_integer():
+            raise InputError(f"{where}value {shown(cell)} is not an integer; allowed: a whole number",
+                             file=str(path), field=col)
+        try:
+            out.append(check_seed(int(v), field=col) if seed else check_int(int(v), lo, hi, field=col))
+        except InputError as exc:
+            raise InputError(f"{where}{str(exc).split(': ', 1)[1]}", file=str(path), field=col) from None
+    return pd.Series(out, index=raw.index, dtype="int64")
 
 
 RETRY_SEED_STEP = 1000  # attempt k of a run uses seed + 1000 k
@@ -209,12 +309,11 @@ def run_points(case: Case, design: pd.DataFrame, workdir: str | Path, *, repeats
     settings = backends.settings()
     be = backends.resolve(backend)
     ranks = ranks if ranks is not None else settings.ranks
-    n_retries = int(retries if retries is not None else settings.retries if settings.retries is not None else 0)
-    if n_retries < 0:
-        raise InputError(f"value {n_retries} is out of range; allowed: >= 0", field="--retries")
+    n_retries = check_int(retries if retries is not None else settings.retries if settings.retries is not None else 0,
+                          0, MAX_RETRIES, field="--retries")
     if stage is None:
         stage = sys._getframe(1).f_globals.get("STAGE") or "runs"
-    repeats = int(repeats or case.run.repeats)
+    repeats = check_int(repeats or case.run.repeats, 1, MAX_REPEATS, field="--repeats")
     symbols = [f.symbol for f in case.factors if f.symbol in design.columns]
     tasks = []
     seen: dict[tuple, int] = {}
@@ -229,6 +328,14 @@ def run_points(case: Case, design: pd.DataFrame, workdir: str | Path, *, repeats
             tasks.append((int(row["point"]), rep, occurrence * repeats + rep, point))
     run_ranks = int(ranks or case.run.mpi_ranks)
     workers = max(1, int(jobs_n)) if jobs_n else be.default_jobs(run_ranks)
+    if tasks:  # the last retry of the last replicate has the largest seed: within limits.MAX_SEED
+        top = max(t[2] for t in tasks) + RETRY_SEED_STEP * n_retries
+        try:
+            check_seed(top)
+        except InputError:
+            raise InputError(f"{len(tasks)} runs ({repeats} repeats per point, {n_retries} retries) would need seeds "
+                             f"up to {top}; allowed: seeds <= {limits.MAX_SEED}: fewer repeats, centre points or "
+                             f"retries", field="--repeats") from None
 
     with lock.session(workdir, stage, on_first=clean_workdir):
         if pending_jobs(case, [(t[3], t[2]) for t in tasks], workdir, ranks=ranks):
@@ -359,6 +466,8 @@ def clean_workdir(workdir: str | Path) -> dict:
     * scratch dirs ``jobs/.<id>.<host>.<pid>.tmp`` of other processes: their orphan run is killed
       (the ``engine.pid`` record; a SLURM job is cancelled), then the dir is removed -- unless its
       engine finished (``engine.json``): jobs.run_job adopts it instead of running again;
+    * old job dirs renamed aside by a swap that was killed half-way (``jobs/.<id>.old.<pid>``):
+      put back when no job dir took their place, otherwise deleted;
     * temp files of interrupted atomic writes (``.<name>.*.tmp``) in W and its stage folders.
 
     Returns counts by what was done."""
@@ -367,7 +476,7 @@ def clean_workdir(workdir: str | Path) -> dict:
 
     from . import backends
 
-    done = {"killed": 0, "cancelled": 0, "removed": 0, "kept": 0, "temp_files": 0}
+    done = {"killed": 0, "cancelled": 0, "removed": 0, "kept": 0, "temp_files": 0, "restored": 0}
     w = Path(workdir)
     mine = f".{socket.gethostname()}.{os.getpid()}.tmp"
     root = w / "jobs"
@@ -385,6 +494,17 @@ def clean_workdir(workdir: str | Path) -> dict:
                 continue
             shutil.rmtree(p, ignore_errors=True)
             done["removed"] += 1
+        for p in sorted(root.glob(".*.old.*")):
+            job_id, _, pid = p.name[1:].rpartition(".old.")
+            if not (p.is_dir() and job_id and pid.isdigit()) or pid == str(os.getpid()):
+                continue
+            final = root / job_id
+            if final.exists():  # the swap finished its second rename: the aside is the replaced job
+                shutil.rmtree(p, ignore_errors=True)
+                done["removed"] += 1
+            else:  # killed between the two renames: the old job is whole, put it back
+                os.replace(p, final)
+                done["restored"] += 1
     for folder in [w, *(d for d in w.iterdir() if d.is_dir() and d.name != "jobs")] if w.is_dir() else []:
         for f in folder.glob(".*.tmp"):
             if f.is_file():

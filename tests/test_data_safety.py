@@ -101,6 +101,29 @@ def test_failed_swap_puts_the_old_job_back(tmp_path, monkeypatch):
     assert leftovers(tmp_path) == []
 
 
+def test_swap_killed_between_its_renames_is_repaired_by_the_next_holder(tmp_path):
+    """kill -9 after the old dir went aside and before the new one arrived: the job dir is missing,
+    the old one is whole under its aside name. The next rkbcal in W (clean_workdir) puts it back;
+    an aside whose job dir did arrive is the replaced job and is deleted."""
+    from rkbcal import workdir
+
+    root = tmp_path / "jobs"
+    killed, finished = "0123456789abcdef", "fedcba9876543210"
+    for job_id, pid in ((killed, 999999), (finished, 999998)):
+        aside = root / jobs.ASIDE.format(job_id=job_id, pid=pid)
+        (aside / "post").mkdir(parents=True)
+        for name in KEEP:
+            (aside / name).write_text(f"old {name}\n")
+    old = snapshot(root / jobs.ASIDE.format(job_id=killed, pid=999999))
+    (root / finished / "post").mkdir(parents=True)
+    (root / finished / "result.json").write_text("{}\n")
+
+    counts = workdir.clean_workdir(tmp_path)
+    assert counts["restored"] == 1 and counts["removed"] == 1
+    assert snapshot(root / killed) == old  # the old job, whole, at its own name
+    assert snapshot(root / finished) == {"result.json": b"{}\n", } and leftovers(tmp_path) == []
+
+
 @pytest.mark.liggghts
 def test_retried_job_whose_swap_fails_keeps_the_old_dump(smoke_run, smoke_case, tmp_path, monkeypatch):
     """Through run_job: a failed record retried by adopting a finished scratch dir; the rename

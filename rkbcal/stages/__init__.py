@@ -26,6 +26,7 @@ from ..workdir import CASE_NAME, RUN_COLUMNS, init_workdir, workdir_case
 Progress = Callable[[int, int, dict], None]
 
 __all__ = ["stage_case", "parse_factors", "code_frame", "external_runs", "tidy_natural", "failed_runs", "physical_check",
+           "check_varying",
            "Progress"]
 
 
@@ -58,7 +59,13 @@ def parse_factors(case: Case, spec: str | Sequence[str] | None) -> list[str] | N
     items = [s for s in items if s]
     if not items:
         raise InputError("empty factor list; allowed: symbols or names, e.g. C,D", field="--factors")
-    wanted = {case.factor(s).symbol for s in items}
+    wanted = set()
+    for s in items:
+        try:
+            wanted.add(case.factor(s).symbol)
+        except InputError:
+            allowed = ", ".join(f"{f.symbol} ({f.name})" for f in case.factors)
+            raise InputError(f"unknown factor {s!r}; allowed: {allowed}", field="--factors") from None
     return [f.symbol for f in case.factors if f.symbol in wanted]
 
 
@@ -119,6 +126,17 @@ def physical_check(case: Case, design: pd.DataFrame, symbols: Sequence[str], whe
             shown = ", ".join(f"{s}={v:.6g}" for s, v in values.items())
             raise InputError(f"design point {int(row.point)} ({shown}) is not physical: {exc}; "
                              f"allowed: a region inside the physical ranges", file=where) from None
+
+
+def check_varying(runs: pd.DataFrame, where) -> None:
+    """Refuse external results whose repose angles are all the same: nothing to fit (the ANOVA
+    would be rounding noise)."""
+    from ..rsm import ConstantResponse, check_varying as varying
+
+    try:
+        varying(runs)
+    except ConstantResponse as exc:
+        raise InputError(f"{len(runs)} valid runs: {exc}", file=str(where)) from None
 
 
 def point_ok(case: Case, values: Mapping[str, float]) -> bool:

@@ -31,6 +31,7 @@ import pandas as pd
 from .. import designs
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json
+from ..util import shown
 from ..workdir import (measured_angle, point_means, read_csv, read_results, relative_error, require, run_points,
                        stage_dir, valid_runs)
 from . import Progress, external_runs, failed_runs, parse_factors, point_ok, stage_case, tidy_natural
@@ -69,15 +70,16 @@ class AscentOutput:
 def _screen_factors(w: Path, case, factors, alpha):
     """Moved factors and their screening coefficients (and the intercept) from W/screen."""
     screen = w / "screen"
-    eff_path = require(screen / "effects.csv", "screen")
+    eff_path = require(screen / "effects.csv", "screen", results_option=True)
     eff = read_csv(eff_path, required=("symbol", "coefficient", "p"))
+    cells = eff["coefficient"].copy()  # as written, for the message
     eff["coefficient"] = pd.to_numeric(eff["coefficient"], errors="coerce")
     eff["p"] = pd.to_numeric(eff["p"], errors="coerce")
     known = {f.symbol for f in case.factors}
     bad = eff[~eff["symbol"].isin(known) | eff["coefficient"].isna()]
     if len(bad):
         raise InputError(f"row {int(bad.index[0]) + 2}: bad symbol or coefficient "
-                         f"({bad.iloc[0]['symbol']!r}, {bad.iloc[0]['coefficient']!r}); allowed: factor symbols "
+                         f"({shown(bad.iloc[0]['symbol'])}, {shown(cells.loc[bad.index[0]])}); allowed: factor symbols "
                          f"A..H with numeric coefficients", file=str(eff_path), field="coefficient")
     coef = dict(zip(eff["symbol"], eff["coefficient"].astype(float)))
     if factors is not None:
@@ -93,7 +95,7 @@ def _screen_factors(w: Path, case, factors, alpha):
             raise InputError(f"no factor has p < {alpha:g} in the screening; allowed: a larger --alpha, or "
                              f"--factors C,D to force the factors", file=str(eff_path))
     else:
-        sig_path = require(screen / "significant.csv", "screen")
+        sig_path = require(screen / "significant.csv", "screen", results_option=True)
         sig = read_csv(sig_path, required=("symbol",))
         chosen = [str(s) for s in sig["symbol"]]
         unknown = [s for s in chosen if s not in coef]
@@ -104,7 +106,7 @@ def _screen_factors(w: Path, case, factors, alpha):
             raise InputError("no factor was significant in the screening; allowed: --factors C,D to force "
                              "the factors, or --alpha A to select by p < A", file=str(sig_path))
     chosen = [f.symbol for f in case.factors if f.symbol in chosen]
-    summary_path = require(screen / "summary.json", "screen")
+    summary_path = require(screen / "summary.json", "screen", results_option=True)
     try:
         intercept = float(json.loads(summary_path.read_text())["intercept"])
     except (json.JSONDecodeError, KeyError, TypeError, ValueError):

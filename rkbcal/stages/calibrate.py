@@ -128,6 +128,7 @@ from ..case import Case
 from ..designs import coded_column
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json
+from ..limits import MAX_BUDGET, check_int, check_seed
 from ..workdir import RUN_COLUMNS, measured_angle, read_csv, read_results, relative_error, stage_dir
 from . import Progress, parse_factors, stage_case
 
@@ -521,13 +522,13 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     if case_path is None and not (w / "case.toml").is_file():
         raise InputError("no case.toml in the work directory; allowed: `rkbcal calibrate CASE --workdir W`",
                          file=str(w), field="case")
-    for name, value, low in (("--budget", budget, 1), ("--jobs", jobs, 1)):
-        if not isinstance(value, (int, np.integer)) or value < low:
-            raise InputError(f"value {value!r} is out of range; allowed: an integer >= {low}", field=name)
-    if batch is not None and (not isinstance(batch, (int, np.integer)) or batch < 1):
-        raise InputError(f"value {batch!r} is out of range; allowed: an integer >= 1", field="--batch")
-    if initial is not None and (not isinstance(initial, (int, np.integer)) or initial < 0):
-        raise InputError(f"value {initial!r} is out of range; allowed: an integer >= 0", field="--initial")
+    budget = check_int(budget, 1, MAX_BUDGET, field="--budget")
+    jobs = check_int(jobs, 1, None, field="--jobs")
+    if batch is not None:
+        batch = check_int(batch, 1, MAX_BUDGET, field="--batch")
+    if initial is not None:
+        initial = check_int(initial, 0, MAX_BUDGET, field="--initial")
+    seed = check_seed(seed, field="--seed")  # also the GP's random_state, which must fit in 32 bits
     if not (isinstance(tolerance, (int, float)) and 0 < tolerance < 1):
         raise InputError(f"value {tolerance!r} is out of range; allowed: a relative error in (0, 1), e.g. 0.01",
                          field="--tolerance")

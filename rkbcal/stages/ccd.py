@@ -26,10 +26,10 @@ import pandas as pd
 
 from .. import designs, plots, rsm
 from ..errors import InputError
-from ..util import atomic_write_csv, atomic_write_json
+from ..util import atomic_write_csv, atomic_write_json, shown
 from ..workdir import measured_angle, read_csv, read_results, run_points, stage_dir, valid_runs
-from . import (Progress, code_frame, external_runs, failed_runs, parse_factors, physical_check, stage_case,
-               tidy_natural)
+from . import (Progress, check_varying, code_frame, external_runs, failed_runs, parse_factors, physical_check,
+               stage_case, tidy_natural)
 
 STAGE = "ccd"
 DEFAULT_CENTER_POINTS = 5
@@ -80,7 +80,7 @@ def read_region(path: Path, case) -> list[designs.Factor]:
         try:
             low, high = float(row["low"]), float(row["high"])
         except (TypeError, ValueError):
-            raise InputError(f"row {i + 2}: low/high {row['low']!r}/{row['high']!r} are not numbers",
+            raise InputError(f"row {i + 2}: low/high {shown(row['low'])}/{shown(row['high'])} are not numbers",
                              file=str(path), field=sym) from None
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
             raise InputError(f"row {i + 2}: low {low:g} must be below high {high:g}", file=str(path), field=sym)
@@ -182,15 +182,16 @@ def ccd(workdir: str | Path, *, case_path: str | Path | None = None, jobs: int =
         design = runs.drop_duplicates("point").sort_values("point")[["point", *all_symbols, *coded_cols]]
         design = design.reset_index(drop=True)
         design.insert(1, "kind", [_kind(r, a) for r in design[coded_cols].to_numpy()])
-        atomic_write_csv(runs_path, runs.drop(columns=coded_cols))
+        external_rows = runs.drop(columns=coded_cols)  # written with the analysis: a refused file leaves W as it was
         analysed = valid_runs(runs, str(results))
+        check_varying(analysed, results)
         external = True
 
     try:
         model = rsm.fit_quadratic(analysed, fs)
     except InputError as exc:
         raise InputError(f"too few valid runs to fit ({len(analysed)} of {len(runs)}): {exc}",
-                         file=str(runs_path)) from None
+                         file=str(results or runs_path)) from None
     failed = failed_runs(runs)
     if not math.isfinite(model.statistics.lack_of_fit_p):
         notes.append("lack of fit not testable (needs replicated points and spare degrees of freedom)")
@@ -198,6 +199,8 @@ def ccd(workdir: str | Path, *, case_path: str | Path | None = None, jobs: int =
     files = {"design": out_dir / "design.csv", "runs": runs_path, "model": out_dir / "model.json",
              "anova": out_dir / "anova.csv", "coefficients": out_dir / "coefficients.csv",
              "surface": out_dir / "surface.png"}
+    if external:
+        atomic_write_csv(runs_path, external_rows)
     atomic_write_csv(files["design"], design)
     anova = model.anova.reset_index()
     anova["significant"] = anova["p"] < sig_level

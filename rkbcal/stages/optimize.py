@@ -67,9 +67,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from ..case import YOUNGS_MODULUS_FLOOR, Case
+from ..case import FRICTION_CEILING, YOUNGS_MODULUS_CEILING, YOUNGS_MODULUS_FLOOR, Case
 from ..designs import coded_column, rotatable_alpha
 from ..errors import InputError
+from ..limits import MAX_ITERATIONS, MAX_OPT_SEEDS, MAX_POPULATION, MIN_POPULATION, check_int
 from ..optimizers import OPTIMIZERS, OptimizeResult
 from ..rsm import QuadraticModel
 from ..util import atomic_write_csv, atomic_write_json
@@ -264,10 +265,10 @@ class Region:
 def _physical_limits(kind: str) -> tuple[float, float]:
     tiny = 1e-9
     return {
-        "friction": (0.0, math.inf),
+        "friction": (0.0, FRICTION_CEILING),  # case.factor_value_problem's ranges
         "restitution": (tiny, 1.0),
         "poisson": (tiny, 0.5 - tiny),
-        "youngs_modulus": (YOUNGS_MODULUS_FLOOR, math.inf),
+        "youngs_modulus": (YOUNGS_MODULUS_FLOOR, YOUNGS_MODULUS_CEILING),
     }.get(kind, (-math.inf, math.inf))
 
 
@@ -534,8 +535,9 @@ def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
     """
     if space not in SPACES:
         raise InputError(f"unknown space {space!r}; allowed: {', '.join(SPACES)}", field="--space")
-    if seeds < 1:
-        raise InputError(f"value {seeds} is out of range; allowed: >= 1", field="--seeds")
+    seeds = check_int(seeds, 1, MAX_OPT_SEEDS, field="--seeds")
+    iterations = check_int(iterations, 1, MAX_ITERATIONS, field="--iterations")
+    population = check_int(population, MIN_POPULATION, MAX_POPULATION, field="--population")
     unknown = [a for a in algorithms if a not in OPTIMIZERS]
     if unknown:
         raise InputError(f"unknown algorithm {unknown[0]!r}; allowed: {', '.join(OPTIMIZERS)}", field="--algorithms")

@@ -19,6 +19,7 @@ from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json
 from ..workdir import read_results, run_points, stage_dir, valid_runs
 from . import Progress, code_frame, external_runs, failed_runs, stage_case, tidy_natural
+from . import check_varying as _check_varying
 
 STAGE = "screen"
 EFFECT_COLUMNS = ["symbol", "name", "coefficient", "effect", "se", "t", "sum_sq", "df", "mean_sq", "F", "p",
@@ -104,8 +105,9 @@ def screen(case_path: str | Path | None, workdir: str | Path, *, jobs: int = 1, 
         except InputError as exc:
             notes.append(f"{results}: {exc} (effects are still least-squares estimates, but not independent)")
         coded_cols = [designs.coded_column(s) for s in symbols]
-        atomic_write_csv(runs_path, runs.drop(columns=coded_cols))
+        external_rows = runs.drop(columns=coded_cols)  # written with the analysis: a refused file leaves W as it was
         analysed = valid_runs(runs, str(results))
+        _check_varying(analysed, results)
         external = True
 
     try:
@@ -113,7 +115,7 @@ def screen(case_path: str | Path | None, workdir: str | Path, *, jobs: int = 1, 
                                         snap=0.0)
     except InputError as exc:
         raise InputError(f"too few valid runs to fit ({len(analysed)} of {len(runs)}): {exc}",
-                         file=str(runs_path)) from None
+                         file=str(results or runs_path)) from None
     sig = rsm.significant(result, alpha)
     names = {f.symbol: f.name for f in fs}
     eff = result.effects.reset_index()
@@ -132,6 +134,8 @@ def screen(case_path: str | Path | None, workdir: str | Path, *, jobs: int = 1, 
         "summary": out_dir / "summary.json",
         "pareto": out_dir / "pareto.png",
     }
+    if external:
+        atomic_write_csv(runs_path, external_rows)
     atomic_write_csv(files["design"], design)
     atomic_write_csv(files["effects"], eff)
     atomic_write_csv(files["anova"], result.anova.reset_index())

@@ -1,0 +1,551 @@
+"""Bad input, class by class: each is one line ``rkbcal: error: ...`` on stderr, exit code 2,
+no traceback, no half-written file, and nothing simulated.
+
+1. Paths: a work directory that is a file, lies under a file or in an unwritable place; W's
+   case.toml, jobs/ and lock file of the wrong kind; ``report --out`` / ``lab --out`` into a
+   bad place (``lock.check_workdir`` / ``lock.prepare_workdir``, ``util.ensure_dir``).
+2. ``--results`` CSVs (``workdir.read_results``): seed/point cells, non-finite and absurd
+   factor values, unknown columns, the case's physical ranges (B in MPa), a constant response.
+3. Unbounded numbers (``rkbcal.limits``): seeds, ``angle --views``, ``optimize --population``
+   / ``--iterations`` / ``--seeds``, ``--repeats``: bounded where the option is declared and
+   in the library function.
+4. Late checks: ``full-run --factors`` before any simulation; ``run.timeout`` >= 1 s as
+   ``--timeout``.
+5. Messages: click's usage errors on one line; hints that fit the command; plain numbers;
+   a bad case creates no W; ``angle --floor nan``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from rkbcal import deck, engine, jobs, limits, lock, pile
+from rkbcal.case import load_case
+from rkbcal.cli import main
+from rkbcal.errors import InputError
+from rkbcal.workdir import RUN_COLUMNS, read_results, result_columns
+
+ROOT = Path(__file__).resolve().parent.parent
+SMOKE = ROOT / "cases" / "smoke.toml"
+RKB = ROOT / "cases" / "rkb.toml"
+PAPER = ROOT / "tests" / "data" / "paper"
+STAGES = ROOT / "tests" / "data" / "stages"
+TABLE3 = STAGES / "table3_corrected_pa.csv"
+TABLE3_MPA = PAPER / "table3.csv"
+TABLE6 = PAPER / "table6.csv"
+LAB_EXAMPLE = ROOT / "cases" / "lab-example"
+
+
+def cli(*args):
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")  # a warning printed on stderr is a second line
+        return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def assert_one_line(res, *words):
+    """Exit code 2, no traceback, exactly one stderr line `rkbcal: error: ...` naming the words."""
+    assert res.exit_code == 2, (res.exit_code, res.output, res.stderr)
+    assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
+    assert "Traceback" not in res.output + res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("rkbcal: error: "), res.stderr
+    assert "np.float64" not in lines[0] and "np.int64" not in lines[0], lines[0]
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
+
+
+def no_tmp(*folders):
+    return [p for f in folders if Path(f).exists() for p in Path(f).rglob("*.tmp")]
+
+
+@pytest.fixture
+def no_engine(monkeypatch):
+    """jobs.run_job that fails the test if anything is simulated."""
+    calls = []
+
+    def run_job(*a, **k):
+        calls.append(a)
+        raise AssertionError("a simulation was started")
+
+    monkeypatch.setattr(jobs, "run_job", run_job)
+    monkeypatch.setattr(engine, "find_liggghts", lambda binary=None: "/bin/true")
+    return calls
+
+
+def results_file(tmp_path, name, fn, base=TABLE3):
+    frame = fn(pd.read_csv(base))
+    p = tmp_path / name
+    frame.to_csv(p, index=False)
+    return p
+
+
+# --------------------------------------------------------------------------- 1 paths
+
+UNWRITABLE = [p for p in ("/proc/x", "/sys/x") if Path(p).parent.is_dir()]
+
+
+@pytest.mark.parametrize("where", ["file", "under-file", *UNWRITABLE])
+def test_workdir_that_cannot_be_one(tmp_path, no_engine, where):
+    (tmp_path / "afile").write_text("x")
+    w = {"file": tmp_path / "afile", "under-file": tmp_path / "afile" / "w"}.get(where, where)
+    for args in (["screen", RKB, "--workdir", w, "--results", TABLE3], ["run", SMOKE, "--workdir", w]):
+        line = assert_one_line(cli(*args), "workdir" if where != "file" or args[0] == "run" else "--workdir")
+        assert "allowed:" in line or "is a file" in line
+    assert not no_engine
+    assert (tmp_path / "afile").read_text() == "x"
+
+
+@pytest.mark.parametrize("entry,make,words", [
+    ("case.toml", "dir", ("case.toml", "is a directory, not a file")),
+    ("jobs", "file", ("jobs", "is a file, not a directory")),
+    (".rkbcal.lock", "dir", (".rkbcal.lock", "is a directory")),
+])
+def test_workdir_entries_of_the_wrong_kind(tmp_path, no_engine, entry, make, words):
+    w = tmp_path / "w"
+    w.mkdir()
+    (w / entry).mkdir() if make == "dir" else (w / entry).write_text("x")
+    assert_one_line(cli("screen", SMOKE, "--workdir", w, "--quiet"), *words)  # would simulate
+    assert_one_line(cli("ccd", "--case", RKB, "--workdir", w, "--results", TABLE6), *words)
+    assert_one_line(cli("run", SMOKE, "--workdir", w), *words)
+    assert not no_engine
+    with pytest.raises(InputError, match=words[1]):
+        lock.check_workdir(w)
+
+
+def test_stage_folder_that_is_a_file(tmp_path):
+    w = tmp_path / "w"
+    w.mkdir()
+    (w / "screen").write_text("x")
+    assert_one_line(cli("screen", RKB, "--workdir", w, "--results", TABLE3), "screen", "is a file")
+
+
+def test_prepare_workdir_is_the_one_place(tmp_path):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(InputError, match="is a file, not a directory"):
+        lock.prepare_workdir(tmp_path / "f" / "w")
+    with pytest.raises(InputError, match="workdir"):
+        with lock.hold(tmp_path / "f"):
+            pass
+    assert lock.prepare_workdir(tmp_path / "new" / "w").is_dir()
+
+
+def test_report_out_into_a_bad_place(tmp_path):
+    w = tmp_path / "w"
+    assert cli("screen", RKB, "--workdir", w, "--results", TABLE3).exit_code == 0
+    (tmp_path / "afile").write_text("x")
+    assert_one_line(cli("report", "--workdir", w, "--out", tmp_path / "afile" / "r"), "afile", "is a file")
+    assert_one_line(cli("report", "--workdir", w, "--out", tmp_path / "afile" / "r.html"), "is a file")
+    if UNWRITABLE:
+        assert_one_line(cli("report", "--workdir", w, "--out", f"{UNWRITABLE[0]}/r.html"), "allowed:")
+    assert_one_line(cli("report", "--workdir", tmp_path / "afile"), "--workdir")
+    # an existing folder is a folder, whatever its name
+    (tmp_path / "out.html").mkdir()
+    res = cli("report", "--workdir", w, "--out", tmp_path / "out.html")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "out.html" / "report.html").is_file()
+    assert not no_tmp(tmp_path)
+
+
+def test_lab_out_into_a_bad_place(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    assert_one_line(cli("lab", LAB_EXAMPLE, "--out", tmp_path / "afile" / "o"), "--out", "is a file")
+    assert_one_line(cli("lab", LAB_EXAMPLE, "--out", tmp_path / "afile"), "--out")
+    assert not no_tmp(tmp_path)
+
+
+def test_case_path_that_is_a_directory(tmp_path):
+    assert_one_line(cli("check", tmp_path), "is a directory")
+
+
+# --------------------------------------------------------------------------- 2 --results
+
+def _set_first(col, value):
+    def fn(t):
+        t = t.copy()
+        t[col] = t[col].astype(object)
+        t.loc[0, col] = value
+        return t
+    return fn
+
+
+BAD_RESULTS = [
+    ("seed text", lambda t: t.assign(seed=["a"] + [0] * (len(t) - 1)), ("seed", "row 2", "'a'", "not an integer")),
+    ("seed empty", lambda t: t.assign(seed=[None] + [0] * (len(t) - 1)), ("seed", "row 2", "empty cell")),
+    ("seed 1.5", lambda t: t.assign(seed=[1.5] + [0] * (len(t) - 1)), ("seed", "1.5", "not an integer")),
+    ("seed negative", lambda t: t.assign(seed=-1), ("seed", "-1", "0..100000")),
+    ("seed huge", lambda t: t.assign(seed=10**12), ("seed", "0..100000")),
+    ("point text", _set_first("point", "x"), ("point", "row 2", "'x'")),
+    ("point empty", _set_first("point", None), ("point", "empty cell")),
+    ("point 2.5", _set_first("point", 2.5), ("point", "2.5")),
+    ("inf", _set_first("C", math.inf), ("C", "row 2", "inf", "not finite")),
+    ("-inf", _set_first("D", -math.inf), ("D", "not finite")),
+    ("1e308", _set_first("C", 1e308), ("C", "1e+308", "allowed: [0, 10]")),
+    ("text in a factor", _set_first("E", "high"), ("E", "'high'", "not a number")),
+    ("empty factor cell", _set_first("F", None), ("F", "empty cell")),
+    ("unknown column", lambda t: t.assign(static_frictoin_pp=0.3), ("static_frictoin_pp", "unknown column",
+                                                                    "allowed: A, B", "repose_angle", "seed")),
+    ("saved index", lambda t: t.reset_index(), ("'index'", "unknown column")),
+    ("negative Poisson", lambda t: t.assign(A=-t["A"]), ("A", "row 2", "(0, 0.5)")),
+    ("Poisson 0.5", _set_first("A", 0.5), ("A", "(0, 0.5)")),
+    ("negative friction", _set_first("C", -0.1), ("C", "[0, inf]")),
+    ("restitution 1.5", _set_first("E", 1.5), ("E", "(0, 1]")),
+    ("soft bean", _set_first("B", 4e6), ("B", "5e+06")),
+    ("too stiff", _set_first("B", 1e300), ("B", "1e+12")),
+    ("angle 95", _set_first("repose_angle", 95.0), ("repose_angle", "value 95 ", "(0, 90)")),
+    ("angle empty", _set_first("repose_angle", None), ("repose_angle", "empty cell")),
+    ("symbol and name", lambda t: t.assign(static_friction_pp=t["C"]), ("given twice",)),
+    ("header only", lambda t: t.iloc[:0], ("no data rows",)),
+]
+
+
+@pytest.mark.parametrize("label,fn,words", BAD_RESULTS, ids=[b[0] for b in BAD_RESULTS])
+def test_bad_results_file(tmp_path, label, fn, words):
+    f = results_file(tmp_path, "bad.csv", fn)
+    w = tmp_path / "w"
+    assert_one_line(cli("screen", RKB, "--workdir", w, "--results", f), str(f), *words)
+    assert not (w / "screen" / "runs.csv").exists() and not no_tmp(tmp_path)
+    case = load_case(RKB)
+    with pytest.raises(InputError):
+        read_results(f, case)
+
+
+def test_duplicated_column(tmp_path):
+    text = TABLE3.read_text().splitlines()
+    head = text[0].split(",")
+    f = tmp_path / "dup.csv"
+    f.write_text("\n".join([",".join(head + ["C"])] + [line + ",0.3" for line in text[1:]]) + "\n")
+    assert_one_line(cli("screen", RKB, "--workdir", tmp_path / "w", "--results", f), "'C' appears twice")
+
+
+def test_rows_longer_than_the_header(tmp_path):
+    """pandas would take each row's first field as an index and shift the others under the header."""
+    f = tmp_path / "shifted.csv"
+    f.write_text("C,D,repose_angle,rolling_convention\n" + "".join(f"{i},0.1,0.02,20.9,edem\n" for i in range(9)))
+    assert_one_line(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", f), "more fields than")
+    b = tmp_path / "trace.csv"
+    b.write_text("side,x,y\n" + "".join(f"L,left,{i},{i}\n" for i in range(5)))
+    assert_one_line(cli("angle", "--boundary", b), "more fields than")
+
+
+def test_paper_table3_in_mpa_is_refused_naming_b():
+    case = load_case(RKB)
+    with pytest.raises(InputError) as exc:
+        read_results(TABLE3_MPA, case)
+    msg = str(exc.value)
+    assert msg.startswith(f"{TABLE3_MPA}: B: row 2: ") and "looks like MPa" in msg and "5e+06" in msg
+    assert "1.7e+07 Pa" in msg
+
+
+@pytest.mark.parametrize("path", [STAGES / "table3_corrected_pa.csv", STAGES / "table3_pa.csv", PAPER / "table5.csv",
+                                  PAPER / "table6.csv"], ids=lambda p: p.name)
+def test_the_papers_tables_still_load(path):
+    case = load_case(RKB)
+    out = read_results(path, case)
+    assert len(out) > 0 and set(out.attrs["given"]) <= set("ABCDEFGH")
+
+
+def test_a_stages_runs_csv_loads_back(tmp_path):
+    w = tmp_path / "w"
+    assert cli("screen", RKB, "--workdir", w, "--results", TABLE3).exit_code == 0
+    runs = pd.read_csv(w / "screen" / "runs.csv")
+    assert set(runs.columns) <= set(result_columns(load_case(RKB)))
+    runs["attempt"] = 0
+    f = tmp_path / "runs.csv"
+    runs.to_csv(f, index=False)
+    out = read_results(f, load_case(RKB), convention="edem")
+    assert len(out) == len(runs)
+    assert {"attempt", "repeat", *RUN_COLUMNS} <= set(result_columns(load_case(RKB)))
+
+
+@pytest.mark.parametrize("stage", ["screen", "ccd"])
+def test_constant_response_is_refused(tmp_path, stage):
+    if stage == "screen":
+        f = results_file(tmp_path, "flat.csv", lambda t: t.assign(repose_angle=25.0))
+        res = cli("screen", RKB, "--workdir", tmp_path / "w", "--results", f)
+    else:
+        f = results_file(tmp_path, "flat.csv", lambda t: t.assign(repose_angle=22.0), base=TABLE6)
+        res = cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", f)
+    line = assert_one_line(res, str(f), "constant response", "repose_angle")
+    assert "-0" not in line and "sum" not in line
+    assert not (tmp_path / "w" / stage / "effects.csv").exists()
+    assert not (tmp_path / "w" / stage / "model.json").exists()
+
+
+# --------------------------------------------------------------------------- 3 bounds
+
+def test_seed_bound_in_one_place():
+    assert deck.seed_primes(limits.MAX_SEED)  # the largest allowed seed is quick
+    for bad in (limits.MAX_SEED + 1, 10**11, -1):
+        with pytest.raises(InputError, match=r"0\.\.100000"):
+            deck.seed_primes(bad)
+    with pytest.raises(InputError, match="--seed"):
+        limits.check_seed(2**40, field="--seed")
+
+
+def test_seed_options_are_bounded(tmp_path, no_engine):
+    assert_one_line(cli("run", SMOKE, "--workdir", tmp_path / "w", "--seed", 10**11), "--seed", "0<=x<=100000")
+    assert_one_line(cli("calibrate", SMOKE, "--workdir", tmp_path / "w", "--seed", 2**40), "--seed", "100000")
+    assert not no_engine and not (tmp_path / "w").exists()
+
+
+def test_calibrate_library_checks_the_seed(tmp_path, no_engine):
+    from rkbcal.stages.calibrate import calibrate
+
+    with pytest.raises(InputError, match="--seed"):
+        calibrate(SMOKE, tmp_path / "w", seed=2**40)
+    assert not no_engine
+
+
+def _pile_atoms(n=200, seed=0):
+    rng = np.random.default_rng(seed)
+    x, y = rng.uniform(-0.05, 0.05, n), rng.uniform(-0.05, 0.05, n)
+    z = np.maximum(0.003, 0.04 - 0.7 * np.hypot(x, y))
+    return pd.DataFrame({"x": x, "y": y, "z": z, "radius": 2.825e-3})
+
+
+def test_views_are_bounded():
+    assert_one_line(cli("angle", "x.dump", "--views", 3601), "--views", "1<=x<=3600")
+    assert_one_line(cli("angle", "x.dump", "--views", 0), "--views")
+    for bad in (0, 10**9):
+        with pytest.raises(InputError, match="n_views"):
+            pile.repose_angle(_pile_atoms(), n_views=bad)
+
+
+@pytest.fixture
+def ccd_workdir(tmp_path):
+    w = tmp_path / "w"
+    assert cli("ccd", "--case", RKB, "--workdir", w, "--results", TABLE6).exit_code == 0
+    return w
+
+
+@pytest.mark.parametrize("option,value,words", [
+    ("--population", 10**9, ("--population", "4<=x<=1000")),
+    ("--population", 3, ("--population",)),
+    ("--iterations", 10**9, ("--iterations", "1<=x<=100000")),
+    ("--seeds", 10**9, ("--seeds", "1<=x<=100")),
+])
+def test_optimize_sizes_are_bounded(ccd_workdir, option, value, words):
+    assert_one_line(cli("optimize", "--workdir", ccd_workdir, option, value), *words)
+    assert not (ccd_workdir / "optimize" / "summary.csv").exists()
+
+
+def test_optimize_library_checks_its_sizes(ccd_workdir):
+    from rkbcal.stages.optimize import optimize_stage
+
+    for kw, field in (({"population": 10**9}, "--population"), ({"iterations": 10**9}, "--iterations"),
+                      ({"seeds": 10**6}, "--seeds"), ({"population": 2}, "--population")):
+        with pytest.raises(InputError, match=field):
+            optimize_stage(ccd_workdir, **kw)
+
+
+def test_repeats_and_retries_are_bounded(tmp_path, no_engine):
+    assert_one_line(cli("screen", SMOKE, "--workdir", tmp_path / "w", "--repeats", 10**9), "--repeats", "1000")
+    assert_one_line(cli("screen", SMOKE, "--workdir", tmp_path / "w", "--retries", 10**6), "--retries")
+    from rkbcal.designs import as_factors, plackett_burman
+    from rkbcal.workdir import run_points
+
+    case = load_case(SMOKE)
+    design = plackett_burman(as_factors(case.factors))
+    with pytest.raises(InputError, match="--repeats"):
+        run_points(case, design, tmp_path / "w2", repeats=10**9)
+    assert not no_engine
+
+
+# --------------------------------------------------------------------------- 4 late checks
+
+def test_full_run_refuses_unknown_factors_before_simulating(tmp_path, no_engine):
+    w = tmp_path / "w"
+    assert_one_line(cli("full-run", SMOKE, "--workdir", w, "--factors", "Z", "--quiet"), "--factors", "'Z'",
+                    "allowed: A (poisson_bean)")
+    assert_one_line(cli("full-run", SMOKE, "--workdir", w, "--factors", "C", "--quiet"), "--factors",
+                    "2 or more")
+    assert not no_engine and not w.exists()  # refused before the lock: no W at all
+    from rkbcal.pipeline import full_run
+
+    with pytest.raises(InputError, match="--factors"):
+        full_run(SMOKE, tmp_path / "w2", stage_options={"factors": "C,Z"})
+    assert not no_engine and not (tmp_path / "w2").exists()
+
+
+def test_stage_factor_lists_name_the_option(tmp_path, no_engine):
+    assert_one_line(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", TABLE6, "--factors", "C,Q"),
+                    "--factors", "'Q'")
+    assert_one_line(cli("ascent", "--case", SMOKE, "--workdir", tmp_path / "w", "--factors", "Z"), "--factors")
+    assert_one_line(cli("study", SMOKE, "--workdir", tmp_path / "w", "--speeds", "0.01,fast"), "--speeds", "'fast'")
+    assert not (tmp_path / "w").exists() and not no_engine
+
+
+def test_case_timeout_range_matches_the_option(tmp_path):
+    text = SMOKE.read_text()
+    for value in ("0.001", "0.5"):
+        p = tmp_path / f"t{value}.toml"
+        p.write_text(text.replace("timeout = 600.0", f"timeout = {value}"))
+        assert_one_line(cli("check", p), "run.timeout", f"value {value} s", "[1, inf] s")
+        assert_one_line(cli("check", SMOKE, "--set", f"run.timeout={value}"), "run.timeout")
+        assert_one_line(cli("run", SMOKE, "--timeout", value, "--workdir", tmp_path / "w"), "--timeout", "1")
+    assert cli("check", SMOKE, "--set", "run.timeout=1").exit_code == 0
+    assert not (tmp_path / "w").exists()
+
+
+# --------------------------------------------------------------------------- 5 messages
+
+@pytest.mark.parametrize("args,words", [
+    (["angle", "x.dump", "--views", "0"], ("angle:", "--views")),
+    (["check"], ("check:", "Missing argument 'CASE'")),
+    (["angle", "--bogus"], ("No such option '--bogus'",)),
+    (["bogus"], ("No such command 'bogus'",)),
+    (["--bogus"], ("No such option",)),
+    (["optimize", "--region", "nope"], ("'nope' is not one of",)),
+    (["check", str(SMOKE), "extra"], ("unexpected extra argument",)),
+    (["run", str(SMOKE), "--timeout", "abc"], ("--timeout", "'abc'")),
+    (["screen", "--alpha", "nan"], ("--alpha", "not a finite number")),
+    (["ascent", "--step", "inf"], ("--step", "not a finite number")),
+])
+def test_usage_errors_are_one_line(args, words):
+    line = assert_one_line(cli(*args), *words)
+    assert "Usage:" not in line and "Try '" not in line
+
+
+def test_usage_error_subprocess_exit_code():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "rkbcal.cli", "angle", "--views", "0", "x"], capture_output=True,
+                         text=True)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1 and out.stderr.startswith("rkbcal: error: ")
+
+
+def test_hints_fit_the_command(tmp_path):
+    line = assert_one_line(cli("optimize", "--workdir", tmp_path / "w", "--case", SMOKE), "run `rkbcal ccd` first")
+    assert "--results" not in line
+    line = assert_one_line(cli("validate", "--workdir", tmp_path / "w2", "--case", SMOKE),
+                           "run `rkbcal optimize` first")
+    assert "--results" not in line
+    # ascent has --results, so it may say so
+    assert_one_line(cli("ascent", "--workdir", tmp_path / "w3", "--case", SMOKE), "rkbcal screen", "--results")
+
+
+@pytest.mark.parametrize("command", ["run", "screen", "study", "calibrate", "full-run"])
+def test_bad_case_creates_no_workdir(tmp_path, no_engine, command):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMOKE.read_text().replace("bean_count = 100", "bean_count = -1"))
+    w = tmp_path / "w"
+    assert_one_line(cli(command, bad, "--workdir", w), "process.bean_count")
+    assert not w.exists()  # no W/.rkbcal.lock, no W/<stage>/stage.log
+    assert not no_engine
+
+
+def test_bad_override_creates_no_workdir(tmp_path, no_engine):
+    w = tmp_path / "w"
+    assert_one_line(cli("run", SMOKE, "--workdir", w, "--set", "A=2"), "poisson_bean", "(0, 0.5)")
+    assert_one_line(cli("run", SMOKE, "--workdir", w, "--set", "nosuch.field=1"), "--set", "allowed:")
+    assert not w.exists() and not no_engine
+
+
+def test_bad_results_create_no_lock_or_log(tmp_path):
+    f = results_file(tmp_path, "bad.csv", _set_first("C", "x"))
+    w = tmp_path / "w"
+    assert_one_line(cli("screen", RKB, "--workdir", w, "--results", f), "C")
+    assert not w.exists()
+
+
+def test_angle_floor_not_finite_is_one_line(tmp_path):
+    dump = tmp_path / "pile.dump"
+    atoms = _pile_atoms()
+    lines = ["ITEM: TIMESTEP", "0", "ITEM: NUMBER OF ATOMS", str(len(atoms)), "ITEM: BOX BOUNDS ff ff ff",
+             "-0.3 0.3", "-0.3 0.3", "0 0.3", "ITEM: ATOMS id x y z radius"]
+    lines += [f"{i + 1} {r.x} {r.y} {r.z} {r.radius}" for i, r in enumerate(atoms.itertuples())]
+    dump.write_text("\n".join(lines) + "\n")
+    for value in ("nan", "inf", "-inf", "1e300"):
+        assert_one_line(cli("angle", dump, "--floor", value), "--floor")
+    with pytest.raises(InputError, match="floor_z"):
+        pile.repose_angle(atoms, floor_z=math.nan)
+
+
+def test_numbers_print_plainly(tmp_path):
+    f = results_file(tmp_path, "a.csv", _set_first("repose_angle", 95.0))
+    line = assert_one_line(cli("screen", RKB, "--workdir", tmp_path / "w", "--results", f), "value 95 ")
+    from rkbcal.util import shown
+
+    assert shown(np.float64("nan")) == "empty" and shown(np.float64(2.5)) == "2.5" and shown(np.int64(3)) == "3"
+    assert shown("x") == "'x'"
+    from rkbcal import rsm
+
+    with pytest.raises(InputError) as exc:
+        rsm.main_effects_anova(pd.DataFrame({"A": [1.0, 2.0, 3.0], "repose_angle": [1.0, np.nan, 3.0]}), ["A"])
+    assert "np." not in str(exc.value) and "[2]" in str(exc.value)
+    assert "np." not in line
+
+
+def test_nothing_half_written_on_bad_input(tmp_path):
+    """A stage that fails after its inputs were read leaves its earlier files whole and no temp file."""
+    w = tmp_path / "w"
+    assert cli("screen", RKB, "--workdir", w, "--results", TABLE3).exit_code == 0
+    before = {p: p.read_bytes() for p in (w / "screen").iterdir()}
+    f = results_file(tmp_path, "flat.csv", lambda t: t.assign(repose_angle=25.0))
+    assert_one_line(cli("screen", RKB, "--workdir", w, "--results", f), "constant")
+    assert not no_tmp(w)
+    for p, data in before.items():
+        if p.name not in ("runs.csv", "stage.log"):
+            assert p.read_bytes() == data, p
+    assert os.listdir(w)
+
+
+# --------------------------------------------------------------------------- found by tests/test_properties.py
+
+def test_lab_readings_that_would_overflow(tmp_path):
+    trace = tmp_path / "repose_1.csv"
+    trace.write_text("side,x,y\nleft,1E200,4.43\nleft,-129.66,11.02\nleft,-120.46,14.0\nright,10,20\nright,20,10\n")
+    assert_one_line(cli("lab", trace, "--out", tmp_path / "o1"), "line 2", "1E200", "out of range")
+    dims = tmp_path / "dimensions.csv"
+    dims.write_text("bean,L_mm,W_mm,T_mm\n1,1E20,7.55,5.54\n")  # the histogram could not bin it
+    assert_one_line(cli("lab", dims, "--out", tmp_path / "o2"), "L_mm", "line 2 (data row 1)", "out of range")
+    assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()
+
+
+def test_dump_with_a_column_twice_or_absurd_coordinates(tmp_path):
+    atoms = _pile_atoms()
+    rows = [f"{i + 1} {r.x} {r.y} {r.z} {r.radius}" for i, r in enumerate(atoms.itertuples())]
+    head = ["ITEM: TIMESTEP", "0", "ITEM: NUMBER OF ATOMS", str(len(atoms)), "ITEM: BOX BOUNDS ff ff ff",
+            "-0.3 0.3", "-0.3 0.3", "0 0.3"]
+    twice = tmp_path / "twice.dump"
+    twice.write_text("\n".join(head + ["ITEM: ATOMS id x x z radius"] + rows) + "\n")
+    assert_one_line(cli("angle", twice), "'x' twice")
+    big = tmp_path / "big.dump"
+    big.write_text("\n".join(head + ["ITEM: ATOMS id x y z radius"] + ["1 1e300 0 0 0.003"] + rows[1:]) + "\n")
+    assert_one_line(cli("angle", big), "line 10", "1e300", "|x| <= 10000 m")
+    box = tmp_path / "box.dump"
+    box.write_text("\n".join(head[:5] + ["-inf 0.3"] + head[6:] + ["ITEM: ATOMS id x y z radius"] + rows) + "\n")
+    assert_one_line(cli("angle", box), "box bounds")
+
+
+def test_case_values_a_run_could_not_use(tmp_path):
+    text = SMOKE.read_text()
+    for old, new, words in [('name = "smoke"', 'name = ""', ("case.name", "empty")),
+                            ("2.825]", "0.001]", ("bean.spheres_mm[0].r", "0.01 mm")),
+                            ("cylinder_diameter = 0.050", "cylinder_diameter = 1e200",
+                             ("cylinder_diameter", "<= 10 m")),
+                            ("max_time = 8.0", "max_time = 1e300", ("process.max_time", "<= 86400 s"))]:
+        p = tmp_path / "c.toml"
+        p.write_text(text.replace(old, new, 1))
+        assert_one_line(cli("check", p), *words)
+    # a time step too small for any run: refused when the deck is made, before anything runs
+    case = load_case(SMOKE, {"numerics.timestep_fraction": 1e-300})
+    with pytest.raises(InputError, match="time steps"):
+        jobs.job_spec(case, case.defaults(), 0)
+
+
+def test_set_into_a_section_that_is_not_a_table(tmp_path):
+    text = SMOKE.read_text()
+    p = tmp_path / "c.toml"
+    p.write_text("run = 3\n" + text[:text.index("[run]")] + text[text.index("[lab]"):])
+    assert_one_line(cli("check", p, "--set", "run.repeats=2"), "run", "expected a table")
