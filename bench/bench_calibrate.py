@@ -1,7 +1,11 @@
-"""DEM runs to a confirmed 1 % match: the paper's chain vs `rkbcal calibrate` vs CMA-ES, on an emulator.
+"""DEM runs to a confirmed 1 % match: the paper's chain, `rkbcal calibrate`, CMA-ES, GrainLearning, ACCES (emulator).
 
-    python bench/bench_calibrate.py [--seeds 20] [--methods chain,calibrate,cmaes] [--noise 0.3] [--jobs 1]
+    python bench/bench_calibrate.py [--seeds 5] [--noise 0.62] [--jobs 1]
+        [--methods chain,calibrate,calibrate_fitted,cmaes,grainlearning,acces]
     python bench/bench_calibrate.py --check          # the emulator against the paper's tables
+
+GrainLearning and ACCES need ``pip install --no-deps grainlearning`` and the bench extra
+(coexist); see docs/calibrate.md for why GrainLearning is not in the extra.
 
 No LIGGGHTS: ``jobs.run_job`` is replaced (in this script only) by a fake engine
 that writes real job directories with the emulator's angle, so the real stage
@@ -35,9 +39,11 @@ The emulator (``emulator_rpa``), cases/rkb.toml, target 22.1 deg
 * **The other six factors**: linear, the coefficients of the first-order fit
   to Table 3 (coded PB units, A +1.42, B -0.97, E -0.71, F -0.13, G -0.34,
   H +0.59), zero at the case defaults (their PB centres).
-* **Seed scatter**: Gaussian, sd ``--noise`` (0.3 deg: the paper's Table 6 centre
-  runs 22.1, 21.6, 21.58, 21.89, 22.24 have sd 0.29), drawn from the job id and
-  the benchmark seed, so every job has its own draw and a rerun the same one.
+* **Seed scatter**: Gaussian, sd ``--noise``, drawn from the job id and the benchmark
+  seed, so every job has its own draw and a rerun the same one.  Default 0.62 deg: the
+  per-run sd measured on cases/rkb.toml (8 seeds, 95 % CI 0.41-1.27, docs/instrument.md).
+  Issue 12 also asks for 1.2 deg (an earlier 80 x 130 mm tube).  The paper's Table 6
+  centre runs have sd 0.29.
 
 Protocol (per benchmark seed; the same emulator and noise model for all)
 -----------------------------------------------------------------------
@@ -47,18 +53,31 @@ Protocol (per benchmark seed; the same emulator and noise model for all)
   C >= 0; step 0.25 gives a CCD region whose axial runs have C < 0, the default
   0.5 a 3-point path; the paper's C, D -- see the note printed if the screening
   flags more), ``ccd`` (5 centre runs, 3 repeats),
-  ``optimize`` (its recommended point), ``validate`` (3 repeats).  Runs =
+  ``optimize`` at the defaults of the `rkbcal optimize` command (read from it: 5 seeds,
+  1000 iterations, population 30), ``validate`` (3 repeats).  Runs =
   distinct simulations.  Confirmed when validate's mean is within 1 %.
-* **calibrate**: ``calibrate(factors="C,D", budget=--budget)`` on a fresh W,
-  seed = benchmark seed.  Runs = its own runs (confirmation included).
-  Confirmed when it says ``converged`` (its confirmation agreed).
+* **calibrate** (noise measured): on a fresh W, first the real ``noise`` stage
+  (``rkbcal noise --seeds 8`` at the box centre on the log scale, C 0.2646, D 0.0663 --
+  not at the case defaults, which are the paper's answer and would hand calibrate 8 runs
+  on the target), then ``calibrate(factors="C,D", budget=--budget)``, seed = benchmark
+  seed, which reads W/noise/noise.json.  Runs = every distinct job in W (the 8 noise
+  runs included).  Confirmed when it says ``converged``.
+* **calibrate_fitted**: the same without the noise stage (the GP fits its noise).
 * **cmaes**: pycma on the same two factors in the unit box (bounded,
   x0 = box centre, sigma0 = 0.3, popsize default, seed = benchmark seed + 1),
   objective |RPA - 22.1| / 22.1 on single noisy runs.  A run with RE <= 1 % is
   confirmed by 2 more runs at that point (mean of 3, like validate); the search
   stops at the first confirmed point, else at ``--cma-budget`` runs.
+* **grainlearning**: :func:`run_grainlearning` (its tutorial's settings); **acces**:
+  :func:`run_acces` (coexist.Access.learn defaults).  Both end with one point, which is
+  confirmed as validate does: 3 more runs, mean within 1 % (counted).
 * For every method the emulator's noise-free RE at the final point is also
   reported ("true RE"): what the confirmation is trying to tell.
+* Headline: only confirmed calibrations count.  "runs per confirmed" = all the runs a
+  method spent over the seeds / the number it confirmed (an unconfirmed attempt is
+  spent for nothing); the ratio to the chain is printed only when both confirmed some.
+  For calibrate the share of the true 1 % band (noise-free, on its grid) that its
+  reported 95 % solution set covers is printed too.
 """
 
 from __future__ import annotations
@@ -87,6 +106,13 @@ PAPER = ROOT / "tests" / "data" / "paper"
 TARGET = 22.1
 TOL = 0.01
 CHAIN_STEP = 0.2  # coded ascent step (see the docstring)
+NOISE_SEEDS = 8  # `rkbcal noise --seeds 8`, as docs/instrument.md measured cases/rkb.toml
+NOISE_POINT = {"C": 0.26458, "D": 0.066332}  # the box centre on the log scale (not the paper's answer)
+MEASURED_SD = 1.39  # per-run sd of cases/rkb.toml, 12 seeds, 95 % CI 0.99-2.37 (docs/noise.md); 0.62 with 8 seeds before
+LABELS = {"chain": "chain (screen -> ascent -> ccd -> optimize -> validate)",
+          "calibrate": "calibrate, noise measured (`rkbcal noise`, 8 runs, counted)",
+          "calibrate_fitted": "calibrate, noise fitted (no `rkbcal noise`)", "cmaes": "CMA-ES (pycma)",
+          "grainlearning": "GrainLearning (tutorial settings)", "acces": "ACCES (coexist defaults)"}
 
 # --------------------------------------------------------------------------- the emulator
 
@@ -209,7 +235,7 @@ def run_chain(bench_seed: int, noise: float, jobs_n: int, keep: Path | None = No
         a = ascent(w, jobs=jobs_n, factors="C,D", step=CHAIN_STEP, steps=8)
         try:
             ccd(w, jobs=jobs_n)
-            o = optimize_stage(w, seeds=1, iterations=50, population=10, plots=False)
+            o = optimize_stage(w, plots=False, **optimize_cli_defaults())
         except Exception as exc:  # noqa: BLE001 -- e.g. no solution in the CCD region: the chain fails
             ids = _job_ids(w)
             return {"runs": len(ids), "confirmed": False, "true_re": math.nan, "note": f"{note}; {exc}".strip("; "),
@@ -223,6 +249,15 @@ def run_chain(bench_seed: int, noise: float, jobs_n: int, keep: Path | None = No
                 "region": ", ".join(f"{x.symbol} {x.low:.4g}..{x.high:.4g}" for x in a.region.itertuples())}
 
 
+def optimize_cli_defaults() -> dict:
+    """The defaults of `rkbcal optimize` (seeds, iterations, population, region, space), read from
+    the click command itself so that the chain runs what a user gets."""
+    from rkbcal.cli_calib import optimize_cmd
+
+    keep = ("seeds", "iterations", "population", "region", "space")
+    return {p.name: p.default for p in optimize_cmd.params if p.name in keep}
+
+
 def _job_ids(w: Path) -> set[str]:
     ids: set[str] = set()
     for p in w.glob("*/runs.csv"):
@@ -231,16 +266,41 @@ def _job_ids(w: Path) -> set[str]:
 
 
 def run_calibrate(bench_seed: int, noise: float, jobs_n: int, budget: int, keep: Path | None = None,
-                  **kw) -> dict:
+                  measure_noise: bool = True, **kw) -> dict:
+    """calibrate on a fresh W.  ``measure_noise``: first `rkbcal noise` (the real stage, NOISE_SEEDS
+    seeds at NOISE_POINT), so the GP's noise is the measured sd; those runs count."""
     from rkbcal.stages.calibrate import calibrate
+    from rkbcal.stages.noise import noise_stage
 
     with testing.installed(EmulatorEngine(bench_seed, noise)), tempfile.TemporaryDirectory(prefix="bench-cal-gp-") as tmp:
         w = keep or Path(tmp)
+        measured = math.nan
+        if measure_noise:
+            nz = noise_stage(CASE, w, seeds=NOISE_SEEDS, sets=NOISE_POINT, jobs_n=jobs_n, plot=False)
+            measured = nz.level.sd
         out = calibrate(CASE, w, factors="C,D", budget=budget, jobs=jobs_n, seed=bench_seed, plots=keep is not None,
                         **kw)
-        return {"runs": out.runs_used, "confirmed": out.converged, "true_re": true_re(out.best),
+        st = out.solution_set_stats
+        return {"runs": len(_job_ids(w)), "confirmed": out.converged, "true_re": true_re(out.best),
                 "sim_re": out.relative_error, "final": out.best, "noise_sd": out.noise_sd, "note": "",
-                "n_at_best": out.n_at_best}
+                "n_at_best": out.n_at_best, "measured_sd": measured,
+                "set": (st.get("C_set_min"), st.get("C_set_max"), st.get("D_set_min"), st.get("D_set_max")),
+                "set_covers_truth": _set_covers_truth(out)}
+
+
+def _set_covers_truth(out) -> float:
+    """Share of the true 1 % band (emulator, noise-free, on calibrate's grid) inside the reported set."""
+    from rkbcal.stages.calibrate import Box, _set_grid
+
+    box = Box(out.box["low"].to_numpy(), out.box["high"].to_numpy())
+    U = _set_grid(2, 0)
+    X = box.natural(U)
+    truth = np.abs(rpa_cd(X[:, 0], X[:, 1]) - TARGET) <= TOL * TARGET
+    if not truth.any() or out.solution_set is None:
+        return math.nan
+    keys = {(round(float(a), 9), round(float(b), 9)) for a, b in zip(out.solution_set["C"], out.solution_set["D"])}
+    hit = [(round(float(a), 9), round(float(b), 9)) in keys for a, b in X[truth]]
+    return float(np.mean(hit))
 
 
 def run_cmaes(bench_seed: int, noise: float, budget: int) -> dict:
@@ -285,6 +345,122 @@ def run_cmaes(bench_seed: int, noise: float, budget: int) -> dict:
     return {"runs": runs, "confirmed": confirmed, "true_re": true_re(values), "final": values, "note": ""}
 
 
+def _confirm_mean_of_3(sim, final) -> tuple[bool, int]:
+    """validate's rule for tools that end with a point: 3 fresh runs, mean within 1 %."""
+    ys = [sim(final) for _ in range(3)]
+    return abs(float(np.mean(ys)) - TARGET) / TARGET <= TOL, 3
+
+
+def run_grainlearning(bench_seed: int, noise: float) -> dict:
+    """GrainLearning (iterative Bayesian filter, SMC + Gaussian-mixture resampling) at the settings
+    of its tutorial (docs/source/tutorials.rst, "Linear regression with a Python model"):
+    num_iter 10, num_samples 20, ess_target 0.3, max_num_components 1, the other options at their
+    defaults (sigma_tol 1e-3, Halton initial sampling), random_state = benchmark seed.  The
+    observation is the lab's six readings (cases/rkb.toml [lab] repose_angles, mean 22.1) as a
+    series over the reading index -- one scalar fails in its error measure, which divides by the
+    observation's range -- and each sample is one noisy run, compared with every reading.  Its answer,
+    get_most_prob_params(), is confirmed as validate does (3 more runs, mean within 1 %)."""
+    import contextlib
+    import io
+
+    from grainlearning import BayesianCalibration
+
+    rng = np.random.default_rng([bench_seed, 77])
+    runs = 0
+
+    def sim(x) -> float:
+        nonlocal runs
+        runs += 1
+        return float(rpa_cd(x[0], x[1])) + float(rng.normal(0.0, noise))
+
+    readings = load_case(CASE).lab.repose_angles
+
+    def callback(calib):
+        calib.system.set_sim_data([np.full((1, len(readings)), sim(p)) for p in calib.system.param_data])
+
+    calib = BayesianCalibration.from_dict({
+        "num_iter": 10, "callback": callback,
+        "system": {"param_min": [PB["C"][0], PB["D"][0]], "param_max": [PB["C"][1], PB["D"][1]],
+                   "param_names": ["C", "D"], "num_samples": 20, "obs_data": [list(readings)],
+                   "ctrl_data": list(range(len(readings)))},
+        "inference": {"Bayes_filter": {"ess_target": 0.3},
+                      "sampling": {"max_num_components": 1, "random_state": int(bench_seed)}},
+        "save_fig": -1,
+    })
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")  # its error print divides by the range of one observation (0)
+        calib.run()
+    x = np.asarray(calib.get_most_prob_params(), dtype=float)
+    final = {"C": float(x[0]), "D": float(x[1])}
+    searched = runs
+    confirmed, _ = _confirm_mean_of_3(sim, x)
+    return {"runs": runs, "confirmed": confirmed, "true_re": true_re(final), "final": final,
+            "note": f"{searched} search runs in {calib.curr_iter + 1} iterations"}
+
+
+# The parameter block creates `parameters` with coexist.create_parameters in one statement, which
+# ACCES replaces by loading the proposed values: the child process then does not import coexist
+# (1.5 s of CPU per simulation, the bulk of its cost on an emulator).
+ACCES_SCRIPT = """# ACCESS PARAMETERS START
+parameters = __import__("coexist").create_parameters(
+    variables=["C", "D"],
+    minimums=[{c_lo!r}, {d_lo!r}],
+    maximums=[{c_hi!r}, {d_hi!r}],
+)
+access_id = 0
+# ACCESS PARAMETERS END
+import sys
+sys.path.insert(0, {bench!r})
+from bench_calibrate import acces_error
+
+error = acces_error(parameters.at["C", "value"], parameters.at["D", "value"], access_id, {seed!r}, {noise!r})
+"""
+
+
+def acces_error(C: float, D: float, access_id: int, bench_seed: int, noise: float) -> float:
+    """One noisy emulator run for ACCES's subprocess: RE to the target (its error to minimise)."""
+    eps = float(np.random.default_rng([bench_seed, 55, int(access_id)]).normal(0.0, noise))
+    return abs(float(rpa_cd(C, D)) + eps - TARGET) / TARGET
+
+
+def run_acces(bench_seed: int, noise: float) -> dict:
+    """ACCES (coexist.Access, CMA-ES made for DEM) at its documented defaults: create_parameters
+    with the box (start at its middle, sigma 40 % of the range), learn(num_solutions=8,
+    target_sigma=0.1, random_seed=benchmark seed), the LocalScheduler (one Python process per
+    simulation).  The error is the RE of one noisy run.  Its answer (AccessData.parameters
+    "value") is confirmed as validate does (3 more runs, mean within 1 %)."""
+    import contextlib
+    import io
+    import os
+
+    import coexist
+
+    with tempfile.TemporaryDirectory(prefix="bench-cal-acces-") as tmp:
+        script = Path(tmp) / "emulator_run.py"
+        script.write_text(ACCES_SCRIPT.format(c_lo=PB["C"][0], c_hi=PB["C"][1], d_lo=PB["D"][0], d_hi=PB["D"][1],
+                                              bench=str(Path(__file__).resolve().parent), seed=int(bench_seed),
+                                              noise=float(noise)))
+        cwd = os.getcwd()
+        os.chdir(tmp)
+        try:
+            with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+                warnings.simplefilter("ignore")
+                data = coexist.Access(str(script)).learn(random_seed=int(bench_seed), verbose=0)
+        finally:
+            os.chdir(cwd)
+        x = data.parameters["value"].to_numpy(dtype=float)
+        runs = int(len(data.results))
+    rng = np.random.default_rng([bench_seed, 56])
+
+    def sim(v) -> float:
+        return float(rpa_cd(v[0], v[1])) + float(rng.normal(0.0, noise))
+
+    confirmed, extra = _confirm_mean_of_3(sim, x)
+    final = {"C": float(x[0]), "D": float(x[1])}
+    return {"runs": runs + extra, "confirmed": confirmed, "true_re": true_re(final), "final": final,
+            "note": f"{runs} search runs in {data.num_epochs} epochs"}
+
+
 # --------------------------------------------------------------------------- report
 
 
@@ -316,12 +492,19 @@ def check() -> None:
           f"{100 * np.mean(np.abs(Z - TARGET) <= TOL * TARGET):.2f} % of the box")
 
 
+def _load() -> str:
+    try:
+        return Path("/proc/loadavg").read_text().split()[:3].__str__()
+    except OSError:
+        return "?"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=0)
-    ap.add_argument("--methods", default="chain,calibrate,cmaes")
-    ap.add_argument("--noise", type=float, default=0.3)
+    ap.add_argument("--methods", default="chain,calibrate,calibrate_fitted,cmaes,grainlearning,acces")
+    ap.add_argument("--noise", type=float, default=MEASURED_SD, help="seed scatter of the emulator, deg")
     ap.add_argument("--jobs", type=int, default=1, help="calibrate's batch (and every stage's --jobs)")
     ap.add_argument("--budget", type=int, default=40, help="calibrate's budget")
     ap.add_argument("--cma-budget", type=int, default=400)
@@ -332,50 +515,85 @@ def main() -> None:
         check()
         return
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in LABELS]
+    if unknown:
+        sys.exit(f"unknown method(s) {', '.join(unknown)}; allowed: {', '.join(LABELS)}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     res: dict[str, list[dict]] = {m: [] for m in methods}
     notes: set[str] = set()
     t0 = time.time()
+    print(f"load average at start: {_load()}", flush=True)
     for s in seeds:
         for m in methods:
             t = time.time()
             if m == "chain":
                 r = run_chain(s, args.noise, args.jobs)
             elif m == "calibrate":
-                r = run_calibrate(s, args.noise, args.jobs, args.budget)
+                r = run_calibrate(s, args.noise, args.jobs, args.budget, measure_noise=True)
+            elif m == "calibrate_fitted":
+                r = run_calibrate(s, args.noise, args.jobs, args.budget, measure_noise=False)
             elif m == "cmaes":
                 r = run_cmaes(s, args.noise, args.cma_budget)
+            elif m == "grainlearning":
+                r = run_grainlearning(s, args.noise)
             else:
-                sys.exit(f"unknown method {m!r}")
+                r = run_acces(s, args.noise)
             r["elapsed"] = time.time() - t
             res[m].append(r)
-            if r.get("note"):
+            if r.get("note") and m == "chain":
                 notes.add(f"{m}: {r['note']}")
             if args.verbose:
                 fin = ", ".join(f"{k}={v:.4g}" for k, v in (r.get("final") or {}).items())
-                print(f"seed {s:>2} {m:<9} runs {r['runs']:>3} confirmed {str(r['confirmed']):<5} "
-                      f"true RE {100 * r['true_re']:.2f} % final {fin} ({r['elapsed']:.1f} s)", flush=True)
+                extra = ""
+                if "set" in r and r["set"][0] is not None:
+                    extra = (f"; set C {r['set'][0]:.3g}..{r['set'][1]:.3g}, D {r['set'][2]:.3g}..{r['set'][3]:.3g}"
+                             f", covers {100 * r['set_covers_truth']:.0f} % of the true band")
+                if math.isfinite(r.get("measured_sd", math.nan)):
+                    extra += f"; measured sd {r['measured_sd']:.2f}"
+                if r.get("note") and m != "chain":
+                    extra += f"; {r['note']}"
+                print(f"seed {s:>2} {m:<16} runs {r['runs']:>3} confirmed {str(r['confirmed']):<5} "
+                      f"true RE {100 * r['true_re']:.2f} % final {fin} ({r['elapsed']:.1f} s){extra}", flush=True)
     print(f"\n### DEM runs to a confirmed RE <= 1 % (emulator, noise sd {args.noise:g} deg, {len(seeds)} seeds, "
-          f"batch {args.jobs})\n")
-    print("| method | runs, median (range) | confirmed | true RE <= 1 % | runs when confirmed, median (range) "
-          "| true RE %, median (max) |")
-    print("|---|---:|---:|---:|---:|---:|")
+          f"batch {args.jobs}, calibrate budget {args.budget})\n")
+    print("| method | runs, median (range) | confirmed | true RE <= 1 % | confirmed and true RE <= 1 % "
+          "| runs when confirmed, median (range) | runs per confirmed | true RE %, median (max) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    per_conf: dict[str, float] = {}
     for m in methods:
         rs = res[m]
         runs = [r["runs"] for r in rs]
         conf = [r for r in rs if r["confirmed"]]
         ok = [r for r in rs if r["true_re"] <= TOL]
+        both = [r for r in conf if r["true_re"] <= TOL]
         tre = [100 * r["true_re"] for r in rs if math.isfinite(r["true_re"])]
-        print(f"| {m} | {_stats(runs)} | {len(conf)}/{len(rs)} | {len(ok)}/{len(rs)} | "
-              f"{_stats([r['runs'] for r in conf])} | "
+        per_conf[m] = sum(runs) / len(conf) if conf else math.inf
+        print(f"| {LABELS[m]} | {_stats(runs)} | {len(conf)}/{len(rs)} | {len(ok)}/{len(rs)} | {len(both)}/{len(rs)} | "
+              f"{_stats([r['runs'] for r in conf])} | {per_conf[m]:.0f} | "
               f"{(f'{statistics.median(tre):.2f} ({max(tre):.2f})') if tre else '-'} |")
-    if "chain" in res and "calibrate" in res:
-        ratio = statistics.median([r["runs"] for r in res["calibrate"]]) / statistics.median(
-            [r["runs"] for r in res["chain"]])
-        print(f"\ncalibrate / chain, median runs: {100 * ratio:.0f} %")
+    if "chain" in res:
+        nc = sum(r["confirmed"] for r in res["chain"])
+        for m in methods:
+            if m == "chain":
+                continue
+            nm = sum(r["confirmed"] for r in res[m])
+            if nc and nm:
+                med = statistics.median([r["runs"] for r in res[m] if r["confirmed"]]) / statistics.median(
+                    [r["runs"] for r in res["chain"] if r["confirmed"]])
+                print(f"{m} / chain: median runs of confirmed calibrations {100 * med:.0f} %, runs per confirmed "
+                      f"calibration {100 * per_conf[m] / per_conf['chain']:.0f} %")
+            else:
+                print(f"{m} / chain: not defined: {m} confirmed {nm} of {len(res[m])}, the chain {nc} of "
+                      f"{len(res['chain'])}")
+    for m in ("calibrate", "calibrate_fitted"):
+        if m in res and res[m]:
+            cov = [r["set_covers_truth"] for r in res[m] if math.isfinite(r.get("set_covers_truth", math.nan))]
+            if cov:
+                print(f"{m}: the reported 95 % solution set covers a median {100 * statistics.median(cov):.0f} % "
+                      f"(min {100 * min(cov):.0f} %) of the true 1 % band")
     for n in sorted(notes):
         print(f"note: {n}")
-    print(f"elapsed {time.time() - t0:.0f} s")
+    print(f"elapsed {time.time() - t0:.0f} s; load average at end: {_load()}")
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ except ModuleNotFoundError:  # pragma: no cover
 
 from . import rolling
 from .errors import InputError
-from .limits import MAX_MPI_RANKS, MAX_REPEATS, MIN_TIMEOUT
+from .limits import MAX_DUMPS, MAX_ENGINE_STEPS, MAX_MPI_RANKS, MAX_REPEATS, MAX_TIMEOUT, MIN_TIMEOUT
 
 # Hertz in LIGGGHTS refuses softer materials (see liggghts-notes.md).
 YOUNGS_MODULUS_FLOOR = 5e6
@@ -36,6 +36,7 @@ MAX_SPHERES = 200  # spheres per bean clump
 MAX_SPHERE_MM = 1000.0  # |x|, |y|, |z|, r of a clump sphere, mm
 MIN_SPHERE_MM = 0.01  # r of a clump sphere, mm: smaller makes a vanishing time step and bean mass
 MAX_DENSITY = 1e5  # kg/m3 (osmium is 2.26e4)
+MIN_DENSITY = 1.0  # kg/m3: lighter than air (1.2 kg/m3) is no seed or wall material
 MAX_LENGTH = 10.0  # m: tube, floor, clearance, skin
 MAX_SIM_TIME = 86400.0  # s simulated: process times and intervals
 # epsd and epsd3 need a rolling viscous damping that the case does not carry.
@@ -190,6 +191,7 @@ class Run:
     mpi_ranks: int
     timeout: float  # wall-clock seconds per simulation
     alpha: float  # significance level for the statistics stages
+    noise_sd: float | None = None  # per-run sd of the repose angle, deg (docs/noise.md); None: not stated
 
 
 @dataclass(frozen=True)
@@ -256,16 +258,20 @@ class Case:
     # -- derived numerics
     def rayleigh_time(self, point: Mapping[str, float]) -> float:
         """Rayleigh time of the smallest sphere at this point, s."""
-        nu = point["poisson_bean"]
-        shear = point["youngs_modulus_bean"] / (2.0 * (1.0 + nu))
-        r = min(s[3] for s in self.bean.spheres)
-        return math.pi * r * math.sqrt(self.bean.density / shear) / (0.1631 * nu + 0.8766)
+        return rayleigh_time(self.bean, point["poisson_bean"], point["youngs_modulus_bean"])
 
     def timestep(self, point: Mapping[str, float]) -> float:
         return self.numerics.timestep_fraction * self.rayleigh_time(point)
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> "Case":
         return load_case_dict(apply_overrides(self.raw, overrides, self.path), self.path)
+
+
+def rayleigh_time(bean: Bean, poisson: float, youngs_modulus: float) -> float:
+    """Rayleigh time of the bean's smallest sphere, s."""
+    shear = youngs_modulus / (2.0 * (1.0 + poisson))
+    r = min(s[3] for s in bean.spheres)
+    return math.pi * r * math.sqrt(bean.density / shear) / (0.1631 * poisson + 0.8766)
 
 
 # --------------------------------------------------------------------------- loading
@@ -302,7 +308,8 @@ SCHEMA: dict[str, dict[str, tuple[type, bool]]] = {
         "dump_interval": (float, False),
         "ke_log_interval": (float, False),
     },
-    "run": {"repeats": (int, False), "mpi_ranks": (int, False), "timeout": (float, False), "alpha": (float, False)},
+    "run": {"repeats": (int, False), "mpi_ranks": (int, False), "timeout": (float, False), "alpha": (float, False),
+            "noise_sd": (float, False)},
     "lab": {"repose_angles": (list, False), "repose_angle_mean": (float, False),
             # the lab's own raising-cylinder set-up, which the simulation reproduces
             "tube_diameter": (float, False), "tube_height": (float, False),
@@ -329,7 +336,26 @@ def load_case(path: str | Path, overrides: Mapping[str, Any] | None = None) -> C
         raise InputError(f"cannot read: {exc.strerror or exc}", file=spath) from None
     if overrides:
         raw = apply_overrides(raw, overrides, spath)
-    return load_case_dict(raw, spath)
+    try:
+        return load_case_dict(raw, spath)
+    except InputError as exc:
+        raise _from_override(exc, overrides) from None
+
+
+def override_field(key: str) -> str:
+    """The case field an override sets: a factor (by name or symbol) sets its default."""
+    name = SYMBOL_TO_NAME.get(key, key)
+    return f"factors.{name}.default" if name in FACTOR_TABLE else key
+
+
+def _from_override(exc: InputError, overrides: Mapping[str, Any] | None) -> InputError:
+    """A refusal of a value that came from --set says so (the file never held it)."""
+    for key in overrides or {}:
+        where = override_field(key)
+        named = where in exc.message  # a check of two fields names the other in its message
+        if named or exc.field and (exc.field == where or exc.field.startswith((where + ".", where + "["))):
+            return InputError(f"{exc.message} (given by --set {key})", file=exc.file, field=exc.field)
+    return exc
 
 
 def apply_overrides(raw: Mapping[str, Any], overrides: Mapping[str, Any], path: str) -> dict:
@@ -532,7 +558,7 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         raise InputError("value [] has no spheres; allowed: 1 or more [x, y, z, r] rows", file=path,
                          field="bean.spheres_mm")
     density = _get(raw, "bean", "density", path)
-    _range(path, "bean.density", density, 0.0, None, lo_open=True, unit=" kg/m3")
+    _range(path, "bean.density", density, MIN_DENSITY, None, unit=" kg/m3")
     _at_most(path, "bean.density", density, MAX_DENSITY, " kg/m3", "denser than any material")
     bean = Bean(spheres=tuple(spheres), density=density)
 
@@ -543,7 +569,7 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         density=_get(raw, "wall", "density", path),
     )
     _range(path, "wall.poisson", wall.poisson, 0.0, 0.5, lo_open=True, hi_open=True)
-    _range(path, "wall.density", wall.density, 0.0, None, lo_open=True, unit=" kg/m3")
+    _range(path, "wall.density", wall.density, MIN_DENSITY, None, unit=" kg/m3")
     _at_most(path, "wall.density", wall.density, MAX_DENSITY, " kg/m3", "denser than any material")
     _range(path, "wall.youngs_modulus (from shear_modulus)", wall.youngs_modulus, YOUNGS_MODULUS_FLOOR, None,
            unit=" Pa")
@@ -622,6 +648,11 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     if geometry.cylinder_height < min_d:
         raise InputError(f"value {geometry.cylinder_height:g} m is out of range; allowed: >= {min_d:.4g} m",
                          file=path, field="geometry.cylinder_height")
+    min_floor = 0.5 * geometry.cylinder_diameter + bean.length
+    if geometry.floor_radius and geometry.floor_radius < min_floor:
+        raise InputError(f"value {geometry.floor_radius:g} m is smaller than the tube with a bean beside it; allowed: "
+                         f"0 (derived from the bean count) or >= {min_floor:.4g} m (the tube radius plus a bean length)",
+                         file=path, field="geometry.floor_radius")
 
     # process
     proc = raw.get("process", {})
@@ -692,18 +723,22 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     _at_most(path, "numerics.skin", numerics.skin, MAX_LENGTH, " m")
     for name in ("dump_interval", "ke_log_interval"):
         _at_most(path, f"numerics.{name}", getattr(numerics, name), MAX_SIM_TIME, " s", "more than a simulated day")
+    _check_timing(path, bean, factors, process, numerics, fill_height)
 
     run = Run(
         repeats=_get(raw, "run", "repeats", path, 3),
         mpi_ranks=_get(raw, "run", "mpi_ranks", path, 1),
         timeout=_get(raw, "run", "timeout", path, 3600.0),
         alpha=_get(raw, "run", "alpha", path, 0.05),
+        noise_sd=_get(raw, "run", "noise_sd", path, None),
     )
     _range(path, "run.repeats", run.repeats, 1, MAX_REPEATS)
     _range(path, "run.mpi_ranks", run.mpi_ranks, 1, MAX_MPI_RANKS)
     _range(path, "run.timeout", run.timeout, MIN_TIMEOUT, None, unit=" s")  # as --timeout
-    _at_most(path, "run.timeout", run.timeout, 1e7, " s", "more than 100 days of wall clock")
+    _at_most(path, "run.timeout", run.timeout, MAX_TIMEOUT, " s", "more than 100 days of wall clock")
     _range(path, "run.alpha", run.alpha, 0.0, 1.0, lo_open=True, hi_open=True)
+    if run.noise_sd is not None:
+        _range(path, "run.noise_sd", run.noise_sd, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
 
     readings = _get(raw, "lab", "repose_angles", path, [])
     angles = []
@@ -721,9 +756,10 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
               fill_stated=lab_n is not None, fill_mass=lab_mass)
 
     name = _get(raw, "case", "name", path)
-    if not name.strip() or len(name) > 200:
-        raise InputError(f"value {name[:40]!r} is {'empty' if not name.strip() else 'too long'}; allowed: a name of "
-                         f"1..200 characters (it names the jobs' decks)", file=path, field="case.name")
+    if not name.strip() or len(name) > 200 or not name.isprintable():
+        why = "empty" if not name.strip() else "too long" if len(name) > 200 else "not one printable line"
+        raise InputError(f"value {name[:40]!r} is {why}; allowed: a name of 1..200 printable characters on one line "
+                         f"(it names the jobs' decks)", file=path, field="case.name")
     case = Case(
         name=name,
         description=_get(raw, "case", "description", path, ""),
@@ -742,6 +778,53 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         raw=copy.deepcopy(dict(raw)),
     )
     return case
+
+
+def _check_timing(path: str, bean: Bean, factors, process: Process, numerics: Numerics, fill_height: float) -> None:
+    """What the deck makes of the case's times, before anything runs (each field is in range on its
+    own; together they may describe no run): the time step over the levels of A and B (they set the
+    Rayleigh time); the run within limits.MAX_ENGINE_STEPS steps; every simulated duration and
+    interval at least one step; at most limits.MAX_DUMPS dumps; a lift that raises the tube above
+    the fill by process.max_time (and by a fixed measurement moment)."""
+    by = {f.name: f for f in factors}
+    nu, e = by["poisson_bean"], by["youngs_modulus_bean"]
+    dts = [numerics.timestep_fraction * rayleigh_time(bean, a, b)
+           for a in (nu.low, nu.default, nu.high) for b in (e.low, e.default, e.high)]
+    dt_min, dt_max = min(dts), max(dts)
+    n = process.max_time / dt_min if dt_min > 0 else math.inf
+    if not n <= MAX_ENGINE_STEPS:
+        raise InputError(f"value {numerics.timestep_fraction:g} makes a time step of {dt_min:.3g} s: process.max_time "
+                         f"{process.max_time:g} s is {n:.3g} steps; allowed: at most {MAX_ENGINE_STEPS:g} steps (a "
+                         f"larger timestep_fraction, larger spheres, denser or softer beans, or a shorter max_time)",
+                         file=path, field="numerics.timestep_fraction")
+    spans = [("process.max_time", process.max_time), ("process.fill_max_time", process.fill_max_time),
+             ("process.check_interval", process.check_interval), ("numerics.ke_log_interval", numerics.ke_log_interval),
+             ("process.measurement_moment", process.measurement_moment),
+             ("numerics.dump_interval", numerics.dump_interval or None)]
+    for where, seconds in spans:
+        if seconds is not None and seconds < dt_max:
+            raise InputError(f"value {seconds:g} s is shorter than one time step ({dt_max:.3g} s); allowed: >= "
+                             f"{dt_max:.3g} s", file=path, field=where)
+    if numerics.dump_interval and process.max_time / numerics.dump_interval > MAX_DUMPS:
+        raise InputError(f"value {numerics.dump_interval:g} s is {process.max_time / numerics.dump_interval:.3g} dumps "
+                         f"in process.max_time {process.max_time:g} s; allowed: 0 (final dump only) or >= "
+                         f"{process.max_time / MAX_DUMPS:.3g} s (at most {MAX_DUMPS} dumps, a file each)", file=path,
+                         field="numerics.dump_interval")
+    # The tube need not rise above the fill: beans flow out beneath it, and the pile left is far lower
+    # (cases/rkb.toml: a 126 mm fill, the tube clear of a 38 mm pile after ~60 mm of lift). Whether it
+    # cleared the pile is checked on the run (jobs.analyse: cylinder_gap); refused here is only a lift
+    # under one bean length, beneath which no bean can leave.
+    v, gap = process.lift_speed, bean.length
+    if v * process.max_time < gap:
+        raise InputError(f"value {v:g} m/s lifts the tube {v * process.max_time * 1e3:.3g} mm in process.max_time = "
+                         f"{process.max_time:g} s, less than one bean length ({gap * 1e3:.3g} mm): no bean can leave "
+                         f"it; allowed: >= {gap / process.max_time:.3g} m/s, or a longer max_time", file=path,
+                         field="process.lift_speed")
+    moment = process.measurement_moment
+    if moment is not None and v * moment < gap:
+        raise InputError(f"value {moment:g} s: at process.lift_speed {v:g} m/s the tube has risen "
+                         f"{v * moment * 1e3:.3g} mm by then, less than one bean length ({gap * 1e3:.3g} mm), so no "
+                         f"bean has left it; allowed: >= {gap / v:.3g} s", file=path, field="process.measurement_moment")
 
 
 def case_summary(case: Case) -> dict[str, Any]:

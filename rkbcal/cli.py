@@ -20,7 +20,8 @@ EXIT_BAD_INPUT = 2
 # `rkbcal run` does not pay for statsmodels and matplotlib at start-up.
 LAZY_COMMANDS = {"screen": "cli_doe", "ascent": "cli_doe", "ccd": "cli_doe", "optimize": "cli_calib",
                  "validate": "cli_calib", "lab": "cli_lab", "study": "cli_lab", "report": "cli_report",
-                 "full-run": "cli_report", "calibrate": "cli_calibrate"}
+                 "full-run": "cli_report", "calibrate": "cli_calibrate",
+                 "noise": "cli_noise"}
 
 
 class OneLineUsageError(click.UsageError):
@@ -83,6 +84,14 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except InputError as exc:
             click.echo(f"rkbcal: error: {' '.join(str(exc).split())}", err=True)
+            ctx.exit(EXIT_BAD_INPUT)
+        except OSError as exc:  # a path the system refuses (too long, not permitted, ...) where it is first used
+            from .util import os_error_input
+
+            bad = os_error_input(exc)
+            if bad is None:
+                raise
+            click.echo(f"rkbcal: error: {' '.join(str(bad).split())}", err=True)
             ctx.exit(EXIT_BAD_INPUT)
         except click.UsageError as exc:  # a sub-command's options and arguments
             raise _one_line(exc) from None
@@ -179,8 +188,8 @@ def run(case_path, sets, seed, workdir, ranks, timeout, retry_failed, as_json):
 @click.option("--boundary", type=click.Path(), help="CSV of traced boundary points (side,x,y).")
 @click.option("--floor", "floor_z", default=0.0, show_default=True, type=Finite(-1000, 1000),
               help="Floor height, m.")
-@click.option("--views", default=4, show_default=True, type=click.IntRange(1, MAX_VIEWS),
-              help="View directions.")
+@click.option("--views", default=None, type=click.IntRange(1, MAX_VIEWS),
+              help="Side views over 180° (default: pile.DEFAULT_VIEWS, 90).")
 @click.option("--json", "as_json", is_flag=True)
 def angle(dump, boundary, floor_z, views, as_json):
     """Repose angle of a pile from a LIGGGHTS DUMP, or from a --boundary CSV (the lab method)."""
@@ -193,14 +202,20 @@ def angle(dump, boundary, floor_z, views, as_json):
     else:
         atoms = pile.read_dump(dump).atoms
         try:
-            res = pile.repose_angle(atoms, floor_z=floor_z, n_views=views)
+            res = pile.repose_angle(atoms, floor_z=floor_z, n_views=views or pile.DEFAULT_VIEWS)
         except InputError as exc:  # the measurement's own messages name no file
             raise (InputError(str(exc), file=dump) if exc.file is None else exc) from None
     data = res.to_dict()
     if as_json:
         click.echo(json.dumps(data, indent=2, sort_keys=True, default=float))
         return
-    for key, value in data.items():
+    # one "key: value" per line: the band rule's angles (same rule for a trace and a dump), the
+    # paper's whole-boundary fit, the quality, then the rest
+    first = ["mean", "left", "right", "whole", "whole_left", "whole_right", "quality"]
+    if not boundary:
+        first[3:3] = ["steep", "steep_azimuth", "gentle", "gentle_azimuth", "radial"]
+    for key in first + [k for k in data if k not in first]:
+        value = data[key]
         if isinstance(value, (list, tuple, dict)):
             continue
         click.echo(f"{key}: {_fmt(value)}")

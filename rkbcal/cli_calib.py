@@ -12,12 +12,16 @@ from .cli_common import Finite, case_option, echo_footer, run_options
 from .limits import MAX_ITERATIONS, MAX_OPT_SEEDS, MAX_POPULATION, MAX_REPEATS, MIN_POPULATION
 
 from .stages.optimize import REGIONS, SPACES, THRESHOLD_COLUMN
-from .stages.validate import POINTS
+from .stages.validate import DEFAULT_MARGIN_PERCENT, POINTS
+from .cli_noise import stage_repeats, target_se_option
 
 
 def _f(v, fmt=".6g") -> str:
     return num(v, fmt, nan="-")
 
+
+_target = click.option("--target", default=None, type=Finite(0, 90, min_open=True, max_open=True), metavar="DEG",
+                       help="Target angle instead of the lab's (W/case.toml's lab.repose_angle_mean), deg.")
 
 _workdir = click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
                         help="Work directory (holds case.toml, ccd/model.json, ...).")
@@ -34,14 +38,16 @@ _workdir = click.option("--workdir", default="work", show_default=True, type=cli
               help="factorial: the CCD's coded [-1, 1] box (as the paper); axial: [-alpha, alpha].")
 @click.option("--space", default="coded", show_default=True, type=click.Choice(SPACES),
               help="Coordinates the swarms move in (GWO is faster in coded units; FPA does not care).")
-def optimize_cmd(workdir, case_path, seeds, iterations, population, region, space):
+@_target
+def optimize_cmd(workdir, case_path, seeds, iterations, population, region, space, target):
     """GWO and FPA on the CCD model (Table 7), the set of all optima, and the recommended point."""
     from .stages.optimize import RULE, optimize_stage
 
     out = optimize_stage(workdir, case_path, seeds=seeds, iterations=iterations, population=population,
-                         region=region, space=space)
+                         region=region, space=space, target=target)
     symbols = list(out.region.symbols)
-    click.echo(f"optimize: target {out.target:g} deg, {out.region.describe()}; "
+    click.echo(f"optimize: target {out.target:g} deg ({'--target' if target is not None else 'lab'}), "
+               f"{out.region.describe()}; "
                f"{seeds} seed(s) x {iterations} iterations x population {population}, {space} units")
     click.echo(f"{'algorithm':<12} " + " ".join(f"{s:>10}" for s in symbols)
                + f" {'RPA':>9} {'RE':>10} {'it<1e-6':>8} {'median':>7} {'min':>5} {'max':>5} {'reached':>8}")
@@ -77,26 +83,48 @@ def optimize_cmd(workdir, case_path, seeds, iterations, population, region, spac
               help="Simulations per point, seeds 0..N-1 (default: the case's run.repeats).")
 @click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
               help="Significance level of the t-tests (default: the case's run.alpha).")
+@target_se_option
+@_target
+@click.option("--margin", default=DEFAULT_MARGIN_PERCENT, show_default=True,
+              type=Finite(0, 100, min_open=True, max_open=True), metavar="PERCENT",
+              help="Equivalence margin of the TOST, percent of the target angle.")
 @click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
 @run_options("validate", forward=("jobs_n", "timeout", "quiet"))
-def validate_cmd(workdir, case_path, point, repeats, jobs_n, alpha, timeout, no_render, quiet):
-    """Simulate the optimum and compare it with the lab angle (relative error, t-tests); draw the pile."""
+def validate_cmd(workdir, case_path, point, repeats, target_se, target, margin, jobs_n, alpha, timeout, no_render,
+                 quiet):
+    """Simulate the optimum and compare it with the lab angle: mean with its 95 % CI, relative error, the
+    paper's t-tests with their power, an equivalence test (TOST) within +-MARGIN %; draw the pile."""
     from .stages.validate import validate_stage
 
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, floor=2, stage="validate")
     out = validate_stage(workdir, case_path, point=point, repeats=repeats, jobs_n=jobs_n, alpha=alpha,
-                         timeout=timeout, render=not no_render, progress=None if quiet else _progress)
+                         timeout=timeout, render=not no_render, progress=None if quiet else _progress,
+                         target=target, margin_percent=margin)
     symbols = [c for c in out.summary.columns if len(c) == 1 and c.isupper()]
-    click.echo(f"validate: measured {out.measured:g} deg; {len(out.runs)} simulation(s)")
+    what = "target (--target)" if target is not None else "measured"
+    click.echo(f"validate: {what} {out.measured:g} deg; {len(out.runs)} simulation(s)")
     for _, r in out.summary.iterrows():
         shown = ", ".join(f"{s}={_f(r[s], '.5g')}" for s in symbols)
         click.echo(f"{r['label']} ({shown}): RSM {_f(r['predicted_repose_angle'], '.4g')} deg; simulated mean "
                    f"{_f(r['mean_repose_angle'], '.4g')} deg, sd {_f(r['sd_repose_angle'], '.3g')}, "
-                   f"n {int(r['n_valid'])}/{int(r['n_runs'])}; RE {_f(r['relative_error_percent'], '.2f')} %")
+                   f"n {int(r['n_valid'])}/{int(r['n_runs'])}")
+        click.echo(f"  mean {_f(r['mean_repose_angle'], '.4g')} deg, 95 % CI {_f(r['mean_ci_low'], '.4g')}.."
+                   f"{_f(r['mean_ci_high'], '.4g')}; relative error {_f(r['relative_error_signed_percent'], '+.2f')} %,"
+                   f" 95 % CI {_f(r['relative_error_ci_low_percent'], '+.2f')}..{_f(r['relative_error_ci_high_percent'], '+.2f')} %"
+                   f" (Eq. 3 RE {_f(r['relative_error_percent'], '.2f')} %)")
+        pw = f"power {_f(r['welch_power_margin'], '.2f')} to detect ±{r['margin_percent']:g} %"
         click.echo(f"  Welch t-test vs lab readings: t {_f(r['welch_t'], '.3g')}, df {_f(r['welch_df'], '.3g')}: "
-                   f"{r['welch_verdict']}")
+                   f"{r['welch_verdict']}; {pw}")
         click.echo(f"  one-sample t-test vs {out.measured:g} deg: t {_f(r['onesample_t'], '.3g')}: "
-                   f"{r['onesample_verdict']}")
-        click.echo(f"  verdict: {r['verdict']}")
+                   f"{r['onesample_verdict']}; power {_f(r['onesample_power_margin'], '.2f')} to detect "
+                   f"±{r['margin_percent']:g} %")
+        click.echo(f"  (power at sd {_f(r['power_sd'], '.3g')} deg from {r['power_sd_source']}; a t-test that finds "
+                   f"no difference does not show a match)")
+        click.echo(f"  TOST ±{r['margin_percent']:g} % (±{_f(r['margin_deg'], '.3g')} deg) vs {out.measured:g} deg: "
+                   f"p {_f(r['tost_p'], '.3g')} (lower {_f(r['tost_p_lower'], '.3g')}, upper "
+                   f"{_f(r['tost_p_upper'], '.3g')}); Welch TOST vs lab readings: p {_f(r['tost_welch_p'], '.3g')}")
+        click.echo(f"  equivalence: {r['tost_verdict']}: {r['tost_note']}")
+        click.echo(f"  verdict (paper's t-test): {r['verdict']}")
     if out.render_backend:
         click.echo(f"pile image: {out.paths['pile']} ({out.render_backend})")
     echo_footer(out.notes, out.paths)

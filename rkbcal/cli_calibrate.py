@@ -37,10 +37,15 @@ def _f(v, fmt=".4g") -> str:
 @RESULTS_CONVENTION
 @click.option("--scale", default="auto", show_default=True, type=click.Choice(["auto", "linear"]),
               help="auto: search a positive factor spanning high/low >= 4 on a log scale.")
+@click.option("--target", "target", default=None, type=Finite(0, 90, min_open=True, max_open=True), metavar="DEG",
+              help="Repose angle to match, deg (default: the case's measured lab angle).")
+@click.option("--noise-sd", "noise_sd", default=None, type=Finite(0, 90, min_open=True, max_open=True),
+              metavar="DEG", help="Per-run sd of the angle, deg; the GP's noise is fixed at it (default: "
+                                  "W/noise/noise.json of this case, else the case's run.noise_sd, else fitted).")
 @click.option("--case", "case_opt", default=None, type=click.Path(dir_okay=False),
               help="Same as CASE.")
 def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors, initial, seed, results, results_convention, scale,
-                  case_opt, ranks, timeout, quiet):
+                  target, noise_sd, case_opt, ranks, timeout, quiet):
     """Calibrate the significant factors directly on DEM runs with a Gaussian-process surrogate.
 
     Stops when the posterior gives the best point a >= 95 % probability of meeting the tolerance and a
@@ -69,10 +74,18 @@ def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors,
 
     out = calibrate(case_path or case_opt, workdir, factors=factors, budget=budget, tolerance=tolerance,
                     jobs=jobs_n, batch=batch, initial=initial, seed=seed, results=results, results_convention=results_convention, scale=scale,
-                    ranks=ranks, timeout=timeout, progress=None if quiet else _progress, on_step=on_step)
+                    ranks=ranks, timeout=timeout, progress=None if quiet else _progress, on_step=on_step,
+                    target=target, noise_sd=noise_sd)
     box = ", ".join(f"{r.symbol} {_f(r.low)}..{_f(r.high)} ({r.scale})" for r in out.box.itertuples())
-    click.echo(f"calibrate: case {out.case_name}, {box}; target {_f(out.target)} deg +- {100 * out.tolerance:g} % "
-               f"({_f(out.tolerance * out.target, '.3g')} deg)")
+    where = "the lab angle" if out.target_source == "lab" else "--target"
+    click.echo(f"calibrate: case {out.case_name}, {box}; target {_f(out.target)} deg ({where}) "
+               f"+- {100 * out.tolerance:g} % ({_f(out.tolerance * out.target, '.3g')} deg)")
+    if out.noise is not None:
+        click.echo(f"noise: measured, {out.noise.describe()}; the GP's white noise is fixed at it")
+    else:
+        click.echo(f"noise: fitted by the GP ({_f(out.noise_sd, '.2g')} deg), NOT measured; run `rkbcal noise "
+                   f"CASE --workdir {workdir} --seeds 8` (or give --noise-sd) for a noise level the "
+                   f"confirmation can trust")
     s = out.summary.iloc[0]
     click.echo(f"status: {out.status} ({out.reason})")
     best = ", ".join(f"{k}={_f(v, '.5g')}" for k, v in out.best.items())
@@ -90,7 +103,21 @@ def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors,
                    f"({int(out.solutions['branch'].nunique())} branch(es)); span {span}; {sure} with P >= 0.95 "
                    f"(one angle does not identify {len(out.symbols)} factors)")
     else:
-        click.echo(f"solutions: none: the posterior mean does not reach {_f(out.target)} deg in the box")
+        st = out.solution_set_stats
+        span = (f" (it spans {_f(st['mean_min'])}..{_f(st['mean_max'])} deg)" if st else "")
+        click.echo(f"solutions: none: the posterior mean does not reach {_f(out.target)} deg in the box{span}")
+    st = out.solution_set_stats
+    if st and st["set_points"]:
+        ranges = ", ".join(f"{k} {_f(st[f'{k}_set_min'], '.4g')}..{_f(st[f'{k}_set_max'], '.4g')}"
+                           for k in out.symbols)
+        band = (", ".join(f"{k} {_f(st[f'{k}_band_min'], '.4g')}..{_f(st[f'{k}_band_max'], '.4g')}"
+                          for k in out.symbols) if st["band_points"] else "none")
+        click.echo(f"solution set (95 %: |mean - target| <= tolerance + {_f(st['set_quantile'], '.3g')} sd): "
+                   f"{ranges}; {100 * st['set_fraction']:.3g} % of the box ({st['set_points']} of "
+                   f"{st['grid_points']} grid points, W/calibrate/solution_set.csv); posterior mean within the "
+                   f"tolerance: {band}")
+    elif st:
+        click.echo("solution set: empty: the posterior excludes the target band everywhere in the box")
     click.echo(f"kernel: {s['kernel']}")
     echo_footer(out.notes, out.files, out.failed)
 

@@ -24,7 +24,7 @@ from typing import IO, Callable
 import click
 
 from .errors import InputError
-from .limits import MAX_MPI_RANKS, MAX_RETRIES, MIN_TIMEOUT
+from .limits import MAX_JOBS, MAX_MPI_RANKS, MAX_RETRIES, MAX_TIMEOUT, MIN_TIMEOUT
 
 
 class Finite(click.FloatRange):
@@ -221,7 +221,7 @@ def _peek_ranks(kwargs: dict) -> int:
     if kwargs.get("workdir"):
         paths.append(Path(kwargs["workdir"]) / "case.toml")
     for p in paths:
-        if not p:
+        if not p or not Path(p).is_file():  # a FIFO or a device would block the open (or never end)
             continue
         try:
             with open(p, "rb") as fh:
@@ -287,14 +287,14 @@ def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: boo
             opts.insert(0, click.option("--quiet", is_flag=True, help="No progress on stderr (stage.log is "
                                                                       "still written)."))
         if timeout:
-            opts.insert(0, click.option("--timeout", default=None, type=Finite(min=MIN_TIMEOUT),
+            opts.insert(0, click.option("--timeout", default=None, type=Finite(min=MIN_TIMEOUT, max=MAX_TIMEOUT),
                                         help="Wall-clock limit per run, s (default: the case's run.timeout)."))
         if mpi:
             opts.insert(0, click.option("--mpi", "ranks", default=None, type=click.IntRange(1, MAX_MPI_RANKS),
                                         help="MPI ranks per simulation (mpirun -np K; default: the case's "
                                              "run.mpi_ranks)."))
         if jobs:
-            opts.insert(0, click.option("--jobs", "jobs_n", default=None, type=click.IntRange(min=1),
+            opts.insert(0, click.option("--jobs", "jobs_n", default=None, type=click.IntRange(1, MAX_JOBS),
                                         help="Simulations run concurrently (default: cores // ranks per run "
                                              "locally; every pending run with --backend slurm)."))
         for opt in reversed(opts):
@@ -334,6 +334,15 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
         from .stages.study import parse_speeds
 
         parse_speeds(kwargs["speeds"])
+    if kwargs.get("target_se") is not None:
+        if kwargs.get("results"):
+            raise InputError(f"value {kwargs['target_se']:g} chooses the repeats of simulated runs, and --results "
+                             f"{kwargs['results']} simulates none; allowed: one of --target-se, --results",
+                             field="--target-se")
+        if case is not None:  # no noise known, or more repeats than allowed: before W is touched
+            from .stages.noise import resolve_repeats
+
+            resolve_repeats(workdir, case, kwargs.get("repeats"), kwargs["target_se"])
     if check is not None:
         check(kwargs, case)
 

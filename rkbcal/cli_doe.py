@@ -7,9 +7,10 @@ import click
 from .cli_common import num as _f
 from .cli_common import progress as _progress
 from .cli_common import RESULTS_CONVENTION, Finite, case_option, echo_footer, run_options
-from .limits import MAX_CENTER_POINTS, MAX_REPEATS, MAX_STEPS
+from .limits import MAX_ASCENT_STEP, MAX_CENTER_POINTS, MAX_REPEATS, MAX_STEPS
 from .stages.ascent import DEFAULT_STEP, DEFAULT_STEPS
 from .stages.ccd import DEFAULT_CENTER_POINTS
+from .cli_noise import stage_repeats, target_se_option
 
 
 def _common(func):
@@ -22,6 +23,7 @@ def _common(func):
                      help="Analyse this CSV instead of simulating (factor columns by symbol or name in natural "
                           "units, repose_angle in deg, optional seed/point)."),
         RESULTS_CONVENTION,
+        target_se_option,
     ]
     for opt in reversed(opts):
         func = opt(func)
@@ -46,11 +48,13 @@ def _runs_line(stage: str, out) -> str:
               help="Significance level (default: the case's run.alpha).")
 @click.option("--center-points", default=1, show_default=True, type=click.IntRange(0, MAX_CENTER_POINTS),
               help="Centre points added to the Plackett-Burman design.")
-def screen_cmd(case_path, workdir, jobs_n, repeats, results, results_convention, ranks, timeout, quiet, alpha, center_points):
+def screen_cmd(case_path, workdir, jobs_n, repeats, results, results_convention, target_se, ranks, timeout, quiet,
+               alpha, center_points):
     """Plackett-Burman screening of the case's factors (copies CASE into the work directory;
     CASE may be left out when W already holds one)."""
     from .stages.screen import screen
 
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="screen", results=results)
     out = screen(case_path, workdir, jobs=jobs_n, results=results, results_convention=results_convention, repeats=repeats, alpha=alpha,
                  center_points=center_points, ranks=ranks, timeout=timeout,
                  progress=None if quiet else _progress)
@@ -74,7 +78,7 @@ def screen_cmd(case_path, workdir, jobs_n, repeats, results, results_convention,
 @_common
 @run_options("ascent")
 @case_option
-@click.option("--step", default=DEFAULT_STEP, show_default=True, type=Finite(min=0, min_open=True),
+@click.option("--step", default=DEFAULT_STEP, show_default=True, type=Finite(min=0, max=MAX_ASCENT_STEP, min_open=True),
               help="Coded move of the base factor (largest |coefficient|) per step.")
 @click.option("--steps", default=DEFAULT_STEPS, show_default=True, type=click.IntRange(2, MAX_STEPS),
               help="Points on the path, the start included (Table 5 has 8).")
@@ -84,11 +88,12 @@ def screen_cmd(case_path, workdir, jobs_n, repeats, results, results_convention,
               help="Move the factors with screening p < ALPHA instead of W/screen/significant.csv.")
 @click.option("--direction", default="auto", show_default=True, type=click.Choice(["auto", "up", "down"]),
               help="auto: toward the measured RPA from the first-order model's prediction at the start.")
-def ascent_cmd(workdir, jobs_n, repeats, results, results_convention, ranks, timeout, quiet, case_path, step, steps, factors, alpha,
-               direction):
+def ascent_cmd(workdir, jobs_n, repeats, results, results_convention, target_se, ranks, timeout, quiet, case_path, step,
+               steps, factors, alpha, direction):
     """Steepest ascent along the significant factors; writes the CCD region."""
     from .stages.ascent import ascent
 
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ascent", results=results)
     out = ascent(workdir, case_path=case_path, jobs=jobs_n, results=results, results_convention=results_convention, repeats=repeats, step=step,
                  steps=steps, factors=factors, alpha=alpha, direction=direction, ranks=ranks, timeout=timeout,
                  progress=None if quiet else _progress)
@@ -120,10 +125,12 @@ def ascent_cmd(workdir, jobs_n, repeats, results, results_convention, ranks, tim
               help="Factors of the model when the region comes from --results (default: those that vary).")
 @click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
               help="Significance level for marking model terms (default: the case's run.alpha).")
-def ccd_cmd(workdir, jobs_n, repeats, results, results_convention, ranks, timeout, quiet, case_path, center_points, factors, alpha):
+def ccd_cmd(workdir, jobs_n, repeats, results, results_convention, target_se, ranks, timeout, quiet, case_path,
+            center_points, factors, alpha):
     """Rotatable central composite design over the ascent's region; fits the quadratic model."""
     from .stages.ccd import ccd
 
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ccd", results=results)
     out = ccd(workdir, case_path=case_path, jobs=jobs_n, results=results, results_convention=results_convention, repeats=repeats,
               center_points=center_points, factors=factors, alpha=alpha, ranks=ranks, timeout=timeout,
               progress=None if quiet else _progress)

@@ -6,7 +6,8 @@ import click
 
 from .cli_common import num as _f
 from .cli_common import Finite, echo_footer, progress, run_options
-from .limits import MAX_REPEATS
+from .case import MAX_SIM_TIME
+from .limits import MAX_REPEATS, MAX_SPREAD, MAX_TOLERANCE_DEG
 from .lab import DEFAULT_SPREAD
 from .stages.study import (DEFAULT_DUMP_INTERVAL, DEFAULT_FIXED_MOMENT, DEFAULT_SPEEDS, DEFAULT_TOLERANCE,
                            SPEED_RULES)
@@ -16,7 +17,8 @@ from .stages.study import (DEFAULT_DUMP_INTERVAL, DEFAULT_FIXED_MOMENT, DEFAULT_
 @click.argument("inputs", metavar="LAB_DIR_OR_CSVS", nargs=-1, required=True, type=click.Path())
 @click.option("--out", "out_dir", default="lab-out", show_default=True, type=click.Path(file_okay=False),
               help="Output folder (summary.csv, readings.csv, repose.csv, case-fragment.toml, dimensions.png).")
-@click.option("--spread", default=DEFAULT_SPREAD, show_default=True, type=Finite(min=0, min_open=True),
+@click.option("--spread", default=DEFAULT_SPREAD, show_default=True,
+              type=Finite(min=0, max=MAX_SPREAD, min_open=True),
               help="Suggested factor levels: mean -/+ SPREAD sd of the readings.")
 def lab_cmd(inputs, out_dir, spread):
     """Lab readings (one CSV per test, see docs/lab.md) -> summary table and a case fragment."""
@@ -44,11 +46,13 @@ def lab_cmd(inputs, out_dir, spread):
 @click.option("--repeats", default=None, type=click.IntRange(1, MAX_REPEATS),
               help="Seeds per speed (default: the case's run.repeats; the ANOVA needs 2 or more).")
 @click.option("--moment-dump-interval", "dump_interval", default=DEFAULT_DUMP_INTERVAL, show_default=True,
-              type=Finite(min=0, min_open=True), help="Seconds between dumps of the moment run.")
+              type=Finite(min=0, max=MAX_SIM_TIME, min_open=True),
+              help="Seconds between dumps of the moment run.")
 @click.option("--fixed-moment", default=DEFAULT_FIXED_MOMENT, show_default=True,
-              type=Finite(min=0, min_open=True), help="End of the moment run, s (the paper's 12 s).")
+              type=Finite(min=0, max=MAX_SIM_TIME, min_open=True),
+              help="End of the moment run, s (the paper's 12 s).")
 @click.option("--tolerance", default=DEFAULT_TOLERANCE, show_default=True,
-              type=Finite(min=0, min_open=True),
+              type=Finite(min=0, max=MAX_TOLERANCE_DEG, min_open=True),
               help="RPA tolerance, deg: for a stable RPA and for a speed to match the slowest.")
 @click.option("--speed-rule", default="tolerance", show_default=True, type=click.Choice(SPEED_RULES),
               help="tolerance: fastest speed within --tolerance of the slowest; ttest: fastest speed not "

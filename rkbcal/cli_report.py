@@ -7,7 +7,7 @@ import click
 from .cli_common import progress as _progress
 from .cli_common import Finite, run_options
 from .errors import InputError
-from .limits import MAX_CENTER_POINTS, MAX_REPEATS, MAX_STEPS
+from .limits import MAX_ASCENT_STEP, MAX_CENTER_POINTS, MAX_REPEATS, MAX_STEPS
 from .pipeline import PRESETS
 
 
@@ -51,7 +51,7 @@ def _check_full_run(kwargs, case) -> None:
 @click.option("--repeats", default=None, type=click.IntRange(1, MAX_REPEATS),
               help="Repeats per point in screen, ascent and ccd (overrides the preset).")
 @click.option("--steps", default=None, type=click.IntRange(2, MAX_STEPS), help="Points on the ascent path.")
-@click.option("--step", default=None, type=Finite(min=0, min_open=True),
+@click.option("--step", default=None, type=Finite(min=0, max=MAX_ASCENT_STEP, min_open=True),
               help="Coded move of the ascent's base factor per step (default 0.5).")
 @click.option("--center-points", default=None, type=click.IntRange(1, MAX_CENTER_POINTS),
               help="Centre runs of the CCD.")

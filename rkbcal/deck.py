@@ -20,9 +20,7 @@ from . import rolling
 from .case import Case
 from .errors import InputError
 from .geometry import Box, layout
-from .limits import check_seed
-
-MAX_ENGINE_STEPS = 1e12  # time steps of one run: beyond it the run would never end (and int() of inf fails)
+from .limits import MAX_ENGINE_STEPS, check_seed
 
 TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "templates"
 if not TEMPLATE_DIR.is_dir():  # installed without the source tree

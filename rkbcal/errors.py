@@ -11,6 +11,7 @@ class InputError(Exception):
     """
 
     def __init__(self, message: str, *, file: str | None = None, field: str | None = None):
+        self.message = message  # without the file and field prefix
         self.file = file
         self.field = field
         prefix = ""

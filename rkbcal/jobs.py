@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from . import __version__, deck, engine, geometry
+from . import __version__, deck, engine, geometry, limits
 from .case import Case
 from .errors import InputError
 from .util import atomic_write_json
@@ -123,19 +123,25 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
     spec = job_spec(case, point, seed, ranks)
     final = job_dir(workdir, spec.job_id)
     cached, unreadable = _read_result(final)
-    rerun_note = ""
+    rerun_note, remeasured = "", False
     if unreadable:
         # the dump of a finished run is worth far more than its result.json: analyse it again
         cached, why_not = _reanalyse(case, spec, final)
         if cached is None:
             rerun_note = f"job {spec.job_id}: {unreadable} and {why_not}: running it again"
             _warn(workdir, rerun_note)
+    if cached is not None and _stale_estimate(cached):
+        # measured by an older estimator: every angle of a stage must come from one estimator, and the
+        # dump is still there, so measure it again (a fraction of a second) instead of mixing
+        fresh, _ = _reanalyse(case, spec, final)
+        if fresh is not None:
+            cached, remeasured = fresh, True
     if cached is not None and _retry_reason(cached, retry_failed, timeout, binary) is None:
         out = {**cached, "cached": True}
         hint = _cached_message(cached)
         if hint != str(cached.get("message") or ""):
             out["cached_note"] = hint  # not in `message`: a resumed stage writes the same runs.csv
-        if unreadable:
+        if unreadable or remeasured:
             out["reanalysed"] = True
         lock.record(workdir, out)
         return out
@@ -144,7 +150,8 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
         lock.record(workdir, adopted)
         return adopted
     exe = engine.find_liggghts(binary)  # a missing engine is bad input, not a failed run
-    run_timeout = float(timeout or case.run.timeout)
+    run_timeout = limits.check_float(timeout or case.run.timeout, limits.MIN_TIMEOUT, limits.MAX_TIMEOUT,
+                                     field="--timeout", what="a wall-clock limit", unit=" s")
     be.prepare(ranks=spec.params["mpi_ranks"], timeout=run_timeout)
 
     # run in a private scratch dir and rename it into place: a job dir that exists
@@ -213,8 +220,14 @@ def _result_record(path: Path, case: Case, spec: JobSpec, er: engine.EngineRun, 
                    "finished_at": finished, "host": er.host or socket.gethostname(), "argv": list(er.argv),
                    "backend": str(run_info.get("backend") or "local"), "backend_job_id": er.backend_job_id,
                    "run_timeout": run_info.get("run_timeout"), "engine_binary": run_info.get("engine_binary"),
-                   "engine_stamp": run_info.get("engine_stamp")})
+                   "engine_stamp": run_info.get("engine_stamp"), "estimator_version": _estimator_version()})
     return result
+
+
+def _estimator_version() -> str:
+    from . import pile
+
+    return pile.ESTIMATOR_VERSION
 
 
 def _swap_into_place(scratch: Path, final: Path, job_id: str) -> None:
@@ -323,6 +336,16 @@ def _warn(workdir: str | Path, text: str) -> None:
         s.write(f"warning: {text}")
 
 
+def _stale_estimate(cached: dict) -> bool:
+    """A record whose angle (or failure to find one) came from another version of the estimator
+    (pile.ESTIMATOR_VERSION); records of runs that never produced a dump are not stale."""
+    from . import pile
+
+    if cached.get("status") in ("failed", "timeout"):
+        return False
+    return cached.get("estimator_version") != pile.ESTIMATOR_VERSION
+
+
 def _reanalyse(case: Case, spec: JobSpec, final: Path) -> tuple[dict | None, str]:
     """A job dir whose result.json is unreadable but whose run is all there (engine.json, the log,
     a readable post/final.dump): analyse it again and rewrite result.json (atomically).
@@ -347,6 +370,10 @@ def _reanalyse(case: Case, spec: JobSpec, final: Path) -> tuple[dict | None, str
         return None, f"its dump is not usable ({str(exc).splitlines()[0][:120]})"
     result = _result_record(final, case, spec, engine.EngineRun.from_dict(run_info), run_info, finished)
     result["reanalysed_at"] = time.time()
+    old, _ = _read_result(final)
+    if old is not None and old.get("estimator_version") != result["estimator_version"]:
+        result["previous_estimate"] = {k: old.get(k) for k in ("estimator_version", "status", "repose_angle",
+                                                                "repose_angle_left", "repose_angle_right")}
     atomic_write_json(final / RESULT_NAME, result)
     return result, ""
 
@@ -411,6 +438,7 @@ def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
         "repose_angle_std": None,
         "repose_angle_radial": None,
         "fit_r2": None,
+        "repose_angle_quality": None,  # "good" or "poor: <why>" (pile.quality)
         "pile": None,
         "log_tail": "",
     }
@@ -443,7 +471,7 @@ def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
         angle = pile.repose_angle(atoms, floor_z=0.0)
         res.update({"repose_angle": angle.mean, "repose_angle_left": angle.left, "repose_angle_right": angle.right,
                     "repose_angle_std": angle.std, "repose_angle_radial": angle.radial, "fit_r2": angle.r2,
-                    "pile": angle.to_dict()})
+                    "repose_angle_quality": angle.quality, "pile": angle.to_dict()})
     except InputError as exc:
         return fail("bad_dump", f"no repose angle: {exc}")
     if (res["beans_inserted"] or 0) < case.process.bean_count:

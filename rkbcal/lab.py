@@ -49,7 +49,8 @@ import pandas as pd
 
 from . import pile
 from .errors import InputError
-from .util import atomic_write_bytes, atomic_write_csv, atomic_write_text, ensure_dir
+from .limits import MAX_SPREAD, check_float
+from .util import atomic_write_bytes, atomic_write_csv, atomic_write_text, check_columns_once, ensure_dir
 
 __all__ = [
     "restitution", "static_friction", "rolling_friction", "particle_density", "describe", "suggest_levels",
@@ -76,7 +77,9 @@ UNITS = {"restitution": "-", "static_friction": "-", "rolling_friction": "-", "d
          "thousand_kernel_weight": "g", "length": "mm", "width": "mm", "thickness": "mm", "repose_angle": "deg"}
 SUMMARY_COLUMNS = ["quantity", "pair", "mean", "sd", "n", "ci95_low", "ci95_high", "unit", "min", "max"]
 READING_COLUMNS = ["quantity", "pair", "value", "unit", "file", "line", "note"]
-REPOSE_COLUMNS = ["photo", "file", "left", "right", "mean", "left_r2", "right_r2", "n_left", "n_right"]
+# left/right/mean: the band rule of the dump extractor; whole_*: the paper's line through the whole side
+REPOSE_COLUMNS = ["photo", "file", "left", "right", "mean", "left_r2", "right_r2", "n_left", "n_right",
+                  "whole_left", "whole_right", "whole", "quality"]
 
 
 # --------------------------------------------------------------------------- formulas
@@ -245,6 +248,8 @@ def read_readings(path: str | Path, groups: Sequence[Sequence[Sequence[str]]]) -
         raise InputError("not a UTF-8 text file", file=name) from None
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", file=name) from None
+    if "\x00" in text:
+        raise InputError("contains a NUL byte (binary data?); allowed: a text CSV file", file=name)
     try:
         records = list(csv.reader(io.StringIO(text)))
     except csv.Error as exc:
@@ -254,6 +259,7 @@ def read_readings(path: str | Path, groups: Sequence[Sequence[Sequence[str]]]) -
         raise InputError("empty file, no header", file=name)
     header_line, header = numbered[0]
     header = [h.strip() for h in header]
+    check_columns_once(header, name)
     chosen: list[str] = []
     for alts in groups:
         pick = next((a for a in alts if all(c in header for c in a)), None)
@@ -266,6 +272,9 @@ def read_readings(path: str | Path, groups: Sequence[Sequence[Sequence[str]]]) -
     index = {c: header.index(c) for c in chosen}
     rows: list[Row] = []
     for k, (line, rec) in enumerate(numbered[1:], start=1):
+        if any(c.strip() for c in rec[len(header):]):
+            raise InputError(f"{_where(line, k)}: {len(rec)} fields but the header has {len(header)} columns; "
+                             f"allowed: one field per header column", file=name)
         vals = {}
         for col, j in index.items():
             cell = rec[j].strip() if j < len(rec) else ""
@@ -413,8 +422,7 @@ QUANTITY_ORDER = ["restitution", "static_friction", "rolling_friction", "density
 def analyse_lab(inputs: Sequence[str | Path], out_dir: str | Path = "lab-out", *,
                 spread: float = DEFAULT_SPREAD) -> LabOutput:
     """Read every lab file, derive the readings, write the summary, fragment and histogram."""
-    if not (spread > 0 and math.isfinite(spread)):
-        raise InputError(f"value {spread:g} out of range; allowed: > 0", field="--spread")
+    spread = check_float(spread, 0.0, MAX_SPREAD, lo_open=True, field="--spread", what="a spread in sd")
     files = collect_files(inputs)
     classified = [(f, *classify(f)) for f in files]  # every name checked before anything is read
     readings: list[dict] = []

@@ -18,17 +18,23 @@ How ``repose_angle`` works (and why):
    (same ``mol`` > 0) are always linked, and only the largest connected group is
    kept. A bean touching the toe stays, which does no harm: the toe is outside
    the fitted band.
-2. Axis. The coordinate-wise median (x, y) of the spheres in the upper 30 % of
+2. Axis. The geometric median (x, y) of the spheres in the upper 30 % of
    the pile height: the centre of the top, so it sits on the apex of a sharp
    cone, in the middle of the flat top of a truncated one, and is not dragged
    far sideways by the long flank of an asymmetric pile.
 3. Side views. For a view the image's horizontal coordinate is
    ``s = (x - xa) cos(view) + (y - ya) sin(view)``; the camera looks along the
-   perpendicular horizontal direction, so depth is lost as in a photograph.
+   perpendicular horizontal direction ``t``, so depth is lost as in a photograph.
    Sphere tops ``z + r`` are binned in ``s`` (bins anchored at the axis, so no
    bin straddles it) and the highest top of each bin is an envelope point, kept
    at that sphere's own ``s`` rather than the bin centre, so the point lies on
-   the silhouette. Left flank is ``s < 0``, right flank ``s > 0``.
+   the silhouette. Left flank is ``s < 0``, right flank ``s > 0``. This maximum
+   over all depths reads cones of known slope 0.2-0.3° flat (the depth window near
+   the silhouette widens with the distance from the axis). ``view_slab=W``
+   (section views, ``SECTION_VIEW_DIAMETERS`` = 6 tested) sees only the spheres
+   within an arc distance of W diameters from the plane ``t = 0``, each at its
+   distance ``sign(s) hypot(s, t)`` from the axis: unbiased on cones, but not
+   the photograph's measurand (docs/estimator.md).
 4. Pooled radial envelope. Highest top per polar cell (ring width ``bin_width``,
    at least two diameters along the ring), then per ring the median over the
    cells. Not the highest top of the whole ring: an outer ring holds more
@@ -36,15 +42,19 @@ How ``repose_angle`` works (and why):
    out flatter; equal cells hold equally many spheres.
 5. Flank fit. The plateau edge ``d_p`` (where the slope starts) comes from a
    hinge fit ``h = H0`` for ``d < d_p``, ``H0 - t (d - d_p)`` beyond, over the
-   envelope above the toe; for a sharp cone ``d_p`` is near zero. The fitted
-   stretch runs from one bin beyond ``d_p`` (the shoulder is rounded), or from
-   where the hinge line falls below the band top if that is farther out, to
-   where it reaches the band bottom. Points are chosen by distance, not by
-   their own noisy height (choosing by height flattens the slope). The band is
-   ``band`` times the apex height (the highest sphere top above the floor),
-   but never below 1.5 sphere diameters: the toe is a single layer of beans on
-   the floor with tops about one diameter up whatever the slope. A
-   least-squares line over the stretch gives ``angle = atan(|slope|)`` and R².
+   envelope above the toe; for a sharp cone ``d_p`` is near zero. The shoulder
+   is rounded: a hinge with a fitted parabolic rounding of half-width ``δ``
+   (``_round_hinge``) is fitted to every flank, and the pile's shoulder end is the
+   median over the flanks of ``d_p + max(δ, one bin)`` (one flank alone is too
+   noisy). The fitted stretch of each flank runs from its own plateau edge plus
+   one bin, the pile's shoulder end, or where its hinge line falls below the band
+   top, whichever is farthest out (its own start if the shoulder would leave fewer
+   than ``AUTO_MIN_POINTS``), to where the line reaches the band bottom. Points are
+   chosen by distance, not by their own noisy height (choosing by height flattens
+   the slope). The band is ``band`` times the apex height (the highest sphere top
+   above the floor), but never below 1.5 sphere diameters: the toe is a single
+   layer of beans on the floor with tops about one diameter up whatever the slope.
+   A least-squares line over the stretch gives ``angle = atan(|slope|)`` and R².
 """
 
 from __future__ import annotations
@@ -63,6 +73,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .errors import InputError
+from .util import check_columns_once, csv_header
 
 __all__ = [
     "Dump",
@@ -75,6 +86,8 @@ __all__ = [
     "boundary_angle",
     "DEFAULT_BIN_DIAMETERS",
     "DEFAULT_BAND",
+    "DEFAULT_VIEWS",
+    "quality",
     "alignment",
 ]
 
@@ -85,6 +98,16 @@ __all__ = [
 DEFAULT_BIN_DIAMETERS = 1.0
 # Fit band, fractions of the apex height: above the toe, below the shoulder.
 DEFAULT_BAND = (0.15, 0.85)
+# Bumped whenever a change moves the angle read from a given dump: a cached result.json of another
+# version is measured again from its dump (jobs._stale_estimate), so a stage never mixes estimators.
+ESTIMATOR_VERSION = "2026-12-15.180views.shoulder"
+# Side views, evenly spaced over 180°. Turning a real pile about its axis within one view
+# spacing moves the reading by sd 0.54° with 4 views; DEFAULT_VIEWS is the smallest count
+# tested that brings it to 0.05° or less on the worst of 10 real piles (docs/estimator.md,
+# bench/bench_estimator.py rotation: 90 views 0.063°, 180 views 0.035°).
+DEFAULT_VIEWS = 180
+# The automatic bin width is the widest whose radial envelope has this many rings in the band.
+AUTO_MIN_POINTS = 6
 
 MAX_COORD = 1e4  # m: |x|, |y|, |z|, radius and box bounds of a dump (a pile is under a metre across)
 MAX_TRACE = 1e9  # |x|, |y| of a traced boundary, in its own unit (pixels, mm)
@@ -95,6 +118,20 @@ AXIS_TOP_FRACTION = 0.3  # spheres in the upper 30 % of the pile locate the axis
 RADIAL_CELL_DIAMETERS = 2.0  # radial-envelope cells at least this long along the ring
 TOE_LAYER_DIAMETERS = 1.5  # band bottom at least this many sphere diameters up
 _HINGE_TRIALS = 200  # plateau-edge positions tried per flank
+_ROUND_TRIALS = 11  # shoulder roundings tried per plateau edge (0, 0.1, ..., 1 times d_p)
+# Section views (``repose_angle(view_slab=...)``, default off): a side view sees only the spheres
+# within an arc distance of this many diameters from the vertical plane through the axis (the
+# plane where a cone's silhouette lies), each at its distance from the axis. With every sphere
+# (0, a photograph's silhouette, the default) the envelope is a maximum over a depth that grows
+# with the distance from the axis, so it sits closer to the surface farther out and reads cones
+# of known slope 0.2-0.3° flat. An arc distance, not a depth |t|: a slab of constant depth holds
+# up to pi/2 times more spheres per distance bin near the axis, which read small cones
+# 0.25-0.3° steep. 6 diameters keeps turned real piles' 90-view readings near sd 0.05°. Not the
+# default: it moves the real piles by +0.74° (more than on cones), reads the steep side of an
+# asymmetric pile up to 2.7° high, and a lab photograph sees the silhouette (docs/estimator.md).
+SECTION_VIEW_DIAMETERS = 6.0
+VIEW_SLAB_DIAMETERS = 0.0
+VIEW_ARC = True  # False: the constant-depth slab |t| <= VIEW_SLAB_DIAMETERS diameters
 
 # Integer-valued per-atom quantities of LAMMPS/LIGGGHTS dumps.
 _INT_COLUMNS = {"id", "type", "mol", "proc", "procp1", "ix", "iy", "iz"}
@@ -165,12 +202,16 @@ def _read_lines(path) -> list[str]:
         raise InputError("no such file", file=name)
     if not p.is_file():
         raise InputError("not a file", file=name)
+    import zlib
+
     opener = gzip.open if p.suffix == ".gz" else open
     try:
         with opener(p, "rt", encoding="utf-8", errors="replace") as fh:
             text = fh.read()
     except OSError as exc:
         raise InputError(f"cannot read: {exc.strerror or exc}", file=name) from None
+    except (EOFError, zlib.error) as exc:  # a .gz cut short or damaged (EOFError would read as Ctrl-D)
+        raise InputError(f"not a whole gzip file ({exc}); allowed: a complete .gz of a text dump", file=name) from None
     if not text.strip():
         raise InputError("empty file, no dump snapshot", file=name)
     return text.splitlines()
@@ -195,6 +236,12 @@ def _scan_snapshots(lines: list[str], name: str) -> list[_Snapshot]:
             snaps.append(_Snapshot(timestep=_header_int(data, i, "timestep", name), line=i))
             continue
         snap = snaps[-1]
+        for item, attr in (("ITEM: NUMBER OF ATOMS", "n_atoms"), ("ITEM: BOX BOUNDS", "box"),
+                           ("ITEM: ATOMS", "columns")):
+            if head.startswith(item) and getattr(snap, attr) is not None:  # its snapshot's TIMESTEP line was lost
+                raise InputError(f"line {i + 1}: a second '{item}' in the snapshot at timestep {snap.timestep} (a "
+                                 f"snapshot cut short mid-line?); allowed: 'ITEM: TIMESTEP' before each snapshot",
+                                 file=name)
         if head.startswith("ITEM: NUMBER OF ATOMS"):
             snap.n_atoms = _header_int(data, i, "number of atoms", name)
         elif head.startswith("ITEM: BOX BOUNDS"):
@@ -356,6 +403,7 @@ class FlankFit:
     r2: float
     n_points: int  # envelope points in the fit
     plateau_radius: float  # m from the axis where the slope starts
+    whole: float = math.nan  # degrees: the paper's line through the whole boundary of this flank
 
     def to_dict(self) -> dict:
         return {
@@ -365,15 +413,24 @@ class FlankFit:
             "r2": float(self.r2),
             "n_points": int(self.n_points),
             "plateau_radius": float(self.plateau_radius),
+            "whole": _num(self.whole),
         }
 
 
 @dataclass(frozen=True)
 class PileAngle:
-    """Angle of repose of one pile; angles in degrees, lengths in metres."""
+    """Angle of repose of one pile; angles in degrees, lengths in metres.
 
-    left: float  # mean over views of the left-flank angles
-    right: float  # mean over views of the right-flank angles
+    ``left``/``right`` are the two flanks of the 0° view (the image's horizontal axis
+    along the dump's x, the camera looking along y), as one photograph would read them;
+    ``mean`` is over every flank of every view. ``steep``/``gentle`` are the largest and
+    smallest flank angle after averaging each flank with its neighbours within
+    ``SIDE_ARC`` degrees of outward azimuth (one flank fit scatters by 2-4° on a real
+    pile), and ``steep_azimuth``/``gentle_azimuth`` where they point (degrees, from +x
+    towards +y). ``quality`` is "good" or "poor: <why>" (see :func:`quality`)."""
+
+    left: float  # left flank of the 0° view (s < 0, towards -x)
+    right: float  # right flank of the 0° view (s > 0, towards +x)
     mean: float  # mean of all flank angles
     std: float  # sample SD of all flank angles (0 with one flank)
     r2: float  # mean R² of the flank fits
@@ -383,13 +440,41 @@ class PileAngle:
     axis: tuple  # (x, y) of the pile axis
     n_spheres: int  # spheres in the pile after dropping strays
     n_strays: int  # spheres dropped as strays
-    flanks: tuple  # FlankFit per view and side
+    flanks: tuple  # FlankFit per view and side (flanks too sparse to fit are left out)
     plateau_radius: float  # radius of the flat top from the radial envelope
     bin_width: float  # m
     band: tuple  # requested band, fractions of the apex height
     fit_heights: tuple  # (low, high) m above the floor actually fitted
+    n_views: int = 0
+    steep: float = math.nan
+    steep_azimuth: float = math.nan
+    gentle: float = math.nan
+    gentle_azimuth: float = math.nan
+    n_skipped: int = 0  # flanks left out: too few envelope points at this bin width
+    whole: float = math.nan  # the paper's whole-boundary fit, mean over the flanks of every view
+    whole_left: float = math.nan  # ... of the 0° view
+    whole_right: float = math.nan
+    quality: str = "good"
+
+    @property
+    def points_per_flank(self) -> float:
+        return float(np.median([f.n_points for f in self.flanks])) if self.flanks else 0.0
 
     def to_dict(self) -> dict:
+        # per view one row, columns as lists: 90 views stay a few kB in result.json
+        views = sorted({f.view for f in self.flanks})
+        by = {(f.view, f.side): f for f in self.flanks}
+
+        def col(side, attr, digits):
+            return [round(float(getattr(by[(v, side)], attr)), digits) if (v, side) in by else None for v in views]
+
+        table = {"view": [round(float(v), 6) for v in views]}
+        for side in ("left", "right"):
+            table[side] = col(side, "angle", 4)
+            table[f"{side}_r2"] = col(side, "r2", 4)
+            table[f"{side}_n"] = [int(by[(v, side)].n_points) if (v, side) in by else None for v in views]
+            table[f"{side}_plateau"] = col(side, "plateau_radius", 6)
+            table[f"{side}_whole"] = col(side, "whole", 4)
         return {
             "left": float(self.left),
             "right": float(self.right),
@@ -398,16 +483,74 @@ class PileAngle:
             "r2": float(self.r2),
             "radial": float(self.radial),
             "radial_r2": float(self.radial_r2),
+            "steep": _num(self.steep),
+            "steep_azimuth": _num(self.steep_azimuth),
+            "gentle": _num(self.gentle),
+            "gentle_azimuth": _num(self.gentle_azimuth),
+            "whole": _num(self.whole),
+            "whole_left": _num(self.whole_left),
+            "whole_right": _num(self.whole_right),
+            "quality": self.quality,
+            "points_per_flank": self.points_per_flank,
+            "n_views": int(self.n_views),
+            "n_skipped": int(self.n_skipped),
             "apex_height": float(self.apex_height),
             "axis": [float(self.axis[0]), float(self.axis[1])],
             "n_spheres": int(self.n_spheres),
             "n_strays": int(self.n_strays),
-            "flanks": [f.to_dict() for f in self.flanks],
+            "flanks": table,
             "plateau_radius": float(self.plateau_radius),
             "bin_width": float(self.bin_width),
             "band": [float(self.band[0]), float(self.band[1])],
             "fit_heights": [float(self.fit_heights[0]), float(self.fit_heights[1])],
         }
+
+
+def _num(v) -> float | None:
+    """JSON has no NaN: a figure that does not exist is null."""
+    return float(v) if v is not None and math.isfinite(float(v)) else None
+
+
+# Quality of an angle (see quality()): below these a reading is "poor".
+QUALITY_MIN_POINTS = 6  # median envelope points per flank fit
+QUALITY_MIN_R2 = 0.8  # mean R² of the flank fits
+QUALITY_MAX_SPREAD = 5.0  # degrees: sample SD of the flank angles
+QUALITY_MAX_SKIPPED = 0.1  # fraction of flanks too sparse to fit
+SIDE_ARC = 22.5  # degrees each way: the flanks averaged into one side's steep/gentle figure
+
+
+def quality(points_per_flank: float, r2: float, spread: float, skipped: float = 0.0) -> str:
+    """"good", or "poor: <why>" naming every figure past its limit.
+
+    The limits: a line through fewer than 6 points per flank, a mean R² below 0.8 or a
+    spread of the flank angles above 5° reads several degrees off on piles of known
+    slope (a 27° pile of 40 mm radius reads 23.3° from 4-5 points, R² 0.64); the real
+    250-1000-bean piles of docs/instrument.md have 8-12 points, R² 0.85-0.95 and a
+    spread of 2-4°."""
+    why = []
+    if points_per_flank < QUALITY_MIN_POINTS:
+        why.append(f"{points_per_flank:g} points per flank (need {QUALITY_MIN_POINTS})")
+    if r2 < QUALITY_MIN_R2:
+        why.append(f"R² {r2:.2f} (need {QUALITY_MIN_R2})")
+    if spread > QUALITY_MAX_SPREAD:
+        why.append(f"flank angles spread sd {spread:.1f}° (limit {QUALITY_MAX_SPREAD:g}°)")
+    if skipped > QUALITY_MAX_SKIPPED:
+        why.append(f"{100 * skipped:.0f} % of flanks too sparse to fit (limit {100 * QUALITY_MAX_SKIPPED:.0f} %)")
+    return "poor: " + "; ".join(why) if why else "good"
+
+
+def _sides(flanks) -> tuple:
+    """(steep, its azimuth, gentle, its azimuth): each flank averaged with those pointing
+    within SIDE_ARC degrees of it, then the largest and the smallest."""
+    az = np.array([f.view + (180.0 if f.side == "left" else 0.0) for f in flanks])
+    ang = np.array([f.angle for f in flanks])
+    if len(az) == 0:
+        return (math.nan,) * 4
+    gap = np.abs((az[:, None] - az[None, :] + 180.0) % 360.0 - 180.0)
+    near = gap <= SIDE_ARC + 1e-9
+    smooth = (near * ang[None, :]).sum(axis=1) / near.sum(axis=1)
+    i, j = int(smooth.argmax()), int(smooth.argmin())
+    return float(smooth[i]), float(az[i] % 360.0), float(smooth[j]), float(az[j] % 360.0)
 
 
 class SparseFlank(InputError):
@@ -423,25 +566,36 @@ def repose_angle(
     atoms: pd.DataFrame,
     floor_z: float = 0.0,
     *,
-    n_views: int = 4,
+    n_views: int = DEFAULT_VIEWS,
     bin_width: float | None = None,
     band: tuple = DEFAULT_BAND,
+    view_slab: float | None = None,
 ) -> PileAngle:
     """Angle of repose of a pile of spheres on the floor ``z = floor_z``.
 
-    With ``bin_width`` unset, the widths of ``AUTO_BIN_DIAMETERS`` sphere diameters
-    are tried in turn until every flank has enough envelope points; the width used is
-    reported in ``PileAngle.bin_width``. See :func:`_repose_angle` for the method.
+    ``view_slab``: a side view sees the spheres within an arc distance of this many sphere
+    diameters from the vertical plane through the axis (default ``VIEW_SLAB_DIAMETERS``, 0;
+    ``SECTION_VIEW_DIAMETERS`` = 6 is the tested width); 0
+    takes every sphere, the silhouette a photograph sees (the estimator before issue 12 item 2).
+
+    With ``bin_width`` unset, the widths of ``AUTO_BIN_DIAMETERS`` sphere diameters are
+    tried in turn, and the first at which at least half of the flanks have
+    ``AUTO_MIN_POINTS`` envelope points or more is used. A fraction over many views, not
+    "every flank", so that turning the pile a little does not switch the width (one thin
+    flank used to send the whole pile to half-width bins, 1.3° lower on a real pile). The
+    width used is reported in ``PileAngle.bin_width``. See :func:`_repose_angle` for the method.
     """
     _check_views_floor(n_views, floor_z)
     if bin_width is not None:
-        return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=bin_width, band=band)
+        return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=bin_width, band=band, view_slab=view_slab)
     diameter = 2.0 * float(np.median(_pile_arrays(atoms)[3])) if len(atoms) else 0.0
     for i, factor in enumerate(AUTO_BIN_DIAMETERS):
+        last = i == len(AUTO_BIN_DIAMETERS) - 1
         try:
-            return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=factor * diameter or None, band=band)
+            return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=factor * diameter or None, band=band,
+                                 min_radial=0 if last else AUTO_MIN_POINTS, view_slab=view_slab)
         except SparseFlank:
-            if i == len(AUTO_BIN_DIAMETERS) - 1:
+            if last:
                 raise
 
 
@@ -459,7 +613,7 @@ def _check_views_floor(n_views, floor_z) -> None:
 
 
 def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_width: float | None,
-                  band: tuple) -> PileAngle:
+                  band: tuple, min_radial: int = 0, view_slab: float | None = None) -> PileAngle:
     """The measurement at one bin width (``None``: ``DEFAULT_BIN_DIAMETERS`` median
     sphere diameters). ``atoms`` needs columns x, y, z, radius (m); ``mol`` (clump
     id), if present, keeps the spheres of a bean together when strays are dropped.
@@ -501,28 +655,65 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
             f"flank between the toe layer ({lo * 1e3:.1f} mm) and the band top ({hi * 1e3:.1f} mm)"
         )
 
-    flanks = []
+    arc = max(bin_width, RADIAL_CELL_DIAMETERS * diameter)
+    env_r, env_h = _radial_envelope(dx, dy, top, bin_width, arc)
+    radial, radial_r2, n_radial, plateau, _ = _fit_flank(env_r, env_h, lo, hi, bin_width,
+                                                         "pooled radial envelope", rounded=True)
+
+    slab = VIEW_SLAB_DIAMETERS if view_slab is None else float(view_slab)
+    if not (math.isfinite(slab) and slab >= 0):
+        raise InputError(f"view_slab must be >= 0 sphere diameters, got {view_slab}", field="view_slab")
+    sections = []  # (view, side, d, h) of every flank
     for k in range(n_views):
         view = 180.0 * k / n_views
         phi = math.radians(view)
         s = dx * math.cos(phi) + dy * math.sin(phi)
-        env_s, env_h = _envelope(s, top, bin_width)
+        if slab:
+            t = -dx * math.sin(phi) + dy * math.cos(phi)
+            rho = np.hypot(s, t)
+            if VIEW_ARC:  # arc distance from the view plane: equal area per distance bin
+                near = rho * np.arctan2(np.abs(t), np.abs(s)) <= slab * diameter
+            else:
+                near = np.abs(t) <= slab * diameter
+            s_near = np.copysign(rho[near], s[near])
+            env_s, env_h = _envelope(s_near, top[near], bin_width)
+        else:
+            env_s, env_h = _envelope(s, top, bin_width)
         for side, on_side in (("left", env_s < 0), ("right", env_s > 0)):
-            where = f"{side} flank of the {view:g}° view"
-            fit = _fit_flank(np.abs(env_s[on_side]), env_h[on_side], lo, hi, bin_width, where)
-            flanks.append(FlankFit(view, side, *fit))
+            sections.append((view, side, np.abs(env_s[on_side]), env_h[on_side]))
+    shoulder = _shoulder(sections, lo, bin_width)
 
-    arc = max(bin_width, RADIAL_CELL_DIAMETERS * diameter)
-    env_r, env_h = _radial_envelope(dx, dy, top, bin_width, arc)
-    radial, radial_r2, _, plateau = _fit_flank(env_r, env_h, lo, hi, bin_width, "pooled radial envelope")
+    flanks, sparse = [], []
+    for view, side, d, h in sections:
+        where = f"{side} flank of the {view:g}° view"
+        try:
+            fit = _fit_flank(d, h, lo, hi, bin_width, where, shoulder=shoulder)[:4]
+        except SparseFlank as exc:
+            sparse.append(exc)  # one thin flank among many views is left out, counted in quality
+            continue
+        whole = _line(d, h)[0] if len(d) >= 2 else math.nan  # the paper: the whole boundary, toe to apex
+        flanks.append(FlankFit(view, side, *fit, whole=math.degrees(math.atan(abs(whole)))))
+    n_flanks = 2 * n_views
+    thin = len(sparse) + sum(f.n_points < min_radial for f in flanks)
+    if thin > n_flanks // 2 or len(flanks) < max(1, n_flanks - n_flanks // 2):
+        raise sparse[0] if sparse else SparseFlank(
+            f"{thin} of {n_flanks} flanks have fewer than {min_radial} envelope points at bin width "
+            f"{bin_width * 1e3:.2f} mm")  # too many thin flanks at this width: try a finer one
+    view0 = {f.side: f for f in flanks if f.view == 0.0}
+    if len(view0) < 2:
+        raise next((e for e in sparse if "of the 0° view" in str(e)), sparse[0] if sparse else SparseFlank("0° view"))
 
     angles = np.array([f.angle for f in flanks])
+    steep, steep_az, gentle, gentle_az = _sides(flanks)
+    spread = float(angles.std(ddof=1)) if len(angles) > 1 else 0.0
+    mean_r2 = float(np.mean([f.r2 for f in flanks]))
+    ppf = float(np.median([f.n_points for f in flanks]))
     return PileAngle(
-        left=float(np.mean([f.angle for f in flanks if f.side == "left"])),
-        right=float(np.mean([f.angle for f in flanks if f.side == "right"])),
+        left=float(view0["left"].angle),
+        right=float(view0["right"].angle),
         mean=float(angles.mean()),
-        std=float(angles.std(ddof=1)) if len(angles) > 1 else 0.0,
-        r2=float(np.mean([f.r2 for f in flanks])),
+        std=spread,
+        r2=mean_r2,
         radial=radial,
         radial_r2=radial_r2,
         apex_height=apex,
@@ -534,6 +725,16 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
         bin_width=float(bin_width),
         band=(lo_frac, hi_frac),
         fit_heights=(lo, hi),
+        n_views=int(n_views),
+        steep=steep,
+        steep_azimuth=steep_az,
+        gentle=gentle,
+        gentle_azimuth=gentle_az,
+        n_skipped=len(sparse),
+        whole=float(np.nanmean([f.whole for f in flanks])),
+        whole_left=float(view0["left"].whole),
+        whole_right=float(view0["right"].whole),
+        quality=quality(ppf, mean_r2, spread, len(sparse) / n_flanks),
     )
 
 
@@ -588,9 +789,23 @@ def _main_pile(x, y, z, rad, mol) -> np.ndarray:
 
 
 def _pile_axis(x, y, top, apex) -> tuple:
-    """Centre of the top of the pile: median (x, y) of its upper part."""
+    """Centre of the top of the pile: the geometric median of the (x, y) of its upper part.
+
+    A median, so a long flank on one side does not drag it far; the geometric one, not
+    the coordinate-wise one, because it turns with the pile: the coordinate-wise median of
+    a turned pile is another point, which moved real piles' readings by up to 0.1°.
+    """
     upper = top >= (1.0 - AXIS_TOP_FRACTION) * apex
-    return float(np.median(x[upper])), float(np.median(y[upper]))
+    px, py = x[upper], y[upper]
+    cx, cy = float(np.median(px)), float(np.median(py))
+    for _ in range(100):  # Weiszfeld's iteration
+        w = 1.0 / np.maximum(np.hypot(px - cx, py - cy), 1e-9)
+        nx, ny = float((w * px).sum() / w.sum()), float((w * py).sum() / w.sum())
+        done = math.hypot(nx - cx, ny - cy) < 1e-9
+        cx, cy = nx, ny
+        if done:
+            break
+    return cx, cy
 
 
 def _envelope(s: np.ndarray, top: np.ndarray, width: float):
@@ -630,23 +845,54 @@ def _radial_envelope(dx: np.ndarray, dy: np.ndarray, top: np.ndarray, width: flo
     return per_ring["rho"].to_numpy(), per_ring["top"].to_numpy()
 
 
-def _fit_flank(d, h, lo, hi, width, where):
+def _shoulder(sections, lo, width) -> float:
+    """Where the pile's rounded shoulder ends, m from the axis: the median over every flank
+    of the end of its fitted rounding (:func:`_round_hinge`, at least one bin past the plateau
+    edge). One figure for the pile: a single flank's rounding is too noisy to fit, and the
+    median over 2 x n_views flanks moves smoothly when the pile is turned (one fit to the
+    pooled radial envelope jumped between its grid values and moved 90-view readings of
+    turned real piles by sd 0.1°)."""
+    ends = []
+    for _, _, d, h in sections:
+        above = h >= lo
+        if above.sum() >= MIN_FIT_POINTS:
+            d_p, _, t, delta = _round_hinge(d[above], h[above])
+            if t > 0:
+                ends.append(d_p + max(width, delta))
+    return float(np.median(ends)) if ends else 0.0
+
+
+def _fit_flank(d, h, lo, hi, width, where, *, rounded=False, shoulder=0.0):
     """Fit the sloped part of one flank: height ``h`` (m) against distance ``d`` from the axis.
 
     The band is turned into a range of distance through the hinge fit, so points
     are chosen by where they are, not by their own (noisy) height; choosing by
-    height would flatten the fitted slope.
-    Returns (angle in degrees, R², number of points, plateau radius).
+    height would flatten the fitted slope. ``rounded``: the hinge has a fitted
+    rounded shoulder (:func:`_round_hinge`; done on the pooled radial envelope, whose
+    points are medians over many cells: on one view's flank the rounding is too noisy
+    to fit). ``shoulder`` (m from the axis): the flank starts no nearer than this
+    (the pooled envelope's shoulder end, for the side views).
+    Returns (angle in degrees, R², number of points, plateau radius, shoulder end).
     """
     above_toe = h >= lo
-    d_p, h0, t = _hinge(d[above_toe], h[above_toe])
-    # The fitted flank starts one bin beyond the plateau edge (the shoulder is
-    # rounded) or where the hinge line falls below the band top, whichever is
-    # farther out, and ends where it reaches the band bottom (the toe).
-    start = max(d_p + width, d_p + (h0 - hi) / t) if t > 0 else math.inf
+    if rounded:
+        d_p, h0, t, delta = _round_hinge(d[above_toe], h[above_toe])
+    else:
+        (d_p, h0, t), delta = _hinge(d[above_toe], h[above_toe]), 0.0
+    # The fitted flank starts beyond the shoulder -- one bin beyond the plateau edge, the
+    # end of the fitted rounding or the pooled envelope's shoulder end, whichever is
+    # farthest out -- or where the hinge line falls below the band top if that is farther
+    # still, and ends where it reaches the band bottom (the toe).
+    own = max(d_p + width, d_p + (h0 - hi) / t) if t > 0 else math.inf
+    start = max(own, d_p + delta, shoulder)
     end = d_p + (h0 - lo) / t if t > 0 else -math.inf
     sel = (d >= start) & (d <= end)
     n = int(sel.sum())
+    if n < AUTO_MIN_POINTS and start > own:
+        # the shoulder leaves fewer points beyond it on this flank than a good fit needs
+        # (it would count as thin and switch the bin width): the flank's own start
+        sel = (d >= own) & (d <= end)
+        n = int(sel.sum())
     if n < MIN_FIT_POINTS:
         raise SparseFlank(
             f"too few envelope points to fit the {where}: {n} in the height band "
@@ -654,22 +900,35 @@ def _fit_flank(d, h, lo, hi, width, where):
             f"for bin width {width * 1e3:.2f} mm?"
         )
     slope, r2 = _line(d[sel], h[sel])
-    return math.degrees(math.atan(abs(slope))), r2, n, d_p
+    return math.degrees(math.atan(abs(slope))), r2, n, d_p, max(d_p + width, d_p + delta)
 
 
 def _hinge(d: np.ndarray, h: np.ndarray) -> tuple:
-    """Flat-then-straight least-squares fit: returns (d_p, H0, t).
+    """(d_p, H0, t) of the sharp-edged hinge (:func:`_round_hinge` with ``δ = 0``)."""
+    return _round_hinge(d, h, rounding=False)[:3]
 
-    Model ``h = H0 - t * max(0, d - d_p)``: the plateau edge ``d_p`` is where
-    the slope starts. ``_HINGE_TRIALS`` evenly spaced distances are tried as
-    ``d_p``; the least squared error wins. A hinge needs 3 points beyond it
-    and a falling slope; ``t = 0`` means no flank was found.
+
+def _round_hinge(d: np.ndarray, h: np.ndarray, rounding: bool = True) -> tuple:
+    """Flat-then-straight least-squares fit with a rounded shoulder: returns (d_p, H0, t, δ).
+
+    Model ``h = H0 - t * f(d)``, ``f = 0`` up to ``d_p - δ``, ``d - d_p`` beyond ``d_p + δ``
+    and the parabola ``(d - d_p + δ)² / 4δ`` between (tangent to both): ``d_p`` is where the
+    flat top and the slope's line meet, ``δ`` the half-width of the rounding (``δ = 0`` is a
+    sharp edge; a paraboloid top of radius ``a`` tangent to its cone is ``d_p = δ = a / 2``).
+    ``_HINGE_TRIALS`` evenly spaced ``d_p`` times ``_ROUND_TRIALS`` values of ``δ / d_p`` in
+    [0, 1] are tried; the least squared error wins. A hinge needs 3 points beyond it and a
+    falling slope; ``t = 0`` means no flank was found.
     """
     if len(d) < MIN_FIT_POINTS:
-        return 0.0, float(h.max()) if len(h) else 0.0, 0.0
+        return 0.0, float(h.max()) if len(h) else 0.0, 0.0, 0.0
     # A fine even grid, so the edge is not tied to where envelope points are.
-    cand = np.linspace(0.0, float(d.max()), _HINGE_TRIALS)
-    u = np.maximum(d[None, :] - cand[:, None], 0.0)  # one row per trial hinge
+    n_round = _ROUND_TRIALS if rounding else 1
+    cand = np.repeat(np.linspace(0.0, float(d.max()), _HINGE_TRIALS), n_round)
+    delta = cand * np.tile(np.linspace(0.0, 1.0, n_round), _HINGE_TRIALS)
+    x = d[None, :] - cand[:, None] + delta[:, None]  # distance past the start of the rounding
+    with np.errstate(divide="ignore", invalid="ignore"):
+        curve = np.where(x < 2.0 * delta[:, None], x * x / (4.0 * delta[:, None]), x - delta[:, None])
+    u = np.where(x <= 0.0, 0.0, curve)  # one row per trial (d_p, δ)
     ub = u.mean(axis=1, keepdims=True)
     uc = u - ub
     hc = h - h.mean()
@@ -678,13 +937,13 @@ def _hinge(d: np.ndarray, h: np.ndarray) -> tuple:
     with np.errstate(divide="ignore", invalid="ignore"):
         sse = (hc * hc).sum() - suh * suh / suu
         slope = suh / suu
-    valid = ((d[None, :] > cand[:, None]).sum(axis=1) >= 3) & (suu > 0) & (suh < 0)
+    valid = ((d[None, :] > (cand + delta)[:, None]).sum(axis=1) >= 3) & (suu > 0) & (suh < 0)
     if not valid.any():
-        return 0.0, float(h.max()), 0.0
+        return 0.0, float(h.max()), 0.0, 0.0
     k = int(np.where(valid, sse, np.inf).argmin())
     t = -float(slope[k])
     h0 = float(h.mean() - slope[k] * ub[k, 0])
-    return float(cand[k]), h0, t
+    return float(cand[k]), h0, t, float(delta[k])
 
 
 def _line(u: np.ndarray, v: np.ndarray) -> tuple:
@@ -705,7 +964,11 @@ def _line(u: np.ndarray, v: np.ndarray) -> tuple:
 
 @dataclass(frozen=True)
 class BoundaryAngle:
-    """Angle of repose from a traced photograph boundary, degrees."""
+    """Angle of repose from a traced photograph boundary, degrees.
+
+    ``left``/``right``/``mean``: the band rule of the dump extractor, a line through the
+    points between ``band`` fractions of the apex height above the toe (the lowest traced
+    point). ``whole_*``: the paper's fit, a line through every point of the side."""
 
     left: float
     right: float
@@ -714,6 +977,14 @@ class BoundaryAngle:
     right_r2: float
     n_left: int
     n_right: int
+    whole_left: float = math.nan
+    whole_right: float = math.nan
+    whole: float = math.nan
+    whole_left_r2: float = math.nan
+    whole_right_r2: float = math.nan
+    band: tuple = DEFAULT_BAND
+    fit_heights: tuple = (math.nan, math.nan)  # (low, high) above the toe, in the trace's unit
+    quality: str = "good"
 
     def to_dict(self) -> dict:
         return {
@@ -724,11 +995,24 @@ class BoundaryAngle:
             "right_r2": float(self.right_r2),
             "n_left": int(self.n_left),
             "n_right": int(self.n_right),
+            "whole_left": _num(self.whole_left),
+            "whole_right": _num(self.whole_right),
+            "whole": _num(self.whole),
+            "whole_left_r2": _num(self.whole_left_r2),
+            "whole_right_r2": _num(self.whole_right_r2),
+            "band": [float(self.band[0]), float(self.band[1])],
+            "fit_heights": [_num(self.fit_heights[0]), _num(self.fit_heights[1])],
+            "quality": self.quality,
         }
 
 
-def boundary_angle(csv_path: str | os.PathLike) -> BoundaryAngle:
+def boundary_angle(csv_path: str | os.PathLike, band: tuple = DEFAULT_BAND) -> BoundaryAngle:
     """Lab method: regress y on x per side of a traced boundary, tan(angle) = |slope|.
+
+    Two fits per side: the band rule of :func:`repose_angle` (points from ``band[0]`` to
+    ``band[1]`` of the apex height above the toe; the toe is the lowest traced point, the
+    apex the highest) and the paper's line through the whole side. A side with fewer than
+    2 points in the band is fitted whole, and the quality says so.
 
     Long form: columns ``side`` (left/right), ``x``, ``y``. Wide form: columns
     ``left_x, left_y, right_x, right_y`` (a shorter side leaves blank cells).
@@ -754,6 +1038,7 @@ def boundary_angle(csv_path: str | os.PathLike) -> BoundaryAngle:
     if any(issubclass(w.category, pd.errors.ParserWarning) for w in caught):
         raise InputError(f"rows have more fields than the header's {len(table.columns)} columns; allowed: one "
                          f"field per header column", file=name)
+    check_columns_once([c.strip().lower() for c in csv_header(p)], name)
     table.columns = [str(c).strip().lower() for c in table.columns]
     table = table[(table.apply(lambda col: col.str.strip()) != "").any(axis=1)]
     if table.empty:
@@ -782,16 +1067,31 @@ def boundary_angle(csv_path: str | os.PathLike) -> BoundaryAngle:
         xs, ys = _numeric(table, "x", name), _numeric(table, "y", name)
         sides = {s: (xs[(side == s).to_numpy()], ys[(side == s).to_numpy()]) for s in ("left", "right")}
 
-    fits = {}
+    lo_frac, hi_frac = (float(b) for b in band)
+    if not 0.0 <= lo_frac < hi_frac <= 1.0:
+        raise InputError(f"band must satisfy 0 <= low < high <= 1, got {band}", field="band")
+    toe = min(float(ys.min()) for xs, ys in sides.values() if len(ys))
+    apex = max(float(ys.max()) for xs, ys in sides.values() if len(ys)) - toe
+    lo, hi = toe + lo_frac * apex, toe + hi_frac * apex
+    fits, whole, why = {}, {}, []
     for s, (xs, ys) in sides.items():
         if len(xs) < 2:
             raise InputError(f"fewer than 2 points on the {s} side: {len(xs)}", file=name, field=s)
         slope, r2 = _line(xs, ys)
         if not math.isfinite(slope):
             raise InputError(f"all {s} points share one x; cannot fit a line", file=name, field=s)
-        fits[s] = (math.degrees(math.atan(abs(slope))), r2, len(xs))
+        whole[s] = (math.degrees(math.atan(abs(slope))), r2)
+        inside = (ys >= lo) & (ys <= hi)
+        b_slope, b_r2 = _line(xs[inside], ys[inside]) if inside.sum() >= 2 else (math.inf, 0.0)
+        if math.isfinite(b_slope):
+            fits[s] = (math.degrees(math.atan(abs(b_slope))), b_r2, int(inside.sum()))
+        else:
+            fits[s] = (whole[s][0], r2, len(xs))
+            why.append(f"{s} side fitted whole: {int(inside.sum())} points in the band")
     (la, lr2, ln), (ra, rr2, rn) = fits["left"], fits["right"]
-    return BoundaryAngle(la, ra, (la + ra) / 2.0, lr2, rr2, ln, rn)
+    (wl, wlr2), (wr, wrr2) = whole["left"], whole["right"]
+    return BoundaryAngle(la, ra, (la + ra) / 2.0, lr2, rr2, ln, rn, wl, wr, (wl + wr) / 2.0, wlr2, wrr2,
+                         (lo_frac, hi_frac), (lo - toe, hi - toe), "poor: " + "; ".join(why) if why else "good")
 
 
 def _numeric(table: pd.DataFrame, col: str, name: str, rows=None) -> np.ndarray:

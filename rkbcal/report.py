@@ -29,7 +29,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import pandas as pd
 
-from . import __version__, jobs
+from . import __version__, jobs, lock
 from .errors import InputError
 from .util import atomic_write_text
 from .workdir import CASE_NAME
@@ -409,6 +409,15 @@ def _validate(s: Section, w: Path) -> None:
                                     "onesample_df", "onesample_p", "onesample_verdict"],
                           formats={"welch_p": pvalue, "onesample_p": pvalue},
                           caption=f"t-tests against the lab (alpha {num(info.get('alpha'))})"))
+    if "tost_p" in summary.columns:  # issue 12: CI, equivalence test and power
+        s.tables.append(table(summary, ["label", "mean_ci_low", "mean_ci_high", "relative_error_ci_low_percent",
+                                        "relative_error_ci_high_percent", "tost_p", "tost_welch_p",
+                                        "onesample_power_margin", "welch_power_margin", "tost_n_needed",
+                                        "tost_verdict", "tost_note"],
+                              formats={"tost_p": pvalue, "tost_welch_p": pvalue},
+                              caption=f"Mean with its 95 % CI and equivalence (TOST) within "
+                                      f"±{num(info.get('margin_percent', 1))} % of the target; power of the "
+                                      f"t-tests to detect that difference"))
     if (d / "runs.csv").is_file():
         runs = _read_csv(d / "runs.csv")
         s.tables.append(table(runs, ["label", "seed", "status", "repose_angle", "repose_angle_left",
@@ -420,6 +429,7 @@ def _validate(s: Section, w: Path) -> None:
                      f"(lab readings {', '.join(num(v) for v in info.get('lab_readings') or []) or 'none'})"),
         ("simulated mean", validation_text(r)),
         ("verdict", str(r.get("verdict", "–"))),
+        *([("equivalence", f"{r.get('tost_verdict')}: {r.get('tost_note')}")] if "tost_verdict" in r else []),
     ])
     s.notes.extend(info.get("notes") or [])
     s.key_figure = validation_text(r)
@@ -554,7 +564,7 @@ def build_context(workdir: str | Path) -> dict[str, Any]:
     """Everything the template shows (plain data; numbers already formatted)."""
     from .case import load_case
 
-    w = Path(workdir)
+    w = lock.check_workdir(workdir)  # W's own entries of the right kind (a jobs file would read as no runs)
     if not (w / CASE_NAME).is_file():
         raise InputError(f"no {CASE_NAME} in the work directory; allowed: a work directory written by "
                          f"`rkbcal full-run` or the stage commands", file=str(w), field="workdir")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -36,6 +37,58 @@ def shown(value: Any) -> str:
     if isinstance(value, (int, bool)):
         return str(value)
     return repr(str(value))
+
+
+def csv_header(path: str | os.PathLike) -> list[str]:
+    """The first row of a CSV file as written (a BOM dropped; [] when it cannot be read): the
+    column names before pandas renames a repeated one to ``name.1``."""
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            return next(csv.reader(fh), [])
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return []
+
+
+def duplicate_column(header) -> str | None:
+    """The first column name a CSV header repeats, or None."""
+    seen = set()
+    for name in header:
+        if name in seen:
+            return name
+        seen.add(name)
+    return None
+
+
+def check_columns_once(header, file: str) -> None:
+    """InputError, one line, when a CSV header names a column twice (which one would count?)."""
+    dup = duplicate_column(header)
+    if dup is not None:
+        raise InputError(f"column {dup!r} appears twice; allowed: each column once", file=file, field=dup)
+
+
+_OS_ALLOWED = {errno.ENAMETOOLONG: "a shorter path (at most 255 bytes per name)",
+               errno.EACCES: "a path this user may use", errno.EPERM: "a path this user may use",
+               errno.EROFS: "a path on a writable file system", errno.ENOSPC: "free space on the device",
+               errno.EDQUOT: "free quota on the device", errno.ELOOP: "a path without a symbolic link loop",
+               errno.ENOTDIR: "a path whose folders are folders", errno.EISDIR: "a file, not a directory"}
+
+
+def os_error_input(exc: OSError) -> InputError | None:
+    """An OSError about a path the user gave (it names a file: too long, not permitted, a read-only
+    or full device, ...) as the one-line InputError; None for one that names no file."""
+    if exc.filename is None:
+        return None
+    why = exc.strerror or type(exc).__name__
+    allowed = _OS_ALLOWED.get(exc.errno, "a path this system can use")
+    return InputError(f"{why}; allowed: {allowed}", file=shown_path(exc.filename))
+
+
+def shown_path(path) -> str:
+    """A path for a message: at most 160 characters (a path too long for the system is longer)."""
+    text = os.fsdecode(path) if isinstance(path, (bytes, os.PathLike)) else str(path)
+    return text if len(text) <= 160 else f"{text[:80]}...{text[-60:]} ({len(text)} characters)"
 
 
 def first_existing(path: str | os.PathLike) -> Path:

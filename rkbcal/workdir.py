@@ -20,11 +20,11 @@ from . import engine, jobs, limits, lock
 from .case import Case, load_case
 from .errors import InputError
 from .limits import MAX_REPEATS, MAX_RETRIES, check_int, check_seed
-from .util import atomic_write_text, ensure_dir, shown
+from .util import atomic_write_text, check_columns_once, csv_header, ensure_dir, shown
 
 CASE_NAME = "case.toml"
 RUN_COLUMNS = ("point", "repeat", "seed", "status", "repose_angle", "repose_angle_left", "repose_angle_right",
-               "repose_angle_std", "fit_r2", "bean_count", "beans_lost", "sim_time", "wall_time",
+               "repose_angle_std", "fit_r2", "repose_angle_quality", "bean_count", "beans_lost", "sim_time", "wall_time",
                "peak_memory_mb", "job_id", "message")
 
 
@@ -100,6 +100,11 @@ ROLLING_FACTORS = ("D", "G")  # the coefficients whose meaning depends on the co
 RESULT_EXTRA_COLUMNS = tuple(dict.fromkeys(("repose_angle", "seed", "point", "repeat", "attempt", "rolling_convention",
                                             "relative_error_percent", *RUN_COLUMNS)))
 MAX_POINT = 10**9
+# the numeric columns of the above that rkbcal does not use (the stages' own runs.csv carries them, the
+# paper's tables carry relative_error_percent; <S>_coded columns are recomputed from the natural values):
+# each cell is empty or a finite number, so that a damaged file is not taken for a good one
+UNUSED_NUMBERS = ("repeat", "attempt", "relative_error_percent", "repose_angle_left", "repose_angle_right",
+                  "repose_angle_std", "fit_r2", "bean_count", "beans_lost", "sim_time", "wall_time", "peak_memory_mb")
 
 
 def result_columns(case: Case) -> list[str]:
@@ -109,16 +114,6 @@ def result_columns(case: Case) -> list[str]:
     out = [f.symbol for f in case.factors] + [f.name for f in case.factors]
     out += [coded_column(f.symbol) for f in case.factors]
     return out + [c for c in RESULT_EXTRA_COLUMNS if c not in out]
-
-
-def _header(path: Path) -> list[str]:
-    import csv
-
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            return next(csv.reader(fh), [])
-    except (OSError, UnicodeDecodeError, csv.Error):
-        return []
 
 
 def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = None,
@@ -143,10 +138,7 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
         raise InputError("is a directory, not a results file" if path.is_dir() else "results file not found",
                          file=str(path))
     raw = read_csv(path, required=("repose_angle",))
-    header = _header(path) or [str(c) for c in raw.columns]
-    dup = next((h for i, h in enumerate(header) if h in header[:i]), None)
-    if dup is not None:
-        raise InputError(f"column {dup!r} appears twice; allowed: each column once", file=str(path), field=dup)
+    check_columns_once(csv_header(path) or [str(c) for c in raw.columns], str(path))
     allowed = result_columns(case)
     unknown = [str(c) for c in raw.columns if str(c) not in allowed]
     if unknown:
@@ -155,6 +147,9 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
     if raw.empty:
         raise InputError("no data rows below the header; allowed: one row per run", file=str(path))
     _check_convention(raw, path, case, convention)
+    for col in raw.columns:
+        if str(col) in UNUSED_NUMBERS or str(col).endswith("_coded"):
+            _number_or_empty_column(raw, col, path)
     out = pd.DataFrame(index=raw.index)
     given = []
     for f in case.factors:
@@ -188,6 +183,7 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
         out["point"] = pd.factorize(keys)[0] + 1
     out["status"] = jobs.VALID
     out["job_id"] = "external"
+    out[ROLLING_COLUMN] = case.rolling_convention  # what D and G mean now (a file's own was checked to be it)
     out.attrs["given"] = given
     return out
 
@@ -248,6 +244,20 @@ def _numeric_column(raw: pd.DataFrame, col: str, path: Path) -> pd.Series:
             what = f"value {shown(cell)} is not a number"
         raise InputError(f"row {i + 2}: {what}; allowed: a finite number in every row", file=str(path), field=col)
     return values
+
+
+def _number_or_empty_column(raw: pd.DataFrame, col: str, path: Path) -> None:
+    """A column rkbcal does not use: every cell empty or a finite number; InputError naming the first other."""
+    import pandas as pd
+
+    values = pd.to_numeric(raw[col], errors="coerce").astype(float)
+    for i, cell in raw[col].items():
+        if pd.isna(cell) or (isinstance(cell, str) and not cell.strip()):
+            continue
+        if not math.isfinite(values.loc[i]):
+            what = "is not finite" if math.isinf(values.loc[i]) else "is not a number"
+            raise InputError(f"row {int(i) + 2}: value {shown(cell)} {what}; allowed: a finite number or an empty cell",
+                             file=str(path), field=str(col))
 
 
 def _integer_column(raw: pd.DataFrame, col: str, path: Path, lo: int, hi: int | None, *,
@@ -327,7 +337,10 @@ def run_points(case: Case, design: pd.DataFrame, workdir: str | Path, *, repeats
         for rep in range(repeats):
             tasks.append((int(row["point"]), rep, occurrence * repeats + rep, point))
     run_ranks = int(ranks or case.run.mpi_ranks)
-    workers = max(1, int(jobs_n)) if jobs_n else be.default_jobs(run_ranks)
+    workers = check_int(jobs_n, 1, limits.MAX_JOBS, field="--jobs") if jobs_n else be.default_jobs(run_ranks)
+    if timeout is not None:
+        limits.check_float(timeout, limits.MIN_TIMEOUT, limits.MAX_TIMEOUT, field="--timeout",
+                           what="a wall-clock limit", unit=" s")
     if tasks:  # the last retry of the last replicate has the largest seed: within limits.MAX_SEED
         top = max(t[2] for t in tasks) + RETRY_SEED_STEP * n_retries
         try:

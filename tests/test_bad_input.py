@@ -13,6 +13,13 @@ no traceback, no half-written file, and nothing simulated.
    ``--timeout``.
 5. Messages: click's usage errors on one line; hints that fit the command; plain numbers;
    a bad case creates no W; ``angle --floor nan``.
+6. Found by ``bench/fuzz_inputs.py`` (one test per class): case fields each in range that together
+   describe no run (``case._check_timing``); ``--set`` values blamed on the case file; unused
+   numeric ``--results`` columns and a stage's own runs.csv fed back; a column twice, a row too
+   long or a NUL byte in lab and boundary CSVs; a dump snapshot cut mid-line, a cut .gz; options
+   without an upper bound (--jobs, --timeout, --step, --spread, --tolerance, --fixed-moment); a
+   factor twice in --factors; a FIFO as --case (hung), a name too long for the system (traceback),
+   a report of a W whose jobs is a file.
 """
 
 from __future__ import annotations
@@ -538,10 +545,13 @@ def test_case_values_a_run_could_not_use(tmp_path):
         p = tmp_path / "c.toml"
         p.write_text(text.replace(old, new, 1))
         assert_one_line(cli("check", p), *words)
-    # a time step too small for any run: refused when the deck is made, before anything runs
-    case = load_case(SMOKE, {"numerics.timestep_fraction": 1e-300})
+    # a time step too small for any run: refused by `check` (the case's levels of A and B), and
+    # again when the deck of a point beyond them is made, before anything runs
+    assert_one_line(cli("check", SMOKE, "--set", "numerics.timestep_fraction=1e-300"), "timestep_fraction",
+                    "1e+12 steps", "--set numerics.timestep_fraction")
+    case = load_case(SMOKE, {"numerics.timestep_fraction": 1e-6})
     with pytest.raises(InputError, match="time steps"):
-        jobs.job_spec(case, case.defaults(), 0)
+        jobs.job_spec(case, {"youngs_modulus_bean": 1e12}, 0)
 
 
 def test_set_into_a_section_that_is_not_a_table(tmp_path):
@@ -549,3 +559,178 @@ def test_set_into_a_section_that_is_not_a_table(tmp_path):
     p = tmp_path / "c.toml"
     p.write_text("run = 3\n" + text[:text.index("[run]")] + text[text.index("[lab]"):])
     assert_one_line(cli("check", p, "--set", "run.repeats=2"), "run", "expected a table")
+
+
+# --------------------------------------------------------------------------- 6 found by bench/fuzz_inputs.py
+
+@pytest.mark.parametrize("setting,words", [
+    ("numerics.timestep_fraction=1e-308", ("numerics.timestep_fraction", "at most 1e+12 steps")),
+    ("process.check_interval=1e-308", ("process.check_interval", "shorter than one time step")),
+    ("numerics.ke_log_interval=1e-308", ("numerics.ke_log_interval", "shorter than one time step")),
+    ("process.fill_max_time=1e-308", ("process.fill_max_time", "shorter than one time step")),
+    ("numerics.dump_interval=1e-308", ("numerics.dump_interval", "shorter than one time step")),
+    ("numerics.dump_interval=5e-5", ("numerics.dump_interval", "at most 100000 dumps")),
+    # the bean's length, 16.0 mm: a lift below it lets no bean out (smoke: 8 s at 0.014 m/s)
+    ("process.lift_speed=1e-308", ("process.lift_speed", "one bean length (16 mm)", "allowed: >= 0.002 m/s")),
+    ("process.max_time=1", ("process.lift_speed", "process.max_time = 1 s", "14 mm")),
+    ("process.measurement_moment=1", ("process.measurement_moment", "no bean has left it", ">= 1.15 s")),
+    ("process.measurement_moment=1e-308", ("process.measurement_moment", "shorter than one time step")),
+    ("geometry.floor_radius=1e-308", ("geometry.floor_radius", "tube radius plus a bean length")),
+    ("bean.density=1e-308", ("bean.density", "[1, inf] kg/m3")),
+    ("wall.density=1e-308", ("wall.density", "[1, inf] kg/m3")),
+    ('case.name="two\nlines"', ("case.name", "one line")),
+])
+def test_case_fields_that_together_describe_no_run(setting, words):
+    """Each value is in its own range; with the rest of the case no run can use it. `check` says so."""
+    key = setting.split("=")[0]
+    assert_one_line(cli("check", SMOKE, "--set", setting), *words, f"--set {key}")
+    with pytest.raises(InputError, match=words[0]):
+        load_case(SMOKE, dict([__import__("rkbcal.case", fromlist=["x"]).parse_override(setting)]))
+
+
+def test_the_study_cases_still_pass_the_timing_checks():
+    from rkbcal.stages import study as st
+
+    case = load_case(SMOKE)
+    assert st.moment_case(case, 1.0, 5.0).process.max_time == pytest.approx(5.1)
+    assert st.speed_case(case, 0.004).process.lift_speed == 0.004
+    load_case(RKB, {"process.measurement_moment": 12.0})  # the paper's fixed moment, before the full lift
+
+
+def test_set_values_are_named_as_set():
+    for text, words in [("C=", ("factors.static_friction_pp.default", "value ''", "--set C")),
+                        ("C=0x10", ("value 16", "--set C")),
+                        ("run.repeats=2.5", ("run.repeats", "--set run.repeats"))]:
+        assert_one_line(cli("check", RKB, "--set", text), *words)
+    # a value from the file is not blamed on --set
+    line = assert_one_line(cli("check", RKB, "--set", "C=0.2", "--set", "geometry.cylinder_diameter=0.001"),
+                           "cylinder_diameter")
+    assert "--set C" not in line
+
+
+def test_unused_numeric_results_columns_hold_numbers(tmp_path):
+    for col, cell in [("C_coded", "abc"), ("D_coded", "inf"), ("relative_error_percent", "x")]:
+        base = TABLE6 if col.endswith("_coded") else PAPER / "table5.csv"
+        f = results_file(tmp_path, f"{col}.csv", _set_first(col, cell), base=base)
+        line = assert_one_line(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", f), col, "row 2")
+        assert "a finite number or an empty cell" in line
+    f = results_file(tmp_path, "blank.csv", _set_first("C_coded", None), base=TABLE6)
+    assert len(read_results(f, load_case(RKB))) == len(pd.read_csv(TABLE6))  # an empty cell there is fine
+
+
+def test_a_stages_runs_csv_from_results_feeds_back(tmp_path):
+    """The runs.csv a stage writes from --results says what D and G mean, so it loads as --results."""
+    w = tmp_path / "w"
+    assert cli("screen", RKB, "--workdir", w, "--results", TABLE3).exit_code == 0
+    assert pd.read_csv(w / "screen" / "runs.csv")["rolling_convention"].eq("edem").all()
+    res = cli("screen", RKB, "--workdir", tmp_path / "w2", "--results", w / "screen" / "runs.csv")
+    assert res.exit_code == 0, res.output
+
+
+def test_lab_and_boundary_csvs_with_a_column_twice_a_long_row_or_a_nul(tmp_path):
+    tkw = tmp_path / "tkw.csv"
+    tkw.write_text("test,mass_g,mass_g\n1,468.2,1\n2,463.9,2\n")
+    assert_one_line(cli("lab", tkw, "--out", tmp_path / "o"), "tkw.csv", "'mass_g' appears twice")
+    tkw.write_text("test,mass_g\n1,468.2\n2,463.9,7\n")
+    assert_one_line(cli("lab", tkw, "--out", tmp_path / "o"), "tkw.csv", "line 3", "3 fields", "2 columns")
+    tkw.write_bytes(b"test,mass_g\n1,468.2\n2\x00,463.9\n")
+    assert_one_line(cli("lab", tkw, "--out", tmp_path / "o"), "tkw.csv", "NUL byte")
+    b = tmp_path / "b.csv"
+    b.write_text("side,x,y,side\nleft,1,1,left\nleft,2,2,left\nright,3,2,right\nright,4,1,right\n")
+    assert_one_line(cli("angle", "--boundary", b), "b.csv", "'side' appears twice")
+    assert not (tmp_path / "o").exists()
+
+
+def _dump(rows, timestep):
+    head = ["ITEM: TIMESTEP", str(timestep), "ITEM: NUMBER OF ATOMS", str(len(rows)), "ITEM: BOX BOUNDS ff ff ff",
+            "-0.3 0.3", "-0.3 0.3", "0 0.3", "ITEM: ATOMS id x y z radius"]
+    return "\n".join(head + rows) + "\n"
+
+
+def test_dump_snapshot_cut_mid_line_or_a_cut_gzip(tmp_path):
+    import gzip
+
+    atoms = _pile_atoms()
+    rows = [f"{i + 1} {r.x} {r.y} {r.z} {r.radius}" for i, r in enumerate(atoms.itertuples())]
+    first = _dump(rows, 0)
+    cut = tmp_path / "cut.dump"  # the first snapshot cut mid-row, the next one's TIMESTEP line glued to it
+    cut.write_text(first[: len(first) // 2] + _dump(rows, 1000))
+    assert_one_line(cli("angle", cut), "cut.dump", "a second 'ITEM: NUMBER OF ATOMS'")
+    gz = tmp_path / "pile.dump.gz"
+    data = gzip.compress(first.encode(), mtime=0)
+    gz.write_bytes(data[: len(data) // 2])  # was "Aborted!" and exit code 1: gzip's EOFError is click's Ctrl-D
+    assert_one_line(cli("angle", gz), "pile.dump.gz", "not a whole gzip file")
+    gz.write_bytes(data)  # the whole .gz reads as the dump itself
+    plain = tmp_path / "pile.dump"
+    plain.write_text(first)
+    a, b = cli("angle", gz), cli("angle", plain)
+    assert (a.exit_code, a.stdout, a.stderr.replace(".gz", "")) == (b.exit_code, b.stdout, b.stderr)
+
+
+def test_options_have_upper_bounds(tmp_path, no_engine):
+    w = tmp_path / "w"
+    for args, words in [(["screen", RKB, "--workdir", w, "--jobs", 10**20], ("--jobs", "10000")),
+                        (["run", SMOKE, "--workdir", w, "--timeout", "1e308"], ("--timeout", "10000000")),
+                        (["ascent", "--workdir", w, "--step", "1e308"], ("--step", "10")),
+                        (["full-run", SMOKE, "--workdir", w, "--step", "11"], ("--step",)),
+                        (["lab", LAB_EXAMPLE, "--out", tmp_path / "o", "--spread", "1e308"], ("--spread",)),
+                        (["study", SMOKE, "--workdir", w, "--tolerance", "91"], ("--tolerance", "90")),
+                        (["study", SMOKE, "--workdir", w, "--fixed-moment", "1e308"], ("--fixed-moment",))]:
+        assert_one_line(cli(*args), *words)
+    assert not no_engine and not w.exists()
+    # and the library functions behind them
+    from rkbcal.lab import analyse_lab
+    from rkbcal.stages import study as st
+    from rkbcal.stages.ascent import ascent
+    from rkbcal.workdir import run_points
+
+    case = load_case(SMOKE)
+    with pytest.raises(InputError, match="--jobs"):
+        run_points(case, pd.DataFrame({"point": [1]}), w, jobs_n=10**20)
+    with pytest.raises(InputError, match="--timeout"):
+        run_points(case, pd.DataFrame({"point": [1]}), w, timeout=1e308)
+    with pytest.raises(InputError, match="--spread"):
+        analyse_lab([LAB_EXAMPLE], tmp_path / "o", spread=1e308)
+    with pytest.raises(InputError, match="--fixed-moment"):
+        st.moment_case(case, 1.0, 1e308)
+    with pytest.raises(InputError, match="--step"):
+        ascent(w, case_path=RKB, results=PAPER / "table5.csv", step=1e308)
+    assert not no_engine
+
+
+def test_a_factor_twice_in_factors(tmp_path, no_engine):
+    w = tmp_path / "w"
+    assert_one_line(cli("ascent", "--workdir", w, "--case", RKB, "--results", PAPER / "table5.csv", "--factors",
+                        "C,C"), "--factors", "factor C is given twice")
+    assert_one_line(cli("calibrate", SMOKE, "--workdir", w, "--factors", "C,static_friction_pp"), "--factors",
+                    "twice")
+    assert not no_engine
+
+
+def test_a_fifo_as_the_case_does_not_hang(tmp_path):
+    import subprocess
+    import sys
+
+    fifo = tmp_path / "case.fifo"
+    os.mkfifo(fifo)
+    exe = Path(sys.executable).with_name("rkbcal")
+    res = subprocess.run([str(exe), "ccd", "--case", str(fifo), "--workdir", str(tmp_path / "w"), "--results",
+                          str(TABLE6)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "case.fifo" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_a_name_too_long_for_the_system(tmp_path, no_engine):
+    long_file = tmp_path / ("n" * 300 + ".toml")
+    long_dir = tmp_path / ("w" * 300)
+    for args in (["check", long_file], ["angle", long_file], ["lab", long_file],
+                 ["screen", RKB, "--workdir", long_dir, "--results", TABLE3], ["report", "--workdir", long_dir]):
+        line = assert_one_line(cli(*args), "File name too long", "allowed: a shorter path")
+        assert "characters)" in line and len(line) < 400  # the path shortened in the message
+    assert not no_engine
+
+
+def test_report_of_a_workdir_whose_jobs_is_a_file(tmp_path):
+    w = tmp_path / "w"
+    assert cli("screen", RKB, "--workdir", w, "--results", TABLE3).exit_code == 0
+    (w / "jobs").write_text("x")  # would have read as "no simulations, 0 CPU-hours"
+    assert_one_line(cli("report", "--workdir", w), "jobs", "is a file, not a directory")

@@ -308,3 +308,116 @@ def test_budget_of_one_run_reports_that_run(fake, tmp_path):
     s = pd.read_csv(tmp_path / "calibrate" / "summary.csv").iloc[0]
     assert s["status"] == "not_converged" and s["runs_used"] == 1 and s["n_at_best"] == 1
     assert "no surrogate" in res.stdout and "solutions: none" in res.stdout
+
+
+# --------------------------------------------------------------------------- issue 12: noise, solution set, --target
+
+
+def test_solution_set_of_a_known_quadratic():
+    """mu = 20 + 3 (u0^2 + u1^2) on the unit box, sd 0.1, known noise: the set is the quarter annulus
+    |3 r^2 - 2.1| <= 0.221 + 1.96 * 0.1, the band the one |3 r^2 - 2.1| <= 0.221."""
+    from types import SimpleNamespace
+
+    def predict(U):
+        U = np.atleast_2d(U)
+        return 20.0 + 3.0 * (U ** 2).sum(axis=1), np.full(len(U), 0.1)
+
+    fs = [SimpleNamespace(centre=0.5, half_range=0.5)] * 2
+    box = cal.Box([0.0, 0.0], [1.0, 1.0], "linear")
+    frame, st = cal.solution_set(predict, ["C", "D"], fs, box, TARGET, 0.221, None)
+    q = 1.959964
+    r_lo, r_hi = math.sqrt((2.1 - 0.221 - q * 0.1) / 3), math.sqrt((2.1 + 0.221 + q * 0.1) / 3)
+    step = 0.01  # the 101-point grid
+    assert st["set_quantile"] == pytest.approx(q, abs=1e-5)
+    for s in ("C", "D"):
+        assert st[f"{s}_set_min"] == 0.0 and st[f"{s}_set_max"] == pytest.approx(r_hi, abs=step)
+        assert st[f"{s}_band_max"] == pytest.approx(math.sqrt((2.1 + 0.221) / 3), abs=step)
+    assert st["set_fraction"] == pytest.approx(math.pi / 4 * (r_hi ** 2 - r_lo ** 2), abs=0.01)
+    r = np.hypot(frame["C"], frame["D"])
+    assert r.min() >= r_lo - 1e-9 and r.max() <= r_hi + 1e-9
+    assert set(frame.columns) >= {"C", "D", "C_coded", "predicted_repose_angle", "posterior_sd", "probability",
+                                  "in_band"}
+    rb = r[frame["in_band"]]
+    assert rb.min() >= math.sqrt((2.1 - 0.221) / 3) - 1e-9 and rb.max() <= math.sqrt((2.1 + 0.221) / 3) + 1e-9
+    # with Student's t (a noise measured from 4 runs) the set is wider
+    _, st_t = cal.solution_set(predict, ["C", "D"], fs, box, TARGET, 0.221, 3.0)
+    assert st_t["set_quantile"] == pytest.approx(3.182446, abs=1e-5) and st_t["set_points"] > st["set_points"]
+
+
+def linear(point: dict) -> float:
+    """Linear in C and D (natural units): its 22.1 deg contour is the line 12 c + 6 d = 4.1."""
+    c = (point["static_friction_pp"] - 0.1) / 0.6
+    d = (point["rolling_friction_pp"] - 0.02) / 0.2
+    return 18.0 + 12.0 * c + 6.0 * d
+
+
+def test_given_noise_sd_fixes_the_white_kernel_and_the_set_holds_the_true_contour(fake, tmp_path):
+    fake(response=linear, noise=0.3)
+    out = cal.calibrate(SMOKE, tmp_path, factors="C,D", seed=0, budget=14, noise_sd=0.3, plots=False)
+    assert out.noise_source == "--noise-sd" and out.noise is not None and out.noise.sd == 0.3
+    assert out.noise_sd == pytest.approx(0.3, rel=1e-9)  # fixed, not fitted
+    assert np.allclose(out.trace["noise_sd"], 0.3)
+    assert "repeat" not in set(out.runs["kind"])  # the scatter is known: no repeats to measure it
+    s = out.summary.iloc[0]
+    assert s["noise_source"] == "--noise-sd" and s["noise_sd_measured"] == 0.3 and s["target_source"] == "lab"
+    sset = pd.read_csv(tmp_path / "calibrate" / "solution_set.csv")
+    assert len(sset) == s["set_points"] > 0
+    # the true 1 % band on the same grid: its points lie in the reported set (up to 5 %)
+    box = cal.Box([0.1, 0.02], [0.7, 0.22])
+    U = cal._set_grid(2, 0)
+    X = box.natural(U)
+    case = load_case(SMOKE)
+    f = np.array([linear(case.point({"C": a, "D": b})) for a, b in X])
+    truth = {(round(a, 9), round(b, 9)) for a, b in X[np.abs(f - TARGET) <= 0.221]}
+    have = {(round(a, 9), round(b, 9)) for a, b in zip(sset["C"], sset["D"])}
+    assert truth and len(truth & have) >= 0.95 * len(truth)
+    for sym in ("C", "D"):
+        assert s[f"{sym}_set_min"] <= s[f"{sym}_band_min"] <= s[f"{sym}_band_max"] <= s[f"{sym}_set_max"]
+    assert any("noise: sd 0.3 deg from --noise-sd" in n for n in out.notes)
+
+
+def test_measured_noise_is_read_from_w_noise(fake, tmp_path):
+    import json
+
+    from rkbcal.stages.noise import case_digest, noise_path
+
+    fake(noise=0.5)
+    p = noise_path(tmp_path)
+    p.parent.mkdir(parents=True)
+    p.write_text(json.dumps({"case_digest": case_digest(load_case(SMOKE)), "sd": 0.5, "n": 8,
+                             "sd_ci": [0.33, 1.02]}))
+    out = cal.calibrate(SMOKE, tmp_path, factors="C,D", seed=0, budget=8, plots=False)
+    assert out.noise is not None and out.noise.n == 8 and out.noise_source.endswith("noise.json")
+    assert out.noise_sd == pytest.approx(0.5, rel=1e-9)
+    s = out.summary.iloc[0]
+    assert s["noise_n"] == 8 and s["noise_sd_ci_high"] == 1.02
+    # P uses Student's t with the measurement's 7 df
+    assert out.solution_set_stats["set_quantile"] == pytest.approx(2.364624, abs=1e-5)
+
+
+def test_fitted_noise_says_so_and_target_option(fake, tmp_path):
+    fake()
+    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "20", "--target", "24", "--quiet")
+    assert res.exit_code == 0, res.output
+    out = res.stdout
+    assert "target 24 deg (--target)" in out
+    assert "noise: fitted by the GP" in out and "NOT measured" in out and "rkbcal noise" in out
+    assert "solution set (95 %" in out
+    s = pd.read_csv(tmp_path / "calibrate" / "summary.csv").iloc[0]
+    assert s["measured_repose_angle"] == 24 and s["target_source"] == "--target" and s["noise_source"] == "fitted"
+    assert s["status"] == "converged"
+    case = load_case(SMOKE)
+    assert abs(quadratic(case.point({"C": s["C"], "D": s["D"]})) - 24) / 24 <= 0.01
+
+
+def test_unreachable_target_names_the_range(fake, tmp_path):
+    fake()
+    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "6", "--target", "60", "--quiet")
+    assert res.exit_code == 0, res.output
+    assert "solutions: none: the posterior mean does not reach 60 deg in the box (it spans" in res.stdout
+    # with 6 runs the corner's posterior sd may still not exclude 60 deg: the set says what is not excluded
+    assert "solution set: empty" in res.stdout or "solution set (95 %" in res.stdout
+    with pytest.raises(InputError, match="--target"):
+        cal.calibrate(SMOKE, tmp_path / "x", target=float("nan"))
+    with pytest.raises(InputError, match="--noise-sd"):
+        cal.calibrate(SMOKE, tmp_path / "y", noise_sd=-1.0)

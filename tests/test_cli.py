@@ -26,9 +26,14 @@ def test_angle_from_traced_boundary(tmp_path):
     csv.write_text("\n".join(rows) + "\n")
     out = rkbcal("angle", "--boundary", csv)
     assert out.returncode == 0, out.stderr
-    values = dict(line.split(": ") for line in out.stdout.splitlines())
-    assert abs(float(values["left"]) - 22) < 0.1 and abs(float(values["right"]) - 23) < 0.1
-    assert abs(float(values["mean"]) - 22.5) < 0.1
+    values = dict(line.split(": ", 1) for line in out.stdout.splitlines())
+    # the band rule and the paper's whole-side fit agree on a straight trace
+    for prefix in ("", "whole_"):
+        assert abs(float(values[prefix + "left"]) - 22) < 0.1 and abs(float(values[prefix + "right"]) - 23) < 0.1
+        assert abs(float(values[prefix + "mean"] if prefix == "" else values["whole"]) - 22.5) < 0.1
+    assert values["quality"] == "good"
+    # the band: 15-85 % of the apex height (~36.6) above the toe keeps about 70 % of the 25 points per side
+    assert 15 <= int(values["n_left"]) <= 20 and 15 <= int(values["n_right"]) <= 20
 
 
 def test_truncated_dump_is_one_line_exit_2(tmp_path):

@@ -179,6 +179,33 @@ def test_truncated_result_is_analysed_again_not_rerun(smoke_run, smoke_case, tmp
 
 
 @pytest.mark.liggghts
+def test_result_of_another_estimator_is_measured_again_from_its_dump(smoke_run, smoke_case, tmp_path):
+    """A stage never mixes estimators: a record written by an older pile.py (another
+    ESTIMATOR_VERSION, here with a planted angle of 45 deg) is measured again from its dump, with
+    no engine; the old figures are kept beside. Without the dump the record is used as it is."""
+    from rkbcal import pile
+
+    w = tmp_path / "w"
+    _, final = copy_job(smoke_run, w, smoke_case)
+    good = json.loads((final / jobs.RESULT_NAME).read_text())
+    assert good["estimator_version"] == pile.ESTIMATOR_VERSION
+    old = {**good, "estimator_version": "old", "repose_angle": 45.0}
+    (final / jobs.RESULT_NAME).write_text(json.dumps(old))
+
+    r = jobs.run_job(smoke_case, smoke_case.defaults(), 0, w, binary="/nonexistent/liggghts")
+    assert r["cached"] is True and r["reanalysed"] is True
+    assert r["repose_angle"] == pytest.approx(good["repose_angle"], abs=1e-9)
+    assert r["previous_estimate"]["repose_angle"] == 45.0 and r["previous_estimate"]["estimator_version"] == "old"
+    assert jobs.load_result(final)["estimator_version"] == pile.ESTIMATOR_VERSION
+
+    (final / jobs.RESULT_NAME).write_text(json.dumps(old))
+    (final / jobs.FINAL_DUMP).unlink()  # records restored without their dumps
+    r = jobs.run_job(smoke_case, smoke_case.defaults(), 0, w, binary="/nonexistent/liggghts")
+    assert r["cached"] is True and r["repose_angle"] == 45.0 and "reanalysed" not in r
+    assert leftovers(w) == []
+
+
+@pytest.mark.liggghts
 def test_unreadable_result_without_a_dump_is_rerun_with_a_warning(smoke_run, smoke_case, tmp_path):
     w = tmp_path / "w"
     src, final = copy_job(smoke_run, w, smoke_case)

@@ -224,7 +224,11 @@ def test_example_folder_is_plausible(tmp_path):
     assert s[("width", "bean")] == pytest.approx(7.79, abs=0.01)
     assert s[("thickness", "bean")] == pytest.approx(5.65, abs=0.01)
     assert s[("density", "bean")] == pytest.approx(1271, abs=5)
-    assert s[("repose_angle", "bean")] == pytest.approx(22.1, abs=0.05)
+    # the example traces are drawn to the paper's 22.1 deg by its own method, a line through each whole
+    # side; the band rule (the dump extractor's, the target rkbcal uses) reads the same photos within 0.3 deg
+    whole = out.repose["whole"].mean()
+    assert whole == pytest.approx(22.1, abs=0.05)
+    assert s[("repose_angle", "bean")] == pytest.approx(whole, abs=0.3)
     assert 0.19 <= s[("restitution", "bean-acrylic")] <= 0.55
     assert 0.13 <= s[("restitution", "bean-bean")] <= 0.37
     assert 0.22 <= s[("static_friction", "bean-acrylic")] <= 0.59

@@ -95,7 +95,9 @@ def test_full_cone_angle(angle):
     assert res.radial == pytest.approx(angle, abs=0.3)
     assert res.left == pytest.approx(angle, abs=0.5)
     assert res.right == pytest.approx(angle, abs=0.5)
-    assert len(res.flanks) == 8 and {f.view for f in res.flanks} == {0.0, 45.0, 90.0, 135.0}
+    # 180 views by default (pile.DEFAULT_VIEWS), 1° apart, two flanks each
+    assert len(res.flanks) == 360 and {f.view for f in res.flanks} == {1.0 * k for k in range(180)}
+    assert res.quality == "good" and res.n_skipped == 0
     assert res.r2 > 0.98 and res.radial_r2 > 0.98
     # all 10 far strays dropped, next to nothing of the pile
     assert 10 <= res.n_strays <= 20
@@ -112,9 +114,9 @@ def test_truncated_cone_angle(angle):
     assert res.mean == pytest.approx(angle, abs=0.3)
     assert res.radial == pytest.approx(angle, abs=0.3)
     assert res.plateau_radius == pytest.approx(PLATEAU, abs=5e-3)
-    for flank in res.flanks:
-        assert flank.plateau_radius == pytest.approx(PLATEAU, abs=8e-3)
-        assert flank.angle == pytest.approx(angle, abs=1.5)
+    # one flank fit of 8-10 points scatters (0.5 mm noise); 180 of them: nearly all within 1.5°
+    near = [abs(f.angle - angle) < 1.5 and abs(f.plateau_radius - PLATEAU) < 8e-3 for f in res.flanks]
+    assert np.mean(near) > 0.95
 
 
 @pytest.mark.parametrize("plateau", [0.0, PLATEAU])
@@ -194,11 +196,16 @@ def test_too_few_spheres():
 
 def test_to_dict_is_plain_json():
     res = repose_angle(make_pile(30.0, plateau=PLATEAU, seed=9))
-    data = json.loads(json.dumps(res.to_dict()))
+    text = json.dumps(res.to_dict())
+    data = json.loads(text)
     assert data["mean"] == pytest.approx(res.mean)
-    assert len(data["flanks"]) == 8
-    assert set(data["flanks"][0]) == {"view", "side", "angle", "r2", "n_points", "plateau_radius"}
-    assert data["axis"] == pytest.approx(list(res.axis))
+    # the per-view table: one row per view, columns as lists (compact: a few kB for 90 views)
+    table = data["flanks"]
+    assert set(table) == {"view", *(f"{s}{c}" for s in ("left", "right")
+                                     for c in ("", "_r2", "_n", "_plateau", "_whole"))}
+    assert len(table["view"]) == 180 and len(text) < 40_000
+    assert table["left"][0] == pytest.approx(res.left, abs=1e-4)
+    assert data["quality"] == "good" and data["axis"] == pytest.approx(list(res.axis))
 
 
 # ----------------------------------------------------------------------------- dumps
@@ -381,7 +388,9 @@ def test_boundary_angle_long_form(tmp_path):
     assert res.right == pytest.approx(23.0, abs=0.1)
     assert res.mean == pytest.approx(22.5, abs=0.1)
     assert res.left_r2 > 0.99 and res.right_r2 > 0.99
-    assert (res.n_left, res.n_right) == (30, 30)
+    # band rule: 15-85 % of the apex height above the toe keeps the middle 70 % of each side
+    assert (res.n_left, res.n_right) == (21, 20)  # right apex 34.0 above the toe, left 32.3: 70 % of 34
+    assert res.whole_left == pytest.approx(22.0, abs=0.1) and res.whole_right == pytest.approx(23.0, abs=0.1)
     assert json.loads(json.dumps(res.to_dict()))["mean"] == pytest.approx(res.mean)
 
 
@@ -392,7 +401,8 @@ def test_boundary_angle_wide_form_uneven_sides(tmp_path):
     path = tmp_path / "wide.csv"
     frame.to_csv(path, index=False)
     res = boundary_angle(path)
-    assert (res.n_left, res.n_right) == (30, 25)
+    # right traced over its upper 25 points only: the band (toe = lowest point of both sides) keeps 21 / 20
+    assert (res.n_left, res.n_right) == (21, 20)  # right apex 34.0 above the toe, left 32.3: 70 % of 34
     assert res.left == pytest.approx(22.0, abs=0.1)
     assert res.right == pytest.approx(23.0, abs=0.1)
 
@@ -422,3 +432,100 @@ def test_boundary_angle_bad_csv(tmp_path):
         boundary_angle(path)
     with pytest.raises(InputError, match="no such file"):
         boundary_angle(tmp_path / "missing.csv")
+
+
+# ------------------------------------------------- issue 12: summary, quality, rotation, clumps
+
+
+def test_left_right_are_the_0_degree_view_and_steep_gentle_the_sides():
+    # 20° towards -x, 30° towards +x: the 0° view sees both flanks; steep/gentle point there
+    res = repose_angle(make_pile(20.0, angle_right=30.0, seed=11))
+    assert res.left == pytest.approx(20.0, abs=0.6) and res.right == pytest.approx(30.0, abs=0.6)
+    assert res.steep == pytest.approx(30.0, abs=0.8) and res.gentle == pytest.approx(20.0, abs=0.8)
+    assert min(res.steep_azimuth, 360 - res.steep_azimuth) <= 25.0  # +x
+    assert 90.0 < res.gentle_azimuth < 270.0  # the -x half
+    # the paper's whole-side fit includes the toe and the apex: near, not equal
+    assert abs(res.whole_left - 20.0) < 2.0 and abs(res.whole_right - 30.0) < 2.0
+
+
+def test_small_pile_is_poor_quality():
+    # a 27° pile of 40 mm radius: a few envelope points per flank; it must say so
+    res = repose_angle(make_pile(27.0, base=0.04, n_strays=0, seed=12))
+    assert res.quality.startswith("poor:")  # today: R² 0.72 (finer bins give it 6+ points per flank)
+    assert repose_angle(make_pile(27.0, seed=12)).quality == "good"
+
+
+def test_quality_rule_names_each_figure():
+    from rkbcal.pile import quality
+
+    assert quality(10, 0.95, 2.0) == "good"
+    q = quality(4.5, 0.64, 6.0, 0.2)
+    assert q.startswith("poor: ") and q.count(";") == 3
+    assert "4.5 points per flank" in q and "R² 0.64" in q
+
+
+def test_turning_a_pile_barely_moves_the_angle():
+    # turning about the axis within one view spacing (2°) changes which spheres fall in
+    # which bin; with 180 views that noise averages out (docs/estimator.md: sd 0.02° real piles)
+    pile = make_pile(30.0, plateau=PLATEAU, seed=13, n_strays=0)
+    reads = []
+    for turn in (0.0, 0.5, 1.0, 1.5):
+        c, s = math.cos(math.radians(turn)), math.sin(math.radians(turn))
+        reads.append(repose_angle(pile.assign(x=c * pile.x - s * pile.y, y=s * pile.x + c * pile.y)).mean)
+    assert np.std(reads, ddof=1) < 0.05, reads
+
+
+def test_clump_table_matches_the_case():
+    from rkbcal.case import load_case
+    from rkbcal.synthetic import TABLE1_MM
+
+    spheres = load_case("cases/rkb.toml").bean.spheres
+    np.testing.assert_allclose(np.asarray(TABLE1_MM), np.asarray(spheres) * 1e3, rtol=1e-9)
+
+
+# Issue 12 item 2 (docs/estimator.md "Bias on synthetic clump piles"): single piles within 0.2°
+# on the configurations whose bound the 8-seed table shows met with a per-pile sd <= 0.1° at
+# synthetic.RADIUS (so one pile is a meaningful check). 2 seeds each, to stay within seconds.
+# Not asserted at 0.2° (not met, docs): truncated/round 15-30° (sd 0.16-0.36°), unequal flanks.
+@pytest.mark.parametrize("kind, angle", [("sharp", 30.0), ("off-axis", 30.0), ("unequal", 30.0),
+                                         ("sharp", 45.0), ("truncated", 45.0), ("round", 45.0)])
+def test_clump_piles_read_near_their_slope(kind, angle):
+    # dense random-sequential packing of Table 1 clumps under a cone of known slope; the true
+    # value of `mean` is the mean of the generating surface's own flank angles over the same
+    # views (rkbcal/synthetic.py true_flank_angles; not (a+b)/2 on an unequal cone)
+    from rkbcal import pile, synthetic
+
+    # the section views (view_slab): the default photograph silhouette reads cones 0.2-0.3° flat (docs)
+    slab = pile.SECTION_VIEW_DIAMETERS
+    cone = synthetic.Cone(**synthetic.pile_types(angle)[kind])
+    truth = synthetic.true_flank_angles(cone, pile.DEFAULT_VIEWS, slab * 2 * R_SPHERE)
+    for seed in (0, 1):
+        res = repose_angle(synthetic.deposit_kind(kind, cone, seed), view_slab=slab)
+        true_mean = np.mean([truth[(f.view, f.side)] for f in res.flanks])
+        # unequal: the axis is 10-15 mm off the apex and `mean` reads -0.20 ± 0.05° (docs): 0.4° here
+        assert res.mean == pytest.approx(true_mean, abs=0.4 if kind == "unequal" else 0.2), (kind, angle, seed)
+        if kind == "unequal":
+            # one flank of one view: per-pile sd 0.2-0.35° (docs), so a single pile is checked
+            # at 3 sd; the comparison is with the true slope of that same flank
+            assert truth[(0.0, "left")] == pytest.approx(30.0) and truth[(0.0, "right")] == pytest.approx(38.0)
+            assert res.left == pytest.approx(truth[(0.0, "left")], abs=0.8)
+            assert res.right == pytest.approx(truth[(0.0, "right")], abs=0.8)
+        if kind == "off-axis":
+            assert math.hypot(res.axis[0] - cone.x0, res.axis[1] - cone.y0) < 5e-3  # the apex, not the origin
+
+
+def test_true_flank_angles_of_an_unequal_cone():
+    # the photograph's silhouette of a flank can come from the other, gentler half:
+    # slope min(tan own, tan other / |sin v|); the slab (section) flank is the own half's
+    from rkbcal import synthetic
+
+    cone = synthetic.Cone(angle_left=20.0, angle_right=30.0, base=0.1)
+    sil = synthetic.true_flank_angles(cone, 8)
+    sec = synthetic.true_flank_angles(cone, 8, slab=0.01)
+    tl, tr = math.tan(math.radians(20.0)), math.tan(math.radians(30.0))
+    for (v, side), a in sil.items():
+        sv, cv = abs(math.sin(math.radians(v))), math.cos(math.radians(v))
+        own, other = (tl, tr) if (side == "left") == (cv >= 0) else (tr, tl)
+        assert a == pytest.approx(math.degrees(math.atan(min(own, other / sv) if sv else own)), abs=0.1)  # grid
+    assert sec[(0.0, "left")] == pytest.approx(20.0) and sec[(0.0, "right")] == pytest.approx(30.0)
+    assert np.mean(list(sil.values())) < 24.0 < np.mean(list(sec.values()))

@@ -136,7 +136,8 @@ def test_fake_full_run_report(fake_w):
     val = pd.read_csv(w / "validate" / "summary.csv").iloc[0]
     assert report.validation_text(val) in html and "Welch p" in html
     lab = pd.read_csv(w / "lab" / "summary.csv")
-    assert "lab repose angle 22.1° (n 6)" in html and "thousand_kernel_weight" in html
+    # the example photos read 21.92 deg by the band rule (22.1 by the paper's whole-side line, test_lab.py)
+    assert "lab repose angle 21.92° (n 6)" in html and "thousand_kernel_weight" in html
     assert len(lab) > 5
     # the full run's record: rule and decisions
     assert "significant in the screening: C, D" in html and "Stages of the last full run" in html

@@ -464,3 +464,70 @@ def test_coded_search_space_reports_natural_units(tmp_path):
     np.testing.assert_allclose(table6_model().predict(s[["C", "D"]].to_numpy()), TARGET, atol=TARGET * 1e-6)
     with pytest.raises(InputError, match="unknown space"):
         opt.optimize_stage(w, space="polar")
+
+
+# --------------------------------------------------------------------------- --target, unreachable targets, TOST (issue 12)
+def test_optimize_target_option_replaces_the_lab_angle(tmp_path):
+    w = make_workdir(tmp_path)
+    res = invoke("optimize", "--workdir", w, "--target", "22.5", "--seeds", 2, "--iterations", 100)
+    assert res.exit_code == 0, res.output
+    assert "target 22.5 deg (--target)" in res.output
+    summary = pd.read_csv(w / "optimize" / "summary.csv")
+    rec = summary[summary["algorithm"] == "recommended"].iloc[0]
+    assert rec["target_repose_angle"] == 22.5 and rec["target_source"] == "--target"
+    c, d = opt.Surface.from_model(table6_model()).to_coded([[rec["C"], rec["D"]]])[0]
+    assert eq4(c, d) == pytest.approx(22.5, abs=0.02)  # Table 6's fit is Eq. 4 to its printed digits
+    # validate against the lab angle now refuses the summary, and says how to match it
+    line = one_error_line(invoke("validate", "--workdir", w, "--no-render"))
+    assert "stale" in line and "--target 22.5" in line
+
+
+def test_unreachable_target_names_the_range_and_the_stationary_value(tmp_path):
+    w = make_workdir(tmp_path)
+    line = one_error_line(invoke("optimize", "--workdir", w, "--target", "15"))
+    # Eq. 4 is convex (B = [[0.1396, -0.05625], [-0.05625, 0.5569]] is positive definite):
+    # its minimum is at x = -B^-1 b / 2
+    B = np.array([[0.1396, -0.05625], [-0.05625, 0.5569]])
+    xs = -0.5 * np.linalg.solve(B, [1.36, 0.5015])
+    ys = eq4(*xs)
+    lo = min(eq4(c, d) for c in np.linspace(-1, 1, 201) for d in np.linspace(-1, 1, 201))
+    assert "no parameter combination in the factorial region predicts 15 deg" in line
+    assert f"predicts {lo:.4g}.." in line
+    assert "convex with its minimum" in line and "outside the box" in line
+    assert abs(float(line.split("convex with its minimum ")[1].split(" deg")[0]) - ys) < 0.02
+    assert "nothing written" in line and not (w / "optimize").exists()
+
+
+def test_validate_reports_ci_tost_and_power_with_a_synthetic_engine(optimized, tmp_path, monkeypatch):
+    from rkbcal import testing
+
+    w0, _ = optimized
+    w = tmp_path / "W"
+    shutil.copytree(w0, w)
+    offsets = [0.0, 0.1, -0.1, 0.05, -0.05, 0.02, -0.02, 0.0]
+    testing.install(monkeypatch, testing.SyntheticEngine(lambda point, seed: 22.1 + offsets[seed % 8]))
+    res = invoke("validate", "--workdir", w, "--repeats", 8, "--no-render", "--jobs", 1)
+    assert res.exit_code == 0, res.output
+    s = pd.read_csv(w / "validate" / "summary.csv").iloc[0]
+    x = 22.1 + np.array(offsets)
+    half = stats.t.ppf(0.975, 7) * np.std(x, ddof=1) / math.sqrt(8)
+    assert s["mean_ci_low"] == pytest.approx(np.mean(x) - half) and s["mean_ci_high"] == pytest.approx(np.mean(x) + half)
+    assert s["tost_verdict"] == "equivalent within ±1 %" and s["tost_p"] < 0.05
+    assert math.isfinite(s["tost_welch_p"]) and math.isfinite(s["welch_power_margin"])
+    assert "equivalence: equivalent within ±1 %" in res.output and "95 % CI" in res.output
+    info = json.loads((w / "validate" / "validate.json").read_text())
+    assert info["margin_percent"] == 1.0 and info["equivalence"]["points"]["recommended"]["tost_verdict"]
+    # 3 noisy runs at a stated run.noise_sd of 1.2 deg: too few to decide, and how many it needs
+    (w / "case.toml").write_text((w / "case.toml").read_text().replace("[run]\n", "[run]\nnoise_sd = 1.2\n", 1))
+    testing.install(monkeypatch, testing.SyntheticEngine(lambda point, seed: 22.1 + [1.0, -1.3, 0.4][seed % 3]))
+    w2 = tmp_path / "W2"
+    shutil.copytree(w, w2)
+    shutil.rmtree(w2 / "jobs")
+    res = invoke("validate", "--workdir", w2, "--repeats", 3, "--no-render", "--jobs", 1)
+    assert res.exit_code == 0, res.output
+    assert "not shown: too few runs to decide" in res.output and f"{val.tost_sample_size(1.2, 0.221)} runs" in res.output
+    # --target-se picks the repeats from run.noise_sd and says so; --margin widens the TOST
+    res = invoke("validate", "--workdir", w2, "--target-se", "0.6", "--margin", "5", "--no-render", "--jobs", 1)
+    assert res.exit_code == 0, res.output
+    assert "validate: repeats 4 per point = ceil((sd 1.2 / target SE 0.6)^2), floor 2" in res.output
+    assert "case run.noise_sd" in res.output and "TOST ±5 %" in res.output

@@ -21,12 +21,12 @@ from .. import jobs
 from ..case import Case
 from ..designs import Factor, coded_column
 from ..errors import InputError
-from ..workdir import CASE_NAME, RUN_COLUMNS, init_workdir, workdir_case
+from ..workdir import CASE_NAME, ROLLING_COLUMN, RUN_COLUMNS, init_workdir, workdir_case
 
 Progress = Callable[[int, int, dict], None]
 
 __all__ = ["stage_case", "parse_factors", "code_frame", "external_runs", "tidy_natural", "failed_runs", "physical_check",
-           "check_varying",
+           "check_varying", "poor_angle_note",
            "Progress"]
 
 
@@ -62,10 +62,13 @@ def parse_factors(case: Case, spec: str | Sequence[str] | None) -> list[str] | N
     wanted = set()
     for s in items:
         try:
-            wanted.add(case.factor(s).symbol)
+            sym = case.factor(s).symbol
         except InputError:
             allowed = ", ".join(f"{f.symbol} ({f.name})" for f in case.factors)
             raise InputError(f"unknown factor {s!r}; allowed: {allowed}", field="--factors") from None
+        if sym in wanted:
+            raise InputError(f"factor {sym} is given twice ({s!r}); allowed: each factor once", field="--factors")
+        wanted.add(sym)
     return [f.symbol for f in case.factors if f.symbol in wanted]
 
 
@@ -97,6 +100,8 @@ def external_runs(ext: pd.DataFrame, symbols: Sequence[str]) -> pd.DataFrame:
     for col in RUN_COLUMNS[3:]:
         out[col] = ext[col] if col in ext.columns else None
     out["message"] = ""
+    if ROLLING_COLUMN in ext.columns:  # so that the runs.csv can be fed back as --results
+        out[ROLLING_COLUMN] = ext[ROLLING_COLUMN]
     return out.sort_values(["point", "repeat"], kind="stable").reset_index(drop=True)
 
 
@@ -137,6 +142,21 @@ def check_varying(runs: pd.DataFrame, where) -> None:
         varying(runs)
     except ConstantResponse as exc:
         raise InputError(f"{len(runs)} valid runs: {exc}", file=str(where)) from None
+
+
+def poor_angle_note(runs: pd.DataFrame) -> str | None:
+    """One line naming the runs whose repose angle is of poor quality (pile.quality: too few
+    envelope points per flank, a low R² or a wide spread of the flank angles), or None."""
+    if "repose_angle_quality" not in runs.columns:
+        return None
+    q = runs["repose_angle_quality"].astype("string").fillna("")
+    poor = runs[q.str.startswith("poor")]
+    if poor.empty:
+        return None
+    names = [f"point {int(r.point)} seed {int(r.seed)} (job {r.job_id}: {r.repose_angle_quality[6:]})"
+             for r in poor.head(3).itertuples()]
+    more = f" and {len(poor) - 3} more" if len(poor) > 3 else ""
+    return f"{len(poor)} of {len(runs)} runs have a poor-quality repose angle: {'; '.join(names)}{more}"
 
 
 def point_ok(case: Case, values: Mapping[str, float]) -> bool:

@@ -30,11 +30,13 @@ import pandas as pd
 
 from .. import designs
 from ..errors import InputError
+from ..limits import MAX_ASCENT_STEP, check_float
 from ..util import atomic_write_csv, atomic_write_json
 from ..util import shown
 from ..workdir import (measured_angle, point_means, read_csv, read_results, relative_error, require, run_points,
                        stage_dir, valid_runs)
 from . import Progress, external_runs, failed_runs, parse_factors, point_ok, stage_case, tidy_natural
+from . import poor_angle_note
 
 STAGE = "ascent"
 DEFAULT_STEP = 0.5
@@ -140,9 +142,8 @@ def ascent(workdir: str | Path, *, case_path: str | Path | None = None, jobs: in
         raise InputError(f"value {direction!r} is not allowed; allowed: auto, up, down", field="--direction")
 
     sign, base, coefs = 0, None, {}
+    step = check_float(step, 0.0, MAX_ASCENT_STEP, lo_open=True, field="--step", what="a coded step")
     if results is None:
-        if not step > 0 or not math.isfinite(step):
-            raise InputError(f"value {step!r} is out of range; allowed: a coded step > 0", field="--step")
         if steps < 2:
             raise InputError(f"value {steps} is out of range; allowed: >= 2 points on the path", field="--steps")
         symbols, coef, intercept = _screen_factors(w, case, forced, alpha)
@@ -178,6 +179,7 @@ def ascent(workdir: str | Path, *, case_path: str | Path | None = None, jobs: in
                              field="--step")
         runs = run_points(case, design, w, repeats=repeats, jobs_n=jobs, ranks=ranks, timeout=timeout,
                           progress=progress)
+        notes.extend(filter(None, [poor_angle_note(runs)]))
         atomic_write_csv(runs_path, runs)
         valid = valid_runs(runs, str(runs_path))
         external = False

@@ -24,9 +24,14 @@ Surrogate: why a Gaussian process with a noise term
   runs); one length scale per factor because C and D act on very different
   scales (automatic relevance).  ``WhiteKernel`` is the seed scatter: repeats
   with different seeds differ by ~0.3 deg (paper Table 6, five centre runs), and
-  without a noise term the GP would chase that scatter.  Its level is fitted by
-  maximum likelihood with the other hyperparameters and reported in degrees
-  (``noise_sd``), next to the pooled sd of exact repeats (``noise_sd_repeats``).
+  without a noise term the GP would chase that scatter.  With a measured noise
+  (issue 12: ``noise_sd=`` / ``--noise-sd``, else W/noise/noise.json of this case from
+  ``rkbcal noise``, else the case's run.noise_sd) its level is *fixed* at the measured
+  variance in the standardised units, (sd / scale)^2, and P, the confirmation interval
+  and the solution set use Student's t with the measurement's n - 1 df; without one it
+  is fitted by maximum likelihood with the other hyperparameters (and the output says
+  so).  Either way it is reported in degrees (``noise_sd``), next to the pooled sd of
+  exact repeats (``noise_sd_repeats``).
 * Inputs are the factor box mapped to [0, 1]^k -- on a log scale for a
   positive factor with high/low >= 4 (C 0.1-0.7, D 0.02-0.22: friction acts
   roughly logarithmically, the RPA saturates, Table 5; ``scale="linear"`` turns
@@ -99,6 +104,9 @@ Outputs (``W/calibrate/``)
 ``reused.csv``     the runs of other stages (and results=) used as data
 ``trace.csv``      one row per surrogate fit: runs used, incumbent, predicted
                    and simulated RPA, RE, P, noise sd, the action taken
+``solution_set.csv`` the grid points consistent with the target within the noise,
+                   |mu - T| <= tol*T + q*s (:func:`solution_set`), with its ranges in
+                   summary.csv
 ``solutions.csv``  the level set mu(x) = T of the posterior mean in the box (the
                    identifiability view of ``optimize``): for k = 2 the traced
                    curve, with the posterior sd and P along it
@@ -160,26 +168,33 @@ StepCallback = Callable[[dict], None]
 # --------------------------------------------------------------------------- the surrogate
 
 
-def make_kernel(k: int):
+def make_kernel(k: int, noise_var: float | None = None):
     """``Constant * Matern(5/2, ARD) + White`` on [0, 1]^k inputs and a standardised response.
 
     Length scales are kept >= ``LENGTH_SCALE_MIN`` (a fifth of the box; for C on its log
     scale a factor 1.5 in friction): with a few noisy runs, maximum likelihood otherwise
     likes to explain the seed scatter as narrow bumps around the runs (seen on the real
     smoke case, whose angle is mostly scatter), which makes the posterior over-confident
-    between them.  On the benchmark emulator the floor also made P better calibrated."""
+    between them.  On the benchmark emulator the floor also made P better calibrated.
+
+    ``noise_var``: the measured per-run variance in the standardised units of the response
+    ((sd / scale)^2).  The WhiteKernel is then *fixed* at it (not fitted); without it the
+    level is fitted by maximum likelihood within (1e-6, 1)."""
     from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
     matern = Matern(length_scale=np.full(k, 0.3), length_scale_bounds=(LENGTH_SCALE_MIN, 30.0), nu=2.5)
-    return (ConstantKernel(1.0, (1e-2, 1e2)) * matern
-            + WhiteKernel(noise_level=1e-2, noise_level_bounds=(1e-6, 1.0)))
+    white = (WhiteKernel(noise_level=1e-2, noise_level_bounds=(1e-6, 1.0)) if noise_var is None
+             else WhiteKernel(noise_level=max(float(noise_var), 1e-12), noise_level_bounds="fixed"))
+    return ConstantKernel(1.0, (1e-2, 1e2)) * matern + white
 
 
 class Surrogate:
     """A fitted GP over unit-cube inputs; predictions of the *latent* RPA (the seed scatter removed)."""
 
     def __init__(self, U: np.ndarray, y: np.ndarray, *, seed: int = 0, kernel=None, mean: float | None = None,
-                 scale: float | None = None):
+                 scale: float | None = None, noise_sd: float | None = None):
+        """``noise_sd`` (deg): a measured per-run sd; the WhiteKernel is fixed at its variance in
+        the standardised units of this fit, (noise_sd / scale)^2.  None: the level is fitted."""
         from sklearn.gaussian_process import GaussianProcessRegressor
 
         self.U = np.asarray(U, dtype=float)
@@ -189,7 +204,9 @@ class Surrogate:
         self.scale = (sd if sd > 1e-9 else 1.0) if scale is None else float(scale)
         z = (self.y - self.mean) / self.scale
         fixed = kernel is not None
-        gp = GaussianProcessRegressor(kernel=kernel if fixed else make_kernel(self.U.shape[1]), alpha=1e-10,
+        self.noise_fixed = noise_sd is not None
+        noise_var = None if noise_sd is None else (float(noise_sd) / self.scale) ** 2
+        gp = GaussianProcessRegressor(kernel=kernel if fixed else make_kernel(self.U.shape[1], noise_var), alpha=1e-10,
                                       normalize_y=False, optimizer=None if fixed else "fmin_l_bfgs_b",
                                       n_restarts_optimizer=0 if fixed else GP_RESTARTS, random_state=int(seed))
         with warnings.catch_warnings():
@@ -224,8 +241,10 @@ class Surrogate:
 
     def fantasize(self, U_new, y_new) -> "Surrogate":
         """The same kernel refitted with pseudo-observations (kriging believer)."""
-        return Surrogate(np.vstack([self.U, np.atleast_2d(U_new)]), np.concatenate([self.y, np.atleast_1d(y_new)]),
-                         seed=self.seed, kernel=self.kernel, mean=self.mean, scale=self.scale)
+        out = Surrogate(np.vstack([self.U, np.atleast_2d(U_new)]), np.concatenate([self.y, np.atleast_1d(y_new)]),
+                        seed=self.seed, kernel=self.kernel, mean=self.mean, scale=self.scale)
+        out.noise_fixed = self.noise_fixed
+        return out
 
 
 def log_prob_within(mu, sd, target: float, delta: float, df: float | None = None) -> np.ndarray:
@@ -442,6 +461,11 @@ class CalibrateOutput:
     failed: list[dict]
     files: dict[str, Path]
     notes: list[str] = field(default_factory=list)
+    solution_set: pd.DataFrame = field(default_factory=pd.DataFrame)  # grid points consistent with the target
+    solution_set_stats: dict = field(default_factory=dict)  # per-factor ranges, fraction of the box, ...
+    target_source: str = "lab"  # "lab" (the case's measured angle) or "--target"
+    noise_source: str = "fitted"  # "fitted", or where the noise level came from
+    noise: Any = None  # the NoiseLevel the GP used, None when fitted
 
     @property
     def converged(self) -> bool:
@@ -506,7 +530,7 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
               results: str | Path | None = None, results_convention: str | None = None, scale: str = "auto",
               ranks: int | None = None,
               timeout: float | None = None, progress: Progress | None = None, on_step: StepCallback | None = None,
-              plots: bool = True) -> CalibrateOutput:
+              plots: bool = True, target: float | None = None, noise_sd: Any = None) -> CalibrateOutput:
     """Calibrate the factors on DEM runs with a GP surrogate (see the module docstring).
 
     ``case_path`` is copied into W when W has no case (a W holding a different
@@ -517,6 +541,12 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     ``progress(done, budget, result)`` is called after every run, ``on_step(row)``
     after every surrogate fit with the trace row.  Not converging within the
     budget is a status, not an error.
+
+    ``target`` (deg): the angle to match; default the case's measured (lab) angle.
+    ``noise_sd``: the per-run sd of the angle (deg, a number, as ``--noise-sd``) or a
+    :class:`rkbcal.stages.noise.NoiseLevel`; default :func:`rkbcal.stages.noise.noise_level`
+    (W/noise/noise.json of this case, else the case's run.noise_sd).  With a noise level the
+    GP's WhiteKernel is fixed at it; without one it is fitted (and the output says so).
     """
     w = Path(workdir)
     if case_path is None and not (w / "case.toml").is_file():
@@ -532,8 +562,24 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     if not (isinstance(tolerance, (int, float)) and 0 < tolerance < 1):
         raise InputError(f"value {tolerance!r} is out of range; allowed: a relative error in (0, 1), e.g. 0.01",
                          field="--tolerance")
+    if target is not None and not (isinstance(target, (int, float)) and not isinstance(target, bool)
+                                   and math.isfinite(target) and 0 < target < 90):
+        raise InputError(f"value {target!r} is out of range; allowed: a repose angle in (0, 90) deg",
+                         field="--target")
     case, notes = stage_case(w, case_path)
-    target = measured_angle(case)
+    lab_angle = measured_angle(case) if target is None else None
+    target_source = "lab" if target is None else "--target"
+    target = float(lab_angle if target is None else target)
+    level = _noise_setting(case, w, noise_sd)
+    noise_df_t: float | None | str = "repeats"  # Student's t df in P: the exact repeats' (noise fitted)
+    if level is not None:
+        noise_df_t = float(level.n - 1) if level.n >= 2 else None
+        notes.append(f"noise: {level.describe()}; the GP's white-noise level is fixed at it"
+                     + (f" and P uses Student's t with {level.n - 1} df" if level.n >= 2 else
+                        " (taken as known: P uses the normal distribution)"))
+    else:
+        notes.append("noise: fitted by the GP, not measured; `rkbcal noise CASE --workdir W --seeds 8` measures "
+                     "it (or give --noise-sd, or run.noise_sd in the case)")
     symbols = _choose_symbols(w, case, factors, notes)
     k = len(symbols)
     fs = [case.factor(s) for s in symbols]
@@ -553,7 +599,8 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     q = _batch_size(out_dir, batch, jobs, notes)
     atomic_write_json(out_dir / SETTINGS_NAME, {"batch": q, "seed": int(seed), "factors": symbols, "scale": scale,
                                                 "initial": initial, "budget": int(budget),
-                                                "tolerance": float(tolerance)})
+                                                "tolerance": float(tolerance), "target": target,
+                                                "noise_sd": level.sd if level is not None else None})
 
     # ------------------------------------------------------------------ data already in W
     reused, seen_runs = _stage_runs(w, case, symbols, notes, ranks)
@@ -663,8 +710,8 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
             continue
         X = np.array([o.x for o in data])
         yv = np.array([o.y for o in data])
-        sur = Surrogate(unit(X), yv, seed=seed)
-        state = _assess(sur, data, box, target, delta, failures)
+        sur = Surrogate(unit(X), yv, seed=seed, noise_sd=level.sd if level is not None else None)
+        state = _assess(sur, data, box, target, delta, failures, df=noise_df_t)
         row = _trace_row(iteration, own, state, sur, symbols, target)
         if confirming is not None:
             agree, msg = _agreement(confirming, own, state, box, sur, target, delta)
@@ -673,7 +720,7 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
             confirming = None
             if agree:
                 status, reason = "converged", msg
-                state = _assess(sur, data, box, target, delta, failures, force_key=confirming_key)
+                state = _assess(sur, data, box, target, delta, failures, force_key=confirming_key, df=noise_df_t)
                 row.update(_trace_row(iteration, own, state, sur, symbols, target))
                 row["confirmation"] = msg
                 row["action"] = "stop"
@@ -687,7 +734,7 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
             row["action"] = "stop"
             reason = f"budget of {budget} runs spent; best P = {state['probability']:.3f}"
             nsd_now, ndf_now = _pure_error(data)
-            if state["probability"] >= CONFIDENCE and ndf_now < MIN_REPEAT_DF:
+            if state["probability"] >= CONFIDENCE and ndf_now < MIN_REPEAT_DF and level is None:
                 reason += (f" but the seed scatter is not measured yet ({ndf_now} df of repeats, needs "
                            f"{MIN_REPEAT_DF}) and no confirmation ran")
             elif state["probability"] >= CONFIDENCE:
@@ -700,13 +747,16 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
             break
         n = min(q, remaining)
         nsd_now, ndf_now = _pure_error(data)
-        if state["probability"] >= CONFIDENCE and ndf_now < MIN_REPEAT_DF:
+        if state["probability"] >= CONFIDENCE and ndf_now < MIN_REPEAT_DF and level is None:
             # the seed scatter is not measured yet: the GP's noise level (and so P) may be too small
-            # by chance; repeats at the incumbent measure it
+            # by chance; repeats at the incumbent measure it (not needed when the noise was measured)
             xs, kinds = [state["x"]] * n, ["repeat"] * n
         elif state["probability"] >= CONFIDENCE:
             xs, kinds = [state["x"]] * n, ["confirm"] * n
-            noise = max(sur.noise_sd, nsd_now) if math.isfinite(nsd_now) else sur.noise_sd
+            if level is not None:
+                noise = level.sd  # the measured per-run sd
+            else:
+                noise = max(sur.noise_sd, nsd_now) if math.isfinite(nsd_now) else sur.noise_sd
             confirming = {"key": _key(state["x"]), "x": state["x"], "mu": state["mu"], "sd": state["sd"],
                           "noise": noise, "start": len(own), "n": n, "df": state["df"]}
         else:
@@ -736,6 +786,9 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     sim_mean = float(np.mean(at_best)) if at_best else math.nan
     sim_sd = float(np.std(at_best, ddof=1)) if len(at_best) > 1 else math.nan
     nsd, ndf = _pure_error(data)
+    inconsistent = _noise_consistency(level, nsd, ndf)
+    if inconsistent:
+        notes.append(inconsistent)
     if status != "converged" and not reason:
         reason = f"budget of {budget} runs spent"
     if status != "converged" and math.isfinite(noise_sd) and noise_sd > 0:
@@ -755,6 +808,17 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     trace = pd.DataFrame(trace_rows)
     solutions = (_solutions(sur, symbols, fs, box, target, delta, best_x, state["df"]) if sur is not None
                  else _solutions_frame_empty(symbols))
+    if sur is not None:
+        set_frame, set_stats = solution_set(sur.predict, symbols, fs, box, target, delta, state["df"], seed=seed)
+    else:
+        set_frame, set_stats = pd.DataFrame(columns=[*symbols, *[coded_column(s) for s in symbols],
+                                                     "predicted_repose_angle", "posterior_sd", "probability",
+                                                     "relative_error", "in_band"]), {}
+    if set_stats and set_stats["set_points"] == 0:
+        notes.append(f"the solution set is empty: the posterior mean spans {set_stats['mean_min']:.4g}.."
+                     f"{set_stats['mean_max']:.4g} deg in the box and excludes {target:.4g} +- {delta:.3g} deg "
+                     f"everywhere (widen the factors' low/high, or check the target)")
+    noise_source = level.source if level is not None else "fitted"
     failed = [{"point": int(o.row["point"]), "seed": o.seed, "status": o.status, "job_id": o.job_id,
                "message": str(o.row.get("message") or "")} for o in own if o.y is None]
     best = {s: float(v) for s, v in zip(symbols, best_x)}
@@ -768,18 +832,27 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
         "measured_repose_angle": target, "tolerance": float(tolerance), "confidence": CONFIDENCE,
         "runs_used": len(own), "runs_new": new_count, "runs_failed": len(failed), "runs_reused": len(reused),
         "budget": int(budget), "noise_sd": noise_sd, "noise_sd_repeats": nsd, "noise_df": ndf,
+        "noise_source": noise_source, "noise_sd_measured": level.sd if level is not None else math.nan,
+        "noise_sd_ci_low": level.ci[0] if level is not None else math.nan,
+        "noise_sd_ci_high": level.ci[1] if level is not None else math.nan,
+        "noise_n": level.n if level is not None else 0, "target_source": target_source,
+        **{key: set_stats.get(key, math.nan) for key in
+           ("set_points", "set_fraction", *[f"{s}_set_{e}" for s in symbols for e in ("min", "max")],
+            "band_points", "band_fraction", *[f"{s}_band_{e}" for s in symbols for e in ("min", "max")],
+            "mean_min", "mean_max")},
         "factors": ",".join(symbols),
         "scale": ",".join(f"{s}:{'log' if g else 'linear'}" for s, g in zip(symbols, box.log)),
         "batch": q, "initial_points": n_design, "seed": int(seed),
         "iterations": iteration, "kernel": kernel,
     }])
     files = {"runs": out_dir / "runs.csv", "reused": out_dir / "reused.csv", "trace": out_dir / "trace.csv",
-             "solutions": out_dir / "solutions.csv", "report": out_dir / "calibrate.json",
-             "summary": out_dir / "summary.csv"}
+             "solutions": out_dir / "solutions.csv", "solution_set": out_dir / "solution_set.csv",
+             "report": out_dir / "calibrate.json", "summary": out_dir / "summary.csv"}
     atomic_write_csv(files["runs"], runs_frame)
     atomic_write_csv(files["reused"], reused_frame)
     atomic_write_csv(files["trace"], trace)
     atomic_write_csv(files["solutions"], solutions)
+    atomic_write_csv(files["solution_set"], set_frame)
     if plots and sur is not None:
         files["surface"] = surface_plot(sur, symbols, fs, box, target, delta, best_x, reused, own,
                                         status, out_dir / "surface.png", df=state["df"])
@@ -793,6 +866,15 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
         "batch": q, "jobs": jobs, "initial": n_design, "seed": seed, "kernel": kernel,
         "length_scales_unit_box": sur.length_scales.tolist() if sur is not None else None, "noise_sd": noise_sd,
         "noise_sd_repeats": nsd, "noise_df": ndf, "best": best, "repeat_margin": REPEAT_MARGIN,
+        "target": target, "target_source": target_source,
+        "noise": {"source": noise_source, "sd": level.sd if level is not None else None,
+                  "sd_ci": list(level.ci) if level is not None else None, "n": level.n if level is not None else 0,
+                  "white_kernel": "fixed at (sd / scale)^2" if level is not None else "fitted (1e-6..1)"},
+        "solution_set": {"definition": "grid points x with |mu(x) - T| <= tol*T + q * s(x) (mu, s: posterior mean "
+                                       "and sd of the seed-free RPA; q: 97.5 % quantile, normal or Student's t with "
+                                       "the noise's df): a pointwise 95 % confidence set for {x : |f(x) - T| <= "
+                                       "tol*T}; in_band: |mu - T| <= tol*T",
+                         **set_stats},
         "rules": {"incumbent": "simulated point with the largest P(|f - T| < tol*T)",
                   "search": "expected improvement of |f - T| while the incumbent's mean is off the band",
                   "refine": "largest P; a simulated point (repeat) within the margin of the best new point",
@@ -812,7 +894,8 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
         relative_error_predicted=relative_error(state["mu"], target), runs_used=len(own), runs_new=new_count,
         runs_reused=len(reused), noise_sd=noise_sd, noise_sd_repeats=nsd, noise_df=ndf, runs=runs_frame,
         reused=reused_frame, trace=trace, solutions=solutions, summary=summary, failed=failed, files=files,
-        notes=notes)
+        notes=notes, solution_set=set_frame, solution_set_stats=set_stats, target_source=target_source,
+        noise_source=noise_source, noise=level)
 
 
 def _run(case: Case, w: Path, tasks: Sequence[tuple[np.ndarray, int, str]], symbols: Sequence[str], *, jobs: int,
@@ -862,9 +945,14 @@ def _run(case: Case, w: Path, tasks: Sequence[tuple[np.ndarray, int, str]], symb
 
 
 def _assess(sur: Surrogate, data: list[_Obs], box: Box, target: float, delta: float, failures: Mapping[tuple, int],
-            force_key: tuple | None = None) -> dict:
-    df = _t_df(data)
-    """The incumbent: the simulated point with the largest P (ties: smaller |mu - T|, earlier)."""
+            force_key: tuple | None = None, df: float | None | str = "repeats") -> dict:
+    """The incumbent: the simulated point with the largest P (ties: smaller |mu - T|, earlier).
+
+    ``df``: the degrees of freedom of Student's t in P: "repeats" (those of the exact repeats,
+    >= 1: the noise is fitted), a number (n - 1 of a noise measurement) or None (a noise level
+    taken as known: normal)."""
+    if isinstance(df, str):
+        df = _t_df(data)
     pts, seen = [], set()
     for o in data:
         if o.key in seen:
@@ -897,7 +985,8 @@ def _agreement(conf: dict, own: list[_Obs], state: dict, box: Box, sur: Surrogat
     ybar = float(np.mean(ys))
     from scipy.stats import t as student
 
-    half = float(student.ppf(AGREE_LEVEL, conf["df"])) * math.sqrt(conf["sd"] ** 2 + conf["noise"] ** 2 / m)
+    quant = float(student.ppf(AGREE_LEVEL, conf["df"])) if conf["df"] is not None else float(_norm_ppf(AGREE_LEVEL))
+    half = quant * math.sqrt(conf["sd"] ** 2 + conf["noise"] ** 2 / m)
     mu_new, sd_new = sur.predict(box.unit(conf["x"])[None, :])
     p_new = float(np.exp(log_prob_within(mu_new, sd_new, target, delta, state["df"]))[0])
     shown = f"{ybar:.4g}" if m == 1 else f"mean of {m} {ybar:.4g}"
@@ -907,6 +996,12 @@ def _agreement(conf: dict, own: list[_Obs], state: dict, box: Box, sur: Surrogat
         return False, (f"confirmation {shown} deg agreed with {conf['mu']:.4g} +- {half:.3g} deg, but P fell to "
                        f"{p_new:.3f} with it")
     return True, f"confirmation {shown} deg within {conf['mu']:.4g} +- {half:.3g} deg; P = {p_new:.3f}"
+
+
+def _norm_ppf(q: float) -> float:
+    from scipy.stats import norm
+
+    return float(norm.ppf(q))
 
 
 def _maximise(fun: Callable[[np.ndarray], np.ndarray], cands: np.ndarray, extra: np.ndarray, rng,
@@ -1099,6 +1194,115 @@ def _solutions(sur: Surrogate, symbols, fs, box: Box, target: float, delta: floa
     return frame[cols]
 
 
+SET_LEVEL = 0.975  # the solution set: two-sided 95 % on the latent RPA at each point
+SET_GRID = {1: 401, 2: 101}  # grid points per axis of the unit box; k > 2: a Sobol sample of 2^13
+
+
+def set_quantile(df: float | None) -> float:
+    """The z (normal) or t quantile of the solution set's 95 % bound."""
+    if df is None:
+        return _norm_ppf(SET_LEVEL)
+    from scipy.stats import t as student
+
+    return float(student.ppf(SET_LEVEL, df))
+
+
+def _set_grid(k: int, seed: int) -> np.ndarray:
+    if k in SET_GRID:
+        g = np.linspace(0.0, 1.0, SET_GRID[k])
+        return np.stack(np.meshgrid(*([g] * k), indexing="ij"), axis=-1).reshape(-1, k)
+    from scipy.stats import qmc
+
+    return qmc.Sobol(d=k, scramble=True, seed=np.random.default_rng([int(seed), 3])).random_base2(13)
+
+
+def solution_set(predict: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], symbols, fs, box: Box,
+                 target: float, delta: float, df: float | None, *, seed: int = 0) -> tuple[pd.DataFrame, dict]:
+    """The set of factor settings consistent with the target within the noise (docs/calibrate.md).
+
+    A grid point x of the box is in the set when the posterior cannot exclude, at 95 %, that its
+    seed-free angle f(x) meets the tolerance:
+
+        |mu(x) - T| <= delta + q * s(x)
+
+    with mu, s the posterior mean and sd of f (the seed scatter removed, so the measured noise
+    enters through s), delta = tolerance * T and q the 97.5 % quantile of the normal or of
+    Student's t with the noise's df.  Pointwise, a setting whose f meets the tolerance is missed
+    with probability <= 2.5 %: it is a 95 % confidence set for {x : |f(x) - T| <= delta}.  The
+    rows with ``in_band`` are the point estimate of that set, |mu - T| <= delta.
+
+    ``predict(U)`` gives (mu, s) at unit-box points.  Returns the rows of the set (factor values
+    natural and coded, mu, s, P, in_band) and its summary: for each factor its min and max over
+    the set and over the band, the fraction of the box (on the search scale) and the range of mu
+    over the box."""
+    k = len(symbols)
+    U = _set_grid(k, seed)
+    mu, sd = predict(U)
+    mu, sd = np.asarray(mu, dtype=float), np.asarray(sd, dtype=float)
+    q = set_quantile(df)
+    gap = np.abs(mu - target)
+    inside = gap <= delta + q * sd
+    band = gap <= delta
+    X = box.natural(U[inside])
+    centre = np.array([f.centre for f in fs])
+    half = np.array([f.half_range for f in fs])
+    frame = pd.DataFrame({s: X[:, j] for j, s in enumerate(symbols)})
+    for j, s in enumerate(symbols):
+        frame[coded_column(s)] = (X[:, j] - centre[j]) / half[j]
+    frame["predicted_repose_angle"] = mu[inside]
+    frame["posterior_sd"] = sd[inside]
+    frame["probability"] = np.exp(log_prob_within(mu[inside], sd[inside], target, delta, df))
+    frame["relative_error"] = gap[inside] / target
+    frame["in_band"] = band[inside]
+    Xb = box.natural(U[band])
+    stats: dict[str, Any] = {"set_points": int(inside.sum()), "grid_points": int(len(U)),
+                             "set_fraction": float(inside.mean()), "band_points": int(band.sum()),
+                             "band_fraction": float(band.mean()), "set_quantile": q,
+                             "mean_min": float(mu.min()), "mean_max": float(mu.max())}
+    for j, s in enumerate(symbols):
+        stats[f"{s}_set_min"] = float(X[:, j].min()) if len(X) else math.nan
+        stats[f"{s}_set_max"] = float(X[:, j].max()) if len(X) else math.nan
+        stats[f"{s}_band_min"] = float(Xb[:, j].min()) if len(Xb) else math.nan
+        stats[f"{s}_band_max"] = float(Xb[:, j].max()) if len(Xb) else math.nan
+    return frame, stats
+
+
+def _noise_setting(case: Case, w: Path, noise_sd: Any):
+    """The noise level the GP uses: ``noise_sd`` (a number: --noise-sd; or a NoiseLevel), else the
+    measured one of this case (W/noise/noise.json, else run.noise_sd), else None (fitted)."""
+    from .noise import NoiseLevel, noise_level
+
+    if noise_sd is None:
+        return noise_level(case, w)
+    if isinstance(noise_sd, NoiseLevel):
+        return noise_sd
+    if isinstance(noise_sd, bool) or not isinstance(noise_sd, (int, float)) or not (
+            math.isfinite(noise_sd) and 0 < noise_sd < 90):
+        raise InputError(f"value {noise_sd!r} is out of range; allowed: a per-run sd in (0, 90) deg",
+                         field="--noise-sd")
+    return NoiseLevel(float(noise_sd), (math.nan, math.nan), 0, "--noise-sd")
+
+
+def _noise_consistency(level, nsd: float, ndf: int) -> str | None:
+    """A note when the exact repeats' scatter contradicts the noise level the GP was given (F test,
+    or chi-square for a level taken as known): the noise may not be the same everywhere."""
+    if level is None or ndf < MIN_REPEAT_DF or not math.isfinite(nsd):
+        return None
+    from scipy import stats
+
+    ratio = (nsd / level.sd) ** 2
+    if level.n >= 2:
+        cdf = float(stats.f.cdf(ratio, ndf, level.n - 1))
+    else:
+        cdf = float(stats.chi2.cdf(ratio * ndf, ndf))
+    p = 2 * min(cdf, 1 - cdf)
+    if p < 0.05:
+        return (f"the exact repeats scatter by {nsd:.3g} deg ({ndf} df) against the {level.sd:.3g} deg the GP was "
+                f"given (p = {p:.3f}): the noise may differ across the box; measure it near the best point "
+                f"(`rkbcal noise CASE --set ...`)")
+    return None
+
+
 # --------------------------------------------------------------------------- figure
 
 
@@ -1159,6 +1363,10 @@ def surface_plot(sur: Surrogate, symbols, fs, box: Box, target: float, delta: fl
         if MU.min() <= lvl <= MU.max():
             ax.contour(XN, YN, MU, levels=[lvl], colors="red", linewidths=0.8, linestyles="--")
     ax.plot([], [], color="red", linewidth=0.8, linestyle="--", label=f"+- {delta / target:.1%}")
+    G = (np.abs(mu - target) - delta - set_quantile(df) * sd).reshape(GX.shape)
+    if G.min() <= 0 <= G.max():
+        ax.contour(XN, YN, G, levels=[0.0], colors="orange", linewidths=1.6)
+        ax.plot([], [], color="orange", linewidth=1.6, label="95 % solution set")
     axes[1].contourf(XN, YN, PP, levels=np.linspace(0, 1, 11), cmap="magma")
     fig.colorbar(axes[1].collections[0], ax=axes[1], label="P(|RPA - target| < tolerance)")
     for a in axes:

@@ -28,6 +28,7 @@ from .. import designs, plots, rsm
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json, shown
 from ..workdir import measured_angle, read_csv, read_results, run_points, stage_dir, valid_runs
+from . import poor_angle_note
 from . import (Progress, check_varying, code_frame, external_runs, failed_runs, parse_factors, physical_check,
                stage_case, tidy_natural)
 
@@ -166,6 +167,7 @@ def ccd(workdir: str | Path, *, case_path: str | Path | None = None, jobs: int =
         physical_check(case, design, symbols, str(region_path))
         runs = run_points(case, design, w, repeats=repeats, jobs_n=jobs, ranks=ranks, timeout=timeout,
                           progress=progress)
+        notes.extend(filter(None, [poor_angle_note(runs)]))
         atomic_write_csv(runs_path, runs)
         coded = design[["point", *[designs.coded_column(s) for s in symbols]]]
         analysed = valid_runs(runs, str(runs_path)).merge(coded, on="point", how="left")

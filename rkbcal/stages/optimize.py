@@ -81,7 +81,7 @@ __all__ = [
     "STAGE", "THRESHOLD", "THRESHOLD_COLUMN", "REGIONS", "SPACES", "RULE", "SOLUTION_TOL_DEG",
     "LoadedModel", "Surface", "Region", "OptimizeOutcome",
     "load_model", "model_digest", "make_region", "relative_error_objective", "prediction_range",
-    "solution_set", "closest_to_centre", "optimize_stage",
+    "solution_set", "closest_to_centre", "optimize_stage", "stationary_point", "stationary_note",
 ]
 
 STAGE = "optimize"
@@ -337,6 +337,33 @@ def prediction_range(surface: Surface, region: Region) -> tuple[tuple[float, np.
     return out[0], out[1]
 
 
+def stationary_point(surface: Surface) -> tuple[str, np.ndarray | None, float]:
+    """(nature, coded stationary point, predicted value) of the quadratic: "concave" (B negative
+    definite: a maximum), "convex" (positive definite: a minimum), "saddle", or "degenerate"
+    (singular B: no unique stationary point; point None, value nan)."""
+    ev = np.linalg.eigvalsh(surface.B) if surface.B.size else np.empty(0)
+    scale = max(1e-300, float(np.max(np.abs(ev))) if ev.size else 0.0, float(np.max(np.abs(surface.b))))
+    if ev.size == 0 or np.min(np.abs(ev)) <= 1e-12 * scale:
+        return "degenerate", None, math.nan
+    xs = -0.5 * np.linalg.solve(surface.B, surface.b)
+    value = float(surface.coded(xs)[0])
+    nature = "concave" if np.all(ev < 0) else "convex" if np.all(ev > 0) else "saddle"
+    return nature, xs, value
+
+
+def stationary_note(surface: Surface, region: Region) -> str:
+    """``; the surface is concave with its maximum 23.1 deg at C=.., D=.. (outside the box): no
+    target above it is reachable anywhere`` for a concave/convex model, else ""."""
+    nature, xs, value = stationary_point(surface)
+    if nature not in ("concave", "convex") or xs is None:
+        return ""
+    word, side = ("maximum", "above") if nature == "concave" else ("minimum", "below")
+    where = "inside" if _in_box(xs, region) else "outside"
+    return (f"; the surface is {nature} with its {word} {value:.4g} deg at "
+            f"{_fmt_point(surface.symbols, surface.to_natural(xs))} ({where} the box): no target {side} "
+            f"{value:.4g} deg is reachable anywhere")
+
+
 def _in_box(xc: np.ndarray, region: Region, tol: float = 1e-12) -> bool:
     return bool(np.all(xc >= region.coded_low - tol) and np.all(xc <= region.coded_high + tol))
 
@@ -524,7 +551,7 @@ def _fmt_point(symbols, x) -> str:
 def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, seeds: int = 5,
                    iterations: int = 1000, population: int = 30, region: str = "factorial",
                    algorithms: Sequence[str] = ("gwo", "fpa"), space: str = "coded",
-                   plots: bool = True) -> OptimizeOutcome:
+                   plots: bool = True, target: float | None = None) -> OptimizeOutcome:
     """Run the optimize stage on W (see the module docstring); returns what it wrote.
 
     ``space``: the coordinates the swarms move in, ``natural`` (default, as the
@@ -532,6 +559,8 @@ def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
     FPA moves by differences and is indifferent to the choice; GWO is not (its
     step ``|C X_leader - X|`` scales with the distance from the origin), and
     in a narrow natural box far from 0 it converges much more slowly.
+
+    ``target``: the angle to reach, deg, instead of the case's lab angle (``--target``).
     """
     if space not in SPACES:
         raise InputError(f"unknown space {space!r}; allowed: {', '.join(SPACES)}", field="--space")
@@ -543,7 +572,15 @@ def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
         raise InputError(f"unknown algorithm {unknown[0]!r}; allowed: {', '.join(OPTIMIZERS)}", field="--algorithms")
     lm = load_model(workdir)
     case, notes = stage_case(workdir, case_path)
-    target = measured_angle(case)
+    if target is not None:
+        if isinstance(target, bool) or not isinstance(target, (int, float)) or not (
+                math.isfinite(target) and 0 < target < 90):
+            raise InputError(f"value {target!r} is out of range; allowed: an angle in (0, 90) deg", field="--target")
+        target = float(target)
+        target_source = "--target"
+    else:
+        target = measured_angle(case)
+        target_source = "lab"
     model = lm.model
     surface = Surface.from_model(model)
     symbols = list(surface.symbols)
@@ -555,11 +592,12 @@ def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
     if not (ymin - 1e-9 <= target <= ymax + 1e-9):
         xc = xmin if target < ymin else xmax
         y = ymin if target < ymin else ymax
+        stationary = stationary_note(surface, reg)
         raise InputError(
             f"no parameter combination in the {reg.kind} region predicts {target:g} deg (the model predicts "
-            f"{ymin:.4g}..{ymax:.4g} deg there); closest: {_fmt_point(symbols, surface.to_natural(xc))} "
-            f"predicting {y:.4g} deg (RE {abs(y - target) / target:.3%}); nothing written; allowed: a measured "
-            f"angle inside the predicted range, --region axial, or a CCD region around the target",
+            f"{ymin:.4g}..{ymax:.4g} deg over the box); closest: {_fmt_point(symbols, surface.to_natural(xc))} "
+            f"predicting {y:.4g} deg (RE {abs(y - target) / target:.3%}){stationary}; nothing written; allowed: "
+            f"a target inside the predicted range, --region axial, or a CCD region around the target",
             file=str(lm.path))
 
     if space == "natural":
@@ -597,7 +635,8 @@ def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
         {"algorithm": name, "seed": r.seed, "iteration": it + 1, "best_relative_error": float(v)}
         for name, rs in runs.items() for r in rs for it, v in enumerate(r.history)])
 
-    common = {"measured_repose_angle": target, "region": reg.kind, "space": space, "seeds": seeds, "iterations": iterations,
+    common = {"measured_repose_angle": target, "target_repose_angle": target, "target_source": target_source,
+              "region": reg.kind, "space": space, "seeds": seeds, "iterations": iterations,
               "population": population, "model_sha256": lm.sha256}
     rows = []
     for name, rs in runs.items():
@@ -639,7 +678,8 @@ def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
         paths["convergence"] = convergence_plot(history, out / "convergence.png", target=target)
         paths["surface"] = _surface_plot(model, target, solutions, summary, out / "surface.png")
     report = {
-        "stage": STAGE, "measured_repose_angle": target, "model": str(lm.path), "model_sha256": lm.sha256,
+        "stage": STAGE, "measured_repose_angle": target, "target_repose_angle": target,
+        "target_source": target_source, "model": str(lm.path), "model_sha256": lm.sha256,
         "region": {"kind": reg.kind, "half_width_coded": reg.half_width, "alpha": lm.alpha,
                    "alpha_source": lm.alpha_source,
                    "natural": {s: [float(a), float(b)] for s, a, b in zip(symbols, reg.low, reg.high)}},

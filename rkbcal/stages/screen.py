@@ -20,6 +20,7 @@ from ..util import atomic_write_csv, atomic_write_json
 from ..workdir import read_results, run_points, stage_dir, valid_runs
 from . import Progress, code_frame, external_runs, failed_runs, stage_case, tidy_natural
 from . import check_varying as _check_varying
+from . import poor_angle_note
 
 STAGE = "screen"
 EFFECT_COLUMNS = ["symbol", "name", "coefficient", "effect", "se", "t", "sum_sq", "df", "mean_sq", "F", "p",
@@ -78,6 +79,7 @@ def screen(case_path: str | Path | None, workdir: str | Path, *, jobs: int = 1, 
         designs.check_orthogonal(design[design["kind"] == "factorial"], all_symbols)
         runs = run_points(case, design, w, repeats=repeats, jobs_n=jobs, ranks=ranks, timeout=timeout,
                           progress=progress)
+        notes.extend(filter(None, [poor_angle_note(runs)]))
         symbols = all_symbols
         coded = design[["point", *[designs.coded_column(s) for s in symbols]]]
         atomic_write_csv(runs_path, runs)

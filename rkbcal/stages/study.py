@@ -48,8 +48,9 @@ import numpy as np
 import pandas as pd
 
 from .. import engine, jobs
-from ..case import Case, load_case_dict
+from ..case import MAX_SIM_TIME, Case, load_case_dict
 from ..errors import InputError
+from ..limits import MAX_TOLERANCE_DEG, check_float
 from ..util import atomic_write_bytes, atomic_write_csv
 from ..workdir import stage_dir
 from . import Progress, stage_case
@@ -100,10 +101,10 @@ def speed_case(case: Case, speed: float) -> Case:
 
 def moment_case(case: Case, dump_interval: float, fixed_moment: float) -> Case:
     """The case with intermediate dumps and a fixed end (max_time two checks above it)."""
-    if not dump_interval > 0:
-        raise InputError(f"value {dump_interval:g} out of range; allowed: > 0 s", field="--moment-dump-interval")
-    if not fixed_moment > 0:
-        raise InputError(f"value {fixed_moment:g} out of range; allowed: > 0 s", field="--fixed-moment")
+    dump_interval = check_float(dump_interval, 0.0, MAX_SIM_TIME, lo_open=True, field="--moment-dump-interval",
+                                what="an interval", unit=" s")
+    fixed_moment = check_float(fixed_moment, 0.0, MAX_SIM_TIME, lo_open=True, field="--fixed-moment",
+                               what="a moment", unit=" s")
     if dump_interval >= fixed_moment:
         raise InputError(f"value {dump_interval:g} s out of range; allowed: below the fixed moment "
                          f"{fixed_moment:g} s", field="--moment-dump-interval")
@@ -412,8 +413,8 @@ def study(case_path: str | Path | None, workdir: str | Path, *, speeds: str | Se
     repeats = int(repeats or case.run.repeats)
     if repeats < 1:
         raise InputError(f"value {repeats} out of range; allowed: >= 1", field="--repeats")
-    if not (tolerance > 0 and math.isfinite(tolerance)):
-        raise InputError(f"value {tolerance:g} out of range; allowed: > 0 deg", field="--tolerance")
+    tolerance = check_float(tolerance, 0.0, MAX_TOLERANCE_DEG, lo_open=True, field="--tolerance",
+                            what="an angle tolerance", unit=" deg")
     if speed_rule not in SPEED_RULES:
         raise InputError(f"value {speed_rule!r} is not allowed; allowed: {', '.join(SPEED_RULES)}",
                          field="--speed-rule")

@@ -15,7 +15,14 @@ lab:
 * a one-sample t-test of the runs against the measured mean
   (``scipy.stats.ttest_1samp(sim, measured)``), with at least two valid runs;
 * a plain verdict at the case's ``run.alpha`` (Welch's if it was run, else
-  the one-sample test's).
+  the one-sample test's);
+* the mean with its 95 % CI, the signed relative error with its CI, an
+  equivalence test (TOST) within +-``margin_percent`` of the target --
+  one-sample against the target (the verdict) and Welch two-sample against the
+  lab readings (beside it) -- the t-tests' power to detect that margin at the
+  measured noise (:func:`rkbcal.stages.noise.noise_level`), and the runs the
+  TOST would need for power 0.8 (:func:`equivalence_statistics`,
+  docs/stages-calib.md). A t-test that finds no difference proves nothing.
 
 Outputs (``W/validate/``): ``runs.csv`` (one row per simulation, with the
 ``label`` of its point), ``summary.csv`` (one row per point), ``pile.png``
@@ -46,13 +53,211 @@ from ..workdir import measured_angle, read_csv, require, run_points, stage_dir, 
 from . import failed_runs, stage_case
 from .optimize import MODEL_PATH, model_digest
 
-__all__ = ["STAGE", "POINTS", "validation_statistics", "verdict", "ValidateOutcome", "validate_stage"]
+__all__ = ["STAGE", "POINTS", "validation_statistics", "verdict", "ValidateOutcome", "validate_stage",
+           "equivalence_statistics", "tost_one_sample", "tost_welch", "power_tost_one_sample", "tost_sample_size",
+           "power_ttest_one_sample", "power_welch"]
 
 STAGE = "validate"
 POINTS = ("recommended", "gwo", "fpa", "all")
 STAT_COLUMNS = ("n_valid", "mean_repose_angle", "sd_repose_angle", "measured_mean", "relative_error",
                 "relative_error_percent", "n_lab", "lab_sd", "welch_t", "welch_df", "welch_p", "welch_verdict",
                 "onesample_t", "onesample_df", "onesample_p", "onesample_verdict", "alpha", "verdict")
+EQUIV_COLUMNS = ("target_repose_angle", "mean_ci_low", "mean_ci_high", "relative_error_signed_percent",
+                 "relative_error_ci_low_percent", "relative_error_ci_high_percent", "margin_percent", "margin_deg",
+                 "tost_p_lower", "tost_p_upper", "tost_p", "tost_ci_low", "tost_ci_high", "tost_welch_p_lower",
+                 "tost_welch_p_upper", "tost_welch_p", "tost_welch_df", "lab_ci_half_width", "power_sd",
+                 "power_sd_source", "onesample_power_margin", "welch_power_margin", "tost_power", "tost_n_needed",
+                 "tost_verdict", "tost_note")
+
+
+# --------------------------------------------------------------------------- equivalence and power
+DEFAULT_MARGIN_PERCENT = 1.0
+POWER_GOAL = 0.8
+MAX_SAMPLE_SIZE = 1_000_000  # the search for the TOST sample size stops here
+
+
+def tost_one_sample(sim: Sequence[float], target: float, margin: float, alpha: float = 0.05) -> dict:
+    """TOST of H0: |mu - target| >= margin against H1: |mu - target| < margin, one sample.
+
+    p_lower: one-sided t-test of mu <= target - margin; p_upper: of mu >= target + margin;
+    p = max of the two. Equivalent at alpha iff p < alpha, i.e. the (1 - 2 alpha) CI of the
+    mean lies inside target +- margin."""
+    x = np.asarray(sim, dtype=float)
+    n = x.size
+    nan = {"p_lower": math.nan, "p_upper": math.nan, "p": math.nan, "ci": (math.nan, math.nan)}
+    if n < 2:
+        return nan
+    se = float(x.std(ddof=1)) / math.sqrt(n)
+    if not se > 0:
+        return nan
+    m, df = float(x.mean()), n - 1
+    p_lo = float(stats.t.sf((m - (target - margin)) / se, df))
+    p_hi = float(stats.t.cdf((m - (target + margin)) / se, df))
+    half = float(stats.t.ppf(1 - alpha, df)) * se
+    return {"p_lower": p_lo, "p_upper": p_hi, "p": max(p_lo, p_hi), "ci": (m - half, m + half)}
+
+
+def _welch(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """(standard error of the difference of means, Welch-Satterthwaite dof)."""
+    va, vb = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
+    se = math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va * va / (x.size - 1) + vb * vb / (y.size - 1)) if va + vb > 0 else math.nan
+    return se, df
+
+
+def tost_welch(sim: Sequence[float], lab: Sequence[float], margin: float) -> dict:
+    """Two-sample TOST (Welch, unequal variances) of H0: |mu_sim - mu_lab| >= margin."""
+    x, y = np.asarray(sim, dtype=float), np.asarray(lab, dtype=float)
+    out = {"p_lower": math.nan, "p_upper": math.nan, "p": math.nan, "df": math.nan}
+    if x.size < 2 or y.size < 2:
+        return out
+    se, df = _welch(x, y)
+    if not se > 0:
+        return out
+    d = float(x.mean() - y.mean())
+    p_lo = float(stats.t.sf((d + margin) / se, df))
+    p_hi = float(stats.t.cdf((d - margin) / se, df))
+    return {"p_lower": p_lo, "p_upper": p_hi, "p": max(p_lo, p_hi), "df": float(df)}
+
+
+def power_tost_one_sample(n: int, sd: float, margin: float, alpha: float = 0.05, diff: float = 0.0) -> float:
+    """Exact power of the one-sample TOST (Owen 1965): n runs of sd ``sd``, true mean ``diff`` from
+    the target, equivalence margin +-``margin``. Integrates over s^2 ~ sd^2 chi2(n-1)/(n-1):
+
+        P = int_0^umax [Phi((margin - diff)/e - tc r) - Phi((-margin - diff)/e + tc r)] f(u) du,
+
+    e = sd/sqrt(n), r = sqrt(u/(n-1)), tc = t(1-alpha, n-1), umax where the bracket closes."""
+    from scipy import integrate
+
+    if n < 2 or not sd > 0:
+        return math.nan
+    df = n - 1
+    e = sd / math.sqrt(n)
+    tc = float(stats.t.ppf(1 - alpha, df))
+    a, b = (margin - diff) / e, (-margin - diff) / e
+    umax = df * (margin / (e * tc)) ** 2  # s < margin sqrt(n) / tc: otherwise no mean can pass both tests
+
+    def f(u):
+        r = tc * math.sqrt(u / df)
+        return max(0.0, stats.norm.cdf(a - r) - stats.norm.cdf(b + r)) * stats.chi2.pdf(u, df)
+
+    # the chi-square mass sits near u = df: split there so quad sees it
+    pts = [p for p in (df * 0.5, float(df), df * 1.5) if p < umax]
+    val, _ = integrate.quad(f, 0.0, umax, points=pts or None, limit=200)
+    return float(min(1.0, max(0.0, val)))
+
+
+def tost_sample_size(sd: float, margin: float, alpha: float = 0.05, power: float = POWER_GOAL,
+                     diff: float = 0.0) -> int | None:
+    """Smallest n whose one-sample TOST power (:func:`power_tost_one_sample`) is >= ``power``
+    when the true mean is ``diff`` from the target; None if |diff| >= margin (never) or above
+    MAX_SAMPLE_SIZE."""
+    if not (sd > 0 and margin > 0) or abs(diff) >= margin:
+        return None
+    z = stats.norm.ppf(1 - alpha) + stats.norm.ppf(1 - (1 - power) / (2 if diff == 0 else 1))
+    guess = max(2, int((z * sd / (margin - abs(diff))) ** 2 * 0.8))  # the normal approximation, from below
+    lo, hi = 2, max(3, guess)
+    while power_tost_one_sample(hi, sd, margin, alpha, diff) < power:
+        lo, hi = hi, hi * 2
+        if hi > MAX_SAMPLE_SIZE:
+            return None
+    while lo < hi:  # power grows with n: bisect for the first n that reaches it
+        mid = (lo + hi) // 2
+        if power_tost_one_sample(mid, sd, margin, alpha, diff) >= power:
+            hi = mid
+        else:
+            lo = mid + 1
+    return int(hi)
+
+
+def power_ttest_one_sample(n: int, sd: float, diff: float, alpha: float = 0.05) -> float:
+    """Power of the two-sided one-sample t-test to detect a true difference ``diff`` (noncentral t)."""
+    if n < 2 or not sd > 0:
+        return math.nan
+    df, nc = n - 1, diff / (sd / math.sqrt(n))
+    tc = float(stats.t.ppf(1 - alpha / 2, df))
+    return float(stats.nct.sf(tc, df, nc) + stats.nct.cdf(-tc, df, nc))
+
+
+def power_welch(n1: int, sd1: float, n2: int, sd2: float, diff: float, alpha: float = 0.05) -> float:
+    """Power of the two-sided Welch t-test to detect ``diff`` (noncentral t at the
+    Welch-Satterthwaite dof of the true sds; with equal sds and sizes it is the pooled test's)."""
+    if n1 < 2 or n2 < 2 or not (sd1 > 0 and sd2 > 0):
+        return math.nan
+    va, vb = sd1 * sd1 / n1, sd2 * sd2 / n2
+    df = (va + vb) ** 2 / (va * va / (n1 - 1) + vb * vb / (n2 - 1))
+    nc = diff / math.sqrt(va + vb)
+    tc = float(stats.t.ppf(1 - alpha / 2, df))
+    return float(stats.nct.sf(tc, df, nc) + stats.nct.cdf(-tc, df, nc))
+
+
+def equivalence_statistics(sim: Sequence[float], lab: Sequence[float], target: float, *,
+                           margin_percent: float = DEFAULT_MARGIN_PERCENT, alpha: float = 0.05,
+                           noise_sd: float | None = None, noise_source: str = "",
+                           confidence: float = 0.95) -> dict:
+    """Mean with its CI, signed relative error with its CI, the TOSTs, the t-tests' power to detect
+    a difference of ``margin_percent`` and the runs the TOST would need (docs/stages-calib.md).
+
+    The verdict is the one-sample TOST against ``target`` (the calibration's target); the
+    two-sample Welch TOST against the lab readings is reported beside it. ``noise_sd``: the
+    per-run sd for the power and the sample size (the measured noise); None: the runs' own sd."""
+    x = np.asarray(sim, dtype=float)
+    labx = np.asarray(lab, dtype=float)
+    n, n_lab = int(x.size), int(labx.size)
+    margin = abs(target) * margin_percent / 100.0
+    out = {c: math.nan for c in EQUIV_COLUMNS}
+    out.update({"target_repose_angle": float(target), "margin_percent": float(margin_percent),
+                "margin_deg": margin, "power_sd_source": "", "tost_verdict": "not shown", "tost_note": ""})
+    if n >= 2:
+        m = float(x.mean())
+        half = float(stats.t.ppf(0.5 + confidence / 2, n - 1) * x.std(ddof=1) / math.sqrt(n))
+        out.update({"mean_ci_low": m - half, "mean_ci_high": m + half,
+                    "relative_error_signed_percent": 100 * (m - target) / target,
+                    "relative_error_ci_low_percent": 100 * (m - half - target) / target,
+                    "relative_error_ci_high_percent": 100 * (m + half - target) / target})
+    one = tost_one_sample(x, target, margin, alpha)
+    out.update({"tost_p_lower": one["p_lower"], "tost_p_upper": one["p_upper"], "tost_p": one["p"],
+                "tost_ci_low": one["ci"][0], "tost_ci_high": one["ci"][1]})
+    two = tost_welch(x, labx, margin)
+    out.update({"tost_welch_p_lower": two["p_lower"], "tost_welch_p_upper": two["p_upper"],
+                "tost_welch_p": two["p"], "tost_welch_df": two["df"]})
+    if noise_sd is not None and noise_sd > 0:
+        sd, src = float(noise_sd), noise_source or "the measured noise"
+    elif n >= 2 and x.std(ddof=1) > 0:
+        sd, src = float(x.std(ddof=1)), f"the sd of these {n} runs (no noise measured: `rkbcal noise`)"
+    else:
+        sd, src = math.nan, "none"
+    out["power_sd"], out["power_sd_source"] = sd, src
+    if math.isfinite(sd):
+        out["onesample_power_margin"] = power_ttest_one_sample(n, sd, margin, alpha)
+        if n_lab >= 2:
+            out["welch_power_margin"] = power_welch(n, sd, n_lab, float(labx.std(ddof=1)), margin, alpha)
+        out["tost_power"] = power_tost_one_sample(n, sd, margin, alpha)
+        need = tost_sample_size(sd, margin, alpha)
+        out["tost_n_needed"] = float(need) if need is not None else math.nan
+    shown = math.isfinite(out["tost_p"]) and out["tost_p"] < alpha
+    pct = f"{margin_percent:g} %"
+    if shown:
+        out["tost_verdict"] = f"equivalent within ±{pct}"
+        out["tost_note"] = (f"the {100 * (1 - 2 * alpha):g} % CI of the mean {out['tost_ci_low']:.3f}.."
+                            f"{out['tost_ci_high']:.3f} lies inside {target:g} ± {margin:.3g} deg")
+    else:
+        out["tost_verdict"] = "not shown"
+        need = out["tost_n_needed"]
+        if n < 2:
+            out["tost_note"] = "too few runs to decide: the TOST needs at least 2 valid runs"
+        elif math.isfinite(out["tost_power"]) and out["tost_power"] < POWER_GOAL:
+            runs = f"{int(need)}" if math.isfinite(need) else f"more than {MAX_SAMPLE_SIZE}"
+            out["tost_note"] = (f"too few runs to decide: {n} runs have TOST power {out['tost_power']:.2f} at sd "
+                                f"{sd:.3g} deg ({src}); power {POWER_GOAL:g} needs {runs} runs (if the mean is "
+                                f"on target)")
+        else:
+            out["tost_note"] = (f"the {100 * (1 - 2 * alpha):g} % CI of the mean {out['tost_ci_low']:.3f}.."
+                                f"{out['tost_ci_high']:.3f} reaches outside {target:g} ± {margin:.3g} deg")
+    if n_lab >= 2:
+        lab_half = float(stats.t.ppf(0.5 + confidence / 2, n_lab - 1) * labx.std(ddof=1) / math.sqrt(n_lab))
+        out["lab_ci_half_width"] = lab_half
+    return out
 
 
 def verdict(p: float, alpha: float) -> str:
@@ -126,6 +331,7 @@ class ValidateOutcome:
 
 
 def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.DataFrame, list[str]]:
+    """``measured``: the target the validation compares with (the lab angle or --target)."""
     path = require(workdir / "optimize" / "summary.csv", "optimize")
     table = read_csv(path, required=("algorithm",))
     symbols = [f.symbol for f in case.factors if f.symbol in table.columns]
@@ -138,11 +344,13 @@ def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.
         if recorded and model_digest(model) not in recorded:
             raise InputError(f"stale: computed from another {model}; allowed: rerun `rkbcal optimize`",
                              file=str(path))
-    if "measured_repose_angle" in table.columns:
-        used = pd.to_numeric(table["measured_repose_angle"], errors="coerce").dropna()
+    target_col = "target_repose_angle" if "target_repose_angle" in table.columns else "measured_repose_angle"
+    if target_col in table.columns:
+        used = pd.to_numeric(table[target_col], errors="coerce").dropna()
         if len(used) and not np.allclose(used.to_numpy(dtype=float), measured, rtol=0, atol=1e-9):
-            raise InputError(f"stale: optimised for a measured angle of {float(used.iloc[0]):g} deg but the case "
-                             f"says {measured:g} deg; allowed: rerun `rkbcal optimize`", file=str(path))
+            raise InputError(f"stale: optimised for a target of {float(used.iloc[0]):g} deg but this validation's "
+                             f"target is {measured:g} deg; allowed: rerun `rkbcal optimize` (with the same "
+                             f"--target), or `rkbcal validate --target {float(used.iloc[0]):g}`", file=str(path))
     wanted = ["recommended", "gwo", "fpa"] if point == "all" else [point]
     have = list(table["algorithm"].astype(str))
     missing = [w for w in wanted if w not in have]
@@ -166,8 +374,13 @@ def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.
 def validate_stage(workdir: str | Path, case_path: str | Path | None = None, *, point: str = "recommended",
                    repeats: int | None = None, jobs_n: int = 1, alpha: float | None = None,
                    timeout: float | None = None, render: bool = True,
-                   progress: Callable[[int, int, dict], None] | None = None) -> ValidateOutcome:
-    """Run the validate stage on W (see the module docstring)."""
+                   progress: Callable[[int, int, dict], None] | None = None, target: float | None = None,
+                   margin_percent: float = DEFAULT_MARGIN_PERCENT) -> ValidateOutcome:
+    """Run the validate stage on W (see the module docstring).
+
+    ``target``: the angle to validate against instead of the lab's (deg, as ``optimize --target``);
+    ``margin_percent``: the TOST's equivalence margin, percent of the target."""
+    from .noise import noise_level
     from .. import render as render_mod
 
     if point not in POINTS:
@@ -176,7 +389,15 @@ def validate_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
         raise InputError(f"value {repeats} is out of range; allowed: >= 1", field="--repeats")
     w = Path(workdir)
     case, notes = stage_case(w, case_path)
-    measured = measured_angle(case)
+    if target is not None:
+        if not (isinstance(target, (int, float)) and math.isfinite(target) and 0 < target < 90):
+            raise InputError(f"value {target!r} is out of range; allowed: an angle in (0, 90) deg", field="--target")
+        measured = float(target)
+    else:
+        measured = measured_angle(case)
+    if not (isinstance(margin_percent, (int, float)) and math.isfinite(margin_percent) and 0 < margin_percent < 100):
+        raise InputError(f"value {margin_percent!r} is out of range; allowed: a margin in (0, 100) percent",
+                         field="--margin")
     alpha = float(case.run.alpha if alpha is None else alpha)
     if not 0.0 < alpha < 1.0:
         raise InputError(f"value {alpha:g} is out of range; allowed: (0, 1)", field="--alpha")
@@ -198,12 +419,17 @@ def validate_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
         notes.append(f"{labels[f['point']]} seed {f['seed']}: {f['status']} {f['message']} (job {f['job_id']})")
     valid_runs(runs, str(paths["runs"]))  # all failed: InputError naming the first failures
 
-    lab = case.lab.repose_angles
+    lab = case.lab.repose_angles if target is None else ()  # --target: no lab readings to compare
+    level = noise_level(case, w)
     rows, panels = [], []
     for _, d in design.iterrows():
         mine = runs[runs["point"] == d["point"]]
         ok = mine[(mine["status"] == jobs.VALID) & mine["repose_angle"].notna()]
-        st = validation_statistics(ok["repose_angle"].to_numpy(dtype=float), lab, measured, alpha)
+        angles = ok["repose_angle"].to_numpy(dtype=float)
+        st = validation_statistics(angles, lab, measured, alpha)
+        st.update(equivalence_statistics(angles, lab, measured, margin_percent=margin_percent, alpha=alpha,
+                                         noise_sd=level.sd if level else None,
+                                         noise_source=level.describe() if level else ""))
         rep = None
         if len(ok):
             rep = ok.iloc[int(np.argmin(np.abs(ok["repose_angle"].to_numpy(dtype=float) - st["mean_repose_angle"])))]
@@ -236,6 +462,18 @@ def validate_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
             notes += list(res.notes)
     atomic_write_json(paths["report"], {
         "stage": STAGE, "point": point, "repeats": n_rep, "alpha": alpha, "measured_repose_angle": measured,
+        "target_repose_angle": measured, "target_source": "--target" if target is not None else "lab",
+        "margin_percent": margin_percent,
+        "noise": ({"sd": level.sd, "sd_ci": list(level.ci), "n": level.n, "source": level.source}
+                  if level else None),
+        "equivalence": {
+            "test": "one-sample TOST of the simulated mean against the target, margin +- margin_percent of it "
+                    "(the verdict); Welch two-sample TOST against the lab readings beside it",
+            "power": "of the t-tests to detect a difference of the margin, and of the TOST (true mean on "
+                     "target), at the measured noise sd (else the runs' own sd)",
+            "points": {r["label"]: {k: r[k] for k in ("tost_p", "tost_welch_p", "tost_verdict", "tost_note",
+                                                      "tost_n_needed", "mean_ci_low", "mean_ci_high")}
+                       for r in rows}},
         "lab_readings": list(lab), "render_backend": backend,
         "representative_run": "the valid run whose angle is nearest the mean of its point's repeats",
         "notes": notes})

@@ -1,0 +1,92 @@
+"""CLI of `rkbcal noise` and the --target-se option the stages share (a thin click layer)."""
+
+from __future__ import annotations
+
+import math
+
+import click
+
+from .cli_common import Finite, echo_footer, num, run_options
+from .cli_common import progress as _progress
+from .limits import MAX_REPEATS
+
+target_se_option = click.option(
+    "--target-se", default=None, type=Finite(min=0, min_open=True), metavar="DEG",
+    help="Choose the repeats per design point so that the standard error of each point's mean is at most DEG: "
+         "n = ceil((sd/DEG)^2), sd from W/noise/noise.json (`rkbcal noise`) or the case's run.noise_sd "
+         "(docs/noise.md). Not with --repeats.")
+
+
+def stage_repeats(workdir, case_path, repeats, target_se, *, floor: int = 1, stage: str = "", results=None):
+    """--repeats / --target-se of a stage command: the repeats to pass on, and the printed line."""
+    if target_se is None:
+        return repeats
+    from pathlib import Path
+
+    from .case import load_case
+    from .errors import InputError
+
+    if results is not None:
+        raise InputError(f"value {target_se:g} chooses the repeats of simulated runs, and --results {results} "
+                         f"simulates none; allowed: one of --target-se, --results", field="--target-se")
+    from .stages.noise import resolve_repeats
+
+    path = Path(workdir) / "case.toml"
+    src = case_path if case_path is not None else path if path.is_file() else None
+    if src is None:
+        raise InputError("--target-se needs the case; allowed: pass CASE (or --case)", field="--target-se")
+    n, line = resolve_repeats(workdir, load_case(src), repeats, target_se, floor=floor, stage=stage)
+    click.echo(line)
+    return n
+
+
+def _f(v, fmt=".3g"):
+    return num(v, fmt, nan="-")
+
+
+@click.command("noise")
+@click.argument("case_path", metavar="CASE", required=False, type=click.Path(dir_okay=False))
+@click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
+              help="Override a factor (the point measured, e.g. C=0.13) or a field, as `rkbcal run --set`.")
+@click.option("--seeds", required=True, type=click.IntRange(2, MAX_REPEATS),
+              help="Runs at the point, seeds 0..N-1 (8 or more for an sd worth quoting).")
+@click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
+              help="Work directory (jobs/ are shared with the stages; writes noise/).")
+@click.option("--no-plot", is_flag=True, help="Do not draw noise/noise.png.")
+@run_options("noise")
+def noise_cmd(case_path, sets, seeds, workdir, no_plot, jobs_n, ranks, timeout, quiet):
+    """Run N seeds at one point: per-run sd of the angle with its 95 % CI, the mean with its CI, the
+    estimator's share of the variance and the cost per run (CASE may be left out when W holds one)."""
+    from .case import parse_override
+    from .stages.noise import noise_stage
+
+    out = noise_stage(case_path, workdir, seeds=seeds, sets=dict(parse_override(s) for s in sets),
+                      jobs_n=jobs_n, ranks=ranks, timeout=timeout, progress=None if quiet else _progress,
+                      plot=not no_plot)
+    r = out.report
+    point = ", ".join(f"{s}={v:.5g}" for s, v in r["point"].items())
+    click.echo(f"noise: case {r['case']}, {r['n']} valid of {r['n_runs']} runs (seeds 0..{seeds - 1}) at {point}")
+    click.echo("angles: " + ", ".join(f"{a:.2f}" for a in r["angles"]) + " deg")
+    click.echo(f"mean {_f(r['mean'], '.4g')} deg, 95 % CI {_f(r['mean_ci'][0], '.4g')}..{_f(r['mean_ci'][1], '.4g')}"
+               f" (SE {_f(r['se_of_mean'])})")
+    click.echo(f"per-run sd {_f(r['sd'])} deg, 95 % CI {_f(r['sd_ci'][0])}..{_f(r['sd_ci'][1])} (chi-square, "
+               f"{r['n'] - 1} dof)")
+    e = r["estimator"]
+    if e["runs_with_flanks"]:
+        share = e["variance_share"]
+        click.echo(f"estimator: rms sd/sqrt(n) of the flank fits {_f(e['rms_flank_se'])} deg over "
+                   f"{e['runs_with_flanks']} runs; at most {_f(100 * share, '.3g')} % of the run-to-run variance "
+                   f"(an upper bound, docs/noise.md)")
+    else:
+        click.echo("estimator: no pile.flanks in the runs' result.json; share unknown")
+    c = r["cost"]
+    cpu, wall = c["cpu_time_s"], c["wall_time_s"]
+    click.echo(f"cost per run: cpu {_f(cpu['mean'], '.4g')} s, wall {_f(wall['mean'], '.4g')} s, simulated "
+               f"{_f(c['sim_time_s']['mean'], '.3g')} s (total cpu {_f(cpu['total'], '.4g')} s)")
+    ex = ", ".join(f"SE {k} deg: {v}" for k, v in r["repeats_for_target_se"].items())
+    click.echo(f"repeats per point for --target-se: {ex}")
+    echo_footer(out.notes, out.paths)
+
+
+def register(main) -> None:
+    main.add_command(noise_cmd)
