@@ -113,6 +113,7 @@ class RunSettings:
     backend: Backend | None = None
     retries: int | None = None
     ranks: int | None = None
+    retry_failed: bool = False  # rerun a job whose cached record says failed or timeout (--retry-failed)
 
 
 _SETTINGS = RunSettings()
@@ -124,13 +125,14 @@ def settings() -> RunSettings:
 
 @contextmanager
 def using(backend: Backend | str | None = None, *, retries: int | None = None,
-          ranks: int | None = None) -> Iterator[RunSettings]:
+          ranks: int | None = None, retry_failed: bool | None = None) -> Iterator[RunSettings]:
     """Process-wide defaults for the block (threads of a pool see them too)."""
     global _SETTINGS
     old = _SETTINGS
     _SETTINGS = RunSettings(resolve(backend) if backend is not None else old.backend,
                             old.retries if retries is None else int(retries),
-                            old.ranks if ranks is None else int(ranks))
+                            old.ranks if ranks is None else int(ranks),
+                            old.retry_failed if retry_failed is None else bool(retry_failed))
     try:
         yield _SETTINGS
     finally:

@@ -253,6 +253,7 @@ def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: boo
         def wrapper(**kwargs):
             be_name = kwargs.pop("backend", "local")
             n_retries = kwargs.pop("retries", None)
+            retry_failed = bool(kwargs.pop("retry_failed", False))
             slurm = {k: kwargs.pop(k, None) for k in SLURM_OPTIONS}
             ranks = kwargs.get("ranks")
             backend = make_backend(be_name, ranks_given=ranks is not None, **slurm)
@@ -260,11 +261,13 @@ def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: boo
                 kwargs["jobs_n"] = backend.default_jobs(ranks or _peek_ranks(kwargs))
             workdir = kwargs.get("workdir") or "work"
             detail = (f"backend {backend.describe()}" + (f" jobs {kwargs['jobs_n']}" if jobs else "")
-                      + (f" mpi {ranks}" if ranks else "") + (f" retries {n_retries}" if retries else ""))
+                      + (f" mpi {ranks}" if ranks else "") + (f" retries {n_retries}" if retries else "")
+                      + (" retry-failed" if retry_failed else ""))
             call = {k: v for k, v in kwargs.items() if k in forward or k not in defined}
             preflight(kwargs, check)  # bad input stops here: no W, no lock file, no stage.log
             ctx = run_context(stage, workdir, backend=backend, retries=n_retries if retries else None,
-                              ranks=ranks, quiet=bool(kwargs.get("quiet")), detail=detail)
+                              ranks=ranks, quiet=bool(kwargs.get("quiet")), detail=detail,
+                              retry_failed=retry_failed)
             ctx.display = quiet and not kwargs.get("quiet")  # a command without --quiet prints its own lines
             with ctx:
                 return func(**call)
@@ -279,6 +282,9 @@ def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: boo
                              help="More sbatch options, e.g. '--qos=short --account=x' (not --ntasks, --time, "
                                   "--partition, --mem: use --mpi, --time-limit, --partition, --mem).")]
         if retries:
+            opts.insert(0, click.option("--retry-failed", is_flag=True,
+                                        help="Rerun a job whose cached record says failed or timeout (at its "
+                                             "own seed), instead of reusing that record."))
             opts.insert(0, click.option("--retries", default=1, show_default=True,
                                         type=click.IntRange(0, MAX_RETRIES),
                                         help="Retries of a failed run (error, timeout, short insertion, not "
@@ -368,8 +374,9 @@ class run_context:  # noqa: N801 -- used as a context manager
     """Settings + lock + stage.log + progress display + clean stop on SIGINT/SIGTERM/SIGHUP."""
 
     def __init__(self, stage: str, workdir: str | os.PathLike, *, backend=None, retries: int | None = None,
-                 ranks: int | None = None, quiet: bool = False, detail: str = ""):
+                 ranks: int | None = None, quiet: bool = False, detail: str = "", retry_failed: bool = False):
         self.stage, self.workdir, self.backend = stage, Path(workdir), backend
+        self.retry_failed = retry_failed
         self.retries, self.ranks, self.quiet, self.detail = retries, ranks, quiet, detail
         self.display = not quiet
         self._stack = None
@@ -383,7 +390,8 @@ class run_context:  # noqa: N801 -- used as a context manager
         global _DISPLAY
         stack = ExitStack()
         try:
-            stack.enter_context(backends.using(self.backend, retries=self.retries, ranks=self.ranks))
+            stack.enter_context(backends.using(self.backend, retries=self.retries, ranks=self.ranks,
+                                               retry_failed=self.retry_failed))
             self.session = stack.enter_context(lock.session(self.workdir, self.stage, detail=self.detail,
                                                             on_first=clean_workdir))
             engine.clear_stop()

@@ -360,7 +360,7 @@ def run_points(case: Case, design: pd.DataFrame, workdir: str | Path, *, repeats
         def one(i, attempt):
             pnum, rep, seed, point = tasks[i]
             return jobs.run_job(case, point, retry_seed(seed, attempt), workdir, ranks=ranks, timeout=timeout,
-                                backend=backend)
+                                backend=backend, retry_failed=settings.retry_failed)
 
         results: list[dict | None] = [None] * len(tasks)
         attempts = [0] * len(tasks)

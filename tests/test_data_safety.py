@@ -277,6 +277,32 @@ def test_failure_under_another_engine_is_retried(smoke_run, smoke_case, tmp_path
     assert replay.runs == 2 and leftovers(w) == []
 
 
+@pytest.mark.liggghts
+def test_stage_runs_reuse_a_cached_failure_unless_retry_failed(smoke_run, smoke_case, tmp_path):
+    """The stages' --retry-failed (backends.using(retry_failed=True), as run_options sets it): a job
+    whose record says failed is run again at its own seed; without it the record is reused."""
+    import pandas as pd
+
+    from rkbcal import workdir
+
+    w = tmp_path / "w"
+    src, final = copy_job(smoke_run, w, smoke_case)
+    rec = json.loads((final / jobs.RESULT_NAME).read_text())
+    here = jobs._engine_identity(str(engine.find_liggghts()))
+    (final / jobs.RESULT_NAME).write_text(json.dumps({**rec, "status": "failed", "message": "LIGGGHTS failed: x",
+                                                      **here}))
+    defaults = smoke_case.defaults()
+    design = pd.DataFrame([{"point": 1, **{f.symbol: defaults[f.name] for f in smoke_case.factors}}])
+    replay = Replay(src)
+    with backends.using(replay, retries=0):
+        runs = workdir.run_points(smoke_case, design, w, repeats=1, stage="test")
+    assert replay.runs == 0 and list(runs["status"]) == ["failed"]
+    with backends.using(replay, retries=0, retry_failed=True):
+        runs = workdir.run_points(smoke_case, design, w, repeats=1, stage="test")
+    assert replay.runs == 1 and list(runs["status"]) == ["ok"] and list(runs["seed"]) == [0]
+    assert jobs.load_result(final)["status"] == "ok" and leftovers(w) == []
+
+
 # --------------------------------------------------------------------------- 4. $RKBCAL_LIGGGHTS
 
 def test_wrong_engine_setting_is_bad_input_not_a_fallback(tmp_path, monkeypatch):
