@@ -435,7 +435,8 @@ def test_validate_smoke_on_liggghts(tmp_path):
         lab = [21.6, 22.5, 21.8, 22.6, 21.7, 22.4]
         assert row["welch_p"] == pytest.approx(stats.ttest_ind(ok, lab, equal_var=False).pvalue)
         assert row["onesample_p"] == pytest.approx(stats.ttest_1samp(ok, 22.1).pvalue)
-    assert "verdict: " in r.output
+    assert "verdict (paper's t-test): " in r.output and "equivalence: " in r.output
+    assert row["tost_verdict"] in ("equivalent within ±1 %", "not shown")
     assert (w / "validate" / "pile.png").read_bytes()[:4] == b"\x89PNG"
     # a second validate is all cached: no engine needed, same numbers
     again = invoke("validate", "--workdir", w, "--repeats", 2, "--quiet", "--no-render")
