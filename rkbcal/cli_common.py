@@ -253,7 +253,8 @@ def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: boo
         def wrapper(**kwargs):
             be_name = kwargs.pop("backend", "local")
             n_retries = kwargs.pop("retries", None)
-            retry_failed = bool(kwargs.pop("retry_failed", False))
+            # a command without --retries (`run`) takes its own --retry-failed: leave it to the command
+            retry_failed = bool(kwargs.pop("retry_failed", False)) if retries else False
             slurm = {k: kwargs.pop(k, None) for k in SLURM_OPTIONS}
             ranks = kwargs.get("ranks")
             backend = make_backend(be_name, ranks_given=ranks is not None, **slurm)
