@@ -133,7 +133,7 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
     if cached is not None and _stale_estimate(cached):
         # measured by an older estimator: every angle of a stage must come from one estimator, and the
         # dump is still there, so measure it again (a fraction of a second) instead of mixing
-        fresh, _ = _reanalyse(case, spec, final)
+        fresh, _ = _reanalyse(case, spec, final, previous=cached)
         if fresh is not None:
             cached, remeasured = fresh, True
     if cached is not None and _retry_reason(cached, retry_failed, timeout, binary) is None:
@@ -346,9 +346,10 @@ def _stale_estimate(cached: dict) -> bool:
     return cached.get("estimator_version") != pile.ESTIMATOR_VERSION
 
 
-def _reanalyse(case: Case, spec: JobSpec, final: Path) -> tuple[dict | None, str]:
-    """A job dir whose result.json is unreadable but whose run is all there (engine.json, the log,
-    a readable post/final.dump): analyse it again and rewrite result.json (atomically).
+def _reanalyse(case: Case, spec: JobSpec, final: Path, previous: dict | None = None) -> tuple[dict | None, str]:
+    """A job dir whose result.json is unreadable, or measured by another estimator (``previous``),
+    but whose run is all there (engine.json, the log, a readable post/final.dump): analyse it again
+    and rewrite result.json (atomically).
 
     Returns (result, "") or (None, why it cannot be analysed again)."""
     from . import pile
@@ -370,7 +371,7 @@ def _reanalyse(case: Case, spec: JobSpec, final: Path) -> tuple[dict | None, str
         return None, f"its dump is not usable ({str(exc).splitlines()[0][:120]})"
     result = _result_record(final, case, spec, engine.EngineRun.from_dict(run_info), run_info, finished)
     result["reanalysed_at"] = time.time()
-    old, _ = _read_result(final)
+    old = previous  # the record already read by run_job (None: it was unreadable)
     if old is not None and old.get("estimator_version") != result["estimator_version"]:
         result["previous_estimate"] = {k: old.get(k) for k in ("estimator_version", "status", "repose_angle",
                                                                 "repose_angle_left", "repose_angle_right")}
