@@ -71,6 +71,8 @@ from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import tomli_w
+
 ROOT = Path(__file__).resolve().parents[1]
 RKBCAL = str(ROOT / ".venv" / "bin" / "rkbcal")
 SMOKE = ROOT / "cases" / "smoke.toml"
@@ -99,51 +101,8 @@ class Kind:
     mutation: str = ""  # the kind of damage, for --quick sampling and the table
 
 
-def fmt_toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(fmt_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{k} = {fmt_toml_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(type(v))
-
-
-def dump_toml(doc: dict) -> str:
-    """A minimal TOML writer: top-level scalars, then [tables] and [a.b] sub-tables."""
-    out = []
-
-    def is_table(v):
-        return isinstance(v, dict) and not getattr(v, "inline", False)
-
-    def emit(prefix, table):
-        scalars = [(k, v) for k, v in table.items() if not is_table(v)]
-        subs = [(k, v) for k, v in table.items() if is_table(v)]
-        if prefix and (scalars or not subs):
-            out.append(f"[{prefix}]")
-        for k, v in scalars:
-            out.append(f"{k} = {fmt_toml_value(v)}")
-        if scalars:
-            out.append("")
-        for k, v in subs:
-            emit(f"{prefix}.{k}" if prefix else k, v)
-
-    emit("", doc)
-    return "\n".join(out) + "\n"
-
-
 class Inline(dict):
-    inline = True
+    """A table written where a scalar belongs (a marker for _prune: it is the fuzzed value)."""
 
 
 BAD_VALUES = {  # mutation -> value written into the TOML
@@ -292,7 +251,7 @@ def case_kinds(case: Path, rng: random.Random) -> list[Kind]:
             leaf = path.split("[")[0].split(".")[-1]
             kinds.append(Kind("case", f"{cname} {path} {mut}", ["check", "{T}/" + cname], expect,
                               hints=(path.split("[")[0], leaf), mutation=f"{mut}",
-                              setup=[("write", cname, dump_toml(doc).encode())]))
+                              setup=[("write", cname, tomli_w.dumps(doc).encode())]))
     for path, _, _ in [(p, c, k) for p, c, k in paths if isinstance(_get_path(base, p), dict)] + [("", None, None)]:
         doc = copy.deepcopy(base)
         target = _get_path(doc, path) if path else doc
@@ -300,7 +259,7 @@ def case_kinds(case: Path, rng: random.Random) -> list[Kind]:
         _prune(doc)
         kinds.append(Kind("case", f"{cname} {path or '<top>'} unknown-key", ["check", "{T}/" + cname], "refuse",
                           hints=("fuzz_extra",), mutation="unknown-key",
-                          setup=[("write", cname, dump_toml(doc).encode())]))
+                          setup=[("write", cname, tomli_w.dumps(doc).encode())]))
     text = case.read_bytes()
     whole = {
         "empty-file": (b"", "refuse"), "binary": (bytes(rng.randrange(256) for _ in range(512)), "refuse"),

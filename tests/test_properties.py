@@ -32,6 +32,7 @@ except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
 hypothesis = pytest.importorskip("hypothesis")
+import tomli_w  # noqa: E402
 from click.testing import CliRunner  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
@@ -118,6 +119,7 @@ values = st.one_of(scalars, st.lists(scalars, max_size=4), st.lists(st.lists(num
 
 
 def toml_value(v) -> str:
+    """One value as a one-line TOML literal, for `--set KEY=VALUE` (tomli_w writes documents)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -135,21 +137,6 @@ def toml_value(v) -> str:
     if isinstance(v, dict):
         return "{ " + ", ".join(f"{json.dumps(str(k))} = {toml_value(x)}" for k, x in v.items()) + " }"
     raise TypeError(type(v))
-
-
-def toml_dumps(raw: dict) -> str:
-    """A small TOML writer for case tables (sections, and the [factors.<name>] subtables)."""
-    out = [f"{json.dumps(k)} = {toml_value(v)}" for k, v in raw.items() if not isinstance(v, dict)]
-    for section, body in raw.items():
-        if not isinstance(body, dict):
-            continue
-        out.append(f"[{json.dumps(section)}]")
-        out += [f"{json.dumps(k)} = {toml_value(v)}" for k, v in body.items() if not isinstance(v, dict)]
-        for sub, table in body.items():
-            if isinstance(table, dict):
-                out.append(f"[{json.dumps(section)}.{json.dumps(sub)}]")
-                out += [f"{json.dumps(k)} = {toml_value(v)}" for k, v in table.items()]
-    return "\n".join(out) + "\n"
 
 
 SMOKE_RAW = tomllib.loads(SMOKE.read_text())
@@ -211,7 +198,7 @@ edits = st.lists(st.one_of(
 def test_case_fields(changes):
     d = scratch()
     case = d / "case.toml"
-    case.write_text(toml_dumps(mutated(SMOKE_RAW, changes)))
+    case.write_text(tomli_w.dumps(mutated(SMOKE_RAW, changes)))
     res = check_clean(["check", case], d)
     if res.exit_code == 0:
         # what `check` accepts must also give a job (deck, meshes, clump) without a crash
