@@ -63,10 +63,12 @@ class _Group(click.Group):
         self._load(name)
         return super().get_command(ctx, name)
 
+    lazy = True  # the top level loads the stage commands; a command group of its own does not
+
     def _load(self, name) -> bool:
         if name in self.commands:
             return True
-        if name not in LAZY_COMMANDS:
+        if not self.lazy or name not in LAZY_COMMANDS:
             return False
         import importlib
 
@@ -189,20 +191,27 @@ def run(case_path, sets, seed, workdir, ranks, timeout, retry_failed, as_json):
 @click.option("--floor", "floor_z", default=0.0, show_default=True, type=Finite(-1000, 1000),
               help="Floor height, m.")
 @click.option("--views", default=None, type=click.IntRange(1, MAX_VIEWS),
-              help="Side views over 180° (default: pile.DEFAULT_VIEWS, 90).")
+              help="Side views over 180° (default: pile.DEFAULT_VIEWS, 180).")
+@click.option("--section", is_flag=True,
+              help="Section views through the apex (the pile surface's own slope) instead of the silhouette a "
+                   "photograph sees (docs/estimator.md); dumps only.")
 @click.option("--json", "as_json", is_flag=True)
-def angle(dump, boundary, floor_z, views, as_json):
+def angle(dump, boundary, floor_z, views, section, as_json):
     """Repose angle of a pile from a LIGGGHTS DUMP, or from a --boundary CSV (the lab method)."""
     from . import pile
 
     if bool(dump) == bool(boundary):
         raise InputError("give either a DUMP file or --boundary CSV, not both or neither", field="angle")
+    if boundary and section:
+        raise InputError("--section measures a dump's pile; a traced --boundary is already a silhouette",
+                         field="--section")
     if boundary:
         res = pile.boundary_angle(boundary)
     else:
         atoms = pile.read_dump(dump).atoms
         try:
-            res = pile.repose_angle(atoms, floor_z=floor_z, n_views=views or pile.DEFAULT_VIEWS)
+            res = pile.repose_angle(atoms, floor_z=floor_z, n_views=views or pile.DEFAULT_VIEWS,
+                                    view_slab=pile.SECTION_VIEW_DIAMETERS if section else None)
         except InputError as exc:  # the measurement's own messages name no file
             raise (InputError(str(exc), file=dump) if exc.file is None else exc) from None
     data = res.to_dict()
@@ -220,6 +229,49 @@ def angle(dump, boundary, floor_z, views, as_json):
             continue
         click.echo(f"{key}: {_fmt(value)}")
 
+
+
+class _SubGroup(_Group):
+    lazy = False
+
+
+@main.group(cls=_SubGroup)
+def records():
+    """Save a work directory's run records (no dumps) to a folder that can be committed, or restore them."""
+
+
+@records.command("save")
+@click.argument("workdir", type=click.Path(file_okay=False))
+@click.argument("dest", type=click.Path(file_okay=False))
+def records_save(workdir, dest):
+    """Copy each job's params.json and result.json, the stage CSV/JSON/log files and case.toml of WORKDIR
+    into DEST, replacing DEST whole. Read-only on WORKDIR: it may be run while a stage is running."""
+    from .lock import check_workdir
+    from .records import save_records
+
+    check_workdir(workdir)
+    n = save_records(workdir, dest)
+    click.echo(f"saved {n['jobs']} job records and {n['stage_files']} stage files of {workdir} into {dest}")
+
+
+@records.command("restore")
+@click.argument("src", type=click.Path(file_okay=False))
+@click.argument("workdir", type=click.Path(file_okay=False))
+def records_restore(src, workdir):
+    """Put the records saved in SRC into WORKDIR (created if missing); nothing there is overwritten.
+    A stage run on WORKDIR then skips every restored job, so a stopped chain or calibration resumes."""
+    from .lock import check_workdir, hold
+    from .records import check_source, restore_records
+
+    check_source(src)
+    check_workdir(workdir)
+    with hold(workdir, "rkbcal records restore"):
+        n = restore_records(src, workdir)
+    click.echo(f"restored {n['jobs']} job records ({n['kept']} already there) and {n['stage_files']} stage files "
+               f"into {workdir}")
+    if n["stale"]:
+        click.echo(f"rkbcal: warning: {n['stale']} restored jobs were measured by another estimator version and "
+                   "have no dump to measure again: their angles stand as recorded", err=True)
 
 
 if __name__ == "__main__":  # pragma: no cover
