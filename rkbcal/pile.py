@@ -646,7 +646,6 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
     if apex <= 0:
         raise InputError(f"no sphere top above the floor z = {floor_z} m; wrong floor_z?")
     xa, ya = _pile_axis(x, y, top, apex)
-    dx, dy = x - xa, y - ya
     lo = max(lo_frac * apex, TOE_LAYER_DIAMETERS * diameter)  # never into the toe layer
     hi = hi_frac * apex
     if lo >= hi:
@@ -654,15 +653,18 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
             f"pile too low to measure: apex {apex * 1e3:.1f} mm above the floor leaves no "
             f"flank between the toe layer ({lo * 1e3:.1f} mm) and the band top ({hi * 1e3:.1f} mm)"
         )
+    slab = VIEW_SLAB_DIAMETERS if view_slab is None else float(view_slab)
+    if not (math.isfinite(slab) and slab >= 0):
+        raise InputError(f"view_slab must be >= 0 sphere diameters, got {view_slab}", field="view_slab")
+    if slab:  # a section is taken through the axis: it must go through the apex (docs/estimator.md)
+        xa, ya = _apex_axis(x, y, top, (xa, ya), lo, bin_width, n_views)
+    dx, dy = x - xa, y - ya
 
     arc = max(bin_width, RADIAL_CELL_DIAMETERS * diameter)
     env_r, env_h = _radial_envelope(dx, dy, top, bin_width, arc)
     radial, radial_r2, n_radial, plateau, _ = _fit_flank(env_r, env_h, lo, hi, bin_width,
                                                          "pooled radial envelope", rounded=True)
 
-    slab = VIEW_SLAB_DIAMETERS if view_slab is None else float(view_slab)
-    if not (math.isfinite(slab) and slab >= 0):
-        raise InputError(f"view_slab must be >= 0 sphere diameters, got {view_slab}", field="view_slab")
     sections = []  # (view, side, d, h) of every flank
     for k in range(n_views):
         view = 180.0 * k / n_views
@@ -806,6 +808,59 @@ def _pile_axis(x, y, top, apex) -> tuple:
         if done:
             break
     return cx, cy
+
+
+APEX_ROUNDS = 3  # refinements of the apex axis (each moves it less; 3 settle it to < 0.1 mm)
+
+
+def _apex_axis(x, y, top, start, lo, width, n_views) -> tuple:
+    """The vertical through the apex: where the two flank lines of the silhouettes meet.
+
+    In a side view at azimuth v (image horizontal ``s`` along ``u = (cos v, sin v)``) the
+    left and right flank lines of the silhouette meet above the apex's ``s``, whatever the
+    assumed axis (a silhouette does not depend on it), on a sharp cone, a truncated or
+    round top (the lines meet above its centre) and a cone with unequal flanks alike. Each
+    view gives one projection ``apex . u``; the least-squares point of all views, with views
+    more than 3 MADs off dropped, is the apex axis. Why not the centre of the top part (the
+    start, :func:`_pile_axis`): on a pile with a gentle and a steep side that centre lies
+    towards the gentle side (10-15 mm on the 0.19 m synthetic piles with 15° and 23°), and a
+    section through it is distorted near the axis. The flank lines are the hinge fits
+    (:func:`_round_hinge`) of each silhouette side above the toe layer."""
+    xa, ya = start
+    phis = np.radians(180.0 * np.arange(n_views) / n_views)
+    for _ in range(APEX_ROUNDS):
+        u, proj = [], []
+        for phi in phis:
+            c, sn = math.cos(phi), math.sin(phi)
+            env_s, env_h = _envelope((x - xa) * c + (y - ya) * sn, top, width)
+            lines = []
+            for on in (env_s < 0, env_s > 0):
+                on &= env_h >= lo
+                d_p, h0, t, _ = _round_hinge(np.abs(env_s[on]), env_h[on])
+                if t <= 0:
+                    break
+                lines.append((h0 + t * d_p, t))  # h = A - t |s|
+            if len(lines) < 2:
+                continue
+            (a_l, t_l), (a_r, t_r) = lines  # left: A_l + t_l s, right: A_r - t_r s
+            u.append((c, sn))
+            proj.append((a_r - a_l) / (t_l + t_r) + xa * c + ya * sn)
+        if len(u) < 2:
+            return xa, ya
+        u, proj = np.asarray(u), np.asarray(proj)
+        keep = np.ones(len(u), bool)
+        for _trim in range(2):
+            sol = np.linalg.lstsq(u[keep], proj[keep], rcond=None)[0]
+            res = proj - u @ sol
+            mad = float(np.median(np.abs(res[keep] - np.median(res[keep])))) or math.inf
+            keep = np.abs(res) <= 3.0 * 1.4826 * mad
+            if keep.sum() < 2:
+                break
+        moved = math.hypot(sol[0] - xa, sol[1] - ya)
+        xa, ya = float(sol[0]), float(sol[1])
+        if moved < 1e-4:
+            break
+    return xa, ya
 
 
 def _envelope(s: np.ndarray, top: np.ndarray, width: float):

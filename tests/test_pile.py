@@ -484,9 +484,9 @@ def test_clump_table_matches_the_case():
 
 
 # Issue 12 item 2 (docs/estimator.md "Bias on synthetic clump piles"): single piles within 0.2°
-# on the configurations whose bound the 8-seed table shows met with a per-pile sd <= 0.1° at
+# on configurations whose bound the 16-seed table shows met with a per-pile sd <= 0.1° at
 # synthetic.RADIUS (so one pile is a meaningful check). 2 seeds each, to stay within seconds.
-# Not asserted at 0.2° (not met, docs): truncated/round 15-30° (sd 0.16-0.36°), unequal flanks.
+# The bound over 16 seeds is the benchmark's (bench/bench_estimator.py bias), not a test.
 @pytest.mark.parametrize("kind, angle", [("sharp", 30.0), ("off-axis", 30.0), ("unequal", 30.0),
                                          ("sharp", 45.0), ("truncated", 45.0), ("round", 45.0)])
 def test_clump_piles_read_near_their_slope(kind, angle):
@@ -502,16 +502,17 @@ def test_clump_piles_read_near_their_slope(kind, angle):
     for seed in (0, 1):
         res = repose_angle(synthetic.deposit_kind(kind, cone, seed), view_slab=slab)
         true_mean = np.mean([truth[(f.view, f.side)] for f in res.flanks])
-        # unequal: the axis is 10-15 mm off the apex and `mean` reads -0.20 ± 0.05° (docs): 0.4° here
-        assert res.mean == pytest.approx(true_mean, abs=0.4 if kind == "unequal" else 0.2), (kind, angle, seed)
+        assert res.mean == pytest.approx(true_mean, abs=0.2), (kind, angle, seed)
         if kind == "unequal":
             # one flank of one view: per-pile sd 0.2-0.35° (docs), so a single pile is checked
             # at 3 sd; the comparison is with the true slope of that same flank
             assert truth[(0.0, "left")] == pytest.approx(30.0) and truth[(0.0, "right")] == pytest.approx(38.0)
             assert res.left == pytest.approx(truth[(0.0, "left")], abs=0.8)
             assert res.right == pytest.approx(truth[(0.0, "right")], abs=0.8)
-        if kind == "off-axis":
-            assert math.hypot(res.axis[0] - cone.x0, res.axis[1] - cone.y0) < 5e-3  # the apex, not the origin
+        if kind in ("off-axis", "unequal"):
+            # the apex, not the origin, nor the centre of the top (10-15 mm towards the gentle side of an
+            # unequal pile, which biased `mean` by -0.20 ± 0.05° before pile._apex_axis): 0.4-1.7 mm here
+            assert math.hypot(res.axis[0] - cone.x0, res.axis[1] - cone.y0) < 3e-3
 
 
 def test_true_flank_angles_of_an_unequal_cone():
@@ -529,3 +530,25 @@ def test_true_flank_angles_of_an_unequal_cone():
         assert a == pytest.approx(math.degrees(math.atan(min(own, other / sv) if sv else own)), abs=0.1)  # grid
     assert sec[(0.0, "left")] == pytest.approx(20.0) and sec[(0.0, "right")] == pytest.approx(30.0)
     assert np.mean(list(sil.values())) < 24.0 < np.mean(list(sec.values()))
+
+
+def test_angle_command_reads_section_views_on_request(tmp_path):
+    # `rkbcal angle --section`: the surface's own slope (sharp 30°, R = 0.19 m: +0.00 ± 0.05° over
+    # 8 piles, docs/estimator.md) against the photograph's silhouette (-0.28 ± 0.05°)
+    from click.testing import CliRunner
+
+    from rkbcal import synthetic
+    from rkbcal.cli import main
+
+    atoms = synthetic.deposit(synthetic.Cone(**synthetic.pile_types(30.0)["sharp"]), seed=0)
+    dump = tmp_path / "pile.dump"
+    dump.write_text(dump_text(atoms.assign(id=np.arange(1, len(atoms) + 1)), 0))
+    read = {}
+    for flag in ((), ("--section",)):
+        res = CliRunner().invoke(main, ["angle", str(dump), "--json", *flag])
+        assert res.exit_code == 0, res.output
+        read[bool(flag)] = json.loads(res.output)["mean"]
+    assert read[True] == pytest.approx(30.0, abs=0.2)
+    assert read[False] < read[True] - 0.1
+    res = CliRunner().invoke(main, ["angle", "--boundary", str(dump), "--section"])
+    assert res.exit_code == 2 and "--section" in res.output
