@@ -810,7 +810,7 @@ def _pile_axis(x, y, top, apex) -> tuple:
     return cx, cy
 
 
-APEX_ROUNDS = 3  # refinements of the apex axis (each moves it less; 3 settle it to < 0.1 mm)
+APEX_ROUNDS = 3  # refinements of the apex axis: each splits the flanks again at the last axis (stops at 0.1 mm)
 
 
 def _apex_axis(x, y, top, start, lo, width, n_views) -> tuple:
