@@ -1,0 +1,77 @@
+"""The tables of docs/calibration-rkb.md from run records (issue 13), in seconds, no LIGGGHTS.
+
+    python bench/calibration_rkb.py [DIR]    # DIR: a work directory or saved records
+                                             # (default docs/data/calibration-rkb/work-cal-rkb)
+
+Prints one row per finished job (C, D, seed, the repose angle, its quality, CPU-s and wall s), grouped by
+point, with each point's mean and 95 % t interval when it has two or more runs, and the CPU-hours of all
+of them. The records are each job's params.json and result.json (`rkbcal records save`), so the same
+command reads a live work directory and the committed records alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT = ROOT / "docs" / "data" / "calibration-rkb" / "work-cal-rkb"
+
+
+def jobs(directory: Path) -> list[dict]:
+    rows = []
+    for job in sorted((directory / "jobs").glob("*")):
+        try:
+            params = json.loads((job / "params.json").read_text())
+            result = json.loads((job / "result.json").read_text())
+        except (OSError, ValueError):
+            continue
+        point = params.get("point") or {}
+        rows.append({"job_id": job.name, "C": point.get("static_friction_pp"), "D": point.get("rolling_friction_pp"),
+                     "seed": params.get("seed"), "status": result.get("status"),
+                     "angle": result.get("repose_angle"), "quality": result.get("repose_angle_quality", ""),
+                     "cpu": result.get("cpu_time") or math.nan, "wall": result.get("wall_time") or math.nan})
+    return rows
+
+
+def t95(n: int) -> float:
+    from scipy import stats
+
+    return float(stats.t.ppf(0.975, n - 1))
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("directory", nargs="?", default=str(DEFAULT))
+    a = ap.parse_args(argv)
+    rows = jobs(Path(a.directory))
+    if not rows:
+        sys.exit(f"{a.directory}: no job records")
+    print("| C | D | seed | repose angle ° | quality | CPU s | wall s | job |")
+    print("|---:|---:|---:|---:|---|---:|---:|---|")
+    by_point = defaultdict(list)
+    for r in sorted(rows, key=lambda r: (r["C"], r["D"], r["seed"])):
+        by_point[(r["C"], r["D"])].append(r)
+        angle = f"{r['angle']:.2f}" if isinstance(r["angle"], (int, float)) else r["status"]
+        print(f"| {r['C']:.5g} | {r['D']:.5g} | {r['seed']} | {angle} | {r['quality']} | {r['cpu']:.0f} | "
+              f"{r['wall']:.0f} | {r['job_id']} |")
+    print("\n| C | D | runs | mean ° | 95 % CI |")
+    print("|---:|---:|---:|---:|---|")
+    for (c, d), rs in sorted(by_point.items()):
+        ys = [r["angle"] for r in rs if r["status"] == "ok"]
+        ci = (f"{statistics.mean(ys) - t95(len(ys)) * statistics.stdev(ys) / math.sqrt(len(ys)):.2f}–"
+              f"{statistics.mean(ys) + t95(len(ys)) * statistics.stdev(ys) / math.sqrt(len(ys)):.2f}"
+              if len(ys) > 1 else "–")
+        print(f"| {c:.5g} | {d:.5g} | {len(ys)} | {statistics.mean(ys):.2f} | {ci} |" if ys else
+              f"| {c:.5g} | {d:.5g} | 0 | – | – |")
+    cpu = sum(r["cpu"] for r in rows if math.isfinite(r["cpu"]))
+    print(f"\n{len(rows)} runs, {cpu / 3600:.2f} CPU-hours")
+
+
+if __name__ == "__main__":
+    main()
