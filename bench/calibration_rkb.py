@@ -14,12 +14,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import statistics
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+from rkbcal.stages.noise import mean_ci  # noqa: E402
+
 DEFAULT = ROOT / "docs" / "data" / "calibration-rkb" / "work-cal-rkb"
 
 
@@ -37,12 +39,6 @@ def jobs(directory: Path) -> list[dict]:
                      "angle": result.get("repose_angle"), "quality": result.get("repose_angle_quality", ""),
                      "cpu": result.get("cpu_time") or math.nan, "wall": result.get("wall_time") or math.nan})
     return rows
-
-
-def t95(n: int) -> float:
-    from scipy import stats
-
-    return float(stats.t.ppf(0.975, n - 1))
 
 
 def main(argv=None) -> None:
@@ -64,11 +60,9 @@ def main(argv=None) -> None:
     print("|---:|---:|---:|---:|---|")
     for (c, d), rs in sorted(by_point.items()):
         ys = [r["angle"] for r in rs if r["status"] == "ok"]
-        ci = (f"{statistics.mean(ys) - t95(len(ys)) * statistics.stdev(ys) / math.sqrt(len(ys)):.2f}–"
-              f"{statistics.mean(ys) + t95(len(ys)) * statistics.stdev(ys) / math.sqrt(len(ys)):.2f}"
-              if len(ys) > 1 else "–")
-        print(f"| {c:.5g} | {d:.5g} | {len(ys)} | {statistics.mean(ys):.2f} | {ci} |" if ys else
-              f"| {c:.5g} | {d:.5g} | 0 | – | – |")
+        mean, low, high = mean_ci(ys)
+        ci = f"{low:.2f}–{high:.2f}" if len(ys) > 1 else "–"
+        print(f"| {c:.5g} | {d:.5g} | {len(ys)} | {mean:.2f} | {ci} |" if ys else f"| {c:.5g} | {d:.5g} | 0 | – | – |")
     cpu = sum(r["cpu"] for r in rows if math.isfinite(r["cpu"]))
     print(f"\n{len(rows)} runs, {cpu / 3600:.2f} CPU-hours")
 

@@ -130,7 +130,7 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
         if cached is None:
             rerun_note = f"job {spec.job_id}: {unreadable} and {why_not}: running it again"
             _warn(workdir, rerun_note)
-    if cached is not None and _stale_estimate(cached):
+    if cached is not None and stale_estimate(cached):
         # measured by an older estimator: every angle of a stage must come from one estimator, and the
         # dump is still there, so measure it again (a fraction of a second) instead of mixing
         fresh, _ = _reanalyse(case, spec, final, previous=cached)
@@ -336,7 +336,7 @@ def _warn(workdir: str | Path, text: str) -> None:
         s.write(f"warning: {text}")
 
 
-def _stale_estimate(cached: dict) -> bool:
+def stale_estimate(cached: dict) -> bool:
     """A record whose angle (or failure to find one) came from another version of the estimator
     (pile.ESTIMATOR_VERSION); records of runs that never produced a dump are not stale."""
     from . import pile

@@ -99,7 +99,7 @@ DEFAULT_BIN_DIAMETERS = 1.0
 # Fit band, fractions of the apex height: above the toe, below the shoulder.
 DEFAULT_BAND = (0.15, 0.85)
 # Bumped whenever a change moves the angle read from a given dump: a cached result.json of another
-# version is measured again from its dump (jobs._stale_estimate), so a stage never mixes estimators.
+# version is measured again from its dump (jobs.stale_estimate), so a stage never mixes estimators.
 ESTIMATOR_VERSION = "2026-12-15.180views.shoulder"
 # Side views, evenly spaced over 180°. Turning a real pile about its axis within one view
 # spacing moves the reading by sd 0.54° with 4 views; DEFAULT_VIEWS is the smallest count

@@ -22,12 +22,12 @@ import shutil
 from pathlib import Path
 
 from .errors import InputError
-from .jobs import PARAMS_NAME, RESULT_NAME
+from .jobs import PARAMS_NAME, RESULT_NAME, stale_estimate
+from .workdir import CASE_NAME
 
 JOB_FILES = (PARAMS_NAME, RESULT_NAME)
 STAGE_SUFFIXES = (".csv", ".json", ".log", ".txt", ".md", ".html")  # text a stage writes; not plots or dumps
 MAX_STAGE_FILE = 2_000_000  # bytes: a larger stage file is not a record (the report's HTML is under 2 MB)
-CASE_NAME = "case.toml"
 
 
 def save_records(workdir: str | os.PathLike, dest: str | os.PathLike) -> dict:
@@ -86,8 +86,6 @@ def restore_records(src: str | os.PathLike, workdir: str | os.PathLike) -> dict:
     already present is left alone, and a ``case.toml`` that differs from the saved one is refused
     (the jobs would belong to another case). Each job moves in whole (copied beside, then renamed).
     Returns counts, with ``stale``: restored jobs measured by another estimator version."""
-    from . import pile
-
     src, w = check_source(src), Path(workdir)
     if (src / CASE_NAME).is_file() and (w / CASE_NAME).is_file() and not filecmp.cmp(src / CASE_NAME, w / CASE_NAME,
                                                                                    shallow=False):
@@ -111,7 +109,7 @@ def restore_records(src: str | os.PathLike, workdir: str | os.PathLike) -> dict:
             rec = json.loads((final / RESULT_NAME).read_text())
         except (OSError, ValueError):
             continue
-        if rec.get("status") not in ("failed", "timeout") and rec.get("estimator_version") != pile.ESTIMATOR_VERSION:
+        if stale_estimate(rec):
             counts["stale"] += 1
     for f in sorted(src.rglob("*")):
         rel = f.relative_to(src)

@@ -3,6 +3,7 @@ back, resume a stage without running its finished jobs again (real LIGGGHTS smok
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
@@ -13,6 +14,7 @@ from rkbcal.errors import InputError
 from rkbcal.records import restore_records, save_records
 
 pytestmark = pytest.mark.liggghts
+SMOKE = Path(__file__).resolve().parent.parent / "cases" / "smoke.toml"
 
 
 def smoke_workdir(smoke_run, tmp_path, smoke_case):
@@ -23,7 +25,7 @@ def smoke_workdir(smoke_run, tmp_path, smoke_case):
     (w / "validate").mkdir()
     (w / "validate" / "runs.csv").write_text("seed,repose_angle\n0,%r\n" % r["repose_angle"])
     (w / "validate" / "plot.png").write_bytes(b"\x89PNG not a record")
-    shutil.copy2("cases/smoke.toml", w / "case.toml")
+    shutil.copy2(SMOKE, w / "case.toml")
     return w, r
 
 
@@ -53,7 +55,7 @@ def test_restore_keeps_what_is_there_and_refuses_another_case(smoke_run, smoke_c
     save_records(w, dest)
     other = tmp_path / "other"
     other.mkdir()
-    (other / "case.toml").write_text(open("cases/smoke.toml").read() + "\n# edited\n")
+    (other / "case.toml").write_text(SMOKE.read_text() + "\n# edited\n")
     with pytest.raises(InputError, match="differs from the saved"):
         restore_records(dest, other)
     assert not (other / "jobs").exists()  # nothing half-restored
