@@ -49,7 +49,8 @@ def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors,
     """Calibrate the significant factors directly on DEM runs with a Gaussian-process surrogate.
 
     Stops when the posterior gives the best point a >= 95 % probability of meeting the tolerance and a
-    confirmation run agrees (status converged), or when the budget is spent (status not_converged,
+    confirmation run agrees (status converged), or when the budget is spent or the target is out of the
+    box's reach (an empty 95 % solution set with 8 runs near the closest approach) (status not_converged,
     exit code 0; the best point so far is in W/calibrate/summary.csv)."""
     from .errors import InputError
     from .stages.calibrate import calibrate

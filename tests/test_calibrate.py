@@ -421,3 +421,22 @@ def test_unreachable_target_names_the_range(fake, tmp_path):
         cal.calibrate(SMOKE, tmp_path / "x", target=float("nan"))
     with pytest.raises(InputError, match="--noise-sd"):
         cal.calibrate(SMOKE, tmp_path / "y", noise_sd=-1.0)
+
+
+def test_target_below_the_box_stops_out_of_reach_at_the_edge(fake, tmp_path):
+    # the quadratic's least value in the box is 18.0 deg, at its low corner (C 0.1, D 0.02)
+    fake(noise=0.5)
+    out = cal.calibrate(SMOKE, tmp_path, factors="C,D", seed=0, budget=60, target=16.0, noise_sd=0.5,
+                        plots=False)
+    assert out.status == "not_converged" and out.reason.startswith("out of reach"), out.reason
+    assert out.runs_used < 60  # stopped by the rule, not by the budget
+    assert out.best["C"] == pytest.approx(0.1, abs=0.03) and out.best["D"] == pytest.approx(0.02, abs=0.01)
+    assert out.solution_set_stats["set_points"] == 0
+    # the runs near the edge: at least 8, and their CI holds the true 18.0 there (up to the 5 % radius)
+    import re
+
+    m = re.search(r"the (\d+) runs near its closest approach .* read ([\d.]+) deg "
+                  r"\(95 % CI ([\d.]+)\.\.([\d.]+)\)", out.reason)
+    assert m and int(m.group(1)) >= cal.REACH_RUNS
+    assert float(m.group(3)) - 0.3 <= 18.0 <= float(m.group(4)) + 0.3
+    assert out.trace.iloc[-1]["action"] == "stop"

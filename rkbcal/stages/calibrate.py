@@ -92,6 +92,12 @@ Design and decisions (a pure function of the case, the seed and the finished run
 5. **Budget**: the stage's own runs (design, search, refine, confirmation,
    failed runs too) never exceed ``budget``; when it is spent the status is
    ``not_converged`` and the best point so far is reported (not an error).
+6. **Out of reach**: the stage also stops, ``not_converged``, when the 95 % solution
+   set is empty (the posterior excludes T +- delta everywhere in the box) and at
+   least ``REACH_RUNS`` = 8 runs lie near the posterior mean's closest approach to
+   T (within ``REACH_RADIUS`` of the unit box), so that the verdict rests on runs at
+   the edge where the answer would be; the reason gives their mean and 95 % CI.
+   Widen the box or check the target.
 
 Because the next batch depends only on the observations so far, a rerun after
 an interruption replays the same decisions and finds every finished run in its
@@ -161,6 +167,8 @@ MAX_DEFAULT_BATCH = 8  # the batch when only --jobs is given, at most
 SETTINGS_NAME = "settings.json"  # written first: the batch size a resume replays
 KINDS = ("design", "search", "refine", "repeat", "confirm")
 MIN_REPEAT_DF = 3  # degrees of freedom of exact repeats (pure error) needed before a confirmation
+REACH_RUNS = 8  # out of reach: runs near the incumbent before an empty solution set stops the search
+REACH_RADIUS = 0.05  # "near": within this distance of the incumbent in the unit box
 
 StepCallback = Callable[[dict], None]
 
@@ -729,6 +737,14 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
                     on_step(dict(row))
                 break
             notes.append(f"iteration {iteration}: {msg}; search continues")
+        reach = _out_of_reach(sur, state, data, symbols, fs, box, target, delta, seed) if sur is not None else None
+        if reach:
+            row["action"] = "stop"
+            reason = reach
+            trace_rows.append(row)
+            if on_step:
+                on_step(dict(row))
+            break
         remaining = budget - len(own)
         if remaining <= 0:
             row["action"] = "stop"
@@ -973,6 +989,36 @@ def _assess(sur: Surrogate, data: list[_Obs], box: Box, target: float, delta: fl
             "probability": float(math.exp(lp[i])) if np.isfinite(lp[i]) else 0.0,
             "n": sum(1 for o in data if o.key == _key(P[i])), "df": df,
             "observed": P, "observed_mu": mu, "observed_lp": lp}
+
+
+def _out_of_reach(sur: Surrogate, state: dict, data: list[_Obs], symbols, fs, box: Box, target: float,
+                  delta: float, seed: int) -> str | None:
+    """The reason to stop when the box cannot meet the tolerance, else None.
+
+    Out of reach means: the 95 % solution set is empty (the posterior excludes T +- delta at every
+    grid point, :func:`solution_set`) *and* at least ``REACH_RUNS`` runs lie near the grid point
+    where the posterior mean comes closest to T, so the verdict rests on runs where the answer
+    would be, not on the GP's extrapolation to an edge.  (Not the incumbent: when every P is
+    ~0 the largest P can sit at a lone run whose sd is wide.)  Without the rule a target beyond
+    the box spends the whole budget at its edge."""
+    _, stats = solution_set(sur.predict, symbols, fs, box, target, delta, state["df"], seed=seed)
+    if stats["set_points"]:
+        return None
+    U = _set_grid(len(symbols), seed)
+    mu, _sd = sur.predict(U)
+    U0 = U[int(np.argmin(np.abs(np.asarray(mu) - target)))]
+    near = [o.y for o in data if np.linalg.norm(box.unit(o.x) - U0) <= REACH_RADIUS]
+    if len(near) < REACH_RUNS:
+        return None
+    ys = np.asarray(near, dtype=float)
+    from scipy.stats import t as student
+
+    half = float(student.ppf(0.975, len(ys) - 1)) * float(ys.std(ddof=1)) / math.sqrt(len(ys))
+    where = ", ".join(f"{s}={v:.5g}" for s, v in zip(symbols, box.natural(U0)))
+    return (f"out of reach: the 95 % solution set is empty (the posterior mean spans {stats['mean_min']:.4g}.."
+            f"{stats['mean_max']:.4g} deg in the box, target {target:.4g} +- {delta:.3g}); the {len(ys)} runs "
+            f"near its closest approach ({where}) read {ys.mean():.4g} deg (95 % CI {ys.mean() - half:.4g}.."
+            f"{ys.mean() + half:.4g})")
 
 
 def _agreement(conf: dict, own: list[_Obs], state: dict, box: Box, sur: Surrogate, target: float,
