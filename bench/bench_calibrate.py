@@ -252,7 +252,7 @@ def run_chain(bench_seed: int, noise: float, jobs_n: int, keep: Path | None = No
 def optimize_cli_defaults() -> dict:
     """The defaults of `rkbcal optimize` (seeds, iterations, population, region, space), read from
     the click command itself so that the chain runs what a user gets."""
-    from rkbcal.cli_calib import optimize_cmd
+    from rkbcal.cli.calib import optimize_cmd
 
     keep = ("seeds", "iterations", "population", "region", "space")
     return {p.name: p.default for p in optimize_cmd.params if p.name in keep}

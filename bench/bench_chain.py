@@ -31,7 +31,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rkbcal import designs, engine, jobs  # noqa: E402
+from rkbcal.stats import designs
+from rkbcal.run import engine, jobs  # noqa: E402
 from rkbcal.case import load_case  # noqa: E402
 
 RKBCAL = str(Path(sys.executable).with_name("rkbcal"))

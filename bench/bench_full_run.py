@@ -33,7 +33,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import bench_chain  # noqa: E402
-from rkbcal import engine, pipeline, report, testing  # noqa: E402
+from rkbcal.run import engine
+from rkbcal import pipeline, report, testing  # noqa: E402
 from rkbcal.case import load_case  # noqa: E402
 
 SMOKE = ROOT / "cases" / "smoke.toml"

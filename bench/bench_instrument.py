@@ -35,7 +35,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rkbcal import jobs, pile, rolling  # noqa: E402
+from rkbcal.run import jobs, rolling
+from rkbcal import pile  # noqa: E402
 from rkbcal.case import load_case  # noqa: E402
 from rkbcal.util import atomic_write_text  # noqa: E402
 

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import pandas as pd  # noqa: E402
 
-from rkbcal import backends, jobs, workdir  # noqa: E402
+from rkbcal.run import backends, jobs, workdir  # noqa: E402
 from rkbcal.case import load_case  # noqa: E402
 
 CASE = ROOT / "cases" / "smoke.toml"

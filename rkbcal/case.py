@@ -19,7 +19,7 @@ try:  # Python 3.11+
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
-from . import rolling
+from .run import rolling
 from .errors import InputError
 from .limits import MAX_DUMPS, MAX_ENGINE_STEPS, MAX_MPI_RANKS, MAX_REPEATS, MAX_TIMEOUT, MIN_TIMEOUT
 
@@ -222,7 +222,7 @@ class Case:
     factors: tuple[Factor, ...]
     rolling_model: str
     rolling_convention: str  # what D and G mean: "edem" (the paper's) or "liggghts" (the deck's own)
-    rolling_lever: str  # EDEM's lever arm for a clump: "centre_of_mass" or "sphere" (rkbcal.rolling)
+    rolling_lever: str  # EDEM's lever arm for a clump: "centre_of_mass" or "sphere" (rkbcal.run.rolling)
     geometry: Geometry
     process: Process
     numerics: Numerics
@@ -232,7 +232,7 @@ class Case:
 
     @property
     def rolling_scale(self) -> "rolling.RollingScale":
-        """Factors from D and G to the deck's LIGGGHTS coefficients (rkbcal.rolling)."""
+        """Factors from D and G to the deck's LIGGGHTS coefficients (rkbcal.run.rolling)."""
         return _rolling_scale(self.bean.spheres, self.rolling_convention, self.rolling_lever)
 
     # -- factors

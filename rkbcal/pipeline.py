@@ -38,10 +38,11 @@ from typing import Any, Callable, Mapping
 
 import pandas as pd
 
-from . import __version__, jobs, lock
+from . import __version__
+from .run import jobs, lock
 from .errors import InputError
 from .util import atomic_write_json
-from .workdir import CASE_NAME
+from .run.workdir import CASE_NAME
 
 STAGES = ("lab", "screen", "ascent", "ccd", "optimize", "validate")
 RECORD = ("pipeline", "full_run.json")
@@ -348,7 +349,7 @@ def pick_region(workdir: str | Path) -> tuple[str, str]:
     """:data:`REGION_RULE` -> (region kind, why)."""
     from .stages import optimize as opt
     from .stages import stage_case
-    from .workdir import measured_angle
+    from .run.workdir import measured_angle
 
     lm = opt.load_model(workdir)
     case, _ = stage_case(workdir)

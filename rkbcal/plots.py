@@ -20,9 +20,9 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from scipy import stats  # noqa: E402
 
-from .designs import coded_column  # noqa: E402
+from .stats.designs import coded_column  # noqa: E402
 from .errors import InputError  # noqa: E402
-from .rsm import QuadraticModel, ScreeningResult  # noqa: E402
+from .stats.rsm import QuadraticModel, ScreeningResult  # noqa: E402
 from .util import atomic_write_bytes  # noqa: E402
 
 __all__ = ["pareto_chart", "surface_contour"]

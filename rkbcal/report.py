@@ -29,10 +29,11 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import pandas as pd
 
-from . import __version__, jobs, lock
+from . import __version__
+from .run import jobs, lock
 from .errors import InputError
 from .util import atomic_write_text
-from .workdir import CASE_NAME
+from .run.workdir import CASE_NAME
 
 TEMPLATE = "report.html.j2"
 TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "templates"

@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 from typing import Callable, Iterator
 
-from . import engine, jobs
+from .run import engine, jobs
 from .util import atomic_write_json
 
 Response = Callable[[dict, int], float]

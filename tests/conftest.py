@@ -29,7 +29,7 @@ def smoke_case():
 @pytest.fixture(scope="session")
 def smoke_run(tmp_path_factory, smoke_case):
     """One real LIGGGHTS run of cases/smoke.toml, shared by the integration tests."""
-    from rkbcal.jobs import run_job
+    from rkbcal.run.jobs import run_job
 
     workdir = tmp_path_factory.mktemp("smoke")
     result = run_job(smoke_case, smoke_case.defaults(), 0, workdir)

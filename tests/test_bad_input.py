@@ -34,11 +34,12 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal import deck, engine, jobs, limits, lock, pile
+from rkbcal.run import deck, engine, jobs, lock
+from rkbcal import limits, pile
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
-from rkbcal.workdir import RUN_COLUMNS, read_results, result_columns
+from rkbcal.run.workdir import RUN_COLUMNS, read_results, result_columns
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "cases" / "smoke.toml"
@@ -357,8 +358,8 @@ def test_optimize_library_checks_its_sizes(ccd_workdir):
 def test_repeats_and_retries_are_bounded(tmp_path, no_engine):
     assert_one_line(cli("screen", SMOKE, "--workdir", tmp_path / "w", "--repeats", 10**9), "--repeats", "1000")
     assert_one_line(cli("screen", SMOKE, "--workdir", tmp_path / "w", "--retries", 10**6), "--retries")
-    from rkbcal.designs import as_factors, plackett_burman
-    from rkbcal.workdir import run_points
+    from rkbcal.stats.designs import as_factors, plackett_burman
+    from rkbcal.run.workdir import run_points
 
     case = load_case(SMOKE)
     design = plackett_burman(as_factors(case.factors))
@@ -485,7 +486,7 @@ def test_numbers_print_plainly(tmp_path):
 
     assert shown(np.float64("nan")) == "empty" and shown(np.float64(2.5)) == "2.5" and shown(np.int64(3)) == "3"
     assert shown("x") == "'x'"
-    from rkbcal import rsm
+    from rkbcal.stats import rsm
 
     with pytest.raises(InputError) as exc:
         rsm.main_effects_anova(pd.DataFrame({"A": [1.0, 2.0, 3.0], "repose_angle": [1.0, np.nan, 3.0]}), ["A"])
@@ -682,7 +683,7 @@ def test_options_have_upper_bounds(tmp_path, no_engine):
     from rkbcal.lab import analyse_lab
     from rkbcal.stages import study as st
     from rkbcal.stages.ascent import ascent
-    from rkbcal.workdir import run_points
+    from rkbcal.run.workdir import run_points
 
     case = load_case(SMOKE)
     with pytest.raises(InputError, match="--jobs"):

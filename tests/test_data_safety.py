@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from rkbcal import backends, engine, jobs
+from rkbcal.run import backends, engine, jobs
 from rkbcal.errors import InputError
 
 KEEP = ("result.json", "engine.json", "log.liggghts", "post/final.dump", "post/final.vtk")
@@ -105,7 +105,7 @@ def test_swap_killed_between_its_renames_is_repaired_by_the_next_holder(tmp_path
     """kill -9 after the old dir went aside and before the new one arrived: the job dir is missing,
     the old one is whole under its aside name. The next rkbcal in W (clean_workdir) puts it back;
     an aside whose job dir did arrive is the replaced job and is deleted."""
-    from rkbcal import workdir
+    from rkbcal.run import workdir
 
     root = tmp_path / "jobs"
     killed, finished = "0123456789abcdef", "fedcba9876543210"
@@ -283,7 +283,7 @@ def test_stage_runs_reuse_a_cached_failure_unless_retry_failed(smoke_run, smoke_
     whose record says failed is run again at its own seed; without it the record is reused."""
     import pandas as pd
 
-    from rkbcal import workdir
+    from rkbcal.run import workdir
 
     w = tmp_path / "w"
     src, final = copy_job(smoke_run, w, smoke_case)

@@ -9,7 +9,7 @@ import meshio
 import numpy as np
 import pytest
 
-from rkbcal import deck, geometry
+from rkbcal.run import deck, geometry
 
 POINT = {"A": 0.27, "B": 14.5e6, "C": 0.321, "D": 0.0456, "E": 0.211, "F": 0.432, "G": 0.0789, "H": 0.345}
 
@@ -32,7 +32,7 @@ def test_every_case_parameter_reaches_the_deck(smoke_case):
     assert _fix_values(text, "poissonsRatio") == [0.27, case.wall.poisson]
     assert _fix_values(text, "coefficientRestitution") == [0.211, 0.345, 0.345, 0.345]
     assert _fix_values(text, "coefficientFriction") == [0.321, 0.432, 0.432, 0.432]
-    # rolling friction: EDEM's D and G times the case's lever conversion (rkbcal.rolling)
+    # rolling friction: EDEM's D and G times the case's lever conversion (rkbcal.run.rolling)
     k = case.rolling_scale
     assert _fix_values(text, "coefficientRollingFriction") == pytest.approx(
         [0.0456 * k.pp, 0.0789 * k.pw, 0.0789 * k.pw, 0.0789 * k.pw], rel=1e-15)
@@ -78,7 +78,7 @@ def test_edem_convention_converts_rolling_friction_for_the_deck():
         [0.0456 * k.pp, 0.0789 * k.pw, 0.0789 * k.pw, 0.0789 * k.pw], rel=1e-15)
 
 def test_seeds_give_distinct_primes():
-    from rkbcal.deck import seed_primes
+    from rkbcal.run.deck import seed_primes
 
     seen = set()
     for s in range(300):

@@ -10,18 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rkbcal.designs import (
-    PAPER_FACTORS,
-    Factor,
-    as_factor,
-    ascent_path,
-    central_composite,
-    check_orthogonal,
-    coded_to_natural,
-    natural_to_coded,
-    plackett_burman,
-    rotatable_alpha,
-)
+from rkbcal.stats.designs import PAPER_FACTORS, Factor, as_factor, ascent_path, central_composite, check_orthogonal, coded_to_natural, natural_to_coded, plackett_burman, rotatable_alpha
 from rkbcal.errors import InputError
 
 DATA = Path(__file__).parent / "data" / "paper"

@@ -15,7 +15,8 @@ from scipy import stats
 from statsmodels.stats.power import TTestIndPower, TTestPower
 from statsmodels.stats.weightstats import DescrStatsW, ttost_ind
 
-from rkbcal import jobs, testing
+from rkbcal.run import jobs
+from rkbcal import testing
 from rkbcal.case import load_case
 from rkbcal.errors import InputError
 from rkbcal.limits import MAX_REPEATS

@@ -1,4 +1,4 @@
-"""Tests for rkbcal.optimizers (GWO and FPA)."""
+"""Tests for rkbcal.stats.optimizers (GWO and FPA)."""
 
 from __future__ import annotations
 
@@ -7,15 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rkbcal.optimizers import (
-    OPTIMIZERS,
-    OptimizeResult,
-    batch,
-    fpa,
-    gwo,
-    mantegna_levy,
-    mantegna_sigma,
-)
+from rkbcal.stats.optimizers import OPTIMIZERS, OptimizeResult, batch, fpa, gwo, mantegna_levy, mantegna_sigma
 
 ALGOS = [gwo, fpa]
 ALGO_IDS = ["gwo", "fpa"]

@@ -40,7 +40,8 @@ from hypothesis.configuration import set_hypothesis_home_dir  # noqa: E402
 
 set_hypothesis_home_dir(Path(tempfile.gettempdir()) / "rkbcal-hypothesis")  # its caches stay out of the tree
 
-from rkbcal import jobs, lab  # noqa: E402
+from rkbcal.run import jobs
+from rkbcal import lab  # noqa: E402
 from rkbcal.case import SCHEMA, SYMBOL_TO_NAME, load_case  # noqa: E402
 from rkbcal.cli import main  # noqa: E402
 from rkbcal.errors import InputError  # noqa: E402

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from rkbcal import jobs
+from rkbcal.run import jobs
 from rkbcal.cli import main
 from rkbcal.errors import InputError
-from rkbcal.records import restore_records, save_records
+from rkbcal.run.records import restore_records, save_records
 
 pytestmark = pytest.mark.liggghts
 SMOKE = Path(__file__).resolve().parent.parent / "cases" / "smoke.toml"

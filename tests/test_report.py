@@ -270,7 +270,7 @@ def test_report_renders_in_chromium(fake_w, tmp_path):
 def test_register_adds_both_commands():
     import click
 
-    from rkbcal.cli_report import register
+    from rkbcal.cli.report import register
 
     group = click.Group("g")
     register(group)

@@ -7,7 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rkbcal import pile, rolling
+from rkbcal import pile
+from rkbcal.run import rolling
 from rkbcal.errors import InputError
 
 R = 2.825e-3

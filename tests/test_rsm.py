@@ -27,17 +27,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rkbcal.designs import PAPER_FACTORS, Factor, central_composite, coded_to_natural
+from rkbcal.stats.designs import PAPER_FACTORS, Factor, central_composite, coded_to_natural
 from rkbcal.errors import InputError
 from rkbcal.plots import pareto_chart, surface_contour
-from rkbcal.rsm import (
-    QuadraticModel,
-    eval_polynomial,
-    fit_quadratic,
-    main_effects_anova,
-    min_points_quadratic,
-    significant,
-)
+from rkbcal.stats.rsm import QuadraticModel, eval_polynomial, fit_quadratic, main_effects_anova, min_points_quadratic, significant
 
 DATA = Path(__file__).parent / "data" / "paper"
 SYMBOLS = list("ABCDEFGH")

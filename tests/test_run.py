@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from rkbcal import deck as deck_mod
-from rkbcal import engine, jobs
+from rkbcal.run import deck as deck_mod
+from rkbcal.run import engine, jobs
 from rkbcal.errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -135,7 +135,7 @@ def test_missing_engine_is_bad_input(tmp_path, smoke_case, monkeypatch):
 
 def test_missing_engine_cli_exit_2(tmp_path):
     env = {**os.environ, "RKBCAL_LIGGGHTS": "/nonexistent/liggghts", "PATH": "/nonexistent"}
-    code = ("import rkbcal.engine as e; e.DEFAULT_BINARY='/nonexistent/liggghts'; "
+    code = ("import rkbcal.run.engine as e; e.DEFAULT_BINARY='/nonexistent/liggghts'; "
             "from rkbcal.cli import main; main()")
     out = subprocess.run([sys.executable, "-c", code, "run", str(SMOKE), "--workdir", str(tmp_path)],
                          capture_output=True, text=True, env=env)

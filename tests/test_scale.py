@@ -30,10 +30,11 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal import backends, designs, engine, jobs, lock, workdir
+from rkbcal.run import backends, engine, jobs, lock, workdir
+from rkbcal.stats import designs
 from rkbcal.case import load_case
 from rkbcal.cli import main
-from rkbcal.cli_common import ProgressDisplay, run_line
+from rkbcal.cli.common import ProgressDisplay, run_line
 from rkbcal.errors import InputError
 
 from slurm_cluster import slurm_cluster  # noqa: F401 -- the session fixture

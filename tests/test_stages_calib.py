@@ -13,9 +13,10 @@ import pytest
 from click.testing import CliRunner
 from scipy import stats
 
-from rkbcal import render, rsm
+from rkbcal import render
+from rkbcal.stats import rsm
 from rkbcal.cli import main
-from rkbcal.designs import Factor, central_composite
+from rkbcal.stats.designs import Factor, central_composite
 from rkbcal.errors import InputError
 from rkbcal.stages import optimize as opt
 from rkbcal.stages import validate as val

@@ -22,11 +22,13 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal import designs, engine, jobs, testing
+from rkbcal.stats import designs
+from rkbcal.run import engine, jobs
+from rkbcal import testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
-from rkbcal.rsm import QuadraticModel, eval_polynomial
+from rkbcal.stats.rsm import QuadraticModel, eval_polynomial
 from rkbcal.stages.ascent import ascent
 from rkbcal.stages.ccd import ccd
 from rkbcal.stages.screen import screen

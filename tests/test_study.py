@@ -16,11 +16,12 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal import jobs, testing
+from rkbcal.run import jobs
+from rkbcal import testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
-from rkbcal.geometry import layout
+from rkbcal.run.geometry import layout
 from rkbcal.stages import study as st
 from rkbcal.util import atomic_write_text
 

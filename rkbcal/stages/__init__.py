@@ -2,7 +2,7 @@
 
 Each stage is a function taking plain data (paths, numbers) and returning a
 dataclass; it writes its CSVs under ``W/<stage>/`` atomically and never prints.
-Simulations go through :func:`rkbcal.workdir.run_points` (job directories are
+Simulations go through :func:`rkbcal.run.workdir.run_points` (job directories are
 content-hashed, so a stage run twice on the same W only re-analyses).
 
 Helpers shared by the stages live here.
@@ -17,11 +17,11 @@ from typing import Callable, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from .. import jobs
+from ..run import jobs
 from ..case import Case
-from ..designs import Factor, coded_column
+from ..stats.designs import Factor, coded_column
 from ..errors import InputError
-from ..workdir import CASE_NAME, ROLLING_COLUMN, RUN_COLUMNS, init_workdir, workdir_case
+from ..run.workdir import CASE_NAME, ROLLING_COLUMN, RUN_COLUMNS, init_workdir, workdir_case
 
 Progress = Callable[[int, int, dict], None]
 
@@ -136,7 +136,7 @@ def physical_check(case: Case, design: pd.DataFrame, symbols: Sequence[str], whe
 def check_varying(runs: pd.DataFrame, where) -> None:
     """Refuse external results whose repose angles are all the same: nothing to fit (the ANOVA
     would be rounding noise)."""
-    from ..rsm import ConstantResponse, check_varying as varying
+    from ..stats.rsm import ConstantResponse, check_varying as varying
 
     try:
         varying(runs)

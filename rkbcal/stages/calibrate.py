@@ -87,7 +87,7 @@ Design and decisions (a pure function of the case, the seed and the finished run
    byte-for-byte the same deck.
 4. **Seeds**: a run at a point takes the smallest seed not yet used there (by
    any stage), so every run is its own job directory and repeats differ.  Runs
-   go through :func:`rkbcal.workdir.run_points` (job directories, the W lock,
+   go through :func:`rkbcal.run.workdir.run_points` (job directories, the W lock,
    the backend, stop handling), see :func:`_run`.
 5. **Budget**: the stage's own runs (design, search, refine, confirmation,
    failed runs too) never exceed ``budget``; when it is spent the status is
@@ -137,13 +137,13 @@ import numpy as np
 import pandas as pd
 from scipy.special import log_ndtr, ndtr
 
-from .. import jobs as _jobs
+from ..run import jobs as _jobs
 from ..case import Case
-from ..designs import coded_column
+from ..stats.designs import coded_column
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json
 from ..limits import MAX_BUDGET, check_int, check_seed
-from ..workdir import RUN_COLUMNS, measured_angle, read_csv, read_results, relative_error, stage_dir
+from ..run.workdir import RUN_COLUMNS, measured_angle, read_csv, read_results, relative_error, stage_dir
 from . import Progress, parse_factors, stage_case
 
 __all__ = ["STAGE", "DEFAULT_BUDGET", "DEFAULT_TOLERANCE", "CONFIDENCE", "DEFAULT_FACTORS", "CalibrateOutput",
@@ -872,7 +872,7 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     if plots and sur is not None:
         files["surface"] = surface_plot(sur, symbols, fs, box, target, delta, best_x, reused, own,
                                         status, out_dir / "surface.png", df=state["df"])
-    from ..rsm import _clean
+    from ..stats.rsm import _clean
 
     atomic_write_json(files["report"], _clean({
         "stage": STAGE, "case": case.name, "status": status, "reason": reason, "factors": symbols,
@@ -916,7 +916,7 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
 
 def _run(case: Case, w: Path, tasks: Sequence[tuple[np.ndarray, int, str]], symbols: Sequence[str], *, jobs: int,
          ranks: int | None, timeout: float | None, on_result: Callable[[dict], None]) -> pd.DataFrame:
-    """Run (point, seed) tasks through :func:`rkbcal.workdir.run_points`, one row per task in order.
+    """Run (point, seed) tasks through :func:`rkbcal.run.workdir.run_points`, one row per task in order.
 
     run_points gives the n-th occurrence of a setting in its design seed n (``repeats=1``), so a
     task with seed s is the (s+1)-th occurrence of its point; the s occurrences before it are runs
@@ -925,7 +925,7 @@ def _run(case: Case, w: Path, tasks: Sequence[tuple[np.ndarray, int, str]], symb
     and are dropped, as are their progress calls."""
     import inspect
 
-    from .. import workdir as wd
+    from ..run import workdir as wd
 
     by_key: dict[tuple, dict[int, int]] = {}
     for i, (x, s, _) in enumerate(tasks):

@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import designs, plots, rsm
+from ..stats import designs, rsm
+from .. import plots
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json, shown
-from ..workdir import measured_angle, read_csv, read_results, run_points, stage_dir, valid_runs
+from ..run.workdir import measured_angle, read_csv, read_results, run_points, stage_dir, valid_runs
 from . import poor_angle_note
-from . import (Progress, check_varying, code_frame, external_runs, failed_runs, parse_factors, physical_check,
-               stage_case, tidy_natural)
+from . import Progress, check_varying, code_frame, external_runs, failed_runs, parse_factors, physical_check, stage_case, tidy_natural
 
 STAGE = "ccd"
 DEFAULT_CENTER_POINTS = 5

@@ -215,11 +215,11 @@ def noise_stage(case_path: str | Path | None, workdir: str | Path, *, seeds: int
     ``case_path`` None: W's case.toml. W's case.toml is never written or replaced."""
     import pandas as pd
 
-    from .. import jobs
+    from ..run import jobs
     from ..case import load_case
     from ..limits import check_int
     from ..util import atomic_write_csv, atomic_write_json
-    from ..workdir import CASE_NAME, run_points, stage_dir
+    from ..run.workdir import CASE_NAME, run_points, stage_dir
     from . import failed_runs
 
     seeds = check_int(seeds, 2, MAX_REPEATS, field="--seeds", what="a number of seeds")

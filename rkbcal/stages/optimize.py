@@ -1,6 +1,6 @@
 """Stage ``optimize``: the RSM optimum by GWO and FPA, and the set of all optima (paper 3.3.2, Table 7, Fig. 12).
 
-Input: ``W/ccd/model.json`` (a :class:`rkbcal.rsm.QuadraticModel` dict; extra
+Input: ``W/ccd/model.json`` (a :class:`rkbcal.stats.rsm.QuadraticModel` dict; extra
 keys are ignored) and the measured angle of the case (``lab.repose_angle_mean``
 or the mean of ``lab.repose_angles``).
 
@@ -8,8 +8,8 @@ Objective (paper Eq. 3 without the 100 %)::
 
     RE(x) = |RPA_pred(x) - RPA_measured| / RPA_measured,   x in natural units
 
-minimised over the region by :func:`rkbcal.optimizers.gwo` and
-:func:`rkbcal.optimizers.fpa`, each from several seeds.
+minimised over the region by :func:`rkbcal.stats.optimizers.gwo` and
+:func:`rkbcal.stats.optimizers.fpa`, each from several seeds.
 
 Region
 ------
@@ -68,13 +68,13 @@ import numpy as np
 import pandas as pd
 
 from ..case import FRICTION_CEILING, YOUNGS_MODULUS_CEILING, YOUNGS_MODULUS_FLOOR, Case
-from ..designs import coded_column, rotatable_alpha
+from ..stats.designs import coded_column, rotatable_alpha
 from ..errors import InputError
 from ..limits import MAX_ITERATIONS, MAX_OPT_SEEDS, MAX_POPULATION, MIN_POPULATION, check_int
-from ..optimizers import OPTIMIZERS, OptimizeResult
-from ..rsm import QuadraticModel
+from ..stats.optimizers import OPTIMIZERS, OptimizeResult
+from ..stats.rsm import QuadraticModel
 from ..util import atomic_write_csv, atomic_write_json
-from ..workdir import measured_angle, require, stage_dir
+from ..run.workdir import measured_angle, require, stage_dir
 from . import stage_case
 
 __all__ = [

@@ -14,10 +14,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from .. import designs, plots, rsm
+from ..stats import designs, rsm
+from .. import plots
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json
-from ..workdir import read_results, run_points, stage_dir, valid_runs
+from ..run.workdir import read_results, run_points, stage_dir, valid_runs
 from . import Progress, code_frame, external_runs, failed_runs, stage_case, tidy_natural
 from . import check_varying as _check_varying
 from . import poor_angle_note
@@ -170,6 +171,6 @@ def screen(case_path: str | Path | None, workdir: str | Path, *, jobs: int = 1, 
 
 
 def _clean(d):
-    from ..rsm import _clean as clean  # NaN -> None, numpy -> plain
+    from ..stats.rsm import _clean as clean  # NaN -> None, numpy -> plain
 
     return clean(d)

@@ -47,12 +47,12 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from .. import engine, jobs
+from ..run import engine, jobs
 from ..case import MAX_SIM_TIME, Case, load_case_dict
 from ..errors import InputError
 from ..limits import MAX_TOLERANCE_DEG, check_float
 from ..util import atomic_write_bytes, atomic_write_csv
-from ..workdir import stage_dir
+from ..run.workdir import stage_dir
 from . import Progress, stage_case
 
 STAGE = "study"
@@ -87,7 +87,7 @@ def sweep_base(case: Case) -> tuple[Case, list[str]]:
 
 def speed_case(case: Case, speed: float) -> Case:
     """The case at lift speed ``speed``; max_time raised by the extra lift time below the case's speed."""
-    from ..geometry import layout
+    from ..run.geometry import layout
 
     v0 = case.process.lift_speed
     if abs(speed - v0) <= 1e-12 * max(abs(v0), 1.0):

@@ -3,7 +3,7 @@
 Reads ``W/optimize/summary.csv`` (the ``recommended`` row by default, or the
 ``gwo`` / ``fpa`` rows, or all three), runs each point ``repeats`` times
 (seeds 0..n-1, other factors at the case defaults) through
-:func:`rkbcal.workdir.run_points`, and compares the simulated angles with the
+:func:`rkbcal.run.workdir.run_points`, and compares the simulated angles with the
 lab:
 
 * mean and sample SD of the valid runs;
@@ -46,10 +46,10 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from .. import jobs
+from ..run import jobs
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json
-from ..workdir import measured_angle, read_csv, require, run_points, stage_dir, valid_runs
+from ..run.workdir import measured_angle, read_csv, require, run_points, stage_dir, valid_runs
 from . import failed_runs, stage_case
 from .optimize import MODEL_PATH, model_digest
 

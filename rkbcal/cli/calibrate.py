@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import click
 
-from .cli_common import num
-from .cli_common import progress as _progress
-from .cli_common import RESULTS_CONVENTION, Finite, echo_footer, run_options
-from .limits import MAX_BUDGET, MAX_SEED
+from ..limits import MAX_BUDGET, MAX_SEED
+from .common import RESULTS_CONVENTION, Finite, echo_footer, num, run_options
+from .common import progress as _progress
 
 
 def _f(v, fmt=".4g") -> str:
@@ -52,8 +51,8 @@ def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors,
     confirmation run agrees (status converged), or when the budget is spent or the target is out of the
     box's reach (an empty 95 % solution set with 8 runs near the closest approach) (status not_converged,
     exit code 0; the best point so far is in W/calibrate/summary.csv)."""
-    from .errors import InputError
-    from .stages.calibrate import calibrate
+    from ..errors import InputError
+    from ..stages.calibrate import calibrate
 
     if case_path and case_opt and case_path != case_opt:
         raise InputError("CASE and --case differ; give one", field="case")

@@ -23,8 +23,15 @@ from typing import IO, Callable
 
 import click
 
-from .errors import InputError
-from .limits import MAX_JOBS, MAX_MPI_RANKS, MAX_RETRIES, MAX_TIMEOUT, MIN_TIMEOUT
+from ..errors import InputError
+from ..limits import (
+    MAX_JOBS,
+    MAX_MPI_RANKS,
+    MAX_REPEATS,
+    MAX_RETRIES,
+    MAX_TIMEOUT,
+    MIN_TIMEOUT,
+)
 
 
 class Finite(click.FloatRange):
@@ -145,7 +152,7 @@ class ProgressDisplay:
     def counts(self) -> dict:
         if self.backend is not None:
             return self.backend.counts()
-        from . import engine
+        from ..run import engine
 
         return {"running": engine.active_runs(), "queued": 0}
 
@@ -317,8 +324,8 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
     path, the case (CASE or --case, with any --set; else W's own case.toml), and against it a
     --results file and a --factors list; --speeds. The command validates them again, in
     full, when it runs."""
-    from . import lock
-    from .case import load_case, parse_override
+    from ..case import load_case, parse_override
+    from ..run import lock
 
     workdir = kwargs.get("workdir") or "work"
     lock.check_workdir(workdir)
@@ -330,15 +337,15 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
     elif (Path(workdir) / "case.toml").is_file():
         case = load_case(Path(workdir) / "case.toml")
     if case is not None and kwargs.get("results"):
-        from .workdir import read_results
+        from ..run.workdir import read_results
 
         read_results(kwargs["results"], case, convention=kwargs.get("results_convention"))
     if case is not None and kwargs.get("factors"):
-        from .stages import parse_factors
+        from ..stages import parse_factors
 
         parse_factors(case, kwargs["factors"])
     if kwargs.get("speeds") is not None:
-        from .stages.study import parse_speeds
+        from ..stages.study import parse_speeds
 
         parse_speeds(kwargs["speeds"])
     if kwargs.get("target_se") is not None:
@@ -347,7 +354,7 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
                              f"{kwargs['results']} simulates none; allowed: one of --target-se, --results",
                              field="--target-se")
         if case is not None:  # no noise known, or more repeats than allowed: before W is touched
-            from .stages.noise import resolve_repeats
+            from ..stages.noise import resolve_repeats
 
             resolve_repeats(workdir, case, kwargs.get("repeats"), kwargs["target_se"])
     if check is not None:
@@ -358,7 +365,7 @@ def make_backend(name: str = "local", *, ranks_given: bool = False, partition=No
                  sbatch_args=None):
     """The backend of --backend and its options; SLURM options without --backend slurm are refused
     (they would be silently ignored)."""
-    from . import backends
+    from ..run import backends
 
     given = {k: v for k, v in (("--partition", partition), ("--time-limit", time_limit), ("--mem", mem),
                                ("--sbatch-args", sbatch_args)) if v is not None}
@@ -385,8 +392,8 @@ class run_context:  # noqa: N801 -- used as a context manager
     def __enter__(self):
         from contextlib import ExitStack
 
-        from . import backends, engine, lock
-        from .workdir import clean_workdir
+        from ..run import backends, engine, lock
+        from ..run.workdir import clean_workdir
 
         global _DISPLAY
         stack = ExitStack()
@@ -412,7 +419,7 @@ class run_context:  # noqa: N801 -- used as a context manager
         global _DISPLAY
         display, _DISPLAY = _DISPLAY, None
         if isinstance(exc, KeyboardInterrupt):
-            from . import backends
+            from ..run import backends
 
             backends.stop_everything()  # a stage that did not catch it (or it came between runs)
         if display is not None:
@@ -443,3 +450,88 @@ RESULTS_CONVENTION = click.option(
     "--results-convention", default=None, type=click.Choice(["edem", "liggghts"]),
     help="What the rolling-friction columns (D, G) of --results mean, if the file has no rolling_convention "
          "column: EDEM's coefficients or LIGGGHTS's (docs/rolling-friction.md). It must be the case's.")
+
+
+# --------------------------------------------------------------------------- options the stage commands share
+
+target_se_option = click.option(
+    "--target-se", default=None, type=Finite(min=0, min_open=True), metavar="DEG",
+    help="Choose the repeats per design point so that the standard error of each point's mean is at most DEG: "
+         "n = ceil((sd/DEG)^2), sd from W/noise/noise.json (`rkbcal noise`) or the case's run.noise_sd "
+         "(docs/noise.md). Not with --repeats.")
+
+
+def stage_repeats(workdir, case_path, repeats, target_se, *, floor: int = 1, stage: str = "", results=None):
+    """--repeats / --target-se of a stage command: the repeats to pass on, and the printed line."""
+    if target_se is None:
+        return repeats
+    from pathlib import Path
+
+    from ..case import load_case
+    from ..errors import InputError
+
+    if results is not None:
+        raise InputError(f"value {target_se:g} chooses the repeats of simulated runs, and --results {results} "
+                         f"simulates none; allowed: one of --target-se, --results", field="--target-se")
+    from ..stages.noise import resolve_repeats
+
+    path = Path(workdir) / "case.toml"
+    src = case_path if case_path is not None else path if path.is_file() else None
+    if src is None:
+        raise InputError("--target-se needs the case; allowed: pass CASE (or --case)", field="--target-se")
+    n, line = resolve_repeats(workdir, load_case(src), repeats, target_se, floor=floor, stage=stage)
+    click.echo(line)
+    return n
+
+
+def doe_options(func):
+    opts = [
+        click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
+                     help="Work directory (holds case.toml, jobs/ and one folder per stage)."),
+        click.option("--repeats", default=None, type=click.IntRange(1, MAX_REPEATS),
+                     help="Repeats per design point, each with its own seed (default: the case's run.repeats)."),
+        click.option("--results", default=None, type=click.Path(dir_okay=False),
+                     help="Analyse this CSV instead of simulating (factor columns by symbol or name in natural "
+                          "units, repose_angle in deg, optional seed/point)."),
+        RESULTS_CONVENTION,
+        target_se_option,
+    ]
+    for opt in reversed(opts):
+        func = opt(func)
+    return func
+
+
+def stage_footer(out) -> None:
+    echo_footer(out.notes, out.files, out.failed)
+
+
+def runs_line(stage: str, out) -> str:
+    src = "external results" if out.external else "simulations"
+    return (f"{stage}: case {out.case_name}, {len(out.design)} points, {out.n_runs} {src} "
+            f"({out.n_valid} valid, {len(out.failed)} failed)")
+
+
+def num_or_dash(v, fmt=".6g") -> str:
+    return num(v, fmt, nan="-")
+
+
+target_option = click.option("--target", default=None, type=Finite(0, 90, min_open=True, max_open=True), metavar="DEG",
+                       help="Target angle instead of the lab's (W/case.toml's lab.repose_angle_mean), deg.")
+
+model_workdir_option = click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
+                        help="Work directory (holds case.toml, ccd/model.json, ...).")
+
+
+def case_with_overrides(case_path, sets=()):
+    """The case at `case_path` with `--set NAME=VALUE` overrides."""
+    from ..case import load_case, parse_override
+
+    overrides = dict(parse_override(s) for s in sets)
+    return load_case(case_path, overrides)
+
+
+def fmt_value(v):
+    """A value as `rkbcal run` and `angle` print it: floats to 6 significant digits."""
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)

@@ -19,10 +19,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from . import __version__, deck, engine, geometry, limits
-from .case import Case
-from .errors import InputError
-from .util import atomic_write_json
+from .. import __version__, limits
+from . import deck, engine, geometry
+from ..case import Case
+from ..errors import InputError
+from ..util import atomic_write_json
 
 DECK_NAME = "in.rcm"
 RESULT_NAME = "result.json"
@@ -110,7 +111,7 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
             retry_failed: bool = False, backend=None) -> dict:
     """Run one RCM simulation unless its job directory already holds a result.
 
-    ``backend``: a :class:`rkbcal.backends.Backend`, "local" or "slurm" (None: the one the CLI
+    ``backend``: a :class:`rkbcal.run.backends.Backend`, "local" or "slurm" (None: the one the CLI
     chose, else local). ``ranks`` None: the CLI's --mpi, else the case's run.mpi_ranks.
     A finished run whose driver died before recording it (a scratch dir holding engine.json)
     is analysed and kept, not rerun. Raises engine.Interrupted if the driver is stopping."""
@@ -191,7 +192,7 @@ def _prefetch_analysis() -> None:
 
     def load():
         try:
-            from . import pile  # noqa: F401
+            from .. import pile  # noqa: F401
         except Exception:  # analyse() imports it again and reports any error there
             pass
 
@@ -225,7 +226,7 @@ def _result_record(path: Path, case: Case, spec: JobSpec, er: engine.EngineRun, 
 
 
 def _estimator_version() -> str:
-    from . import pile
+    from .. import pile
 
     return pile.ESTIMATOR_VERSION
 
@@ -339,7 +340,7 @@ def _warn(workdir: str | Path, text: str) -> None:
 def stale_estimate(cached: dict) -> bool:
     """A record whose angle (or failure to find one) came from another version of the estimator
     (pile.ESTIMATOR_VERSION); records of runs that never produced a dump are not stale."""
-    from . import pile
+    from .. import pile
 
     if cached.get("status") in ("failed", "timeout"):
         return False
@@ -352,7 +353,7 @@ def _reanalyse(case: Case, spec: JobSpec, final: Path, previous: dict | None = N
     and rewrite result.json (atomically).
 
     Returns (result, "") or (None, why it cannot be analysed again)."""
-    from . import pile
+    from .. import pile
 
     rec = final / ENGINE_NAME
     try:
@@ -404,7 +405,7 @@ def _adopt(case: Case, spec: JobSpec, final: Path) -> dict | None:
 
 def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
     """Turn a finished engine run into result.json data (never raises)."""
-    from . import pile
+    from .. import pile
 
     log_path = path / engine.LOG_NAME
     log_text = log_path.read_text(errors="replace") if log_path.exists() else ""

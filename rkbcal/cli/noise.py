@@ -1,43 +1,12 @@
-"""CLI of `rkbcal noise` and the --target-se option the stages share (a thin click layer)."""
+"""`rkbcal noise`: N seeds at one point, the per-run sd (a thin click layer over stages.noise)."""
 
 from __future__ import annotations
 
-import math
-
 import click
 
-from .cli_common import Finite, echo_footer, num, run_options
-from .cli_common import progress as _progress
-from .limits import MAX_REPEATS
-
-target_se_option = click.option(
-    "--target-se", default=None, type=Finite(min=0, min_open=True), metavar="DEG",
-    help="Choose the repeats per design point so that the standard error of each point's mean is at most DEG: "
-         "n = ceil((sd/DEG)^2), sd from W/noise/noise.json (`rkbcal noise`) or the case's run.noise_sd "
-         "(docs/noise.md). Not with --repeats.")
-
-
-def stage_repeats(workdir, case_path, repeats, target_se, *, floor: int = 1, stage: str = "", results=None):
-    """--repeats / --target-se of a stage command: the repeats to pass on, and the printed line."""
-    if target_se is None:
-        return repeats
-    from pathlib import Path
-
-    from .case import load_case
-    from .errors import InputError
-
-    if results is not None:
-        raise InputError(f"value {target_se:g} chooses the repeats of simulated runs, and --results {results} "
-                         f"simulates none; allowed: one of --target-se, --results", field="--target-se")
-    from .stages.noise import resolve_repeats
-
-    path = Path(workdir) / "case.toml"
-    src = case_path if case_path is not None else path if path.is_file() else None
-    if src is None:
-        raise InputError("--target-se needs the case; allowed: pass CASE (or --case)", field="--target-se")
-    n, line = resolve_repeats(workdir, load_case(src), repeats, target_se, floor=floor, stage=stage)
-    click.echo(line)
-    return n
+from ..limits import MAX_REPEATS
+from .common import echo_footer, num, run_options
+from .common import progress as _progress
 
 
 def _f(v, fmt=".3g"):
@@ -57,8 +26,8 @@ def _f(v, fmt=".3g"):
 def noise_cmd(case_path, sets, seeds, workdir, no_plot, jobs_n, ranks, timeout, quiet):
     """Run N seeds at one point: per-run sd of the angle with its 95 % CI, the mean with its CI, the
     estimator's share of the variance and the cost per run (CASE may be left out when W holds one)."""
-    from .case import parse_override
-    from .stages.noise import noise_stage
+    from ..case import parse_override
+    from ..stages.noise import noise_stage
 
     out = noise_stage(case_path, workdir, seeds=seeds, sets=dict(parse_override(s) for s in sets),
                       jobs_n=jobs_n, ranks=ranks, timeout=timeout, progress=None if quiet else _progress,

@@ -21,7 +21,7 @@ import os
 import shutil
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
 from .jobs import PARAMS_NAME, RESULT_NAME, stale_estimate
 from .workdir import CASE_NAME
 

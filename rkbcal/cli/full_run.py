@@ -1,27 +1,14 @@
-"""CLI for the whole chain and its report: `rkbcal full-run`, `rkbcal report` (a thin click layer)."""
+"""`rkbcal full-run`: the whole chain, unattended (a thin click layer over rkbcal.pipeline)."""
 
 from __future__ import annotations
 
 import click
 
-from .cli_common import progress as _progress
-from .cli_common import Finite, run_options
-from .errors import InputError
-from .limits import MAX_ASCENT_STEP, MAX_CENTER_POINTS, MAX_REPEATS, MAX_STEPS
-from .pipeline import PRESETS
-
-
-@click.command("report")
-@click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
-              help="Work directory (holds case.toml and the stages' folders).")
-@click.option("--out", default=None, type=click.Path(),
-              help="Output folder (report.html inside) or a .html path [default: W/report].")
-def report_cmd(workdir, out):
-    """One self-contained HTML report of W: case, lab, every stage's tables and figures, cost, versions."""
-    from .report import write_report
-
-    res = write_report(workdir, out)
-    _print_report(res)
+from ..errors import InputError
+from ..limits import MAX_ASCENT_STEP, MAX_CENTER_POINTS, MAX_REPEATS, MAX_STEPS
+from ..pipeline import PRESETS
+from .common import Finite, run_options
+from .common import progress as _progress
 
 
 def _print_report(res) -> None:
@@ -33,7 +20,7 @@ def _print_report(res) -> None:
 
 
 def _check_full_run(kwargs, case) -> None:
-    from .pipeline import check_factors
+    from ..pipeline import check_factors
 
     if case is not None:
         check_factors(case, kwargs.get("factors"))
@@ -63,8 +50,8 @@ def _check_full_run(kwargs, case) -> None:
 def full_run_cmd(case_path, workdir, lab, preset, jobs_n, repeats, steps, step, center_points, validate_repeats,
                  factors, ranks, timeout, quiet):
     """lab -> screen -> ascent -> ccd -> optimize -> validate on W unattended, then W/report/report.html."""
-    from .pipeline import full_run, load_record
-    from .report import write_report
+    from ..pipeline import full_run, load_record
+    from ..report import write_report
 
     options = {"ascent_steps": steps, "ascent_step": step, "ccd_center_points": center_points,
                "validate_repeats": validate_repeats, "factors": factors, "ranks": ranks, "timeout": timeout}
@@ -86,5 +73,4 @@ def full_run_cmd(case_path, workdir, lab, preset, jobs_n, repeats, steps, step, 
 
 
 def register(main) -> None:
-    for cmd in (report_cmd, full_run_cmd):
-        main.add_command(cmd)
+    main.add_command(full_run_cmd)

@@ -17,14 +17,14 @@ import jinja2
 import numpy as np
 
 from . import rolling
-from .case import Case
-from .errors import InputError
+from ..case import Case
+from ..errors import InputError
 from .geometry import Box, layout
-from .limits import MAX_ENGINE_STEPS, check_seed
+from ..limits import MAX_ENGINE_STEPS, check_seed
 
-TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "templates"
+TEMPLATE_DIR = Path(__file__).resolve().parents[2] / "templates"
 if not TEMPLATE_DIR.is_dir():  # installed without the source tree
-    TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
+    TEMPLATE_DIR = Path(__file__).resolve().parents[1] / "templates"
 DECK_TEMPLATE = "rcm.in.j2"
 CYLINDER_FILE = "cylinder.stl"
 FLOOR_FILE = "floor.stl"

@@ -16,11 +16,12 @@ from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 if TYPE_CHECKING:  # pandas costs 0.3 s to import; `rkbcal run` never needs it
     import pandas as pd
 
-from . import engine, jobs, limits, lock
-from .case import Case, load_case
-from .errors import InputError
-from .limits import MAX_REPEATS, MAX_RETRIES, check_int, check_seed
-from .util import atomic_write_text, check_columns_once, csv_header, ensure_dir, shown
+from . import engine, jobs, lock
+from .. import limits
+from ..case import Case, load_case
+from ..errors import InputError
+from ..limits import MAX_REPEATS, MAX_RETRIES, check_int, check_seed
+from ..util import atomic_write_text, check_columns_once, csv_header, ensure_dir, shown
 
 CASE_NAME = "case.toml"
 RUN_COLUMNS = ("point", "repeat", "seed", "status", "repose_angle", "repose_angle_left", "repose_angle_right",
@@ -109,7 +110,7 @@ UNUSED_NUMBERS = ("repeat", "attempt", "relative_error_percent", "repose_angle_l
 
 def result_columns(case: Case) -> list[str]:
     """Every column a --results file may have, in the order the message lists them."""
-    from .designs import coded_column
+    from ..stats.designs import coded_column
 
     out = [f.symbol for f in case.factors] + [f.name for f in case.factors]
     out += [coded_column(f.symbol) for f in case.factors]
@@ -128,10 +129,10 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
 
     A file that gives rolling friction (D or G) must say what those numbers mean, by a
     `rolling_convention` column or by `convention` (--results-convention): "edem" or
-    "liggghts" (rkbcal.rolling). It must be the case's, so that no fit mixes the two."""
+    "liggghts" (rkbcal.run.rolling). It must be the case's, so that no fit mixes the two."""
     import pandas as pd
 
-    from .case import factor_value_problem
+    from ..case import factor_value_problem
 
     path = Path(path)
     if not path.is_file():

@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
 
 DEFAULT_BINARY = "/usr/bin/liggghts"
 ENV_BINARY = "RKBCAL_LIGGGHTS"
@@ -274,7 +274,7 @@ def _start_ticks(pid: int) -> int | None:
 
 
 def write_pid_record(path: str | Path, pgid: int) -> None:
-    from .util import atomic_write_json
+    from ..util import atomic_write_json
 
     atomic_write_json(path, {"pgid": pgid, "host": socket.gethostname(), "boot_id": _boot_id(),
                              "start_ticks": _start_ticks(pgid), "driver_pid": os.getpid()})

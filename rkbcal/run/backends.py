@@ -1,6 +1,6 @@
 """Where a run executes: this machine (``local``) or a SLURM cluster (``slurm``).
 
-One narrow interface, used by :func:`rkbcal.jobs.run_job` (and so by
+One narrow interface, used by :func:`rkbcal.run.jobs.run_job` (and so by
 ``workdir.run_points`` and every stage)::
 
     backend.prepare(ranks=K, timeout=S)   # validate options for these runs (InputError), once
@@ -50,8 +50,8 @@ from pathlib import Path
 from typing import Iterator
 
 from . import engine
-from .errors import InputError
-from .util import atomic_write_json, atomic_write_text
+from ..errors import InputError
+from ..util import atomic_write_json, atomic_write_text
 
 ENGINE_RECORD = "engine.json"  # the engine's outcome, written when the run ended (adoptable)
 SLURM_JOB_FILE = "slurm.jobid"
@@ -366,14 +366,14 @@ class SlurmBackend(Backend):
         return argv + self.extra + [str(job_dir / SLURM_SCRIPT)]
 
     def _script(self, job_dir: Path, deck: str, ranks: int, timeout: float, binary: str | None) -> str:
-        root = str(Path(__file__).resolve().parent.parent)
+        root = str(Path(__file__).resolve().parents[2])
         args = {"job_dir": str(job_dir), "deck": deck, "ranks": ranks, "timeout": float(timeout),
                 "binary": binary}
         return (f"#!{self.python}\n"
                 f"# rkbcal SLURM job: LIGGGHTS in its job directory, then engine.json for the driver\n"
                 f"import sys\n"
                 f"sys.path.insert(0, {root!r})\n"
-                f"from rkbcal.backends import slurm_job_main\n"
+                f"from rkbcal.run.backends import slurm_job_main\n"
                 f"sys.exit(slurm_job_main({json.dumps(args)!r}))\n")
 
     def _tool(self, name: str) -> str:

@@ -5,7 +5,7 @@
 * :func:`fit_quadratic` -- full second-order model of a CCD (paper Eq. 4) with
   ANOVA, lack of fit, PRESS and canonical analysis.
 
-Both work in coded units (see :mod:`rkbcal.designs`).  Sums of squares per
+Both work in coded units (see :mod:`rkbcal.stats.designs`).  Sums of squares per
 term are *partial* (Type III: each term adjusted for every other term in the
 model), as Design-Expert reports them; for an orthogonal design they equal
 the sequential ones.  Everything is computed with statsmodels OLS; functions
@@ -33,7 +33,7 @@ import statsmodels.api as sm
 from scipy import stats
 
 from .designs import Factor, as_factors, coded_column
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = [
     "ScreeningResult",

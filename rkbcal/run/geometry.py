@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .case import FILL_PACKING, Case
+from ..case import FILL_PACKING, Case
 
 
 @dataclass(frozen=True)

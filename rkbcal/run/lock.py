@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
 
-from .errors import InputError
-from .util import ensure_dir
+from ..errors import InputError
+from ..util import ensure_dir
 
 LOCK_NAME = ".rkbcal.lock"
 LOG_NAME = "stage.log"
@@ -86,7 +86,7 @@ def check_workdir(workdir: str | Path) -> Path:
     """Validate W without creating anything: a directory (or a path one can be made at), whose
     case.toml, lock file and jobs/ are of the right kind. The one check of every work directory:
     :func:`hold` (which creates W) runs it, and so do the commands before they take the lock."""
-    from .util import first_existing
+    from ..util import first_existing
 
     w = Path(workdir)
     if not w.exists():

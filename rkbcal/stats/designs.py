@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 import pydoe
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = [
     "Factor",

@@ -1,0 +1,5 @@
+"""`python -m rkbcal.cli`."""
+
+from . import main
+
+main()

@@ -1,0 +1,63 @@
+"""`rkbcal ccd`: the rotatable central composite design (a thin click layer over stages.ccd)."""
+
+from __future__ import annotations
+
+import click
+
+from ..limits import MAX_CENTER_POINTS
+from ..stages.ccd import DEFAULT_CENTER_POINTS
+from .common import (
+    Finite,
+    case_option,
+    doe_options,
+    run_options,
+    runs_line,
+    stage_footer,
+    stage_repeats,
+)
+from .common import num as _f
+from .common import progress as _progress
+
+
+@click.command("ccd")
+@doe_options
+@run_options("ccd")
+@case_option
+@click.option("--center-points", default=DEFAULT_CENTER_POINTS, show_default=True,
+              type=click.IntRange(1, MAX_CENTER_POINTS),
+              help="Centre runs of the CCD.")
+@click.option("--factors", default=None, metavar="C,D",
+              help="Factors of the model when the region comes from --results (default: those that vary).")
+@click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
+              help="Significance level for marking model terms (default: the case's run.alpha).")
+def ccd_cmd(workdir, jobs_n, repeats, results, results_convention, target_se, ranks, timeout, quiet, case_path,
+            center_points, factors, alpha):
+    """Rotatable central composite design over the ascent's region; fits the quadratic model."""
+    from ..stages.ccd import ccd
+
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ccd", results=results)
+    out = ccd(workdir, case_path=case_path, jobs=jobs_n, results=results, results_convention=results_convention, repeats=repeats,
+              center_points=center_points, factors=factors, alpha=alpha, ranks=ranks, timeout=timeout,
+              progress=None if quiet else _progress)
+    m, st, can = out.model, out.model.statistics, out.model.canonical
+    click.echo(runs_line("ccd", out) + f", alpha {out.alpha:.5g}")
+    click.echo("region: " + ", ".join(f"{r.symbol} {_f(r.low)}..{_f(r.high)}" for r in out.region.itertuples()))
+    coded = " ".join(f"{'+' if v >= 0 else '-'} {abs(v):.4g}{'' if t == 'Intercept' else '*' + t}"
+                     for t, v in m.coefficients.items())
+    click.echo(f"RPA (coded) = {coded.lstrip('+ ')}")
+    natural = " ".join(f"{'+' if v >= 0 else '-'} {abs(v):.6g}{'' if t == 'Intercept' else '*' + t}"
+                       for t, v in m.coefficients_natural.items())
+    click.echo(f"RPA (natural) = {natural.lstrip('+ ')}")
+    click.echo(f"{'source':<12} {'SS':>10} {'df':>3} {'F':>9} {'p':>8}")
+    for source, r in m.anova.iterrows():
+        click.echo(f"{source:<12} {_f(r['sum_sq']):>10} {int(r['df']):>3} {_f(r['F']):>9} {_f(r['p']):>8}")
+    click.echo(f"R2 {_f(st.r2)}, adj R2 {_f(st.adj_r2)}, pred R2 {_f(st.pred_r2)} (PRESS {_f(st.press)}), "
+               f"lack of fit p {_f(st.lack_of_fit_p)}, adeq precision {_f(st.adeq_precision)}")
+    stat = ", ".join(f"{s}={_f(v)}" for s, v in can.stationary_natural.items())
+    click.echo(f"canonical: {can.nature}, stationary point {stat} (coded distance {_f(can.distance_coded)}), "
+               f"predicted {_f(can.predicted)}; eigenvalues {', '.join(_f(v) for v in can.eigenvalues)}")
+    stage_footer(out)
+
+
+def register(main) -> None:
+    main.add_command(ccd_cmd)

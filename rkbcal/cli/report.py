@@ -1,0 +1,30 @@
+"""`rkbcal report`: the HTML report of a work directory (a thin click layer over rkbcal.report)."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("report")
+@click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
+              help="Work directory (holds case.toml and the stages' folders).")
+@click.option("--out", default=None, type=click.Path(),
+              help="Output folder (report.html inside) or a .html path [default: W/report].")
+def report_cmd(workdir, out):
+    """One self-contained HTML report of W: case, lab, every stage's tables and figures, cost, versions."""
+    from ..report import write_report
+
+    res = write_report(workdir, out)
+    _print_report(res)
+
+
+def _print_report(res) -> None:
+    for name, text in res.key_figures:
+        click.echo(f"{name}: {text}")
+    shown = ", ".join(f"{k} {v}" for k, v in res.sections.items())
+    click.echo(f"sections: {shown}")
+    click.echo(f"report: {res.path}")
+
+
+def register(main) -> None:
+    main.add_command(report_cmd)

@@ -1,0 +1,55 @@
+"""`rkbcal screen`: Plackett-Burman screening (a thin click layer over stages.screen)."""
+
+from __future__ import annotations
+
+import click
+
+from ..limits import MAX_CENTER_POINTS
+from .common import (
+    Finite,
+    doe_options,
+    run_options,
+    runs_line,
+    stage_footer,
+    stage_repeats,
+)
+from .common import num as _f
+from .common import progress as _progress
+
+
+@click.command("screen")
+@click.argument("case_path", metavar="CASE", required=False, type=click.Path(dir_okay=False))
+@doe_options
+@run_options("screen")
+@click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
+              help="Significance level (default: the case's run.alpha).")
+@click.option("--center-points", default=1, show_default=True, type=click.IntRange(0, MAX_CENTER_POINTS),
+              help="Centre points added to the Plackett-Burman design.")
+def screen_cmd(case_path, workdir, jobs_n, repeats, results, results_convention, target_se, ranks, timeout, quiet,
+               alpha, center_points):
+    """Plackett-Burman screening of the case's factors (copies CASE into the work directory;
+    CASE may be left out when W already holds one)."""
+    from ..stages.screen import screen
+
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="screen", results=results)
+    out = screen(case_path, workdir, jobs=jobs_n, results=results, results_convention=results_convention, repeats=repeats, alpha=alpha,
+                 center_points=center_points, ranks=ranks, timeout=timeout,
+                 progress=None if quiet else _progress)
+    click.echo(runs_line("screen", out))
+    click.echo(f"first-order model: intercept {_f(out.result.intercept)}, R2 {_f(out.result.r2)}, "
+               f"adj R2 {_f(out.result.adj_r2)}, residual df {out.result.df_resid}")
+    click.echo(f"{'rank':>4} {'factor':<24} {'coef':>9} {'effect':>9} {'t':>8} {'F':>9} {'p':>8}")
+    for r in out.effects.sort_values("rank").itertuples():
+        mark = " *" if r.significant else ""
+        click.echo(f"{r.rank:>4} {r.symbol + ' ' + r.name:<24} {_f(r.coefficient):>9} {_f(r.effect):>9} "
+                   f"{_f(r.t):>8} {_f(r.F):>9} {_f(r.p):>8}{mark}")
+    click.echo(f"pareto order: {' > '.join(out.pareto_order)}")
+    click.echo(f"significant (p < {out.alpha:g}): {', '.join(out.significant) or 'none'}")
+    if not out.significant:
+        click.echo("note: nothing significant; `rkbcal ascent --factors C,D` forces the factors to move, "
+                   "`--alpha` selects by a larger level")
+    stage_footer(out)
+
+
+def register(main) -> None:
+    main.add_command(screen_cmd)

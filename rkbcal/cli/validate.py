@@ -1,0 +1,80 @@
+"""`rkbcal validate`: DEM runs at the optimum against the lab (a thin click layer over stages.validate)."""
+
+from __future__ import annotations
+
+import click
+
+from ..limits import MAX_REPEATS
+from ..stages.validate import DEFAULT_MARGIN_PERCENT, POINTS
+from .common import (
+    Finite,
+    case_option,
+    echo_footer,
+    model_workdir_option,
+    num_or_dash,
+    run_options,
+    stage_repeats,
+    target_option,
+    target_se_option,
+)
+from .common import progress as _progress
+
+
+@click.command("validate")
+@model_workdir_option
+@case_option
+@click.option("--point", default="recommended", show_default=True, type=click.Choice(POINTS),
+              help="Which row of optimize/summary.csv to simulate.")
+@click.option("--repeats", default=None, type=click.IntRange(1, MAX_REPEATS),
+              help="Simulations per point, seeds 0..N-1 (default: the case's run.repeats).")
+@click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
+              help="Significance level of the t-tests (default: the case's run.alpha).")
+@target_se_option
+@target_option
+@click.option("--margin", default=DEFAULT_MARGIN_PERCENT, show_default=True,
+              type=Finite(0, 100, min_open=True, max_open=True), metavar="PERCENT",
+              help="Equivalence margin of the TOST, percent of the target angle.")
+@click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
+@run_options("validate", forward=("jobs_n", "timeout", "quiet"))
+def validate_cmd(workdir, case_path, point, repeats, target_se, target, margin, jobs_n, alpha, timeout, no_render,
+                 quiet):
+    """Simulate the optimum and compare it with the lab angle: mean with its 95 % CI, relative error, the
+    paper's t-tests with their power, an equivalence test (TOST) within +-MARGIN %; draw the pile."""
+    from ..stages.validate import validate_stage
+
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, floor=2, stage="validate")
+    out = validate_stage(workdir, case_path, point=point, repeats=repeats, jobs_n=jobs_n, alpha=alpha,
+                         timeout=timeout, render=not no_render, progress=None if quiet else _progress,
+                         target=target, margin_percent=margin)
+    symbols = [c for c in out.summary.columns if len(c) == 1 and c.isupper()]
+    what = "target (--target)" if target is not None else "measured"
+    click.echo(f"validate: {what} {out.measured:g} deg; {len(out.runs)} simulation(s)")
+    for _, r in out.summary.iterrows():
+        shown = ", ".join(f"{s}={num_or_dash(r[s], '.5g')}" for s in symbols)
+        click.echo(f"{r['label']} ({shown}): RSM {num_or_dash(r['predicted_repose_angle'], '.4g')} deg; simulated mean "
+                   f"{num_or_dash(r['mean_repose_angle'], '.4g')} deg, sd {num_or_dash(r['sd_repose_angle'], '.3g')}, "
+                   f"n {int(r['n_valid'])}/{int(r['n_runs'])}")
+        click.echo(f"  mean {num_or_dash(r['mean_repose_angle'], '.4g')} deg, 95 % CI {num_or_dash(r['mean_ci_low'], '.4g')}.."
+                   f"{num_or_dash(r['mean_ci_high'], '.4g')}; relative error {num_or_dash(r['relative_error_signed_percent'], '+.2f')} %,"
+                   f" 95 % CI {num_or_dash(r['relative_error_ci_low_percent'], '+.2f')}..{num_or_dash(r['relative_error_ci_high_percent'], '+.2f')} %"
+                   f" (Eq. 3 RE {num_or_dash(r['relative_error_percent'], '.2f')} %)")
+        pw = f"power {num_or_dash(r['welch_power_margin'], '.2f')} to detect ±{r['margin_percent']:g} %"
+        click.echo(f"  Welch t-test vs lab readings: t {num_or_dash(r['welch_t'], '.3g')}, df {num_or_dash(r['welch_df'], '.3g')}: "
+                   f"{r['welch_verdict']}; {pw}")
+        click.echo(f"  one-sample t-test vs {out.measured:g} deg: t {num_or_dash(r['onesample_t'], '.3g')}: "
+                   f"{r['onesample_verdict']}; power {num_or_dash(r['onesample_power_margin'], '.2f')} to detect "
+                   f"±{r['margin_percent']:g} %")
+        click.echo(f"  (power at sd {num_or_dash(r['power_sd'], '.3g')} deg from {r['power_sd_source']}; a t-test that finds "
+                   f"no difference does not show a match)")
+        click.echo(f"  TOST ±{r['margin_percent']:g} % (±{num_or_dash(r['margin_deg'], '.3g')} deg) vs {out.measured:g} deg: "
+                   f"p {num_or_dash(r['tost_p'], '.3g')} (lower {num_or_dash(r['tost_p_lower'], '.3g')}, upper "
+                   f"{num_or_dash(r['tost_p_upper'], '.3g')}); Welch TOST vs lab readings: p {num_or_dash(r['tost_welch_p'], '.3g')}")
+        click.echo(f"  equivalence: {r['tost_verdict']}: {r['tost_note']}")
+        click.echo(f"  verdict (paper's t-test): {r['verdict']}")
+    if out.render_backend:
+        click.echo(f"pile image: {out.paths['pile']} ({out.render_backend})")
+    echo_footer(out.notes, out.paths)
+
+
+def register(main) -> None:
+    main.add_command(validate_cmd)

@@ -1,0 +1,1 @@
+"""The statistics: designs, response surfaces and their ANOVA, optimizers."""
