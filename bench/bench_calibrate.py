@@ -221,26 +221,28 @@ def true_re(values: dict) -> float:
 def run_chain(bench_seed: int, noise: float, jobs_n: int, keep: Path | None = None) -> dict:
     from rkbcal.stages.ascent import ascent
     from rkbcal.stages.ccd import ccd
-    from rkbcal.stages.optimize import optimize_stage
+    from rkbcal.run.runner import Runner
+    from rkbcal.stages.optimize import optimize
     from rkbcal.stages.screen import screen
-    from rkbcal.stages.validate import validate_stage
+    from rkbcal.stages.validate import validate
 
     with testing.installed(EmulatorEngine(bench_seed, noise)), \
             tempfile.TemporaryDirectory(prefix="bench-cal-chain-") as tmp:
         w = keep or Path(tmp)
-        s = screen(CASE, w, jobs=jobs_n)
+        runner = Runner(w, jobs=jobs_n)
+        s = screen(w, CASE, runner=runner)
         note = ""
         if s.significant != ["C", "D"]:
             note = f"screen flagged {','.join(s.significant) or 'nothing'}; ascent forced to C,D"
-        a = ascent(w, jobs=jobs_n, factors="C,D", step=CHAIN_STEP, steps=8)
+        a = ascent(w, runner=runner, factors="C,D", step=CHAIN_STEP, steps=8)
         try:
-            ccd(w, jobs=jobs_n)
-            o = optimize_stage(w, plots=False, **optimize_cli_defaults())
+            ccd(w, runner=runner)
+            o = optimize(w, plots=False, **optimize_cli_defaults())
         except Exception as exc:  # noqa: BLE001 -- e.g. no solution in the CCD region: the chain fails
             ids = _job_ids(w)
             return {"runs": len(ids), "confirmed": False, "true_re": math.nan, "note": f"{note}; {exc}".strip("; "),
                     "final": None}
-        v = validate_stage(w, render=False, jobs_n=jobs_n)
+        v = validate(w, runner=runner, render=False)
         r = v.summary.iloc[0]
         ids = _job_ids(w)
         final = {s_: float(o.recommended[s_]) for s_ in o.recommended}
@@ -252,7 +254,7 @@ def run_chain(bench_seed: int, noise: float, jobs_n: int, keep: Path | None = No
 def optimize_cli_defaults() -> dict:
     """The defaults of `rkbcal optimize` (seeds, iterations, population, region, space), read from
     the click command itself so that the chain runs what a user gets."""
-    from rkbcal.cli.calib import optimize_cmd
+    from rkbcal.cli.optimize import optimize_cmd
 
     keep = ("seeds", "iterations", "population", "region", "space")
     return {p.name: p.default for p in optimize_cmd.params if p.name in keep}
@@ -270,16 +272,17 @@ def run_calibrate(bench_seed: int, noise: float, jobs_n: int, budget: int, keep:
     """calibrate on a fresh W.  ``measure_noise``: first `rkbcal noise` (the real stage, NOISE_SEEDS
     seeds at NOISE_POINT), so the GP's noise is the measured sd; those runs count."""
     from rkbcal.stages.calibrate import calibrate
-    from rkbcal.stages.noise import noise_stage
+    from rkbcal.run.runner import Runner
+    from rkbcal.stages.noise import noise
 
     with testing.installed(EmulatorEngine(bench_seed, noise)), tempfile.TemporaryDirectory(prefix="bench-cal-gp-") as tmp:
         w = keep or Path(tmp)
         measured = math.nan
         if measure_noise:
-            nz = noise_stage(CASE, w, seeds=NOISE_SEEDS, sets=NOISE_POINT, jobs_n=jobs_n, plot=False)
+            nz = noise(w, CASE, runner=Runner(w, jobs=jobs_n), seeds=NOISE_SEEDS, sets=NOISE_POINT, plot=False)
             measured = nz.level.sd
-        out = calibrate(CASE, w, factors="C,D", budget=budget, jobs=jobs_n, seed=bench_seed, plots=keep is not None,
-                        **kw)
+        out = calibrate(w, CASE, runner=Runner(w, jobs=jobs_n), factors="C,D", budget=budget, seed=bench_seed,
+                        plots=keep is not None, **kw)
         st = out.solution_set_stats
         return {"runs": len(_job_ids(w)), "confirmed": out.converged, "true_re": true_re(out.best),
                 "sim_re": out.relative_error, "final": out.best, "noise_sd": out.noise_sd, "note": "",

@@ -99,7 +99,7 @@ def paper_counts() -> tuple[list[dict], int, dict]:
     """Distinct simulations per stage of the paper preset on cases/rkb.toml (synthetic engine)."""
     case = load_case(RKB)
     with testing.installed(_PaperLikeEngine(case)), tempfile.TemporaryDirectory() as tmp:
-        out = pipeline.full_run(RKB, tmp, preset="paper", stage_options={"optimize_seeds": 1,
+        out = pipeline.full_run(tmp, RKB, preset="paper", stage_options={"optimize_seeds": 1,
                                                                          "optimize_iterations": 100})
         rows = [{"stage": s.stage, "simulations": s.simulations, "new": s.new_jobs} for s in out.stages
                 if s.stage not in ("lab", "optimize")]

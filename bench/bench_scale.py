@@ -26,7 +26,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import pandas as pd  # noqa: E402
 
-from rkbcal.run import backends, jobs, workdir  # noqa: E402
+from rkbcal.run import backends, jobs  # noqa: E402
+from rkbcal.run.runner import Runner  # noqa: E402
 from rkbcal.case import load_case  # noqa: E402
 
 CASE = ROOT / "cases" / "smoke.toml"
@@ -42,8 +43,8 @@ def _batch(w: Path, *, jobs_n: int, ranks: int = 1, backend=None) -> tuple[float
     case = load_case(CASE)
     design = pd.DataFrame([{"point": 1, **{f.symbol: f.default for f in case.factors}}])
     t = time.perf_counter()
-    runs = workdir.run_points(case, design, w, repeats=RUNS, jobs_n=jobs_n, ranks=ranks, backend=backend,
-                              stage="bench")
+    runs = Runner(w, backend=backend, jobs=jobs_n, ranks=ranks).run_points(case, design, repeats=RUNS,
+                                                                           stage="bench")
     wall = time.perf_counter() - t
     results = [jobs.load_result(jobs.job_dir(w, j)) for j in runs["job_id"]]
     bad = runs[runs["status"] != "ok"]

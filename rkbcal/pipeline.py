@@ -42,6 +42,7 @@ from . import __version__
 from .run import jobs, lock
 from .errors import InputError
 from .util import atomic_write_json
+from .run.runner import Runner, runner_for
 from .run.workdir import CASE_NAME
 
 STAGES = ("lab", "screen", "ascent", "ccd", "optimize", "validate")
@@ -52,7 +53,6 @@ REGION_RULE = ("the CCD's factorial box; the axial box [-alpha, +alpha] if the m
                "angle in the factorial box")
 
 Echo = Callable[[str], None]
-Progress = Callable[[int, int, dict], None]
 
 
 @dataclass(frozen=True)
@@ -174,15 +174,16 @@ def _runs_count(path: Path) -> int:
         return 0
 
 
-def full_run(case_path: str | Path, workdir: str | Path, *, lab: str | Path | None = None, jobs: int = 1,
-             repeats: int | None = None, quiet: bool = False, preset: str = "paper",
-             stage_options: Mapping[str, Any] | None = None, echo: Echo | None = None,
-             progress: Progress | None = None) -> FullRunOutcome:
+def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = None,
+             lab: str | Path | None = None, repeats: int | None = None, preset: str = "paper",
+             stage_options: Mapping[str, Any] | None = None, echo: Echo | None = None) -> FullRunOutcome:
     """Run lab (when ``lab`` is a folder or CSVs of lab readings) -> screen -> ascent -> ccd ->
     optimize -> validate on ``workdir``, resuming whatever finished before.
 
+    ``runner``: the run context of every stage's simulations (None: :class:`rkbcal.run.runner.Runner`
+    with the library's defaults); its progress gets the stage's name in ``result["stage"]``.
     ``repeats`` (screen/ascent/ccd) and ``stage_options`` (fields of :class:`Settings`)
-    override the ``preset``.  ``quiet`` drops the per-simulation ``progress`` calls.
+    override the ``preset``.
     A stage's InputError is recorded in ``W/pipeline/full_run.json`` and re-raised: the
     chain stops there and a rerun resumes from the finished jobs.
     """
@@ -190,21 +191,16 @@ def full_run(case_path: str | Path, workdir: str | Path, *, lab: str | Path | No
     from .stages.ascent import ascent
     from .stages.ccd import ccd
     from .stages.screen import screen
-    from .stages.validate import validate_stage
+    from .stages.validate import validate
 
     say = echo or (lambda line: None)
-
-    def labelled(name: str) -> Progress | None:
-        if quiet or progress is None:
-            return None
-        return lambda done, total, result: progress(done, total, {**result, "stage": name})
-
     settings = make_settings(preset, stage_options, repeats=repeats)
-    jobs_n = int(jobs)
-    if jobs_n < 1:
-        raise InputError(f"value {jobs} is out of range; allowed: >= 1", field="--jobs")
-    case_path = Path(case_path)
+    case_path = Path(case)
     w = lock.check_workdir(workdir)
+    if runner is None:  # a library call: the settings' ranks and timeout, else the case's
+        runner = Runner(w, ranks=settings.ranks, timeout=settings.timeout)
+    runner = runner_for(w, runner)
+    jobs_n = runner.workers(load_case(case_path))
     case = load_case(case_path)  # one-line error for a bad case, before anything is written
     check_factors(case, settings.factors)  # a typo must not wait for the screening's simulations
     target = w / CASE_NAME
@@ -277,8 +273,8 @@ def full_run(case_path: str | Path, workdir: str | Path, *, lab: str | Path | No
 
     # -- screen
     def do_screen():
-        out = screen(case_path, w, jobs=jobs_n, repeats=settings.repeats, center_points=settings.screen_center_points,
-                     ranks=settings.ranks, timeout=settings.timeout, progress=labelled("screen"))
+        out = screen(w, case_path, runner=runner, repeats=settings.repeats,
+                     center_points=settings.screen_center_points)
         decisions["screen_significant"] = list(out.significant)
         if settings.factors:
             chosen, why = None, f"forced: {settings.factors}"
@@ -294,9 +290,8 @@ def full_run(case_path: str | Path, workdir: str | Path, *, lab: str | Path | No
     # -- ascent
     def do_ascent():
         f = decisions["ascent_factors"]
-        out = ascent(w, jobs=jobs_n, repeats=settings.repeats, step=settings.ascent_step, steps=settings.ascent_steps,
-                     factors=",".join(f) if isinstance(f, list) else f, ranks=settings.ranks,
-                     timeout=settings.timeout, progress=labelled("ascent"))
+        out = ascent(w, runner=runner, repeats=settings.repeats, step=settings.ascent_step,
+                     steps=settings.ascent_steps, factors=",".join(f) if isinstance(f, list) else f)
         region = ", ".join(f"{r.symbol} {r.low:.4g}..{r.high:.4g}" for r in out.region.itertuples())
         decisions["region"] = {r.symbol: [float(r.low), float(r.high)] for r in out.region.itertuples()}
         return (f"{len(out.path)} steps along {', '.join(out.symbols)}; best step point {out.best_point} RPA "
@@ -305,8 +300,7 @@ def full_run(case_path: str | Path, workdir: str | Path, *, lab: str | Path | No
 
     # -- ccd
     def do_ccd():
-        out = ccd(w, jobs=jobs_n, repeats=settings.repeats, center_points=settings.ccd_center_points,
-                  ranks=settings.ranks, timeout=settings.timeout, progress=labelled("ccd"))
+        out = ccd(w, runner=runner, repeats=settings.repeats, center_points=settings.ccd_center_points)
         st = out.model.statistics
         return (f"{out.n_runs} runs ({out.n_valid} valid); R2 {st.r2:.3f}, adj R2 {st.adj_r2:.3f}, pred R2 "
                 f"{st.pred_r2:.3f}, lack of fit p {_g(st.lack_of_fit_p)}"), out.notes
@@ -319,7 +313,7 @@ def full_run(case_path: str | Path, workdir: str | Path, *, lab: str | Path | No
         region, why = pick_region(w)
         decisions["optimize_region"] = region
         decisions["optimize_region_why"] = why
-        out = opt.optimize_stage(w, seeds=settings.optimize_seeds, iterations=settings.optimize_iterations,
+        out = opt.optimize(w, seeds=settings.optimize_seeds, iterations=settings.optimize_iterations,
                                  population=settings.optimize_population, region=region)
         rec = ", ".join(f"{s}={v:.5g}" for s, v in out.recommended.items())
         span = ", ".join(f"{s} {lo:.4g}..{hi:.4g}" for s, (lo, hi) in out.span.items())
@@ -330,8 +324,7 @@ def full_run(case_path: str | Path, workdir: str | Path, *, lab: str | Path | No
 
     # -- validate
     def do_validate():
-        out = validate_stage(w, repeats=settings.validate_repeats, jobs_n=jobs_n, timeout=settings.timeout,
-                             progress=labelled("validate"))
+        out = validate(w, runner=runner, repeats=settings.validate_repeats)
         r = out.summary.iloc[0]
         return (f"simulated mean {_g(r['mean_repose_angle'])} deg (sd {_g(r['sd_repose_angle'])}, n "
                 f"{int(r['n_valid'])}/{int(r['n_runs'])}) vs measured {out.measured:g} deg, RE "

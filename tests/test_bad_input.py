@@ -309,7 +309,7 @@ def test_calibrate_library_checks_the_seed(tmp_path, no_engine):
     from rkbcal.stages.calibrate import calibrate
 
     with pytest.raises(InputError, match="--seed"):
-        calibrate(SMOKE, tmp_path / "w", seed=2**40)
+        calibrate(tmp_path / "w", SMOKE, seed=2**40)
     assert not no_engine
 
 
@@ -347,24 +347,24 @@ def test_optimize_sizes_are_bounded(ccd_workdir, option, value, words):
 
 
 def test_optimize_library_checks_its_sizes(ccd_workdir):
-    from rkbcal.stages.optimize import optimize_stage
+    from rkbcal.stages.optimize import optimize
 
     for kw, field in (({"population": 10**9}, "--population"), ({"iterations": 10**9}, "--iterations"),
                       ({"seeds": 10**6}, "--seeds"), ({"population": 2}, "--population")):
         with pytest.raises(InputError, match=field):
-            optimize_stage(ccd_workdir, **kw)
+            optimize(ccd_workdir, **kw)
 
 
 def test_repeats_and_retries_are_bounded(tmp_path, no_engine):
     assert_one_line(cli("screen", SMOKE, "--workdir", tmp_path / "w", "--repeats", 10**9), "--repeats", "1000")
     assert_one_line(cli("screen", SMOKE, "--workdir", tmp_path / "w", "--retries", 10**6), "--retries")
     from rkbcal.stats.designs import as_factors, plackett_burman
-    from rkbcal.run.workdir import run_points
+    from rkbcal.run.runner import Runner
 
     case = load_case(SMOKE)
     design = plackett_burman(as_factors(case.factors))
     with pytest.raises(InputError, match="--repeats"):
-        run_points(case, design, tmp_path / "w2", repeats=10**9)
+        Runner(tmp_path / "w2").run_points(case, design, repeats=10**9, stage="test")
     assert not no_engine
 
 
@@ -380,7 +380,7 @@ def test_full_run_refuses_unknown_factors_before_simulating(tmp_path, no_engine)
     from rkbcal.pipeline import full_run
 
     with pytest.raises(InputError, match="--factors"):
-        full_run(SMOKE, tmp_path / "w2", stage_options={"factors": "C,Z"})
+        full_run(tmp_path / "w2", SMOKE, stage_options={"factors": "C,Z"})
     assert not no_engine and not (tmp_path / "w2").exists()
 
 
@@ -683,19 +683,19 @@ def test_options_have_upper_bounds(tmp_path, no_engine):
     from rkbcal.lab import analyse_lab
     from rkbcal.stages import study as st
     from rkbcal.stages.ascent import ascent
-    from rkbcal.run.workdir import run_points
+    from rkbcal.run.runner import Runner
 
     case = load_case(SMOKE)
     with pytest.raises(InputError, match="--jobs"):
-        run_points(case, pd.DataFrame({"point": [1]}), w, jobs_n=10**20)
+        Runner(w, jobs=10**20)
     with pytest.raises(InputError, match="--timeout"):
-        run_points(case, pd.DataFrame({"point": [1]}), w, timeout=1e308)
+        Runner(w, timeout=1e308)
     with pytest.raises(InputError, match="--spread"):
         analyse_lab([LAB_EXAMPLE], tmp_path / "o", spread=1e308)
     with pytest.raises(InputError, match="--fixed-moment"):
         st.moment_case(case, 1.0, 1e308)
     with pytest.raises(InputError, match="--step"):
-        ascent(w, case_path=RKB, results=PAPER / "table5.csv", step=1e308)
+        ascent(w, case=RKB, results=PAPER / "table5.csv", step=1e308)
     assert not no_engine
 
 

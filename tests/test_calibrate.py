@@ -23,6 +23,7 @@ from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
 from rkbcal.stages import calibrate as cal
+from rkbcal.run.runner import Runner
 
 ROOT = Path(__file__).resolve().parent.parent
 RKB = ROOT / "cases" / "rkb.toml"
@@ -113,7 +114,7 @@ def test_box_log_scale_round_trip():
 
 def test_noiseless_quadratic_reaches_the_target_contour(fake, tmp_path):
     f = fake()
-    out = cal.calibrate(SMOKE, tmp_path, factors="C,D", seed=0)
+    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0)
     assert out.status == "converged" and out.converged
     assert out.runs_used < 20 and out.runs_used == f.started == out.runs_new
     case = load_case(SMOKE)
@@ -148,31 +149,31 @@ def test_noiseless_quadratic_reaches_the_target_contour(fake, tmp_path):
 
 def test_deterministic_for_a_seed(fake, tmp_path):
     fake(noise=0.3)
-    a = cal.calibrate(RKB, tmp_path / "a", factors="C,D", seed=3, budget=25)
+    a = cal.calibrate(tmp_path / "a", RKB, factors="C,D", seed=3, budget=25)
     fake(noise=0.3)
-    b = cal.calibrate(RKB, tmp_path / "b", factors="C,D", seed=3, budget=25)
+    b = cal.calibrate(tmp_path / "b", RKB, factors="C,D", seed=3, budget=25)
     cols = ["iteration", "kind", "C", "D", "seed", "repose_angle", "job_id"]
     pd.testing.assert_frame_equal(a.runs[cols], b.runs[cols])
     assert a.best == b.best and a.status == b.status
     ta = (tmp_path / "a" / "calibrate" / "trace.csv").read_text()
     assert ta == (tmp_path / "b" / "calibrate" / "trace.csv").read_text()
     fake(noise=0.3)
-    c = cal.calibrate(RKB, tmp_path / "c", factors="C,D", seed=4, budget=25)
+    c = cal.calibrate(tmp_path / "c", RKB, factors="C,D", seed=4, budget=25)
     assert not a.runs[["C", "D"]].head(5).equals(c.runs[["C", "D"]].head(5))  # another seed, another design
 
 
 def test_resume_after_interruption_reuses_every_run(fake, tmp_path):
     ref = fake(noise=0.3)
-    full = cal.calibrate(RKB, tmp_path / "ref", factors="C,D", seed=1, budget=30, jobs=2)
+    full = cal.calibrate(tmp_path / "ref", RKB, runner=Runner(tmp_path / "ref", jobs=2), factors="C,D", seed=1, budget=30)
     n = full.runs_used
     assert n > 8
     w = tmp_path / "w"
     first = fake(noise=0.3, stop_after=7)
     with pytest.raises(KeyboardInterrupt):
-        cal.calibrate(RKB, w, factors="C,D", seed=1, budget=30, jobs=2)
+        cal.calibrate(w, RKB, runner=Runner(w, jobs=2), factors="C,D", seed=1, budget=30)
     assert first.started == 7
     again = fake(noise=0.3)
-    out = cal.calibrate(RKB, w, factors="C,D", seed=1, budget=30, jobs=1)  # --jobs changed: batch 2 kept
+    out = cal.calibrate(w, RKB, runner=Runner(w, jobs=1), factors="C,D", seed=1, budget=30)  # --jobs changed: batch 2 kept
     assert any(n_.startswith("batch 2 as the calibration already in W") for n_ in out.notes)
     assert again.started == n - 7  # nothing that finished before the interruption is run again
     assert out.runs_used == n and out.runs_new == n - 7
@@ -181,7 +182,7 @@ def test_resume_after_interruption_reuses_every_run(fake, tmp_path):
     assert out.best == full.best and out.status == full.status
     # a third call simulates nothing
     third = fake(noise=0.3)
-    again3 = cal.calibrate(RKB, w, factors="C,D", seed=1, budget=30, jobs=2)
+    again3 = cal.calibrate(w, RKB, runner=Runner(w, jobs=2), factors="C,D", seed=1, budget=30)
     assert third.started == 0 and again3.runs_new == 0 and again3.best == full.best
     assert ref.started == n
 
@@ -216,11 +217,11 @@ def test_reuses_runs_of_earlier_stages_and_their_factors(fake, tmp_path):
     from rkbcal.stages.screen import screen
 
     fake(response=lambda p: 10.0 + 40.0 * p["static_friction_pp"] + 60.0 * p["rolling_friction_pp"])
-    screen(SMOKE, tmp_path)
+    screen(tmp_path, SMOKE)
     (tmp_path / "screen" / "significant.csv").write_text("symbol,name\nC,static_friction_pp\nD,rolling_friction_pp\n")
     a = ascent(tmp_path, steps=4, step=0.5)
     f = fake(response=lambda p: 10.0 + 40.0 * p["static_friction_pp"] + 60.0 * p["rolling_friction_pp"])
-    out = cal.calibrate(None, tmp_path, budget=25)
+    out = cal.calibrate(tmp_path, None, budget=25)
     assert out.symbols == ["C", "D"]
     assert any("significant.csv" in n for n in out.notes)
     # the PB centre (other factors at their defaults) and every ascent step are data
@@ -234,7 +235,7 @@ def test_reuses_runs_of_earlier_stages_and_their_factors(fake, tmp_path):
 
 def test_failed_runs_are_recorded_and_replanned(fake, tmp_path):
     fake(fail=lambda p, seed: p["static_friction_pp"] > 0.5)
-    out = cal.calibrate(SMOKE, tmp_path, factors="C,D", budget=25)
+    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", budget=25)
     assert out.failed and all(f["status"] == "failed" for f in out.failed)
     runs = pd.read_csv(tmp_path / "calibrate" / "runs.csv")
     assert (runs["status"] == "failed").sum() == len(out.failed)
@@ -251,9 +252,9 @@ def test_bad_input_is_one_line(fake, tmp_path):
     line = one_error_line(cli("calibrate", RKB, "--workdir", tmp_path / "w"))
     assert "different case.toml" in line
     with pytest.raises(InputError, match="tolerance"):
-        cal.calibrate(SMOKE, tmp_path / "t", tolerance=1.5)
+        cal.calibrate(tmp_path / "t", SMOKE, tolerance=1.5)
     with pytest.raises(InputError, match="budget"):
-        cal.calibrate(SMOKE, tmp_path / "t", budget=0)
+        cal.calibrate(tmp_path / "t", SMOKE, budget=0)
     nothing = tmp_path / "nothing"
     (nothing / "screen").mkdir(parents=True)
     (nothing / "screen" / "significant.csv").write_text("symbol,name\n")
@@ -264,7 +265,7 @@ def test_bad_input_is_one_line(fake, tmp_path):
 def test_external_results_are_observations(fake, tmp_path):
     f = fake(response=lambda p: 22.1 + 0.0 * p["static_friction_pp"])
     table6 = ROOT / "tests" / "data" / "paper" / "table6.csv"
-    out = cal.calibrate(RKB, tmp_path, factors="C,D", results=table6, budget=12)
+    out = cal.calibrate(tmp_path, RKB, factors="C,D", results=table6, budget=12)
     assert out.runs_reused == 13 and set(out.reused["source"]) == {"external"}
     assert int(out.summary.loc[0, "initial_points"]) == 0  # 7 of its 9 distinct points lie in the box
     assert f.started == out.runs_used
@@ -286,7 +287,7 @@ def test_smoke_calibrate_on_liggghts(tmp_path):
     assert len(runs) == s["runs_used"]
     for r in runs.itertuples():
         assert jobs.load_result(jobs.job_dir(tmp_path, r.job_id)) is not None
-    again = cal.calibrate(None, tmp_path, budget=6, jobs=2, initial=4)
+    again = cal.calibrate(tmp_path, None, runner=Runner(tmp_path, jobs=2), budget=6, initial=4)
     assert again.runs_new == 0 and again.best == {k: float(s[k]) for k in again.symbols}
 
 
@@ -294,7 +295,7 @@ def test_smoke_calibrate_on_liggghts(tmp_path):
 def test_one_and_three_factors(fake, tmp_path, factors):
     """k = 1 (roots, a line plot) and k = 3 (sampled level set, a slice plot) work the same way."""
     fake(response=lambda p: quadratic(p) + 2.0 * (p["restitution_pp"] - 0.25))
-    out = cal.calibrate(SMOKE, tmp_path, factors=factors, budget=25)
+    out = cal.calibrate(tmp_path, SMOKE, factors=factors, budget=25)
     k = len(factors.split(","))
     assert out.symbols == factors.split(",") and len(out.best) == k
     assert out.status == "converged" and out.relative_error <= 0.01
@@ -354,7 +355,7 @@ def linear(point: dict) -> float:
 
 def test_given_noise_sd_fixes_the_white_kernel_and_the_set_holds_the_true_contour(fake, tmp_path):
     fake(response=linear, noise=0.3)
-    out = cal.calibrate(SMOKE, tmp_path, factors="C,D", seed=0, budget=14, noise_sd=0.3, plots=False)
+    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0, budget=14, noise_sd=0.3, plots=False)
     assert out.noise_source == "--noise-sd" and out.noise is not None and out.noise.sd == 0.3
     assert out.noise_sd == pytest.approx(0.3, rel=1e-9)  # fixed, not fitted
     assert np.allclose(out.trace["noise_sd"], 0.3)
@@ -387,7 +388,7 @@ def test_measured_noise_is_read_from_w_noise(fake, tmp_path):
     p.parent.mkdir(parents=True)
     p.write_text(json.dumps({"case_digest": case_digest(load_case(SMOKE)), "sd": 0.5, "n": 8,
                              "sd_ci": [0.33, 1.02]}))
-    out = cal.calibrate(SMOKE, tmp_path, factors="C,D", seed=0, budget=8, plots=False)
+    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0, budget=8, plots=False)
     assert out.noise is not None and out.noise.n == 8 and out.noise_source.endswith("noise.json")
     assert out.noise_sd == pytest.approx(0.5, rel=1e-9)
     s = out.summary.iloc[0]
@@ -419,15 +420,15 @@ def test_unreachable_target_names_the_range(fake, tmp_path):
     # with 6 runs the corner's posterior sd may still not exclude 60 deg: the set says what is not excluded
     assert "solution set: empty" in res.stdout or "solution set (95 %" in res.stdout
     with pytest.raises(InputError, match="--target"):
-        cal.calibrate(SMOKE, tmp_path / "x", target=float("nan"))
+        cal.calibrate(tmp_path / "x", SMOKE, target=float("nan"))
     with pytest.raises(InputError, match="--noise-sd"):
-        cal.calibrate(SMOKE, tmp_path / "y", noise_sd=-1.0)
+        cal.calibrate(tmp_path / "y", SMOKE, noise_sd=-1.0)
 
 
 def test_target_below_the_box_stops_out_of_reach_at_the_edge(fake, tmp_path):
     # the quadratic's least value in the box is 18.0 deg, at its low corner (C 0.1, D 0.02)
     fake(noise=0.5)
-    out = cal.calibrate(SMOKE, tmp_path, factors="C,D", seed=0, budget=60, target=16.0, noise_sd=0.5,
+    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0, budget=60, target=16.0, noise_sd=0.5,
                         plots=False)
     assert out.status == "not_converged" and out.reason.startswith("out of reach"), out.reason
     assert out.runs_used < 60  # stopped by the rule, not by the budget

@@ -46,7 +46,7 @@ class Replay(backends.Backend):
         self.src = src
         self.runs = 0
 
-    def run(self, job_dir, deck, *, ranks, timeout, binary=None):
+    def run(self, job_dir, deck, *, ranks, timeout, binary=None, stop=None):
         self.runs += 1
         for name in ("log.liggghts", "stdout.txt", "ke.dat", "post/final.dump", "post/final.vtk"):
             if (self.src / name).is_file():
@@ -279,11 +279,11 @@ def test_failure_under_another_engine_is_retried(smoke_run, smoke_case, tmp_path
 
 @pytest.mark.liggghts
 def test_stage_runs_reuse_a_cached_failure_unless_retry_failed(smoke_run, smoke_case, tmp_path):
-    """The stages' --retry-failed (backends.using(retry_failed=True), as run_options sets it): a job
+    """The stages' --retry-failed (Runner(retry_failed=True), as run_options builds it): a job
     whose record says failed is run again at its own seed; without it the record is reused."""
     import pandas as pd
 
-    from rkbcal.run import workdir
+    from rkbcal.run.runner import Runner
 
     w = tmp_path / "w"
     src, final = copy_job(smoke_run, w, smoke_case)
@@ -294,11 +294,10 @@ def test_stage_runs_reuse_a_cached_failure_unless_retry_failed(smoke_run, smoke_
     defaults = smoke_case.defaults()
     design = pd.DataFrame([{"point": 1, **{f.symbol: defaults[f.name] for f in smoke_case.factors}}])
     replay = Replay(src)
-    with backends.using(replay, retries=0):
-        runs = workdir.run_points(smoke_case, design, w, repeats=1, stage="test")
+    runs = Runner(w, backend=replay, retries=0).run_points(smoke_case, design, repeats=1, stage="test")
     assert replay.runs == 0 and list(runs["status"]) == ["failed"]
-    with backends.using(replay, retries=0, retry_failed=True):
-        runs = workdir.run_points(smoke_case, design, w, repeats=1, stage="test")
+    runs = Runner(w, backend=replay, retries=0, retry_failed=True).run_points(smoke_case, design, repeats=1,
+                                                                              stage="test")
     assert replay.runs == 1 and list(runs["status"]) == ["ok"] and list(runs["seed"]) == [0]
     assert jobs.load_result(final)["status"] == "ok" and leftovers(w) == []
 

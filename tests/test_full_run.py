@@ -23,6 +23,7 @@ from click.testing import CliRunner
 from rkbcal import pipeline, testing
 from rkbcal.cli import main
 from rkbcal.errors import InputError
+from rkbcal.run.runner import Runner
 
 ROOT = Path(__file__).resolve().parent.parent
 RKB = ROOT / "cases" / "rkb.toml"
@@ -97,7 +98,7 @@ def test_factor_rule():
 def test_fake_full_run_end_to_end_and_resume(fake_engine, tmp_path):
     w = tmp_path / "w"
     lines = []
-    out = pipeline.full_run(SMOKE, w, lab=LAB, jobs=2, preset="smoke", stage_options=FAST, echo=lines.append)
+    out = pipeline.full_run(w, SMOKE, runner=Runner(w, jobs=2), lab=LAB, preset="smoke", stage_options=FAST, echo=lines.append)
     assert [s.stage for s in out.stages] == list(pipeline.STAGES)
     assert all(s.status == "done" for s in out.stages), out.stages
     assert out.decisions["screen_significant"][:2] == ["C", "D"]
@@ -121,7 +122,7 @@ def test_fake_full_run_end_to_end_and_resume(fake_engine, tmp_path):
 
     # resume: nothing is simulated again, the same answer comes out
     started = fake_engine.started
-    again = pipeline.full_run(SMOKE, w, lab=LAB, jobs=2, preset="smoke", stage_options=FAST)
+    again = pipeline.full_run(w, SMOKE, runner=Runner(w, jobs=2), lab=LAB, preset="smoke", stage_options=FAST)
     assert fake_engine.started == started
     assert again.new_jobs == 0
     assert again.decisions["recommended"] == pytest.approx(out.decisions["recommended"])
@@ -129,7 +130,7 @@ def test_fake_full_run_end_to_end_and_resume(fake_engine, tmp_path):
 
 def test_one_significant_factor_is_topped_up_by_t(monkeypatch, tmp_path):
     install_fake(monkeypatch, response=c_only_response)
-    out = pipeline.full_run(SMOKE, tmp_path / "w", preset="smoke", stage_options=FAST)
+    out = pipeline.full_run(tmp_path / "w", SMOKE, preset="smoke", stage_options=FAST)
     sig = out.decisions["screen_significant"]
     chosen = out.decisions["ascent_factors"]
     assert len(chosen) >= 2 and chosen[: len(sig)] == sig[: len(chosen)]
@@ -142,7 +143,7 @@ def test_one_significant_factor_is_topped_up_by_t(monkeypatch, tmp_path):
 
 
 def test_forced_factors(fake_engine, tmp_path):
-    out = pipeline.full_run(SMOKE, tmp_path / "w", preset="smoke", stage_options={**FAST, "factors": "C,E"})
+    out = pipeline.full_run(tmp_path / "w", SMOKE, preset="smoke", stage_options={**FAST, "factors": "C,E"})
     assert out.decisions["ascent_factors"] == "C,E"
     region = pd.read_csv(tmp_path / "w" / "ascent" / "region.csv")
     assert list(region["symbol"]) == ["C", "E"]
@@ -153,7 +154,7 @@ def test_different_case_in_workdir_is_refused(fake_engine, tmp_path):
     w.mkdir()
     (w / "case.toml").write_text(RKB.read_text())
     with pytest.raises(InputError, match="different case.toml"):
-        pipeline.full_run(SMOKE, w, preset="smoke")
+        pipeline.full_run(w, SMOKE, preset="smoke")
     assert fake_engine.started == 0
 
 

@@ -23,8 +23,9 @@ from rkbcal import pipeline, report
 from rkbcal.cli import main
 from rkbcal.stages.ascent import ascent
 from rkbcal.stages.ccd import ccd
-from rkbcal.stages.optimize import optimize_stage
+from rkbcal.stages.optimize import optimize
 from rkbcal.stages.screen import screen
+from rkbcal.run.runner import Runner
 
 from test_full_run import FAST, LAB, SMOKE, install_fake
 
@@ -53,10 +54,10 @@ def one_error_line(res, *words):
 def paper_w(tmp_path_factory):
     """screen/ascent/ccd from Tables 3, 5, 6, then optimize: the paper's chain without the engine."""
     w = tmp_path_factory.mktemp("paper") / "W"
-    screen(RKB, w, results=TABLE3)
+    screen(w, RKB, results=TABLE3)
     ascent(w, results=TABLE5)
     ccd(w, results=TABLE6)
-    optimize_stage(w, seeds=2, iterations=300)
+    optimize(w, seeds=2, iterations=300)
     return w
 
 
@@ -67,7 +68,7 @@ def fake_w(tmp_path_factory):
     try:
         fake = install_fake(mp, ranks=2, wall=90.0)
         w = tmp_path_factory.mktemp("fake") / "W"
-        pipeline.full_run(SMOKE, w, lab=LAB, jobs=2, preset="smoke", stage_options=FAST)
+        pipeline.full_run(w, SMOKE, runner=Runner(w, jobs=2), lab=LAB, preset="smoke", stage_options=FAST)
     finally:
         mp.undo()
     return w, fake
@@ -270,10 +271,11 @@ def test_report_renders_in_chromium(fake_w, tmp_path):
 def test_register_adds_both_commands():
     import click
 
-    from rkbcal.cli.report import register
+    from rkbcal.cli import full_run, report
 
     group = click.Group("g")
-    register(group)
+    report.register(group)
+    full_run.register(group)
     assert {"report", "full-run"} <= set(group.commands)
     res = CliRunner().invoke(group, ["report", "--help"])
     assert res.exit_code == 0 and "--out" in res.output

@@ -31,6 +31,7 @@ import pytest
 from click.testing import CliRunner
 
 from rkbcal.run import backends, engine, jobs, lock, workdir
+from rkbcal.run.runner import Runner
 from rkbcal.stats import designs
 from rkbcal.case import load_case
 from rkbcal.cli import main
@@ -118,9 +119,7 @@ def fake_liggghts(tmp_path, monkeypatch):
     monkeypatch.setenv("FAKE_SLEEP", "0.05")
     for k in ("FAKE_FAIL_KEYS", "FAKE_HANG_KEYS", "FAKE_LOSE_KEYS", "RKBCAL_NO_PDEATHSIG"):
         monkeypatch.delenv(k, raising=False)
-    engine.clear_stop()
     yield exe
-    engine.clear_stop()
 
 
 def deck_key(case, point, seed) -> str:
@@ -196,18 +195,22 @@ def test_jobs_default_is_cores_over_ranks(monkeypatch, tmp_path):
 
     seen = {}
 
-    def fake_screen(case_path, w, **kw):
-        seen.update(kw)
+    def fake_screen(w, case=None, *, runner, **kw):
+        seen["runner"] = runner
         raise InputError("stop here (test)")
 
     monkeypatch.setattr(scr, "screen", fake_screen)
     cores = backends.cores()
     cli("screen", SMOKE, "--workdir", tmp_path / "a")
-    assert seen["jobs"] == max(1, cores)
+    r = seen["runner"]
+    assert r.jobs == max(1, cores) and r.retries == 1 and r.ranks is None and r.backend is backends.LOCAL
     cli("screen", SMOKE, "--workdir", tmp_path / "b", "--mpi", 2)
-    assert seen["jobs"] == max(1, cores // 2) and seen["ranks"] == 2
-    cli("screen", SMOKE, "--workdir", tmp_path / "c", "--jobs", 3)
-    assert seen["jobs"] == 3
+    assert seen["runner"].jobs == max(1, cores // 2) and seen["runner"].ranks == 2
+    cli("screen", SMOKE, "--workdir", tmp_path / "c", "--jobs", 3, "--retries", 0, "--timeout", 60)
+    assert (seen["runner"].jobs, seen["runner"].retries, seen["runner"].timeout) == (3, 0, 60.0)
+    # the library's defaults are the CLI's: the same jobs (at run time, for the case's ranks) and retries
+    lib = Runner(tmp_path / "d")
+    assert lib.retries == 1 and lib.workers(load_case(SMOKE)) == max(1, cores)
     for cmd in ("screen", "ascent", "ccd", "validate", "study", "run"):
         res = cli(cmd, "--help")
         assert res.exit_code == 0
@@ -303,7 +306,7 @@ def test_second_writer_refused_and_a_dead_holder_does_not_stick(fake_liggghts, t
     holder = subprocess.Popen([sys.executable, "-c", f"""
 import sys, time
 sys.path.insert(0, {str(ROOT)!r})
-from rkbcal import lock
+from rkbcal.run import lock
 with lock.hold({str(w)!r}, "rkbcal screen (test holder)"):
     print("held", flush=True)
     time.sleep(120)
@@ -324,11 +327,15 @@ with lock.hold({str(w)!r}, "rkbcal screen (test holder)"):
         holder.wait()
 
 
-def test_lock_is_reentrant_in_a_process(tmp_path):
-    with lock.hold(tmp_path, "outer"):
-        with lock.hold(tmp_path, "inner"):
+def test_lock_is_reentrant_through_its_object_only(tmp_path):
+    held = lock.WorkdirLock(tmp_path, "outer")
+    with held.held():
+        with held.held("inner"):  # a stage's runs inside its CLI command: the run context's one lock
             assert lock.is_locked(tmp_path)
         assert lock.holder(tmp_path)["command"] == "outer"
+        with pytest.raises(InputError, match="in use by `outer`"):  # nothing is shared through the process
+            with lock.hold(tmp_path, "another"):
+                pass
     assert not lock.is_locked(tmp_path) and lock.holder(tmp_path) is None
 
 
@@ -520,23 +527,23 @@ def test_orphan_recorded_by_a_dead_driver_is_killed(fake_liggghts, tmp_path, mon
 
 
 def test_interrupted_run_leaves_no_record(fake_liggghts, tmp_path, monkeypatch):
-    """stop_all while a run is in flight: engine.Interrupted, no result.json, no scratch dir."""
+    """The run context's stop while a run is in flight: engine.Interrupted, no result.json, no scratch dir."""
     monkeypatch.setenv("FAKE_SLEEP", "30")
     case = load_case(SMOKE)
     box = {}
 
     def go():
         try:
-            box["r"] = jobs.run_job(case, case.defaults(), 0, tmp_path)
+            box["r"] = jobs.run_job(case, case.defaults(), 0, tmp_path, stop=stop)
         except BaseException as exc:  # noqa: BLE001
             box["e"] = exc
 
+    stop = engine.Stop()
     t = threading.Thread(target=go)
     t.start()
     assert wait_until(lambda: processes_of(fake_liggghts), 10)
-    engine.stop_all()
+    stop.set()
     t.join(20)
-    engine.clear_stop()
     assert isinstance(box.get("e"), engine.Interrupted), box
     assert not processes_of(fake_liggghts)
     assert not list((tmp_path / "jobs").iterdir())
@@ -609,7 +616,7 @@ def test_slurm_ctrl_c_cancels_and_a_cancelled_job_is_a_status(slurm_cluster, fak
 def _run_two_seeds(w: Path, backend) -> pd.DataFrame:
     case = load_case(SMOKE)
     design = pd.DataFrame([{"point": 1, **{f.symbol: f.default for f in case.factors}}])
-    return workdir.run_points(case, design, w, repeats=2, jobs_n=2, backend=backend, stage="test")
+    return Runner(w, backend=backend, jobs=2).run_points(case, design, repeats=2, stage="test")
 
 
 @pytest.mark.liggghts

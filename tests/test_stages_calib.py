@@ -64,7 +64,7 @@ def one_error_line(result) -> str:
 def optimized(tmp_path_factory):
     """optimize on the Table 6 model (the paper's Eq. 4) with the measured 22.1 deg."""
     w = make_workdir(tmp_path_factory.mktemp("opt"))
-    return w, opt.optimize_stage(w)
+    return w, opt.optimize(w)
 
 
 # --------------------------------------------------------------------------- the objective and its level set
@@ -224,14 +224,14 @@ def test_figures_and_report_are_written(optimized):
 
 def test_optimize_is_reproducible(optimized, tmp_path):
     w, out = optimized
-    again = opt.optimize_stage(make_workdir(tmp_path), seeds=5)
+    again = opt.optimize(make_workdir(tmp_path), seeds=5)
     cols = ["C", "D", "relative_error", "iterations_to_1e-6"]
     pd.testing.assert_frame_equal(again.summary[cols], out.summary[cols])
 
 
 def test_axial_region_reaches_past_the_factorial_box(tmp_path):
     w = make_workdir(tmp_path)
-    out = opt.optimize_stage(w, region="axial", seeds=2, iterations=300)
+    out = opt.optimize(w, region="axial", seeds=2, iterations=300)
     lo, _ = out.span["D"]
     assert lo < 0.02 - 1e-3  # the axial box goes down to 0.03 - 0.01 * sqrt(2)
     assert np.all(np.abs(out.solutions["predicted_repose_angle"] - TARGET) <= 0.01)
@@ -450,7 +450,7 @@ def test_natural_search_space_reproduces_table7_ordering(tmp_path):
     # in natural units GWO's steps are badly scaled (C ~ 0.1, D ~ 0.03) and it is slow,
     # as in the paper's Table 7 (FPA 36, GWO 840 iterations to RE < 1e-6)
     w = make_workdir(tmp_path)
-    s = opt.optimize_stage(w, space="natural", plots=False).summary.set_index("algorithm")
+    s = opt.optimize(w, space="natural", plots=False).summary.set_index("algorithm")
     assert (s["space"] == "natural").all()
     assert s.loc["fpa", "iterations_to_1e-6_median"] < s.loc["gwo", "iterations_to_1e-6_median"]
     assert s.loc["gwo", "iterations_to_1e-6_median"] > 500
@@ -458,14 +458,14 @@ def test_natural_search_space_reproduces_table7_ordering(tmp_path):
 
 def test_coded_search_space_reports_natural_units(tmp_path):
     w = make_workdir(tmp_path)
-    out = opt.optimize_stage(w, space="coded", seeds=3, iterations=400)
+    out = opt.optimize(w, space="coded", seeds=3, iterations=400)
     s = out.summary.set_index("algorithm")
     assert (s["space"] == "coded").all()
     assert (s.loc[["gwo", "fpa"], "relative_error"] < 1e-6).all()
     assert np.all((s["C"] >= 0.1) & (s["C"] <= 0.16) & (s["D"] >= 0.02) & (s["D"] <= 0.04))
     np.testing.assert_allclose(table6_model().predict(s[["C", "D"]].to_numpy()), TARGET, atol=TARGET * 1e-6)
     with pytest.raises(InputError, match="unknown space"):
-        opt.optimize_stage(w, space="polar")
+        opt.optimize(w, space="polar")
 
 
 # --------------------------------------------------------------------------- --target, unreachable targets, TOST (issue 12)

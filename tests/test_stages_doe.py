@@ -32,6 +32,7 @@ from rkbcal.stats.rsm import QuadraticModel, eval_polynomial
 from rkbcal.stages.ascent import ascent
 from rkbcal.stages.ccd import ccd
 from rkbcal.stages.screen import screen
+from rkbcal.run.runner import Runner
 
 ROOT = Path(__file__).resolve().parent.parent
 RKB = ROOT / "cases" / "rkb.toml"
@@ -94,7 +95,7 @@ def assert_runs_consistent(w: Path, stage: str):
 @pytest.fixture(scope="module")
 def paper_chain(tmp_path_factory):
     w = tmp_path_factory.mktemp("paper")
-    s = screen(RKB, w, results=TABLE3)
+    s = screen(w, RKB, results=TABLE3)
     a = ascent(w, results=TABLE5)
     c = ccd(w, results=TABLE6)
     return w, s, a, c
@@ -124,7 +125,7 @@ def test_screen_table3_significance(paper_chain):
 
 def test_screen_table3_as_printed(tmp_path):
     """As printed, A is unbalanced (not a PB column): said so, and D misses 0.05 (p 0.055)."""
-    s = screen(RKB, tmp_path, results=TABLE3_PRINTED)
+    s = screen(tmp_path, RKB, results=TABLE3_PRINTED)
     assert s.significant == ["C"] and s.pareto_order[:2] == ["C", "D"]
     assert any("not orthogonal" in n for n in s.notes)
 
@@ -188,14 +189,14 @@ def test_results_by_factor_name(tmp_path):
     t6 = pd.read_csv(TABLE6).rename(columns={"C": "static_friction_pp", "D": "rolling_friction_pp"})
     f = tmp_path / "t6.csv"
     t6.drop(columns=["C_coded", "D_coded", "point"]).to_csv(f, index=False)
-    out = ccd(tmp_path / "w", case_path=RKB, results=f)
+    out = ccd(tmp_path / "w", case=RKB, results=f)
     assert out.model.coefficients["C"] == pytest.approx(EQ4["C"], abs=0.01)
     assert out.model.statistics.df_pure_error == 4  # centre rows grouped into one point
 
 
 def test_paper_chain_reproducible(paper_chain, tmp_path):
     w, *_ = paper_chain
-    screen(RKB, tmp_path, results=TABLE3)
+    screen(tmp_path, RKB, results=TABLE3)
     ascent(tmp_path, results=TABLE5)
     ccd(tmp_path, results=TABLE6)
     for name in ("screen/design.csv", "screen/runs.csv", "screen/effects.csv", "screen/significant.csv",
@@ -224,7 +225,7 @@ def test_ccd_design_equals_table6(fake_engine, tmp_path):
     region.parent.mkdir(parents=True)
     region.write_text("symbol,name,low,high,centre,half_range\nC,static_friction_pp,0.1,0.16,0.13,0.03\n"
                       "D,rolling_friction_pp,0.02,0.04,0.03,0.01\n")
-    out = ccd(tmp_path, case_path=RKB, repeats=1)
+    out = ccd(tmp_path, case=RKB, repeats=1)
     t6 = pd.read_csv(TABLE6)
     design = pd.read_csv(tmp_path / "ccd" / "design.csv")
     assert len(design) == 13
@@ -247,7 +248,7 @@ def test_ccd_design_equals_table6(fake_engine, tmp_path):
 @pytest.fixture
 def fake_chain(fake_engine, tmp_path):
     w = tmp_path / "w"
-    s = screen(SMOKE, w, repeats=2, jobs=2)
+    s = screen(w, SMOKE, runner=Runner(w, jobs=2), repeats=2)
     a = ascent(w, steps=5, repeats=1)
     c = ccd(w, center_points=3, repeats=1)
     return w, s, a, c
@@ -295,7 +296,7 @@ def test_ascent_direction_follows_coefficients(fake_chain):
 
 def test_ascent_forced_factors_and_up_direction(fake_engine, tmp_path):
     w = tmp_path / "w"
-    screen(SMOKE, w, repeats=1)
+    screen(w, SMOKE, repeats=1)
     a = ascent(w, factors="C", direction="up", steps=3, repeats=1)
     assert a.symbols == ["C"] and a.sign == 1
     assert list(pd.read_csv(w / "ascent" / "path.csv")["C"]) == pytest.approx([0.4, 0.55, 0.7])
@@ -306,7 +307,7 @@ def test_ascent_forced_factors_and_up_direction(fake_engine, tmp_path):
 
 def test_ascent_stops_at_physical_range(fake_engine, tmp_path):
     w = tmp_path / "w"
-    screen(SMOKE, w, repeats=1)
+    screen(w, SMOKE, repeats=1)
     a = ascent(w, factors="C,D", steps=8, step=0.5, repeats=1)  # C: 0.4, 0.25, 0.1, -0.05 ...
     assert len(a.path) == 3 and any("physical" in n for n in a.notes)
     assert (a.path["C"] > 0).all()
@@ -321,7 +322,7 @@ def test_resume_does_not_start_the_engine(fake_chain, fake_engine, monkeypatch):
         raise InputError("LIGGGHTS engine not found (test)")
 
     monkeypatch.setattr(engine, "find_liggghts", no_engine)
-    s2 = screen(SMOKE, w, repeats=2)
+    s2 = screen(w, SMOKE, repeats=2)
     a2 = ascent(w, steps=5, repeats=1)
     c2 = ccd(w, center_points=3, repeats=1)
     assert fake_engine.started == started
@@ -333,7 +334,7 @@ def test_resume_does_not_start_the_engine(fake_chain, fake_engine, monkeypatch):
 def test_resume_with_real_run_job_needs_no_engine(fake_engine, tmp_path, monkeypatch):
     """The real jobs.run_job on a W whose jobs all have results: no engine lookup at all."""
     w = tmp_path / "w"
-    screen(SMOKE, w, repeats=1)
+    screen(w, SMOKE, repeats=1)
     monkeypatch.setattr(jobs, "run_job", fake_engine.real_run_job)
     monkeypatch.setenv("RKBCAL_LIGGGHTS", str(tmp_path / "no-such-liggghts"))
 
@@ -341,13 +342,17 @@ def test_resume_with_real_run_job_needs_no_engine(fake_engine, tmp_path, monkeyp
         raise InputError("LIGGGHTS engine not found (test)")
 
     monkeypatch.setattr(engine, "find_liggghts", no_engine)
-    out = screen(SMOKE, w, repeats=1)
+    out = screen(w, SMOKE, repeats=1)
     assert out.n_valid == 13
 
 
 def test_failed_runs_are_skipped_and_listed(fake_engine, tmp_path):
     fake_engine.fail = lambda point, seed: seed == 1 and point["static_friction_pp"] > 0.6
-    out = screen(SMOKE, tmp_path, repeats=2)
+    # the library's default is the CLI's: one retry with seed + 1000, and here every retry passes
+    retried = screen(tmp_path / "default", SMOKE, repeats=2)
+    assert retried.n_valid == 26 and not retried.failed
+    assert sorted(pd.read_csv(tmp_path / "default" / "screen" / "runs.csv")["seed"])[-6:] == [1001] * 6
+    out = screen(tmp_path, SMOKE, runner=Runner(tmp_path, retries=0), repeats=2)
     assert out.n_runs == 26 and out.n_valid == 20 and len(out.failed) == 6
     assert all(f["status"] == "failed" for f in out.failed)
     runs = pd.read_csv(tmp_path / "screen" / "runs.csv")
@@ -387,7 +392,7 @@ def test_stage_before_its_predecessor(tmp_path):
 
 def test_malformed_upstream_csv(tmp_path):
     w = tmp_path / "w"
-    screen(RKB, w, results=TABLE3)
+    screen(w, RKB, results=TABLE3)
     (w / "screen" / "effects.csv").write_text("symbol,coefficient,p\nC,abc,0.01\n")
     assert_bad_input(cli("ascent", "--workdir", w), "effects.csv", "coefficient")
     (w / "screen" / "effects.csv").write_text("just,garbage\n\"unterminated\n")
@@ -456,12 +461,12 @@ def test_nothing_significant(tmp_path):
 
 
 def test_different_case_refused(tmp_path):
-    screen(RKB, tmp_path, results=TABLE3)
+    screen(tmp_path, RKB, results=TABLE3)
     assert_bad_input(cli("ascent", "--workdir", tmp_path, "--case", SMOKE), "different case.toml")
 
 
 def test_ccd_needs_two_factors(tmp_path):
-    screen(RKB, tmp_path, results=TABLE3)
+    screen(tmp_path, RKB, results=TABLE3)
     ascent(tmp_path, results=TABLE5, factors="C")
     assert_bad_input(cli("ccd", "--workdir", tmp_path), "at least 2 factors")
 

@@ -24,6 +24,7 @@ from rkbcal.errors import InputError
 from rkbcal.run.geometry import layout
 from rkbcal.stages import study as st
 from rkbcal.util import atomic_write_text
+from rkbcal.run.runner import Runner
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "cases" / "smoke.toml"
@@ -296,7 +297,8 @@ def fake_engine(monkeypatch):
 
 def test_fake_study_end_to_end(fake_engine, tmp_path):
     w = tmp_path / "w"
-    out = st.study(SMOKE, w, speeds="0.004,0.014,0.054", repeats=2, jobs_n=2, dump_interval=1.0, fixed_moment=5.0)
+    out = st.study(w, SMOKE, runner=Runner(w, jobs=2), speeds="0.004,0.014,0.054", repeats=2, dump_interval=1.0,
+                   fixed_moment=5.0)
     assert fake_engine.started == 3 * 2 + 1  # 0.014 is the case's speed: its seed 0 is the adaptive reference
     folder = w / "study"
     for name in ("lift_speed.csv", "lift_speed_summary.csv", "lift_speed_anova.csv", "lift_speed.png", "moment.csv",
@@ -335,13 +337,13 @@ def test_fake_study_end_to_end(fake_engine, tmp_path):
     assert rec.loc["lift_speed", "value"] == 0.014 and "within 0.5 deg" in rec.loc["lift_speed", "rule"]
 
     # resume: nothing reruns, same answers
-    again = st.study(SMOKE, w, speeds="0.004,0.014,0.054", repeats=2, dump_interval=1.0, fixed_moment=5.0)
+    again = st.study(w, SMOKE, speeds="0.004,0.014,0.054", repeats=2, dump_interval=1.0, fixed_moment=5.0)
     assert fake_engine.started == 7
     assert again.moment["t_star"] == m["t_star"]
 
 
 def test_fake_study_reference_run_when_case_speed_not_swept(fake_engine, tmp_path):
-    out = st.study(SMOKE, tmp_path / "w", speeds="0.034,0.054", repeats=1, dump_interval=1.0, fixed_moment=5.0)
+    out = st.study(tmp_path / "w", SMOKE, speeds="0.034,0.054", repeats=1, dump_interval=1.0, fixed_moment=5.0)
     assert fake_engine.started == 2 + 1 + 1  # sweep, adaptive reference at 0.014, moment run
     assert math.isnan(out.anova["p"]) and any("ANOVA" in n for n in out.notes)
     assert len(out.runs) == 2 and out.moment["speed"] == 0.014
@@ -352,7 +354,7 @@ def test_study_refuses_a_different_case_in_the_workdir(fake_engine, tmp_path):
     w.mkdir()
     (w / "case.toml").write_text((ROOT / "cases" / "rkb.toml").read_text())
     with pytest.raises(InputError, match="different case.toml"):
-        st.study(SMOKE, w, speeds="0.014", repeats=1, dump_interval=1.0, fixed_moment=5.0)
+        st.study(w, SMOKE, speeds="0.014", repeats=1, dump_interval=1.0, fixed_moment=5.0)
 
 
 def test_cli_study_fake(fake_engine, tmp_path):
@@ -378,7 +380,8 @@ def test_cli_study_bad_input_exit_2(fake_engine, tmp_path, args, words):
 @pytest.mark.liggghts
 def test_real_smoke_study(tmp_path):
     w = tmp_path / "w"
-    out = st.study(SMOKE, w, speeds="0.014,0.054", repeats=1, jobs_n=2, dump_interval=0.5, fixed_moment=5.0)
+    out = st.study(w, SMOKE, runner=Runner(w, jobs=2), speeds="0.014,0.054", repeats=1, dump_interval=0.5,
+                   fixed_moment=5.0)
     assert out.runs["status"].tolist() == ["ok", "ok"], out.runs["message"].tolist()
     assert out.runs["repose_angle"].between(5, 60).all()
     # faster lift, less simulated time to rest

@@ -16,7 +16,6 @@ from .common import (
     stage_repeats,
 )
 from .common import num as _f
-from .common import progress as _progress
 
 
 @click.command("ascent")
@@ -33,15 +32,14 @@ from .common import progress as _progress
               help="Move the factors with screening p < ALPHA instead of W/screen/significant.csv.")
 @click.option("--direction", default="auto", show_default=True, type=click.Choice(["auto", "up", "down"]),
               help="auto: toward the measured RPA from the first-order model's prediction at the start.")
-def ascent_cmd(workdir, jobs_n, repeats, results, results_convention, target_se, ranks, timeout, quiet, case_path, step,
-               steps, factors, alpha, direction):
+def ascent_cmd(runner, workdir, repeats, results, results_convention, target_se, case_path, step, steps, factors,
+               alpha, direction):
     """Steepest ascent along the significant factors; writes the CCD region."""
     from ..stages.ascent import ascent
 
     repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ascent", results=results)
-    out = ascent(workdir, case_path=case_path, jobs=jobs_n, results=results, results_convention=results_convention, repeats=repeats, step=step,
-                 steps=steps, factors=factors, alpha=alpha, direction=direction, ranks=ranks, timeout=timeout,
-                 progress=None if quiet else _progress)
+    out = ascent(workdir, case_path, runner=runner, results=results, results_convention=results_convention,
+                 repeats=repeats, step=step, steps=steps, factors=factors, alpha=alpha, direction=direction)
     click.echo(runs_line("ascent", out))
     if not out.external:
         word = "ascent" if out.sign > 0 else "descent"

@@ -6,7 +6,6 @@ import click
 
 from ..limits import MAX_BUDGET, MAX_SEED
 from .common import RESULTS_CONVENTION, Finite, echo_footer, num, run_options
-from .common import progress as _progress
 
 
 def _f(v, fmt=".4g") -> str:
@@ -43,14 +42,15 @@ def _f(v, fmt=".4g") -> str:
                                   "W/noise/noise.json of this case, else the case's run.noise_sd, else fitted).")
 @click.option("--case", "case_opt", default=None, type=click.Path(dir_okay=False),
               help="Same as CASE.")
-def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors, initial, seed, results, results_convention, scale,
-                  target, noise_sd, case_opt, ranks, timeout, quiet):
+def calibrate_cmd(runner, case_path, workdir, budget, tolerance, batch, factors, initial, seed, results,
+                  results_convention, scale, target, noise_sd, case_opt):
     """Calibrate the significant factors directly on DEM runs with a Gaussian-process surrogate.
 
     Stops when the posterior gives the best point a >= 95 % probability of meeting the tolerance and a
     confirmation run agrees (status converged), or when the budget is spent or the target is out of the
-    box's reach (an empty 95 % solution set with 8 runs near the closest approach) (status not_converged,
-    exit code 0; the best point so far is in W/calibrate/summary.csv)."""
+    box's reach: an empty 95 % solution set, and 8 runs near the closest approach whose own t-interval
+    excludes the band (status not_converged, exit code 0; the best point so far is in
+    W/calibrate/summary.csv)."""
     from ..errors import InputError
     from ..stages.calibrate import calibrate
 
@@ -72,10 +72,10 @@ def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors,
     def symbols_of(row):
         return [k for k in row if len(k) == 1 and k.isupper()]
 
-    out = calibrate(case_path or case_opt, workdir, factors=factors, budget=budget, tolerance=tolerance,
-                    jobs=jobs_n, batch=batch, initial=initial, seed=seed, results=results, results_convention=results_convention, scale=scale,
-                    ranks=ranks, timeout=timeout, progress=None if quiet else _progress, on_step=on_step,
-                    target=target, noise_sd=noise_sd)
+    out = calibrate(workdir, case_path or case_opt, runner=runner, factors=factors, budget=budget,
+                    tolerance=tolerance, batch=batch, initial=initial, seed=seed, results=results,
+                    results_convention=results_convention, scale=scale, on_step=on_step, target=target,
+                    noise_sd=noise_sd)
     box = ", ".join(f"{r.symbol} {_f(r.low)}..{_f(r.high)} ({r.scale})" for r in out.box.itertuples())
     where = "the lab angle" if out.target_source == "lab" else "--target"
     click.echo(f"calibrate: case {out.case_name}, {box}; target {_f(out.target)} deg ({where}) "

@@ -16,7 +16,6 @@ from .common import (
     stage_repeats,
 )
 from .common import num as _f
-from .common import progress as _progress
 
 
 @click.command("ccd")
@@ -30,15 +29,14 @@ from .common import progress as _progress
               help="Factors of the model when the region comes from --results (default: those that vary).")
 @click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
               help="Significance level for marking model terms (default: the case's run.alpha).")
-def ccd_cmd(workdir, jobs_n, repeats, results, results_convention, target_se, ranks, timeout, quiet, case_path,
-            center_points, factors, alpha):
+def ccd_cmd(runner, workdir, repeats, results, results_convention, target_se, case_path, center_points, factors,
+            alpha):
     """Rotatable central composite design over the ascent's region; fits the quadratic model."""
     from ..stages.ccd import ccd
 
     repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ccd", results=results)
-    out = ccd(workdir, case_path=case_path, jobs=jobs_n, results=results, results_convention=results_convention, repeats=repeats,
-              center_points=center_points, factors=factors, alpha=alpha, ranks=ranks, timeout=timeout,
-              progress=None if quiet else _progress)
+    out = ccd(workdir, case_path, runner=runner, results=results, results_convention=results_convention,
+              repeats=repeats, center_points=center_points, factors=factors, alpha=alpha)
     m, st, can = out.model, out.model.statistics, out.model.canonical
     click.echo(runs_line("ccd", out) + f", alpha {out.alpha:.5g}")
     click.echo("region: " + ", ".join(f"{r.symbol} {_f(r.low)}..{_f(r.high)}" for r in out.region.itertuples()))

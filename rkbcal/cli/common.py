@@ -2,10 +2,10 @@
 
 ``run_options(stage)`` is the one definition of the options of every command that
 runs simulations (--jobs, --mpi, --timeout, --retries, --backend and the SLURM
-options, --quiet). The command it wraps runs inside a *run context*: the chosen
-backend, retries and ranks as process-wide defaults (``backends.using``), W locked
-with its ``W/<stage>/stage.log`` open (``lock.session``), a progress display,
-and SIGTERM/SIGHUP turned into a clean stop (every run killed or cancelled,
+options, --quiet). From them it builds one :class:`rkbcal.run.runner.Runner` and hands
+it to the command as ``runner``, inside a *run context*: W locked with its
+``W/<stage>/stage.log`` open (``Runner.session``), the runner's progress shown by a
+display, and SIGTERM/SIGHUP turned into a clean stop (every run killed or cancelled,
 finished runs kept, exit code 143) as Ctrl-C is (exit code 130).
 """
 
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 import signal
 import sys
 import threading
@@ -88,16 +87,9 @@ def run_line(done: int, total: int, result: dict, label: str = "") -> str:
     return f"[{done}/{total}] {label}{result.get('status')} {shown} job {result.get('job_id')}{tail}{msg}"
 
 
-_DISPLAY: "ProgressDisplay | None" = None
-
-
-def progress(done: int, total: int, result: dict, label: str = "") -> None:
-    """The progress callback the stage CLIs pass to their stages: the run context's display
-    if there is one, else one stderr line per finished simulation."""
-    if _DISPLAY is not None:
-        _DISPLAY(done, total, result, label)
-    else:
-        click.echo(run_line(done, total, result, label), err=True)
+def echo_run_line(done: int, total: int, result: dict, label: str = "") -> None:
+    """Progress without a display: one stderr line per finished simulation."""
+    click.echo(run_line(done, total, result, label), err=True)
 
 
 def _clock(seconds: float | None) -> str:
@@ -151,10 +143,8 @@ class ProgressDisplay:
 
     def counts(self) -> dict:
         if self.backend is not None:
-            return self.backend.counts()
-        from ..run import engine
-
-        return {"running": engine.active_runs(), "queued": 0}
+            return self.backend.counts()  # the runner's: its backend's counts with its own stop
+        return {"running": 0, "queued": 0}
 
     def status(self) -> str:
         elapsed = time.monotonic() - self.started
@@ -242,43 +232,47 @@ SLURM_OPTIONS = ("partition", "time_limit", "mem", "sbatch_args")
 
 
 def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: bool = True, quiet: bool = True,
-                retries: bool = True, forward: tuple[str, ...] | None = None,
-                check: Callable[[dict, object], None] | None = None):
+                retries: bool = True, check: Callable[[dict, object], None] | None = None,
+                label: Callable[[dict, str], str] | None = None):
     """Decorator: the run options of a command that simulates, and its run context.
 
-    ``forward``: the option names (``jobs_n``, ``ranks``, ``timeout``, ``quiet``) the command
-    function takes (default: all of those defined); the others reach the runs through
-    ``backends.using`` (e.g. --mpi for a stage whose function has no ``ranks``).
+    The command function gets ``runner`` (a :class:`rkbcal.run.runner.Runner` built from the
+    options, its progress going to the display) instead of ``jobs_n``, ``ranks``, ``timeout``,
+    ``retries``, ``retry_failed``, ``quiet`` and the backend options. Commands without --retries
+    run without retries. ``label(result, label)``: the progress line's label (full-run: the stage).
 
     ``check(kwargs, case)``: the command's own checks of its options, run by :func:`preflight`
     before W is locked (``case`` is the case it found, or None)."""
-    defined = [n for n, on in (("jobs_n", jobs), ("ranks", mpi), ("timeout", timeout), ("quiet", quiet)) if on]
-    forward = tuple(defined if forward is None else forward)
 
     def deco(func):
         @functools.wraps(func)
         def wrapper(**kwargs):
+            from ..run.runner import Runner
+
             be_name = kwargs.pop("backend", "local")
             n_retries = kwargs.pop("retries", None)
             # a command without --retries (`run`) takes its own --retry-failed: leave it to the command
             retry_failed = bool(kwargs.pop("retry_failed", False)) if retries else False
             slurm = {k: kwargs.pop(k, None) for k in SLURM_OPTIONS}
-            ranks = kwargs.get("ranks")
+            ranks = kwargs.pop("ranks", None)
+            jobs_n = kwargs.pop("jobs_n", None)
+            timeout_s = kwargs.pop("timeout", None)
+            is_quiet = bool(kwargs.pop("quiet", False))
             backend = make_backend(be_name, ranks_given=ranks is not None, **slurm)
-            if jobs and kwargs.get("jobs_n") is None:
-                kwargs["jobs_n"] = backend.default_jobs(ranks or _peek_ranks(kwargs))
+            if jobs and jobs_n is None:
+                jobs_n = backend.default_jobs(ranks or _peek_ranks(kwargs))
             workdir = kwargs.get("workdir") or "work"
-            detail = (f"backend {backend.describe()}" + (f" jobs {kwargs['jobs_n']}" if jobs else "")
+            detail = (f"backend {backend.describe()}" + (f" jobs {jobs_n}" if jobs else "")
                       + (f" mpi {ranks}" if ranks else "") + (f" retries {n_retries}" if retries else "")
                       + (" retry-failed" if retry_failed else ""))
-            call = {k: v for k, v in kwargs.items() if k in forward or k not in defined}
             preflight(kwargs, check)  # bad input stops here: no W, no lock file, no stage.log
-            ctx = run_context(stage, workdir, backend=backend, retries=n_retries if retries else None,
-                              ranks=ranks, quiet=bool(kwargs.get("quiet")), detail=detail,
-                              retry_failed=retry_failed)
-            ctx.display = quiet and not kwargs.get("quiet")  # a command without --quiet prints its own lines
+            runner = Runner(workdir, backend=backend, jobs=jobs_n if jobs else 1, ranks=ranks, timeout=timeout_s,
+                            retries=int(n_retries or 0) if retries else 0, retry_failed=retry_failed)
+            # a command without --quiet prints its own lines
+            ctx = run_context(stage, runner, quiet=is_quiet, detail=detail, display=quiet and not is_quiet,
+                              label=label)
             with ctx:
-                return func(**call)
+                return func(runner=runner, **kwargs)
 
         opts = [click.option("--backend", type=click.Choice(["local", "slurm"]), default="local", show_default=True,
                              help="Where runs execute: this machine, or one sbatch job per run on SLURM."),
@@ -379,36 +373,38 @@ def make_backend(name: str = "local", *, ranks_given: bool = False, partition=No
 
 
 class run_context:  # noqa: N801 -- used as a context manager
-    """Settings + lock + stage.log + progress display + clean stop on SIGINT/SIGTERM/SIGHUP."""
+    """A runner's stage session (lock + stage.log) + progress display + clean stop on SIGINT/SIGTERM/SIGHUP."""
 
-    def __init__(self, stage: str, workdir: str | os.PathLike, *, backend=None, retries: int | None = None,
-                 ranks: int | None = None, quiet: bool = False, detail: str = "", retry_failed: bool = False):
-        self.stage, self.workdir, self.backend = stage, Path(workdir), backend
-        self.retry_failed = retry_failed
-        self.retries, self.ranks, self.quiet, self.detail = retries, ranks, quiet, detail
-        self.display = not quiet
+    def __init__(self, stage: str, runner, *, quiet: bool = False, detail: str = "", display: bool = True,
+                 label: Callable[[dict, str], str] | None = None):
+        self.stage, self.runner, self.quiet, self.detail = stage, runner, quiet, detail
+        self.display = display and not quiet
+        self.label = label
         self._stack = None
+        self._display: ProgressDisplay | None = None
 
     def __enter__(self):
         from contextlib import ExitStack
 
-        from ..run import backends, engine, lock
-        from ..run.workdir import clean_workdir
-
-        global _DISPLAY
         stack = ExitStack()
+        runner = self.runner
         try:
-            stack.enter_context(backends.using(self.backend, retries=self.retries, ranks=self.ranks,
-                                               retry_failed=self.retry_failed))
-            self.session = stack.enter_context(lock.session(self.workdir, self.stage, detail=self.detail,
-                                                            on_first=clean_workdir))
-            engine.clear_stop()
+            self.session = stack.enter_context(runner.session(self.stage, detail=self.detail))
+            runner.stop.clear()
             if threading.current_thread() is threading.main_thread():
                 for sig in (signal.SIGTERM, signal.SIGHUP):
                     old = signal.signal(sig, _terminate)
                     stack.callback(signal.signal, sig, old)
             if self.display:
-                _DISPLAY = ProgressDisplay(self.stage, backend=self.backend)
+                self._display = ProgressDisplay(self.stage, backend=runner)
+            show = self._display if self._display is not None else echo_run_line
+            label = self.label
+            if self.quiet:
+                runner.progress = None
+            elif label is None:
+                runner.progress = show
+            else:
+                runner.progress = lambda done, total, result, text="": show(done, total, result, label(result, text))
         except BaseException:
             stack.close()
             raise
@@ -416,17 +412,15 @@ class run_context:  # noqa: N801 -- used as a context manager
         return self
 
     def __exit__(self, etype, exc, tb):
-        global _DISPLAY
-        display, _DISPLAY = _DISPLAY, None
+        display, self._display = self._display, None
+        self.runner.progress = None
         if isinstance(exc, KeyboardInterrupt):
-            from ..run import backends
-
-            backends.stop_everything()  # a stage that did not catch it (or it came between runs)
+            self.runner.interrupt()  # a stage that did not catch it (or it came between runs)
         if display is not None:
             display.close("" if exc is None else " (interrupted)" if isinstance(exc, KeyboardInterrupt)
                           else " (stopped)")
         session = getattr(self, "session", None)
-        self._stack.__exit__(etype, exc, tb)  # settings, signal handlers, the end line of stage.log, the lock
+        self._stack.__exit__(etype, exc, tb)  # signal handlers, the end line of stage.log, the lock
         if isinstance(exc, InputError) and session is not None and session.failed \
                 and "failed runs:" not in str(exc) \
                 and not any(str(f.get("job_id")) in str(exc) for f in session.failed):
@@ -437,7 +431,7 @@ class run_context:  # noqa: N801 -- used as a context manager
             what = "terminated" if code == 143 else "interrupted"
             c = session.counts if session is not None else {"runs": 0, "failed": 0}
             click.echo(f"rkbcal: {what}: every run was stopped; {c['runs'] - c['failed']} finished run(s) are "
-                       f"kept in {self.workdir / 'jobs'}; run the same command again to resume", err=True)
+                       f"kept in {self.runner.workdir / 'jobs'}; run the same command again to resume", err=True)
             raise click.exceptions.Exit(code)
         return False
 

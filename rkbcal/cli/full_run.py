@@ -8,7 +8,6 @@ from ..errors import InputError
 from ..limits import MAX_ASCENT_STEP, MAX_CENTER_POINTS, MAX_REPEATS, MAX_STEPS
 from ..pipeline import PRESETS
 from .common import Finite, run_options
-from .common import progress as _progress
 
 
 def _print_report(res) -> None:
@@ -46,19 +45,19 @@ def _check_full_run(kwargs, case) -> None:
               help="Simulations at the recommended point (default: preset, else the case's run.repeats).")
 @click.option("--factors", default=None, metavar="C,D",
               help="Force the ascent's factors instead of the rule (significant, topped up by |t| to two).")
-@run_options("pipeline", check=_check_full_run)
-def full_run_cmd(case_path, workdir, lab, preset, jobs_n, repeats, steps, step, center_points, validate_repeats,
-                 factors, ranks, timeout, quiet):
+@run_options("pipeline", check=_check_full_run, label=lambda result, label: label or result.get("stage", ""))
+def full_run_cmd(runner, case_path, workdir, lab, preset, repeats, steps, step, center_points, validate_repeats,
+                 factors):
     """lab -> screen -> ascent -> ccd -> optimize -> validate on W unattended, then W/report/report.html."""
     from ..pipeline import full_run, load_record
     from ..report import write_report
 
     options = {"ascent_steps": steps, "ascent_step": step, "ccd_center_points": center_points,
-               "validate_repeats": validate_repeats, "factors": factors, "ranks": ranks, "timeout": timeout}
+               "validate_repeats": validate_repeats, "factors": factors, "ranks": runner.ranks,
+               "timeout": runner.timeout}
     try:
-        full_run(case_path, workdir, lab=lab, jobs=jobs_n, repeats=repeats, quiet=quiet, preset=preset,
-                 stage_options=options, echo=click.echo,
-                 progress=lambda d, t, r: _progress(d, t, r, label=r.get("stage", "")))
+        full_run(workdir, case_path, runner=runner, lab=lab, repeats=repeats, preset=preset, stage_options=options,
+                 echo=click.echo)
     except InputError:
         # the chain stopped at a stage: the report still shows what finished (and the stopped stage)
         if (load_record(workdir) or {}).get("status") == "failed":

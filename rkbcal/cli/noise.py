@@ -6,7 +6,6 @@ import click
 
 from ..limits import MAX_REPEATS
 from .common import echo_footer, num, run_options
-from .common import progress as _progress
 
 
 def _f(v, fmt=".3g"):
@@ -23,15 +22,14 @@ def _f(v, fmt=".3g"):
               help="Work directory (jobs/ are shared with the stages; writes noise/).")
 @click.option("--no-plot", is_flag=True, help="Do not draw noise/noise.png.")
 @run_options("noise")
-def noise_cmd(case_path, sets, seeds, workdir, no_plot, jobs_n, ranks, timeout, quiet):
+def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot):
     """Run N seeds at one point: per-run sd of the angle with its 95 % CI, the mean with its CI, the
     estimator's share of the variance and the cost per run (CASE may be left out when W holds one)."""
     from ..case import parse_override
-    from ..stages.noise import noise_stage
+    from ..stages.noise import noise
 
-    out = noise_stage(case_path, workdir, seeds=seeds, sets=dict(parse_override(s) for s in sets),
-                      jobs_n=jobs_n, ranks=ranks, timeout=timeout, progress=None if quiet else _progress,
-                      plot=not no_plot)
+    out = noise(workdir, case_path, runner=runner, seeds=seeds, sets=dict(parse_override(s) for s in sets),
+                plot=not no_plot)
     r = out.report
     point = ", ".join(f"{s}={v:.5g}" for s, v in r["point"].items())
     click.echo(f"noise: case {r['case']}, {r['n']} valid of {r['n_runs']} runs (seeds 0..{seeds - 1}) at {point}")

@@ -30,9 +30,9 @@ from .common import (
 @target_option
 def optimize_cmd(workdir, case_path, seeds, iterations, population, region, space, target):
     """GWO and FPA on the CCD model (Table 7), the set of all optima, and the recommended point."""
-    from ..stages.optimize import RULE, optimize_stage
+    from ..stages.optimize import RULE, optimize
 
-    out = optimize_stage(workdir, case_path, seeds=seeds, iterations=iterations, population=population,
+    out = optimize(workdir, case_path, seeds=seeds, iterations=iterations, population=population,
                          region=region, space=space, target=target)
     symbols = list(out.region.symbols)
     click.echo(f"optimize: target {out.target:g} deg ({'--target' if target is not None else 'lab'}), "

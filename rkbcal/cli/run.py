@@ -25,13 +25,13 @@ RESULT_KEYS = ("status", "repose_angle", "repose_angle_left", "repose_angle_righ
 @click.option("--retry-failed", is_flag=True, help="Rerun a job whose record says failed or timeout.")
 @click.option("--json", "as_json", is_flag=True, help="Print result.json instead of a summary.")
 @run_options("run", jobs=False, quiet=False, retries=False)
-def run(case_path, sets, seed, workdir, ranks, timeout, retry_failed, as_json):
+def run(runner, case_path, sets, seed, workdir, retry_failed, as_json):
     """Run one raising-cylinder simulation of CASE and print its repose angle."""
     from ..run.jobs import VALID, job_dir, run_job
 
     case = case_with_overrides(case_path, sets)
-    result = run_job(case, case.defaults(), seed, workdir, ranks=ranks, timeout=timeout,
-                     retry_failed=retry_failed)
+    result = run_job(case, case.defaults(), seed, workdir, ranks=runner.ranks, timeout=runner.timeout,
+                     retry_failed=retry_failed, backend=runner.backend, stop=runner.stop, log=runner.log)
     path = job_dir(workdir, result["job_id"])
     if as_json:
         click.echo(json.dumps(result, indent=2, sort_keys=True))

@@ -14,7 +14,6 @@ from .common import (
     stage_repeats,
 )
 from .common import num as _f
-from .common import progress as _progress
 
 
 @click.command("screen")
@@ -25,16 +24,14 @@ from .common import progress as _progress
               help="Significance level (default: the case's run.alpha).")
 @click.option("--center-points", default=1, show_default=True, type=click.IntRange(0, MAX_CENTER_POINTS),
               help="Centre points added to the Plackett-Burman design.")
-def screen_cmd(case_path, workdir, jobs_n, repeats, results, results_convention, target_se, ranks, timeout, quiet,
-               alpha, center_points):
+def screen_cmd(runner, case_path, workdir, repeats, results, results_convention, target_se, alpha, center_points):
     """Plackett-Burman screening of the case's factors (copies CASE into the work directory;
     CASE may be left out when W already holds one)."""
     from ..stages.screen import screen
 
     repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="screen", results=results)
-    out = screen(case_path, workdir, jobs=jobs_n, results=results, results_convention=results_convention, repeats=repeats, alpha=alpha,
-                 center_points=center_points, ranks=ranks, timeout=timeout,
-                 progress=None if quiet else _progress)
+    out = screen(workdir, case_path, runner=runner, results=results, results_convention=results_convention,
+                 repeats=repeats, alpha=alpha, center_points=center_points)
     click.echo(runs_line("screen", out))
     click.echo(f"first-order model: intercept {_f(out.result.intercept)}, R2 {_f(out.result.r2)}, "
                f"adj R2 {_f(out.result.adj_r2)}, residual df {out.result.df_resid}")

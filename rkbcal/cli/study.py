@@ -13,7 +13,7 @@ from ..stages.study import (
     DEFAULT_TOLERANCE,
     SPEED_RULES,
 )
-from .common import Finite, echo_footer, progress, run_options
+from .common import Finite, echo_footer, run_options
 from .common import num as _f
 
 
@@ -40,14 +40,13 @@ from .common import num as _f
 @click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
               help="Significance level (default: the case's run.alpha).")
 @run_options("study")
-def study_cmd(case_path, workdir, speeds, repeats, jobs_n, dump_interval, fixed_moment, tolerance, speed_rule, alpha,
-              ranks, timeout, quiet):
+def study_cmd(runner, case_path, workdir, speeds, repeats, dump_interval, fixed_moment, tolerance, speed_rule,
+              alpha):
     """Lift-speed sweep (Figure 8) and measurement-moment run (Figure 10); writes W/study/."""
     from ..stages.study import study
 
-    out = study(case_path, workdir, speeds=speeds, repeats=repeats, jobs_n=jobs_n, dump_interval=dump_interval,
-                fixed_moment=fixed_moment, tolerance=tolerance, speed_rule=speed_rule, alpha=alpha, ranks=ranks,
-                timeout=timeout, progress=None if quiet else _study_progress)
+    out = study(workdir, case_path, runner=runner, speeds=speeds, repeats=repeats, dump_interval=dump_interval,
+                fixed_moment=fixed_moment, tolerance=tolerance, speed_rule=speed_rule, alpha=alpha)
     n_ok = int((out.runs["status"] == "ok").sum())
     click.echo(f"study: case {out.case_name}, {len(out.speeds)} speeds x {out.repeats} repeats "
                f"({n_ok} valid, {len(out.failed)} failed)")
@@ -73,10 +72,6 @@ def study_cmd(case_path, workdir, speeds, repeats, jobs_n, dump_interval, fixed_
     for f in out.failed:
         click.echo(f"failed: speed {f['speed']:g} seed {f['seed']} {f['status']} job {f['job_id']}: {f['message']}")
     echo_footer(out.notes, out.files)
-
-
-def _study_progress(done: int, total: int, result: dict) -> None:
-    progress(done, total, result, label=f"{result.get('part')} {result.get('speed'):g} m/s")
 
 
 def register(main) -> None:

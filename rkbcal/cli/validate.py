@@ -17,7 +17,6 @@ from .common import (
     target_option,
     target_se_option,
 )
-from .common import progress as _progress
 
 
 @click.command("validate")
@@ -35,17 +34,15 @@ from .common import progress as _progress
               type=Finite(0, 100, min_open=True, max_open=True), metavar="PERCENT",
               help="Equivalence margin of the TOST, percent of the target angle.")
 @click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
-@run_options("validate", forward=("jobs_n", "timeout", "quiet"))
-def validate_cmd(workdir, case_path, point, repeats, target_se, target, margin, jobs_n, alpha, timeout, no_render,
-                 quiet):
+@run_options("validate")
+def validate_cmd(runner, workdir, case_path, point, repeats, target_se, target, margin, alpha, no_render):
     """Simulate the optimum and compare it with the lab angle: mean with its 95 % CI, relative error, the
     paper's t-tests with their power, an equivalence test (TOST) within +-MARGIN %; draw the pile."""
-    from ..stages.validate import validate_stage
+    from ..stages.validate import validate
 
     repeats = stage_repeats(workdir, case_path, repeats, target_se, floor=2, stage="validate")
-    out = validate_stage(workdir, case_path, point=point, repeats=repeats, jobs_n=jobs_n, alpha=alpha,
-                         timeout=timeout, render=not no_render, progress=None if quiet else _progress,
-                         target=target, margin_percent=margin)
+    out = validate(workdir, case_path, runner=runner, point=point, repeats=repeats, alpha=alpha,
+                   render=not no_render, target=target, margin_percent=margin)
     symbols = [c for c in out.summary.columns if len(c) == 1 and c.isupper()]
     what = "target (--target)" if target is not None else "measured"
     click.echo(f"validate: {what} {out.measured:g} deg; {len(out.runs)} simulation(s)")

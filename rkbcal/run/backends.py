@@ -1,13 +1,15 @@
 """Where a run executes: this machine (``local``) or a SLURM cluster (``slurm``).
 
-One narrow interface, used by :func:`rkbcal.run.jobs.run_job` (and so by
-``workdir.run_points`` and every stage)::
+One narrow interface, used by :func:`rkbcal.run.jobs.run_job` (and so by the
+:class:`rkbcal.run.runner.Runner` and every stage)::
 
     backend.prepare(ranks=K, timeout=S)   # validate options for these runs (InputError), once
-    backend.run(job_dir, deck, ranks=K, timeout=S, binary=B) -> engine.EngineRun   # blocking
+    backend.run(job_dir, deck, ranks=K, timeout=S, binary=B, stop=STOP) -> engine.EngineRun  # blocking
     backend.default_jobs(ranks) -> int    # concurrent runs when --jobs is not given
-    backend.counts() -> {"running": n, "queued": m}   # for the progress display
-    backend.stop_all()                    # Ctrl-C: kill / scancel everything in flight
+    backend.counts(stop) -> {"running": n, "queued": m}   # for the progress display
+
+Stopping (Ctrl-C) goes through the run context's ``engine.Stop``: local runs are in its
+process groups, and the SLURM backend adds its scancel as a hook of the Stop it was given.
 
 and ``cleanup_scratch(dir)`` stops what a dead driver left running for a scratch dir.
 
@@ -43,11 +45,7 @@ import subprocess
 import sys
 import threading
 import time
-import weakref
-from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 from . import engine
 from ..errors import InputError
@@ -75,17 +73,14 @@ class Backend:
         """Refuse options that cannot work for runs of `ranks` ranks and `timeout` s."""
 
     def run(self, job_dir: Path, deck: str, *, ranks: int, timeout: float,
-            binary: str | None = None) -> engine.EngineRun:
+            binary: str | None = None, stop: engine.Stop | None = None) -> engine.EngineRun:
         raise NotImplementedError
 
     def default_jobs(self, ranks: int) -> int:
         return max(1, cores() // max(1, int(ranks)))
 
-    def counts(self) -> dict:
-        return {"running": engine.active_runs(), "queued": 0}
-
-    def stop_all(self) -> None:
-        engine.stop_all()
+    def counts(self, stop: engine.Stop) -> dict:
+        return {"running": stop.active(), "queued": 0}
 
     def describe(self) -> str:
         return self.name
@@ -96,54 +91,17 @@ class LocalBackend(Backend):
 
     name = "local"
 
-    def run(self, job_dir, deck, *, ranks, timeout, binary=None):
-        return engine.run(job_dir, deck, ranks=ranks, timeout=timeout, binary=binary)
+    def run(self, job_dir, deck, *, ranks, timeout, binary=None, stop=None):
+        return engine.run(job_dir, deck, ranks=ranks, timeout=timeout, binary=binary, stop=stop)
 
 
 LOCAL = LocalBackend()
 
 
-# --------------------------------------------------------------------------- settings
-
-@dataclass
-class RunSettings:
-    """What the CLI chose for every run of the command: read by run_job / run_points when
-    their own arguments are left at None (so stages need not pass them through)."""
-
-    backend: Backend | None = None
-    retries: int | None = None
-    ranks: int | None = None
-    retry_failed: bool = False  # rerun a job whose cached record says failed or timeout (--retry-failed)
-
-
-_SETTINGS = RunSettings()
-
-
-def settings() -> RunSettings:
-    return _SETTINGS
-
-
-@contextmanager
-def using(backend: Backend | str | None = None, *, retries: int | None = None,
-          ranks: int | None = None, retry_failed: bool | None = None) -> Iterator[RunSettings]:
-    """Process-wide defaults for the block (threads of a pool see them too)."""
-    global _SETTINGS
-    old = _SETTINGS
-    _SETTINGS = RunSettings(resolve(backend) if backend is not None else old.backend,
-                            old.retries if retries is None else int(retries),
-                            old.ranks if ranks is None else int(ranks),
-                            old.retry_failed if retry_failed is None else bool(retry_failed))
-    try:
-        yield _SETTINGS
-    finally:
-        _SETTINGS = old
-
-
 def resolve(backend: Backend | str | None) -> Backend:
-    """A backend object from an object, a name ("local", "slurm": default options) or None
-    (the settings' backend, else local)."""
+    """A backend object from an object, a name ("local", "slurm": default options) or None (local)."""
     if backend is None:
-        return _SETTINGS.backend or LOCAL
+        return LOCAL
     if isinstance(backend, Backend):
         return backend
     if backend == "local":
@@ -166,11 +124,6 @@ def cleanup_scratch(scratch: Path) -> str:
         _call([tool, jid], timeout=60)
         return "cancelled"
     return how
-
-
-def stop_everything() -> None:
-    """Ctrl-C / SIGTERM: stop local runs and cancel SLURM jobs (engine.stop_all runs the hooks)."""
-    engine.stop_all()
 
 
 # --------------------------------------------------------------------------- SLURM
@@ -277,7 +230,6 @@ class SlurmBackend(Backend):
         self._mutex = threading.Lock()
         self._poller: threading.Thread | None = None
         self._tools: dict[str, str] = {}
-        _SLURM.add(self)
 
     # ---------------------------------------------------------------- interface
     def describe(self) -> str:
@@ -298,18 +250,17 @@ class SlurmBackend(Backend):
                              f"allowed: --time-limit of at least the timeout, or a smaller --timeout",
                              field="--time-limit")
 
-    def counts(self) -> dict:
+    def counts(self, stop: engine.Stop | None = None) -> dict:
         with self._mutex:
             states = [w.state for w in self._waiters.values()]
         return {"running": sum(s in ("RUNNING", "COMPLETING") for s in states),
                 "queued": sum(s in QUEUED for s in states)}
 
-    def stop_all(self) -> None:
-        engine.stop_all()  # runs _on_stop too
-
-    def run(self, job_dir, deck, *, ranks, timeout, binary=None):
+    def run(self, job_dir, deck, *, ranks, timeout, binary=None, stop=None):
         job_dir = Path(job_dir)
-        if engine.stopping():
+        stop = stop if stop is not None else engine.Stop()
+        stop.add_hook(self._on_stop)  # Ctrl-C of the run context: scancel what is in flight
+        if stop.is_set():
             raise engine.Interrupted("the driver is stopping")
         ranks = int(ranks)
         script = job_dir / SLURM_SCRIPT
@@ -337,7 +288,7 @@ class SlurmBackend(Backend):
             if self._poller is None or not self._poller.is_alive():
                 self._poller = threading.Thread(target=self._poll_loop, name="rkbcal-squeue", daemon=True)
                 self._poller.start()
-        if engine.stopping():  # stop_all came between sbatch and the registration above
+        if stop.is_set():  # the stop came between sbatch and the registration above
             _call([self._tool("scancel"), jid], timeout=60)
         try:
             while not w.event.wait(0.2):
@@ -348,7 +299,7 @@ class SlurmBackend(Backend):
         finally:
             with self._mutex:
                 self._waiters.pop(jid, None)
-        if engine.stopping():
+        if stop.is_set():
             raise engine.Interrupted(f"SLURM job {jid} cancelled: the driver is stopping")
         return self._outcome(job_dir, deck, ranks, binary, w, time.monotonic() - start)
 
@@ -413,7 +364,7 @@ class SlurmBackend(Backend):
                                 note=note, host=w.final.get("node", ""), backend_job_id=w.job_id)
 
     def _on_stop(self) -> None:
-        """engine.stop_all hook: scancel every job in flight and wait (60 s at most) until gone."""
+        """The Stop's hook: scancel every job in flight and wait (60 s at most) until gone."""
         with self._mutex:
             ids = [j for j, w in self._waiters.items() if not w.event.is_set()]
         if not ids:
@@ -503,17 +454,6 @@ class SlurmBackend(Backend):
                         "elapsed": _runtime(kv.get("RunTime")), "node": kv.get("BatchHost", ""),
                         "reason": kv.get("Reason") if kv.get("Reason") not in (None, "None") else None}
         return {"state": seen or "UNKNOWN"}
-
-
-_SLURM: "weakref.WeakSet[SlurmBackend]" = weakref.WeakSet()
-
-
-def _stop_slurm() -> None:
-    for b in list(_SLURM):
-        b._on_stop()
-
-
-engine._STOP_HOOKS.append(_stop_slurm)
 
 
 def _call(argv: list[str], timeout: float = 60) -> subprocess.CompletedProcess:

@@ -1,8 +1,9 @@
-"""The one place that starts LIGGGHTS: an argument list (never a shell), its own
-process group, a wall-clock timeout, and the log parsed into plain data.
+"""The one place that starts LIGGGHTS on this machine: an argument list (never a shell),
+its own process group, a wall-clock timeout, and the log parsed into plain data.
+(The SLURM backend starts it through this module too, on the compute node.)
 
 Nothing is left running: a run is killed (its whole process group) on timeout,
-on Ctrl-C / SIGTERM of the driver (``stop_all``), and -- through
+when its run context's :class:`Stop` is set (Ctrl-C / SIGTERM), and -- through
 ``setpriv --pdeathsig TERM`` when util-linux has it -- when the driver dies by
 SIGKILL. Each run also leaves ``engine.pid`` (process group, host, boot id,
 start time) in its scratch directory, so a later driver can find and kill an
@@ -20,6 +21,7 @@ import socket
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 from pathlib import Path
 
 from ..errors import InputError
@@ -27,8 +29,6 @@ from ..errors import InputError
 DEFAULT_BINARY = "/usr/bin/liggghts"
 ENV_BINARY = "RKBCAL_LIGGGHTS"
 LOG_NAME = "log.liggghts"
-_ACTIVE: set[int] = set()  # process groups of runs in flight, for kill_all
-_STOP = threading.Event()  # set by stop_all: no new run starts, a killed run raises Interrupted
 STDOUT_NAME = "stdout.txt"
 PID_NAME = "engine.pid"  # written next to the run: who to kill if the driver died
 ENV_NO_PDEATHSIG = "RKBCAL_NO_PDEATHSIG"  # set to 1 to start runs without setpriv --pdeathsig
@@ -154,35 +154,54 @@ def _kill_group(pgid: int, grace: float = 5.0) -> None:
             time.sleep(0.05)
 
 
-_STOP_HOOKS: list = []  # callables run by stop_all (the SLURM backend's scancel)
+class Stop:
+    """The stop switch of one run context (:class:`rkbcal.run.runner.Runner`).
 
+    Once set (Ctrl-C, SIGTERM), no new run starts and every run in flight is killed: its
+    :func:`run` raises Interrupted instead of returning a result. Backends that run elsewhere
+    add a hook (SLURM's scancel). :meth:`clear` re-arms it for a new batch."""
 
-def stop_all() -> None:
-    """Stop every run this process started and start no new one (Ctrl-C, SIGTERM of a stage):
-    the runs in flight raise Interrupted instead of returning a result. clear_stop() re-arms."""
-    _STOP.set()
-    for hook in list(_STOP_HOOKS):
-        try:
-            hook()
-        except Exception:  # noqa: BLE001 -- stopping must go on with the other runs
-            pass
-    for pgid in list(_ACTIVE):
-        _kill_group(pgid, grace=2.0)
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self._mutex = threading.Lock()
+        self._groups: set[int] = set()  # process groups of the local runs in flight
+        self._hooks: list[Callable[[], None]] = []
 
+    def set(self) -> None:
+        self._event.set()
+        with self._mutex:
+            hooks, groups = list(self._hooks), list(self._groups)
+        for hook in hooks:
+            try:
+                hook()
+            except Exception:  # noqa: BLE001 -- stopping must go on with the other runs
+                pass
+        for pgid in groups:
+            _kill_group(pgid, grace=2.0)
 
-kill_all = stop_all  # the old name
+    def clear(self) -> None:
+        self._event.clear()
 
+    def is_set(self) -> bool:
+        return self._event.is_set()
 
-def clear_stop() -> None:
-    _STOP.clear()
+    def add_hook(self, hook: Callable[[], None]) -> None:
+        with self._mutex:
+            if hook not in self._hooks:
+                self._hooks.append(hook)
 
+    def active(self) -> int:
+        """Local runs in flight."""
+        with self._mutex:
+            return len(self._groups)
 
-def stopping() -> bool:
-    return _STOP.is_set()
+    def _started(self, pgid: int) -> None:
+        with self._mutex:
+            self._groups.add(pgid)
 
-
-def active_runs() -> int:
-    return len(_ACTIVE)
+    def _ended(self, pgid: int) -> None:
+        with self._mutex:
+            self._groups.discard(pgid)
 
 
 def _pdeathsig_prefix() -> list[str]:
@@ -202,22 +221,24 @@ def sys_is_linux() -> bool:
 
 
 def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600.0,
-        binary: str | None = None) -> EngineRun:
+        binary: str | None = None, stop: Stop | None = None) -> EngineRun:
     """Run LIGGGHTS on `deck` inside `job_dir`; never raises for a failed run.
 
-    Raises Interrupted when stop_all() stopped it (or was called before it started)."""
+    Raises Interrupted when `stop` was set while it ran (or before it started)."""
     import subprocess
+
+    stop = stop if stop is not None else Stop()
 
     exe = find_liggghts(binary)
     argv = command(exe, deck, ranks)
     job_dir = Path(job_dir)
-    if _STOP.is_set():
+    if stop.is_set():
         raise Interrupted("the driver is stopping")
     start = time.monotonic()
     with open(job_dir / STDOUT_NAME, "wb") as out:
         proc = subprocess.Popen(_pdeathsig_prefix() + argv, cwd=job_dir, stdout=out, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
-        _ACTIVE.add(proc.pid)
+        stop._started(proc.pid)
         timed_out = False
         status = None
         rusage = None
@@ -229,7 +250,7 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
                 pid, status, rusage = os.wait4(proc.pid, os.WNOHANG)
                 if pid:
                     break
-                if _STOP.is_set():  # stop_all may have looked at _ACTIVE before this run was in it
+                if stop.is_set():  # the stop may have looked at its groups before this run was in them
                     status, rusage = _terminate(proc.pid, grace=2.0)
                     break
                 if time.monotonic() - start > timeout:
@@ -244,11 +265,11 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
                 pass
             raise
         finally:
-            _ACTIVE.discard(proc.pid)
+            stop._ended(proc.pid)
             proc.returncode = os.waitstatus_to_exitcode(status) if status is not None else -1
             _kill_group(proc.pid, grace=1.0)  # ranks or helpers the leader left behind
     wall = time.monotonic() - start
-    if _STOP.is_set() and not timed_out:
+    if stop.is_set() and not timed_out:
         raise Interrupted(f"run stopped by the driver (exit code {proc.returncode})")
     # wait4 counts the leader and every descendant it reaped (mpirun reaps its ranks)
     cpu = round(rusage.ru_utime + rusage.ru_stime, 3) if rusage is not None else None

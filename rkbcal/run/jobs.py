@@ -108,19 +108,22 @@ def _read_result(path: Path) -> tuple[dict | None, str]:
 
 def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Path, *,
             ranks: int | None = None, timeout: float | None = None, binary: str | None = None,
-            retry_failed: bool = False, backend=None) -> dict:
+            retry_failed: bool = False, backend=None, stop: engine.Stop | None = None, log=None) -> dict:
     """Run one RCM simulation unless its job directory already holds a result.
 
-    ``backend``: a :class:`rkbcal.run.backends.Backend`, "local" or "slurm" (None: the one the CLI
-    chose, else local). ``ranks`` None: the CLI's --mpi, else the case's run.mpi_ranks.
+    ``backend``: a :class:`rkbcal.run.backends.Backend`, "local" or "slurm" (None: local).
+    ``ranks`` None: the case's run.mpi_ranks; ``timeout`` None: its run.timeout. ``stop``: the run
+    context's :class:`engine.Stop`; ``log``: its open :class:`lock.Session` (a line per run), if any.
     A finished run whose driver died before recording it (a scratch dir holding engine.json)
     is analysed and kept, not rerun. Raises engine.Interrupted if the driver is stopping."""
-    from . import backends, lock
+    from . import backends
 
-    settings = backends.settings()
     be = backends.resolve(backend)
-    if ranks is None:
-        ranks = settings.ranks
+
+    def record(out: dict) -> None:
+        if log is not None:
+            log.record(out)
+
     spec = job_spec(case, point, seed, ranks)
     final = job_dir(workdir, spec.job_id)
     cached, unreadable = _read_result(final)
@@ -130,7 +133,7 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
         cached, why_not = _reanalyse(case, spec, final)
         if cached is None:
             rerun_note = f"job {spec.job_id}: {unreadable} and {why_not}: running it again"
-            _warn(workdir, rerun_note)
+            _warn(log, rerun_note)
     if cached is not None and stale_estimate(cached):
         # measured by an older estimator: every angle of a stage must come from one estimator, and the
         # dump is still there, so measure it again (a fraction of a second) instead of mixing
@@ -144,11 +147,11 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
             out["cached_note"] = hint  # not in `message`: a resumed stage writes the same runs.csv
         if unreadable or remeasured:
             out["reanalysed"] = True
-        lock.record(workdir, out)
+        record(out)
         return out
     adopted = _adopt(case, spec, final)
     if adopted is not None and _retry_reason(adopted, retry_failed, timeout, binary) is None:
-        lock.record(workdir, adopted)
+        record(adopted)
         return adopted
     exe = engine.find_liggghts(binary)  # a missing engine is bad input, not a failed run
     run_timeout = limits.check_float(timeout or case.run.timeout, limits.MIN_TIMEOUT, limits.MAX_TIMEOUT,
@@ -167,7 +170,7 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
         atomic_write_json(scratch / PARAMS_NAME, spec.params)
         started = time.time()
         _prefetch_analysis()
-        er = be.run(scratch, DECK_NAME, ranks=spec.params["mpi_ranks"], timeout=run_timeout, binary=exe)
+        er = be.run(scratch, DECK_NAME, ranks=spec.params["mpi_ranks"], timeout=run_timeout, binary=exe, stop=stop)
         # the limit and the engine go into the record: a timeout or failure is final only for them
         run_info = {**er.to_dict(), "started_at": started, "backend": be.name, "run_timeout": run_timeout,
                     **_engine_identity(exe)}
@@ -178,7 +181,7 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
         raise
     result = _record(scratch, final, case, spec, er, run_info, note=rerun_note)
     out = {**result, "cached": False}
-    lock.record(workdir, out)
+    record(out)
     return out
 
 
@@ -327,14 +330,11 @@ def _cached_message(result: dict) -> str:
     return msg
 
 
-def _warn(workdir: str | Path, text: str) -> None:
-    """A one-line warning: Python's warnings, and W's open stage.log if there is one."""
-    from . import lock
-
+def _warn(log, text: str) -> None:
+    """A one-line warning: Python's warnings, and the run context's open stage.log if there is one."""
     warnings.warn(text, UserWarning, stacklevel=3)
-    s = lock.active_session(workdir)
-    if s is not None:
-        s.write(f"warning: {text}")
+    if log is not None:
+        log.write(f"warning: {text}")
 
 
 def stale_estimate(cached: dict) -> bool:

@@ -4,12 +4,13 @@
 writes who holds it (pid, host, command, since) into it. The kernel drops the lock
 when its holder dies, however it dies (SIGKILL included), so a dead process never
 leaves W stuck; a live one makes a second writer refuse with one line naming it.
-The lock is re-entrant inside a process (a CLI command, then the stage's
-``run_points``, share it), and the outermost holder cleans what a killed driver
-left in W (``on_first``: orphan runs, scratch directories, temp files).
+A :class:`WorkdirLock` object is re-entrant (a CLI command, then the stage's runs, share
+the run context's one), and its outermost hold cleans what a killed driver left in W
+(``on_first``: orphan runs, scratch directories, temp files). Nothing is kept per
+process: a second lock object on the same W, even in this process, is refused.
 
-``session(W, stage)`` is a held lock plus ``W/<stage>/stage.log``: a start line,
-one line per finished run (``record``, called by ``jobs.run_job``), an end line.
+``session(lock, stage)`` is a held lock plus ``W/<stage>/stage.log``: a start line,
+one line per finished run (``Session.record``, called by ``jobs.run_job``), an end line.
 
 On NFS, flock is emulated with POSIX byte-range locks (Linux >= 2.6.12, lockd);
 the recorded host says which machine holds W.
@@ -37,19 +38,6 @@ LOG_NAME = "stage.log"
 # what W's own entries must be (workdir.CASE_NAME, the lock, jobs.job_dir's folder): another kind is refused
 WORKDIR_ENTRIES = {"case.toml": "file", LOCK_NAME: "file", "jobs": "directory"}
 WORKDIR_HINT = "a directory for rkbcal's work in a writable place (a new one, or one rkbcal wrote)"
-_MUTEX = threading.RLock()
-_HELD: dict[str, "_Held"] = {}  # realpath of W -> lock held by this process
-_SESSIONS: dict[str, list["Session"]] = {}  # realpath of W -> open sessions, innermost last
-
-
-@dataclass
-class _Held:
-    fd: int
-    count: int
-
-
-def _key(workdir: str | Path) -> str:
-    return os.path.realpath(os.fspath(workdir))
 
 
 def _stamp(t: float | None = None) -> str:
@@ -67,8 +55,6 @@ def holder(workdir: str | Path) -> dict | None:
 
 def is_locked(workdir: str | Path) -> bool:
     """Whether some process (this one included) holds W's lock."""
-    if _key(workdir) in _HELD:
-        return True
     path = Path(workdir) / LOCK_NAME
     if not path.exists():
         return False
@@ -117,49 +103,72 @@ def prepare_workdir(workdir: str | Path) -> Path:
     return ensure_dir(check_workdir(workdir), field="workdir", hint=WORKDIR_HINT)
 
 
+class WorkdirLock:
+    """W's lock, re-entrant through this object: :meth:`held` nests, the outermost hold takes
+    the flock (and runs ``on_first``), the last release drops it."""
+
+    def __init__(self, workdir: str | Path, what: str = "rkbcal",
+                 on_first: Callable[[Path], None] | None = None):
+        self.workdir = Path(workdir)
+        self.what = what
+        self.on_first = on_first
+        self._mutex = threading.RLock()
+        self._fd: int | None = None
+        self._count = 0
+
+    @property
+    def is_held(self) -> bool:
+        return self._count > 0
+
+    @contextmanager
+    def held(self, what: str | None = None) -> Iterator[Path]:
+        """Hold W's lock for the block; InputError (one line, naming the holder) if another has it."""
+        w = self.workdir
+        with self._mutex:
+            first = self._count == 0
+            if first:
+                self._fd = self._take(what or self.what)
+            self._count += 1
+        try:
+            if first and self.on_first is not None:
+                self.on_first(w)
+            yield w
+        finally:
+            with self._mutex:
+                self._count -= 1
+                if self._count == 0 and self._fd is not None:
+                    fd, self._fd = self._fd, None
+                    try:
+                        os.ftruncate(fd, 0)  # no stale holder text; the file itself stays (see flock)
+                    finally:
+                        os.close(fd)
+
+    def _take(self, what: str) -> int:
+        w = self.workdir
+        prepare_workdir(w)
+        try:
+            fd = os.open(w / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            raise InputError(f"cannot create the lock file: {exc.strerror or exc}; allowed: {WORKDIR_HINT}",
+                             file=str(w / LOCK_NAME), field="workdir") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise _busy(w) from None
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "command": what, "since": _stamp(),
+                "argv": sys.argv}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
+        return fd
+
+
 @contextmanager
 def hold(workdir: str | Path, what: str = "rkbcal",
          on_first: Callable[[Path], None] | None = None) -> Iterator[Path]:
-    """Hold W's lock for the block (re-entrant in this process); InputError if another has it."""
-    w = Path(workdir)
-    key = _key(w)
-    with _MUTEX:
-        held = _HELD.get(key)
-        if held is not None:
-            held.count += 1
-            first = False
-        else:
-            prepare_workdir(w)
-            try:
-                fd = os.open(w / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-            except OSError as exc:
-                raise InputError(f"cannot create the lock file: {exc.strerror or exc}; allowed: {WORKDIR_HINT}",
-                                 file=str(w / LOCK_NAME), field="workdir") from None
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                os.close(fd)
-                raise _busy(w) from None
-            info = {"pid": os.getpid(), "host": socket.gethostname(), "command": what, "since": _stamp(),
-                    "argv": sys.argv}
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
-            _HELD[key] = _Held(fd, 1)
-            first = True
-    try:
-        if first and on_first is not None:
-            on_first(w)
+    """Hold W's lock for the block (a one-off :class:`WorkdirLock`); InputError if another has it."""
+    with WorkdirLock(workdir, what, on_first).held() as w:
         yield w
-    finally:
-        with _MUTEX:
-            held = _HELD[key]
-            held.count -= 1
-            if held.count == 0:
-                del _HELD[key]
-                try:
-                    os.ftruncate(held.fd, 0)  # no stale holder text; the file itself stays (see flock)
-                finally:
-                    os.close(held.fd)
 
 
 def _busy(w: Path) -> InputError:
@@ -225,38 +234,16 @@ class Session:
         return "; ".join(parts) + more
 
 
-def active_session(workdir: str | Path) -> Session | None:
-    with _MUTEX:
-        stack = _SESSIONS.get(_key(workdir))
-        return stack[-1] if stack else None
-
-
-def record(workdir: str | Path, result: dict) -> None:
-    """Log a finished run into W's open session, if any (jobs.run_job calls this)."""
-    s = active_session(workdir)
-    if s is not None:
-        s.record(result)
-
-
 @contextmanager
-def session(workdir: str | Path, stage: str, *, what: str | None = None, detail: str = "",
-            on_first: Callable[[Path], None] | None = None) -> Iterator[Session]:
-    """W's lock plus ``W/<stage>/stage.log`` (start line, run lines, end line). A session of the
-    same stage already open on W in this process is reused (the CLI opens it, the stage's
-    run_points finds it); another stage nests its own (the runs go to the innermost log)."""
-    existing = active_session(workdir)
-    if existing is not None and existing.stage == stage:
-        with hold(workdir, what or f"rkbcal {stage}", on_first):
-            yield existing
-        return
-    with hold(workdir, what or f"rkbcal {stage}", on_first) as w:
+def session(wlock: WorkdirLock, stage: str, *, what: str | None = None, detail: str = "") -> Iterator[Session]:
+    """W's lock (held through `wlock` for the block) plus ``W/<stage>/stage.log``: a start line,
+    the run lines (:meth:`Session.record`), an end line with the outcome and the counts."""
+    with wlock.held(what or f"rkbcal {stage}") as w:
         ensure_dir(w / stage, field="workdir", hint=f"a work directory whose {stage} is a folder (remove the file), "
                                                     f"or another --workdir")
         s = Session(w, stage, w / stage / LOG_NAME)
         s.write(f"start {stage} pid {os.getpid()} host {socket.gethostname()}"
                 + (f" {detail}" if detail else "") + f" argv {' '.join(sys.argv)}")
-        with _MUTEX:
-            _SESSIONS.setdefault(_key(w), []).append(s)
         outcome = "ok"
         try:
             yield s
@@ -267,10 +254,6 @@ def session(workdir: str | Path, stage: str, *, what: str | None = None, detail:
             outcome = f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
             raise
         finally:
-            with _MUTEX:
-                _SESSIONS[_key(w)].remove(s)
-                if not _SESSIONS[_key(w)]:
-                    del _SESSIONS[_key(w)]
             c = s.counts
             s.write(f"end {stage} {outcome}: {c['runs']} runs ({c['new']} new, {c['cached']} cached, "
                     f"{c['failed']} failed) in {time.time() - s.started:.1f} s")

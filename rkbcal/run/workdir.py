@@ -8,19 +8,16 @@ from __future__ import annotations
 
 import math
 import shutil
-import sys
-from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 if TYPE_CHECKING:  # pandas costs 0.3 s to import; `rkbcal run` never needs it
     import pandas as pd
 
-from . import engine, jobs, lock
-from .. import limits
+from . import jobs, lock
 from ..case import Case, load_case
 from ..errors import InputError
-from ..limits import MAX_REPEATS, MAX_RETRIES, check_int, check_seed
+from ..limits import check_int, check_seed
 from ..util import atomic_write_text, check_columns_once, csv_header, ensure_dir, shown
 
 CASE_NAME = "case.toml"
@@ -294,129 +291,7 @@ def retry_seed(seed: int, attempt: int) -> int:
     return int(seed) + RETRY_SEED_STEP * int(attempt)
 
 
-def run_points(case: Case, design: pd.DataFrame, workdir: str | Path, *, repeats: int | None = None,
-               jobs_n: int | None = 1, ranks: int | None = None, timeout: float | None = None,
-               progress: Callable[[int, int, dict], None] | None = None, retries: int | None = None,
-               backend=None, stage: str | None = None) -> pd.DataFrame:
-    """Run every design point (natural columns by symbol) `repeats` times, seeds 0..repeats-1,
-    at most `jobs_n` at a time (None: the backend's default, cores // ranks locally). Finished
-    jobs come back from their directories at once, and the engine is looked up only if some
-    job has no result yet.
-
-    A setting that occurs several times in the design (centre points) gets fresh seeds for
-    each occurrence (repeats..2*repeats-1 for the second, ...), so replicates differ.
-
-    A run whose status is not ok is retried up to `retries` times (None: the CLI's --retries,
-    else 0) with seed + 1000 * attempt; the row of the last attempt is kept, with its seed and
-    `attempt`. `backend`: see jobs.run_job. `stage` names W/<stage>/stage.log (None: the
-    calling stage module's STAGE, else "runs"); W is locked against other writers meanwhile.
-
-    `progress(done, total, result)` is called once per finished attempt (total grows with the
-    retries); `result` also holds `design_point`, `repeat` and `attempt`.
-
-    Returns one row per simulation, in design order, whatever order they finished in."""
-    from . import backends
-
-    settings = backends.settings()
-    be = backends.resolve(backend)
-    ranks = ranks if ranks is not None else settings.ranks
-    n_retries = check_int(retries if retries is not None else settings.retries if settings.retries is not None else 0,
-                          0, MAX_RETRIES, field="--retries")
-    if stage is None:
-        stage = sys._getframe(1).f_globals.get("STAGE") or "runs"
-    repeats = check_int(repeats or case.run.repeats, 1, MAX_REPEATS, field="--repeats")
-    symbols = [f.symbol for f in case.factors if f.symbol in design.columns]
-    tasks = []
-    seen: dict[tuple, int] = {}
-    for _, row in design.iterrows():
-        point = {s: float(row[s]) for s in symbols}
-        # a design point repeated in the design (CCD centre runs) is a replicate, not the same
-        # simulation: its n-th occurrence takes the seeds after those of the earlier ones
-        key = tuple(round(point[s], 12) for s in symbols)
-        occurrence = seen.get(key, 0)
-        seen[key] = occurrence + 1
-        for rep in range(repeats):
-            tasks.append((int(row["point"]), rep, occurrence * repeats + rep, point))
-    run_ranks = int(ranks or case.run.mpi_ranks)
-    workers = check_int(jobs_n, 1, limits.MAX_JOBS, field="--jobs") if jobs_n else be.default_jobs(run_ranks)
-    if timeout is not None:
-        limits.check_float(timeout, limits.MIN_TIMEOUT, limits.MAX_TIMEOUT, field="--timeout",
-                           what="a wall-clock limit", unit=" s")
-    if tasks:  # the last retry of the last replicate has the largest seed: within limits.MAX_SEED
-        top = max(t[2] for t in tasks) + RETRY_SEED_STEP * n_retries
-        try:
-            check_seed(top)
-        except InputError:
-            raise InputError(f"{len(tasks)} runs ({repeats} repeats per point, {n_retries} retries) would need seeds "
-                             f"up to {top}; allowed: seeds <= {limits.MAX_SEED}: fewer repeats, centre points or "
-                             f"retries", field="--repeats") from None
-
-    with lock.session(workdir, stage, on_first=clean_workdir):
-        if pending_jobs(case, [(t[3], t[2]) for t in tasks], workdir, ranks=ranks):
-            engine.find_liggghts()  # fail fast, before any job directory is made
-            be.prepare(ranks=run_ranks, timeout=float(timeout or case.run.timeout))
-        if not engine.active_runs():
-            engine.clear_stop()  # a new batch: re-arm after an earlier interrupted one
-
-        def one(i, attempt):
-            pnum, rep, seed, point = tasks[i]
-            return jobs.run_job(case, point, retry_seed(seed, attempt), workdir, ranks=ranks, timeout=timeout,
-                                backend=backend, retry_failed=settings.retry_failed)
-
-        results: list[dict | None] = [None] * len(tasks)
-        attempts = [0] * len(tasks)
-        first: list[dict | None] = [None] * len(tasks)
-        done, total = 0, len(tasks)
-        pool = ThreadPoolExecutor(max_workers=min(workers, max(1, len(tasks))))
-        futures = {pool.submit(one, i, 0): i for i in range(len(tasks))}
-        try:
-            while futures:
-                finished, _ = wait(list(futures), return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    i = futures.pop(fut)
-                    r = fut.result()
-                    done += 1
-                    a = attempts[i]
-                    if a == 0:
-                        first[i] = r
-                    if r.get("status") != jobs.VALID and a < n_retries:
-                        attempts[i] = a + 1
-                        total += 1
-                        futures[pool.submit(one, i, a + 1)] = i
-                    elif a:
-                        r = {**r, "message": _retry_note(r, a, first[i])}
-                    results[i] = r
-                    if progress:
-                        pnum, rep, _, _ = tasks[i]
-                        progress(done, total, {**r, "design_point": pnum, "repeat": rep, "attempt": a})
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            engine.stop_all()
-            pool.shutdown(wait=True, cancel_futures=True)
-            if not engine.active_runs():
-                engine.clear_stop()
-            raise
-        pool.shutdown(wait=True)
-    rows = []
-    for (pnum, rep, seed, point), r, a in zip(tasks, results, attempts):
-        row = {"point": pnum, "repeat": rep, "seed": retry_seed(seed, a)}
-        row.update({s: point[s] for s in symbols})
-        for key in RUN_COLUMNS:
-            if key not in row:
-                row[key] = r.get(key)
-        row["attempt"] = a
-        row[ROLLING_COLUMN] = case.rolling_convention  # what D and G mean, for a later --results
-        rows.append(row)
-    columns = ["point", "repeat", "seed", *symbols, *RUN_COLUMNS[3:], ROLLING_COLUMN]
-    if n_retries:
-        columns.append("attempt")
-    import pandas as pd
-
-    return pd.DataFrame(rows, columns=columns)
-
-
-def _retry_note(last: dict, attempt: int, first: dict | None) -> str:
+def retry_note(last: dict, attempt: int, first: dict | None) -> str:
     """The message of a retried run: which attempt, what the first one was, then its own message."""
     note = f"retry {attempt} (seed +{RETRY_SEED_STEP * attempt})"
     if first is not None:

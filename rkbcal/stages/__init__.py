@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Callable, Iterable, Mapping, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -23,11 +23,9 @@ from ..stats.designs import Factor, coded_column
 from ..errors import InputError
 from ..run.workdir import CASE_NAME, ROLLING_COLUMN, RUN_COLUMNS, init_workdir, workdir_case
 
-Progress = Callable[[int, int, dict], None]
 
 __all__ = ["stage_case", "parse_factors", "code_frame", "external_runs", "tidy_natural", "failed_runs", "physical_check",
-           "check_varying", "poor_angle_note",
-           "Progress"]
+           "check_varying", "poor_angle_note"]
 
 
 def stage_case(workdir: str | Path, case_path: str | Path | None = None, *, first: bool = False) -> tuple[Case, list[str]]:

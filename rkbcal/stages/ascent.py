@@ -33,8 +33,9 @@ from ..errors import InputError
 from ..limits import MAX_ASCENT_STEP, check_float
 from ..util import atomic_write_csv, atomic_write_json
 from ..util import shown
-from ..run.workdir import measured_angle, point_means, read_csv, read_results, relative_error, require, run_points, stage_dir, valid_runs
-from . import Progress, external_runs, failed_runs, parse_factors, point_ok, stage_case, tidy_natural
+from ..run.runner import Runner, runner_for
+from ..run.workdir import measured_angle, point_means, read_csv, read_results, relative_error, require, stage_dir, valid_runs
+from . import external_runs, failed_runs, parse_factors, point_ok, stage_case, tidy_natural
 from . import poor_angle_note
 
 STAGE = "ascent"
@@ -116,12 +117,14 @@ def _screen_factors(w: Path, case, factors, alpha):
     return chosen, coef, intercept
 
 
-def ascent(workdir: str | Path, *, case_path: str | Path | None = None, jobs: int = 1,
-           results: str | Path | None = None, results_convention: str | None = None, repeats: int | None = None, step: float = DEFAULT_STEP,
-           steps: int = DEFAULT_STEPS, factors: str | list[str] | None = None, alpha: float | None = None,
-           direction: str = "auto", ranks: int | None = None, timeout: float | None = None,
-           progress: Progress | None = None) -> AscentOutput:
+def ascent(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
+           results: str | Path | None = None, results_convention: str | None = None, repeats: int | None = None,
+           step: float = DEFAULT_STEP, steps: int = DEFAULT_STEPS, factors: str | list[str] | None = None,
+           alpha: float | None = None, direction: str = "auto") -> AscentOutput:
     """Run (or read) the steepest-ascent path and write the bracketing CCD region.
+
+    ``case``: a case file for a W without one (None: W's case); ``runner``: the run context
+    (None: :class:`rkbcal.run.runner.Runner` with the library's defaults).
 
     ``steps``: points on the path, the start included (Table 5 has 8).
     ``step``: coded move of the base factor per step (> 0).
@@ -129,7 +132,7 @@ def ascent(workdir: str | Path, *, case_path: str | Path | None = None, jobs: in
     with ``alpha`` those with screening p < alpha).
     """
     w = Path(workdir)
-    case, notes = stage_case(w, case_path)
+    case, notes = stage_case(w, case)
     measured = measured_angle(case)
     out_dir = stage_dir(w, STAGE)
     fs_all = designs.as_factors(case.factors)
@@ -176,8 +179,7 @@ def ascent(workdir: str | Path, *, case_path: str | Path | None = None, jobs: in
         if len(design) < 2:
             raise InputError("the path leaves the physical range after its start; allowed: a smaller --step",
                              field="--step")
-        runs = run_points(case, design, w, repeats=repeats, jobs_n=jobs, ranks=ranks, timeout=timeout,
-                          progress=progress)
+        runs = runner_for(w, runner).run_points(case, design, stage=STAGE, repeats=repeats)
         notes.extend(filter(None, [poor_angle_note(runs)]))
         atomic_write_csv(runs_path, runs)
         valid = valid_runs(runs, str(runs_path))

@@ -95,8 +95,9 @@ Design and decisions (a pure function of the case, the seed and the finished run
 6. **Out of reach**: the stage also stops, ``not_converged``, when the 95 % solution
    set is empty (the posterior excludes T +- delta everywhere in the box) and at
    least ``REACH_RUNS`` = 8 runs lie near the posterior mean's closest approach to
-   T (within ``REACH_RADIUS`` of the unit box), so that the verdict rests on runs at
-   the edge where the answer would be; the reason gives their mean and 95 % CI.
+   T (within ``REACH_RADIUS`` of the unit box) whose own 95 % t-interval lies outside
+   T +- delta, so that the verdict rests on runs at the edge where the answer would
+   be; the reason gives their mean and 95 % CI.
    Widen the box or check the target.
 
 Because the next batch depends only on the observations so far, a rerun after
@@ -138,13 +139,14 @@ import pandas as pd
 from scipy.special import log_ndtr, ndtr
 
 from ..run import jobs as _jobs
+from ..run.runner import Runner, runner_for
 from ..case import Case
 from ..stats.designs import coded_column
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json
 from ..limits import MAX_BUDGET, check_int, check_seed
 from ..run.workdir import RUN_COLUMNS, measured_angle, read_csv, read_results, relative_error, stage_dir
-from . import Progress, parse_factors, stage_case
+from . import parse_factors, stage_case
 
 __all__ = ["STAGE", "DEFAULT_BUDGET", "DEFAULT_TOLERANCE", "CONFIDENCE", "DEFAULT_FACTORS", "CalibrateOutput",
            "calibrate", "make_kernel", "Surrogate", "target_ei", "log_prob_within"]
@@ -532,23 +534,23 @@ def _batch_size(out_dir: Path, batch: int | None, jobs: int, notes: list[str]) -
     return int(jobs)
 
 
-def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str | Sequence[str] | None = None,
-              budget: int = DEFAULT_BUDGET, tolerance: float = DEFAULT_TOLERANCE, jobs: int = 1,
-              batch: int | None = None, initial: int | None = None, seed: int = 0,
-              results: str | Path | None = None, results_convention: str | None = None, scale: str = "auto",
-              ranks: int | None = None,
-              timeout: float | None = None, progress: Progress | None = None, on_step: StepCallback | None = None,
-              plots: bool = True, target: float | None = None, noise_sd: Any = None) -> CalibrateOutput:
+def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
+              factors: str | Sequence[str] | None = None, budget: int = DEFAULT_BUDGET,
+              tolerance: float = DEFAULT_TOLERANCE, batch: int | None = None, initial: int | None = None,
+              seed: int = 0, results: str | Path | None = None, results_convention: str | None = None,
+              scale: str = "auto", on_step: StepCallback | None = None, plots: bool = True,
+              target: float | None = None, noise_sd: Any = None) -> CalibrateOutput:
     """Calibrate the factors on DEM runs with a GP surrogate (see the module docstring).
 
-    ``case_path`` is copied into W when W has no case (a W holding a different
-    case is refused); ``budget`` caps the stage's own runs; ``tolerance`` is the
+    ``case`` (a case file) is copied into W when W has no case (a W holding a different
+    case is refused); ``runner``: the run context (None: :class:`rkbcal.run.runner.Runner`
+    with the library's defaults); ``budget`` caps the stage's own runs; ``tolerance`` is the
     relative error to reach (0.01 = 1 %); ``batch`` runs are chosen per round
-    (default ``jobs``) and run ``jobs`` at a time; ``initial`` is the size of
-    the first design (default 2k + 1, less the reused points in the box).
-    ``progress(done, budget, result)`` is called after every run, ``on_step(row)``
-    after every surrogate fit with the trace row.  Not converging within the
-    budget is a status, not an error.
+    (default: the runner's concurrent runs) and run as many at a time as the runner runs;
+    ``initial`` is the size of the first design (default 2k + 1, less the reused points in
+    the box). The runner's progress gets ``(done, budget, result, "")`` after every run,
+    ``on_step(row)`` after every surrogate fit with the trace row.  Not converging within
+    the budget is a status, not an error.
 
     ``target`` (deg): the angle to match; default the case's measured (lab) angle.
     ``noise_sd``: the per-run sd of the angle (deg, a number, as ``--noise-sd``) or a
@@ -557,11 +559,13 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     GP's WhiteKernel is fixed at it; without one it is fitted (and the output says so).
     """
     w = Path(workdir)
+    case_path = case
     if case_path is None and not (w / "case.toml").is_file():
         raise InputError("no case.toml in the work directory; allowed: `rkbcal calibrate CASE --workdir W`",
                          file=str(w), field="case")
     budget = check_int(budget, 1, MAX_BUDGET, field="--budget")
-    jobs = check_int(jobs, 1, None, field="--jobs")
+    runner = runner_for(w, runner)
+    ranks = runner.ranks
     if batch is not None:
         batch = check_int(batch, 1, MAX_BUDGET, field="--batch")
     if initial is not None:
@@ -604,6 +608,7 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     held = {f.symbol: f.default for f in case.factors if f.symbol not in symbols}
     delta = float(tolerance) * target
     out_dir = stage_dir(w, STAGE)
+    jobs = runner.workers(case)
     q = _batch_size(out_dir, batch, jobs, notes)
     atomic_write_json(out_dir / SETTINGS_NAME, {"batch": q, "seed": int(seed), "factors": symbols, "scale": scale,
                                                 "initial": initial, "budget": int(budget),
@@ -657,7 +662,7 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
             if key not in point_numbers:
                 point_numbers[key] = len(point_numbers) + 1
             tasks.append((x, s, kind))
-        frame = _run(case, w, tasks, symbols, jobs=jobs, ranks=ranks, timeout=timeout, on_result=on_result)
+        frame = _run(runner, case, tasks, symbols, on_result=on_result)
         out = []
         for i, (x, s, kind) in enumerate(tasks):
             r = frame.iloc[i]
@@ -691,8 +696,8 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
         reported += 1
         if not result.get("cached"):
             new_count += 1
-        if progress:
-            progress(reported, budget, result)
+        if runner.progress:
+            runner.progress(reported, budget, result, "")
 
     iteration = 0
     if n_design:
@@ -914,47 +919,18 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
         noise_source=noise_source, noise=level)
 
 
-def _run(case: Case, w: Path, tasks: Sequence[tuple[np.ndarray, int, str]], symbols: Sequence[str], *, jobs: int,
-         ranks: int | None, timeout: float | None, on_result: Callable[[dict], None]) -> pd.DataFrame:
-    """Run (point, seed) tasks through :func:`rkbcal.run.workdir.run_points`, one row per task in order.
+def _run(runner: Runner, case: Case, tasks: Sequence[tuple[np.ndarray, int, str]], symbols: Sequence[str], *,
+         on_result: Callable[[dict], None]) -> pd.DataFrame:
+    """Run (point, seed, kind) tasks with exactly their seeds, one row per task in order (the seed
+    and RUN_COLUMNS[3:]). No retries: a failed run is re-planned by the stage, with the next seed."""
+    from ..run.runner import Task
 
-    run_points gives the n-th occurrence of a setting in its design seed n (``repeats=1``), so a
-    task with seed s is the (s+1)-th occurrence of its point; the s occurrences before it are runs
-    that already exist (the seed rule only picks a seed once every smaller one has a job
-    directory) and come back from their directories without running.  Their rows carry point 0
-    and are dropped, as are their progress calls."""
-    import inspect
-
-    from ..run import workdir as wd
-
-    by_key: dict[tuple, dict[int, int]] = {}
-    for i, (x, s, _) in enumerate(tasks):
-        by_key.setdefault(_key(x), {})[int(s)] = i + 1
-    rows, first_x = [], {}
-    for x, _, _ in tasks:
-        first_x.setdefault(_key(x), x)
-    for key, seeds in by_key.items():
-        x = first_x[key]
-        for occ in range(max(seeds) + 1):
-            rows.append({"point": seeds.get(occ, 0), **dict(zip(symbols, (float(v) for v in x)))})
-    design = pd.DataFrame(rows, columns=["point", *symbols])
-
-    def progress(done, total, result):
-        if int(result.get("design_point", 1) or 0) > 0:
-            on_result(result)
-
-    kwargs: dict[str, Any] = {"repeats": 1, "jobs_n": jobs, "ranks": ranks, "timeout": timeout,
-                              "progress": progress}
-    params = inspect.signature(wd.run_points).parameters
-    if "retries" in params:
-        kwargs["retries"] = 0  # a failed run is re-planned by the stage, with the next seed
-    if "stage" in params:
-        kwargs["stage"] = STAGE
-    frame = wd.run_points(case, design, w, **kwargs)
-    mine = frame[frame["point"] > 0].sort_values("point", kind="stable").reset_index(drop=True)
-    if len(mine) != len(tasks):  # pragma: no cover - run_points broke its one-row-per-run contract
-        raise RuntimeError(f"run_points returned {len(mine)} rows for {len(tasks)} runs")
-    return mine
+    runs = [Task(case, dict(zip(symbols, (float(v) for v in x))), int(s)) for x, s, _ in tasks]
+    results = runner.run(runs, stage=STAGE, retries=0, progress=lambda done, total, r, label: on_result(r))
+    rows = []
+    for (_, s, _), r in zip(tasks, results):
+        rows.append({"seed": int(s), **{col: r.get(col) for col in RUN_COLUMNS[3:]}})
+    return pd.DataFrame(rows, columns=["seed", *RUN_COLUMNS[3:]])
 
 
 # --------------------------------------------------------------------------- decisions
@@ -997,10 +973,11 @@ def _out_of_reach(sur: Surrogate, state: dict, data: list[_Obs], symbols, fs, bo
 
     Out of reach means: the 95 % solution set is empty (the posterior excludes T +- delta at every
     grid point, :func:`solution_set`) *and* at least ``REACH_RUNS`` runs lie near the grid point
-    where the posterior mean comes closest to T, so the verdict rests on runs where the answer
-    would be, not on the GP's extrapolation to an edge.  (Not the incumbent: when every P is
-    ~0 the largest P can sit at a lone run whose sd is wide.)  Without the rule a target beyond
-    the box spends the whole budget at its edge."""
+    where the posterior mean comes closest to T *and* their own 95 % t-interval (their mean and
+    sd, no model) lies outside T +- delta. The verdict then rests on runs where the answer would
+    be, not only on the GP, whose mean at an edge leans towards its neighbours.  (Not the
+    incumbent: when every P is ~0 the largest P can sit at a lone run whose sd is wide.)  Without
+    the rule a target beyond the box spends the whole budget at its edge."""
     _, stats = solution_set(sur.predict, symbols, fs, box, target, delta, state["df"], seed=seed)
     if stats["set_points"]:
         return None
@@ -1014,6 +991,9 @@ def _out_of_reach(sur: Surrogate, state: dict, data: list[_Obs], symbols, fs, bo
     from scipy.stats import t as student
 
     half = float(student.ppf(0.975, len(ys) - 1)) * float(ys.std(ddof=1)) / math.sqrt(len(ys))
+    lo, hi = ys.mean() - half, ys.mean() + half
+    if hi >= target - delta and lo <= target + delta:  # the runs themselves do not exclude the band
+        return None
     where = ", ".join(f"{s}={v:.5g}" for s, v in zip(symbols, box.natural(U0)))
     return (f"out of reach: the 95 % solution set is empty (the posterior mean spans {stats['mean_min']:.4g}.."
             f"{stats['mean_max']:.4g} deg in the box, target {target:.4g} +- {delta:.3g}); the {len(ys)} runs "

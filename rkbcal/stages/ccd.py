@@ -28,9 +28,10 @@ from ..stats import designs, rsm
 from .. import plots
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json, shown
-from ..run.workdir import measured_angle, read_csv, read_results, run_points, stage_dir, valid_runs
+from ..run.runner import Runner, runner_for
+from ..run.workdir import measured_angle, read_csv, read_results, stage_dir, valid_runs
 from . import poor_angle_note
-from . import Progress, check_varying, code_frame, external_runs, failed_runs, parse_factors, physical_check, stage_case, tidy_natural
+from . import check_varying, code_frame, external_runs, failed_runs, parse_factors, physical_check, stage_case, tidy_natural
 
 STAGE = "ccd"
 DEFAULT_CENTER_POINTS = 5
@@ -111,17 +112,19 @@ def region_from_results(ext: pd.DataFrame, symbols: list[str], case, where: str)
     return out
 
 
-def ccd(workdir: str | Path, *, case_path: str | Path | None = None, jobs: int = 1,
+def ccd(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
         results: str | Path | None = None, results_convention: str | None = None, repeats: int | None = None,
         center_points: int = DEFAULT_CENTER_POINTS, factors: str | list[str] | None = None,
-        alpha: float | None = None, ranks: int | None = None, timeout: float | None = None,
-        progress: Progress | None = None) -> CcdOutput:
+        alpha: float | None = None) -> CcdOutput:
     """Run (or read) the rotatable CCD over the ascent's region and fit the quadratic model.
+
+    ``case``: a case file for a W without one (None: W's case); ``runner``: the run context
+    (None: :class:`rkbcal.run.runner.Runner` with the library's defaults).
 
     ``alpha`` is the significance level for marking model terms (default: the case's).
     """
     w = Path(workdir)
-    case, notes = stage_case(w, case_path)
+    case, notes = stage_case(w, case)
     measured = measured_angle(case)
     sig_level = float(case.run.alpha if alpha is None else alpha)
     out_dir = stage_dir(w, STAGE)
@@ -165,8 +168,7 @@ def ccd(workdir: str | Path, *, case_path: str | Path | None = None, jobs: int =
         design = tidy_natural(design[["point", "kind", *all_symbols, *[designs.coded_column(s) for s in symbols]]],
                               all_symbols)
         physical_check(case, design, symbols, str(region_path))
-        runs = run_points(case, design, w, repeats=repeats, jobs_n=jobs, ranks=ranks, timeout=timeout,
-                          progress=progress)
+        runs = runner_for(w, runner).run_points(case, design, stage=STAGE, repeats=repeats)
         notes.extend(filter(None, [poor_angle_note(runs)]))
         atomic_write_csv(runs_path, runs)
         coded = design[["point", *[designs.coded_column(s) for s in symbols]]]

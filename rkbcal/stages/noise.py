@@ -206,24 +206,26 @@ def noise_statistics(angles, flank_se=(), confidence: float = CONFIDENCE) -> dic
                           "variance": est_var, "variance_share": share}}
 
 
-def noise_stage(case_path: str | Path | None, workdir: str | Path, *, seeds: int, sets: Mapping[str, Any] | None = None,
-                jobs_n: int | None = 1, ranks: int | None = None, timeout: float | None = None, progress=None,
-                plot: bool = True) -> NoiseOutcome:
+def noise(workdir: str | Path, case: str | Path | None = None, *, runner=None, seeds: int,
+          sets: Mapping[str, Any] | None = None, plot: bool = True) -> NoiseOutcome:
     """Run seeds 0..seeds-1 at the case's point (factor defaults after ``sets``) and measure the
     run-to-run noise; writes W/noise/noise.json, runs.csv and noise.png (see docs/noise.md).
 
-    ``case_path`` None: W's case.toml. W's case.toml is never written or replaced."""
+    ``case`` None: W's case.toml. W's case.toml is never written or replaced. ``runner``: the run
+    context (None: :class:`rkbcal.run.runner.Runner` with the library's defaults)."""
     import pandas as pd
 
     from ..run import jobs
     from ..case import load_case
     from ..limits import check_int
     from ..util import atomic_write_csv, atomic_write_json
-    from ..run.workdir import CASE_NAME, run_points, stage_dir
+    from ..run.runner import runner_for
+    from ..run.workdir import CASE_NAME, stage_dir
     from . import failed_runs
 
     seeds = check_int(seeds, 2, MAX_REPEATS, field="--seeds", what="a number of seeds")
     w = Path(workdir)
+    case_path = case
     if case_path is None:
         if not (w / CASE_NAME).is_file():
             raise InputError(f"no {CASE_NAME} in the work directory; allowed: `rkbcal noise CASE --workdir W`",
@@ -232,8 +234,7 @@ def noise_stage(case_path: str | Path | None, workdir: str | Path, *, seeds: int
     case = load_case(case_path, dict(sets or {}))
     point = {f.symbol: float(f.default) for f in case.factors}
     design = pd.DataFrame([{"point": 1, **point}])
-    runs = run_points(case, design, w, repeats=seeds, jobs_n=jobs_n, ranks=ranks, timeout=timeout,
-                      progress=progress, stage=STAGE)
+    runs = runner_for(w, runner).run_points(case, design, stage=STAGE, repeats=seeds)
     notes = [f"seed {f['seed']}: {f['status']} {f['message']} (job {f['job_id']})" for f in failed_runs(runs)]
     per_run = []
     for r in runs.itertuples():

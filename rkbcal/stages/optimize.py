@@ -81,7 +81,7 @@ __all__ = [
     "STAGE", "THRESHOLD", "THRESHOLD_COLUMN", "REGIONS", "SPACES", "RULE", "SOLUTION_TOL_DEG",
     "LoadedModel", "Surface", "Region", "OptimizeOutcome",
     "load_model", "model_digest", "make_region", "relative_error_objective", "prediction_range",
-    "solution_set", "closest_to_centre", "optimize_stage", "stationary_point", "stationary_note",
+    "solution_set", "closest_to_centre", "optimize", "stationary_point", "stationary_note",
 ]
 
 STAGE = "optimize"
@@ -548,10 +548,10 @@ def _fmt_point(symbols, x) -> str:
     return ", ".join(f"{s}={v:.6g}" for s, v in zip(symbols, x))
 
 
-def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, seeds: int = 5,
-                   iterations: int = 1000, population: int = 30, region: str = "factorial",
-                   algorithms: Sequence[str] = ("gwo", "fpa"), space: str = "coded",
-                   plots: bool = True, target: float | None = None) -> OptimizeOutcome:
+def optimize(workdir: str | Path, case: str | Path | None = None, *, seeds: int = 5,
+             iterations: int = 1000, population: int = 30, region: str = "factorial",
+             algorithms: Sequence[str] = ("gwo", "fpa"), space: str = "coded",
+             plots: bool = True, target: float | None = None) -> OptimizeOutcome:
     """Run the optimize stage on W (see the module docstring); returns what it wrote.
 
     ``space``: the coordinates the swarms move in, ``natural`` (default, as the
@@ -571,7 +571,7 @@ def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
     if unknown:
         raise InputError(f"unknown algorithm {unknown[0]!r}; allowed: {', '.join(OPTIMIZERS)}", field="--algorithms")
     lm = load_model(workdir)
-    case, notes = stage_case(workdir, case_path)
+    case, notes = stage_case(workdir, case)
     if target is not None:
         if isinstance(target, bool) or not isinstance(target, (int, float)) or not (
                 math.isfinite(target) and 0 < target < 90):

@@ -18,8 +18,9 @@ from ..stats import designs, rsm
 from .. import plots
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json
-from ..run.workdir import read_results, run_points, stage_dir, valid_runs
-from . import Progress, code_frame, external_runs, failed_runs, stage_case, tidy_natural
+from ..run.runner import Runner, runner_for
+from ..run.workdir import read_results, stage_dir, valid_runs
+from . import code_frame, external_runs, failed_runs, stage_case, tidy_natural
 from . import check_varying as _check_varying
 from . import poor_angle_note
 
@@ -52,17 +53,18 @@ class ScreenOutput:
         return self.result.pareto_order
 
 
-def screen(case_path: str | Path | None, workdir: str | Path, *, jobs: int = 1, results: str | Path | None = None, results_convention: str | None = None,
-           repeats: int | None = None, alpha: float | None = None, center_points: int = 1,
-           ranks: int | None = None, timeout: float | None = None,
-           progress: Progress | None = None) -> ScreenOutput:
-    """Screen the case's factors; ``case_path`` is copied into W (None: use W's case).
+def screen(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
+           results: str | Path | None = None, results_convention: str | None = None, repeats: int | None = None,
+           alpha: float | None = None, center_points: int = 1) -> ScreenOutput:
+    """Screen the case's factors; ``case`` (a case file) is copied into W (None: use W's case).
+    ``runner``: the run context (None: :class:`rkbcal.run.runner.Runner` with the library's defaults).
 
     With ``results`` (CSV: factor columns by name or symbol in natural units,
     ``repose_angle``, optional ``seed``/``point``) nothing is simulated and the
     factors given in the file that take more than one value are analysed.
     """
     w = Path(workdir)
+    case_path = case
     if case_path is None and not (w / "case.toml").is_file():
         raise InputError("no case.toml in the work directory; allowed: `rkbcal screen CASE --workdir W`",
                          file=str(w), field="case")
@@ -78,8 +80,7 @@ def screen(case_path: str | Path | None, workdir: str | Path, *, jobs: int = 1, 
     if results is None:
         design = tidy_natural(designs.plackett_burman(fs, center_points=center_points), all_symbols)
         designs.check_orthogonal(design[design["kind"] == "factorial"], all_symbols)
-        runs = run_points(case, design, w, repeats=repeats, jobs_n=jobs, ranks=ranks, timeout=timeout,
-                          progress=progress)
+        runs = runner_for(w, runner).run_points(case, design, stage=STAGE, repeats=repeats)
         notes.extend(filter(None, [poor_angle_note(runs)]))
         symbols = all_symbols
         coded = design[["point", *[designs.coded_column(s) for s in symbols]]]

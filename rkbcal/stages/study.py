@@ -39,7 +39,6 @@ import io
 import math
 import re
 import warnings
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -47,13 +46,14 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from ..run import engine, jobs
+from ..run import jobs
 from ..case import MAX_SIM_TIME, Case, load_case_dict
 from ..errors import InputError
 from ..limits import MAX_TOLERANCE_DEG, check_float
 from ..util import atomic_write_bytes, atomic_write_csv
+from ..run.runner import Runner, Task, runner_for
 from ..run.workdir import stage_dir
-from . import Progress, stage_case
+from . import stage_case
 
 STAGE = "study"
 DEFAULT_SPEEDS = (0.004, 0.014, 0.034, 0.054)  # m/s, the paper's range 0.004..0.054
@@ -401,14 +401,18 @@ class StudyOutput:
     notes: list[str] = field(default_factory=list)
 
 
-def study(case_path: str | Path | None, workdir: str | Path, *, speeds: str | Sequence[float] | None = None,
-          repeats: int | None = None, jobs_n: int = 1, dump_interval: float = DEFAULT_DUMP_INTERVAL,
-          fixed_moment: float = DEFAULT_FIXED_MOMENT, tolerance: float = DEFAULT_TOLERANCE,
-          speed_rule: str = "tolerance", alpha: float | None = None, ranks: int | None = None,
-          timeout: float | None = None, progress: Progress | None = None) -> StudyOutput:
-    """Run the lift-speed sweep and the measurement-moment run, write ``W/study/``."""
+def study(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
+          speeds: str | Sequence[float] | None = None, repeats: int | None = None,
+          dump_interval: float = DEFAULT_DUMP_INTERVAL, fixed_moment: float = DEFAULT_FIXED_MOMENT,
+          tolerance: float = DEFAULT_TOLERANCE, speed_rule: str = "tolerance",
+          alpha: float | None = None) -> StudyOutput:
+    """Run the lift-speed sweep and the measurement-moment run, write ``W/study/``.
+
+    ``case``: a case file (None: W's case); ``runner``: the run context (None:
+    :class:`rkbcal.run.runner.Runner` with the library's defaults). The progress lines are
+    labelled with the part and the lift speed."""
     w = Path(workdir)
-    case, notes = stage_case(w, case_path)
+    case, notes = stage_case(w, case)
     speeds_l = parse_speeds(speeds)
     repeats = int(repeats or case.run.repeats)
     if repeats < 1:
@@ -434,26 +438,10 @@ def study(case_path: str | Path | None, workdir: str | Path, *, speeds: str | Se
     if not any(abs(s - v0) <= 1e-12 for s in speeds_l):
         tasks.append(("reference", v0, 0, base))
     tasks.append(("moment", v0, 0, mcase))
-    pending = sum(jobs.load_result(jobs.job_dir(w, jobs.job_spec(c, point, seed, ranks).job_id)) is None
-                  for _, _, seed, c in tasks)
-    if pending:
-        engine.find_liggghts()  # fail fast, before any job directory is made
-
-    results: list[dict | None] = [None] * len(tasks)
-    with ThreadPoolExecutor(max_workers=max(1, int(jobs_n))) as pool:
-        futures = {pool.submit(jobs.run_job, c, point, seed, w, ranks=ranks, timeout=timeout): i
-                   for i, (_, _, seed, c) in enumerate(tasks)}
-        try:
-            for done, fut in enumerate(as_completed(futures), start=1):
-                i = futures[fut]
-                results[i] = fut.result()
-                if progress:
-                    progress(done, len(tasks), {**results[i], "speed": tasks[i][1], "part": tasks[i][0]})
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            engine.kill_all()
-            raise
+    # one pool for all of them, exact seeds, no retries: a failed run is a finding of the study
+    results = runner_for(w, runner).run(
+        [Task(c, point, seed, {"speed": sp, "part": part}, f"{part} {sp:g} m/s") for part, sp, seed, c in tasks],
+        stage=STAGE, retries=0)
 
     out_dir = stage_dir(w, STAGE)
     files: dict[str, Path] = {}

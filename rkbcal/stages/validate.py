@@ -40,7 +40,7 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 import pandas as pd
@@ -49,11 +49,12 @@ from scipy import stats
 from ..run import jobs
 from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json
-from ..run.workdir import measured_angle, read_csv, require, run_points, stage_dir, valid_runs
+from ..run.runner import Runner, runner_for
+from ..run.workdir import measured_angle, read_csv, require, stage_dir, valid_runs
 from . import failed_runs, stage_case
 from .optimize import MODEL_PATH, model_digest
 
-__all__ = ["STAGE", "POINTS", "validation_statistics", "verdict", "ValidateOutcome", "validate_stage",
+__all__ = ["STAGE", "POINTS", "validation_statistics", "verdict", "ValidateOutcome", "validate",
            "equivalence_statistics", "tost_one_sample", "tost_welch", "power_tost_one_sample", "tost_sample_size",
            "power_ttest_one_sample", "power_welch"]
 
@@ -371,12 +372,14 @@ def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.
     return pd.DataFrame(rows), notes
 
 
-def validate_stage(workdir: str | Path, case_path: str | Path | None = None, *, point: str = "recommended",
-                   repeats: int | None = None, jobs_n: int = 1, alpha: float | None = None,
-                   timeout: float | None = None, render: bool = True,
-                   progress: Callable[[int, int, dict], None] | None = None, target: float | None = None,
-                   margin_percent: float = DEFAULT_MARGIN_PERCENT) -> ValidateOutcome:
+def validate(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
+             point: str = "recommended", repeats: int | None = None, alpha: float | None = None,
+             render: bool = True, target: float | None = None,
+             margin_percent: float = DEFAULT_MARGIN_PERCENT) -> ValidateOutcome:
     """Run the validate stage on W (see the module docstring).
+
+    ``case``: a case file for a W without one (None: W's case); ``runner``: the run context
+    (None: :class:`rkbcal.run.runner.Runner` with the library's defaults).
 
     ``target``: the angle to validate against instead of the lab's (deg, as ``optimize --target``);
     ``margin_percent``: the TOST's equivalence margin, percent of the target."""
@@ -388,7 +391,7 @@ def validate_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
     if repeats is not None and repeats < 1:
         raise InputError(f"value {repeats} is out of range; allowed: >= 1", field="--repeats")
     w = Path(workdir)
-    case, notes = stage_case(w, case_path)
+    case, notes = stage_case(w, case)
     if target is not None:
         if not (isinstance(target, (int, float)) and math.isfinite(target) and 0 < target < 90):
             raise InputError(f"value {target!r} is out of range; allowed: an angle in (0, 90) deg", field="--target")
@@ -408,8 +411,7 @@ def validate_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
     if n_rep < 2:
         notes.append(f"{n_rep} repeat per point: the t-tests need at least 2 valid runs")
 
-    runs = run_points(case, design[["point", *symbols]], w, repeats=n_rep, jobs_n=jobs_n, timeout=timeout,
-                      progress=progress)
+    runs = runner_for(w, runner).run_points(case, design[["point", *symbols]], stage=STAGE, repeats=n_rep)
     labels = dict(zip(design["point"], design["label"]))
     runs.insert(0, "label", runs["point"].map(labels))
     out = stage_dir(w, STAGE)
