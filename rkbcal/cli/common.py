@@ -115,7 +115,10 @@ class ProgressDisplay:
     On a terminal: one status line kept at the bottom (redrawn every second) with each
     finished run printed above it. Not on a terminal (a log, CI, a pipe): no status line,
     just the ``[done/total] ...`` line of each finished run. ETA = elapsed / runs simulated
-    (not cached) x runs left."""
+    (not cached) x runs left.
+
+    The terminal part is rich's Live display: it redraws the line from its own thread, prints
+    each run's line above it, crops it to the terminal's width and erases it on close."""
 
     def __init__(self, stage: str, *, stream: IO[str] | None = None, tty: bool | None = None, backend=None,
                  refresh: float = 1.0, width: int = 24):
@@ -127,12 +130,19 @@ class ProgressDisplay:
         self.started = time.monotonic()
         self.done = self.total = self.failed = self.cached = 0
         self._mutex = threading.Lock()
-        self._stop = threading.Event()
-        self._shown = False
-        self._thread = None
-        if self.tty and refresh > 0:
-            self._thread = threading.Thread(target=self._tick, args=(refresh,), name="rkbcal-progress", daemon=True)
-            self._thread.start()
+        self._console = self._live = None
+        if self.tty:
+            from rich.console import Console
+            from rich.live import Live
+
+            # plain text: no markup ("[1/4]" is not a tag), no highlighting, no colour; a run line is never
+            # wrapped or cropped by rich (the terminal wraps it)
+            self._console = Console(file=self.stream, force_terminal=True, color_system=None, markup=False,
+                                    highlight=False, emoji=False, soft_wrap=True)
+            self._live = Live(get_renderable=self._render, console=self._console, transient=True,
+                              auto_refresh=refresh > 0, refresh_per_second=1.0 / refresh if refresh > 0 else 1.0,
+                              redirect_stdout=False, redirect_stderr=False)  # stdout must stay stdout
+            self._live.start()
 
     def __call__(self, done: int, total: int, result: dict, label: str = "") -> None:
         with self._mutex:
@@ -140,13 +150,11 @@ class ProgressDisplay:
             self.cached += bool(result.get("cached"))
             self.failed += result.get("status") != "ok"
             line = run_line(done, total, result, label)
-            if self.tty:
-                self._clear()
-                self.stream.write(line + "\n")
-                if done < total:
-                    self._draw()
-            else:
-                self.stream.write(line + "\n")
+        if self._console is not None:
+            self._console.print(line)  # above the status line
+            self._live.refresh()  # the line with the new counts (none once all are done)
+        else:
+            self.stream.write(line + "\n")
             self.stream.flush()
 
     def counts(self) -> dict:
@@ -170,14 +178,16 @@ class ProgressDisplay:
         return (f"{self.stage} [{bar}] {self.done}/{total} done, {c.get('running', 0)} running{queued}, "
                 f"{self.failed} failed | elapsed {_clock(elapsed)}, eta {_clock(eta)}")
 
-    def _clear(self) -> None:
-        if self._shown:
-            self.stream.write("\r\x1b[2K")
-            self._shown = False
+    def _render(self):
+        """Live's renderable, asked for at each redraw: the status line while runs are under way, else
+        nothing."""
+        from rich.console import Group
+        from rich.text import Text
 
-    def _draw(self) -> None:
-        self.stream.write(self.status())
-        self._shown = True
+        with self._mutex:
+            if not self._busy():
+                return Group()
+            return Text(self.status(), no_wrap=True, overflow="ellipsis")
 
     def _busy(self) -> bool:
         """Runs are under way (not before the first, not once all are back: the command's own
@@ -187,26 +197,15 @@ class ProgressDisplay:
         c = self.counts()
         return bool(self.total > self.done or c.get("running") or c.get("queued"))
 
-    def _tick(self, every: float) -> None:
-        while not self._stop.wait(every):
-            with self._mutex:
-                self._clear()
-                if self._busy():
-                    self._draw()
-                self.stream.flush()
-
     def close(self, outcome: str = "") -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
-        with self._mutex:
-            if self.tty:
-                self._clear()
-                if self.total:
-                    elapsed = _clock(time.monotonic() - self.started)
-                    self.stream.write(f"{self.stage}: {self.done}/{self.total} runs ({self.cached} cached, "
-                                      f"{self.failed} failed) in {elapsed}{outcome}\n")
-                self.stream.flush()
+        if self._live is None:
+            return
+        self._live.stop()  # stops its thread and erases the status line
+        if self.total:
+            elapsed = _clock(time.monotonic() - self.started)
+            self._console.print(f"{self.stage}: {self.done}/{self.total} runs ({self.cached} cached, "
+                                f"{self.failed} failed) in {elapsed}{outcome}")
+        self._live = None
 
 
 # --------------------------------------------------------------------------- run options
