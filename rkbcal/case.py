@@ -19,7 +19,7 @@ try:  # Python 3.11+
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
-from .run import rolling
+from .run import rolling, usermesh
 from .errors import InputError
 from .limits import MAX_DUMPS, MAX_ENGINE_STEPS, MAX_MPI_RANKS, MAX_REPEATS, MAX_TIMEOUT, MIN_TIMEOUT
 
@@ -158,8 +158,11 @@ class Geometry:
     cylinder_height: float  # m
     wall_segments: int  # facets around the circumference
     wall_rings: int  # facet rings along the height (1 is exact for a cylinder)
-    floor: str  # "plane" (primitive z = 0) or "mesh" (square STL plate)
+    floor: str  # "plane" (primitive z = 0) or "mesh" (square STL plate, or floor_mesh)
     floor_radius: float  # half-width of the floor and the box, m (0 = derive from bean count)
+    # the user's own tube / floor (rkbcal.run.usermesh), None = rkbcal's own
+    cylinder_mesh: "usermesh.UserMesh | None" = None
+    floor_mesh: "usermesh.UserMesh | None" = None
 
 
 @dataclass(frozen=True)
@@ -288,6 +291,9 @@ SCHEMA: dict[str, dict[str, tuple[type, bool]]] = {
         "wall_rings": (int, False),
         "floor": (str, False),
         "floor_radius": (float, False),
+        "cylinder_mesh": (str, False),  # an STL / OBJ file, relative to the case file
+        "floor_mesh": (str, False),
+        "mesh_scale": (float, False),  # m per mesh unit
     },
     "process": {
         "bean_count": (int, False),  # required unless [lab] states the fill
@@ -619,16 +625,21 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         if v is not None:
             _range(path, where, v, 0.0, None, lo_open=True, unit=" m")
             _at_most(path, where, v, MAX_LENGTH, " m")
+    tube, floor_mesh, cyl_d, cyl_h = _user_meshes(raw, path, bean)
     geometry = Geometry(
-        cylinder_diameter=_agree(path, "geometry.cylinder_diameter", _get(raw, "geometry", "cylinder_diameter", path),
-                                 "lab.tube_diameter", lab_d),
-        cylinder_height=_agree(path, "geometry.cylinder_height", _get(raw, "geometry", "cylinder_height", path),
-                               "lab.tube_height", lab_h),
+        cylinder_diameter=_tube_size(path, "geometry.cylinder_diameter", cyl_d, "inner diameter", "lab.tube_diameter",
+                                     lab_d, raw),
+        cylinder_height=_tube_size(path, "geometry.cylinder_height", cyl_h, "height", "lab.tube_height", lab_h, raw),
         wall_segments=_get(raw, "geometry", "wall_segments", path, 48),
         wall_rings=_get(raw, "geometry", "wall_rings", path, 1),
-        floor=_get(raw, "geometry", "floor", path, "plane"),
+        floor=_get(raw, "geometry", "floor", path, "mesh" if floor_mesh is not None else "plane"),
         floor_radius=_get(raw, "geometry", "floor_radius", path, 0.0),
+        cylinder_mesh=tube,
+        floor_mesh=floor_mesh,
     )
+    if floor_mesh is not None and geometry.floor != "mesh":
+        raise InputError(f"value {geometry.floor!r} with geometry.floor_mesh {floor_mesh.given!r}; allowed: "
+                         f"\"mesh\" (or leave geometry.floor out), or no floor_mesh", file=path, field="geometry.floor")
     if geometry.floor not in ("plane", "mesh"):
         raise InputError(f"value {geometry.floor!r} is not allowed; allowed: plane, mesh",
                          file=path, field="geometry.floor")
@@ -648,7 +659,7 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     if geometry.cylinder_height < min_d:
         raise InputError(f"value {geometry.cylinder_height:g} m is out of range; allowed: >= {min_d:.4g} m",
                          file=path, field="geometry.cylinder_height")
-    min_floor = 0.5 * geometry.cylinder_diameter + bean.length
+    min_floor = (tube.outer_radius if tube is not None else 0.5 * geometry.cylinder_diameter) + bean.length
     if geometry.floor_radius and geometry.floor_radius < min_floor:
         raise InputError(f"value {geometry.floor_radius:g} m is smaller than the tube with a bean beside it; allowed: "
                          f"0 (derived from the bean count) or >= {min_floor:.4g} m (the tube radius plus a bean length)",
@@ -778,6 +789,53 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         raw=copy.deepcopy(dict(raw)),
     )
     return case
+
+
+def _user_meshes(raw: Mapping, path: str, bean: Bean):
+    """(tube, floor, the tube's inner diameter, its height): the meshes [geometry] names, read and
+    checked; None for those it does not name."""
+    scale = _get(raw, "geometry", "mesh_scale", path, 1.0)
+    _range(path, "geometry.mesh_scale", scale, 0.0, 1e3, lo_open=True)
+    tol = 0.5 * min(s[3] for s in bean.spheres)  # a gap under half a sphere holds the beans
+    tube = floor = None
+    d = h = None
+    given = _get(raw, "geometry", "cylinder_mesh", path)
+    if given is not None:
+        tube = usermesh.read_mesh(given, case_file=path, where="geometry.cylinder_mesh", scale=scale)
+        usermesh.check_tube(tube, case_file=path, where="geometry.cylinder_mesh", min_diameter=2.0 * bean.length,
+                            tolerance=tol)
+        d, h = 2.0 * tube.inner_radius, float(tube.bounds[1][2])
+        for what, v in (("inner diameter", d), ("height", h), ("outer radius", tube.outer_radius)):
+            if v > MAX_LENGTH:
+                raise InputError(f"value {given!r}: its {what} is {v:.4g} m (far beyond any raising-cylinder test); "
+                                 f"allowed: <= {MAX_LENGTH:g} m (geometry.mesh_scale is metres per mesh unit, "
+                                 f"0.001 for mm)", file=path, field="geometry.cylinder_mesh")
+    given = _get(raw, "geometry", "floor_mesh", path)
+    if given is not None:
+        floor = usermesh.read_mesh(given, case_file=path, where="geometry.floor_mesh", scale=scale)
+        d_tube = d if d is not None else _get(raw, "geometry", "cylinder_diameter", path) \
+            or _get(raw, "lab", "tube_diameter", path) or 0.0
+        r_out = tube.outer_radius if tube is not None else 0.5 * d_tube
+        usermesh.check_floor(floor, case_file=path, where="geometry.floor_mesh", cover_radius=r_out + bean.length,
+                             tolerance=tol, depth=bean.length)
+        if max(abs(float(v)) for v in (*floor.bounds[0][:2], *floor.bounds[1][:2])) > MAX_LENGTH:
+            raise InputError(f"value {given!r}: reaches beyond {MAX_LENGTH:g} m from the axis; allowed: a floor "
+                             f"within {MAX_LENGTH:g} m (geometry.mesh_scale is metres per mesh unit, 0.001 for mm)",
+                             file=path, field="geometry.floor_mesh")
+    return tube, floor, d, h
+
+
+def _tube_size(path: str, where: str, from_mesh: float | None, what: str, lab_where: str, lab_value, raw):
+    """The tube's diameter or height: from [geometry] and/or [lab]; with geometry.cylinder_mesh the
+    mesh's, which those, if given, must match to 1 % (a CAD tube is rarely exact to the digit)."""
+    given = _get(raw, "geometry", where.split(".")[1], path)
+    if from_mesh is None:
+        return _agree(path, where, given, lab_where, lab_value)
+    for field_, v in ((where, given), (lab_where, lab_value)):
+        if v is not None and not math.isclose(v, from_mesh, rel_tol=0.01):
+            raise InputError(f"value {v:g} m differs from the {what} of geometry.cylinder_mesh ({from_mesh:.4g} m); "
+                             f"allowed: the mesh's value (to 1 %), or leave {field_} out", file=path, field=field_)
+    return from_mesh
 
 
 def _check_timing(path: str, bean: Bean, factors, process: Process, numerics: Numerics, fill_height: float) -> None:

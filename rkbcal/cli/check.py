@@ -34,6 +34,15 @@ def check(case_path, sets):
         click.echo(f"rkbcal: warning: {case_path}: lab: the lab's tube and fill are not both stated; the "
                    f"simulated angle depends on them", err=True)
     click.echo(f"lab set-up: {s['lab_setup']}")
+    g = case.geometry
+    for what, mesh in (("tube", g.cylinder_mesh), ("floor", g.floor_mesh)):
+        if mesh is not None:
+            lo, hi = mesh.bounds
+            size = (f"inner diameter {2e3 * mesh.inner_radius:.4g} mm, height {hi[2] * 1e3:.4g} mm" if what == "tube"
+                    else f"x {lo[0] * 1e3:.4g}..{hi[0] * 1e3:.4g} mm, y {lo[1] * 1e3:.4g}..{hi[1] * 1e3:.4g} mm, "
+                         f"top z {hi[2] * 1e3:.3g} mm")
+            click.echo(f"{what} mesh: {mesh.given} ({len(mesh.triangles)} triangles, scale {mesh.scale:g} m per unit, "
+                       f"{size}, sha256 {mesh.sha256[:12]})")
     for sym, f in s["factors"].items():
         click.echo(f"  {sym} {f['name']:<22} default {f['default']:<10g} levels {f['low']:g} .. {f['high']:g}")
 

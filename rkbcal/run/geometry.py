@@ -1,4 +1,7 @@
-"""Cylinder and floor meshes (ASCII STL) and the simulation box, from a case."""
+"""Cylinder and floor meshes (ASCII STL) and the simulation box, from a case.
+
+The meshes are rkbcal's own (a polygonal tube, a square plate) unless the case names the
+user's (geometry.cylinder_mesh / floor_mesh, read and checked by rkbcal.run.usermesh)."""
 
 from __future__ import annotations
 
@@ -49,7 +52,11 @@ def layout(case: Case) -> Layout:
     bean_len = case.bean.length
     radius = 0.5 * g.cylinder_diameter
     h_fill = fill_height(case)
-    floor_r = g.floor_radius or max(1.5 * pile_radius_estimate(case), radius + 3.0 * bean_len)
+    r_out = g.cylinder_mesh.outer_radius if g.cylinder_mesh is not None else radius
+    floor_r = g.floor_radius or max(1.5 * pile_radius_estimate(case), r_out + 3.0 * bean_len)
+    if g.floor_mesh is not None:  # the box holds the whole plate
+        lo, hi = g.floor_mesh.bounds
+        floor_r = max(floor_r, 1.001 * max(abs(float(v)) for v in (*lo[:2], *hi[:2])))
     # the pile apex is never above the packed column, so this clears it
     lift_travel = 1.5 * h_fill + case.process.clearance + bean_len
     zhi = g.cylinder_height + lift_travel + bean_len
@@ -108,11 +115,15 @@ def floor_triangles(half_width: float, z: float = 0.0) -> np.ndarray:
 
 def cylinder_stl(case: Case) -> str:
     g = case.geometry
+    if g.cylinder_mesh is not None:
+        return stl_text("cylinder", g.cylinder_mesh.triangles)
     return stl_text("cylinder", cylinder_triangles(g.cylinder_diameter, g.cylinder_height,
                                                    g.wall_segments, g.wall_rings))
 
 
 def floor_stl(case: Case) -> str:
+    if case.geometry.floor_mesh is not None:
+        return stl_text("floor", case.geometry.floor_mesh.triangles)
     return stl_text("floor", floor_triangles(layout(case).floor_radius * 0.999))
 
 

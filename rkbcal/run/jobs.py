@@ -79,6 +79,10 @@ def job_spec(case: Case, point: Mapping[str, float], seed: int, ranks: int | Non
         "rolling_friction_engine": {"pp": dp.rolling_friction_pp, "pw": dp.rolling_friction_pw},
         "rkbcal_version": __version__,
     }
+    # the user's meshes: the STL text above is in the hash; the file it came from is on record
+    for key in ("cylinder_mesh", "floor_mesh"):
+        if getattr(case.geometry, key) is not None:
+            params[key] = getattr(case.geometry, key).record()
     return JobSpec(job_id, files, params)
 
 

@@ -21,7 +21,7 @@ from .. import limits
 from ..case import Case, load_case
 from ..errors import InputError
 from ..limits import MAX_REPEATS, MAX_RETRIES, check_int, check_seed
-from ..util import atomic_write_text, check_columns_once, csv_header, ensure_dir, shown
+from ..util import atomic_write_bytes, atomic_write_text, check_columns_once, csv_header, ensure_dir, shown
 
 CASE_NAME = "case.toml"
 RUN_COLUMNS = ("point", "repeat", "seed", "status", "repose_angle", "repose_angle_left", "repose_angle_right",
@@ -36,10 +36,17 @@ def stage_dir(workdir: str | Path, stage: str) -> Path:
 
 
 def init_workdir(workdir: str | Path, case_path: str | Path) -> Case:
-    """Validate the case and copy it into W (the first stage does this)."""
-    load_case(case_path)  # bad input stops here, before W exists
+    """Validate the case and copy it into W (the first stage does this), with the user's meshes it
+    names by a relative path (geometry.cylinder_mesh / floor_mesh): W's case.toml finds them beside it."""
+    case = load_case(case_path)  # bad input stops here, before W exists
     w = lock.prepare_workdir(workdir)
     target = w / CASE_NAME
+    for mesh in (case.geometry.cylinder_mesh, case.geometry.floor_mesh):
+        if mesh is not None and not Path(mesh.given).is_absolute():
+            data = Path(mesh.path).read_bytes()
+            dest = w / mesh.given
+            if not dest.is_file() or dest.read_bytes() != data:
+                atomic_write_bytes(dest, data)
     text = Path(case_path).read_text()
     if not target.exists() or target.read_text() != text:
         atomic_write_text(target, text)
