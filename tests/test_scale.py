@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
+import psutil
 import pytest
 from click.testing import CliRunner
 
@@ -511,12 +512,39 @@ def test_orphan_recorded_by_a_dead_driver_is_killed(fake_liggghts, tmp_path, mon
         rec = tmp_path / "rec.json"
         engine.write_pid_record(rec, other.pid)
         data = json.loads(rec.read_text())
-        data["start_ticks"] = (data["start_ticks"] or 0) + 1
-        rec.write_text(json.dumps(data))
+        assert data["create_time"] == pytest.approx(psutil.Process(other.pid).create_time())
+        rec.write_text(json.dumps({**data, "create_time": data["create_time"] + 1}))
         assert engine.kill_recorded(rec) == "gone" and other.poll() is None
+        # a record of an older rkbcal holds the start in clock ticks since boot: still compared
+        old = {k: v for k, v in data.items() if k != "create_time"}
+        rec.write_text(json.dumps({**old, "start_ticks": engine._start_ticks(other.pid) + 1}))
+        assert engine.kill_recorded(rec) == "gone" and other.poll() is None
+        with open(f"/proc/{other.pid}/stat") as fh:  # what older rkbcal read: field 22
+            assert engine._start_ticks(other.pid) == int(fh.read().rsplit(")", 1)[1].split()[19])
+        rec.write_text(json.dumps({**old, "start_ticks": engine._start_ticks(other.pid)}))
+        assert engine.kill_recorded(rec) == "killed" and other.wait(10) is not None
     finally:
         other.kill()
         other.wait()
+
+
+def test_group_members_take_descendants_in_their_own_groups():
+    """A run's tree as _MemoryProbe sees it: the leader's group and its descendants, also those in a
+    group of their own (Open MPI's ranks); not the driver."""
+    leader = subprocess.Popen([sys.executable, "-c", "import subprocess, sys, time\n"
+                               "k = subprocess.Popen(['sleep', '30'], start_new_session=True)\n"
+                               "print(k.pid, flush=True)\ntime.sleep(30)"],
+                              stdout=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        kid = int(leader.stdout.readline())
+        members = engine._group_members(leader.pid)
+        assert {leader.pid, kid} <= members and os.getpid() not in members
+        assert engine._comm(kid) == "sleep" and engine._create_time(kid) is not None
+        engine._kill_group(kid, grace=2.0)
+    finally:
+        engine._kill_group(leader.pid, grace=2.0)
+        leader.wait(10)
+    assert not psutil.pid_exists(leader.pid) and engine._create_time(leader.pid) is None
 
 
 def test_interrupted_run_leaves_no_record(fake_liggghts, tmp_path, monkeypatch):

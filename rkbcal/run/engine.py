@@ -5,7 +5,7 @@ Nothing is left running: a run is killed (its whole process group) on timeout,
 on Ctrl-C / SIGTERM of the driver (``stop_all``), and -- through
 ``setpriv --pdeathsig TERM`` when util-linux has it -- when the driver dies by
 SIGKILL. Each run also leaves ``engine.pid`` (process group, host, boot id,
-start time) in its scratch directory, so a later driver can find and kill an
+the leader's create time) in its scratch directory, so a later driver can find and kill an
 orphan that outlived its parent (``kill_recorded``).
 """
 
@@ -21,6 +21,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import psutil
 
 from ..errors import InputError
 
@@ -259,25 +261,36 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
 # --------------------------------------------------------------------------- orphans
 
 def _boot_id() -> str:
+    # psutil has boot_time() but not the kernel's boot id; the id cannot collide across reboots
     try:
         return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
     except OSError:
         return ""
 
 
-def _start_ticks(pid: int) -> int | None:
+def _create_time(pid: int) -> float | None:
+    """When `pid` started (s since the epoch, to the kernel's clock tick), None if there is no such
+    process: with the pid, what names a process (psutil's own identity check)."""
     try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return int(fh.read().rsplit(")", 1)[1].split()[19])
-    except (OSError, ValueError, IndexError):
+        return psutil.Process(pid).create_time()
+    except psutil.Error:
         return None
+
+
+def _start_ticks(pid: int) -> int | None:
+    """The leader's start time in clock ticks since boot, as records written before ``create_time``
+    hold it (/proc/<pid>/stat field 22; psutil's create_time is boot time + that / ticks per s)."""
+    created = _create_time(pid)
+    if created is None:
+        return None
+    return int(round((created - psutil.boot_time()) * os.sysconf("SC_CLK_TCK")))
 
 
 def write_pid_record(path: str | Path, pgid: int) -> None:
     from ..util import atomic_write_json
 
     atomic_write_json(path, {"pgid": pgid, "host": socket.gethostname(), "boot_id": _boot_id(),
-                             "start_ticks": _start_ticks(pgid), "driver_pid": os.getpid()})
+                             "create_time": _create_time(pgid), "driver_pid": os.getpid()})
 
 
 def kill_recorded(path: str | Path) -> str:
@@ -294,9 +307,14 @@ def kill_recorded(path: str | Path) -> str:
         return "remote"
     if rec.get("boot_id") and rec.get("boot_id") != _boot_id():
         return "gone"
-    ticks = _start_ticks(pgid)
-    if ticks is not None and rec.get("start_ticks") is not None and ticks != rec["start_ticks"]:
-        return "gone"  # the pid now belongs to another process
+    if rec.get("create_time") is not None:
+        created = _create_time(pgid)
+        if created is not None and abs(created - float(rec["create_time"])) > 1e-3:
+            return "gone"  # the pid now belongs to another process
+    elif rec.get("start_ticks") is not None:  # a record of an older rkbcal
+        ticks = _start_ticks(pgid)
+        if ticks is not None and ticks != rec["start_ticks"]:
+            return "gone"
     try:
         os.killpg(pgid, 0)
     except ProcessLookupError:
@@ -311,7 +329,9 @@ class _MemoryProbe:
     """Peak RSS of a process group from /proc/<pid>/status VmHWM.
 
     Not wait4's ru_maxrss: that survives exec, so it reports the Python driver's
-    own size at fork for any engine smaller than the driver."""
+    own size at fork for any engine smaller than the driver. Not psutil: its
+    memory_info() is the current RSS, and no psutil call gives the peak (VmHWM),
+    which a sample every 0.05 s would miss between samples."""
 
     def __init__(self, pgid: int, scan_every: float = 0.5, engine_name: str | None = None):
         self.pgid = pgid
@@ -354,10 +374,11 @@ class _MemoryProbe:
 
 
 def _comm(pid: int) -> str:
+    """The process's name as /proc comm has it: cut to 15 characters (psutil's name() may give the
+    whole name, from the command line)."""
     try:
-        with open(f"/proc/{pid}/comm") as fh:
-            return fh.read().strip()
-    except OSError:
+        return psutil.Process(pid).name()[:15]
+    except psutil.Error:
         return ""
 
 
@@ -376,25 +397,16 @@ def _group_members(pgid: int) -> set[int]:
     """The run's processes: its process group and every descendant of its leader.
 
     Descendants too, because Open MPI starts the ranks in process groups of their own."""
-    group, parent = set(), {}
-    try:
-        entries = os.listdir("/proc")
-    except OSError:
-        return group
-    for name in entries:
-        if not name.isdigit():
-            continue
+    members = {pgid}
+    parent = {}
+    for proc in psutil.process_iter(["ppid"]):
+        parent[proc.pid] = proc.info["ppid"]
         try:
-            with open(f"/proc/{name}/stat") as fh:
-                stat = fh.read()
-            # the command may hold spaces and parentheses: fields start after the last ')'
-            fields = stat.rsplit(")", 1)[1].split()
-            parent[int(name)] = int(fields[1])
-            if int(fields[2]) == pgid:
-                group.add(int(name))
-        except (OSError, ValueError, IndexError):
+            if os.getpgid(proc.pid) == pgid:
+                members.add(proc.pid)
+        except OSError:  # gone since the listing
             continue
-    members = set(group) | {pgid}
+    # one listing of the parents, not Process.children(recursive=True) per member (a listing each)
     grown = True
     while grown:
         kids = {pid for pid, ppid in parent.items() if ppid in members and pid not in members}
