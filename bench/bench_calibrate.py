@@ -290,10 +290,10 @@ def run_calibrate(bench_seed: int, noise: float, jobs_n: int, budget: int, keep:
 
 def _set_covers_truth(out) -> float:
     """Share of the true 1 % band (emulator, noise-free, on calibrate's grid) inside the reported set."""
-    from rkbcal.stages.calibrate import Box, _set_grid
+    from rkbcal.stats.gp import Box, set_grid
 
     box = Box(out.box["low"].to_numpy(), out.box["high"].to_numpy())
-    U = _set_grid(2, 0)
+    U = set_grid(2, 0)
     X = box.natural(U)
     truth = np.abs(rpa_cd(X[:, 0], X[:, 1]) - TARGET) <= TOL * TARGET
     if not truth.any() or out.solution_set is None:

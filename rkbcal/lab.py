@@ -50,7 +50,7 @@ import pandas as pd
 from . import pile
 from .errors import InputError
 from .limits import MAX_SPREAD, check_float
-from .util import atomic_write_bytes, atomic_write_csv, atomic_write_text, check_columns_once, ensure_dir
+from .util import atomic_write_csv, atomic_write_text, check_columns_once, ensure_dir
 
 __all__ = [
     "restitution", "static_friction", "rolling_friction", "particle_density", "describe", "suggest_levels",
@@ -568,11 +568,9 @@ def case_fragment(summary: pd.DataFrame, repose: pd.DataFrame, *, spread: float 
 
 def dimensions_figure(dims: dict, path: str | Path) -> Path:
     """Histograms of L, W, T with the fitted normal curve (paper Figure 7)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from scipy import stats
+
+    from .plots import plt, save_figure
 
     labels = {"length": "Length L", "width": "Width W", "thickness": "Thickness T"}
     colours = {"length": "#1b9e77", "width": "#d95f02", "thickness": "#7570b3"}
@@ -594,8 +592,4 @@ def dimensions_figure(dims: dict, path: str | Path) -> Path:
         ax.grid(alpha=0.3)
     fig.suptitle("Dimension distributions of the beans", fontsize=11)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=130)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return Path(path)
+    return save_figure(fig, path, dpi=130, tight=False)

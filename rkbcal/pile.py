@@ -89,6 +89,11 @@ __all__ = [
     "DEFAULT_VIEWS",
     "quality",
     "alignment",
+    "pile_arrays",
+    "main_pile",
+    "surface_envelope",
+    "fit_hinge",
+    "fit_line",
 ]
 
 # Default envelope bin width, in sphere diameters (for the beans: 5.65 mm).
@@ -588,7 +593,7 @@ def repose_angle(
     _check_views_floor(n_views, floor_z)
     if bin_width is not None:
         return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=bin_width, band=band, view_slab=view_slab)
-    diameter = 2.0 * float(np.median(_pile_arrays(atoms)[3])) if len(atoms) else 0.0
+    diameter = 2.0 * float(np.median(pile_arrays(atoms)[3])) if len(atoms) else 0.0
     for i, factor in enumerate(AUTO_BIN_DIAMETERS):
         last = i == len(AUTO_BIN_DIAMETERS) - 1
         try:
@@ -619,7 +624,7 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
     id), if present, keeps the spheres of a bean together when strays are dropped.
     ``n_views`` side views have azimuths equally spaced over 180°; ``band`` is the
     fitted height range as fractions of the apex height."""
-    x, y, z, rad, mol = _pile_arrays(atoms)
+    x, y, z, rad, mol = pile_arrays(atoms)
     if len(x) < MIN_PILE_SPHERES:
         raise InputError(f"too few spheres to measure a pile: {len(x)} (need {MIN_PILE_SPHERES})")
     _check_views_floor(n_views, floor_z)
@@ -632,7 +637,7 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
     if not bin_width > 0:
         raise InputError(f"bin_width must be > 0 m, got {bin_width}", field="bin_width")
 
-    keep = _main_pile(x, y, z, rad, mol)
+    keep = main_pile(x, y, z, rad, mol)
     n_total = len(x)
     x, y, z, rad = x[keep], y[keep], z[keep], rad[keep]
     if len(x) < MIN_PILE_SPHERES:
@@ -678,9 +683,9 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
             else:
                 near = np.abs(t) <= slab * diameter
             s_near = np.copysign(rho[near], s[near])
-            env_s, env_h = _envelope(s_near, top[near], bin_width)
+            env_s, env_h = surface_envelope(s_near, top[near], bin_width)
         else:
-            env_s, env_h = _envelope(s, top, bin_width)
+            env_s, env_h = surface_envelope(s, top, bin_width)
         for side, on_side in (("left", env_s < 0), ("right", env_s > 0)):
             sections.append((view, side, np.abs(env_s[on_side]), env_h[on_side]))
     shoulder = _shoulder(sections, lo, bin_width)
@@ -693,7 +698,7 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
         except SparseFlank as exc:
             sparse.append(exc)  # one thin flank among many views is left out, counted in quality
             continue
-        whole = _line(d, h)[0] if len(d) >= 2 else math.nan  # the paper: the whole boundary, toe to apex
+        whole = fit_line(d, h)[0] if len(d) >= 2 else math.nan  # the paper: the whole boundary, toe to apex
         flanks.append(FlankFit(view, side, *fit, whole=math.degrees(math.atan(abs(whole)))))
     n_flanks = 2 * n_views
     thin = len(sparse) + sum(f.n_points < min_radial for f in flanks)
@@ -740,7 +745,8 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
     )
 
 
-def _pile_arrays(atoms: pd.DataFrame):
+def pile_arrays(atoms: pd.DataFrame):
+    """(x, y, z, radius, mol) of an atoms table as float arrays (mol None when absent); InputError when bad."""
     missing = [c for c in ("x", "y", "z", "radius") if c not in atoms]
     if missing:
         raise InputError(f"atoms table lacks column(s) {', '.join(missing)}", field=missing[0])
@@ -763,7 +769,7 @@ def _pile_arrays(atoms: pd.DataFrame):
     return cols["x"], cols["y"], cols["z"], cols["radius"], mol
 
 
-def _main_pile(x, y, z, rad, mol) -> np.ndarray:
+def main_pile(x, y, z, rad, mol) -> np.ndarray:
     """Mask of the largest connected group of spheres (the pile).
 
     Two spheres are linked when the gap between their surfaces is below one
@@ -832,7 +838,7 @@ def _apex_axis(x, y, top, start, lo, width, n_views) -> tuple:
         u, proj = [], []
         for phi in phis:
             c, sn = math.cos(phi), math.sin(phi)
-            env_s, env_h = _envelope((x - xa) * c + (y - ya) * sn, top, width)
+            env_s, env_h = surface_envelope((x - xa) * c + (y - ya) * sn, top, width)
             lines = []
             for on in (env_s < 0, env_s > 0):
                 on &= env_h >= lo
@@ -863,7 +869,7 @@ def _apex_axis(x, y, top, start, lo, width, n_views) -> tuple:
     return xa, ya
 
 
-def _envelope(s: np.ndarray, top: np.ndarray, width: float):
+def surface_envelope(s: np.ndarray, top: np.ndarray, width: float):
     """Highest top per bin of ``s``: returns that sphere's (s, top) per bin."""
     _, idx = _top_per_bin(np.floor(s / width).astype(np.int64), top)
     return s[idx], top[idx]
@@ -933,7 +939,7 @@ def _fit_flank(d, h, lo, hi, width, where, *, rounded=False, shoulder=0.0):
     if rounded:
         d_p, h0, t, delta = _round_hinge(d[above_toe], h[above_toe])
     else:
-        (d_p, h0, t), delta = _hinge(d[above_toe], h[above_toe]), 0.0
+        (d_p, h0, t), delta = fit_hinge(d[above_toe], h[above_toe]), 0.0
     # The fitted flank starts beyond the shoulder -- one bin beyond the plateau edge, the
     # end of the fitted rounding or the pooled envelope's shoulder end, whichever is
     # farthest out -- or where the hinge line falls below the band top if that is farther
@@ -954,11 +960,11 @@ def _fit_flank(d, h, lo, hi, width, where, *, rounded=False, shoulder=0.0):
             f"{lo * 1e3:.1f}-{hi * 1e3:.1f} mm (need {MIN_FIT_POINTS}); pile too small "
             f"for bin width {width * 1e3:.2f} mm?"
         )
-    slope, r2 = _line(d[sel], h[sel])
+    slope, r2 = fit_line(d[sel], h[sel])
     return math.degrees(math.atan(abs(slope))), r2, n, d_p, max(d_p + width, d_p + delta)
 
 
-def _hinge(d: np.ndarray, h: np.ndarray) -> tuple:
+def fit_hinge(d: np.ndarray, h: np.ndarray) -> tuple:
     """(d_p, H0, t) of the sharp-edged hinge (:func:`_round_hinge` with ``δ = 0``)."""
     return _round_hinge(d, h, rounding=False)[:3]
 
@@ -1001,7 +1007,7 @@ def _round_hinge(d: np.ndarray, h: np.ndarray, rounding: bool = True) -> tuple:
     return float(cand[k]), h0, t, float(delta[k])
 
 
-def _line(u: np.ndarray, v: np.ndarray) -> tuple:
+def fit_line(u: np.ndarray, v: np.ndarray) -> tuple:
     """Least-squares slope of v on u and the R² of the line."""
     uc, vc = u - u.mean(), v - v.mean()
     suu = float((uc * uc).sum())
@@ -1132,12 +1138,12 @@ def boundary_angle(csv_path: str | os.PathLike, band: tuple = DEFAULT_BAND) -> B
     for s, (xs, ys) in sides.items():
         if len(xs) < 2:
             raise InputError(f"fewer than 2 points on the {s} side: {len(xs)}", file=name, field=s)
-        slope, r2 = _line(xs, ys)
+        slope, r2 = fit_line(xs, ys)
         if not math.isfinite(slope):
             raise InputError(f"all {s} points share one x; cannot fit a line", file=name, field=s)
         whole[s] = (math.degrees(math.atan(abs(slope))), r2)
         inside = (ys >= lo) & (ys <= hi)
-        b_slope, b_r2 = _line(xs[inside], ys[inside]) if inside.sum() >= 2 else (math.inf, 0.0)
+        b_slope, b_r2 = fit_line(xs[inside], ys[inside]) if inside.sum() >= 2 else (math.inf, 0.0)
         if math.isfinite(b_slope):
             fits[s] = (math.degrees(math.atan(abs(b_slope))), b_r2, int(inside.sum()))
         else:

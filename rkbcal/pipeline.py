@@ -41,7 +41,7 @@ import pandas as pd
 from . import __version__
 from .run import jobs, lock
 from .errors import InputError
-from .util import atomic_write_json
+from .util import atomic_write_json, fmt_num
 from .run.workdir import CASE_NAME
 
 STAGES = ("lab", "screen", "ascent", "ccd", "optimize", "validate")
@@ -309,7 +309,7 @@ def full_run(case_path: str | Path, workdir: str | Path, *, lab: str | Path | No
                   ranks=settings.ranks, timeout=settings.timeout, progress=labelled("ccd"))
         st = out.model.statistics
         return (f"{out.n_runs} runs ({out.n_valid} valid); R2 {st.r2:.3f}, adj R2 {st.adj_r2:.3f}, pred R2 "
-                f"{st.pred_r2:.3f}, lack of fit p {_g(st.lack_of_fit_p)}"), out.notes
+                f"{st.pred_r2:.3f}, lack of fit p {fmt_num(st.lack_of_fit_p)}"), out.notes
     stage("ccd", do_ccd, w / "ccd" / "runs.csv")
 
     # -- optimize
@@ -333,9 +333,10 @@ def full_run(case_path: str | Path, workdir: str | Path, *, lab: str | Path | No
         out = validate_stage(w, repeats=settings.validate_repeats, jobs_n=jobs_n, timeout=settings.timeout,
                              progress=labelled("validate"))
         r = out.summary.iloc[0]
-        return (f"simulated mean {_g(r['mean_repose_angle'])} deg (sd {_g(r['sd_repose_angle'])}, n "
+        return (f"simulated mean {fmt_num(r['mean_repose_angle'])} deg (sd {fmt_num(r['sd_repose_angle'])}, n "
                 f"{int(r['n_valid'])}/{int(r['n_runs'])}) vs measured {out.measured:g} deg, RE "
-                f"{_g(r['relative_error_percent'], '.2f')} %, Welch p {_g(r['welch_p'])}; {r['verdict']}"), out.notes
+                f"{fmt_num(r['relative_error_percent'], '.2f')} %, Welch p {fmt_num(r['welch_p'])}; "
+                f"{r['verdict']}"), out.notes
     stage("validate", do_validate, w / "validate" / "runs.csv")
 
     elapsed = time.perf_counter() - t_start
@@ -369,14 +370,6 @@ def pick_region(workdir: str | Path) -> tuple[str, str]:
                           f"{ymin:.4g}..{ymax:.4g} deg in the axial box [-{lm.alpha:.4g}, +{lm.alpha:.4g}]; the "
                           f"recommended point may be an extrapolation")
     return "factorial", "no region reaches the measured angle; optimize says why"
-
-
-def _g(v, fmt: str = ".4g") -> str:
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        return str(v)
-    return "nan" if math.isnan(v) else format(v, fmt)
 
 
 def load_record(workdir: str | Path) -> dict | None:

@@ -1,4 +1,4 @@
-"""Figures for the statistics stages: Pareto chart (paper Fig. 11) and RSM contour.
+"""Figures for the statistics stages: Pareto chart (paper Fig. 11), RSM contour, calibrate's GP surface.
 
 Each function draws with matplotlib's Agg backend (no display needed) and
 writes one PNG atomically (temp file in the target folder + ``os.replace``),
@@ -21,21 +21,28 @@ import pandas as pd  # noqa: E402
 from scipy import stats  # noqa: E402
 
 from .stats.designs import coded_column  # noqa: E402
+from .stats.gp import Box, Surrogate, log_prob_within, set_quantile  # noqa: E402
 from .errors import InputError  # noqa: E402
 from .stats.rsm import QuadraticModel, ScreeningResult  # noqa: E402
 from .util import atomic_write_bytes  # noqa: E402
 
-__all__ = ["pareto_chart", "surface_contour"]
+__all__ = ["save_figure", "pareto_chart", "surface_contour", "calibrate_surface_plot"]
 
 POSITIVE = "#d95f02"  # orange: raising the factor raises the response
 NEGATIVE = "#1f78b4"  # blue: raising the factor lowers it
 
 
-def _save(fig, path: str | os.PathLike) -> Path:
+def save_figure(fig, path: str | os.PathLike, *, dpi: int = 150, tight: bool = True) -> Path:
+    """Write ``fig`` as a PNG atomically (its folder made if needed), close it; the path.
+
+    ``tight``: crop to the drawn area (``bbox_inches="tight"``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=150, bbox_inches="tight")
+    if tight:
+        fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    else:
+        fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
     return path
@@ -76,7 +83,7 @@ def pareto_chart(
     ax.set_title(f"Pareto chart of effects on {screening_result.response}")
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(axis="x", alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _as_frame(points: Any) -> pd.DataFrame | None:
@@ -185,4 +192,111 @@ def surface_contour(
         title += " (" + ", ".join(f"{s}={values[s][0]:g}" for s in others) + ")"
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8, framealpha=0.8)
-    return _save(fig, path)
+    return save_figure(fig, path)
+
+
+# --------------------------------------------------------------------------- calibrate: the GP surface
+
+
+def calibrate_surface_plot(sur: Surrogate, symbols, fs, box: Box, target: float, delta: float, best_x,
+                           reused: Sequence, own: Sequence, status: str, path: Path, df: float | None = None) -> Path:
+    """``calibrate``'s surface.png: the GP's posterior mean with the target contour (+- tolerance) and the runs
+    (the stage's observations: ``x``, ``y``, ``key``, ``row['kind']``); beside it the map of P."""
+    from matplotlib.ticker import FuncFormatter
+
+    k = len(symbols)
+    lo, hi = box.lo, box.hi
+    ub = box.unit(best_x)
+    if k == 1:
+        g = np.linspace(0.0, 1.0, 400)[:, None]
+        mu, sd = sur.predict(g)
+        x = box.natural(g)[:, 0]
+        fig, ax = plt.subplots(figsize=(6.8, 4.6))
+        ax.fill_between(x, mu - 2 * sd, mu + 2 * sd, color="#9ecae1", alpha=0.6, label="posterior mean +- 2 sd")
+        ax.plot(x, mu, color="#08519c", label="posterior mean")
+        ax.axhspan(target - delta, target + delta, color="red", alpha=0.15)
+        ax.axhline(target, color="red", label=f"target {target:g} deg +- {delta:.3g}")
+        for obs, style in ((reused, dict(marker="s", c="lightgrey", label="reused runs")),
+                           (own, dict(marker="o", c="white", label="calibrate runs"))):
+            ok = [o for o in obs if o.y is not None]
+            if ok:
+                ax.scatter([o.x[0] for o in ok], [o.y for o in ok], edgecolors="black", s=28, zorder=3, **style)
+        ax.scatter([best_x[0]], [sur.predict(ub[None, :])[0][0]], marker="*", s=220, c="orange",
+                   edgecolors="black", zorder=4, label="best point")
+        ax.set_xlabel(f"{fs[0].symbol}: {fs[0].name}")
+        if box.log[0]:
+            ax.set_xscale("log")
+        ax.set_ylabel("repose angle, deg")
+        ax.set_title(f"GP surrogate ({status})")
+        ax.legend(fontsize=8)
+        return save_figure(fig, path)
+    n = 121
+    gx = np.linspace(0.0, 1.0, n)
+    GX, GY = np.meshgrid(gx, gx)
+    U = np.tile(ub, (n * n, 1))
+    U[:, 0], U[:, 1] = GX.ravel(), GY.ravel()
+    mu, sd = sur.predict(U)
+    MU = mu.reshape(GX.shape)
+    PP = np.exp(log_prob_within(mu, sd, target, delta, df)).reshape(GX.shape)
+    NAT = box.natural(U)
+    XN = NAT[:, 0].reshape(GX.shape)
+    YN = NAT[:, 1].reshape(GX.shape)
+    fig, axes = plt.subplots(1, 2, figsize=(13.5, 5.4), layout="constrained")
+    ax = axes[0]
+    filled = ax.contourf(XN, YN, MU, levels=20, cmap="viridis")
+    lines = ax.contour(XN, YN, MU, levels=10, colors="white", linewidths=0.5, alpha=0.7)
+    ax.clabel(lines, fontsize=7, fmt="%.1f")
+    fig.colorbar(filled, ax=ax, label="posterior mean repose angle, deg")
+    if MU.min() <= target <= MU.max():
+        ax.contour(XN, YN, MU, levels=[target], colors="red", linewidths=2.2)
+        ax.plot([], [], color="red", linewidth=2.2, label=f"target {target:g} deg")
+    for lvl in (target - delta, target + delta):
+        if MU.min() <= lvl <= MU.max():
+            ax.contour(XN, YN, MU, levels=[lvl], colors="red", linewidths=0.8, linestyles="--")
+    ax.plot([], [], color="red", linewidth=0.8, linestyle="--", label=f"+- {delta / target:.1%}")
+    G = (np.abs(mu - target) - delta - set_quantile(df) * sd).reshape(GX.shape)
+    if G.min() <= 0 <= G.max():
+        ax.contour(XN, YN, G, levels=[0.0], colors="orange", linewidths=1.6)
+        ax.plot([], [], color="orange", linewidth=1.6, label="95 % solution set")
+    axes[1].contourf(XN, YN, PP, levels=np.linspace(0, 1, 11), cmap="magma")
+    fig.colorbar(axes[1].collections[0], ax=axes[1], label="P(|RPA - target| < tolerance)")
+    for a in axes:
+        _calibrate_points(a, reused, own, best_x)
+        a.set_xlabel(f"{fs[0].symbol}: {fs[0].name}" + (" (log scale)" if box.log[0] else ""))
+        a.set_ylabel(f"{fs[1].symbol}: {fs[1].name}" + (" (log scale)" if box.log[1] else ""))
+        for is_log, axis, setter in ((box.log[0], a.xaxis, a.set_xscale), (box.log[1], a.yaxis, a.set_yscale)):
+            if is_log:
+                setter("log")
+                axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+                axis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if f"{v:.0e}"[0] in "235" else ""))
+        a.set_xlim(lo[0], hi[0])
+        a.set_ylim(lo[1], hi[1])
+    others = ", ".join(f"{s}={v:.4g}" for s, v in zip(symbols[2:], best_x[2:]))
+    axes[0].set_title(f"GP surrogate, {len(own)} runs ({status})" + (f"; {others}" if others else ""))
+    axes[1].set_title("posterior probability of meeting the tolerance")
+    axes[0].legend(loc="best", fontsize=7, framealpha=0.8)
+    return save_figure(fig, path)
+
+
+def _calibrate_points(ax, reused: Sequence, own: Sequence, best_x) -> None:
+    def counts(obs):
+        c: dict[tuple, int] = {}
+        for o in obs:
+            c[o.key] = c.get(o.key, 0) + 1
+        return c
+
+    rc = counts([o for o in reused if o.y is not None])
+    if rc:
+        pts = np.array([k for k in rc])
+        ax.scatter(pts[:, 0], pts[:, 1], marker="s", c="lightgrey", edgecolors="black", s=[20 + 8 * v for v in
+                   rc.values()], zorder=3, label="reused runs")
+    styles = {"design": ("o", "white"), "search": ("o", "#fdae6b"), "refine": ("D", "#74c476"),
+              "repeat": ("D", "#238b45"), "confirm": ("P", "#e31a1c")}
+    for kind, (marker, colour) in styles.items():
+        c = counts([o for o in own if o.row.get("kind") == kind])
+        if c:
+            pts = np.array([k for k in c])
+            ax.scatter(pts[:, 0], pts[:, 1], marker=marker, c=colour, edgecolors="black",
+                       s=[24 + 10 * v for v in c.values()], zorder=4, label=f"{kind} runs")
+    ax.scatter([best_x[0]], [best_x[1]], marker="*", s=260, c="orange", edgecolors="black", zorder=5,
+               label="best point")

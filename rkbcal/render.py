@@ -29,7 +29,7 @@ import numpy as np
 import pandas as pd
 
 from . import pile
-from .plots import _save, plt
+from .plots import plt, save_figure
 
 __all__ = ["PilePanel", "SideProfile", "RenderResult", "side_profile", "render_side_image", "pile_figure",
            "pyvista_available"]
@@ -102,8 +102,8 @@ def side_profile(atoms: pd.DataFrame, floor_z: float = 0.0, band: tuple = pile.D
     """
     official = pile.repose_angle(atoms, floor_z=floor_z, band=band)
     width = float(official.bin_width)
-    x, y, z, rad, mol = pile._pile_arrays(atoms)
-    keep = pile._main_pile(x, y, z, rad, mol)
+    x, y, z, rad, mol = pile.pile_arrays(atoms)
+    keep = pile.main_pile(x, y, z, rad, mol)
     x, y, z, rad = x[keep], y[keep], z[keep], rad[keep]
     top = z + rad - floor_z
     apex = float(top.max())
@@ -114,12 +114,12 @@ def side_profile(atoms: pd.DataFrame, floor_z: float = 0.0, band: tuple = pile.D
     lo, hi = (float(v) for v in heights)
     angle_of = {f.side: f for f in official.flanks if float(f.view) == 0.0}
     s = x - xa
-    env_s, env_h = pile._envelope(s, top, width)
+    env_s, env_h = pile.surface_envelope(s, top, width)
     flanks = []
     for side, sign, on_side in (("left", -1.0, env_s < 0), ("right", 1.0, env_s > 0)):
         d, h = np.abs(env_s[on_side]), env_h[on_side]
         above = h >= lo
-        d_p, h0, t = pile._hinge(d[above], h[above])
+        d_p, h0, t = pile.fit_hinge(d[above], h[above])
         if not t > 0:
             continue
         start = max(d_p + width, d_p + (h0 - hi) / t)
@@ -127,7 +127,7 @@ def side_profile(atoms: pd.DataFrame, floor_z: float = 0.0, band: tuple = pile.D
         sel = (d >= start) & (d <= end)
         if sel.sum() < 2:
             continue
-        slope, r2 = pile._line(d[sel], h[sel])
+        slope, r2 = pile.fit_line(d[sel], h[sel])
         icpt = float(h[sel].mean() - slope * d[sel].mean())
         d0, d1 = float(d[sel].min()), float(d[sel].max())
         off = angle_of.get(side)
@@ -280,4 +280,4 @@ def pile_figure(panels: Sequence[PilePanel], path: str | os.PathLike, *, use_pyv
         right.set_title(f"silhouette of the 0° view; repose angle over all views {prof.mean_angle:.1f}°",
                         fontsize=10)
     fig.tight_layout()
-    return RenderResult(_save(fig, path), backend, tuple(notes))
+    return RenderResult(save_figure(fig, path), backend, tuple(notes))

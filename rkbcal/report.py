@@ -24,6 +24,7 @@ import json
 import math
 import platform
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -32,7 +33,7 @@ import pandas as pd
 from . import __version__
 from .run import jobs, lock
 from .errors import InputError
-from .util import atomic_write_text
+from .util import atomic_write_text, fmt_num
 from .run.workdir import CASE_NAME
 
 TEMPLATE = "report.html.j2"
@@ -50,28 +51,9 @@ KEY_LABELS = {"lab": "Lab", "screen": "Screening", "ascent": "Steepest ascent", 
 # --------------------------------------------------------------------------- formatting
 
 
-def num(v: Any, fmt: str = ".4g") -> str:
-    """A cell: numbers formatted, NaN/None as an en dash, anything else as text."""
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, (int,)) and not isinstance(v, bool):
-        return str(v)
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        s = str(v)
-        return "–" if s.lower() in ("nan", "none", "<na>") else s
-    if math.isnan(f):
-        return "–"
-    if f.is_integer() and abs(f) < 1e6 and fmt == ".4g":
-        return str(int(f))
-    return format(f, fmt)
-
-
-def pvalue(v: Any) -> str:
-    return num(v, ".3g")
+# a report cell: util.fmt_num with an en dash for a missing value, yes/no, whole numbers as integers
+num = partial(fmt_num, nan="–", cell=True)
+pvalue = partial(fmt_num, fmt=".3g", nan="–", cell=True)
 
 
 def point_text(values: Mapping[str, float], fmt: str = ".4g") -> str:

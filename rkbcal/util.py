@@ -1,4 +1,4 @@
-"""Small shared helpers: atomic writes, output folders, numbers shown in messages."""
+"""Small shared helpers: atomic writes, output folders, JSON-safe values, numbers shown in messages."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 from .errors import InputError
 
@@ -37,6 +37,34 @@ def shown(value: Any) -> str:
     if isinstance(value, (int, bool)):
         return str(value)
     return repr(str(value))
+
+
+def fmt_num(v: Any, fmt: str = ".4g", *, nan: str = "nan", floats_only: bool = False, cell: bool = False) -> str:
+    """A value for the terminal or a report: a number formatted with ``fmt``, NaN as ``nan``, anything
+    that is not a number as ``str(v)``.
+
+    ``floats_only``: only floats are formatted; ints, bools and text as ``str(v)`` (as `rkbcal run`
+    prints a case's values).  ``cell``: a report cell: None and text reading nan/none/<na> as ``nan``,
+    bools as yes/no, ints as they are, and with the default ``fmt`` a whole number below 1e6 as an integer."""
+    if cell:
+        if v is None:
+            return nan
+        if isinstance(v, bool):
+            return "yes" if v else "no"
+        if isinstance(v, int):
+            return str(v)
+    elif floats_only and not isinstance(v, float):
+        return str(v)
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        s = str(v)
+        return nan if cell and s.lower() in ("nan", "none", "<na>") else s
+    if math.isnan(f):
+        return nan
+    if cell and f.is_integer() and abs(f) < 1e6 and fmt == ".4g":
+        return str(int(f))
+    return format(f, fmt)
 
 
 def csv_header(path: str | os.PathLike) -> list[str]:
@@ -164,6 +192,26 @@ def atomic_write_json(path: str | os.PathLike, data: Any) -> None:
 def atomic_write_csv(path: str | os.PathLike, frame) -> None:
     """Write a pandas DataFrame as CSV atomically (no index)."""
     atomic_write_text(path, frame.to_csv(index=False, lineterminator="\n"))
+
+
+def clean_json(obj: Any) -> Any:
+    """Recursively make plain JSON types; NaN/inf become None."""
+    import numpy as np
+
+    if isinstance(obj, Mapping):
+        return {str(k): clean_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [clean_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return clean_json(obj.tolist())
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    return obj
 
 
 def _json_default(obj: Any):

@@ -23,6 +23,7 @@ from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
 from rkbcal.stages import calibrate as cal
+from rkbcal.stats import gp
 
 ROOT = Path(__file__).resolve().parent.parent
 RKB = ROOT / "cases" / "rkb.toml"
@@ -84,28 +85,28 @@ def test_target_ei_matches_monte_carlo():
     for mu, sd, eps in ((22.5, 0.4, 0.6), (21.0, 1.0, 1.5), (22.1, 0.2, 0.1), (30.0, 2.0, 3.0)):
         f = rng.normal(mu, sd, 400_000)
         mc = np.mean(np.maximum(eps - np.abs(f - TARGET), 0.0))
-        assert cal.target_ei(mu, sd, TARGET, eps) == pytest.approx(mc, abs=3e-3)
-    assert cal.target_ei(22.3, 0.0, TARGET, 0.5) == pytest.approx(0.3)
+        assert gp.target_ei(mu, sd, TARGET, eps) == pytest.approx(mc, abs=3e-3)
+    assert gp.target_ei(22.3, 0.0, TARGET, 0.5) == pytest.approx(0.3)
 
 
 def test_log_prob_within_tails_and_t():
     from scipy.stats import norm, t
 
-    p = np.exp(cal.log_prob_within([22.1, 22.4, 30.0], [0.1, 0.2, 0.5], TARGET, 0.221))
+    p = np.exp(gp.log_prob_within([22.1, 22.4, 30.0], [0.1, 0.2, 0.5], TARGET, 0.221))
     expect = [norm.cdf(2.21) - norm.cdf(-2.21), norm.cdf((22.321 - 22.4) / 0.2) - norm.cdf((21.879 - 22.4) / 0.2)]
     assert p[:2] == pytest.approx(expect, rel=1e-9)
     assert 0 < p[2] < 1e-30  # 16 sd away: tiny but not zero
-    pt = np.exp(cal.log_prob_within(22.1, 0.1, TARGET, 0.221, df=3))
+    pt = np.exp(gp.log_prob_within(22.1, 0.1, TARGET, 0.221, df=3))
     assert pt == pytest.approx(t.cdf(2.21, 3) - t.cdf(-2.21, 3)) and pt < p[0]
 
 
 def test_box_log_scale_round_trip():
-    box = cal.Box([0.1, 0.02, 0.2], [0.7, 0.22, 0.4])
+    box = gp.Box([0.1, 0.02, 0.2], [0.7, 0.22, 0.4])
     assert box.log.tolist() == [True, True, False]  # a factor spanning >= 4x is searched on a log scale
     u = np.array([[0.0, 0.5, 1.0], [1.0, 0.0, 0.25]])
     assert box.unit(box.natural(u)) == pytest.approx(u)
     assert box.natural([0.5, 0.5, 0.5]) == pytest.approx([math.sqrt(0.07), math.sqrt(0.0044), 0.3])
-    assert cal.Box([0.1], [0.7], "linear").log.tolist() == [False]
+    assert gp.Box([0.1], [0.7], "linear").log.tolist() == [False]
 
 
 # --------------------------------------------------------------------------- the stage on a fake engine
@@ -324,8 +325,8 @@ def test_solution_set_of_a_known_quadratic():
         return 20.0 + 3.0 * (U ** 2).sum(axis=1), np.full(len(U), 0.1)
 
     fs = [SimpleNamespace(centre=0.5, half_range=0.5)] * 2
-    box = cal.Box([0.0, 0.0], [1.0, 1.0], "linear")
-    frame, st = cal.solution_set(predict, ["C", "D"], fs, box, TARGET, 0.221, None)
+    box = gp.Box([0.0, 0.0], [1.0, 1.0], "linear")
+    frame, st = gp.solution_set(predict, ["C", "D"], fs, box, TARGET, 0.221, None)
     q = 1.959964
     r_lo, r_hi = math.sqrt((2.1 - 0.221 - q * 0.1) / 3), math.sqrt((2.1 + 0.221 + q * 0.1) / 3)
     step = 0.01  # the 101-point grid
@@ -341,7 +342,7 @@ def test_solution_set_of_a_known_quadratic():
     rb = r[frame["in_band"]]
     assert rb.min() >= math.sqrt((2.1 - 0.221) / 3) - 1e-9 and rb.max() <= math.sqrt((2.1 + 0.221) / 3) + 1e-9
     # with Student's t (a noise measured from 4 runs) the set is wider
-    _, st_t = cal.solution_set(predict, ["C", "D"], fs, box, TARGET, 0.221, 3.0)
+    _, st_t = gp.solution_set(predict, ["C", "D"], fs, box, TARGET, 0.221, 3.0)
     assert st_t["set_quantile"] == pytest.approx(3.182446, abs=1e-5) and st_t["set_points"] > st["set_points"]
 
 
@@ -364,8 +365,8 @@ def test_given_noise_sd_fixes_the_white_kernel_and_the_set_holds_the_true_contou
     sset = pd.read_csv(tmp_path / "calibrate" / "solution_set.csv")
     assert len(sset) == s["set_points"] > 0
     # the true 1 % band on the same grid: its points lie in the reported set (up to 5 %)
-    box = cal.Box([0.1, 0.02], [0.7, 0.22])
-    U = cal._set_grid(2, 0)
+    box = gp.Box([0.1, 0.02], [0.7, 0.22])
+    U = gp.set_grid(2, 0)
     X = box.natural(U)
     case = load_case(SMOKE)
     f = np.array([linear(case.point({"C": a, "D": b})) for a, b in X])

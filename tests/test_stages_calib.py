@@ -19,6 +19,7 @@ from rkbcal.cli import main
 from rkbcal.stats.designs import Factor, central_composite
 from rkbcal.errors import InputError
 from rkbcal.stages import optimize as opt
+from rkbcal.stats import surface as rs
 from rkbcal.stages import validate as val
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -81,14 +82,14 @@ def test_table6_fit_is_the_papers_eq4():
 
 def test_surface_and_objective_agree_with_the_model():
     m = table6_model()
-    s = opt.Surface.from_model(m)
+    s = rs.Surface.from_model(m)
     rng = np.random.default_rng(1)
     Xc = rng.uniform(-1.5, 1.5, (200, 2))
     np.testing.assert_allclose(s.coded(Xc), m.predict_coded(Xc), rtol=0, atol=1e-12)
     X = s.to_natural(Xc)
     np.testing.assert_allclose(s.natural(X), m.predict(X), rtol=0, atol=1e-12)
     np.testing.assert_allclose(s.coded(Xc), eq4(Xc[:, 0], Xc[:, 1]), atol=0.02)  # Eq. 4 as printed
-    re = opt.relative_error_objective(s, TARGET)(X)
+    re = rs.relative_error_objective(s, TARGET)(X)
     np.testing.assert_allclose(re, np.abs(m.predict(X) - TARGET) / TARGET, atol=1e-15)
     # exact roots along an axis
     for x in Xc[:20]:
@@ -114,7 +115,7 @@ def test_region_is_the_factorial_box_by_default_and_axial_on_request():
 def test_solution_curve_of_eq4_predicts_the_target_everywhere():
     m = table6_model()
     region = opt.make_region(m, "factorial", math.sqrt(2))
-    sols = opt.solution_set(m, region, TARGET)
+    sols = rs.solution_set(m, region, TARGET)
     assert len(sols) > 100 and sols["branch"].nunique() == 1
     pred = m.predict(sols[["C", "D"]].to_numpy())  # independent of the stage's own column
     assert np.all(np.abs(pred - TARGET) <= 0.01)
@@ -135,7 +136,7 @@ def test_one_and_three_factor_solution_sets():
     f1 = [Factor("C", "static_friction_pp", 0.1, 0.3)]
     x = np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
     m1 = rsm.fit_quadratic(pd.DataFrame({"C_coded": x, "repose_angle": 20 + 2 * x + x**2}), f1)
-    s1 = opt.solution_set(m1, opt.make_region(m1, "factorial", 1.0), 21.0)
+    s1 = rs.solution_set(m1, opt.make_region(m1, "factorial", 1.0), 21.0)
     assert len(s1) == 1 and s1["C_coded"].iloc[0] == pytest.approx(math.sqrt(2) - 1, abs=1e-10)
     # k = 3: a CCD of a known quadratic, level set sampled
     f3 = [Factor("C", "static_friction_pp", 0.1, 0.3), Factor("D", "rolling_friction_pp", 0.02, 0.06),
@@ -144,7 +145,7 @@ def test_one_and_three_factor_solution_sets():
     xc = d[["C_coded", "D_coded", "F_coded"]].to_numpy()
     d["repose_angle"] = 25 + 2 * xc[:, 0] + xc[:, 1] - 0.5 * xc[:, 2] + 0.3 * xc[:, 0] * xc[:, 1] + 0.4 * xc[:, 2] ** 2
     m3 = rsm.fit_quadratic(d, f3)
-    s3 = opt.solution_set(m3, opt.make_region(m3, "factorial", 1.68), 26.0)
+    s3 = rs.solution_set(m3, opt.make_region(m3, "factorial", 1.68), 26.0)
     assert len(s3) > 100
     pred = m3.predict(s3[["C", "D", "F"]].to_numpy())
     assert np.max(np.abs(pred - 26.0)) < 1e-9
@@ -204,7 +205,7 @@ def test_solutions_file_and_recommended_point(optimized):
     # close to the paper's FPA answer (0.1338, 0.0308), which happens to lie near the centre
     assert rec["C"] == pytest.approx(0.1341, abs=5e-4) and rec["D"] == pytest.approx(0.0305, abs=5e-4)
     # the perpendicular from the centre meets the curve there: gradient parallel to the position
-    g = opt.Surface.from_model(table6_model()).grad_coded([rec["C_coded"], rec["D_coded"]])
+    g = rs.Surface.from_model(table6_model()).grad_coded([rec["C_coded"], rec["D_coded"]])
     cross = g[0] * rec["D_coded"] - g[1] * rec["C_coded"]
     assert abs(cross) < 1e-6
 
@@ -477,7 +478,7 @@ def test_optimize_target_option_replaces_the_lab_angle(tmp_path):
     summary = pd.read_csv(w / "optimize" / "summary.csv")
     rec = summary[summary["algorithm"] == "recommended"].iloc[0]
     assert rec["target_repose_angle"] == 22.5 and rec["target_source"] == "--target"
-    c, d = opt.Surface.from_model(table6_model()).to_coded([[rec["C"], rec["D"]]])[0]
+    c, d = rs.Surface.from_model(table6_model()).to_coded([[rec["C"], rec["D"]]])[0]
     assert eq4(c, d) == pytest.approx(22.5, abs=0.02)  # Table 6's fit is Eq. 4 to its printed digits
     # validate against the lab angle now refuses the summary, and says how to match it
     line = one_error_line(invoke("validate", "--workdir", w, "--no-render"))

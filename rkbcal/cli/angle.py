@@ -8,7 +8,8 @@ import click
 
 from ..errors import InputError
 from ..limits import MAX_VIEWS
-from .common import Finite, fmt_value
+from ..util import fmt_num
+from .common import Finite
 
 
 @click.command()
@@ -53,7 +54,7 @@ def angle(dump, boundary, floor_z, views, section, as_json):
         value = data[key]
         if isinstance(value, (list, tuple, dict)):
             continue
-        click.echo(f"{key}: {fmt_value(value)}")
+        click.echo(f"{key}: {fmt_num(value, '.6g', floats_only=True)}")
 
 
 def register(main) -> None:

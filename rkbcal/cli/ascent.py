@@ -6,6 +6,7 @@ import click
 
 from ..limits import MAX_ASCENT_STEP, MAX_STEPS
 from ..stages.ascent import DEFAULT_STEP, DEFAULT_STEPS
+from ..util import fmt_num
 from .common import (
     Finite,
     case_option,
@@ -15,7 +16,6 @@ from .common import (
     stage_footer,
     stage_repeats,
 )
-from .common import num as _f
 from .common import progress as _progress
 
 
@@ -45,17 +45,18 @@ def ascent_cmd(workdir, jobs_n, repeats, results, results_convention, target_se,
     click.echo(runs_line("ascent", out))
     if not out.external:
         word = "ascent" if out.sign > 0 else "descent"
-        coefs = ", ".join(f"{s} {_f(c)}" for s, c in out.coefficients.items())
+        coefs = ", ".join(f"{s} {fmt_num(c)}" for s, c in out.coefficients.items())
         click.echo(f"direction: steepest {word} of the first-order model (coefficients {coefs}); "
                    f"base {out.base}, step {out.step:g} coded")
     click.echo(f"{'point':>5} " + " ".join(f"{s:>10}" for s in out.symbols) + f" {'RPA':>8} {'RE %':>7}")
     for _, r in out.path.iterrows():
         mark = "  <- best" if r["best"] else ""
-        click.echo(f"{int(r['point']):>5} " + " ".join(f"{_f(r[s]):>10}" for s in out.symbols)
-                   + f" {_f(r['repose_angle']):>8} {_f(100 * r['relative_error'], '.2f'):>7}{mark}")
-    click.echo(f"best: point {out.best_point}, RPA {_f(out.best_angle)} deg vs measured {_f(out.measured)} "
+        click.echo(f"{int(r['point']):>5} " + " ".join(f"{fmt_num(r[s]):>10}" for s in out.symbols)
+                   + f" {fmt_num(r['repose_angle']):>8} {fmt_num(100 * r['relative_error'], '.2f'):>7}{mark}")
+    click.echo(f"best: point {out.best_point}, RPA {fmt_num(out.best_angle)} deg vs measured {fmt_num(out.measured)} "
                f"(relative error {100 * out.best_relative_error:.2f} %)")
-    click.echo("region: " + ", ".join(f"{r.symbol} {_f(r.low)}..{_f(r.high)}" for r in out.region.itertuples()))
+    click.echo("region: " + ", ".join(f"{r.symbol} {fmt_num(r.low)}..{fmt_num(r.high)}"
+                                      for r in out.region.itertuples()))
     stage_footer(out)
 
 

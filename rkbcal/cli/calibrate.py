@@ -5,12 +5,8 @@ from __future__ import annotations
 import click
 
 from ..limits import MAX_BUDGET, MAX_SEED
-from .common import RESULTS_CONVENTION, Finite, echo_footer, num, run_options
+from .common import RESULTS_CONVENTION, Finite, dash, echo_footer, run_options
 from .common import progress as _progress
-
-
-def _f(v, fmt=".4g") -> str:
-    return num(v, fmt, nan="-")
 
 
 @click.command("calibrate")
@@ -64,10 +60,10 @@ def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors,
                        + f" {'pred':>7} {'sd':>6} {'RE %':>6} {'P':>6} {'noise':>6}  next")
             header_done.append(True)
         click.echo(f"{int(row['iteration']):>4} {int(row['runs_used']):>4} "
-                   + " ".join(f"{_f(row[s], '.5g'):>9}" for s in symbols_of(row))
-                   + f" {_f(row['predicted_repose_angle'], '.4g'):>7} {_f(row['predicted_sd'], '.2g'):>6}"
-                   f" {_f(100 * row['relative_error_predicted'], '.2f'):>6} {_f(row['probability'], '.3f'):>6}"
-                   f" {_f(row['noise_sd'], '.2g'):>6}  {row.get('action') or ''}")
+                   + " ".join(f"{dash(row[s], '.5g'):>9}" for s in symbols_of(row))
+                   + f" {dash(row['predicted_repose_angle'], '.4g'):>7} {dash(row['predicted_sd'], '.2g'):>6}"
+                   f" {dash(100 * row['relative_error_predicted'], '.2f'):>6} {dash(row['probability'], '.3f'):>6}"
+                   f" {dash(row['noise_sd'], '.2g'):>6}  {row.get('action') or ''}")
 
     def symbols_of(row):
         return [k for k in row if len(k) == 1 and k.isupper()]
@@ -76,43 +72,43 @@ def calibrate_cmd(case_path, workdir, budget, tolerance, jobs_n, batch, factors,
                     jobs=jobs_n, batch=batch, initial=initial, seed=seed, results=results, results_convention=results_convention, scale=scale,
                     ranks=ranks, timeout=timeout, progress=None if quiet else _progress, on_step=on_step,
                     target=target, noise_sd=noise_sd)
-    box = ", ".join(f"{r.symbol} {_f(r.low)}..{_f(r.high)} ({r.scale})" for r in out.box.itertuples())
+    box = ", ".join(f"{r.symbol} {dash(r.low)}..{dash(r.high)} ({r.scale})" for r in out.box.itertuples())
     where = "the lab angle" if out.target_source == "lab" else "--target"
-    click.echo(f"calibrate: case {out.case_name}, {box}; target {_f(out.target)} deg ({where}) "
-               f"+- {100 * out.tolerance:g} % ({_f(out.tolerance * out.target, '.3g')} deg)")
+    click.echo(f"calibrate: case {out.case_name}, {box}; target {dash(out.target)} deg ({where}) "
+               f"+- {100 * out.tolerance:g} % ({dash(out.tolerance * out.target, '.3g')} deg)")
     if out.noise is not None:
         click.echo(f"noise: measured, {out.noise.describe()}; the GP's white noise is fixed at it")
     else:
-        click.echo(f"noise: fitted by the GP ({_f(out.noise_sd, '.2g')} deg), NOT measured; run `rkbcal noise "
+        click.echo(f"noise: fitted by the GP ({dash(out.noise_sd, '.2g')} deg), NOT measured; run `rkbcal noise "
                    f"CASE --workdir {workdir} --seeds 8` (or give --noise-sd) for a noise level the "
                    f"confirmation can trust")
     s = out.summary.iloc[0]
     click.echo(f"status: {out.status} ({out.reason})")
-    best = ", ".join(f"{k}={_f(v, '.5g')}" for k, v in out.best.items())
-    click.echo(f"best: {best}: predicted {_f(out.predicted)} +- {_f(out.predicted_sd, '.2g')} deg "
-               f"(P {_f(out.probability, '.3f')}), simulated mean {_f(out.simulated)} deg "
-               f"(sd {_f(out.simulated_sd, '.2g')}, n {out.n_at_best}), RE {_f(100 * out.relative_error, '.2f')} %")
+    best = ", ".join(f"{k}={dash(v, '.5g')}" for k, v in out.best.items())
+    click.echo(f"best: {best}: predicted {dash(out.predicted)} +- {dash(out.predicted_sd, '.2g')} deg "
+               f"(P {dash(out.probability, '.3f')}), simulated mean {dash(out.simulated)} deg "
+               f"(sd {dash(out.simulated_sd, '.2g')}, n {out.n_at_best}), RE {dash(100 * out.relative_error, '.2f')} %")
     click.echo(f"runs: {out.runs_used} of a budget of {out.budget} ({out.runs_new} new, {len(out.failed)} failed), "
-               f"{out.runs_reused} reused; seed scatter: GP {_f(out.noise_sd, '.2g')} deg, repeats "
-               f"{_f(out.noise_sd_repeats, '.2g')} deg (df {out.noise_df})")
+               f"{out.runs_reused} reused; seed scatter: GP {dash(out.noise_sd, '.2g')} deg, repeats "
+               f"{dash(out.noise_sd_repeats, '.2g')} deg (df {out.noise_df})")
     if len(out.solutions):
-        span = ", ".join(f"{k} {_f(out.solutions[k].min(), '.4g')}..{_f(out.solutions[k].max(), '.4g')}"
+        span = ", ".join(f"{k} {dash(out.solutions[k].min(), '.4g')}..{dash(out.solutions[k].max(), '.4g')}"
                          for k in out.symbols)
         sure = int((out.solutions["probability"] >= 0.95).sum())
-        click.echo(f"solutions: {len(out.solutions)} points where the posterior mean is {_f(out.target)} deg "
+        click.echo(f"solutions: {len(out.solutions)} points where the posterior mean is {dash(out.target)} deg "
                    f"({int(out.solutions['branch'].nunique())} branch(es)); span {span}; {sure} with P >= 0.95 "
                    f"(one angle does not identify {len(out.symbols)} factors)")
     else:
         st = out.solution_set_stats
-        span = (f" (it spans {_f(st['mean_min'])}..{_f(st['mean_max'])} deg)" if st else "")
-        click.echo(f"solutions: none: the posterior mean does not reach {_f(out.target)} deg in the box{span}")
+        span = (f" (it spans {dash(st['mean_min'])}..{dash(st['mean_max'])} deg)" if st else "")
+        click.echo(f"solutions: none: the posterior mean does not reach {dash(out.target)} deg in the box{span}")
     st = out.solution_set_stats
     if st and st["set_points"]:
-        ranges = ", ".join(f"{k} {_f(st[f'{k}_set_min'], '.4g')}..{_f(st[f'{k}_set_max'], '.4g')}"
+        ranges = ", ".join(f"{k} {dash(st[f'{k}_set_min'], '.4g')}..{dash(st[f'{k}_set_max'], '.4g')}"
                            for k in out.symbols)
-        band = (", ".join(f"{k} {_f(st[f'{k}_band_min'], '.4g')}..{_f(st[f'{k}_band_max'], '.4g')}"
+        band = (", ".join(f"{k} {dash(st[f'{k}_band_min'], '.4g')}..{dash(st[f'{k}_band_max'], '.4g')}"
                           for k in out.symbols) if st["band_points"] else "none")
-        click.echo(f"solution set (95 %: |mean - target| <= tolerance + {_f(st['set_quantile'], '.3g')} sd): "
+        click.echo(f"solution set (95 %: |mean - target| <= tolerance + {dash(st['set_quantile'], '.3g')} sd): "
                    f"{ranges}; {100 * st['set_fraction']:.3g} % of the box ({st['set_points']} of "
                    f"{st['grid_points']} grid points, W/calibrate/solution_set.csv); posterior mean within the "
                    f"tolerance: {band}")

@@ -6,6 +6,7 @@ import click
 
 from ..limits import MAX_CENTER_POINTS
 from ..stages.ccd import DEFAULT_CENTER_POINTS
+from ..util import fmt_num
 from .common import (
     Finite,
     case_option,
@@ -15,7 +16,6 @@ from .common import (
     stage_footer,
     stage_repeats,
 )
-from .common import num as _f
 from .common import progress as _progress
 
 
@@ -41,7 +41,8 @@ def ccd_cmd(workdir, jobs_n, repeats, results, results_convention, target_se, ra
               progress=None if quiet else _progress)
     m, st, can = out.model, out.model.statistics, out.model.canonical
     click.echo(runs_line("ccd", out) + f", alpha {out.alpha:.5g}")
-    click.echo("region: " + ", ".join(f"{r.symbol} {_f(r.low)}..{_f(r.high)}" for r in out.region.itertuples()))
+    click.echo("region: " + ", ".join(f"{r.symbol} {fmt_num(r.low)}..{fmt_num(r.high)}"
+                                      for r in out.region.itertuples()))
     coded = " ".join(f"{'+' if v >= 0 else '-'} {abs(v):.4g}{'' if t == 'Intercept' else '*' + t}"
                      for t, v in m.coefficients.items())
     click.echo(f"RPA (coded) = {coded.lstrip('+ ')}")
@@ -50,12 +51,14 @@ def ccd_cmd(workdir, jobs_n, repeats, results, results_convention, target_se, ra
     click.echo(f"RPA (natural) = {natural.lstrip('+ ')}")
     click.echo(f"{'source':<12} {'SS':>10} {'df':>3} {'F':>9} {'p':>8}")
     for source, r in m.anova.iterrows():
-        click.echo(f"{source:<12} {_f(r['sum_sq']):>10} {int(r['df']):>3} {_f(r['F']):>9} {_f(r['p']):>8}")
-    click.echo(f"R2 {_f(st.r2)}, adj R2 {_f(st.adj_r2)}, pred R2 {_f(st.pred_r2)} (PRESS {_f(st.press)}), "
-               f"lack of fit p {_f(st.lack_of_fit_p)}, adeq precision {_f(st.adeq_precision)}")
-    stat = ", ".join(f"{s}={_f(v)}" for s, v in can.stationary_natural.items())
-    click.echo(f"canonical: {can.nature}, stationary point {stat} (coded distance {_f(can.distance_coded)}), "
-               f"predicted {_f(can.predicted)}; eigenvalues {', '.join(_f(v) for v in can.eigenvalues)}")
+        click.echo(f"{source:<12} {fmt_num(r['sum_sq']):>10} {int(r['df']):>3} {fmt_num(r['F']):>9} "
+                   f"{fmt_num(r['p']):>8}")
+    click.echo(f"R2 {fmt_num(st.r2)}, adj R2 {fmt_num(st.adj_r2)}, pred R2 {fmt_num(st.pred_r2)} "
+               f"(PRESS {fmt_num(st.press)}), lack of fit p {fmt_num(st.lack_of_fit_p)}, "
+               f"adeq precision {fmt_num(st.adeq_precision)}")
+    stat = ", ".join(f"{s}={fmt_num(v)}" for s, v in can.stationary_natural.items())
+    click.echo(f"canonical: {can.nature}, stationary point {stat} (coded distance {fmt_num(can.distance_coded)}), "
+               f"predicted {fmt_num(can.predicted)}; eigenvalues {', '.join(fmt_num(v) for v in can.eigenvalues)}")
     stage_footer(out)
 
 

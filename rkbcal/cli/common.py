@@ -32,6 +32,7 @@ from ..limits import (
     MAX_TIMEOUT,
     MIN_TIMEOUT,
 )
+from ..util import fmt_num
 
 
 class Finite(click.FloatRange):
@@ -53,13 +54,8 @@ class Finite(click.FloatRange):
         return super().convert(value, param, ctx)
 
 
-def num(v, fmt: str = ".4g", nan: str = "nan") -> str:
-    """A number for the terminal; anything else as text."""
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        return str(v)
-    return nan if math.isnan(v) else format(v, fmt)
+# a number for the terminal with a missing value as "-" (util.fmt_num, the one number formatter)
+dash = functools.partial(fmt_num, nan="-")
 
 
 case_option = click.option("--case", "case_path", default=None, type=click.Path(dir_okay=False),
@@ -511,10 +507,6 @@ def runs_line(stage: str, out) -> str:
             f"({out.n_valid} valid, {len(out.failed)} failed)")
 
 
-def num_or_dash(v, fmt=".6g") -> str:
-    return num(v, fmt, nan="-")
-
-
 target_option = click.option("--target", default=None, type=Finite(0, 90, min_open=True, max_open=True), metavar="DEG",
                        help="Target angle instead of the lab's (W/case.toml's lab.repose_angle_mean), deg.")
 
@@ -528,10 +520,3 @@ def case_with_overrides(case_path, sets=()):
 
     overrides = dict(parse_override(s) for s in sets)
     return load_case(case_path, overrides)
-
-
-def fmt_value(v):
-    """A value as `rkbcal run` and `angle` print it: floats to 6 significant digits."""
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return str(v)

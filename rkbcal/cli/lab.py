@@ -6,8 +6,8 @@ import click
 
 from ..lab import DEFAULT_SPREAD
 from ..limits import MAX_SPREAD
+from ..util import fmt_num
 from .common import Finite, echo_footer
-from .common import num as _f
 
 
 @click.command("lab")
@@ -25,8 +25,8 @@ def lab_cmd(inputs, out_dir, spread):
     click.echo(f"lab: {len(out.inputs)} file(s), {len(out.readings)} readings")
     click.echo(f"{'quantity':<24} {'pair':<13} {'mean':>10} {'sd':>9} {'n':>4} {'95% CI':>21} unit")
     for r in out.summary.itertuples():
-        ci = f"{_f(r.ci95_low)}..{_f(r.ci95_high)}"
-        click.echo(f"{r.quantity:<24} {r.pair:<13} {_f(r.mean):>10} {_f(r.sd):>9} {r.n:>4} {ci:>21} {r.unit}")
+        ci = f"{fmt_num(r.ci95_low)}..{fmt_num(r.ci95_high)}"
+        click.echo(f"{r.quantity:<24} {r.pair:<13} {fmt_num(r.mean):>10} {fmt_num(r.sd):>9} {r.n:>4} {ci:>21} {r.unit}")
     if out.setup is not None:
         st = out.setup
         fill = f"{st.bean_count} beans" if st.bean_count is not None else f"{st.fill_mass * 1e3:g} g of beans"

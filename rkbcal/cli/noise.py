@@ -5,12 +5,8 @@ from __future__ import annotations
 import click
 
 from ..limits import MAX_REPEATS
-from .common import echo_footer, num, run_options
+from .common import dash, echo_footer, run_options
 from .common import progress as _progress
-
-
-def _f(v, fmt=".3g"):
-    return num(v, fmt, nan="-")
 
 
 @click.command("noise")
@@ -36,22 +32,22 @@ def noise_cmd(case_path, sets, seeds, workdir, no_plot, jobs_n, ranks, timeout, 
     point = ", ".join(f"{s}={v:.5g}" for s, v in r["point"].items())
     click.echo(f"noise: case {r['case']}, {r['n']} valid of {r['n_runs']} runs (seeds 0..{seeds - 1}) at {point}")
     click.echo("angles: " + ", ".join(f"{a:.2f}" for a in r["angles"]) + " deg")
-    click.echo(f"mean {_f(r['mean'], '.4g')} deg, 95 % CI {_f(r['mean_ci'][0], '.4g')}..{_f(r['mean_ci'][1], '.4g')}"
-               f" (SE {_f(r['se_of_mean'])})")
-    click.echo(f"per-run sd {_f(r['sd'])} deg, 95 % CI {_f(r['sd_ci'][0])}..{_f(r['sd_ci'][1])} (chi-square, "
-               f"{r['n'] - 1} dof)")
+    click.echo(f"mean {dash(r['mean'], '.4g')} deg, 95 % CI {dash(r['mean_ci'][0], '.4g')}.."
+               f"{dash(r['mean_ci'][1], '.4g')} (SE {dash(r['se_of_mean'], '.3g')})")
+    click.echo(f"per-run sd {dash(r['sd'], '.3g')} deg, 95 % CI {dash(r['sd_ci'][0], '.3g')}.."
+               f"{dash(r['sd_ci'][1], '.3g')} (chi-square, {r['n'] - 1} dof)")
     e = r["estimator"]
     if e["runs_with_flanks"]:
         share = e["variance_share"]
-        click.echo(f"estimator: rms sd/sqrt(n) of the flank fits {_f(e['rms_flank_se'])} deg over "
-                   f"{e['runs_with_flanks']} runs; at most {_f(100 * share, '.3g')} % of the run-to-run variance "
+        click.echo(f"estimator: rms sd/sqrt(n) of the flank fits {dash(e['rms_flank_se'], '.3g')} deg over "
+                   f"{e['runs_with_flanks']} runs; at most {dash(100 * share, '.3g')} % of the run-to-run variance "
                    f"(an upper bound, docs/noise.md)")
     else:
         click.echo("estimator: no pile.flanks in the runs' result.json; share unknown")
     c = r["cost"]
     cpu, wall = c["cpu_time_s"], c["wall_time_s"]
-    click.echo(f"cost per run: cpu {_f(cpu['mean'], '.4g')} s, wall {_f(wall['mean'], '.4g')} s, simulated "
-               f"{_f(c['sim_time_s']['mean'], '.3g')} s (total cpu {_f(cpu['total'], '.4g')} s)")
+    click.echo(f"cost per run: cpu {dash(cpu['mean'], '.4g')} s, wall {dash(wall['mean'], '.4g')} s, simulated "
+               f"{dash(c['sim_time_s']['mean'], '.3g')} s (total cpu {dash(cpu['total'], '.4g')} s)")
     ex = ", ".join(f"SE {k} deg: {v}" for k, v in r["repeats_for_target_se"].items())
     click.echo(f"repeats per point for --target-se: {ex}")
     echo_footer(out.notes, out.paths)

@@ -11,7 +11,7 @@ from .common import (
     case_option,
     echo_footer,
     model_workdir_option,
-    num_or_dash,
+    dash,
     target_option,
 )
 
@@ -43,21 +43,21 @@ def optimize_cmd(workdir, case_path, seeds, iterations, population, region, spac
     for _, r in out.summary.iterrows():
         extra = ""
         if r["algorithm"] != "recommended":
-            extra = (f" {num_or_dash(r[THRESHOLD_COLUMN + '_median'], '.0f'):>7} {num_or_dash(r[THRESHOLD_COLUMN + '_min'], '.0f'):>5}"
-                     f" {num_or_dash(r[THRESHOLD_COLUMN + '_max'], '.0f'):>5} {int(r['seeds_reaching_1e-6'])}/{seeds:<6}")
+            extra = (f" {dash(r[THRESHOLD_COLUMN + '_median'], '.0f'):>7} {dash(r[THRESHOLD_COLUMN + '_min'], '.0f'):>5}"
+                     f" {dash(r[THRESHOLD_COLUMN + '_max'], '.0f'):>5} {int(r['seeds_reaching_1e-6'])}/{seeds:<6}")
         its = r[THRESHOLD_COLUMN]
-        click.echo(f"{r['algorithm']:<12} " + " ".join(f"{num_or_dash(r[s], '.5g'):>10}" for s in symbols)
-                   + f" {num_or_dash(r['predicted_repose_angle'], '.5g'):>9} {num_or_dash(r['relative_error'], '.2e'):>10}"
+        click.echo(f"{r['algorithm']:<12} " + " ".join(f"{dash(r[s], '.5g'):>10}" for s in symbols)
+                   + f" {dash(r['predicted_repose_angle'], '.5g'):>9} {dash(r['relative_error'], '.2e'):>10}"
                    f" {'-' if pd.isna(its) else str(int(its)):>8}" + extra)
     for name in (n for n in out.runs):
         r = out.summary[out.summary["algorithm"] == name].iloc[0]
         click.echo(f"spread of {name} over seeds: " + ", ".join(
-            f"{s} {num_or_dash(r[s + '_min'], '.4g')}..{num_or_dash(r[s + '_max'], '.4g')} (sd {num_or_dash(r[s + '_sd'], '.2g')})"
+            f"{s} {dash(r[s + '_min'], '.4g')}..{dash(r[s + '_max'], '.4g')} (sd {dash(r[s + '_sd'], '.2g')})"
             for s in symbols))
-    span = ", ".join(f"{s} {num_or_dash(lo, '.5g')}..{num_or_dash(hi, '.5g')}" for s, (lo, hi) in out.span.items())
+    span = ", ".join(f"{s} {dash(lo, '.5g')}..{dash(hi, '.5g')}" for s, (lo, hi) in out.span.items())
     click.echo(f"solutions: {len(out.solutions)} points with predicted RPA = {out.target:g} deg in the region "
                f"({out.n_branches} branch(es)); span {span}")
-    rec = ", ".join(f"{s}={num_or_dash(v, '.5g')}" for s, v in out.recommended.items())
+    rec = ", ".join(f"{s}={dash(v, '.5g')}" for s, v in out.recommended.items())
     click.echo(f"recommended: {rec} (rule: {RULE}); the optimisers' answers differ only by where on the "
                f"solution set they landed")
     echo_footer(out.notes, out.paths)

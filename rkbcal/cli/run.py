@@ -8,7 +8,8 @@ import click
 
 from ..errors import InputError
 from ..limits import MAX_SEED
-from .common import case_with_overrides, fmt_value, run_options
+from ..util import fmt_num
+from .common import case_with_overrides, run_options
 
 RESULT_KEYS = ("status", "repose_angle", "repose_angle_left", "repose_angle_right", "repose_angle_std",
                "repose_angle_radial", "fit_r2", "bean_count", "beans_lost", "sim_time", "stop_reason",
@@ -37,7 +38,7 @@ def run(case_path, sets, seed, workdir, ranks, timeout, retry_failed, as_json):
         click.echo(json.dumps(result, indent=2, sort_keys=True))
     else:
         for key in RESULT_KEYS:
-            click.echo(f"{key}: {fmt_value(result.get(key))}")
+            click.echo(f"{key}: {fmt_num(result.get(key), '.6g', floats_only=True)}")
         click.echo(f"job: {path}")
     if result["status"] != VALID:
         last = (result.get("log_tail") or "").strip().splitlines()[-1:] or [""]

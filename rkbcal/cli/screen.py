@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from ..limits import MAX_CENTER_POINTS
+from ..util import fmt_num
 from .common import (
     Finite,
     doe_options,
@@ -13,7 +14,6 @@ from .common import (
     stage_footer,
     stage_repeats,
 )
-from .common import num as _f
 from .common import progress as _progress
 
 
@@ -36,13 +36,13 @@ def screen_cmd(case_path, workdir, jobs_n, repeats, results, results_convention,
                  center_points=center_points, ranks=ranks, timeout=timeout,
                  progress=None if quiet else _progress)
     click.echo(runs_line("screen", out))
-    click.echo(f"first-order model: intercept {_f(out.result.intercept)}, R2 {_f(out.result.r2)}, "
-               f"adj R2 {_f(out.result.adj_r2)}, residual df {out.result.df_resid}")
+    click.echo(f"first-order model: intercept {fmt_num(out.result.intercept)}, R2 {fmt_num(out.result.r2)}, "
+               f"adj R2 {fmt_num(out.result.adj_r2)}, residual df {out.result.df_resid}")
     click.echo(f"{'rank':>4} {'factor':<24} {'coef':>9} {'effect':>9} {'t':>8} {'F':>9} {'p':>8}")
     for r in out.effects.sort_values("rank").itertuples():
         mark = " *" if r.significant else ""
-        click.echo(f"{r.rank:>4} {r.symbol + ' ' + r.name:<24} {_f(r.coefficient):>9} {_f(r.effect):>9} "
-                   f"{_f(r.t):>8} {_f(r.F):>9} {_f(r.p):>8}{mark}")
+        click.echo(f"{r.rank:>4} {r.symbol + ' ' + r.name:<24} {fmt_num(r.coefficient):>9} {fmt_num(r.effect):>9} "
+                   f"{fmt_num(r.t):>8} {fmt_num(r.F):>9} {fmt_num(r.p):>8}{mark}")
     click.echo(f"pareto order: {' > '.join(out.pareto_order)}")
     click.echo(f"significant (p < {out.alpha:g}): {', '.join(out.significant) or 'none'}")
     if not out.significant:

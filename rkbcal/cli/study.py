@@ -13,8 +13,8 @@ from ..stages.study import (
     DEFAULT_TOLERANCE,
     SPEED_RULES,
 )
+from ..util import fmt_num
 from .common import Finite, echo_footer, progress, run_options
-from .common import num as _f
 
 
 @click.command("study")
@@ -54,22 +54,24 @@ def study_cmd(case_path, workdir, speeds, repeats, jobs_n, dump_interval, fixed_
     click.echo(f"{'speed m/s':>9} {'n':>3} {'RPA mean':>9} {'sd':>7} {'delta':>7} {'t rest s':>9} {'wall s':>8} "
                f"{'mem MB':>7}")
     for r in out.summary.itertuples():
-        click.echo(f"{r.speed:>9g} {r.n_valid:>3} {_f(r.repose_angle_mean):>9} {_f(r.repose_angle_sd):>7} "
-                   f"{_f(r.delta_vs_slowest, '+.3g'):>7} {_f(r.time_to_rest_mean):>9} {_f(r.wall_time_mean):>8} "
-                   f"{_f(r.peak_memory_mb_mean):>7}")
+        click.echo(f"{r.speed:>9g} {r.n_valid:>3} {fmt_num(r.repose_angle_mean):>9} {fmt_num(r.repose_angle_sd):>7} "
+                   f"{fmt_num(r.delta_vs_slowest, '+.3g'):>7} {fmt_num(r.time_to_rest_mean):>9} "
+                   f"{fmt_num(r.wall_time_mean):>8} {fmt_num(r.peak_memory_mb_mean):>7}")
     a = out.anova
-    click.echo(f"one-way ANOVA: F {_f(a['F'])}, p {_f(a['p'])} (df {_f(a['df_between'])}, {_f(a['df_within'])})")
+    click.echo(f"one-way ANOVA: F {fmt_num(a['F'])}, p {fmt_num(a['p'])} (df {fmt_num(a['df_between'])}, "
+               f"{fmt_num(a['df_within'])})")
     m = out.moment
-    click.echo(f"moment: tube clear {_f(m['t_clear'])} s, KE < threshold from {_f(m['t_ke'])} s, RPA stable from "
-               f"{_f(m['t_rpa'])} s -> t* {_f(m['t_star'])} s (RPA {_f(m['rpa_at_t_star'])}); adaptive stop "
-               f"{_f(m['adaptive_stop'])} s (RPA {_f(m['rpa_at_adaptive_stop'])}); fixed moment "
-               f"{_f(m['fixed_moment'])} s (RPA {_f(m['rpa_at_fixed_moment'])})")
+    click.echo(f"moment: tube clear {fmt_num(m['t_clear'])} s, KE < threshold from {fmt_num(m['t_ke'])} s, "
+               f"RPA stable from {fmt_num(m['t_rpa'])} s -> t* {fmt_num(m['t_star'])} s "
+               f"(RPA {fmt_num(m['rpa_at_t_star'])}); adaptive stop {fmt_num(m['adaptive_stop'])} s "
+               f"(RPA {fmt_num(m['rpa_at_adaptive_stop'])}); fixed moment "
+               f"{fmt_num(m['fixed_moment'])} s (RPA {fmt_num(m['rpa_at_fixed_moment'])})")
     for r in out.recommendation.itertuples():
         if r.item in ("lift_speed", "measurement_moment"):
-            click.echo(f"recommended {r.item}: {_f(r.value)} {r.unit} ({r.rule})")
+            click.echo(f"recommended {r.item}: {fmt_num(r.value)} {r.unit} ({r.rule})")
     if out.speed.get("speed") == out.speed.get("speed") and m["t_star"] == m["t_star"]:
-        click.echo(f"use: --set process.lift_speed={_f(out.speed['speed'])} "
-                   f"--set process.measurement_moment={_f(m['t_star'])}")
+        click.echo(f"use: --set process.lift_speed={fmt_num(out.speed['speed'])} "
+                   f"--set process.measurement_moment={fmt_num(m['t_star'])}")
     for f in out.failed:
         click.echo(f"failed: speed {f['speed']:g} seed {f['seed']} {f['status']} job {f['job_id']}: {f['message']}")
     echo_footer(out.notes, out.files)

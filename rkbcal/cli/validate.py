@@ -11,7 +11,7 @@ from .common import (
     case_option,
     echo_footer,
     model_workdir_option,
-    num_or_dash,
+    dash,
     run_options,
     stage_repeats,
     target_option,
@@ -50,25 +50,25 @@ def validate_cmd(workdir, case_path, point, repeats, target_se, target, margin, 
     what = "target (--target)" if target is not None else "measured"
     click.echo(f"validate: {what} {out.measured:g} deg; {len(out.runs)} simulation(s)")
     for _, r in out.summary.iterrows():
-        shown = ", ".join(f"{s}={num_or_dash(r[s], '.5g')}" for s in symbols)
-        click.echo(f"{r['label']} ({shown}): RSM {num_or_dash(r['predicted_repose_angle'], '.4g')} deg; simulated mean "
-                   f"{num_or_dash(r['mean_repose_angle'], '.4g')} deg, sd {num_or_dash(r['sd_repose_angle'], '.3g')}, "
+        shown = ", ".join(f"{s}={dash(r[s], '.5g')}" for s in symbols)
+        click.echo(f"{r['label']} ({shown}): RSM {dash(r['predicted_repose_angle'], '.4g')} deg; simulated mean "
+                   f"{dash(r['mean_repose_angle'], '.4g')} deg, sd {dash(r['sd_repose_angle'], '.3g')}, "
                    f"n {int(r['n_valid'])}/{int(r['n_runs'])}")
-        click.echo(f"  mean {num_or_dash(r['mean_repose_angle'], '.4g')} deg, 95 % CI {num_or_dash(r['mean_ci_low'], '.4g')}.."
-                   f"{num_or_dash(r['mean_ci_high'], '.4g')}; relative error {num_or_dash(r['relative_error_signed_percent'], '+.2f')} %,"
-                   f" 95 % CI {num_or_dash(r['relative_error_ci_low_percent'], '+.2f')}..{num_or_dash(r['relative_error_ci_high_percent'], '+.2f')} %"
-                   f" (Eq. 3 RE {num_or_dash(r['relative_error_percent'], '.2f')} %)")
-        pw = f"power {num_or_dash(r['welch_power_margin'], '.2f')} to detect ±{r['margin_percent']:g} %"
-        click.echo(f"  Welch t-test vs lab readings: t {num_or_dash(r['welch_t'], '.3g')}, df {num_or_dash(r['welch_df'], '.3g')}: "
+        click.echo(f"  mean {dash(r['mean_repose_angle'], '.4g')} deg, 95 % CI {dash(r['mean_ci_low'], '.4g')}.."
+                   f"{dash(r['mean_ci_high'], '.4g')}; relative error {dash(r['relative_error_signed_percent'], '+.2f')} %,"
+                   f" 95 % CI {dash(r['relative_error_ci_low_percent'], '+.2f')}..{dash(r['relative_error_ci_high_percent'], '+.2f')} %"
+                   f" (Eq. 3 RE {dash(r['relative_error_percent'], '.2f')} %)")
+        pw = f"power {dash(r['welch_power_margin'], '.2f')} to detect ±{r['margin_percent']:g} %"
+        click.echo(f"  Welch t-test vs lab readings: t {dash(r['welch_t'], '.3g')}, df {dash(r['welch_df'], '.3g')}: "
                    f"{r['welch_verdict']}; {pw}")
-        click.echo(f"  one-sample t-test vs {out.measured:g} deg: t {num_or_dash(r['onesample_t'], '.3g')}: "
-                   f"{r['onesample_verdict']}; power {num_or_dash(r['onesample_power_margin'], '.2f')} to detect "
+        click.echo(f"  one-sample t-test vs {out.measured:g} deg: t {dash(r['onesample_t'], '.3g')}: "
+                   f"{r['onesample_verdict']}; power {dash(r['onesample_power_margin'], '.2f')} to detect "
                    f"±{r['margin_percent']:g} %")
-        click.echo(f"  (power at sd {num_or_dash(r['power_sd'], '.3g')} deg from {r['power_sd_source']}; a t-test that finds "
+        click.echo(f"  (power at sd {dash(r['power_sd'], '.3g')} deg from {r['power_sd_source']}; a t-test that finds "
                    f"no difference does not show a match)")
-        click.echo(f"  TOST ±{r['margin_percent']:g} % (±{num_or_dash(r['margin_deg'], '.3g')} deg) vs {out.measured:g} deg: "
-                   f"p {num_or_dash(r['tost_p'], '.3g')} (lower {num_or_dash(r['tost_p_lower'], '.3g')}, upper "
-                   f"{num_or_dash(r['tost_p_upper'], '.3g')}); Welch TOST vs lab readings: p {num_or_dash(r['tost_welch_p'], '.3g')}")
+        click.echo(f"  TOST ±{r['margin_percent']:g} % (±{dash(r['margin_deg'], '.3g')} deg) vs {out.measured:g} deg: "
+                   f"p {dash(r['tost_p'], '.3g')} (lower {dash(r['tost_p_lower'], '.3g')}, upper "
+                   f"{dash(r['tost_p_upper'], '.3g')}); Welch TOST vs lab readings: p {dash(r['tost_welch_p'], '.3g')}")
         click.echo(f"  equivalence: {r['tost_verdict']}: {r['tost_note']}")
         click.echo(f"  verdict (paper's t-test): {r['verdict']}")
     if out.render_backend:

@@ -31,7 +31,7 @@ import pandas as pd
 from ..stats import designs
 from ..errors import InputError
 from ..limits import MAX_ASCENT_STEP, check_float
-from ..util import atomic_write_csv, atomic_write_json
+from ..util import atomic_write_csv, atomic_write_json, clean_json
 from ..util import shown
 from ..run.workdir import measured_angle, point_means, read_csv, read_results, relative_error, require, run_points, stage_dir, valid_runs
 from . import Progress, external_runs, failed_runs, parse_factors, point_ok, stage_case, tidy_natural
@@ -252,9 +252,7 @@ def ascent(workdir: str | Path, *, case_path: str | Path | None = None, jobs: in
     atomic_write_csv(files["region"], region)
     failed = failed_runs(runs)
     best = path.iloc[i_best]
-    from ..stats.rsm import _clean
-
-    atomic_write_json(files["summary"], _clean({
+    atomic_write_json(files["summary"], clean_json({
         "stage": STAGE, "case": case.name, "symbols": symbols, "coefficients": coefs, "sign": sign, "base": base,
         "step": step if results is None else None, "measured_repose_angle": measured,
         "best_point": int(best["point"]), "best_step": int(best["step"]),

@@ -128,26 +128,25 @@ Outputs (``W/calibrate/``)
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
-from scipy.special import log_ndtr, ndtr
 
 from ..run import jobs as _jobs
 from ..case import Case
 from ..stats.designs import coded_column
+from ..stats.gp import Box, Surrogate, log_prob_within, maximise, norm_ppf, set_grid, solution_set, target_ei
 from ..errors import InputError
-from ..util import atomic_write_csv, atomic_write_json
+from ..util import atomic_write_csv, atomic_write_json, clean_json
 from ..limits import MAX_BUDGET, check_int, check_seed
 from ..run.workdir import RUN_COLUMNS, measured_angle, read_csv, read_results, relative_error, stage_dir
 from . import Progress, parse_factors, stage_case
 
 __all__ = ["STAGE", "DEFAULT_BUDGET", "DEFAULT_TOLERANCE", "CONFIDENCE", "DEFAULT_FACTORS", "CalibrateOutput",
-           "calibrate", "make_kernel", "Surrogate", "target_ei", "log_prob_within"]
+           "calibrate"]
 
 STAGE = "calibrate"
 DEFAULT_BUDGET = 40
@@ -156,12 +155,7 @@ CONFIDENCE = 0.95  # posterior probability the incumbent meets the tolerance, to
 DEFAULT_FACTORS = ("C", "D")  # the paper's significant factors (Table 4)
 REPEAT_MARGIN = 0.05  # refine: repeat a simulated point when its P is within this of the best new point
 AGREE_LEVEL = 0.975  # confirmation: within the two-sided 95 % posterior predictive interval
-SIG_DIGITS = 5  # proposals rounded to 5 significant digits
 N_CANDIDATES = 1024  # Sobol candidates per factor (capped)
-GP_RESTARTS = 4
-LENGTH_SCALE_MIN = 0.2  # unit-box length scales below this are taken for seed scatter (see make_kernel)
-LOG_RATIO = 4.0  # a positive factor with high/low >= 4 is searched on a log scale
-SCALES = ("auto", "linear")
 STATUSES = ("converged", "not_converged")
 MAX_DEFAULT_BATCH = 8  # the batch when only --jobs is given, at most
 SETTINGS_NAME = "settings.json"  # written first: the batch size a resume replays
@@ -174,122 +168,6 @@ StepCallback = Callable[[dict], None]
 
 
 # --------------------------------------------------------------------------- the surrogate
-
-
-def make_kernel(k: int, noise_var: float | None = None):
-    """``Constant * Matern(5/2, ARD) + White`` on [0, 1]^k inputs and a standardised response.
-
-    Length scales are kept >= ``LENGTH_SCALE_MIN`` (a fifth of the box; for C on its log
-    scale a factor 1.5 in friction): with a few noisy runs, maximum likelihood otherwise
-    likes to explain the seed scatter as narrow bumps around the runs (seen on the real
-    smoke case, whose angle is mostly scatter), which makes the posterior over-confident
-    between them.  On the benchmark emulator the floor also made P better calibrated.
-
-    ``noise_var``: the measured per-run variance in the standardised units of the response
-    ((sd / scale)^2).  The WhiteKernel is then *fixed* at it (not fitted); without it the
-    level is fitted by maximum likelihood within (1e-6, 1)."""
-    from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
-
-    matern = Matern(length_scale=np.full(k, 0.3), length_scale_bounds=(LENGTH_SCALE_MIN, 30.0), nu=2.5)
-    white = (WhiteKernel(noise_level=1e-2, noise_level_bounds=(1e-6, 1.0)) if noise_var is None
-             else WhiteKernel(noise_level=max(float(noise_var), 1e-12), noise_level_bounds="fixed"))
-    return ConstantKernel(1.0, (1e-2, 1e2)) * matern + white
-
-
-class Surrogate:
-    """A fitted GP over unit-cube inputs; predictions of the *latent* RPA (the seed scatter removed)."""
-
-    def __init__(self, U: np.ndarray, y: np.ndarray, *, seed: int = 0, kernel=None, mean: float | None = None,
-                 scale: float | None = None, noise_sd: float | None = None):
-        """``noise_sd`` (deg): a measured per-run sd; the WhiteKernel is fixed at its variance in
-        the standardised units of this fit, (noise_sd / scale)^2.  None: the level is fitted."""
-        from sklearn.gaussian_process import GaussianProcessRegressor
-
-        self.U = np.asarray(U, dtype=float)
-        self.y = np.asarray(y, dtype=float)
-        self.mean = float(np.mean(self.y)) if mean is None else float(mean)
-        sd = float(np.std(self.y))
-        self.scale = (sd if sd > 1e-9 else 1.0) if scale is None else float(scale)
-        z = (self.y - self.mean) / self.scale
-        fixed = kernel is not None
-        self.noise_fixed = noise_sd is not None
-        noise_var = None if noise_sd is None else (float(noise_sd) / self.scale) ** 2
-        gp = GaussianProcessRegressor(kernel=kernel if fixed else make_kernel(self.U.shape[1], noise_var), alpha=1e-10,
-                                      normalize_y=False, optimizer=None if fixed else "fmin_l_bfgs_b",
-                                      n_restarts_optimizer=0 if fixed else GP_RESTARTS, random_state=int(seed))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # hyperparameters at a bound: ConvergenceWarning, not an error
-            gp.fit(self.U, z)
-        self.gp = gp
-        self.kernel = gp.kernel_
-        self.seed = int(seed)
-
-    @property
-    def noise_var_std(self) -> float:
-        """WhiteKernel level in standardised units."""
-        return float(self.kernel.k2.noise_level)
-
-    @property
-    def noise_sd(self) -> float:
-        """Seed scatter of one run, degrees (the fitted WhiteKernel)."""
-        return math.sqrt(self.noise_var_std) * self.scale
-
-    @property
-    def length_scales(self) -> np.ndarray:
-        return np.atleast_1d(np.asarray(self.kernel.k1.k2.length_scale, dtype=float))
-
-    def predict(self, U) -> tuple[np.ndarray, np.ndarray]:
-        """Posterior mean and sd of the latent RPA (degrees) at unit-cube points (n, k)."""
-        U = np.atleast_2d(np.asarray(U, dtype=float))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "predicted variances smaller than 0": clipped below
-            mu, sd = self.gp.predict(U, return_std=True)
-        var = np.maximum(sd ** 2 - self.noise_var_std, 1e-18)
-        return self.mean + self.scale * mu, self.scale * np.sqrt(var)
-
-    def fantasize(self, U_new, y_new) -> "Surrogate":
-        """The same kernel refitted with pseudo-observations (kriging believer)."""
-        out = Surrogate(np.vstack([self.U, np.atleast_2d(U_new)]), np.concatenate([self.y, np.atleast_1d(y_new)]),
-                        seed=self.seed, kernel=self.kernel, mean=self.mean, scale=self.scale)
-        out.noise_fixed = self.noise_fixed
-        return out
-
-
-def log_prob_within(mu, sd, target: float, delta: float, df: float | None = None) -> np.ndarray:
-    """log Pr(|f - target| < delta) for f ~ mu + sd * Z, accurate far in the tails.
-
-    Z is standard normal, or Student's t with ``df`` degrees of freedom when the
-    scatter behind ``sd`` is itself estimated from ``df`` degrees of freedom
-    (as a t-test would)."""
-    mu, sd = np.asarray(mu, dtype=float), np.maximum(np.asarray(sd, dtype=float), 1e-300)
-    a = (target - delta - mu) / sd
-    b = (target + delta - mu) / sd
-    # F(b) - F(a) = F(-a) - F(-b): use the side whose tails are not both ~1
-    lo, hi = np.where(a > 0, -b, a), np.where(a > 0, -a, b)
-    if df is None:
-        lhi, llo = log_ndtr(hi), log_ndtr(lo)
-    else:
-        from scipy.stats import t as student
-
-        lhi, llo = student.logcdf(hi, df), student.logcdf(lo, df)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = lhi + np.log1p(-np.exp(np.minimum(llo - lhi, 0.0)))
-    return np.where(np.isfinite(out), out, -np.inf)
-
-
-def target_ei(mu, sd, target: float, eps: float) -> np.ndarray:
-    """Expected improvement of the target error: E[(eps - |f - target|)+] for f ~ N(mu, sd^2)."""
-    mu, sd = np.asarray(mu, dtype=float), np.asarray(sd, dtype=float)
-    eps = max(float(eps), 0.0)
-    a, b = target - eps, target + eps
-    safe = np.maximum(sd, 1e-300)
-    za, zt, zb = (a - mu) / safe, (target - mu) / safe, (b - mu) / safe
-    pa, pt, pb = ndtr(za), ndtr(zt), ndtr(zb)
-    da, dt, db = (np.exp(-0.5 * np.clip(z, -100.0, 100.0) ** 2) / math.sqrt(2 * math.pi) for z in (za, zt, zb))
-    lower = (mu - a) * (pt - pa) + sd * (da - dt)  # E[(y - a) 1{a < y < T}]
-    upper = (b - mu) * (pb - pt) - sd * (dt - db)  # E[(b - y) 1{T < y < b}]
-    ei = np.maximum(lower + upper, 0.0)
-    return np.where(sd < 1e-12, np.maximum(eps - np.abs(mu - target), 0.0), ei)
 
 
 # --------------------------------------------------------------------------- observations
@@ -312,46 +190,6 @@ class _Obs:
 
 def _key(x) -> tuple:
     return tuple(round(float(v), 12) for v in np.atleast_1d(x))
-
-
-def _round(values, lo, hi) -> np.ndarray:
-    x = np.array([float(f"{float(v):.{SIG_DIGITS}g}") for v in values])
-    return np.minimum(np.maximum(x, lo), hi)
-
-
-class Box:
-    """The factor box and its map to the unit cube: linear, or logarithmic for a positive factor
-    whose high/low is at least ``LOG_RATIO`` (a friction coefficient over a decade)."""
-
-    def __init__(self, lo, hi, scale: str = "auto"):
-        self.lo = np.asarray(lo, dtype=float)
-        self.hi = np.asarray(hi, dtype=float)
-        if scale not in SCALES:
-            raise InputError(f"unknown scale {scale!r}; allowed: {', '.join(SCALES)}", field="--scale")
-        self.log = (self.lo > 0) & (self.hi >= LOG_RATIO * self.lo) if scale == "auto" else np.zeros(len(lo), bool)
-        self._llo = np.log(np.where(self.log, self.lo, 1.0))
-        self._lhi = np.log(np.where(self.log, self.hi, np.e))
-
-    def unit(self, x) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        lin = (x - self.lo) / (self.hi - self.lo)
-        if not self.log.any():
-            return lin
-        lx = np.log(np.maximum(np.where(self.log, x, 1.0), 1e-3 * np.where(self.log, self.lo, 1.0)))
-        return np.where(self.log, (lx - self._llo) / (self._lhi - self._llo), lin)
-
-    def natural(self, u) -> np.ndarray:
-        u = np.asarray(u, dtype=float)
-        lin = self.lo + u * (self.hi - self.lo)
-        return np.where(self.log, np.exp(self._llo + u * (self._lhi - self._llo)), lin)
-
-    def proposal(self, u) -> np.ndarray:
-        """A unit-cube point as the natural setting that will be run (rounded, inside the box)."""
-        return _round(self.natural(np.clip(u, 0.0, 1.0)), self.lo, self.hi)
-
-    def inside(self, x) -> bool:
-        u = self.unit(x)
-        return bool(np.all(u >= -1e-9) and np.all(u <= 1 + 1e-9))
 
 
 def _held_match(case: Case, values: Mapping[str, float], symbols: Sequence[str]) -> bool:
@@ -532,6 +370,60 @@ def _batch_size(out_dir: Path, batch: int | None, jobs: int, notes: list[str]) -
     return int(jobs)
 
 
+def _check_settings(w: Path, case_path, *, budget, jobs, batch, initial, seed, tolerance, target) -> tuple:
+    """The checked (budget, jobs, batch, initial, seed); InputError naming the option otherwise."""
+    if case_path is None and not (w / "case.toml").is_file():
+        raise InputError("no case.toml in the work directory; allowed: `rkbcal calibrate CASE --workdir W`",
+                         file=str(w), field="case")
+    budget = check_int(budget, 1, MAX_BUDGET, field="--budget")
+    jobs = check_int(jobs, 1, None, field="--jobs")
+    if batch is not None:
+        batch = check_int(batch, 1, MAX_BUDGET, field="--batch")
+    if initial is not None:
+        initial = check_int(initial, 0, MAX_BUDGET, field="--initial")
+    seed = check_seed(seed, field="--seed")  # also the GP's random_state, which must fit in 32 bits
+    if not (isinstance(tolerance, (int, float)) and 0 < tolerance < 1):
+        raise InputError(f"value {tolerance!r} is out of range; allowed: a relative error in (0, 1), e.g. 0.01",
+                         field="--tolerance")
+    if target is not None and not (isinstance(target, (int, float)) and not isinstance(target, bool)
+                                   and math.isfinite(target) and 0 < target < 90):
+        raise InputError(f"value {target!r} is out of range; allowed: a repose angle in (0, 90) deg",
+                         field="--target")
+    return budget, jobs, batch, initial, seed
+
+
+def _reused_data(w: Path, case: Case, symbols: Sequence[str], notes: list[str], ranks: int | None,
+                 results: str | Path | None, results_convention: str | None
+                 ) -> tuple[list[_Obs], dict[tuple, set[int]]]:
+    """(the observations of other stages and ``results=``, the seeds already taken at each point)."""
+    reused, seen_runs = _stage_runs(w, case, symbols, notes, ranks)
+    if results is not None:
+        reused += _external(results, case, symbols, results_convention)
+    used_seeds: dict[tuple, set[int]] = {}
+    for o in seen_runs:
+        used_seeds.setdefault(o.key, set()).add(o.seed)
+    return reused, used_seeds
+
+
+def _design_size(reused: list[_Obs], box: Box, k: int, initial: int | None, budget: int, notes: list[str]) -> int:
+    """Points of the first design: ``initial`` (default 2k + 1) less the distinct reused points in the box,
+    at least enough for 2 distinct points, at most the budget."""
+    in_box = [o for o in reused if box.inside(o.x)]
+    n_reused_points = len({o.key for o in in_box})
+    n_init = (2 * k + 1) if initial is None else int(initial)
+    n_design = max(0, n_init - n_reused_points)
+    if len({o.key for o in reused}) + n_design < 2:
+        n_design = 2 - len({o.key for o in reused})
+    if n_design > budget:
+        notes.append(f"first design cut from {n_design} to the budget of {budget} runs")
+        n_design = budget
+    if reused:
+        srcs = sorted({o.source for o in reused})
+        notes.append(f"{len(reused)} run(s) at {len({o.key for o in reused})} point(s) reused from "
+                     f"{', '.join(srcs)} ({n_reused_points} point(s) in the box)")
+    return n_design
+
+
 def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str | Sequence[str] | None = None,
               budget: int = DEFAULT_BUDGET, tolerance: float = DEFAULT_TOLERANCE, jobs: int = 1,
               batch: int | None = None, initial: int | None = None, seed: int = 0,
@@ -557,23 +449,9 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     GP's WhiteKernel is fixed at it; without one it is fitted (and the output says so).
     """
     w = Path(workdir)
-    if case_path is None and not (w / "case.toml").is_file():
-        raise InputError("no case.toml in the work directory; allowed: `rkbcal calibrate CASE --workdir W`",
-                         file=str(w), field="case")
-    budget = check_int(budget, 1, MAX_BUDGET, field="--budget")
-    jobs = check_int(jobs, 1, None, field="--jobs")
-    if batch is not None:
-        batch = check_int(batch, 1, MAX_BUDGET, field="--batch")
-    if initial is not None:
-        initial = check_int(initial, 0, MAX_BUDGET, field="--initial")
-    seed = check_seed(seed, field="--seed")  # also the GP's random_state, which must fit in 32 bits
-    if not (isinstance(tolerance, (int, float)) and 0 < tolerance < 1):
-        raise InputError(f"value {tolerance!r} is out of range; allowed: a relative error in (0, 1), e.g. 0.01",
-                         field="--tolerance")
-    if target is not None and not (isinstance(target, (int, float)) and not isinstance(target, bool)
-                                   and math.isfinite(target) and 0 < target < 90):
-        raise InputError(f"value {target!r} is out of range; allowed: a repose angle in (0, 90) deg",
-                         field="--target")
+    budget, jobs, batch, initial, seed = _check_settings(w, case_path, budget=budget, jobs=jobs, batch=batch,
+                                                         initial=initial, seed=seed, tolerance=tolerance,
+                                                         target=target)
     case, notes = stage_case(w, case_path)
     lab_angle = measured_angle(case) if target is None else None
     target_source = "lab" if target is None else "--target"
@@ -611,26 +489,8 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
                                                 "noise_sd": level.sd if level is not None else None})
 
     # ------------------------------------------------------------------ data already in W
-    reused, seen_runs = _stage_runs(w, case, symbols, notes, ranks)
-    if results is not None:
-        reused += _external(results, case, symbols, results_convention)
-    used_seeds: dict[tuple, set[int]] = {}
-    for o in seen_runs:
-        used_seeds.setdefault(o.key, set()).add(o.seed)
-
-    in_box = [o for o in reused if box.inside(o.x)]
-    n_reused_points = len({o.key for o in in_box})
-    n_init = (2 * k + 1) if initial is None else int(initial)
-    n_design = max(0, n_init - n_reused_points)
-    if len({o.key for o in reused}) + n_design < 2:
-        n_design = 2 - len({o.key for o in reused})
-    if n_design > budget:
-        notes.append(f"first design cut from {n_design} to the budget of {budget} runs")
-        n_design = budget
-    if reused:
-        srcs = sorted({o.source for o in reused})
-        notes.append(f"{len(reused)} run(s) at {len({o.key for o in reused})} point(s) reused from "
-                     f"{', '.join(srcs)} ({n_reused_points} point(s) in the box)")
+    reused, used_seeds = _reused_data(w, case, symbols, notes, ranks, results, results_convention)
+    n_design = _design_size(reused, box, k, initial, budget, notes)
 
     # ------------------------------------------------------------------ the loop
     from scipy.stats import qmc
@@ -787,21 +647,61 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
     # ------------------------------------------------------------------ outputs
     data = [o for o in reused + own if o.y is not None]
     if sur is None:  # the budget ended before 2 points had a valid run
-        if not data:
-            raise InputError(f"every run failed ({len(own)} run(s)); allowed: fix the failing runs (see "
-                             f"W/jobs/*/result.json and W/calibrate/stage.log)", file=str(out_dir))
-        o = min(data, key=lambda o: abs(o.y - target))
-        state = {"x": o.x, "mu": math.nan, "sd": math.nan, "probability": 0.0, "df": 1.0,
-                 "n": sum(1 for d in data if d.key == o.key)}
-        notes.append("no surrogate (fewer than 2 points with a valid run): the best point is the run closest to "
-                     "the target")
-    noise_sd = sur.noise_sd if sur is not None else math.nan
-    kernel = str(sur.kernel) if sur is not None else "not fitted"
+        state = _closest_run(data, own, target, out_dir, notes)
+    nsd, ndf = _pure_error(data)
+    reason = _closing_notes(status, reason, state, sur, level, nsd, ndf, budget, delta, box, notes)
+    solutions, set_frame, set_stats = _solution_outputs(sur, symbols, fs, box, target, delta, state, seed, notes)
     best_x = state["x"]
     at_best = [o.y for o in data if o.key == _key(best_x)]
-    sim_mean = float(np.mean(at_best)) if at_best else math.nan
-    sim_sd = float(np.std(at_best, ddof=1)) if len(at_best) > 1 else math.nan
-    nsd, ndf = _pure_error(data)
+    failed = [{"point": int(o.row["point"]), "seed": o.seed, "status": o.status, "job_id": o.job_id,
+               "message": str(o.row.get("message") or "")} for o in own if o.y is None]
+    best = {s: float(v) for s, v in zip(symbols, best_x)}
+    summary = _summary_frame(status=status, reason=reason, best=best, fs=fs, state=state, at_best=at_best,
+                             target=target, tolerance=tolerance, own=own, new_count=new_count, failed=failed,
+                             reused=reused, budget=budget, sur=sur, nsd=nsd, ndf=ndf, level=level,
+                             target_source=target_source, set_stats=set_stats, box=box, q=q, n_design=n_design,
+                             seed=seed, iteration=iteration)
+    runs_frame, reused_frame, trace = _runs_frame(case, own, symbols), _reused_frame(case, reused), pd.DataFrame(trace_rows)
+    files = _write_outputs(out_dir, runs=runs_frame, reused=reused_frame, trace=trace, solutions=solutions,
+                           set_frame=set_frame)
+    if plots and sur is not None:
+        from ..plots import calibrate_surface_plot
+
+        files["surface"] = calibrate_surface_plot(sur, symbols, fs, box, target, delta, best_x, reused, own,
+                                                  status, out_dir / "surface.png", df=state["df"])
+    atomic_write_json(files["report"], clean_json(_report(
+        case=case, status=status, reason=reason, symbols=symbols, box=box, held=held, target=target,
+        target_source=target_source, tolerance=tolerance, budget=budget, q=q, jobs=jobs, n_design=n_design,
+        seed=seed, sur=sur, nsd=nsd, ndf=ndf, best=best, level=level, set_stats=set_stats, results=results,
+        notes=notes)))
+    atomic_write_csv(files["summary"], summary)  # last
+    return _output(case=case, w=w, symbols=symbols, fs=fs, box=box, held=held, target=target, tolerance=tolerance,
+                   budget=budget, status=status, reason=reason, best=best, state=state, at_best=at_best, own=own,
+                   new_count=new_count, reused=reused, sur=sur, nsd=nsd, ndf=ndf, files=files, notes=notes,
+                   runs=runs_frame, reused_frame=reused_frame, trace=trace, summary=summary, solutions=solutions,
+                   set_frame=set_frame, set_stats=set_stats, failed=failed, target_source=target_source, level=level)
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def _closest_run(data: list[_Obs], own: list[_Obs], target: float, out_dir: Path, notes: list[str]) -> dict:
+    """The state without a surrogate (fewer than 2 points with a valid run): the run closest to the target."""
+    if not data:
+        raise InputError(f"every run failed ({len(own)} run(s)); allowed: fix the failing runs (see "
+                         f"W/jobs/*/result.json and W/calibrate/stage.log)", file=str(out_dir))
+    o = min(data, key=lambda o: abs(o.y - target))
+    state = {"x": o.x, "mu": math.nan, "sd": math.nan, "probability": 0.0, "df": 1.0,
+             "n": sum(1 for d in data if d.key == o.key)}
+    notes.append("no surrogate (fewer than 2 points with a valid run): the best point is the run closest to "
+                 "the target")
+    return state
+
+
+def _closing_notes(status: str, reason: str, state: dict, sur: Surrogate | None, level, nsd: float, ndf: int,
+                   budget: int, delta: float, box: Box, notes: list[str]) -> str:
+    """The final reason; notes on the noise, the budget it would take and a best point on the box's edge."""
+    noise_sd = sur.noise_sd if sur is not None else math.nan
     inconsistent = _noise_consistency(level, nsd, ndf)
     if inconsistent:
         notes.append(inconsistent)
@@ -814,15 +714,17 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
                          f"deg needs about {need} runs at or near one point (sd / sqrt(n) <= tolerance / 1.96): "
                          f"more than the budget; a larger case (more beans) has less scatter")
     if status != "converged" and state["probability"] < 0.5:
-        u = unit(best_x)
+        u = box.unit(state["x"])
         if np.any(u <= 1e-9) or np.any(u >= 1 - 1e-9):
             notes.append("the best point is on the edge of the factor box: the target may lie outside it "
                          "(widen the factors' low/high in the case)")
+    return reason
 
-    runs_frame = _runs_frame(case, own, symbols)
-    reused_frame = _reused_frame(case, reused)
-    trace = pd.DataFrame(trace_rows)
-    solutions = (_solutions(sur, symbols, fs, box, target, delta, best_x, state["df"]) if sur is not None
+
+def _solution_outputs(sur: Surrogate | None, symbols, fs, box: Box, target: float, delta: float, state: dict,
+                      seed: int, notes: list[str]) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+    """(solutions.csv, solution_set.csv, the solution set's summary); empty frames without a surrogate."""
+    solutions = (_solutions(sur, symbols, fs, box, target, delta, state["x"], state["df"]) if sur is not None
                  else _solutions_frame_empty(symbols))
     if sur is not None:
         set_frame, set_stats = solution_set(sur.predict, symbols, fs, box, target, delta, state["df"], seed=seed)
@@ -834,11 +736,23 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
         notes.append(f"the solution set is empty: the posterior mean spans {set_stats['mean_min']:.4g}.."
                      f"{set_stats['mean_max']:.4g} deg in the box and excludes {target:.4g} +- {delta:.3g} deg "
                      f"everywhere (widen the factors' low/high, or check the target)")
-    noise_source = level.source if level is not None else "fitted"
-    failed = [{"point": int(o.row["point"]), "seed": o.seed, "status": o.status, "job_id": o.job_id,
-               "message": str(o.row.get("message") or "")} for o in own if o.y is None]
-    best = {s: float(v) for s, v in zip(symbols, best_x)}
-    summary = pd.DataFrame([{
+    return solutions, set_frame, set_stats
+
+
+def _at_best_stats(at_best: list[float]) -> tuple[float, float]:
+    """(mean, sd) of the runs at the best point; NaN where there are too few."""
+    sim_mean = float(np.mean(at_best)) if at_best else math.nan
+    sim_sd = float(np.std(at_best, ddof=1)) if len(at_best) > 1 else math.nan
+    return sim_mean, sim_sd
+
+
+def _summary_frame(*, status, reason, best, fs, state, at_best, target, tolerance, own, new_count, failed, reused,
+                   budget, sur, nsd, ndf, level, target_source, set_stats, box, q, n_design, seed,
+                   iteration) -> pd.DataFrame:
+    """summary.csv: one row."""
+    symbols = list(best)
+    sim_mean, sim_sd = _at_best_stats(at_best)
+    return pd.DataFrame([{
         "status": status, "reason": reason, **best,
         **{coded_column(s): float((v - f.centre) / f.half_range) for (s, v), f in zip(best.items(), fs)},
         "predicted_repose_angle": state["mu"], "predicted_sd": state["sd"], "probability": state["probability"],
@@ -847,8 +761,9 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
         "relative_error_predicted": relative_error(state["mu"], target),
         "measured_repose_angle": target, "tolerance": float(tolerance), "confidence": CONFIDENCE,
         "runs_used": len(own), "runs_new": new_count, "runs_failed": len(failed), "runs_reused": len(reused),
-        "budget": int(budget), "noise_sd": noise_sd, "noise_sd_repeats": nsd, "noise_df": ndf,
-        "noise_source": noise_source, "noise_sd_measured": level.sd if level is not None else math.nan,
+        "budget": int(budget), "noise_sd": sur.noise_sd if sur is not None else math.nan, "noise_sd_repeats": nsd,
+        "noise_df": ndf, "noise_source": level.source if level is not None else "fitted",
+        "noise_sd_measured": level.sd if level is not None else math.nan,
         "noise_sd_ci_low": level.ci[0] if level is not None else math.nan,
         "noise_sd_ci_high": level.ci[1] if level is not None else math.nan,
         "noise_n": level.n if level is not None else 0, "target_source": target_source,
@@ -859,31 +774,40 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
         "factors": ",".join(symbols),
         "scale": ",".join(f"{s}:{'log' if g else 'linear'}" for s, g in zip(symbols, box.log)),
         "batch": q, "initial_points": n_design, "seed": int(seed),
-        "iterations": iteration, "kernel": kernel,
+        "iterations": iteration, "kernel": str(sur.kernel) if sur is not None else "not fitted",
     }])
+
+
+def _write_outputs(out_dir: Path, *, runs: pd.DataFrame, reused: pd.DataFrame, trace: pd.DataFrame,
+                   solutions: pd.DataFrame, set_frame: pd.DataFrame) -> dict[str, Path]:
+    """Write the tables (the figure, calibrate.json and, last, summary.csv follow); the files by name."""
     files = {"runs": out_dir / "runs.csv", "reused": out_dir / "reused.csv", "trace": out_dir / "trace.csv",
              "solutions": out_dir / "solutions.csv", "solution_set": out_dir / "solution_set.csv",
              "report": out_dir / "calibrate.json", "summary": out_dir / "summary.csv"}
-    atomic_write_csv(files["runs"], runs_frame)
-    atomic_write_csv(files["reused"], reused_frame)
+    atomic_write_csv(files["runs"], runs)
+    atomic_write_csv(files["reused"], reused)
     atomic_write_csv(files["trace"], trace)
     atomic_write_csv(files["solutions"], solutions)
     atomic_write_csv(files["solution_set"], set_frame)
-    if plots and sur is not None:
-        files["surface"] = surface_plot(sur, symbols, fs, box, target, delta, best_x, reused, own,
-                                        status, out_dir / "surface.png", df=state["df"])
-    from ..stats.rsm import _clean
+    return files
 
-    atomic_write_json(files["report"], _clean({
+
+def _report(*, case, status, reason, symbols, box, held, target, target_source, tolerance, budget, q, jobs,
+            n_design, seed, sur, nsd, ndf, best, level, set_stats, results, notes) -> dict:
+    """calibrate.json: settings, kernel, noise, the solution set's summary, the rules, notes."""
+    return {
         "stage": STAGE, "case": case.name, "status": status, "reason": reason, "factors": symbols,
-        "box": {s: [float(a), float(b)] for s, a, b in zip(symbols, lo, hi)}, "held": held,
+        "box": {s: [float(a), float(b)] for s, a, b in zip(symbols, box.lo, box.hi)}, "held": held,
         "scale": {s: "log" if g else "linear" for s, g in zip(symbols, box.log)},
         "measured_repose_angle": target, "tolerance": tolerance, "confidence": CONFIDENCE, "budget": budget,
-        "batch": q, "jobs": jobs, "initial": n_design, "seed": seed, "kernel": kernel,
-        "length_scales_unit_box": sur.length_scales.tolist() if sur is not None else None, "noise_sd": noise_sd,
+        "batch": q, "jobs": jobs, "initial": n_design, "seed": seed,
+        "kernel": str(sur.kernel) if sur is not None else "not fitted",
+        "length_scales_unit_box": sur.length_scales.tolist() if sur is not None else None,
+        "noise_sd": sur.noise_sd if sur is not None else math.nan,
         "noise_sd_repeats": nsd, "noise_df": ndf, "best": best, "repeat_margin": REPEAT_MARGIN,
         "target": target, "target_source": target_source,
-        "noise": {"source": noise_source, "sd": level.sd if level is not None else None,
+        "noise": {"source": level.source if level is not None else "fitted",
+                  "sd": level.sd if level is not None else None,
                   "sd_ci": list(level.ci) if level is not None else None, "n": level.n if level is not None else 0,
                   "white_kernel": "fixed at (sd / scale)^2" if level is not None else "fitted (1e-6..1)"},
         "solution_set": {"definition": "grid points x with |mu(x) - T| <= tol*T + q * s(x) (mu, s: posterior mean "
@@ -897,9 +821,15 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
                   "confirm": f"P >= {CONFIDENCE}: runs at the incumbent; agree = mean within the 95 % predictive "
                              f"interval and P still >= {CONFIDENCE}",
                   "batch": "kriging believer"},
-        "external_results": str(results) if results is not None else None, "notes": notes}))
-    atomic_write_csv(files["summary"], summary)  # last
-    box_frame = pd.DataFrame({"symbol": symbols, "name": [f.name for f in fs], "low": lo, "high": hi,
+        "external_results": str(results) if results is not None else None, "notes": notes}
+
+
+def _output(*, case, w, symbols, fs, box, held, target, tolerance, budget, status, reason, best, state, at_best,
+            own, new_count, reused, sur, nsd, ndf, files, notes, runs, reused_frame, trace, summary, solutions,
+            set_frame, set_stats, failed, target_source, level) -> CalibrateOutput:
+    """What :func:`calibrate` returns."""
+    sim_mean, sim_sd = _at_best_stats(at_best)
+    box_frame = pd.DataFrame({"symbol": symbols, "name": [f.name for f in fs], "low": box.lo, "high": box.hi,
                               "scale": ["log" if g else "linear" for g in box.log]})
     return CalibrateOutput(
         case_name=case.name, workdir=w, symbols=symbols, box=box_frame, held=held, target=target,
@@ -908,10 +838,10 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
         simulated=sim_mean, simulated_sd=sim_sd, n_at_best=len(at_best),
         relative_error=relative_error(sim_mean, target) if at_best else math.nan,
         relative_error_predicted=relative_error(state["mu"], target), runs_used=len(own), runs_new=new_count,
-        runs_reused=len(reused), noise_sd=noise_sd, noise_sd_repeats=nsd, noise_df=ndf, runs=runs_frame,
-        reused=reused_frame, trace=trace, solutions=solutions, summary=summary, failed=failed, files=files,
-        notes=notes, solution_set=set_frame, solution_set_stats=set_stats, target_source=target_source,
-        noise_source=noise_source, noise=level)
+        runs_reused=len(reused), noise_sd=sur.noise_sd if sur is not None else math.nan, noise_sd_repeats=nsd,
+        noise_df=ndf, runs=runs, reused=reused_frame, trace=trace, solutions=solutions, summary=summary,
+        failed=failed, files=files, notes=notes, solution_set=set_frame, solution_set_stats=set_stats,
+        target_source=target_source, noise_source=level.source if level is not None else "fitted", noise=level)
 
 
 def _run(case: Case, w: Path, tasks: Sequence[tuple[np.ndarray, int, str]], symbols: Sequence[str], *, jobs: int,
@@ -1004,7 +934,7 @@ def _out_of_reach(sur: Surrogate, state: dict, data: list[_Obs], symbols, fs, bo
     _, stats = solution_set(sur.predict, symbols, fs, box, target, delta, state["df"], seed=seed)
     if stats["set_points"]:
         return None
-    U = _set_grid(len(symbols), seed)
+    U = set_grid(len(symbols), seed)
     mu, _sd = sur.predict(U)
     U0 = U[int(np.argmin(np.abs(np.asarray(mu) - target)))]
     near = [o.y for o in data if np.linalg.norm(box.unit(o.x) - U0) <= REACH_RADIUS]
@@ -1031,7 +961,7 @@ def _agreement(conf: dict, own: list[_Obs], state: dict, box: Box, sur: Surrogat
     ybar = float(np.mean(ys))
     from scipy.stats import t as student
 
-    quant = float(student.ppf(AGREE_LEVEL, conf["df"])) if conf["df"] is not None else float(_norm_ppf(AGREE_LEVEL))
+    quant = float(student.ppf(AGREE_LEVEL, conf["df"])) if conf["df"] is not None else float(norm_ppf(AGREE_LEVEL))
     half = quant * math.sqrt(conf["sd"] ** 2 + conf["noise"] ** 2 / m)
     mu_new, sd_new = sur.predict(box.unit(conf["x"])[None, :])
     p_new = float(np.exp(log_prob_within(mu_new, sd_new, target, delta, state["df"]))[0])
@@ -1042,41 +972,6 @@ def _agreement(conf: dict, own: list[_Obs], state: dict, box: Box, sur: Surrogat
         return False, (f"confirmation {shown} deg agreed with {conf['mu']:.4g} +- {half:.3g} deg, but P fell to "
                        f"{p_new:.3f} with it")
     return True, f"confirmation {shown} deg within {conf['mu']:.4g} +- {half:.3g} deg; P = {p_new:.3f}"
-
-
-def _norm_ppf(q: float) -> float:
-    from scipy.stats import norm
-
-    return float(norm.ppf(q))
-
-
-def _maximise(fun: Callable[[np.ndarray], np.ndarray], cands: np.ndarray, extra: np.ndarray, rng,
-              exclude: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """Best unit-cube point of ``fun`` (vectorised): candidates + ``extra``, then local sampling."""
-    k = cands.shape[1]
-    pool = np.vstack([cands, extra]) if len(extra) else cands
-    vals = fun(pool)
-    if exclude is not None and len(exclude):
-        vals = np.where(_near(pool, exclude), -np.inf, vals)
-    top = pool[np.argsort(-vals, kind="stable")[:5]]
-    best_u, best_v = pool[int(np.argmax(vals))], float(np.max(vals))
-    for scale in (0.03, 0.006):
-        local = np.clip(np.repeat(top, 64, axis=0) + rng.normal(0.0, scale, (len(top) * 64, k)), 0.0, 1.0)
-        lv = fun(local)
-        if exclude is not None and len(exclude):
-            lv = np.where(_near(local, exclude), -np.inf, lv)
-        j = int(np.argmax(lv))
-        if lv[j] > best_v:
-            best_u, best_v = local[j], float(lv[j])
-        both = np.vstack([top, local])
-        bv = np.concatenate([fun(top), lv])
-        top = both[np.argsort(-bv, kind="stable")[:5]]
-    return best_u, best_v
-
-
-def _near(U: np.ndarray, points: np.ndarray, radius: float = 0.01) -> np.ndarray:
-    d = np.linalg.norm(U[:, None, :] - points[None, :, :], axis=2)
-    return d.min(axis=1) < radius
 
 
 def _propose(sur: Surrogate, state: dict, data: list[_Obs], n: int, cands: np.ndarray, rng, box: Box,
@@ -1094,7 +989,7 @@ def _propose(sur: Surrogate, state: dict, data: list[_Obs], n: int, cands: np.nd
                 m, sd = s.predict(U)
                 return log_prob_within(m, sd, target, delta, state["df"])
 
-            u_new, v_new = _maximise(acq, cands, np.empty((0, cands.shape[1])), rng, exclude=bad)
+            u_new, v_new = maximise(acq, cands, np.empty((0, cands.shape[1])), rng, exclude=bad)
             v_obs = acq(observed)
             j = int(np.argmax(v_obs))
             p_new = math.exp(v_new) if np.isfinite(v_new) else 0.0
@@ -1109,12 +1004,12 @@ def _propose(sur: Surrogate, state: dict, data: list[_Obs], n: int, cands: np.nd
                 m, sd = s.predict(U)
                 return target_ei(m, sd, target, eps)
 
-            u, v = _maximise(acq, cands, np.empty((0, cands.shape[1])), rng, exclude=bad)
+            u, v = maximise(acq, cands, np.empty((0, cands.shape[1])), rng, exclude=bad)
             if not v > 1e-12:  # EI flat: the most uncertain point
                 def unc(U, s=cur):
                     return s.predict(U)[1]
 
-                u, _ = _maximise(unc, cands, np.empty((0, cands.shape[1])), rng, exclude=bad)
+                u, _ = maximise(unc, cands, np.empty((0, cands.shape[1])), rng, exclude=bad)
             kind = "search"
             x = box.proposal(u)
         xs.append(x)
@@ -1240,79 +1135,6 @@ def _solutions(sur: Surrogate, symbols, fs, box: Box, target: float, delta: floa
     return frame[cols]
 
 
-SET_LEVEL = 0.975  # the solution set: two-sided 95 % on the latent RPA at each point
-SET_GRID = {1: 401, 2: 101}  # grid points per axis of the unit box; k > 2: a Sobol sample of 2^13
-
-
-def set_quantile(df: float | None) -> float:
-    """The z (normal) or t quantile of the solution set's 95 % bound."""
-    if df is None:
-        return _norm_ppf(SET_LEVEL)
-    from scipy.stats import t as student
-
-    return float(student.ppf(SET_LEVEL, df))
-
-
-def _set_grid(k: int, seed: int) -> np.ndarray:
-    if k in SET_GRID:
-        g = np.linspace(0.0, 1.0, SET_GRID[k])
-        return np.stack(np.meshgrid(*([g] * k), indexing="ij"), axis=-1).reshape(-1, k)
-    from scipy.stats import qmc
-
-    return qmc.Sobol(d=k, scramble=True, seed=np.random.default_rng([int(seed), 3])).random_base2(13)
-
-
-def solution_set(predict: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], symbols, fs, box: Box,
-                 target: float, delta: float, df: float | None, *, seed: int = 0) -> tuple[pd.DataFrame, dict]:
-    """The set of factor settings consistent with the target within the noise (docs/calibrate.md).
-
-    A grid point x of the box is in the set when the posterior cannot exclude, at 95 %, that its
-    seed-free angle f(x) meets the tolerance:
-
-        |mu(x) - T| <= delta + q * s(x)
-
-    with mu, s the posterior mean and sd of f (the seed scatter removed, so the measured noise
-    enters through s), delta = tolerance * T and q the 97.5 % quantile of the normal or of
-    Student's t with the noise's df.  Pointwise, a setting whose f meets the tolerance is missed
-    with probability <= 2.5 %: it is a 95 % confidence set for {x : |f(x) - T| <= delta}.  The
-    rows with ``in_band`` are the point estimate of that set, |mu - T| <= delta.
-
-    ``predict(U)`` gives (mu, s) at unit-box points.  Returns the rows of the set (factor values
-    natural and coded, mu, s, P, in_band) and its summary: for each factor its min and max over
-    the set and over the band, the fraction of the box (on the search scale) and the range of mu
-    over the box."""
-    k = len(symbols)
-    U = _set_grid(k, seed)
-    mu, sd = predict(U)
-    mu, sd = np.asarray(mu, dtype=float), np.asarray(sd, dtype=float)
-    q = set_quantile(df)
-    gap = np.abs(mu - target)
-    inside = gap <= delta + q * sd
-    band = gap <= delta
-    X = box.natural(U[inside])
-    centre = np.array([f.centre for f in fs])
-    half = np.array([f.half_range for f in fs])
-    frame = pd.DataFrame({s: X[:, j] for j, s in enumerate(symbols)})
-    for j, s in enumerate(symbols):
-        frame[coded_column(s)] = (X[:, j] - centre[j]) / half[j]
-    frame["predicted_repose_angle"] = mu[inside]
-    frame["posterior_sd"] = sd[inside]
-    frame["probability"] = np.exp(log_prob_within(mu[inside], sd[inside], target, delta, df))
-    frame["relative_error"] = gap[inside] / target
-    frame["in_band"] = band[inside]
-    Xb = box.natural(U[band])
-    stats: dict[str, Any] = {"set_points": int(inside.sum()), "grid_points": int(len(U)),
-                             "set_fraction": float(inside.mean()), "band_points": int(band.sum()),
-                             "band_fraction": float(band.mean()), "set_quantile": q,
-                             "mean_min": float(mu.min()), "mean_max": float(mu.max())}
-    for j, s in enumerate(symbols):
-        stats[f"{s}_set_min"] = float(X[:, j].min()) if len(X) else math.nan
-        stats[f"{s}_set_max"] = float(X[:, j].max()) if len(X) else math.nan
-        stats[f"{s}_band_min"] = float(Xb[:, j].min()) if len(Xb) else math.nan
-        stats[f"{s}_band_max"] = float(Xb[:, j].max()) if len(Xb) else math.nan
-    return frame, stats
-
-
 def _noise_setting(case: Case, w: Path, noise_sd: Any):
     """The noise level the GP uses: ``noise_sd`` (a number: --noise-sd; or a NoiseLevel), else the
     measured one of this case (W/noise/noise.json, else run.noise_sd), else None (fitted)."""
@@ -1347,111 +1169,3 @@ def _noise_consistency(level, nsd: float, ndf: int) -> str | None:
                 f"given (p = {p:.3f}): the noise may differ across the box; measure it near the best point "
                 f"(`rkbcal noise CASE --set ...`)")
     return None
-
-
-# --------------------------------------------------------------------------- figure
-
-
-def surface_plot(sur: Surrogate, symbols, fs, box: Box, target: float, delta: float, best_x,
-                 reused: list[_Obs], own: list[_Obs], status: str, path: Path, df: float | None = None) -> Path:
-    """Posterior mean with the target contour (+- tolerance) and the runs; beside it the map of P."""
-    from matplotlib.ticker import FuncFormatter
-
-    from ..plots import _save, plt
-
-    k = len(symbols)
-    lo, hi = box.lo, box.hi
-    ub = box.unit(best_x)
-    if k == 1:
-        g = np.linspace(0.0, 1.0, 400)[:, None]
-        mu, sd = sur.predict(g)
-        x = box.natural(g)[:, 0]
-        fig, ax = plt.subplots(figsize=(6.8, 4.6))
-        ax.fill_between(x, mu - 2 * sd, mu + 2 * sd, color="#9ecae1", alpha=0.6, label="posterior mean +- 2 sd")
-        ax.plot(x, mu, color="#08519c", label="posterior mean")
-        ax.axhspan(target - delta, target + delta, color="red", alpha=0.15)
-        ax.axhline(target, color="red", label=f"target {target:g} deg +- {delta:.3g}")
-        for obs, style in ((reused, dict(marker="s", c="lightgrey", label="reused runs")),
-                           (own, dict(marker="o", c="white", label="calibrate runs"))):
-            ok = [o for o in obs if o.y is not None]
-            if ok:
-                ax.scatter([o.x[0] for o in ok], [o.y for o in ok], edgecolors="black", s=28, zorder=3, **style)
-        ax.scatter([best_x[0]], [sur.predict(ub[None, :])[0][0]], marker="*", s=220, c="orange",
-                   edgecolors="black", zorder=4, label="best point")
-        ax.set_xlabel(f"{fs[0].symbol}: {fs[0].name}")
-        if box.log[0]:
-            ax.set_xscale("log")
-        ax.set_ylabel("repose angle, deg")
-        ax.set_title(f"GP surrogate ({status})")
-        ax.legend(fontsize=8)
-        return _save(fig, path)
-    n = 121
-    gx = np.linspace(0.0, 1.0, n)
-    GX, GY = np.meshgrid(gx, gx)
-    U = np.tile(ub, (n * n, 1))
-    U[:, 0], U[:, 1] = GX.ravel(), GY.ravel()
-    mu, sd = sur.predict(U)
-    MU = mu.reshape(GX.shape)
-    PP = np.exp(log_prob_within(mu, sd, target, delta, df)).reshape(GX.shape)
-    NAT = box.natural(U)
-    XN = NAT[:, 0].reshape(GX.shape)
-    YN = NAT[:, 1].reshape(GX.shape)
-    fig, axes = plt.subplots(1, 2, figsize=(13.5, 5.4), layout="constrained")
-    ax = axes[0]
-    filled = ax.contourf(XN, YN, MU, levels=20, cmap="viridis")
-    lines = ax.contour(XN, YN, MU, levels=10, colors="white", linewidths=0.5, alpha=0.7)
-    ax.clabel(lines, fontsize=7, fmt="%.1f")
-    fig.colorbar(filled, ax=ax, label="posterior mean repose angle, deg")
-    if MU.min() <= target <= MU.max():
-        ax.contour(XN, YN, MU, levels=[target], colors="red", linewidths=2.2)
-        ax.plot([], [], color="red", linewidth=2.2, label=f"target {target:g} deg")
-    for lvl in (target - delta, target + delta):
-        if MU.min() <= lvl <= MU.max():
-            ax.contour(XN, YN, MU, levels=[lvl], colors="red", linewidths=0.8, linestyles="--")
-    ax.plot([], [], color="red", linewidth=0.8, linestyle="--", label=f"+- {delta / target:.1%}")
-    G = (np.abs(mu - target) - delta - set_quantile(df) * sd).reshape(GX.shape)
-    if G.min() <= 0 <= G.max():
-        ax.contour(XN, YN, G, levels=[0.0], colors="orange", linewidths=1.6)
-        ax.plot([], [], color="orange", linewidth=1.6, label="95 % solution set")
-    axes[1].contourf(XN, YN, PP, levels=np.linspace(0, 1, 11), cmap="magma")
-    fig.colorbar(axes[1].collections[0], ax=axes[1], label="P(|RPA - target| < tolerance)")
-    for a in axes:
-        _points(a, reused, own, best_x)
-        a.set_xlabel(f"{fs[0].symbol}: {fs[0].name}" + (" (log scale)" if box.log[0] else ""))
-        a.set_ylabel(f"{fs[1].symbol}: {fs[1].name}" + (" (log scale)" if box.log[1] else ""))
-        for is_log, axis, setter in ((box.log[0], a.xaxis, a.set_xscale), (box.log[1], a.yaxis, a.set_yscale)):
-            if is_log:
-                setter("log")
-                axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
-                axis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if f"{v:.0e}"[0] in "235" else ""))
-        a.set_xlim(lo[0], hi[0])
-        a.set_ylim(lo[1], hi[1])
-    others = ", ".join(f"{s}={v:.4g}" for s, v in zip(symbols[2:], best_x[2:]))
-    axes[0].set_title(f"GP surrogate, {len(own)} runs ({status})" + (f"; {others}" if others else ""))
-    axes[1].set_title("posterior probability of meeting the tolerance")
-    axes[0].legend(loc="best", fontsize=7, framealpha=0.8)
-    return _save(fig, path)
-
-
-def _points(ax, reused: list[_Obs], own: list[_Obs], best_x) -> None:
-    def counts(obs):
-        c: dict[tuple, int] = {}
-        for o in obs:
-            c[o.key] = c.get(o.key, 0) + 1
-        return c
-
-    rc = counts([o for o in reused if o.y is not None])
-    if rc:
-        pts = np.array([k for k in rc])
-        ax.scatter(pts[:, 0], pts[:, 1], marker="s", c="lightgrey", edgecolors="black", s=[20 + 8 * v for v in
-                   rc.values()], zorder=3, label="reused runs")
-    styles = {"design": ("o", "white"), "search": ("o", "#fdae6b"), "refine": ("D", "#74c476"),
-              "repeat": ("D", "#238b45"), "confirm": ("P", "#e31a1c")}
-    for kind, (marker, colour) in styles.items():
-        c = counts([o for o in own if o.row.get("kind") == kind])
-        if c:
-            pts = np.array([k for k in c])
-            ax.scatter(pts[:, 0], pts[:, 1], marker=marker, c=colour, edgecolors="black",
-                       s=[24 + 10 * v for v in c.values()], zorder=4, label=f"{kind} runs")
-    ax.scatter([best_x[0]], [best_x[1]], marker="*", s=260, c="orange", edgecolors="black", zorder=5,
-               label="best point")

@@ -27,7 +27,7 @@ import pandas as pd
 from ..stats import designs, rsm
 from .. import plots
 from ..errors import InputError
-from ..util import atomic_write_csv, atomic_write_json, shown
+from ..util import atomic_write_csv, atomic_write_json, clean_json, shown
 from ..run.workdir import measured_angle, read_csv, read_results, run_points, stage_dir, valid_runs
 from . import poor_angle_note
 from . import Progress, check_varying, code_frame, external_runs, failed_runs, parse_factors, physical_check, stage_case, tidy_natural
@@ -214,7 +214,7 @@ def ccd(workdir: str | Path, *, case_path: str | Path | None = None, jobs: int =
                          "natural_se": cn["se"].to_numpy()})
     atomic_write_csv(files["coefficients"], coef)
     data = model.to_dict()
-    data.update(rsm._clean({
+    data.update(clean_json({
         "stage": STAGE, "case": case.name, "measured_repose_angle": measured, "alpha": a, "rotatable": True,
         "center_points": int((design["kind"] == "center").sum()), "held": held,
         "region": [{"symbol": f.symbol, "name": f.name, "low": f.low, "high": f.high, "centre": f.centre,

@@ -297,7 +297,7 @@ def noise_plot(report: Mapping, path: str | Path) -> Path:
     """Strip of the per-seed angles over a histogram, the mean with its 95 % CI and +-1 sd."""
     import numpy as np
 
-    from ..plots import _save, plt
+    from ..plots import plt, save_figure
 
     x = np.asarray(report["angles"], dtype=float)
     mean, (lo, hi), sd = report["mean"], report["mean_ci"], report["sd"]
@@ -317,4 +317,4 @@ def noise_plot(report: Mapping, path: str | Path) -> Path:
     bx.set_ylabel("seed")
     bx.set_xlabel("repose angle, deg")
     bx.grid(True, alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -31,8 +31,9 @@ therefore computes that set (``solutions.csv``; for k = 2 the level curve,
 ordered along each branch; for k = 1 the roots; for k > 2 samples) and picks
 the recommended point by a stated rule, :data:`RULE`: the solution closest
 to the region centre in coded units.  Every listed solution predicts the
-measured angle within :data:`SOLUTION_TOL_DEG` (in practice ~1e-12 deg: each
-point is an exact root of the quadratic along one axis).
+measured angle within :data:`rkbcal.stats.surface.SOLUTION_TOL_DEG` (in
+practice ~1e-12 deg: each point is an exact root of the quadratic along one
+axis).
 
 Outputs (``W/optimize/``)
 -------------------------
@@ -58,7 +59,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -73,15 +73,16 @@ from ..errors import InputError
 from ..limits import MAX_ITERATIONS, MAX_OPT_SEEDS, MAX_POPULATION, MIN_POPULATION, check_int
 from ..stats.optimizers import OPTIMIZERS, OptimizeResult
 from ..stats.rsm import QuadraticModel
+from ..stats.surface import (Region, Surface, closest_to_centre, in_box, prediction_range, relative_error_objective,
+                             solution_frame, solution_set, stationary_point, with_recommended)
 from ..util import atomic_write_csv, atomic_write_json
 from ..run.workdir import measured_angle, require, stage_dir
 from . import stage_case
 
 __all__ = [
-    "STAGE", "THRESHOLD", "THRESHOLD_COLUMN", "REGIONS", "SPACES", "RULE", "SOLUTION_TOL_DEG",
-    "LoadedModel", "Surface", "Region", "OptimizeOutcome",
-    "load_model", "model_digest", "make_region", "relative_error_objective", "prediction_range",
-    "solution_set", "closest_to_centre", "optimize_stage", "stationary_point", "stationary_note",
+    "STAGE", "THRESHOLD", "THRESHOLD_COLUMN", "REGIONS", "SPACES", "RULE",
+    "LoadedModel", "OptimizeOutcome",
+    "load_model", "model_digest", "make_region", "optimize_stage", "stationary_note",
 ]
 
 STAGE = "optimize"
@@ -91,7 +92,6 @@ THRESHOLD_COLUMN = "iterations_to_1e-6"
 REGIONS = ("factorial", "axial")
 SPACES = ("natural", "coded")
 RULE = "closest to the region centre in coded units"
-SOLUTION_TOL_DEG = 0.01
 RE_FLOOR = 1e-17  # RE = 0 drawn at this height on the log axis
 
 
@@ -156,110 +156,7 @@ def _design_alpha(raw: Mapping[str, Any], model: QuadraticModel) -> tuple[float,
     return rotatable_alpha(len(model.symbols)), "rotatable CCD value"
 
 
-_TERM = re.compile(r"^(?:(Intercept)|(\w+?)\^2|(\w+):(\w+)|(\w+))$")
-
-
-@dataclass(frozen=True, eq=False)
-class Surface:
-    """The model's polynomial in coded units as ``y = b0 + b.x + x'Bx`` (fast, vectorised)."""
-
-    symbols: tuple[str, ...]
-    centre: np.ndarray
-    half: np.ndarray
-    b0: float
-    b: np.ndarray
-    B: np.ndarray
-
-    @classmethod
-    def from_model(cls, model: QuadraticModel) -> "Surface":
-        symbols = tuple(model.symbols)
-        idx = {s: i for i, s in enumerate(symbols)}
-        k = len(symbols)
-        b0, b, B = 0.0, np.zeros(k), np.zeros((k, k))
-        for term, c in model.coefficients.items():
-            m = _TERM.match(term)
-            if m is None:
-                raise InputError(f"unknown model term {term!r}", field="terms")
-            inter, sq, a1, a2, lin = m.groups()
-            try:
-                if inter:
-                    b0 += c
-                elif sq:
-                    B[idx[sq], idx[sq]] += c
-                elif a1:
-                    i, j = idx[a1], idx[a2]
-                    B[i, j] += c / 2.0
-                    B[j, i] += c / 2.0
-                else:
-                    b[idx[lin]] += c
-            except KeyError as exc:
-                raise InputError(f"model term {term!r} names an unknown factor {exc}", field="terms") from None
-        centre = np.array([f.centre for f in model.factors])
-        half = np.array([f.half_range for f in model.factors])
-        return cls(symbols, centre, half, float(b0), b, B)
-
-    def to_coded(self, X) -> np.ndarray:
-        return (np.asarray(X, dtype=float) - self.centre) / self.half
-
-    def to_natural(self, Xc) -> np.ndarray:
-        return self.centre + np.asarray(Xc, dtype=float) * self.half
-
-    def coded(self, Xc) -> np.ndarray:
-        Xc = np.atleast_2d(np.asarray(Xc, dtype=float))
-        return self.b0 + Xc @ self.b + np.einsum("ni,ij,nj->n", Xc, self.B, Xc)
-
-    def natural(self, X) -> np.ndarray:
-        return self.coded(self.to_coded(np.atleast_2d(X)))
-
-    def grad_coded(self, xc) -> np.ndarray:
-        return self.b + 2.0 * self.B @ np.asarray(xc, dtype=float)
-
-    def axis_roots(self, xc: np.ndarray, i: int, target: float) -> np.ndarray:
-        """Real roots t of y(x with x_i = t) = target, all other coordinates as in ``xc``."""
-        x0 = np.array(xc, dtype=float)
-        x0[i] = 0.0
-        a = self.B[i, i]
-        lin = self.b[i] + 2.0 * (self.B[i] @ x0)
-        const = float(self.coded(x0)[0]) - target
-        scale = max(abs(lin), abs(const), 1e-300)
-        if abs(a) <= 1e-14 * scale:
-            return np.array([-const / lin]) if lin != 0 else np.empty(0)
-        disc = lin * lin - 4.0 * a * const
-        if disc < 0:
-            if disc > -1e-12 * lin * lin:  # tangent, lost to rounding
-                return np.array([-lin / (2.0 * a)])
-            return np.empty(0)
-        sq = math.sqrt(disc)
-        q = -0.5 * (lin + math.copysign(sq, lin)) if lin != 0 else 0.5 * sq  # stable form
-        roots = [q / a, const / q] if q != 0 else [0.0]
-        return np.unique(np.array(roots, dtype=float))
-
-
 # --------------------------------------------------------------------------- region
-
-
-@dataclass(frozen=True)
-class Region:
-    kind: str  # "factorial" or "axial"
-    half_width: float  # coded: 1 or alpha
-    symbols: tuple[str, ...]
-    coded_low: np.ndarray
-    coded_high: np.ndarray
-    low: np.ndarray  # natural
-    high: np.ndarray
-    notes: tuple[str, ...] = ()
-
-    @property
-    def bounds(self) -> list[tuple[float, float]]:
-        return [(float(a), float(b)) for a, b in zip(self.low, self.high)]
-
-    @property
-    def coded_bounds(self) -> list[tuple[float, float]]:
-        return [(float(a), float(b)) for a, b in zip(self.coded_low, self.coded_high)]
-
-    def describe(self) -> str:
-        parts = [f"{s} {lo:.6g}..{hi:.6g}" for s, lo, hi in zip(self.symbols, self.low, self.high)]
-        return f"{self.kind} box (coded +-{self.half_width:.4g}): " + ", ".join(parts)
 
 
 def _physical_limits(kind: str) -> tuple[float, float]:
@@ -298,57 +195,7 @@ def make_region(model: QuadraticModel, kind: str, alpha: float, case: Case | Non
     return Region(kind, w, surface.symbols, clo, chi, surface.to_natural(clo), surface.to_natural(chi), tuple(notes))
 
 
-# --------------------------------------------------------------------------- objective and solutions
-
-
-def relative_error_objective(surface: Surface, target: float):
-    """Vectorised RE of natural points (n, k) -> (n,)."""
-
-    def objective(X: np.ndarray) -> np.ndarray:
-        return np.abs(surface.natural(X) - target) / abs(target)
-
-    return objective
-
-
-def prediction_range(surface: Surface, region: Region) -> tuple[tuple[float, np.ndarray], tuple[float, np.ndarray]]:
-    """((min, coded argmin), (max, coded argmax)) of the prediction over the region."""
-    from scipy.optimize import minimize
-
-    k = len(surface.symbols)
-    lo, hi = region.coded_low, region.coded_high
-    if k <= 3:
-        axes = [np.linspace(lo[j], hi[j], 61 if k < 3 else 31) for j in range(k)]
-        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
-    else:
-        rng = np.random.default_rng(0)
-        pts = lo + (hi - lo) * rng.random((20000, k))
-    vals = surface.coded(pts)
-    out = []
-    for sign in (1.0, -1.0):
-        best_x, best_v = None, math.inf
-        for i in np.argsort(sign * vals)[:5]:
-            res = minimize(lambda x: sign * float(surface.coded(x)[0]), pts[i],
-                           jac=lambda x: sign * surface.grad_coded(x), bounds=list(zip(lo, hi)), method="L-BFGS-B")
-            x = np.clip(res.x, lo, hi)
-            v = sign * float(surface.coded(x)[0])
-            if v < best_v:
-                best_x, best_v = x, v
-        out.append((sign * best_v, best_x))
-    return out[0], out[1]
-
-
-def stationary_point(surface: Surface) -> tuple[str, np.ndarray | None, float]:
-    """(nature, coded stationary point, predicted value) of the quadratic: "concave" (B negative
-    definite: a maximum), "convex" (positive definite: a minimum), "saddle", or "degenerate"
-    (singular B: no unique stationary point; point None, value nan)."""
-    ev = np.linalg.eigvalsh(surface.B) if surface.B.size else np.empty(0)
-    scale = max(1e-300, float(np.max(np.abs(ev))) if ev.size else 0.0, float(np.max(np.abs(surface.b))))
-    if ev.size == 0 or np.min(np.abs(ev)) <= 1e-12 * scale:
-        return "degenerate", None, math.nan
-    xs = -0.5 * np.linalg.solve(surface.B, surface.b)
-    value = float(surface.coded(xs)[0])
-    nature = "concave" if np.all(ev < 0) else "convex" if np.all(ev > 0) else "saddle"
-    return nature, xs, value
+# --------------------------------------------------------------------------- messages
 
 
 def stationary_note(surface: Surface, region: Region) -> str:
@@ -358,172 +205,10 @@ def stationary_note(surface: Surface, region: Region) -> str:
     if nature not in ("concave", "convex") or xs is None:
         return ""
     word, side = ("maximum", "above") if nature == "concave" else ("minimum", "below")
-    where = "inside" if _in_box(xs, region) else "outside"
+    where = "inside" if in_box(xs, region) else "outside"
     return (f"; the surface is {nature} with its {word} {value:.4g} deg at "
             f"{_fmt_point(surface.symbols, surface.to_natural(xs))} ({where} the box): no target {side} "
             f"{value:.4g} deg is reachable anywhere")
-
-
-def _in_box(xc: np.ndarray, region: Region, tol: float = 1e-12) -> bool:
-    return bool(np.all(xc >= region.coded_low - tol) and np.all(xc <= region.coded_high + tol))
-
-
-def _snap(surface: Surface, region: Region, xc: np.ndarray, target: float, axes: Sequence[int]) -> np.ndarray | None:
-    """Move ``xc`` along the first of ``axes`` that has a root in the box onto the level set
-    (the nearest root); None if no axis does."""
-    for i in axes:
-        roots = surface.axis_roots(xc, i, target)
-        roots = roots[(roots >= region.coded_low[i] - 1e-12) & (roots <= region.coded_high[i] + 1e-12)]
-        if roots.size:
-            x = np.array(xc, dtype=float)
-            x[i] = float(np.clip(roots[np.argmin(np.abs(roots - xc[i]))], region.coded_low[i], region.coded_high[i]))
-            return x
-    return None
-
-
-def _curve_2d(surface: Surface, region: Region, target: float, grid: int) -> list[np.ndarray]:
-    import contourpy
-
-    gx = np.linspace(region.coded_low[0], region.coded_high[0], grid)
-    gy = np.linspace(region.coded_low[1], region.coded_high[1], grid)
-    X, Y = np.meshgrid(gx, gy)
-    Z = surface.coded(np.column_stack([X.ravel(), Y.ravel()])).reshape(X.shape)
-    lines = contourpy.contour_generator(gx, gy, Z, line_type=contourpy.LineType.Separate).lines(target)
-    step = np.array([gx[1] - gx[0], gy[1] - gy[0]])
-    branches = []
-    for line in lines:
-        pts = []
-        for v in np.asarray(line, dtype=float):
-            on_edge = [j for j in range(2) if min(abs(v[j] - region.coded_low[j]), abs(v[j] - region.coded_high[j]))
-                       <= 1e-9 * step[j]]
-            if on_edge:  # keep the boundary coordinate, solve along the other
-                axes = [1 - on_edge[0]]
-            else:  # solve along the axis the surface changes fastest in
-                g = np.abs(surface.grad_coded(v)) * step
-                axes = [int(np.argmax(g)), int(np.argmin(g))]
-            x = _snap(surface, region, v, target, axes)
-            if x is not None and np.all(np.abs(x - v) <= 3 * step):
-                if not pts or np.any(np.abs(x - pts[-1]) > 1e-12):
-                    pts.append(x)
-        if pts:
-            branches.append(np.array(pts))
-    branches.sort(key=len, reverse=True)
-    return branches
-
-
-def _samples_nd(surface: Surface, region: Region, target: float, samples: int) -> list[np.ndarray]:
-    k = len(surface.symbols)
-    if k == 1:
-        roots = surface.axis_roots(np.zeros(1), 0, target)
-        roots = np.sort(roots[(roots >= region.coded_low[0] - 1e-12) & (roots <= region.coded_high[0] + 1e-12)])
-        return [np.clip(roots, region.coded_low[0], region.coded_high[0])[:, None]] if roots.size else []
-    n = max(3, int(round(samples ** (1.0 / (k - 1)))))
-    pts = []
-    for i in range(k):  # every factor in turn is solved for, the others sweep a grid
-        others = [j for j in range(k) if j != i]
-        axes = [np.linspace(region.coded_low[j], region.coded_high[j], n) for j in others]
-        for combo in np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k - 1):
-            x = np.zeros(k)
-            x[others] = combo
-            for r in surface.axis_roots(x, i, target):
-                if region.coded_low[i] - 1e-12 <= r <= region.coded_high[i] + 1e-12:
-                    y = x.copy()
-                    y[i] = float(np.clip(r, region.coded_low[i], region.coded_high[i]))
-                    pts.append(y)
-    return [np.array(pts)] if pts else []
-
-
-def solution_set(model: QuadraticModel, region: Region, target: float, *, grid: int = 401,
-                 samples: int = 2000) -> pd.DataFrame:
-    """Points of the region where the model predicts ``target`` (RE = 0).
-
-    Columns: ``branch`` (k = 2: one connected piece of the level curve, longest
-    first; else 0), ``order`` (position along the branch), natural ``S``,
-    ``S_coded``, ``predicted_repose_angle``, ``relative_error``,
-    ``distance_coded`` (from the region centre) and ``recommended`` (False;
-    see :func:`closest_to_centre`).  Empty when the region holds no solution.
-    """
-    surface = Surface.from_model(model)
-    k = len(surface.symbols)
-    branches = _curve_2d(surface, region, target, grid) if k == 2 else _samples_nd(surface, region, target, samples)
-    return _solution_frame(model, surface, branches, target)
-
-
-def _solution_frame(model: QuadraticModel, surface: Surface, branches: Sequence[np.ndarray], target: float,
-                    recommended: Sequence[bool] | None = None) -> pd.DataFrame:
-    rows = [(b, o, x) for b, pts in enumerate(branches) for o, x in enumerate(pts)]
-    symbols = list(surface.symbols)
-    if not rows:
-        cols = ["branch", "order", *symbols, *[coded_column(s) for s in symbols], "predicted_repose_angle",
-                "relative_error", "distance_coded", "recommended"]
-        return pd.DataFrame(columns=cols)
-    coded = np.array([x for _, _, x in rows])
-    natural = surface.to_natural(coded)
-    frame = pd.DataFrame({"branch": [b for b, _, _ in rows], "order": [o for _, o, _ in rows]})
-    for j, s in enumerate(symbols):
-        frame[s] = natural[:, j]
-    for j, s in enumerate(symbols):
-        frame[coded_column(s)] = coded[:, j]
-    pred = model.predict(natural)  # the model's own evaluator, not Surface
-    frame["predicted_repose_angle"] = pred
-    frame["relative_error"] = np.abs(pred - target) / abs(target)
-    frame["distance_coded"] = np.linalg.norm(coded, axis=1)
-    frame["recommended"] = list(recommended) if recommended is not None else False
-    return frame[np.abs(pred - target) <= SOLUTION_TOL_DEG].reset_index(drop=True)
-
-
-def closest_to_centre(model: QuadraticModel, region: Region, target: float, solutions: pd.DataFrame) -> np.ndarray:
-    """Coded point of the solution set nearest the region centre (the recommended rule).
-
-    Starts from the nearest listed solution and refines it with SLSQP
-    (minimise |x|^2 subject to y(x) = target inside the box), then puts it
-    exactly on the level set along one axis.  Falls back to the listed point.
-    """
-    from scipy.optimize import minimize
-
-    surface = Surface.from_model(model)
-    ccols = [coded_column(s) for s in surface.symbols]
-    start = solutions.loc[solutions["distance_coded"].idxmin(), ccols].to_numpy(dtype=float)
-    best = start
-    try:
-        res = minimize(lambda x: float(x @ x), start, jac=lambda x: 2.0 * x, method="SLSQP",
-                       bounds=region.coded_bounds,
-                       constraints=[{"type": "eq", "fun": lambda x: float(surface.coded(x)[0]) - target,
-                                     "jac": lambda x: surface.grad_coded(x)}],
-                       options={"ftol": 1e-14, "maxiter": 200})
-        x = np.clip(res.x, region.coded_low, region.coded_high)
-        g = np.abs(surface.grad_coded(x))
-        snapped = _snap(surface, region, x, target, list(np.argsort(-g)))
-        if snapped is not None and np.linalg.norm(snapped) <= np.linalg.norm(start) + 1e-12 \
-                and np.all(np.abs(snapped - x) < 1e-3):
-            best = snapped
-    except (ValueError, np.linalg.LinAlgError):  # pragma: no cover - scipy edge cases
-        pass
-    return best
-
-
-def _with_recommended(model: QuadraticModel, surface: Surface, solutions: pd.DataFrame, xr: np.ndarray,
-                      target: float) -> pd.DataFrame:
-    """solutions with the recommended point inserted into its branch (recommended=True)."""
-    ccols = [coded_column(s) for s in surface.symbols]
-    coded = solutions[ccols].to_numpy(dtype=float)
-    i = int(np.argmin(np.linalg.norm(coded - xr, axis=1)))
-    b = int(solutions.loc[i, "branch"])
-    branches = [solutions.loc[solutions["branch"] == j, ccols].to_numpy(dtype=float)
-                for j in sorted(solutions["branch"].unique())]
-    pts = branches[b]
-    pos = int(solutions.loc[i, "order"])
-    if np.linalg.norm(pts[pos] - xr) <= 1e-12:
-        flags_at = (b, pos)
-    else:
-        # after pos if the next vertex is nearer than the previous one
-        prev = np.linalg.norm(pts[pos - 1] - xr) if pos > 0 else math.inf
-        nxt = np.linalg.norm(pts[pos + 1] - xr) if pos + 1 < len(pts) else math.inf
-        at = pos + 1 if nxt < prev else pos
-        branches[b] = np.insert(pts, at, xr, axis=0)
-        flags_at = (b, at)
-    flags = [(j == flags_at[0] and o == flags_at[1]) for j, p in enumerate(branches) for o in range(len(p))]
-    return _solution_frame(model, surface, branches, target, flags)
 
 
 # --------------------------------------------------------------------------- the stage
@@ -620,10 +305,10 @@ def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
     solutions = solution_set(model, reg, target)
     if solutions.empty:  # tangent to the level set: the optimisers' best point is the solution
         best = min((r for rs in runs.values() for r in rs), key=lambda r: r.fun)
-        solutions = _solution_frame(model, surface, [surface.to_coded(best.x)[None, :]], target)
+        solutions = solution_frame(model, surface, [surface.to_coded(best.x)[None, :]], target)
         notes.append("the level set only touches the region; the solution set is the optimisers' best point")
     xr = closest_to_centre(model, reg, target, solutions)
-    solutions = _with_recommended(model, surface, solutions, xr, target)
+    solutions = with_recommended(model, surface, solutions, xr, target)
     rec = solutions[solutions["recommended"]].iloc[0]
     recommended = {s: float(rec[s]) for s in symbols}
     n_branches = int(solutions["branch"].nunique())
@@ -706,7 +391,7 @@ def optimize_stage(workdir: str | Path, case_path: str | Path | None = None, *, 
 def convergence_plot(history: pd.DataFrame, path: str | Path, *, target: float | None = None,
                      threshold: float = THRESHOLD) -> Path:
     """Figure 12: best RE (%) against iteration, log-log; every seed thin, the median bold."""
-    from ..plots import _save, plt
+    from ..plots import plt, save_figure
 
     colours = {"gwo": "#1f78b4", "fpa": "#d95f02"}
     labels = {"gwo": "GWO", "fpa": "FPA"}
@@ -728,7 +413,7 @@ def convergence_plot(history: pd.DataFrame, path: str | Path, *, target: float |
     ax.set_title(f"Convergence (RE = 0 drawn at {RE_FLOOR * 100:g} %)")
     ax.grid(True, which="both", alpha=0.25)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _surface_plot(model: QuadraticModel, target: float, solutions: pd.DataFrame, summary: pd.DataFrame,
@@ -750,7 +435,7 @@ def _surface_plot(model: QuadraticModel, target: float, solutions: pd.DataFrame,
 
 def _line_plot(model: QuadraticModel, target: float, solutions: pd.DataFrame, optima: pd.DataFrame,
                path: Path) -> Path:
-    from ..plots import _save, plt
+    from ..plots import plt, save_figure
 
     f = model.factors[0]
     x = np.linspace(f.to_natural(-1.5), f.to_natural(1.5), 400)
@@ -763,4 +448,4 @@ def _line_plot(model: QuadraticModel, target: float, solutions: pd.DataFrame, op
     ax.set_xlabel(f"{f.symbol}: {f.name}")
     ax.set_ylabel(model.response)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -17,7 +17,7 @@ import pandas as pd
 from ..stats import designs, rsm
 from .. import plots
 from ..errors import InputError
-from ..util import atomic_write_csv, atomic_write_json
+from ..util import atomic_write_csv, atomic_write_json, clean_json
 from ..run.workdir import read_results, run_points, stage_dir, valid_runs
 from . import Progress, code_frame, external_runs, failed_runs, stage_case, tidy_natural
 from . import check_varying as _check_varying
@@ -144,7 +144,7 @@ def screen(case_path: str | Path | None, workdir: str | Path, *, jobs: int = 1, 
     atomic_write_csv(files["anova"], result.anova.reset_index())
     atomic_write_csv(files["significant"], sig_frame)
     failed = failed_runs(runs)
-    atomic_write_json(files["summary"], _clean({
+    atomic_write_json(files["summary"], clean_json({
         "stage": STAGE,
         "case": case.name,
         "alpha": alpha,
@@ -168,9 +168,3 @@ def screen(case_path: str | Path | None, workdir: str | Path, *, jobs: int = 1, 
     return ScreenOutput(case_name=case.name, workdir=w, alpha=alpha, symbols=symbols, design=design, runs=runs,
                         result=result, effects=eff, significant=sig, n_runs=len(runs), n_valid=len(analysed),
                         failed=failed, external=external, files=files, notes=notes)
-
-
-def _clean(d):
-    from ..stats.rsm import _clean as clean  # NaN -> None, numpy -> plain
-
-    return clean(d)

@@ -35,7 +35,6 @@ Two parts, one command (``rkbcal study CASE --workdir W``), everything under ``W
 
 from __future__ import annotations
 
-import io
 import math
 import re
 import warnings
@@ -51,7 +50,7 @@ from ..run import engine, jobs
 from ..case import MAX_SIM_TIME, Case, load_case_dict
 from ..errors import InputError
 from ..limits import MAX_TOLERANCE_DEG, check_float
-from ..util import atomic_write_bytes, atomic_write_csv
+from ..util import atomic_write_csv
 from ..run.workdir import stage_dir
 from . import Progress, stage_case
 
@@ -597,28 +596,11 @@ def _sd(s: pd.Series) -> float:
 
 
 # --------------------------------------------------------------------------- figures
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path) -> Path:
-    plt = _plt()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=130, bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
-
-
 def lift_speed_figure(runs: pd.DataFrame, summary: pd.DataFrame, anova: dict, recommended: float | None,
                       path: str | Path) -> Path:
     """Figure 8: (a) RPA mean +/- sd and each run vs speed; (b) wall time and peak memory vs speed."""
-    plt = _plt()
+    from ..plots import plt, save_figure
+
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 6.6), sharex=True)
     ok = _valid(runs)
     a1.plot(ok["speed"], ok["repose_angle"], "o", color="0.6", markersize=4, label="runs")
@@ -644,13 +626,14 @@ def lift_speed_figure(runs: pd.DataFrame, summary: pd.DataFrame, anova: dict, re
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path), dpi=130)
 
 
 def moment_figure(ke: pd.DataFrame, series: pd.DataFrame, moment: dict, threshold: float, tolerance: float,
                   path: str | Path) -> Path:
     """Figure 10: (a) total KE (log) vs time with the threshold; (b) RPA vs time at the dumps."""
-    plt = _plt()
+    from ..plots import plt, save_figure
+
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.0, 6.6), sharex=True)
     if len(ke):
         pos = ke[ke["ke_total"] > 0]
@@ -683,4 +666,4 @@ def moment_figure(ke: pd.DataFrame, series: pd.DataFrame, moment: dict, threshol
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path), dpi=130)

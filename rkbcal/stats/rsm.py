@@ -34,6 +34,7 @@ from scipy import stats
 
 from .designs import Factor, as_factors, coded_column
 from ..errors import InputError
+from ..util import clean_json
 
 __all__ = [
     "ScreeningResult",
@@ -539,7 +540,7 @@ class QuadraticModel:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN -> None); :meth:`from_dict` restores the model."""
-        return _clean({
+        return clean_json({
             "kind": "quadratic_rsm",
             "response": self.response,
             "factors": [
@@ -607,26 +608,8 @@ class QuadraticModel:
         )
 
 
-def _clean(obj):
-    """Recursively make plain JSON types; NaN/inf become None."""
-    if isinstance(obj, Mapping):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    return obj
-
-
 def _unclean(obj):
-    """Inverse of _clean for numbers: None -> NaN."""
+    """Inverse of util.clean_json for numbers: None -> NaN."""
     if isinstance(obj, Mapping):
         return {k: _unclean(v) for k, v in obj.items()}
     if isinstance(obj, list):
