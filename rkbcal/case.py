@@ -207,10 +207,6 @@ class Lab:
         """The case reproduces a stated lab set-up, not rkbcal's default tube and fill."""
         return self.tube_stated and self.fill_stated
 
-    @property
-    def has_readings(self) -> bool:
-        return len(self.repose_angles) > 0
-
 
 @dataclass(frozen=True)
 class Case:

@@ -44,7 +44,6 @@ from .errors import InputError
 from .util import atomic_write_json, fmt_num
 from .run.workdir import CASE_NAME
 
-STAGES = ("lab", "screen", "ascent", "ccd", "optimize", "validate")
 RECORD = ("pipeline", "full_run.json")
 FACTOR_RULE = ("the screening's significant factors if at least two; otherwise the significant ones topped up "
                "to two in order of |t| (the Pareto order)")

@@ -51,7 +51,7 @@ class Replay(backends.Backend):
         for name in ("log.liggghts", "stdout.txt", "ke.dat", "post/final.dump", "post/final.vtk"):
             if (self.src / name).is_file():
                 shutil.copy2(self.src / name, Path(job_dir) / name)
-        return engine.EngineRun.from_dict(json.loads((self.src / jobs.ENGINE_NAME).read_text()))
+        return engine.EngineRun.from_dict(json.loads((self.src / engine.ENGINE_RECORD).read_text()))
 
 
 def break_second_rename(monkeypatch, job_id: str):

@@ -98,7 +98,7 @@ def test_fake_full_run_end_to_end_and_resume(fake_engine, tmp_path):
     w = tmp_path / "w"
     lines = []
     out = pipeline.full_run(SMOKE, w, lab=LAB, jobs=2, preset="smoke", stage_options=FAST, echo=lines.append)
-    assert [s.stage for s in out.stages] == list(pipeline.STAGES)
+    assert [s.stage for s in out.stages] == ["lab", "screen", "ascent", "ccd", "optimize", "validate"]
     assert all(s.status == "done" for s in out.stages), out.stages
     assert out.decisions["screen_significant"][:2] == ["C", "D"]
     assert out.decisions["ascent_factors"] == ["C", "D"]

@@ -438,7 +438,7 @@ def test_kill_mid_stage_then_resume(how, fake_liggghts, reference_screen, tmp_pa
         assert "run the same command again to resume" in err
         assert not processes_of(fake_liggghts)  # the driver killed its runs before it exited
         # no scratch dir left, but one whose engine had just finished (kept for adoption)
-        assert all((d / jobs.ENGINE_NAME).is_file() for d in (w / "jobs").glob(".*.tmp"))
+        assert all((d / engine.ENGINE_RECORD).is_file() for d in (w / "jobs").glob(".*.tmp"))
         assert "interrupted" in (w / "screen" / "stage.log").read_text().splitlines()[-1]
     elif how == "SIGKILL":
         assert wait_until(lambda: not processes_of(fake_liggghts), 10)  # pdeathsig: the kernel killed them

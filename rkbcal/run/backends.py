@@ -50,10 +50,10 @@ from pathlib import Path
 from typing import Iterator
 
 from . import engine
+from .engine import ENGINE_RECORD
 from ..errors import InputError
 from ..util import atomic_write_json, atomic_write_text
 
-ENGINE_RECORD = "engine.json"  # the engine's outcome, written when the run ended (adoptable)
 SLURM_JOB_FILE = "slurm.jobid"
 SLURM_SCRIPT = "slurm-job.py"
 SLURM_OUT = "slurm.out"

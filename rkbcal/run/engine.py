@@ -31,6 +31,7 @@ _ACTIVE: set[int] = set()  # process groups of runs in flight, for kill_all
 _STOP = threading.Event()  # set by stop_all: no new run starts, a killed run raises Interrupted
 STDOUT_NAME = "stdout.txt"
 PID_NAME = "engine.pid"  # written next to the run: who to kill if the driver died
+ENGINE_RECORD = "engine.json"  # the engine's outcome, written as soon as it ended (adoptable: jobs, backends)
 ENV_NO_PDEATHSIG = "RKBCAL_NO_PDEATHSIG"  # set to 1 to start runs without setpriv --pdeathsig
 
 

@@ -21,6 +21,7 @@ from typing import Any, Mapping
 
 from .. import __version__, limits
 from . import deck, engine, geometry
+from .engine import ENGINE_RECORD
 from ..case import Case
 from ..errors import InputError
 from ..util import atomic_write_json
@@ -28,12 +29,10 @@ from ..util import atomic_write_json
 DECK_NAME = "in.rcm"
 RESULT_NAME = "result.json"
 PARAMS_NAME = "params.json"
-ENGINE_NAME = "engine.json"  # the engine's outcome, written as soon as it ended (see _adopt)
 FINAL_DUMP = "post/final.dump"
 # statuses whose result stands; "failed" and "timeout" are kept as records too,
 # and rerun only on request (a deterministic crash would only crash again)
 VALID = "ok"
-STATUSES = ("ok", "not_settled", "short_insertion", "lost_beans", "bad_dump", "failed", "timeout")
 LOST_TOLERANCE = 0.01  # fraction of the beans that may leave the box (deleted: thermo lost ignore)
 RETRYABLE = ("failed", "timeout")
 ASIDE = ".{job_id}.old.{pid}"  # an old job dir renamed aside while its replacement moves in (_swap_into_place)
@@ -171,9 +170,9 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
         # the limit and the engine go into the record: a timeout or failure is final only for them
         run_info = {**er.to_dict(), "started_at": started, "backend": be.name, "run_timeout": run_timeout,
                     **_engine_identity(exe)}
-        atomic_write_json(scratch / ENGINE_NAME, run_info)
+        atomic_write_json(scratch / ENGINE_RECORD, run_info)
     except BaseException:  # stopped or refused before the engine finished: nothing worth keeping
-        if not (scratch / ENGINE_NAME).is_file():
+        if not (scratch / ENGINE_RECORD).is_file():
             shutil.rmtree(scratch, ignore_errors=True)
         raise
     result = _record(scratch, final, case, spec, er, run_info, note=rerun_note)
@@ -355,11 +354,11 @@ def _reanalyse(case: Case, spec: JobSpec, final: Path, previous: dict | None = N
     Returns (result, "") or (None, why it cannot be analysed again)."""
     from .. import pile
 
-    rec = final / ENGINE_NAME
+    rec = final / ENGINE_RECORD
     try:
         run_info = json.loads(rec.read_text())
         if not isinstance(run_info, dict):
-            return None, f"{ENGINE_NAME} holds no engine record"
+            return None, f"{ENGINE_RECORD} holds no engine record"
         if (final / DECK_NAME).read_text() != spec.files[DECK_NAME]:
             return None, f"its {DECK_NAME} is not this job's deck"
         if not (final / engine.LOG_NAME).is_file():
@@ -387,7 +386,7 @@ def _adopt(case: Case, spec: JobSpec, final: Path) -> dict | None:
     if not parent.is_dir():
         return None
     for scratch in sorted(parent.glob(f".{spec.job_id}.*.tmp")):
-        rec = scratch / ENGINE_NAME
+        rec = scratch / ENGINE_RECORD
         try:
             data = json.loads(rec.read_text())
             same = (scratch / DECK_NAME).read_text() == spec.files[DECK_NAME]

@@ -469,11 +469,6 @@ def measured_angle(case: Case) -> float:
     return case.lab.repose_angle_mean
 
 
-def remove_stale_tmp(workdir: str | Path) -> None:
-    """Scratch dirs of runs killed mid-way (they never hold a result): see clean_workdir."""
-    clean_workdir(workdir)
-
-
 def clean_workdir(workdir: str | Path) -> dict:
     """What a killed driver left in W (call with W locked; lock.hold calls it for the first holder).
 
@@ -503,7 +498,7 @@ def clean_workdir(workdir: str | Path) -> dict:
             how = backends.cleanup_scratch(p)
             if how in done:
                 done[how] += 1
-            if (p / jobs.ENGINE_NAME).is_file():
+            if (p / engine.ENGINE_RECORD).is_file():
                 done["kept"] += 1
                 continue
             shutil.rmtree(p, ignore_errors=True)

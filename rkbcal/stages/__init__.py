@@ -10,7 +10,6 @@ Helpers shared by the stages live here.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence
 
@@ -165,8 +164,3 @@ def point_ok(case: Case, values: Mapping[str, float]) -> bool:
     except InputError:
         return False
     return True
-
-
-def finite(value) -> float:
-    v = float(value)
-    return v if math.isfinite(v) else math.nan
