@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import copy
 import functools
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ except ModuleNotFoundError:  # pragma: no cover
 
 from .run import rolling
 from .errors import InputError
+from .stats.designs import Factor
 from .limits import MAX_DUMPS, MAX_ENGINE_STEPS, MAX_MPI_RANKS, MAX_REPEATS, MAX_TIMEOUT, MIN_TIMEOUT
 
 # Hertz in LIGGGHTS refuses softer materials (see liggghts-notes.md).
@@ -49,26 +49,11 @@ FILL_PACKING = 0.55
 
 
 # --------------------------------------------------------------------------- factors
-@dataclass(frozen=True)
-class Factor:
-    """One calibratable DEM parameter (paper Table 2)."""
+# A case factor is a stats.designs.Factor with its default, kind and description set.
 
-    name: str
-    symbol: str
-    default: float
-    low: float
-    high: float
-    kind: str  # restitution | friction | poisson | youngs_modulus
-    description: str = ""
 
-    @property
-    def centre(self) -> float:
-        return 0.5 * (self.low + self.high)
-
-    @property
-    def half_range(self) -> float:
-        return 0.5 * (self.high - self.low)
-
+# The fields of a case factor as case_summary lists them, in this order (a Factor also has a unit).
+SUMMARY_FACTOR_FIELDS = ("name", "symbol", "default", "low", "high", "kind", "description")
 
 # Canonical factor table: name -> (symbol, kind, description). Table 2 order A..H.
 FACTOR_TABLE: dict[str, tuple[str, str, str]] = {
@@ -840,7 +825,8 @@ def case_summary(case: Case) -> dict[str, Any]:
         "rolling_convention": case.rolling_convention,
         "rolling_lever": case.rolling_lever,
         "rolling_scale": case.rolling_scale.to_dict(),
-        "factors": {f.symbol: dataclasses.asdict(f) for f in case.factors},
+        "factors": {f.symbol: {key: getattr(f, key) for key in SUMMARY_FACTOR_FIELDS}
+                    for f in case.factors},
     }
 
 

@@ -12,8 +12,8 @@ Three designs, each returned as one pandas DataFrame:
 Factors and coding
 ------------------
 A factor is anything with ``symbol``, ``name``, ``low`` and ``high`` (natural
-units): a :class:`Factor`, the case's own factor dataclass, or a mapping with
-those keys (:func:`as_factor` accepts all three).  With
+units): a :class:`Factor` (the case's factors are Factors too), any other object
+with those attributes, or a mapping with those keys (:func:`as_factor` accepts all three).  With
 ``centre = (low + high) / 2`` and ``half_range = (high - low) / 2``::
 
     coded = (natural - centre) / half_range
@@ -66,13 +66,20 @@ CODED_SUFFIX = "_coded"
 
 @dataclass(frozen=True)
 class Factor:
-    """One DEM parameter varied by a design: paper symbol, name, natural range."""
+    """One DEM parameter: paper symbol, name, natural range; the one factor type of rkbcal.
+
+    A design needs only symbol, name, low and high.  The case's factors (paper Table 2,
+    :func:`rkbcal.case.load_case`) also carry their default (the value held when the factor is
+    not varied), their kind (restitution | friction | poisson | youngs_modulus) and a description."""
 
     symbol: str
     name: str
     low: float
     high: float
     unit: str = ""
+    default: float | None = None  # the case's value when the factor is held
+    kind: str = ""  # restitution | friction | poisson | youngs_modulus (case factors)
+    description: str = ""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.low) and math.isfinite(self.high)) or not self.low < self.high:
