@@ -350,15 +350,16 @@ def pick_region(workdir: str | Path) -> tuple[str, str]:
     from .stages import optimize as opt
     from .stages import stage_case
     from .run.workdir import measured_angle
+    from .stats.surface import Surface, prediction_range
 
     lm = opt.load_model(workdir)
     case, _ = stage_case(workdir)
     target = measured_angle(case)
-    surface = opt.Surface.from_model(lm.model)
+    surface = Surface.from_model(lm.model)
     ranges = {}
     for kind in opt.REGIONS:
         reg = opt.make_region(lm.model, kind, lm.alpha, case)
-        (ymin, _), (ymax, _) = opt.prediction_range(surface, reg)
+        (ymin, _), (ymax, _) = prediction_range(surface, reg)
         ranges[kind] = (ymin, ymax)
         if ymin - 1e-9 <= target <= ymax + 1e-9:
             if kind == "factorial":
