@@ -18,7 +18,7 @@ Surrogate: why a Gaussian process with a noise term
   on and need more evaluations; sequential Monte Carlo (GrainLearning) runs
   ensembles of tens of points per iteration; CMA-ES (ACCES) needs hundreds.
 * **Kernel** ``Constant * Matern(nu=5/2, one length scale per factor) + White``
-  (:func:`make_kernel`).  Matern 5/2 is twice differentiable -- smooth enough
+  (:func:`rkbcal.stats.gp.make_kernel`).  Matern 5/2 is twice differentiable -- smooth enough
   for a repose angle that varies smoothly with friction, less over-smooth than
   the squared exponential (which would make the posterior over-confident between
   runs); one length scale per factor because C and D act on very different
@@ -62,7 +62,7 @@ Design and decisions (a pure function of the case, the seed and the finished run
      behind the posterior sd is itself an estimate (as in a t-test);
    * **search** (the incumbent's posterior mean is outside T +- delta): expected
      improvement of the target error, ``EI = E[(e* - |f(x) - T|)+]`` with e* the
-     incumbent's ``|mu - T|`` (closed form, :func:`target_ei`) -- the expected
+     incumbent's ``|mu - T|`` (closed form, :func:`~rkbcal.stats.gp.target_ei`) -- the expected
      improvement on |RPA - RPA_measured|, which trades "close to the target" and
      "uncertain" as EI does for a minimum;
    * **refine** (the incumbent's mean is inside the band but P < 95 %): the
@@ -111,7 +111,7 @@ Outputs (``W/calibrate/``)
 ``trace.csv``      one row per surrogate fit: runs used, incumbent, predicted
                    and simulated RPA, RE, P, noise sd, the action taken
 ``solution_set.csv`` the grid points consistent with the target within the noise,
-                   |mu - T| <= tol*T + q*s (:func:`solution_set`), with its ranges in
+                   |mu - T| <= tol*T + q*s (:func:`~rkbcal.stats.gp.solution_set`), with its ranges in
                    summary.csv
 ``solutions.csv``  the level set mu(x) = T of the posterior mean in the box (the
                    identifiability view of ``optimize``): for k = 2 the traced
@@ -661,7 +661,8 @@ def calibrate(case_path: str | Path | None, workdir: str | Path, *, factors: str
                              reused=reused, budget=budget, sur=sur, nsd=nsd, ndf=ndf, level=level,
                              target_source=target_source, set_stats=set_stats, box=box, q=q, n_design=n_design,
                              seed=seed, iteration=iteration)
-    runs_frame, reused_frame, trace = _runs_frame(case, own, symbols), _reused_frame(case, reused), pd.DataFrame(trace_rows)
+    runs_frame, reused_frame = _runs_frame(case, own, symbols), _reused_frame(case, reused)
+    trace = pd.DataFrame(trace_rows)
     files = _write_outputs(out_dir, runs=runs_frame, reused=reused_frame, trace=trace, solutions=solutions,
                            set_frame=set_frame)
     if plots and sur is not None:
@@ -926,7 +927,7 @@ def _out_of_reach(sur: Surrogate, state: dict, data: list[_Obs], symbols, fs, bo
     """The reason to stop when the box cannot meet the tolerance, else None.
 
     Out of reach means: the 95 % solution set is empty (the posterior excludes T +- delta at every
-    grid point, :func:`solution_set`) *and* at least ``REACH_RUNS`` runs lie near the grid point
+    grid point, :func:`rkbcal.stats.gp.solution_set`) *and* at least ``REACH_RUNS`` runs lie near the grid point
     where the posterior mean comes closest to T, so the verdict rests on runs where the answer
     would be, not on the GP's extrapolation to an edge.  (Not the incumbent: when every P is
     ~0 the largest P can sit at a lone run whose sd is wide.)  Without the rule a target beyond

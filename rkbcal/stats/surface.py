@@ -278,7 +278,8 @@ def solution_set(model: QuadraticModel, region: Region, target: float, *, grid: 
     """
     surface = Surface.from_model(model)
     k = len(surface.symbols)
-    branches = level_curve_2d(surface, region, target, grid) if k == 2 else level_samples(surface, region, target, samples)
+    branches = (level_curve_2d(surface, region, target, grid) if k == 2
+                else level_samples(surface, region, target, samples))
     return solution_frame(model, surface, branches, target)
 
 
