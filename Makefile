@@ -33,8 +33,8 @@ run: install
 
 # the calibration chain lab -> screen -> ascent -> ccd -> optimize -> validate, then the HTML report;
 # unattended, resumes whatever finished before. `make full-run` is the smoke chain (minutes);
-# `make full-run CASE=cases/rkb.toml [LAB=cases/lab-example]` is the paper's (hours, see docs/report.md).
-LAB              ?=
+# `make full-run CASE=cases/rkb.toml` is the paper's (hours, see docs/report.md); LAB= skips the lab stage.
+LAB              ?= cases/lab-example
 JOBS             ?= $(shell nproc 2>/dev/null || echo 1)
 PRESET           ?= $(if $(findstring smoke,$(notdir $(CASE))),smoke,paper)
 FULL_RUN_WORKDIR ?= $(WORKDIR)/$(basename $(notdir $(CASE)))

@@ -41,11 +41,10 @@ import pandas as pd
 from . import __version__
 from .run import jobs, lock
 from .errors import InputError
-from .util import atomic_write_json
+from .util import atomic_write_json, fmt_num
 from .run.runner import Runner, runner_for
 from .run.workdir import CASE_NAME
 
-STAGES = ("lab", "screen", "ascent", "ccd", "optimize", "validate")
 RECORD = ("pipeline", "full_run.json")
 FACTOR_RULE = ("the screening's significant factors if at least two; otherwise the significant ones topped up "
                "to two in order of |t| (the Pareto order)")
@@ -303,7 +302,7 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
         out = ccd(w, runner=runner, repeats=settings.repeats, center_points=settings.ccd_center_points)
         st = out.model.statistics
         return (f"{out.n_runs} runs ({out.n_valid} valid); R2 {st.r2:.3f}, adj R2 {st.adj_r2:.3f}, pred R2 "
-                f"{st.pred_r2:.3f}, lack of fit p {_g(st.lack_of_fit_p)}"), out.notes
+                f"{st.pred_r2:.3f}, lack of fit p {fmt_num(st.lack_of_fit_p)}"), out.notes
     stage("ccd", do_ccd, w / "ccd" / "runs.csv")
 
     # -- optimize
@@ -326,9 +325,10 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
     def do_validate():
         out = validate(w, runner=runner, repeats=settings.validate_repeats)
         r = out.summary.iloc[0]
-        return (f"simulated mean {_g(r['mean_repose_angle'])} deg (sd {_g(r['sd_repose_angle'])}, n "
+        return (f"simulated mean {fmt_num(r['mean_repose_angle'])} deg (sd {fmt_num(r['sd_repose_angle'])}, n "
                 f"{int(r['n_valid'])}/{int(r['n_runs'])}) vs measured {out.measured:g} deg, RE "
-                f"{_g(r['relative_error_percent'], '.2f')} %, Welch p {_g(r['welch_p'])}; {r['verdict']}"), out.notes
+                f"{fmt_num(r['relative_error_percent'], '.2f')} %, Welch p {fmt_num(r['welch_p'])}; "
+                f"{r['verdict']}"), out.notes
     stage("validate", do_validate, w / "validate" / "runs.csv")
 
     elapsed = time.perf_counter() - t_start
@@ -343,15 +343,16 @@ def pick_region(workdir: str | Path) -> tuple[str, str]:
     from .stages import optimize as opt
     from .stages import stage_case
     from .run.workdir import measured_angle
+    from .stats.surface import Surface, prediction_range
 
     lm = opt.load_model(workdir)
     case, _ = stage_case(workdir)
     target = measured_angle(case)
-    surface = opt.Surface.from_model(lm.model)
+    surface = Surface.from_model(lm.model)
     ranges = {}
     for kind in opt.REGIONS:
         reg = opt.make_region(lm.model, kind, lm.alpha, case)
-        (ymin, _), (ymax, _) = opt.prediction_range(surface, reg)
+        (ymin, _), (ymax, _) = prediction_range(surface, reg)
         ranges[kind] = (ymin, ymax)
         if ymin - 1e-9 <= target <= ymax + 1e-9:
             if kind == "factorial":
@@ -362,14 +363,6 @@ def pick_region(workdir: str | Path) -> tuple[str, str]:
                           f"{ymin:.4g}..{ymax:.4g} deg in the axial box [-{lm.alpha:.4g}, +{lm.alpha:.4g}]; the "
                           f"recommended point may be an extrapolation")
     return "factorial", "no region reaches the measured angle; optimize says why"
-
-
-def _g(v, fmt: str = ".4g") -> str:
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        return str(v)
-    return "nan" if math.isnan(v) else format(v, fmt)
 
 
 def load_record(workdir: str | Path) -> dict | None:

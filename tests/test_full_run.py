@@ -98,8 +98,9 @@ def test_factor_rule():
 def test_fake_full_run_end_to_end_and_resume(fake_engine, tmp_path):
     w = tmp_path / "w"
     lines = []
-    out = pipeline.full_run(w, SMOKE, runner=Runner(w, jobs=2), lab=LAB, preset="smoke", stage_options=FAST, echo=lines.append)
-    assert [s.stage for s in out.stages] == list(pipeline.STAGES)
+    out = pipeline.full_run(w, SMOKE, runner=Runner(w, jobs=2), lab=LAB, preset="smoke", stage_options=FAST,
+                            echo=lines.append)
+    assert [s.stage for s in out.stages] == ["lab", "screen", "ascent", "ccd", "optimize", "validate"]
     assert all(s.status == "done" for s in out.stages), out.stages
     assert out.decisions["screen_significant"][:2] == ["C", "D"]
     assert out.decisions["ascent_factors"] == ["C", "D"]

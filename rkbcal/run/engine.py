@@ -33,6 +33,7 @@ ENV_BINARY = "RKBCAL_LIGGGHTS"
 LOG_NAME = "log.liggghts"
 STDOUT_NAME = "stdout.txt"
 PID_NAME = "engine.pid"  # written next to the run: who to kill if the driver died
+ENGINE_RECORD = "engine.json"  # the engine's outcome, written as soon as it ended (adoptable: jobs, backends)
 ENV_NO_PDEATHSIG = "RKBCAL_NO_PDEATHSIG"  # set to 1 to start runs without setpriv --pdeathsig
 
 

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Mapping, Sequence
 if TYPE_CHECKING:  # pandas costs 0.3 s to import; `rkbcal run` never needs it
     import pandas as pd
 
-from . import jobs, lock
+from . import engine, jobs, lock
 from ..case import Case, load_case
 from ..errors import InputError
 from ..limits import check_int, check_seed
@@ -351,11 +351,6 @@ def measured_angle(case: Case) -> float:
     return case.lab.repose_angle_mean
 
 
-def remove_stale_tmp(workdir: str | Path) -> None:
-    """Scratch dirs of runs killed mid-way (they never hold a result): see clean_workdir."""
-    clean_workdir(workdir)
-
-
 def clean_workdir(workdir: str | Path) -> dict:
     """What a killed driver left in W (call with W locked; lock.hold calls it for the first holder).
 
@@ -385,7 +380,7 @@ def clean_workdir(workdir: str | Path) -> dict:
             how = backends.cleanup_scratch(p)
             if how in done:
                 done[how] += 1
-            if (p / jobs.ENGINE_NAME).is_file():
+            if (p / engine.ENGINE_RECORD).is_file():
                 done["kept"] += 1
                 continue
             shutil.rmtree(p, ignore_errors=True)

@@ -27,7 +27,7 @@ import pandas as pd
 from ..stats import designs, rsm
 from .. import plots
 from ..errors import InputError
-from ..util import atomic_write_csv, atomic_write_json, shown
+from ..util import atomic_write_csv, atomic_write_json, clean_json, shown
 from ..run.runner import Runner, runner_for
 from ..run.workdir import measured_angle, read_csv, read_results, stage_dir, valid_runs
 from . import poor_angle_note
@@ -216,7 +216,7 @@ def ccd(workdir: str | Path, case: str | Path | None = None, *, runner: Runner |
                          "natural_se": cn["se"].to_numpy()})
     atomic_write_csv(files["coefficients"], coef)
     data = model.to_dict()
-    data.update(rsm._clean({
+    data.update(clean_json({
         "stage": STAGE, "case": case.name, "measured_repose_angle": measured, "alpha": a, "rotatable": True,
         "center_points": int((design["kind"] == "center").sum()), "held": held,
         "region": [{"symbol": f.symbol, "name": f.name, "low": f.low, "high": f.high, "centre": f.centre,

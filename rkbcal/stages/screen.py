@@ -17,7 +17,7 @@ import pandas as pd
 from ..stats import designs, rsm
 from .. import plots
 from ..errors import InputError
-from ..util import atomic_write_csv, atomic_write_json
+from ..util import atomic_write_csv, atomic_write_json, clean_json
 from ..run.runner import Runner, runner_for
 from ..run.workdir import read_results, stage_dir, valid_runs
 from . import code_frame, external_runs, failed_runs, stage_case, tidy_natural
@@ -145,7 +145,7 @@ def screen(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
     atomic_write_csv(files["anova"], result.anova.reset_index())
     atomic_write_csv(files["significant"], sig_frame)
     failed = failed_runs(runs)
-    atomic_write_json(files["summary"], _clean({
+    atomic_write_json(files["summary"], clean_json({
         "stage": STAGE,
         "case": case.name,
         "alpha": alpha,
@@ -169,9 +169,3 @@ def screen(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
     return ScreenOutput(case_name=case.name, workdir=w, alpha=alpha, symbols=symbols, design=design, runs=runs,
                         result=result, effects=eff, significant=sig, n_runs=len(runs), n_valid=len(analysed),
                         failed=failed, external=external, files=files, notes=notes)
-
-
-def _clean(d):
-    from ..stats.rsm import _clean as clean  # NaN -> None, numpy -> plain
-
-    return clean(d)

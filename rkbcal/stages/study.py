@@ -35,7 +35,6 @@ Two parts, one command (``rkbcal study CASE --workdir W``), everything under ``W
 
 from __future__ import annotations
 
-import io
 import math
 import re
 import warnings
@@ -50,7 +49,7 @@ from ..run import jobs
 from ..case import MAX_SIM_TIME, Case, load_case_dict
 from ..errors import InputError
 from ..limits import MAX_TOLERANCE_DEG, check_float
-from ..util import atomic_write_bytes, atomic_write_csv
+from ..util import atomic_write_csv
 from ..run.runner import Runner, Task, runner_for
 from ..run.workdir import stage_dir
 from . import stage_case
@@ -438,10 +437,10 @@ def study(workdir: str | Path, case: str | Path | None = None, *, runner: Runner
     if not any(abs(s - v0) <= 1e-12 for s in speeds_l):
         tasks.append(("reference", v0, 0, base))
     tasks.append(("moment", v0, 0, mcase))
-    # one pool for all of them, exact seeds, no retries: a failed run is a finding of the study
+    # one pool for all of them, exact seeds; a failed run is retried as the runner says (--retries)
     results = runner_for(w, runner).run(
         [Task(c, point, seed, {"speed": sp, "part": part}, f"{part} {sp:g} m/s") for part, sp, seed, c in tasks],
-        stage=STAGE, retries=0)
+        stage=STAGE)
 
     out_dir = stage_dir(w, STAGE)
     files: dict[str, Path] = {}
@@ -553,7 +552,8 @@ def recommendation_table(speed: dict, anova: dict, moment: dict, threshold: floa
 def _run_row(speed: float, rep: int, case: Case, r: dict) -> dict:
     sim, lift = _num(r.get("sim_time")), _num(r.get("lift_start_time"))
     ok = r.get("status") == jobs.VALID
-    return {"speed": float(speed), "repeat": rep, "seed": rep,
+    seed = r.get("seed")  # the retry's (seed + 1000 k) when the first attempt failed
+    return {"speed": float(speed), "repeat": rep, "seed": int(seed) if isinstance(seed, int) else rep,
             "repose_angle": _num(r.get("repose_angle")) if ok else math.nan,
             "sim_time": sim, "time_to_rest": sim - lift if ok else math.nan,
             "wall_time": _num(r.get("wall_time")), "peak_memory_mb": _num(r.get("peak_memory_mb")),
@@ -585,28 +585,11 @@ def _sd(s: pd.Series) -> float:
 
 
 # --------------------------------------------------------------------------- figures
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path) -> Path:
-    plt = _plt()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=130, bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
-
-
 def lift_speed_figure(runs: pd.DataFrame, summary: pd.DataFrame, anova: dict, recommended: float | None,
                       path: str | Path) -> Path:
     """Figure 8: (a) RPA mean +/- sd and each run vs speed; (b) wall time and peak memory vs speed."""
-    plt = _plt()
+    from ..plots import plt, save_figure
+
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 6.6), sharex=True)
     ok = _valid(runs)
     a1.plot(ok["speed"], ok["repose_angle"], "o", color="0.6", markersize=4, label="runs")
@@ -632,13 +615,14 @@ def lift_speed_figure(runs: pd.DataFrame, summary: pd.DataFrame, anova: dict, re
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path), dpi=130)
 
 
 def moment_figure(ke: pd.DataFrame, series: pd.DataFrame, moment: dict, threshold: float, tolerance: float,
                   path: str | Path) -> Path:
     """Figure 10: (a) total KE (log) vs time with the threshold; (b) RPA vs time at the dumps."""
-    plt = _plt()
+    from ..plots import plt, save_figure
+
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.0, 6.6), sharex=True)
     if len(ke):
         pos = ke[ke["ke_total"] > 0]
@@ -671,4 +655,4 @@ def moment_figure(ke: pd.DataFrame, series: pd.DataFrame, moment: dict, threshol
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path), dpi=130)
