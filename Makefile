@@ -7,7 +7,7 @@ WORKDIR ?= work
 SEED    ?= 0
 PYTEST_ARGS ?=
 
-.PHONY: install liggghts system-deps test run full-run bench clean
+.PHONY: install liggghts system-deps test lint run full-run bench clean
 
 liggghts:
 	@test -x /usr/bin/liggghts || (apt-get update && apt-get install -y liggghts)
@@ -19,13 +19,19 @@ system-deps: liggghts
 $(BIN)/rkbcal: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test,render,bench]'
+	$(BIN)/pip install -q -e '.[test,render,bench,lint]'
 	@touch $@
 
 install: system-deps $(BIN)/rkbcal
 
 test: install
 	$(BIN)/pytest -q $(PYTEST_ARGS)
+
+# lint, format and type checks (the same as .pre-commit-config.yaml; .ci/run runs them)
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 # the main job on the default case: one raising-cylinder run, printed
 run: install

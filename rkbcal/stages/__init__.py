@@ -2,7 +2,7 @@
 
 Each stage is a function taking plain data (paths, numbers) and returning a
 dataclass; it writes its CSVs under ``W/<stage>/`` atomically and never prints.
-Simulations go through :func:`rkbcal.run.workdir.run_points` (job directories are
+Simulations go through :meth:`rkbcal.run.runner.Runner.run_points` (job directories are
 content-hashed, so a stage run twice on the same W only re-analyses).
 
 Helpers shared by the stages live here.

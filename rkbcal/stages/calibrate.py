@@ -87,7 +87,7 @@ Design and decisions (a pure function of the case, the seed and the finished run
    byte-for-byte the same deck.
 4. **Seeds**: a run at a point takes the smallest seed not yet used there (by
    any stage), so every run is its own job directory and repeats differ.  Runs
-   go through :func:`rkbcal.run.workdir.run_points` (job directories, the W lock,
+   go through :meth:`rkbcal.run.runner.Runner.run` (job directories, the W lock,
    the backend, stop handling), see :func:`_run`.
 5. **Budget**: the stage's own runs (design, search, refine, confirmation,
    failed runs too) never exceed ``budget``; when it is spent the status is
@@ -526,7 +526,7 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
         for i, (x, s, kind) in enumerate(tasks):
             r = frame.iloc[i]
             if int(r["seed"]) != s and not ("attempt" in r.index and pd.notna(r["attempt"]) and r["attempt"] > 0):
-                raise RuntimeError(f"run_points ran seed {int(r['seed'])} where seed {s} was asked for: its "
+                raise RuntimeError(f"the runner ran seed {int(r['seed'])} where seed {s} was asked for: its "
                                    f"seed-per-occurrence rule changed; rkbcal.stages.calibrate._run needs updating")
             key = _key(x)
             n_here = sum(1 for o in own if o.key == key)

@@ -3,7 +3,7 @@
 Reads ``W/optimize/summary.csv`` (the ``recommended`` row by default, or the
 ``gwo`` / ``fpa`` rows, or all three), runs each point ``repeats`` times
 (seeds 0..n-1, other factors at the case defaults) through
-:func:`rkbcal.run.workdir.run_points`, and compares the simulated angles with the
+:meth:`rkbcal.run.runner.Runner.run_points`, and compares the simulated angles with the
 lab:
 
 * mean and sample SD of the valid runs;
