@@ -35,7 +35,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rkbcal.run import jobs, rolling
+from rkbcal import rolling  # noqa: E402
+from rkbcal.run import jobs, spindown
 from rkbcal import pile  # noqa: E402
 from rkbcal.case import load_case  # noqa: E402
 from rkbcal.util import atomic_write_text  # noqa: E402
@@ -221,7 +222,7 @@ def rolling_table() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for model in ("cdt", "epsd2"):
             for partner in (None, r, 2 * r):
-                d = rolling.spin_down(Path(tmp, f"{model}-{partner}"), model=model, radius=r, partner_radius=partner)
+                d = spindown.spin_down(Path(tmp, f"{model}-{partner}"), model=model, radius=r, partner_radius=partner)
                 radii = f"{r * 1e3:g} on wall" if partner is None else f"{r * 1e3:g} on {partner * 1e3:g}"
                 print(f"| {model} | {d.partner} | {radii} | {d.alpha:.1f} | {d.lever * 1e3:.4f} | "
                       f"{d.expected * 1e3:.4f} | {d.lever / d.expected:.4f} |")

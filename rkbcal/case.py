@@ -6,6 +6,8 @@ sphere table, which is in millimetres as in the paper's Table 1.
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import copy
 import functools
 import math
@@ -18,7 +20,7 @@ try:  # Python 3.11+
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
-from .run import rolling, usermesh
+from . import rolling, usermesh
 from .errors import InputError
 from .stats.designs import Factor
 from .limits import MAX_DUMPS, MAX_ENGINE_STEPS, MAX_MPI_RANKS, MAX_REPEATS, MAX_TIMEOUT, MIN_TIMEOUT
@@ -56,7 +58,7 @@ FILL_PACKING = 0.55
 SUMMARY_FACTOR_FIELDS = ("name", "symbol", "default", "low", "high", "kind", "description")
 
 # Canonical factor table: name -> (symbol, kind, description). Table 2 order A..H.
-FACTOR_TABLE: dict[str, tuple[str, str, str]] = {
+FACTOR_TABLE: dict[str, tuple[str, str, str]] = MappingProxyType({
     "poisson_bean": ("A", "poisson", "Poisson's ratio of the bean"),
     "youngs_modulus_bean": ("B", "youngs_modulus", "Young's modulus of the bean, Pa"),
     "static_friction_pp": ("C", "friction", "coefficient of static friction bean-bean"),
@@ -65,8 +67,8 @@ FACTOR_TABLE: dict[str, tuple[str, str, str]] = {
     "static_friction_pw": ("F", "friction", "coefficient of static friction bean-wall"),
     "rolling_friction_pw": ("G", "friction", "coefficient of rolling friction bean-wall"),
     "restitution_pw": ("H", "restitution", "coefficient of restitution bean-wall"),
-}
-SYMBOL_TO_NAME = {sym: name for name, (sym, _, _) in FACTOR_TABLE.items()}
+})
+SYMBOL_TO_NAME = MappingProxyType({sym: name for name, (sym, _, _) in FACTOR_TABLE.items()})
 
 
 # --------------------------------------------------------------------------- sections
@@ -145,7 +147,7 @@ class Geometry:
     wall_rings: int  # facet rings along the height (1 is exact for a cylinder)
     floor: str  # "plane" (primitive z = 0) or "mesh" (square STL plate, or floor_mesh)
     floor_radius: float  # half-width of the floor and the box, m (0 = derive from bean count)
-    # the user's own tube / floor (rkbcal.run.usermesh), None = rkbcal's own
+    # the user's own tube / floor (rkbcal.usermesh), None = rkbcal's own
     cylinder_mesh: "usermesh.UserMesh | None" = None
     floor_mesh: "usermesh.UserMesh | None" = None
 
@@ -206,7 +208,7 @@ class Case:
     factors: tuple[Factor, ...]
     rolling_model: str
     rolling_convention: str  # what D and G mean: "edem" (the paper's) or "liggghts" (the deck's own)
-    rolling_lever: str  # EDEM's lever arm for a clump: "centre_of_mass" or "sphere" (rkbcal.run.rolling)
+    rolling_lever: str  # EDEM's lever arm for a clump: "centre_of_mass" or "sphere" (rkbcal.rolling)
     geometry: Geometry
     process: Process
     numerics: Numerics
@@ -216,7 +218,7 @@ class Case:
 
     @property
     def rolling_scale(self) -> "rolling.RollingScale":
-        """Factors from D and G to the deck's LIGGGHTS coefficients (rkbcal.run.rolling)."""
+        """Factors from D and G to the deck's LIGGGHTS coefficients (rkbcal.rolling)."""
         return _rolling_scale(self.bean.spheres, self.rolling_convention, self.rolling_lever)
 
     # -- factors
@@ -259,7 +261,7 @@ def rayleigh_time(bean: Bean, poisson: float, youngs_modulus: float) -> float:
 
 
 # --------------------------------------------------------------------------- loading
-SCHEMA: dict[str, dict[str, tuple[type, bool]]] = {
+SCHEMA: dict[str, dict[str, tuple[type, bool]]] = MappingProxyType({
     # section -> field -> (type, required)
     "case": {"name": (str, True), "description": (str, False)},
     "bean": {"spheres_mm": (list, True), "density": (float, True)},
@@ -302,9 +304,9 @@ SCHEMA: dict[str, dict[str, tuple[type, bool]]] = {
             "tube_diameter": (float, False), "tube_height": (float, False),
             "bean_count": (int, False), "fill_mass": (float, False)},
     "factors": {},  # handled separately
-}
-FACTOR_FIELDS = {"symbol": (str, False), "default": (float, True), "low": (float, True), "high": (float, True)}
-OPTIONAL_SECTIONS = {"contact", "numerics", "run", "lab"}
+})
+FACTOR_FIELDS = MappingProxyType({"symbol": (str, False), "default": (float, True), "low": (float, True), "high": (float, True)})
+OPTIONAL_SECTIONS = frozenset({"contact", "numerics", "run", "lab"})
 
 
 def load_case(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Case:

@@ -36,6 +36,8 @@ Pure functions (``restitution``, ``static_friction``, ``rolling_friction``,
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import csv
 import io
 import math
@@ -63,23 +65,23 @@ MIN_HALF_WIDTH = 0.10  # ... but never narrower than -/+ 10 % of the mean (n = 1
 MAX_READING = 1e9  # |value| of any cell read: beyond it a typo (1e200), and the statistics would overflow
 RESTITUTION_FLOOR = 0.01  # restitution levels are clipped to [0.01, 1]; friction levels to >= 0
 
-PAIRS = {"bean": "bean-bean", "acrylic": "bean-acrylic"}
+PAIRS = MappingProxyType({"bean": "bean-bean", "acrylic": "bean-acrylic"})
 # (quantity, pair) -> case factor name, symbol (paper Table 2)
-FACTOR_OF = {
+FACTOR_OF = MappingProxyType({
     ("static_friction", "bean-bean"): ("static_friction_pp", "C"),
     ("rolling_friction", "bean-bean"): ("rolling_friction_pp", "D"),
     ("restitution", "bean-bean"): ("restitution_pp", "E"),
     ("static_friction", "bean-acrylic"): ("static_friction_pw", "F"),
     ("rolling_friction", "bean-acrylic"): ("rolling_friction_pw", "G"),
     ("restitution", "bean-acrylic"): ("restitution_pw", "H"),
-}
-UNITS = {"restitution": "-", "static_friction": "-", "rolling_friction": "-", "density": "kg/m3",
-         "thousand_kernel_weight": "g", "length": "mm", "width": "mm", "thickness": "mm", "repose_angle": "deg"}
-SUMMARY_COLUMNS = ["quantity", "pair", "mean", "sd", "n", "ci95_low", "ci95_high", "unit", "min", "max"]
-READING_COLUMNS = ["quantity", "pair", "value", "unit", "file", "line", "note"]
+})
+UNITS = MappingProxyType({"restitution": "-", "static_friction": "-", "rolling_friction": "-", "density": "kg/m3",
+         "thousand_kernel_weight": "g", "length": "mm", "width": "mm", "thickness": "mm", "repose_angle": "deg"})
+SUMMARY_COLUMNS = ("quantity", "pair", "mean", "sd", "n", "ci95_low", "ci95_high", "unit", "min", "max")
+READING_COLUMNS = ("quantity", "pair", "value", "unit", "file", "line", "note")
 # left/right/mean: the band rule of the dump extractor; whole_*: the paper's line through the whole side
-REPOSE_COLUMNS = ["photo", "file", "left", "right", "mean", "left_r2", "right_r2", "n_left", "n_right",
-                  "whole_left", "whole_right", "whole", "quality"]
+REPOSE_COLUMNS = ("photo", "file", "left", "right", "mean", "left_r2", "right_r2", "n_left", "n_right",
+                  "whole_left", "whole_right", "whole", "quality")
 
 
 # --------------------------------------------------------------------------- formulas
@@ -415,8 +417,8 @@ class LabOutput:
     setup: Setup | None = None
 
 
-QUANTITY_ORDER = ["restitution", "static_friction", "rolling_friction", "density", "thousand_kernel_weight",
-                  "length", "width", "thickness", "repose_angle"]
+QUANTITY_ORDER = ("restitution", "static_friction", "rolling_friction", "density", "thousand_kernel_weight",
+                  "length", "width", "thickness", "repose_angle")
 
 
 def analyse_lab(inputs: Sequence[str | Path], out_dir: str | Path = "lab-out", *,

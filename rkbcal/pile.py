@@ -139,9 +139,9 @@ VIEW_SLAB_DIAMETERS = 0.0
 VIEW_ARC = True  # False: the constant-depth slab |t| <= VIEW_SLAB_DIAMETERS diameters
 
 # Integer-valued per-atom quantities of LAMMPS/LIGGGHTS dumps.
-_INT_COLUMNS = {"id", "type", "mol", "proc", "procp1", "ix", "iy", "iz"}
+_INT_COLUMNS = frozenset({"id", "type", "mol", "proc", "procp1", "ix", "iy", "iz"})
 # positions and radii, m (scaled xs, ys, zs are fractions of the box)
-_LENGTH_COLUMNS = {"x", "y", "z", "xu", "yu", "zu", "radius"}
+_LENGTH_COLUMNS = frozenset({"x", "y", "z", "xu", "yu", "zu", "radius"})
 
 
 # --------------------------------------------------------------------------- dumps

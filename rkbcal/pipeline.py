@@ -29,6 +29,8 @@ text) and per-simulation ``progress`` callbacks, both optional.
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import json
 import math
 import time
@@ -72,10 +74,10 @@ class Settings:
     timeout: float | None = None
 
 
-PRESETS: dict[str, Settings] = {
+PRESETS: dict[str, Settings] = MappingProxyType({
     "paper": Settings(),
     "smoke": Settings(repeats=1, ascent_steps=3, ccd_center_points=2, validate_repeats=2),
-}
+})
 
 
 @dataclass

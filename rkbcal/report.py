@@ -18,6 +18,8 @@ sum over ``W/jobs/*/result.json`` of ``wall_time x mpi_ranks``.
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import base64
 import datetime as _dt
 import json
@@ -44,8 +46,8 @@ REPORT_NAME = "report.html"
 RUN_STAGES = ("screen", "ascent", "ccd", "validate", "study")
 NOT_RUN = "not run"
 EXTERNAL = "external"
-KEY_LABELS = {"lab": "Lab", "screen": "Screening", "ascent": "Steepest ascent", "ccd": "Response surface (CCD)",
-              "optimize": "Optimisation", "validate": "Validation", "study": "Process study"}
+KEY_LABELS = MappingProxyType({"lab": "Lab", "screen": "Screening", "ascent": "Steepest ascent", "ccd": "Response surface (CCD)",
+              "optimize": "Optimisation", "validate": "Validation", "study": "Process study"})
 
 
 # --------------------------------------------------------------------------- formatting

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import errno
 import json
 import math
@@ -96,11 +98,11 @@ def check_columns_once(header, file: str) -> None:
         raise InputError(f"column {dup!r} appears twice; allowed: each column once", file=file, field=dup)
 
 
-_OS_ALLOWED = {errno.ENAMETOOLONG: "a shorter path (at most 255 bytes per name)",
+_OS_ALLOWED = MappingProxyType({errno.ENAMETOOLONG: "a shorter path (at most 255 bytes per name)",
                errno.EACCES: "a path this user may use", errno.EPERM: "a path this user may use",
                errno.EROFS: "a path on a writable file system", errno.ENOSPC: "free space on the device",
                errno.EDQUOT: "free quota on the device", errno.ELOOP: "a path without a symbolic link loop",
-               errno.ENOTDIR: "a path whose folders are folders", errno.EISDIR: "a file, not a directory"}
+               errno.ENOTDIR: "a path whose folders are folders", errno.EISDIR: "a file, not a directory"})
 
 
 def os_error_input(exc: OSError) -> InputError | None:

@@ -32,7 +32,7 @@ def test_every_case_parameter_reaches_the_deck(smoke_case):
     assert _fix_values(text, "poissonsRatio") == [0.27, case.wall.poisson]
     assert _fix_values(text, "coefficientRestitution") == [0.211, 0.345, 0.345, 0.345]
     assert _fix_values(text, "coefficientFriction") == [0.321, 0.432, 0.432, 0.432]
-    # rolling friction: EDEM's D and G times the case's lever conversion (rkbcal.run.rolling)
+    # rolling friction: EDEM's D and G times the case's lever conversion (rkbcal.rolling)
     k = case.rolling_scale
     assert _fix_values(text, "coefficientRollingFriction") == pytest.approx(
         [0.0456 * k.pp, 0.0789 * k.pw, 0.0789 * k.pw, 0.0789 * k.pw], rel=1e-15)

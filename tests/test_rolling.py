@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 
 from rkbcal import pile
-from rkbcal.run import rolling
+from rkbcal import rolling
+from rkbcal.run import spindown
 from rkbcal.errors import InputError
 
 R = 2.825e-3
@@ -81,7 +82,7 @@ def test_alignment_needs_clump_ids():
 @pytest.mark.parametrize("partner", [None, R, 2 * R], ids=["wall", "equal-sphere", "double-sphere"])
 def test_spin_down_lever_is_the_liggghts_effective_radius(tmp_path, model, partner):
     """alpha = mu m g r_eff / (0.4 m r^2) with r_eff = r (wall) or r r'/(r + r'): measured on the engine."""
-    d = rolling.spin_down(tmp_path, model=model, radius=R, partner_radius=partner)
+    d = spindown.spin_down(tmp_path, model=model, radius=R, partner_radius=partner)
     expected = R if partner is None else R * partner / (R + partner)
     assert d.lever == pytest.approx(expected, rel=0.01)
     # and not EDEM's lever (the sphere's own radius) between two spheres

@@ -78,7 +78,7 @@ def test_summary_per_speed():
     assert s.loc[0.004, "repose_angle_mean"] == pytest.approx(22.2)
     assert s.loc[0.014, "repose_angle_sd"] == pytest.approx(math.sqrt(0.02))
     assert s.loc[0.054, "delta_vs_slowest"] == pytest.approx(-1.7)
-    assert list(st.summarise_speeds(runs).columns) == st.SUMMARY_COLUMNS
+    assert list(st.summarise_speeds(runs).columns) == list(st.SUMMARY_COLUMNS)
 
 
 # --------------------------------------------------------------------------- recommendation
@@ -174,7 +174,7 @@ def test_read_ke(tmp_path):
     p.write_text("# Time-averaged data for fix kelog\n# TimeStep v_tsim c_ke c_erot v_ztop v_zcyl\n"
                  "0 0 0 0 -1e+20 0\n100 0.5 2e-6 1e-6 0.05 0.0\n200 1.0 1e-9 1e-9 0.02 0.03\n")
     k = st.read_ke(p, clearance=0.005)
-    assert list(k.columns) == st.KE_COLUMNS and len(k) == 3
+    assert list(k.columns) == list(st.KE_COLUMNS) and len(k) == 3
     assert k["ke_total"].tolist() == pytest.approx([0.0, 3e-6, 2e-9])
     assert math.isnan(k["top_z"].iloc[0])
     assert k["gap"].iloc[2] == pytest.approx(0.005)
@@ -306,7 +306,7 @@ def test_fake_study_end_to_end(fake_engine, tmp_path):
         assert (folder / name).is_file(), name
     assert (folder / "lift_speed.png").read_bytes()[:8] == PNG and (folder / "moment.png").read_bytes()[:8] == PNG
     runs = pd.read_csv(folder / "lift_speed.csv")
-    assert list(runs.columns) == st.RUN_COLUMNS and len(runs) == 6
+    assert list(runs.columns) == list(st.RUN_COLUMNS) and len(runs) == 6
     for r in runs.itertuples():  # the CSV is what the job directories say
         res = jobs.load_result(jobs.job_dir(w, r.job_id))
         assert res["repose_angle"] == pytest.approx(r.repose_angle) and res["seed"] == r.seed

@@ -34,6 +34,8 @@ local run measures them. Every SLURM command is an argument list, never a shell.
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import json
 import math
 import os
@@ -132,7 +134,7 @@ _TIME = re.compile(r"^(?:(\d+)-)?(\d+)(?::(\d+))?(?::(\d+))?$")
 _MEM = re.compile(r"^\d+(?:\.\d+)?[KMGT]?$", re.I)
 _PARTITION = re.compile(r"^[A-Za-z0-9_.\-]+(?:,[A-Za-z0-9_.\-]+)*$")
 # options rkbcal sets itself: an --sbatch-args string must not set them behind its back
-_OWN = {
+_OWN = MappingProxyType({
     "--ntasks": ("-n", "--mpi K (the MPI ranks are part of the job id)"),
     "--ntasks-per-node": (None, "--mpi K"),
     "--cpus-per-task": ("-c", "--mpi K (one core per rank)"),
@@ -147,11 +149,11 @@ _OWN = {
     "--array": ("-a", "nothing: one SLURM job per run"),
     "--wrap": (None, "nothing: rkbcal writes the batch script"),
     "--parsable": (None, "nothing"),
-}
+})
 _TRANSIENT = re.compile(r"unable to contact|timed out|temporarily unavailable|try again|connection refused", re.I)
-TERMINAL = {"COMPLETED", "FAILED", "TIMEOUT", "CANCELLED", "NODE_FAIL", "PREEMPTED", "BOOT_FAIL", "DEADLINE",
-            "OUT_OF_MEMORY", "REVOKED", "SPECIAL_EXIT"}
-QUEUED = {"PENDING", "CONFIGURING", "REQUEUED", "REQUEUE_HOLD", "REQUEUE_FED", "RESV_DEL_HOLD", "SUSPENDED"}
+TERMINAL = frozenset({"COMPLETED", "FAILED", "TIMEOUT", "CANCELLED", "NODE_FAIL", "PREEMPTED", "BOOT_FAIL", "DEADLINE",
+            "OUT_OF_MEMORY", "REVOKED", "SPECIAL_EXIT"})
+QUEUED = frozenset({"PENDING", "CONFIGURING", "REQUEUED", "REQUEUE_HOLD", "REQUEUE_FED", "RESV_DEL_HOLD", "SUSPENDED"})
 
 
 def slurm_seconds(limit: str) -> float:

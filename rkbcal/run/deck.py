@@ -16,7 +16,7 @@ from typing import Mapping
 import jinja2
 import numpy as np
 
-from . import rolling
+from .. import rolling
 from ..case import Case
 from ..errors import InputError
 from .geometry import Box, layout

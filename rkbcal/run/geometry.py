@@ -1,7 +1,7 @@
 """Cylinder and floor meshes (ASCII STL) and the simulation box, from a case.
 
 The meshes are rkbcal's own (a polygonal tube, a square plate) unless the case names the
-user's (geometry.cylinder_mesh / floor_mesh, read and checked by rkbcal.run.usermesh)."""
+user's (geometry.cylinder_mesh / floor_mesh, read and checked by rkbcal.usermesh)."""
 
 from __future__ import annotations
 

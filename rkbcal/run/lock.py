@@ -18,6 +18,8 @@ the recorded host says which machine holds W.
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import fcntl
 import json
 import os
@@ -36,7 +38,7 @@ from ..util import ensure_dir
 LOCK_NAME = ".rkbcal.lock"
 LOG_NAME = "stage.log"
 # what W's own entries must be (workdir.CASE_NAME, the lock, jobs.job_dir's folder): another kind is refused
-WORKDIR_ENTRIES = {"case.toml": "file", LOCK_NAME: "file", "jobs": "directory"}
+WORKDIR_ENTRIES = MappingProxyType({"case.toml": "file", LOCK_NAME: "file", "jobs": "directory"})
 WORKDIR_HINT = "a directory for rkbcal's work in a writable place (a new one, or one rkbcal wrote)"
 
 

@@ -133,7 +133,7 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
 
     A file that gives rolling friction (D or G) must say what those numbers mean, by a
     `rolling_convention` column or by `convention` (--results-convention): "edem" or
-    "liggghts" (rkbcal.run.rolling). It must be the case's, so that no fit mixes the two."""
+    "liggghts" (rkbcal.rolling). It must be the case's, so that no fit mixes the two."""
     import pandas as pd
 
     from ..case import factor_value_problem
@@ -194,7 +194,7 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
 
 
 def _check_convention(raw: pd.DataFrame, path: Path, case: Case, stated: str | None) -> str:
-    from .rolling import CONVENTIONS
+    from ..rolling import CONVENTIONS
 
     allowed = ", ".join(CONVENTIONS)
     if stated is not None and stated not in CONVENTIONS:

@@ -41,7 +41,7 @@ from . import poor_angle_note
 STAGE = "ascent"
 DEFAULT_STEP = 0.5
 DEFAULT_STEPS = 8
-REGION_COLUMNS = ["symbol", "name", "low", "high", "centre", "half_range"]
+REGION_COLUMNS = ("symbol", "name", "low", "high", "centre", "half_range")
 
 
 @dataclass

@@ -25,8 +25,8 @@ from . import check_varying as _check_varying
 from . import poor_angle_note
 
 STAGE = "screen"
-EFFECT_COLUMNS = ["symbol", "name", "coefficient", "effect", "se", "t", "sum_sq", "df", "mean_sq", "F", "p",
-                  "rank", "significant"]
+EFFECT_COLUMNS = ("symbol", "name", "coefficient", "effect", "se", "t", "sum_sq", "df", "mean_sq", "F", "p",
+                  "rank", "significant")
 SNAP = 0.05  # coded tolerance to the -1/0/+1 levels for published (rounded) tables
 
 
@@ -125,7 +125,7 @@ def screen(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
     eff = result.effects.reset_index()
     eff.insert(1, "name", eff["symbol"].map(names))
     eff["significant"] = eff["p"] < alpha
-    eff = eff[EFFECT_COLUMNS]
+    eff = eff[list(EFFECT_COLUMNS)]
     sig_frame = eff[eff["significant"]].sort_values("rank")[["symbol", "name", "coefficient", "effect", "t", "p",
                                                                "rank"]]
 

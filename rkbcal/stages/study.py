@@ -60,15 +60,15 @@ DEFAULT_DUMP_INTERVAL = 0.25  # s
 DEFAULT_FIXED_MOMENT = 12.0  # s, the paper's moment
 DEFAULT_TOLERANCE = 0.5  # deg
 SPEED_RULES = ("tolerance", "ttest")
-RUN_COLUMNS = ["speed", "repeat", "seed", "repose_angle", "sim_time", "time_to_rest", "wall_time", "peak_memory_mb",
-               "status", "job_id", "lift_start_time", "max_time", "stop_reason", "message"]
-SUMMARY_COLUMNS = ["speed", "n_runs", "n_valid", "repose_angle_mean", "repose_angle_sd", "delta_vs_slowest",
+RUN_COLUMNS = ("speed", "repeat", "seed", "repose_angle", "sim_time", "time_to_rest", "wall_time", "peak_memory_mb",
+               "status", "job_id", "lift_start_time", "max_time", "stop_reason", "message")
+SUMMARY_COLUMNS = ("speed", "n_runs", "n_valid", "repose_angle_mean", "repose_angle_sd", "delta_vs_slowest",
                    "sim_time_mean", "time_to_rest_mean", "wall_time_mean", "wall_time_sd", "peak_memory_mb_mean",
-                   "anova_F", "anova_p"]
-MOMENT_COLUMNS = ["time", "step", "ke_total", "cylinder_z", "top_z", "gap", "cleared", "repose_angle",
-                  "repose_angle_std", "repose_angle_raw", "note"]
-KE_COLUMNS = ["step", "time", "ke_translational", "ke_rotational", "ke_total", "top_z", "cylinder_z", "gap"]
-RECOMMENDATION_COLUMNS = ["item", "value", "unit", "repose_angle", "rule", "detail"]
+                   "anova_F", "anova_p")
+MOMENT_COLUMNS = ("time", "step", "ke_total", "cylinder_z", "top_z", "gap", "cleared", "repose_angle",
+                  "repose_angle_std", "repose_angle_raw", "note")
+KE_COLUMNS = ("step", "time", "ke_translational", "ke_rotational", "ke_total", "top_z", "cylinder_z", "gap")
+RECOMMENDATION_COLUMNS = ("item", "value", "unit", "repose_angle", "rule", "detail")
 _DUMP_NAME = re.compile(r"^dump\.(\d+)\.txt$")
 
 
@@ -154,7 +154,7 @@ def summarise_speeds(runs: pd.DataFrame) -> pd.DataFrame:
     out["delta_vs_slowest"] = out["repose_angle_mean"] - (ref.iloc[0] if len(ref) else math.nan)
     out["anova_F"] = math.nan
     out["anova_p"] = math.nan
-    return out[SUMMARY_COLUMNS]
+    return out[list(SUMMARY_COLUMNS)]
 
 
 def one_way_anova(runs: pd.DataFrame, alpha: float = 0.05) -> dict:
@@ -270,7 +270,7 @@ def read_ke(path: str | Path, clearance: float = 0.0) -> pd.DataFrame:
     ke.loc[ke["top_z"] < -1e19, "top_z"] = math.nan  # bound() of an empty group: no beans inserted yet
     ke["ke_total"] = ke["ke_translational"] + ke["ke_rotational"]
     ke["gap"] = ke["cylinder_z"] - ke["top_z"] - clearance
-    return ke[KE_COLUMNS]
+    return ke[list(KE_COLUMNS)]
 
 
 def clear_time(ke: pd.DataFrame) -> float:

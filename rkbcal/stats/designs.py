@@ -36,6 +36,8 @@ Natural columns come first (symbol order of ``factors``), then coded columns.
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
@@ -105,7 +107,7 @@ class Factor:
 
 # Paper Table 2 screening ranges in the units the paper's tables print (B in
 # MPa, whereas rkbcal.case keeps Pa); names as in rkbcal.case.FACTOR_TABLE.
-PAPER_FACTORS: dict[str, Factor] = {
+PAPER_FACTORS: dict[str, Factor] = MappingProxyType({
     f.symbol: f
     for f in (
         Factor("A", "poisson_bean", 0.2, 0.4),
@@ -117,7 +119,7 @@ PAPER_FACTORS: dict[str, Factor] = {
         Factor("G", "rolling_friction_pw", 0.02, 0.16),
         Factor("H", "restitution_pw", 0.19, 0.55),
     )
-}
+})
 
 
 def as_factor(obj: Any) -> Factor:

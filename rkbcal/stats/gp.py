@@ -14,6 +14,8 @@ Pure functions of their arguments: no file is read or written here.
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import math
 import warnings
 from typing import Any, Callable
@@ -35,7 +37,7 @@ LOG_RATIO = 4.0  # a positive factor with high/low >= 4 is searched on a log sca
 SCALES = ("auto", "linear")
 SIG_DIGITS = 5  # proposals rounded to 5 significant digits
 SET_LEVEL = 0.975  # the solution set: two-sided 95 % on the latent RPA at each point
-SET_GRID = {1: 401, 2: 101}  # grid points per axis of the unit box; k > 2: a Sobol sample of 2^13
+SET_GRID = MappingProxyType({1: 401, 2: 101})  # grid points per axis of the unit box; k > 2: a Sobol sample of 2^13
 
 
 # --------------------------------------------------------------------------- the surrogate

@@ -44,6 +44,8 @@ Validation
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -353,4 +355,4 @@ def fpa(
     )
 
 
-OPTIMIZERS: dict[str, Callable[..., OptimizeResult]] = {"gwo": gwo, "fpa": fpa}
+OPTIMIZERS: dict[str, Callable[..., OptimizeResult]] = MappingProxyType({"gwo": gwo, "fpa": fpa})

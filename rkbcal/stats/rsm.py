@@ -49,7 +49,7 @@ __all__ = [
     "min_points_quadratic",
 ]
 
-ANOVA_COLUMNS = ["sum_sq", "df", "mean_sq", "F", "p"]
+ANOVA_COLUMNS = ("sum_sq", "df", "mean_sq", "F", "p")
 _LEVEL_TOL = 1e-9
 
 
@@ -161,7 +161,7 @@ def _lof_rows(sse: float, df_resid: int, ss_pe: float, df_pe: int) -> dict[str, 
 
 
 def _anova_frame(rows: Mapping[str, Mapping[str, float]]) -> pd.DataFrame:
-    out = pd.DataFrame.from_dict(rows, orient="index")[ANOVA_COLUMNS]
+    out = pd.DataFrame.from_dict(rows, orient="index")[list(ANOVA_COLUMNS)]
     out["df"] = out["df"].astype(int)
     out.index.name = "source"
     return out
@@ -580,7 +580,7 @@ class QuadraticModel:
             t.index.name = "term"
             return t[["estimate", "se", "t", "p"]].astype(float)
 
-        anova = pd.DataFrame(d["anova"]).set_index("source")[ANOVA_COLUMNS]
+        anova = pd.DataFrame(d["anova"]).set_index("source")[list(ANOVA_COLUMNS)]
         anova["df"] = anova["df"].astype(int)
         can = d["canonical"]
         vec = pd.DataFrame.from_dict(can["eigenvectors"], orient="index").astype(float)

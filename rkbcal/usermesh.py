@@ -17,7 +17,7 @@ from pathlib import Path, PurePath
 
 import numpy as np
 
-from ..errors import InputError
+from .errors import InputError
 
 SUFFIXES = (".stl", ".obj")
 MAX_MESH_BYTES = 64 * 2**20  # a tube or plate needs far less; the cost grows with the triangles
