@@ -9,13 +9,14 @@ from __future__ import annotations
 import copy
 import functools
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, cast
 
-try:  # Python 3.11+
+if sys.version_info >= (3, 11):
     import tomllib
-except ModuleNotFoundError:  # pragma: no cover
+else:  # pragma: no cover
     import tomli as tomllib
 
 from .run import rolling, usermesh
@@ -114,7 +115,8 @@ def clump_grid(spheres, n: int = 60):
 def clump_union(spheres: tuple) -> tuple[float, tuple[float, float, float]]:
     """Volume (m3) and centre of mass (uniform density) of the union of a clump's spheres."""
     g, inside, box = clump_grid(spheres)
-    return float(inside.mean() * box), tuple(float(v) for v in g[inside].mean(axis=0))
+    cx, cy, cz = (float(v) for v in g[inside].mean(axis=0))
+    return float(inside.mean() * box), (cx, cy, cz)
 
 
 def _clump_volume(spheres: tuple) -> float:
@@ -228,7 +230,8 @@ class Case:
         raise InputError(f"unknown factor {key!r}; allowed: {allowed}", file=self.path)
 
     def defaults(self) -> dict[str, float]:
-        return {f.name: f.default for f in self.factors}
+        # a case's factors always carry their default (load_case_dict sets it)
+        return {f.name: cast(float, f.default) for f in self.factors}
 
     def point(self, values: Mapping[str, float] | None = None) -> dict[str, float]:
         """Full parameter set: defaults overridden by values (keyed by name or symbol)."""
@@ -348,11 +351,11 @@ def _from_override(exc: InputError, overrides: Mapping[str, Any] | None) -> Inpu
 def apply_overrides(raw: Mapping[str, Any], overrides: Mapping[str, Any], path: str) -> dict:
     """Apply `--set` overrides: a factor name or symbol sets its default; a dotted
     `section.field` sets that field."""
-    raw = copy.deepcopy(dict(raw))
+    out: dict = copy.deepcopy(dict(raw))
     for key, value in overrides.items():
         name = SYMBOL_TO_NAME.get(key, key)
         if name in FACTOR_TABLE:
-            table = raw.setdefault("factors", {})
+            table = out.setdefault("factors", {})
             if not isinstance(table, dict) or not isinstance(table.setdefault(name, {}), dict):
                 raise InputError("expected a table with default, low, high", file=path, field=f"factors.{name}")
             table[name]["default"] = value
@@ -365,10 +368,10 @@ def apply_overrides(raw: Mapping[str, Any], overrides: Mapping[str, Any], path: 
             allowed = ", ".join(f"{section}.{f}" for f in SCHEMA[section]) if section in SCHEMA and SCHEMA[section] \
                 else ", ".join(list(FACTOR_TABLE) + [f"{s}.<field>" for s in SCHEMA if s != "factors"])
             raise InputError(f"unknown override {key!r}; allowed: {allowed}", file=path, field="--set")
-        if not isinstance(raw.setdefault(section, {}), dict):
+        if not isinstance(out.setdefault(section, {}), dict):
             raise InputError("expected a table", file=path, field=section)
-        raw[section][fname] = value
-    return raw
+        out[section][fname] = value
+    return out
 
 
 def parse_override(text: str) -> tuple[str, Any]:

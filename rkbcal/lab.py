@@ -42,7 +42,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, Sequence, cast
 
 import numpy as np
 import pandas as pd
@@ -361,7 +361,7 @@ def _read_tkw(path, kind) -> list[tuple[float, int]]:
 
 def _read_dimensions(path, kind) -> dict[str, list[tuple[float, int]]]:
     cols, rows = read_readings(path, kind.columns)
-    out = {"length": [], "width": [], "thickness": []}
+    out: dict[str, list[tuple[float, int]]] = {"length": [], "width": [], "thickness": []}
     for r in rows:
         for q, c in zip(out, cols):
             out[q].append((_positive(path, r, c), r.line))
@@ -543,12 +543,13 @@ def case_fragment(summary: pd.DataFrame, repose: pd.DataFrame, *, spread: float 
                   "repose_angles = [" + ", ".join(f"{a:.2f}" for a in angles) + "]",
                   f"repose_angle_mean = {float(np.mean(angles)):.3f}"]
     if setup is not None:
+        fill_mass = cast(float, setup.fill_mass)  # when bean_count is None (_read_setup sets exactly one)
         lines += [f"# the lab's raising cylinder ({setup.file}): the simulation reproduces this tube and fill;",
                   "# leave geometry.cylinder_diameter, geometry.cylinder_height and process.bean_count out",
                   f"tube_diameter = {_toml_float(setup.tube_diameter)}   # m, inner",
                   f"tube_height = {_toml_float(setup.tube_height)}     # m",
                   f"bean_count = {setup.bean_count}" if setup.bean_count is not None
-                  else f"fill_mass = {_toml_float(setup.fill_mass)}       # kg (bean count = mass / bean mass)"]
+                  else f"fill_mass = {_toml_float(fill_mass)}       # kg (bean count = mass / bean mass)"]
     for (q, pair), (fname, sym) in FACTOR_OF.items():
         r = get.get((q, pair))
         if r is None:

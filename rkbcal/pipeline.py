@@ -142,6 +142,7 @@ def check_factors(case, spec) -> list[str] | None:
     from .stages import parse_factors
 
     forced = parse_factors(case, spec)
+    assert forced is not None  # spec is not None
     if len(forced) < 2:
         raise InputError(f"value {spec!r} gives {len(forced)} factor; allowed: 2 or more factors (the CCD fits a "
                          f"quadratic model in them), e.g. C,D", field="--factors")
@@ -200,8 +201,8 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
         runner = Runner(w, ranks=settings.ranks, timeout=settings.timeout)
     runner = runner_for(w, runner)
     jobs_n = runner.workers(load_case(case_path))
-    case = load_case(case_path)  # one-line error for a bad case, before anything is written
-    check_factors(case, settings.factors)  # a typo must not wait for the screening's simulations
+    the_case = load_case(case_path)  # one-line error for a bad case, before anything is written
+    check_factors(the_case, settings.factors)  # a typo must not wait for the screening's simulations
     target = w / CASE_NAME
     if target.is_file() and target.read_text() != case_path.read_text():
         raise InputError(f"the work directory already holds a different {CASE_NAME} (case "
@@ -216,7 +217,7 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
 
     def write_record(status: str, error: str | None = None) -> None:
         atomic_write_json(record_path, {
-            "case": case.name, "case_path": str(case_path), "workdir": str(w), "preset": preset,
+            "case": the_case.name, "case_path": str(case_path), "workdir": str(w), "preset": preset,
             "settings": asdict(settings), "jobs": jobs_n, "lab": str(lab) if lab is not None else None,
             "status": status, "error": error, "decisions": decisions,
             "stages": [asdict(r) for r in records], "elapsed_s": round(time.perf_counter() - t_start, 3),
@@ -224,7 +225,7 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         })
 
-    say(f"full-run: case {case.name} ({case_path}), work directory {w}, preset {preset}, {jobs_n} job(s)")
+    say(f"full-run: case {the_case.name} ({case_path}), work directory {w}, preset {preset}, {jobs_n} job(s)")
     say("settings: " + ", ".join(f"{k}={v}" for k, v in asdict(settings).items() if v is not None))
 
     def stage(name: str, fn: Callable[[], tuple[str, list[str]]], runs_csv: Path | None = None) -> None:
@@ -260,7 +261,7 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
             if len(rep):
                 m = float(rep["mean"].iloc[0])
                 line += f"; lab repose angle {m:.4g} deg"
-                cm = case.lab.repose_angle_mean
+                cm = the_case.lab.repose_angle_mean
                 if not math.isnan(cm) and abs(m - cm) > 0.005:
                     notes.append(f"the lab readings give {m:.4g} deg but the case's lab.repose_angle_mean is "
                                  f"{cm:g} deg, which the chain calibrates against; paste {w / 'lab'}/"
@@ -335,7 +336,7 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
     write_record("done")
     say(f"full-run: done in {elapsed:.0f} s; {sum(r.new_jobs for r in records)} new simulation(s), "
         f"{count_jobs(w)} distinct in {w / 'jobs'}")
-    return FullRunOutcome(w, case.name, preset, settings, records, decisions, elapsed, record_path)
+    return FullRunOutcome(w, the_case.name, preset, settings, records, decisions, elapsed, record_path)
 
 
 def pick_region(workdir: str | Path) -> tuple[str, str]:

@@ -161,17 +161,17 @@ def render_side_image(atoms: pd.DataFrame, size: tuple[int, int] = IMAGE_SIZE) -
                      j_size=1.3 * span + 4 * rad.max())
     plotter = pv.Plotter(off_screen=True, window_size=list(size))
     try:
-        plotter.set_background("white")
+        plotter.set_background("white")  # type: ignore[arg-type]  # pyvista's decorator types drop the bound self
         plotter.add_mesh(floor, color="#d9d9d9")
         plotter.add_mesh(balls, color=BEAN_COLOUR, smooth_shading=True, specular=0.3)
         try:
             plotter.enable_anti_aliasing("ssaa")
         except Exception:  # older VTK: jagged edges are fine
             pass
-        plotter.enable_parallel_projection()
+        plotter.enable_parallel_projection()  # type: ignore[call-arg]  # pyvista's decorator types drop the bound self
         plotter.camera_position = [(cx, cy - 10.0 * span - 1.0, float(np.median(pts[:, 2]))),
                                    (cx, cy, float(np.median(pts[:, 2]))), (0.0, 0.0, 1.0)]
-        plotter.reset_camera()
+        plotter.reset_camera()  # type: ignore[call-arg]  # pyvista's decorator types drop the bound self
         plotter.camera.zoom(1.1)
         img = plotter.screenshot(return_img=True)
     finally:

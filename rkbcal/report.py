@@ -23,7 +23,7 @@ import datetime as _dt
 import json
 import math
 import platform
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -146,9 +146,9 @@ class Section:
     status: str = NOT_RUN  # "done", "not run", or "unreadable: ..."
     intro: str = ""
     facts: Table | None = None
-    tables: list[Table] | None = None
-    figures: list[dict] | None = None  # {"title", "src"}
-    notes: list[str] | None = None
+    tables: list[Table] = field(default_factory=list)
+    figures: list[dict] = field(default_factory=list)  # {"title", "src"}
+    notes: list[str] = field(default_factory=list)
     key_figure: str = ""  # the one line for the key-figures box
     equation: str = ""  # ccd: the fitted model, coded units
     equation_natural: str = ""
@@ -251,6 +251,10 @@ def _screen(s: Section, w: Path) -> None:
     _figure(s, "Pareto chart of standardised effects (Figure 11)", d / "pareto.png")
 
 
+# the ascent's sign (summary.json "sign", may be absent) in words
+_DIRECTIONS: dict[Any, str] = {1: "ascent", -1: "descent", 0: "given steps"}
+
+
 def _ascent(s: Section, w: Path) -> None:
     d = w / "ascent"
     summary = _read_json(d / "summary.json")
@@ -267,7 +271,7 @@ def _ascent(s: Section, w: Path) -> None:
     reg_text = region_text(region)
     s.facts = kv_table([
         ("moved factors", ", ".join(moved)),
-        ("direction", {1: "ascent", -1: "descent", 0: "given steps"}.get(summary.get("sign"), "–")
+        ("direction", _DIRECTIONS.get(summary.get("sign"), "–")
          + (f", base {summary['base']}, step {num(summary.get('step'))} coded" if summary.get("base") else "")),
         ("best step", f"point {summary.get('best_point')}: RPA {num(summary.get('best_repose_angle'))}° "
                       f"(RE {num(100 * float(summary.get('best_relative_error', math.nan)), '.2f')} %)"),

@@ -34,6 +34,7 @@ class SyntheticEngine:
         point = spec.params["point"]
         if self.fail(point, seed):
             return {"status": "failed", "message": "synthetic failure", "repose_angle": None}
+        assert self.response is not None  # given, or this method overridden
         return {"repose_angle": float(self.response(point, seed))}
 
     def before_run(self, spec: jobs.JobSpec, seed: int) -> None:

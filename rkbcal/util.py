@@ -96,7 +96,7 @@ def check_columns_once(header, file: str) -> None:
         raise InputError(f"column {dup!r} appears twice; allowed: each column once", file=file, field=dup)
 
 
-_OS_ALLOWED = {errno.ENAMETOOLONG: "a shorter path (at most 255 bytes per name)",
+_OS_ALLOWED: dict[int | None, str] = {errno.ENAMETOOLONG: "a shorter path (at most 255 bytes per name)",
                errno.EACCES: "a path this user may use", errno.EPERM: "a path this user may use",
                errno.EROFS: "a path on a writable file system", errno.ENOSPC: "free space on the device",
                errno.EDQUOT: "free quota on the device", errno.ELOOP: "a path without a symbolic link loop",

@@ -23,9 +23,10 @@ class OneLineUsageError(click.UsageError):
     """A click usage error (bad option value, missing argument, unknown option or command)
     shown as rkbcal shows bad input: one line ``rkbcal: error: ...``, exit code 2."""
 
+    exit_code = EXIT_BAD_INPUT
+
     def __init__(self, exc: click.UsageError):
         super().__init__(exc.format_message(), exc.ctx)
-        self.exit_code = EXIT_BAD_INPUT
 
     def show(self, file=None) -> None:
         ctx = self.ctx

@@ -139,6 +139,7 @@ class ProgressDisplay:
             self.failed += result.get("status") != "ok"
             line = run_line(done, total, result, label)
         if self._console is not None:
+            assert self._live is not None  # started with the console; None only after close()
             self._console.print(line)  # above the status line
             self._live.refresh()  # the line with the new counts (none once all are done)
         else:
@@ -187,6 +188,7 @@ class ProgressDisplay:
         if self._live is None:
             return
         self._live.stop()  # stops its thread and erases the status line
+        assert self._console is not None  # made with the Live display
         if self.total:
             elapsed = _clock(time.monotonic() - self.started)
             self._console.print(f"{self.stage}: {self.done}/{self.total} runs ({self.cached} cached, "
@@ -204,9 +206,9 @@ class Terminated(KeyboardInterrupt):
 
 def _peek_ranks(kwargs: dict) -> int:
     """MPI ranks of the command's case, for the default of --jobs (1 when unknown)."""
-    try:
+    if sys.version_info >= (3, 11):
         import tomllib
-    except ModuleNotFoundError:  # Python 3.10
+    else:  # Python 3.10
         import tomli as tomllib
 
     paths = [kwargs.get("case_path")]

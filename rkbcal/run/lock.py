@@ -108,7 +108,7 @@ class WorkdirLock:
     the flock (and runs ``on_first``), the last release drops it."""
 
     def __init__(self, workdir: str | Path, what: str = "rkbcal",
-                 on_first: Callable[[Path], None] | None = None):
+                 on_first: Callable[[Path], object] | None = None):
         self.workdir = Path(workdir)
         self.what = what
         self.on_first = on_first
@@ -165,7 +165,7 @@ class WorkdirLock:
 
 @contextmanager
 def hold(workdir: str | Path, what: str = "rkbcal",
-         on_first: Callable[[Path], None] | None = None) -> Iterator[Path]:
+         on_first: Callable[[Path], object] | None = None) -> Iterator[Path]:
     """Hold W's lock for the block (a one-off :class:`WorkdirLock`); InputError if another has it."""
     with WorkdirLock(workdir, what, on_first).held() as w:
         yield w

@@ -25,7 +25,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
+
+if TYPE_CHECKING:  # for the annotations; the functions import numpy themselves
+    import numpy as np
 
 CONVENTIONS = ("edem", "liggghts")
 LEVERS = ("centre_of_mass", "sphere")
@@ -172,7 +175,7 @@ def spin_down(workdir: str | Path, *, model: str, radius: float, partner_radius:
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     wall = partner_radius is None
-    if wall:
+    if partner_radius is None:  # the wall
         partner = (f"fix floor all wall/gran model hertz tangential history rolling_friction {model} "
                    f"primitive type 1 zplane 0.0")
         z_a = radius
@@ -192,6 +195,8 @@ def spin_down(workdir: str | Path, *, model: str, radius: float, partner_radius:
     alpha = -float(np.polyfit(t[sel], w[sel], 1)[0])
     g = 9.81
     lever = 0.4 * radius ** 2 * alpha / (mu * g)
-    expected = radius if wall else radius * partner_radius / (radius + partner_radius)
-    return SpinDown(model, "wall" if wall else "sphere", radius, 0.0 if wall else partner_radius, alpha, lever,
-                    expected)
+    if partner_radius is None:
+        expected, partner_r = radius, 0.0
+    else:
+        expected, partner_r = radius * partner_radius / (radius + partner_radius), partner_radius
+    return SpinDown(model, "wall" if wall else "sphere", radius, partner_r, alpha, lever, expected)

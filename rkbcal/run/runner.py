@@ -214,15 +214,15 @@ class Runner:
         tasks: list[Task] = []
         meta: list[tuple[int, int, dict]] = []
         seen: dict[tuple, int] = {}
-        for _, row in design.iterrows():
-            point = {s: float(row[s]) for s in symbols}
+        for _, drow in design.iterrows():
+            point = {s: float(drow[s]) for s in symbols}
             # a design point repeated in the design (CCD centre runs) is a replicate, not the same
             # simulation: its n-th occurrence takes the seeds after those of the earlier ones
-            key = tuple(round(point[s], 12) for s in symbols)
-            occurrence = seen.get(key, 0)
-            seen[key] = occurrence + 1
+            pkey = tuple(round(point[s], 12) for s in symbols)
+            occurrence = seen.get(pkey, 0)
+            seen[pkey] = occurrence + 1
             for rep in range(repeats):
-                pnum = int(row["point"])
+                pnum = int(drow["point"])
                 tasks.append(Task(case, point, occurrence * repeats + rep, {"design_point": pnum, "repeat": rep}))
                 meta.append((pnum, rep, point))
         results = self.run(tasks, stage=stage, retries=n_retries)

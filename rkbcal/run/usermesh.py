@@ -64,10 +64,10 @@ def axis_distance(tri: np.ndarray) -> np.ndarray:
         t = np.clip(np.divide(-np.einsum("ij,ij->i", a, ab), den, out=np.zeros_like(den), where=den > 0), 0.0, 1.0)
         best = np.minimum(best, np.hypot(*(a + t[:, None] * ab).T))
     # the origin inside the projection: the same sign of all three edge cross products
-    def cross(u, v):
+    def cross2(u, v):
         return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
 
-    cross = np.stack([cross(p[:, (i + 1) % 3] - p[:, i], -p[:, i]) for i in range(3)], axis=1)
+    cross = np.stack([cross2(p[:, (i + 1) % 3] - p[:, i], -p[:, i]) for i in range(3)], axis=1)
     inside = (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)
     return np.where(inside & (np.abs(cross).sum(axis=1) > 0), 0.0, best)
 
