@@ -137,7 +137,7 @@ def surface_contour(
     pts = _as_frame(points) if points is not None else model.observations
     sols = _as_frame(solutions)
 
-    def span(f):
+    def span(f) -> tuple[float, float]:
         lo, hi = f.low, f.high
         for frame in (pts, sols):
             if frame is not None and len(frame):
@@ -216,8 +216,10 @@ def calibrate_surface_plot(sur: Surrogate, symbols, fs, box: Box, target: float,
         ax.plot(x, mu, color="#08519c", label="posterior mean")
         ax.axhspan(target - delta, target + delta, color="red", alpha=0.15)
         ax.axhline(target, color="red", label=f"target {target:g} deg +- {delta:.3g}")
-        for obs, style in ((reused, dict(marker="s", c="lightgrey", label="reused runs")),
-                           (own, dict(marker="o", c="white", label="calibrate runs"))):
+        styles: list[tuple[Sequence, dict[str, Any]]] = [
+            (reused, dict(marker="s", c="lightgrey", label="reused runs")),
+            (own, dict(marker="o", c="white", label="calibrate runs"))]
+        for obs, style in styles:
             ok = [o for o in obs if o.y is not None]
             if ok:
                 ax.scatter([o.x[0] for o in ok], [o.y for o in ok], edgecolors="black", s=28, zorder=3, **style)

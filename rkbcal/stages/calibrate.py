@@ -131,7 +131,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence, cast
 
 import numpy as np
 import pandas as pd
@@ -198,8 +198,9 @@ def _held_match(case: Case, values: Mapping[str, float], symbols: Sequence[str])
     for f in case.factors:
         if f.symbol in symbols:
             continue
-        v = values.get(f.symbol, f.default)
-        if not math.isclose(float(v), f.default, rel_tol=1e-9, abs_tol=1e-12):
+        default = cast(float, f.default)  # a case factor's default is always set
+        v = values.get(f.symbol, default)
+        if not math.isclose(float(v), default, rel_tol=1e-9, abs_tol=1e-12):
             return False
     return True
 
@@ -226,8 +227,8 @@ def _stage_runs(w: Path, case: Case, symbols: Sequence[str], notes: list[str],
             job_id = str(rec.get("job_id"))
             if job_id in seen or job_id in ("external", "nan", "None", ""):
                 continue
-            values = {f.symbol: float(rec[f.symbol]) if f.symbol in rec and pd.notna(rec[f.symbol]) else f.default
-                      for f in case.factors}
+            values = {f.symbol: float(rec[f.symbol]) if f.symbol in rec and pd.notna(rec[f.symbol])
+                      else cast(float, f.default) for f in case.factors}
             if not _held_match(case, values, symbols):
                 continue
             result = _jobs.load_result(_jobs.job_dir(w, job_id))
@@ -244,8 +245,9 @@ def _stage_runs(w: Path, case: Case, symbols: Sequence[str], notes: list[str],
                 continue
             seen.add(job_id)
             angle = result.get("repose_angle")
-            ok = result.get("status") == _jobs.VALID and isinstance(angle, (int, float)) and math.isfinite(angle)
-            o = _Obs(np.array([values[s] for s in symbols]), float(angle) if ok else None, seed, job_id, stage,
+            y = float(angle) if isinstance(angle, (int, float)) and math.isfinite(angle) else None
+            ok = result.get("status") == _jobs.VALID and y is not None
+            o = _Obs(np.array([values[s] for s in symbols]), y if ok else None, seed, job_id, stage,
                      str(result.get("status")), {**rec, "source": stage})
             if int(result.get("mpi_ranks") or case.run.mpi_ranks) == own_ranks:
                 every.append(o)  # its seed is taken at this point (the job this stage would make exists)
@@ -456,9 +458,10 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
     runner = runner_for(w, runner)
     ranks = runner.ranks
     case, notes = stage_case(w, case_path)
-    lab_angle = measured_angle(case) if target is None else None
-    target_source = "lab" if target is None else "--target"
-    target = float(lab_angle if target is None else target)
+    if target is None:
+        target_source, target = "lab", float(measured_angle(case))
+    else:
+        target_source, target = "--target", float(target)
     level = _noise_setting(case, w, noise_sd)
     noise_df_t: float | None | str = "repeats"  # Student's t df in P: the exact repeats' (noise fitted)
     if level is not None:
@@ -541,10 +544,11 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
                 row["attempt"] = int(r["attempt"])
             used_seeds[key].add(int(r["seed"]))
             angle = row.get("repose_angle")
-            ok = row.get("status") == _jobs.VALID and isinstance(angle, (int, float)) and math.isfinite(angle)
+            y = float(angle) if isinstance(angle, (int, float)) and math.isfinite(angle) else None
+            ok = row.get("status") == _jobs.VALID and y is not None
             if not ok:
                 failures[key] = failures.get(key, 0) + 1
-            o = _Obs(np.array(x, dtype=float), float(angle) if ok else None, int(r["seed"]), str(row.get("job_id")),
+            o = _Obs(np.array(x, dtype=float), y if ok else None, int(r["seed"]), str(row.get("job_id")),
                      STAGE, str(row.get("status")), row)
             own.append(o)
             out.append(o)
@@ -695,7 +699,7 @@ def _closest_run(data: list[_Obs], own: list[_Obs], target: float, out_dir: Path
     if not data:
         raise InputError(f"every run failed ({len(own)} run(s)); allowed: fix the failing runs (see "
                          f"W/jobs/*/result.json and W/calibrate/stage.log)", file=str(out_dir))
-    o = min(data, key=lambda o: abs(o.y - target))
+    o = min(data, key=lambda o: abs(cast(float, o.y) - target))  # data: valid runs, y set
     state = {"x": o.x, "mu": math.nan, "sd": math.nan, "probability": 0.0, "df": 1.0,
              "n": sum(1 for d in data if d.key == o.key)}
     notes.append("no surrogate (fewer than 2 points with a valid run): the best point is the run closest to "
@@ -1011,7 +1015,7 @@ def _trace_row(iteration: int, own: list[_Obs], state: dict, sur: Surrogate, sym
 def _pure_error(data: list[_Obs]) -> tuple[float, int]:
     groups: dict[tuple, list[float]] = {}
     for o in data:
-        groups.setdefault(o.key, []).append(o.y)
+        groups.setdefault(o.key, []).append(cast(float, o.y))  # data: valid runs, y set
     ss, df = 0.0, 0
     for ys in groups.values():
         if len(ys) > 1:
@@ -1039,7 +1043,8 @@ def _reused_frame(case: Case, reused: list[_Obs]) -> pd.DataFrame:
         r = {c: o.row.get(c) for c in cols}
         r["source"], r["repose_angle"], r["job_id"], r["seed"], r["status"] = o.source, o.y, o.job_id, o.seed, o.status
         for f in case.factors:
-            if r.get(f.symbol) is None or (isinstance(r[f.symbol], float) and math.isnan(r[f.symbol])):
+            v = r.get(f.symbol)
+            if v is None or (isinstance(v, float) and math.isnan(v)):
                 r[f.symbol] = f.default
         rows.append(r)
     return pd.DataFrame(rows, columns=cols)

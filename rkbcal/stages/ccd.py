@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pandas as pd
@@ -158,7 +159,7 @@ def ccd(workdir: str | Path, case: str | Path | None = None, *, runner: Runner |
         raise InputError(f"value {center_points} is out of range; allowed: >= 1 centre point (pure error)",
                          field="--center-points")
     a = designs.rotatable_alpha(k)
-    held = {s: case.factor(s).default for s in all_symbols if s not in symbols}
+    held = {s: cast(float, case.factor(s).default) for s in all_symbols if s not in symbols}  # case factors: set
 
     if results is None:
         design = designs.central_composite(fs, center_points=center_points, alpha="rotatable")

@@ -14,7 +14,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, cast
 
 from ..case import Case
 from ..errors import InputError
@@ -232,7 +232,7 @@ def noise(workdir: str | Path, case: str | Path | None = None, *, runner=None, s
                              file=str(w), field="case")
         case_path = w / CASE_NAME
     case = load_case(case_path, dict(sets or {}))
-    point = {f.symbol: float(f.default) for f in case.factors}
+    point = {f.symbol: float(cast(float, f.default)) for f in case.factors}  # a case factor's default is set
     design = pd.DataFrame([{"point": 1, **point}])
     runs = runner_for(w, runner).run_points(case, design, stage=STAGE, repeats=seeds)
     notes = [f"seed {f['seed']}: {f['status']} {f['message']} (job {f['job_id']})" for f in failed_runs(runs)]

@@ -320,19 +320,20 @@ def optimize(workdir: str | Path, case: str | Path | None = None, *, seeds: int 
         {"algorithm": name, "seed": r.seed, "iteration": it + 1, "best_relative_error": float(v)}
         for name, rs in runs.items() for r in rs for it, v in enumerate(r.history)])
 
-    common = {"measured_repose_angle": target, "target_repose_angle": target, "target_source": target_source,
-              "region": reg.kind, "space": space, "seeds": seeds, "iterations": iterations,
-              "population": population, "model_sha256": lm.sha256}
-    rows = []
+    common: dict[str, Any] = {
+        "measured_repose_angle": target, "target_repose_angle": target, "target_source": target_source,
+        "region": reg.kind, "space": space, "seeds": seeds, "iterations": iterations,
+        "population": population, "model_sha256": lm.sha256}
+    rows: list[dict[str, Any]] = []
     for name, rs in runs.items():
         best = min(rs, key=lambda r: (r.fun, r.seed))
         X = np.array([r.x for r in rs])
         its = np.array([r.iterations_to(THRESHOLD) or np.nan for r in rs], dtype=float)
         reached = its[np.isfinite(its)]
         pred = float(model.predict(best.x[None, :])[0])
-        row = {"algorithm": name, **{s: float(best.x[j]) for j, s in enumerate(symbols)},
-               "predicted_repose_angle": pred, "relative_error": abs(pred - target) / target,
-               THRESHOLD_COLUMN: best.iterations_to(THRESHOLD), "seed": best.seed}
+        row: dict[str, Any] = {"algorithm": name, **{s: float(best.x[j]) for j, s in enumerate(symbols)},
+                               "predicted_repose_angle": pred, "relative_error": abs(pred - target) / target,
+                               THRESHOLD_COLUMN: best.iterations_to(THRESHOLD), "seed": best.seed}
         row.update({
             f"{THRESHOLD_COLUMN}_median": float(np.median(reached)) if reached.size else np.nan,
             f"{THRESHOLD_COLUMN}_min": float(reached.min()) if reached.size else np.nan,

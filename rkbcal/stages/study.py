@@ -40,7 +40,7 @@ import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import pandas as pd
@@ -166,13 +166,15 @@ def one_way_anova(runs: pd.DataFrame, alpha: float = 0.05) -> dict:
     from scipy import stats
 
     ok = _valid(runs)
-    groups, left_out = [], []
+    groups: list[tuple[float, np.ndarray]] = []
+    left_out: list[tuple[float, np.ndarray]] = []
     for s in sorted(runs["speed"].unique()):
         vals = ok.loc[ok["speed"] == s, "repose_angle"].to_numpy(dtype=float)
         (groups if len(vals) >= 2 else left_out).append((float(s), vals))
-    res = {"test": "one-way ANOVA (scipy.stats.f_oneway)", "k": len(groups), "n": int(sum(len(v) for _, v in groups)),
-           "F": math.nan, "p": math.nan, "df_between": math.nan, "df_within": math.nan, "alpha": float(alpha),
-           "significant": None, "speeds": ",".join(f"{s:g}" for s, _ in groups), "note": ""}
+    res: dict[str, Any] = {
+        "test": "one-way ANOVA (scipy.stats.f_oneway)", "k": len(groups), "n": int(sum(len(v) for _, v in groups)),
+        "F": math.nan, "p": math.nan, "df_between": math.nan, "df_within": math.nan, "alpha": float(alpha),
+        "significant": None, "speeds": ",".join(f"{s:g}" for s, _ in groups), "note": ""}
     notes = []
     if left_out:
         notes.append("left out (fewer than 2 valid runs): "
@@ -303,8 +305,8 @@ def settle_moment(series: pd.DataFrame, ke: pd.DataFrame, threshold: float,
     t_rpa, t_star, the final angle and the angle at t*, and a note when undefined."""
     t_clear, t_ke = clear_time(ke), rest_time(ke, threshold)
     t_rest = max(t_clear, t_ke) if not (math.isnan(t_clear) or math.isnan(t_ke)) else math.nan
-    out = {"t_clear": t_clear, "t_ke": t_ke, "t_rest": t_rest, "t_rpa": math.nan, "t_star": math.nan,
-           "rpa_final": math.nan, "rpa_at_t_star": math.nan, "note": ""}
+    out: dict[str, Any] = {"t_clear": t_clear, "t_ke": t_ke, "t_rest": t_rest, "t_rpa": math.nan,
+                           "t_star": math.nan, "rpa_final": math.nan, "rpa_at_t_star": math.nan, "note": ""}
     s = series.sort_values("time").reset_index(drop=True)
     notes = []
     if math.isnan(t_clear):
@@ -357,7 +359,7 @@ def dump_series(job_path: str | Path, case: Case, ke: pd.DataFrame) -> pd.DataFr
     ks = ke["step"].to_numpy(dtype=float)
     rows = []
     for step, path in items:
-        row = {"time": step * dt, "step": step, "note": ""}
+        row: dict[str, Any] = {"time": step * dt, "step": step, "note": ""}
         for col in ("ke_total", "cylinder_z", "top_z", "gap"):
             row[col] = float(np.interp(step, ks, ke[col].to_numpy(dtype=float))) if len(ks) else math.nan
         lifted = row["cylinder_z"] > 0
@@ -479,8 +481,8 @@ def study(workdir: str | Path, case: str | Path | None = None, *, runner: Runner
     if ke.empty:
         notes.append(f"moment run {mres['job_id']} ({mres['status']}) left no KE series")
         series = pd.DataFrame(columns=MOMENT_COLUMNS)
-        moment = {k: math.nan for k in ("t_clear", "t_ke", "t_rest", "t_rpa", "t_star", "rpa_final",
-                                       "rpa_at_t_star")}
+        moment: dict[str, Any] = {k: math.nan for k in ("t_clear", "t_ke", "t_rest", "t_rpa", "t_star",
+                                                        "rpa_final", "rpa_at_t_star")}
         moment["note"] = "no KE series"
     else:
         series = dump_series(mpath, mcase, ke)

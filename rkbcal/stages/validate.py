@@ -40,9 +40,10 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 import pandas as pd
 from scipy import stats
 
@@ -77,7 +78,7 @@ POWER_GOAL = 0.8
 MAX_SAMPLE_SIZE = 1_000_000  # the search for the TOST sample size stops here
 
 
-def tost_one_sample(sim: Sequence[float], target: float, margin: float, alpha: float = 0.05) -> dict:
+def tost_one_sample(sim: ArrayLike, target: float, margin: float, alpha: float = 0.05) -> dict:
     """TOST of H0: |mu - target| >= margin against H1: |mu - target| < margin, one sample.
 
     p_lower: one-sided t-test of mu <= target - margin; p_upper: of mu >= target + margin;
@@ -106,7 +107,7 @@ def _welch(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return se, df
 
 
-def tost_welch(sim: Sequence[float], lab: Sequence[float], margin: float) -> dict:
+def tost_welch(sim: ArrayLike, lab: ArrayLike, margin: float) -> dict:
     """Two-sample TOST (Welch, unequal variances) of H0: |mu_sim - mu_lab| >= margin."""
     x, y = np.asarray(sim, dtype=float), np.asarray(lab, dtype=float)
     out = {"p_lower": math.nan, "p_upper": math.nan, "p": math.nan, "df": math.nan}
@@ -206,7 +207,7 @@ def equivalence_statistics(sim: Sequence[float], lab: Sequence[float], target: f
     labx = np.asarray(lab, dtype=float)
     n, n_lab = int(x.size), int(labx.size)
     margin = abs(target) * margin_percent / 100.0
-    out = {c: math.nan for c in EQUIV_COLUMNS}
+    out: dict[str, Any] = {c: math.nan for c in EQUIV_COLUMNS}
     out.update({"target_repose_angle": float(target), "margin_percent": float(margin_percent),
                 "margin_deg": margin, "power_sd_source": "", "tost_verdict": "not shown", "tost_note": ""})
     if n >= 2:

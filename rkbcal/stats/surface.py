@@ -153,8 +153,10 @@ def relative_error_objective(surface: Surface, target: float):
     return objective
 
 
-def prediction_range(surface: Surface, region: Region) -> tuple[tuple[float, np.ndarray], tuple[float, np.ndarray]]:
-    """((min, coded argmin), (max, coded argmax)) of the prediction over the region."""
+def prediction_range(surface: Surface, region: Region
+                     ) -> tuple[tuple[float, np.ndarray | None], tuple[float, np.ndarray | None]]:
+    """((min, coded argmin), (max, coded argmax)) of the prediction over the region (argmin/argmax
+    None only when no start reached a value below inf)."""
     from scipy.optimize import minimize
 
     k = len(surface.symbols)
@@ -166,9 +168,10 @@ def prediction_range(surface: Surface, region: Region) -> tuple[tuple[float, np.
         rng = np.random.default_rng(0)
         pts = lo + (hi - lo) * rng.random((20000, k))
     vals = surface.coded(pts)
-    out = []
+    out: list[tuple[float, np.ndarray | None]] = []
     for sign in (1.0, -1.0):
-        best_x, best_v = None, math.inf
+        best_x: np.ndarray | None = None
+        best_v = math.inf
         for i in np.argsort(sign * vals)[:5]:
             res = minimize(lambda x: sign * float(surface.coded(x)[0]), pts[i],
                            jac=lambda x: sign * surface.grad_coded(x), bounds=list(zip(lo, hi)), method="L-BFGS-B")
@@ -224,7 +227,7 @@ def level_curve_2d(surface: Surface, region: Region, target: float, grid: int) -
     step = np.array([gx[1] - gx[0], gy[1] - gy[0]])
     branches = []
     for line in lines:
-        pts = []
+        pts: list[np.ndarray] = []
         for v in np.asarray(line, dtype=float):
             on_edge = [j for j in range(2) if min(abs(v[j] - region.coded_low[j]), abs(v[j] - region.coded_high[j]))
                        <= 1e-9 * step[j]]
