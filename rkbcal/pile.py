@@ -196,7 +196,9 @@ def _complete_snapshots(path) -> tuple[list[str], list[_Snapshot]]:
     snaps = _scan_snapshots(lines, name)
     complete = [s for s in snaps if s.problem is None]
     if not complete:
-        raise InputError(snaps[-1].problem, file=name)
+        problem = snaps[-1].problem
+        assert problem is not None  # none is complete: the last has its problem
+        raise InputError(problem, file=name)
     return lines, complete
 
 
@@ -280,6 +282,8 @@ def _truncation(lines: list[str], snap: _Snapshot, name: str) -> str | None:
     for value, item in ((snap.n_atoms, "NUMBER OF ATOMS"), (snap.box, "BOX BOUNDS"), (snap.columns, "ATOMS")):
         if value is None:
             return f"truncated {where}: no 'ITEM: {item}' header"
+    # every header was there (rows is set with columns)
+    assert snap.n_atoms is not None and snap.columns is not None and snap.rows is not None
     first, end = snap.rows
     n_rows = end - first
     if n_rows < snap.n_atoms:
@@ -321,6 +325,9 @@ def _header_box(data: list[str], i: int, name: str) -> tuple | None:
 
 
 def _parse_snapshot(lines: list[str], snap: _Snapshot, name: str) -> Dump:
+    # a complete snapshot (problem None): every header field is set
+    assert snap.timestep is not None and snap.n_atoms is not None and snap.box is not None
+    assert snap.columns is not None and snap.rows is not None
     first, end = snap.rows
     cols = snap.columns
     ncol = len(cols)
@@ -379,6 +386,7 @@ def _unscaled_positions(atoms: pd.DataFrame, snap: _Snapshot, name: str) -> pd.D
             atoms[axis] = lo + atoms[f"{axis}s"] * (hi - lo)
     missing = [c for c in ("x", "y", "z", "radius") if c not in atoms]
     if missing:
+        assert snap.columns is not None  # a complete snapshot (_parse_snapshot)
         raise InputError(
             f"snapshot at timestep {snap.timestep}: 'ITEM: ATOMS' lacks column(s) "
             f"{', '.join(missing)} (has: {' '.join(snap.columns)})",
@@ -473,7 +481,7 @@ class PileAngle:
         def col(side, attr, digits):
             return [round(float(getattr(by[(v, side)], attr)), digits) if (v, side) in by else None for v in views]
 
-        table = {"view": [round(float(v), 6) for v in views]}
+        table: dict[str, list] = {"view": [round(float(v), 6) for v in views]}
         for side in ("left", "right"):
             table[side] = col(side, "angle", 4)
             table[f"{side}_r2"] = col(side, "r2", 4)
@@ -594,14 +602,14 @@ def repose_angle(
     if bin_width is not None:
         return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=bin_width, band=band, view_slab=view_slab)
     diameter = 2.0 * float(np.median(pile_arrays(atoms)[3])) if len(atoms) else 0.0
-    for i, factor in enumerate(AUTO_BIN_DIAMETERS):
-        last = i == len(AUTO_BIN_DIAMETERS) - 1
+    for factor in AUTO_BIN_DIAMETERS[:-1]:
         try:
             return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=factor * diameter or None, band=band,
-                                 min_radial=0 if last else AUTO_MIN_POINTS, view_slab=view_slab)
+                                 min_radial=AUTO_MIN_POINTS, view_slab=view_slab)
         except SparseFlank:
-            if last:
-                raise
+            pass
+    return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=AUTO_BIN_DIAMETERS[-1] * diameter or None,
+                         band=band, min_radial=0, view_slab=view_slab)  # the last width: a SparseFlank is raised
 
 
 def _check_views_floor(n_views, floor_z) -> None:
@@ -694,12 +702,12 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
     for view, side, d, h in sections:
         where = f"{side} flank of the {view:g}° view"
         try:
-            fit = _fit_flank(d, h, lo, hi, bin_width, where, shoulder=shoulder)[:4]
+            f_angle, f_r2, f_n, f_plateau = _fit_flank(d, h, lo, hi, bin_width, where, shoulder=shoulder)[:4]
         except SparseFlank as exc:
             sparse.append(exc)  # one thin flank among many views is left out, counted in quality
             continue
         whole = fit_line(d, h)[0] if len(d) >= 2 else math.nan  # the paper: the whole boundary, toe to apex
-        flanks.append(FlankFit(view, side, *fit, whole=math.degrees(math.atan(abs(whole)))))
+        flanks.append(FlankFit(view, side, f_angle, f_r2, f_n, f_plateau, whole=math.degrees(math.atan(abs(whole)))))
     n_flanks = 2 * n_views
     thin = len(sparse) + sum(f.n_points < min_radial for f in flanks)
     if thin > n_flanks // 2 or len(flanks) < max(1, n_flanks - n_flanks // 2):
