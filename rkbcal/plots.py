@@ -281,7 +281,7 @@ def calibrate_surface_plot(sur: Surrogate, symbols, fs, box: Box, target: float,
 
 
 def _calibrate_points(ax, reused: Sequence, own: Sequence, best_x) -> None:
-    def counts(obs):
+    def counts(obs) -> dict[tuple, int]:
         c: dict[tuple, int] = {}
         for o in obs:
             c[o.key] = c.get(o.key, 0) + 1
