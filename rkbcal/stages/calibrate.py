@@ -245,9 +245,9 @@ def _stage_runs(w: Path, case: Case, symbols: Sequence[str], notes: list[str],
                 continue
             seen.add(job_id)
             angle = result.get("repose_angle")
-            y = float(angle) if isinstance(angle, (int, float)) and math.isfinite(angle) else None
-            ok = result.get("status") == _jobs.VALID and y is not None
-            o = _Obs(np.array([values[s] for s in symbols]), y if ok else None, seed, job_id, stage,
+            ok = result.get("status") == _jobs.VALID and isinstance(angle, (int, float)) and math.isfinite(angle)
+            y = float(angle) if ok and isinstance(angle, (int, float)) else None  # (isinstance again: for mypy)
+            o = _Obs(np.array([values[s] for s in symbols]), y, seed, job_id, stage,
                      str(result.get("status")), {**rec, "source": stage})
             if int(result.get("mpi_ranks") or case.run.mpi_ranks) == own_ranks:
                 every.append(o)  # its seed is taken at this point (the job this stage would make exists)
@@ -544,11 +544,11 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
                 row["attempt"] = int(r["attempt"])
             used_seeds[key].add(int(r["seed"]))
             angle = row.get("repose_angle")
-            y = float(angle) if isinstance(angle, (int, float)) and math.isfinite(angle) else None
-            ok = row.get("status") == _jobs.VALID and y is not None
+            ok = row.get("status") == _jobs.VALID and isinstance(angle, (int, float)) and math.isfinite(angle)
+            y = float(angle) if ok and isinstance(angle, (int, float)) else None  # (isinstance again: for mypy)
             if not ok:
                 failures[key] = failures.get(key, 0) + 1
-            o = _Obs(np.array(x, dtype=float), y if ok else None, int(r["seed"]), str(row.get("job_id")),
+            o = _Obs(np.array(x, dtype=float), y, int(r["seed"]), str(row.get("job_id")),
                      STAGE, str(row.get("status")), row)
             own.append(o)
             out.append(o)
