@@ -107,7 +107,7 @@ class Factor:
 
 # Paper Table 2 screening ranges in the units the paper's tables print (B in
 # MPa, whereas rkbcal.case keeps Pa); names as in rkbcal.case.FACTOR_TABLE.
-PAPER_FACTORS: dict[str, Factor] = MappingProxyType({
+PAPER_FACTORS: Mapping[str, Factor] = MappingProxyType({
     f.symbol: f
     for f in (
         Factor("A", "poisson_bean", 0.2, 0.4),

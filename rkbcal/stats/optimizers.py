@@ -48,7 +48,7 @@ from types import MappingProxyType
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -355,4 +355,4 @@ def fpa(
     )
 
 
-OPTIMIZERS: dict[str, Callable[..., OptimizeResult]] = MappingProxyType({"gwo": gwo, "fpa": fpa})
+OPTIMIZERS: Mapping[str, Callable[..., OptimizeResult]] = MappingProxyType({"gwo": gwo, "fpa": fpa})
