@@ -98,8 +98,8 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rkbcal import testing  # noqa: E402
-from rkbcal.case import load_case  # noqa: E402
+from rkbcal import testing
+from rkbcal.case import load_case
 
 CASE = ROOT / "cases" / "rkb.toml"
 PAPER = ROOT / "tests" / "data" / "paper"
@@ -108,20 +108,42 @@ TOL = 0.01
 CHAIN_STEP = 0.2  # coded ascent step (see the docstring)
 NOISE_SEEDS = 8  # `rkbcal noise --seeds 8`, as docs/instrument.md measured cases/rkb.toml
 NOISE_POINT = {"C": 0.26458, "D": 0.066332}  # the box centre on the log scale (not the paper's answer)
-MEASURED_SD = 1.39  # per-run sd of cases/rkb.toml, 12 seeds, 95 % CI 0.99-2.37 (docs/noise.md); 0.62 with 8 seeds before
-LABELS = {"chain": "chain (screen -> ascent -> ccd -> optimize -> validate)",
-          "calibrate": "calibrate, noise measured (`rkbcal noise`, 8 runs, counted)",
-          "calibrate_fitted": "calibrate, noise fitted (no `rkbcal noise`)", "cmaes": "CMA-ES (pycma)",
-          "grainlearning": "GrainLearning (tutorial settings)", "acces": "ACCES (coexist defaults)"}
+MEASURED_SD = (
+    1.39  # per-run sd of cases/rkb.toml, 12 seeds, 95 % CI 0.99-2.37 (docs/noise.md); 0.62 with 8 seeds before
+)
+LABELS = {
+    "chain": "chain (screen -> ascent -> ccd -> optimize -> validate)",
+    "calibrate": "calibrate, noise measured (`rkbcal noise`, 8 runs, counted)",
+    "calibrate_fitted": "calibrate, noise fitted (no `rkbcal noise`)",
+    "cmaes": "CMA-ES (pycma)",
+    "grainlearning": "GrainLearning (tutorial settings)",
+    "acces": "ACCES (coexist defaults)",
+}
 
 # --------------------------------------------------------------------------- the emulator
 
 # first-order fit to Table 3 (corrected), coded PB units: the six factors other than C, D
 OTHER_EFFECTS = {"A": 1.4217, "B": -0.9717, "E": -0.7108, "F": -0.1325, "G": -0.3442, "H": 0.5942}
-PB = {"A": (0.2, 0.4), "B": (13e6, 17e6), "C": (0.1, 0.7), "D": (0.02, 0.22), "E": (0.13, 0.37),
-      "F": (0.22, 0.59), "G": (0.02, 0.16), "H": (0.19, 0.55)}
-NAMES = {"A": "poisson_bean", "B": "youngs_modulus_bean", "C": "static_friction_pp", "D": "rolling_friction_pp",
-         "E": "restitution_pp", "F": "static_friction_pw", "G": "rolling_friction_pw", "H": "restitution_pw"}
+PB = {
+    "A": (0.2, 0.4),
+    "B": (13e6, 17e6),
+    "C": (0.1, 0.7),
+    "D": (0.02, 0.22),
+    "E": (0.13, 0.37),
+    "F": (0.22, 0.59),
+    "G": (0.02, 0.16),
+    "H": (0.19, 0.55),
+}
+NAMES = {
+    "A": "poisson_bean",
+    "B": "youngs_modulus_bean",
+    "C": "static_friction_pp",
+    "D": "rolling_friction_pp",
+    "E": "restitution_pp",
+    "F": "static_friction_pw",
+    "G": "rolling_friction_pw",
+    "H": "restitution_pw",
+}
 EQ4 = (21.88, 1.36, 0.5015, -0.1125, 0.1396, 0.5569)
 CCD_CENTRE, CCD_HALF = (0.13, 0.03), (0.03, 0.01)
 BLEND_R, BLEND_L = 1.5, 3.0
@@ -219,15 +241,17 @@ def true_re(values: dict) -> float:
 
 
 def run_chain(bench_seed: int, noise: float, jobs_n: int, keep: Path | None = None) -> dict:
+    from rkbcal.run.runner import Runner
     from rkbcal.stages.ascent import ascent
     from rkbcal.stages.ccd import ccd
-    from rkbcal.run.runner import Runner
     from rkbcal.stages.optimize import optimize
     from rkbcal.stages.screen import screen
     from rkbcal.stages.validate import validate
 
-    with testing.installed(EmulatorEngine(bench_seed, noise)), \
-            tempfile.TemporaryDirectory(prefix="bench-cal-chain-") as tmp:
+    with (
+        testing.installed(EmulatorEngine(bench_seed, noise)),
+        tempfile.TemporaryDirectory(prefix="bench-cal-chain-") as tmp,
+    ):
         w = keep or Path(tmp)
         runner = Runner(w, jobs=jobs_n)
         s = screen(w, CASE, runner=runner)
@@ -240,15 +264,26 @@ def run_chain(bench_seed: int, noise: float, jobs_n: int, keep: Path | None = No
             o = optimize(w, plots=False, **optimize_cli_defaults())
         except Exception as exc:  # noqa: BLE001 -- e.g. no solution in the CCD region: the chain fails
             ids = _job_ids(w)
-            return {"runs": len(ids), "confirmed": False, "true_re": math.nan, "note": f"{note}; {exc}".strip("; "),
-                    "final": None}
+            return {
+                "runs": len(ids),
+                "confirmed": False,
+                "true_re": math.nan,
+                "note": f"{note}; {exc}".strip("; "),
+                "final": None,
+            }
         v = validate(w, runner=runner, render=False)
         r = v.summary.iloc[0]
         ids = _job_ids(w)
         final = {s_: float(o.recommended[s_]) for s_ in o.recommended}
-        return {"runs": len(ids), "confirmed": bool(r["relative_error"] <= TOL), "true_re": true_re(final),
-                "sim_re": float(r["relative_error"]), "final": final, "note": note,
-                "region": ", ".join(f"{x.symbol} {x.low:.4g}..{x.high:.4g}" for x in a.region.itertuples())}
+        return {
+            "runs": len(ids),
+            "confirmed": bool(r["relative_error"] <= TOL),
+            "true_re": true_re(final),
+            "sim_re": float(r["relative_error"]),
+            "final": final,
+            "note": note,
+            "region": ", ".join(f"{x.symbol} {x.low:.4g}..{x.high:.4g}" for x in a.region.itertuples()),
+        }
 
 
 def optimize_cli_defaults() -> dict:
@@ -267,28 +302,48 @@ def _job_ids(w: Path) -> set[str]:
     return ids
 
 
-def run_calibrate(bench_seed: int, noise: float, jobs_n: int, budget: int, keep: Path | None = None,
-                  measure_noise: bool = True, **kw) -> dict:
+def run_calibrate(
+    bench_seed: int, noise: float, jobs_n: int, budget: int, keep: Path | None = None, measure_noise: bool = True, **kw
+) -> dict:
     """calibrate on a fresh W.  ``measure_noise``: first `rkbcal noise` (the real stage, NOISE_SEEDS
     seeds at NOISE_POINT), so the GP's noise is the measured sd; those runs count."""
-    from rkbcal.stages.calibrate import calibrate
     from rkbcal.run.runner import Runner
+    from rkbcal.stages.calibrate import calibrate
     from rkbcal.stages.noise import noise
 
-    with testing.installed(EmulatorEngine(bench_seed, noise)), tempfile.TemporaryDirectory(prefix="bench-cal-gp-") as tmp:
+    with (
+        testing.installed(EmulatorEngine(bench_seed, noise)),
+        tempfile.TemporaryDirectory(prefix="bench-cal-gp-") as tmp,
+    ):
         w = keep or Path(tmp)
         measured = math.nan
         if measure_noise:
             nz = noise(w, CASE, runner=Runner(w, jobs=jobs_n), seeds=NOISE_SEEDS, sets=NOISE_POINT, plot=False)
             measured = nz.level.sd
-        out = calibrate(w, CASE, runner=Runner(w, jobs=jobs_n), factors="C,D", budget=budget, seed=bench_seed,
-                        plots=keep is not None, **kw)
+        out = calibrate(
+            w,
+            CASE,
+            runner=Runner(w, jobs=jobs_n),
+            factors="C,D",
+            budget=budget,
+            seed=bench_seed,
+            plots=keep is not None,
+            **kw,
+        )
         st = out.solution_set_stats
-        return {"runs": len(_job_ids(w)), "confirmed": out.converged, "true_re": true_re(out.best),
-                "sim_re": out.relative_error, "final": out.best, "noise_sd": out.noise_sd, "note": "",
-                "n_at_best": out.n_at_best, "measured_sd": measured,
-                "set": (st.get("C_set_min"), st.get("C_set_max"), st.get("D_set_min"), st.get("D_set_max")),
-                "set_covers_truth": _set_covers_truth(out)}
+        return {
+            "runs": len(_job_ids(w)),
+            "confirmed": out.converged,
+            "true_re": true_re(out.best),
+            "sim_re": out.relative_error,
+            "final": out.best,
+            "noise_sd": out.noise_sd,
+            "note": "",
+            "n_at_best": out.n_at_best,
+            "measured_sd": measured,
+            "set": (st.get("C_set_min"), st.get("C_set_max"), st.get("D_set_min"), st.get("D_set_max")),
+            "set_covers_truth": _set_covers_truth(out),
+        }
 
 
 def _set_covers_truth(out) -> float:
@@ -321,8 +376,9 @@ def run_cmaes(bench_seed: int, noise: float, budget: int) -> dict:
         x = lo + np.clip(u, 0, 1) * (hi - lo)
         return emulator_rpa(case.point({"C": x[0], "D": x[1]})) + float(rng.normal(0.0, noise))
 
-    es = cma.CMAEvolutionStrategy([0.5, 0.5], 0.3, {"bounds": [[0, 0], [1, 1]], "seed": bench_seed + 1,
-                                                     "verbose": -9, "maxfevals": 10 * budget})
+    es = cma.CMAEvolutionStrategy(
+        [0.5, 0.5], 0.3, {"bounds": [[0, 0], [1, 1]], "seed": bench_seed + 1, "verbose": -9, "maxfevals": 10 * budget}
+    )
     final, confirmed = None, False
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -381,15 +437,25 @@ def run_grainlearning(bench_seed: int, noise: float) -> dict:
     def callback(calib):
         calib.system.set_sim_data([np.full((1, len(readings)), sim(p)) for p in calib.system.param_data])
 
-    calib = BayesianCalibration.from_dict({
-        "num_iter": 10, "callback": callback,
-        "system": {"param_min": [PB["C"][0], PB["D"][0]], "param_max": [PB["C"][1], PB["D"][1]],
-                   "param_names": ["C", "D"], "num_samples": 20, "obs_data": [list(readings)],
-                   "ctrl_data": list(range(len(readings)))},
-        "inference": {"Bayes_filter": {"ess_target": 0.3},
-                      "sampling": {"max_num_components": 1, "random_state": int(bench_seed)}},
-        "save_fig": -1,
-    })
+    calib = BayesianCalibration.from_dict(
+        {
+            "num_iter": 10,
+            "callback": callback,
+            "system": {
+                "param_min": [PB["C"][0], PB["D"][0]],
+                "param_max": [PB["C"][1], PB["D"][1]],
+                "param_names": ["C", "D"],
+                "num_samples": 20,
+                "obs_data": [list(readings)],
+                "ctrl_data": list(range(len(readings))),
+            },
+            "inference": {
+                "Bayes_filter": {"ess_target": 0.3},
+                "sampling": {"max_num_components": 1, "random_state": int(bench_seed)},
+            },
+            "save_fig": -1,
+        }
+    )
     with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
         warnings.simplefilter("ignore")  # its error print divides by the range of one observation (0)
         calib.run()
@@ -397,8 +463,13 @@ def run_grainlearning(bench_seed: int, noise: float) -> dict:
     final = {"C": float(x[0]), "D": float(x[1])}
     searched = runs
     confirmed, _ = _confirm_mean_of_3(sim, x)
-    return {"runs": runs, "confirmed": confirmed, "true_re": true_re(final), "final": final,
-            "note": f"{searched} search runs in {calib.curr_iter + 1} iterations"}
+    return {
+        "runs": runs,
+        "confirmed": confirmed,
+        "true_re": true_re(final),
+        "final": final,
+        "note": f"{searched} search runs in {calib.curr_iter + 1} iterations",
+    }
 
 
 # The parameter block creates `parameters` with coexist.create_parameters in one statement, which
@@ -440,9 +511,17 @@ def run_acces(bench_seed: int, noise: float) -> dict:
 
     with tempfile.TemporaryDirectory(prefix="bench-cal-acces-") as tmp:
         script = Path(tmp) / "emulator_run.py"
-        script.write_text(ACCES_SCRIPT.format(c_lo=PB["C"][0], c_hi=PB["C"][1], d_lo=PB["D"][0], d_hi=PB["D"][1],
-                                              bench=str(Path(__file__).resolve().parent), seed=int(bench_seed),
-                                              noise=float(noise)))
+        script.write_text(
+            ACCES_SCRIPT.format(
+                c_lo=PB["C"][0],
+                c_hi=PB["C"][1],
+                d_lo=PB["D"][0],
+                d_hi=PB["D"][1],
+                bench=str(Path(__file__).resolve().parent),
+                seed=int(bench_seed),
+                noise=float(noise),
+            )
+        )
         cwd = os.getcwd()
         os.chdir(tmp)
         try:
@@ -460,8 +539,13 @@ def run_acces(bench_seed: int, noise: float) -> dict:
 
     confirmed, extra = _confirm_mean_of_3(sim, x)
     final = {"C": float(x[0]), "D": float(x[1])}
-    return {"runs": runs + extra, "confirmed": confirmed, "true_re": true_re(final), "final": final,
-            "note": f"{runs} search runs in {data.num_epochs} epochs"}
+    return {
+        "runs": runs + extra,
+        "confirmed": confirmed,
+        "true_re": true_re(final),
+        "final": final,
+        "note": f"{runs} search runs in {data.num_epochs} epochs",
+    }
 
 
 # --------------------------------------------------------------------------- report
@@ -483,16 +567,20 @@ def check() -> None:
     for name, t in (("Table 3", t3), ("Table 5", t5), ("Table 6", t6)):
         pred = []
         for _, r in t.iterrows():
-            point = {NAMES[s]: (float(r[s]) * (1e6 if s == "B" else 1.0)) if s in t.columns else
-                     (sum(PB[s]) / 2) for s in NAMES}
+            point = {
+                NAMES[s]: (float(r[s]) * (1e6 if s == "B" else 1.0)) if s in t.columns else (sum(PB[s]) / 2)
+                for s in NAMES
+            }
             pred.append(emulator_rpa(point))
         d = np.array(pred) - t["repose_angle"].to_numpy(dtype=float)
-        print(f"| {name} | {len(t)} | {np.sqrt(np.mean(d ** 2)):.2f} | {np.max(np.abs(d)):.2f} |")
+        print(f"| {name} | {len(t)} | {np.sqrt(np.mean(d**2)):.2f} | {np.max(np.abs(d)):.2f} |")
     g = np.linspace(0, 1, 401)
     C, D = np.meshgrid(PB["C"][0] + g * 0.6, PB["D"][0] + g * 0.2)
     Z = rpa_cd(C, D)
-    print(f"\nC-D box: RPA {Z.min():.2f}..{Z.max():.2f} deg; target band 22.1 +- 1 % covers "
-          f"{100 * np.mean(np.abs(Z - TARGET) <= TOL * TARGET):.2f} % of the box")
+    print(
+        f"\nC-D box: RPA {Z.min():.2f}..{Z.max():.2f} deg; target band 22.1 +- 1 % covers "
+        f"{100 * np.mean(np.abs(Z - TARGET) <= TOL * TARGET):.2f} % of the box"
+    )
 
 
 def _load() -> str:
@@ -549,18 +637,27 @@ def main() -> None:
                 fin = ", ".join(f"{k}={v:.4g}" for k, v in (r.get("final") or {}).items())
                 extra = ""
                 if "set" in r and r["set"][0] is not None:
-                    extra = (f"; set C {r['set'][0]:.3g}..{r['set'][1]:.3g}, D {r['set'][2]:.3g}..{r['set'][3]:.3g}"
-                             f", covers {100 * r['set_covers_truth']:.0f} % of the true band")
+                    extra = (
+                        f"; set C {r['set'][0]:.3g}..{r['set'][1]:.3g}, D {r['set'][2]:.3g}..{r['set'][3]:.3g}"
+                        f", covers {100 * r['set_covers_truth']:.0f} % of the true band"
+                    )
                 if math.isfinite(r.get("measured_sd", math.nan)):
                     extra += f"; measured sd {r['measured_sd']:.2f}"
                 if r.get("note") and m != "chain":
                     extra += f"; {r['note']}"
-                print(f"seed {s:>2} {m:<16} runs {r['runs']:>3} confirmed {str(r['confirmed']):<5} "
-                      f"true RE {100 * r['true_re']:.2f} % final {fin} ({r['elapsed']:.1f} s){extra}", flush=True)
-    print(f"\n### DEM runs to a confirmed RE <= 1 % (emulator, noise sd {args.noise:g} deg, {len(seeds)} seeds, "
-          f"batch {args.jobs}, calibrate budget {args.budget})\n")
-    print("| method | runs, median (range) | confirmed | true RE <= 1 % | confirmed and true RE <= 1 % "
-          "| runs when confirmed, median (range) | runs per confirmed | true RE %, median (max) |")
+                print(
+                    f"seed {s:>2} {m:<16} runs {r['runs']:>3} confirmed {str(r['confirmed']):<5} "
+                    f"true RE {100 * r['true_re']:.2f} % final {fin} ({r['elapsed']:.1f} s){extra}",
+                    flush=True,
+                )
+    print(
+        f"\n### DEM runs to a confirmed RE <= 1 % (emulator, noise sd {args.noise:g} deg, {len(seeds)} seeds, "
+        f"batch {args.jobs}, calibrate budget {args.budget})\n"
+    )
+    print(
+        "| method | runs, median (range) | confirmed | true RE <= 1 % | confirmed and true RE <= 1 % "
+        "| runs when confirmed, median (range) | runs per confirmed | true RE %, median (max) |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     per_conf: dict[str, float] = {}
     for m in methods:
@@ -571,9 +668,11 @@ def main() -> None:
         both = [r for r in conf if r["true_re"] <= TOL]
         tre = [100 * r["true_re"] for r in rs if math.isfinite(r["true_re"])]
         per_conf[m] = sum(runs) / len(conf) if conf else math.inf
-        print(f"| {LABELS[m]} | {_stats(runs)} | {len(conf)}/{len(rs)} | {len(ok)}/{len(rs)} | {len(both)}/{len(rs)} | "
-              f"{_stats([r['runs'] for r in conf])} | {per_conf[m]:.0f} | "
-              f"{(f'{statistics.median(tre):.2f} ({max(tre):.2f})') if tre else '-'} |")
+        print(
+            f"| {LABELS[m]} | {_stats(runs)} | {len(conf)}/{len(rs)} | {len(ok)}/{len(rs)} | {len(both)}/{len(rs)} | "
+            f"{_stats([r['runs'] for r in conf])} | {per_conf[m]:.0f} | "
+            f"{(f'{statistics.median(tre):.2f} ({max(tre):.2f})') if tre else '-'} |"
+        )
     if "chain" in res:
         nc = sum(r["confirmed"] for r in res["chain"])
         for m in methods:
@@ -582,18 +681,25 @@ def main() -> None:
             nm = sum(r["confirmed"] for r in res[m])
             if nc and nm:
                 med = statistics.median([r["runs"] for r in res[m] if r["confirmed"]]) / statistics.median(
-                    [r["runs"] for r in res["chain"] if r["confirmed"]])
-                print(f"{m} / chain: median runs of confirmed calibrations {100 * med:.0f} %, runs per confirmed "
-                      f"calibration {100 * per_conf[m] / per_conf['chain']:.0f} %")
+                    [r["runs"] for r in res["chain"] if r["confirmed"]]
+                )
+                print(
+                    f"{m} / chain: median runs of confirmed calibrations {100 * med:.0f} %, runs per confirmed "
+                    f"calibration {100 * per_conf[m] / per_conf['chain']:.0f} %"
+                )
             else:
-                print(f"{m} / chain: not defined: {m} confirmed {nm} of {len(res[m])}, the chain {nc} of "
-                      f"{len(res['chain'])}")
+                print(
+                    f"{m} / chain: not defined: {m} confirmed {nm} of {len(res[m])}, the chain {nc} of "
+                    f"{len(res['chain'])}"
+                )
     for m in ("calibrate", "calibrate_fitted"):
         if m in res and res[m]:
             cov = [r["set_covers_truth"] for r in res[m] if math.isfinite(r.get("set_covers_truth", math.nan))]
             if cov:
-                print(f"{m}: the reported 95 % solution set covers a median {100 * statistics.median(cov):.0f} % "
-                      f"(min {100 * min(cov):.0f} %) of the true 1 % band")
+                print(
+                    f"{m}: the reported 95 % solution set covers a median {100 * statistics.median(cov):.0f} % "
+                    f"(min {100 * min(cov):.0f} %) of the true 1 % band"
+                )
     for n in sorted(notes):
         print(f"note: {n}")
     print(f"elapsed {time.time() - t0:.0f} s; load average at end: {_load()}")

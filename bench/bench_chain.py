@@ -31,9 +31,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from rkbcal.case import load_case
+from rkbcal.run import engine, jobs
 from rkbcal.stats import designs
-from rkbcal.run import engine, jobs  # noqa: E402
-from rkbcal.case import load_case  # noqa: E402
 
 RKBCAL = str(Path(sys.executable).with_name("rkbcal"))
 
@@ -56,18 +56,22 @@ def smoke(jobs_n: int, keep: str | None) -> None:
     rows.append(("screen", el))
     sig = [ln for ln in out.splitlines() if ln.startswith("significant")]
     force = [] if sig and sig[0].count(",") >= 1 else ["--factors", "C,D"]
-    el, out = _stage(["ascent", "--workdir", str(w), "--repeats", "1", "--jobs", str(jobs_n), "--steps", "3",
-                      "--quiet", *force])
+    el, out = _stage(
+        ["ascent", "--workdir", str(w), "--repeats", "1", "--jobs", str(jobs_n), "--steps", "3", "--quiet", *force]
+    )
     rows.append(("ascent", el))
-    el, out = _stage(["ccd", "--workdir", str(w), "--repeats", "1", "--jobs", str(jobs_n), "--center-points", "2",
-                      "--quiet"])
+    el, out = _stage(
+        ["ccd", "--workdir", str(w), "--repeats", "1", "--jobs", str(jobs_n), "--center-points", "2", "--quiet"]
+    )
     rows.append(("ccd", el))
     total = time.time() - started
 
     import pandas as pd
 
     print(f"\n### Smoke chain (cases/smoke.toml, 1 repeat, --jobs {jobs_n}, {os.cpu_count()} cores)\n")
-    print("| stage | simulations | distinct new | engine wall s (sum, new) | engine wall s (median) | stage elapsed s |")
+    print(
+        "| stage | simulations | distinct new | engine wall s (sum, new) | engine wall s (median) | stage elapsed s |"
+    )
     print("|---|---:|---:|---:|---:|---:|")
     n_all = fresh_all = 0
     seen: set[str] = set()
@@ -82,8 +86,9 @@ def smoke(jobs_n: int, keep: str | None) -> None:
         n_all += len(runs)
         fresh_all += fresh
         print(f"| {stage} | {len(runs)} | {fresh} | {wall.sum():.0f} | {wall.median():.1f} | {el:.0f} |")
-    print(f"| **total** | {n_all} | {fresh_all} | {sum(walls):.0f} | {statistics.median(walls):.1f} | "
-          f"**{total:.0f}** |")
+    print(
+        f"| **total** | {n_all} | {fresh_all} | {sum(walls):.0f} | {statistics.median(walls):.1f} | **{total:.0f}** |"
+    )
     model = json.loads((w / "ccd" / "model.json").read_text())
     st = model["statistics"]
     region = ", ".join(f"{r['symbol']} {r['low']:.4g}..{r['high']:.4g}" for r in model["region"])
@@ -106,8 +111,10 @@ def _measured_single_run(case, source: Path | None, measure: bool, single: float
         if walls:
             return statistics.median(walls), f"median of {len(walls)} finished run(s) in {source}"
     if not measure:
-        sys.exit(f"no finished {case.name} run found in {source}; pass --single-run SECONDS, or --measure "
-                 f"to run one now (tens of minutes)")
+        sys.exit(
+            f"no finished {case.name} run found in {source}; pass --single-run SECONDS, or --measure "
+            f"to run one now (tens of minutes)"
+        )
     with tempfile.TemporaryDirectory() as tmp:
         r = jobs.run_job(case, case.defaults(), 0, tmp)
     if r["status"] != jobs.VALID:
@@ -125,14 +132,20 @@ def paper(single: float | None, source: str | None, measure: bool) -> None:
     fmap = {f.symbol: f for f in fs}
     held = {f.symbol: f.default for f in case.factors}
     path = designs.ascent_path({"C": -8.76, "D": -4.29}, [fmap["C"], fmap["D"]], step=0.1, n_steps=7)
-    ccd_fs = [designs.Factor("C", "static_friction_pp", 0.1, 0.16), designs.Factor("D", "rolling_friction_pp", 0.02, 0.04)]
+    ccd_fs = [
+        designs.Factor("C", "static_friction_pp", 0.1, 0.16),
+        designs.Factor("D", "rolling_friction_pp", 0.02, 0.04),
+    ]
     ccd = designs.central_composite(ccd_fs, center_points=5)
 
     def ids(frame, symbols):
         out, seen = [], {}
         for _, row in frame.iterrows():
-            point = {**held, **{s: float(row[s]) for s in symbols}} if symbols != "all" else \
-                {f.symbol: float(row[f.symbol]) for f in fs}
+            point = (
+                {**held, **{s: float(row[s]) for s in symbols}}
+                if symbols != "all"
+                else {f.symbol: float(row[f.symbol]) for f in fs}
+            )
             point = {s: float(f"{v:.12g}") for s, v in point.items()}  # as stages.tidy_natural
             key = tuple(sorted(point.items()))
             occ = seen.get(key, 0)

@@ -30,12 +30,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rkbcal import pile  # noqa: E402
+from rkbcal import pile
 
 VIEWS = (4, 8, 16, 32, 64, 90, 128, 180)
 
@@ -43,8 +41,7 @@ VIEWS = (4, 8, 16, 32, 64, 90, 128, 180)
 def load_estimator(path: str | None):
     if not path:
         return pile
-    spec = importlib.util.spec_from_file_location("rkbcal._pile_other", path,
-                                                  submodule_search_locations=None)
+    spec = importlib.util.spec_from_file_location("rkbcal._pile_other", path, submodule_search_locations=None)
     mod = importlib.util.module_from_spec(spec)
     mod.__package__ = "rkbcal"  # its relative imports (.errors, .limits) resolve to this checkout
     sys.modules[spec.name] = mod  # dataclasses look their module up there
@@ -56,8 +53,10 @@ def real_piles(n: int):
     """Every k-th final dump of the instrument study, so each geometry is represented."""
     dumps = sorted((ROOT / "work-instrument" / "jobs").glob("*/post/final.dump"))
     if not dumps:
-        sys.exit("no final dumps under work-instrument/jobs (see docs/instrument.md: bench_instrument.py restore "
-                 "keeps records only; the dumps come from `run`)")
+        sys.exit(
+            "no final dumps under work-instrument/jobs (see docs/instrument.md: bench_instrument.py restore "
+            "keeps records only; the dumps come from `run`)"
+        )
     step = max(1, len(dumps) // n)
     return [(d.parent.parent.name, pile.read_dump(d).atoms) for d in dumps[::step][:n]]
 
@@ -88,8 +87,10 @@ def rotation(n_piles: int, turns: int, module: str | None, views=VIEWS) -> None:
             sds.append(statistics.stdev(vals))
             means.append(statistics.fmean(vals))
         pooled = math.sqrt(statistics.fmean([s * s for s in sds]))
-        print(f"| {nv} | {pooled:.3f} | {max(sds):.3f} | {statistics.fmean(means):.2f} | {statistics.median(cost):.0f} |",
-              flush=True)
+        print(
+            f"| {nv} | {pooled:.3f} | {max(sds):.3f} | {statistics.fmean(means):.2f} | {statistics.median(cost):.0f} |",
+            flush=True,
+        )
 
 
 def bias(seeds: int, radius: float, kinds, angles, module: str | None, rows_out: str | None = None) -> None:
@@ -107,18 +108,25 @@ def bias(seeds: int, radius: float, kinds, angles, module: str | None, rows_out:
     took = time.perf_counter() - t0
     if rows_out:
         Path(rows_out).write_text(json.dumps(rows))
-    print(f"estimator: {module or 'rkbcal/pile.py'}; radius {radius * 1e3:.0f} mm, {seeds} seeds, "
-          f"{took / max(1, len(rows)):.1f} s per pile")
-    print("| pile | angle ° | compared | beans | true ° | mean error ° | 95 % CI ± | per-pile sd ° | "
-          "largest \|error\| ° | bound met |")
+    print(
+        f"estimator: {module or 'rkbcal/pile.py'}; radius {radius * 1e3:.0f} mm, {seeds} seeds, "
+        f"{took / max(1, len(rows)):.1f} s per pile"
+    )
+    print(
+        "| pile | angle ° | compared | beans | true ° | mean error ° | 95 % CI ± | per-pile sd ° | "
+        r"largest \|error\| ° | bound met |"
+    )
     print("|---|---:|---|---:|---:|---:|---:|---:|---:|---|")
     worst = 0.0
     for g in synthetic.summarise(rows):
         ok = abs(g["mean_error"]) + g["ci"] <= 0.2
         worst = max(worst, abs(g["mean_error"]) + g["ci"])
-        print(f"| {g['kind']} | {g['angle']:.0f} | {g['what']} | {g['n_beans']:.0f} | {g['true']:.2f} | "
-              f"{g['mean_error']:+.3f} | {g['ci']:.3f} | {g['sd']:.3f} | {g['max_abs']:.2f} | "
-              f"{'yes' if ok else 'NO'} |", flush=True)
+        print(
+            f"| {g['kind']} | {g['angle']:.0f} | {g['what']} | {g['n_beans']:.0f} | {g['true']:.2f} | "
+            f"{g['mean_error']:+.3f} | {g['ci']:.3f} | {g['sd']:.3f} | {g['max_abs']:.2f} | "
+            f"{'yes' if ok else 'NO'} |",
+            flush=True,
+        )
     print(f"\nlargest |mean error| + CI: {worst:.3f}° over {len(rows)} readings")
 
 
@@ -134,8 +142,12 @@ def main(argv=None) -> None:
     ap.add_argument("--kinds", default="sharp,truncated,round,off-axis,unequal")
     ap.add_argument("--angles", default="15,22,30,38,45")
     ap.add_argument("--rows", help="write every reading to this JSON file")
-    ap.add_argument("--view-slab", type=float, default=None,
-                    help="side-view arc width in sphere diameters (pile.VIEW_SLAB_DIAMETERS; 0: photograph silhouette)")
+    ap.add_argument(
+        "--view-slab",
+        type=float,
+        default=None,
+        help="side-view arc width in sphere diameters (pile.VIEW_SLAB_DIAMETERS; 0: photograph silhouette)",
+    )
     a = ap.parse_args(argv)
     if a.view_slab is not None:
         load_estimator(a.module).VIEW_SLAB_DIAMETERS = a.view_slab
@@ -144,8 +156,14 @@ def main(argv=None) -> None:
     else:
         from rkbcal import synthetic
 
-        bias(a.seeds, a.radius or synthetic.RADIUS, a.kinds.split(","), tuple(float(v) for v in a.angles.split(",")),
-             a.module, a.rows)
+        bias(
+            a.seeds,
+            a.radius or synthetic.RADIUS,
+            a.kinds.split(","),
+            tuple(float(v) for v in a.angles.split(",")),
+            a.module,
+            a.rows,
+        )
 
 
 if __name__ == "__main__":

@@ -32,10 +32,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-import bench_chain  # noqa: E402
+import bench_chain
+
+from rkbcal import pipeline, report, testing
+from rkbcal.case import load_case
 from rkbcal.run import engine
-from rkbcal import pipeline, report, testing  # noqa: E402
-from rkbcal.case import load_case  # noqa: E402
 
 SMOKE = ROOT / "cases" / "smoke.toml"
 RKB = ROOT / "cases" / "rkb.toml"
@@ -60,19 +61,40 @@ def _stage_table(w: Path) -> None:
 def smoke(jobs_n: int, keep: str | None) -> None:
     w = Path(keep) if keep else Path(tempfile.mkdtemp(prefix="bench-full-run-"))
     t0 = time.perf_counter()
-    _, out = bench_chain._stage(["full-run", str(SMOKE), "--workdir", str(w), "--preset", "smoke", "--jobs",
-                                 str(jobs_n), "--lab", str(LAB), "--quiet"])
+    _, out = bench_chain._stage(
+        [
+            "full-run",
+            str(SMOKE),
+            "--workdir",
+            str(w),
+            "--preset",
+            "smoke",
+            "--jobs",
+            str(jobs_n),
+            "--lab",
+            str(LAB),
+            "--quiet",
+        ]
+    )
     elapsed = time.perf_counter() - t0
     c = report.cost(w)
     walls = [float(r["wall_time"]) for r in report.job_results(w).values() if r.get("wall_time")]
     print(f"\n### Smoke full run (cases/smoke.toml, preset smoke, --jobs {jobs_n}, {os.cpu_count()} cores)\n")
     _stage_table(w)
-    print(f"\ntotal: {c['distinct_jobs']} distinct simulations, engine wall {sum(walls):.0f} s (median "
-          f"{statistics.median(walls):.1f} s per run), {c['cpu_hours']:.3f} CPU-hours; full run wall time "
-          f"**{elapsed:.0f} s** ({elapsed / 60:.1f} min)")
+    print(
+        f"\ntotal: {c['distinct_jobs']} distinct simulations, engine wall {sum(walls):.0f} s (median "
+        f"{statistics.median(walls):.1f} s per run), {c['cpu_hours']:.3f} CPU-hours; full run wall time "
+        f"**{elapsed:.0f} s** ({elapsed / 60:.1f} min)"
+    )
     for line in out.splitlines():
-        if line.split(":")[0] in ("Screening", "Steepest ascent", "Response surface (CCD)", "Optimisation",
-                                  "Validation", "report"):
+        if line.split(":")[0] in (
+            "Screening",
+            "Steepest ascent",
+            "Response surface (CCD)",
+            "Optimisation",
+            "Validation",
+            "report",
+        ):
             print(f"- {line}")
     print(f"\nwork directory: {w}")
 
@@ -88,8 +110,10 @@ class _PaperLikeEngine(testing.SyntheticEngine):
         self.factors = {f.name: f for f in case.factors}
 
     def respond(self, case, spec, seed, job_dir):
-        coded = {self.factors[n].symbol: (v - self.factors[n].centre) / self.factors[n].half_range
-                 for n, v in spec.params["point"].items()}
+        coded = {
+            self.factors[n].symbol: (v - self.factors[n].centre) / self.factors[n].half_range
+            for n, v in spec.params["point"].items()
+        }
         y = 29.74 + 1.5 * math.sin(1.7 * seed + 3.0 * sum(coded.values()))
         y += sum(c * coded[s] for s, c in self.COEF.items())
         return {"repose_angle": y, "mpi_ranks": 1}
@@ -99,30 +123,41 @@ def paper_counts() -> tuple[list[dict], int, dict]:
     """Distinct simulations per stage of the paper preset on cases/rkb.toml (synthetic engine)."""
     case = load_case(RKB)
     with testing.installed(_PaperLikeEngine(case)), tempfile.TemporaryDirectory() as tmp:
-        out = pipeline.full_run(tmp, RKB, preset="paper", stage_options={"optimize_seeds": 1,
-                                                                         "optimize_iterations": 100})
-        rows = [{"stage": s.stage, "simulations": s.simulations, "new": s.new_jobs} for s in out.stages
-                if s.stage not in ("lab", "optimize")]
+        out = pipeline.full_run(
+            tmp, RKB, preset="paper", stage_options={"optimize_seeds": 1, "optimize_iterations": 100}
+        )
+        rows = [
+            {"stage": s.stage, "simulations": s.simulations, "new": s.new_jobs}
+            for s in out.stages
+            if s.stage not in ("lab", "optimize")
+        ]
         return rows, out.simulations, dict(out.decisions)
 
 
 def paper(single: float | None, source: str | None, measure: bool, jobs_n: int) -> None:
     case = load_case(RKB)
     rows, total, decisions = paper_counts()
-    t1, how = bench_chain._measured_single_run(case, Path(source) if source else ROOT / "work-bench", measure,
-                                               single)
+    t1, how = bench_chain._measured_single_run(case, Path(source) if source else ROOT / "work-bench", measure, single)
     print(f"\n### make full-run CASE=cases/rkb.toml ({case.process.bean_count} beans, preset paper), estimated\n")
-    print(f"single run: {t1:.0f} s wall on 1 core ({how}); ascent factors of the synthetic screening: "
-          f"{', '.join(decisions['ascent_factors'])}\n")
+    print(
+        f"single run: {t1:.0f} s wall on 1 core ({how}); ascent factors of the synthetic screening: "
+        f"{', '.join(decisions['ascent_factors'])}\n"
+    )
     print(f"| stage | simulations | distinct (new) | est. wall h, 1 job | est. wall h, {jobs_n} jobs |")
     print("|---|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['stage']} | {r['simulations']} | {r['new']} | {r['new'] * t1 / 3600:.1f} | "
-              f"{r['new'] * t1 / 3600 / jobs_n:.1f} |")
-    print(f"| **total** | {sum(r['simulations'] for r in rows)} | {total} | **{total * t1 / 3600:.1f}** | "
-          f"**{total * t1 / 3600 / jobs_n:.1f}** |")
-    print(f"\nCPU-hours: about {total * t1 / 3600:.0f} (1 rank per run); optimize adds seconds. "
-          f"({jobs_n} jobs assumes {jobs_n} free cores; a loaded machine is slower.)")
+        print(
+            f"| {r['stage']} | {r['simulations']} | {r['new']} | {r['new'] * t1 / 3600:.1f} | "
+            f"{r['new'] * t1 / 3600 / jobs_n:.1f} |"
+        )
+    print(
+        f"| **total** | {sum(r['simulations'] for r in rows)} | {total} | **{total * t1 / 3600:.1f}** | "
+        f"**{total * t1 / 3600 / jobs_n:.1f}** |"
+    )
+    print(
+        f"\nCPU-hours: about {total * t1 / 3600:.0f} (1 rank per run); optimize adds seconds. "
+        f"({jobs_n} jobs assumes {jobs_n} free cores; a loaded machine is slower.)"
+    )
 
 
 if __name__ == "__main__":

@@ -35,11 +35,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rkbcal import rolling  # noqa: E402
+from rkbcal import (
+    pile,
+    rolling,
+)
+from rkbcal.case import load_case
 from rkbcal.run import jobs, spindown
-from rkbcal import pile  # noqa: E402
-from rkbcal.case import load_case  # noqa: E402
-from rkbcal.util import atomic_write_text  # noqa: E402
+from rkbcal.util import atomic_write_text
 
 BASE = ROOT / "cases" / "rkb.toml"
 RECORDS = ROOT / "docs" / "data" / "instrument" / "runs.csv"
@@ -50,8 +52,13 @@ SEEDS = tuple(range(8))
 
 def geom(n: int, d_mm: float, h_mm: float, **extra) -> dict:
     # cdt was the default when the study ran; pinned so that the records keep their job ids
-    return {"process.bean_count": n, "geometry.cylinder_diameter": d_mm / 1e3,
-            "geometry.cylinder_height": h_mm / 1e3, "contact.rolling_model": "cdt", **extra}
+    return {
+        "process.bean_count": n,
+        "geometry.cylinder_diameter": d_mm / 1e3,
+        "geometry.cylinder_height": h_mm / 1e3,
+        "contact.rolling_model": "cdt",
+        **extra,
+    }
 
 
 # name -> overrides of cases/rkb.toml. The N*-D* series at a fill height of about 2.2 tube
@@ -68,8 +75,12 @@ VARIANTS = {
     "N2000-D95": geom(2000, 95, 350),
 }
 GROUPS = {
-    "model": [("N500-D60", SEEDS), ("N500-D60-epsd2", SEEDS),
-              ("N500-D60-Dhigh", (0, 1)), ("N500-D60-epsd2-Dhigh", (0, 1))],
+    "model": [
+        ("N500-D60", SEEDS),
+        ("N500-D60-epsd2", SEEDS),
+        ("N500-D60-Dhigh", (0, 1)),
+        ("N500-D60-epsd2-Dhigh", (0, 1)),
+    ],
     "geometry": [("N500-D80", SEEDS), ("N250-D60", SEEDS), ("N250-D48", SEEDS), ("N1000-D76", SEEDS)],
     "large": [("N2000-D95", SEEDS)],
 }
@@ -91,8 +102,11 @@ def run(groups, workdir: Path, workers: int) -> None:
         futs = [pool.submit(one, n, s) for n, s in tasks]
         for f in as_completed(futs):
             name, seed, r = f.result()
-            print(f"{name} seed {seed}: {r['status']} {r.get('repose_angle') or float('nan'):.2f} deg, "
-                  f"{r['wall_time']:.0f} s wall{' (cached)' if r.get('cached') else ''}", flush=True)
+            print(
+                f"{name} seed {seed}: {r['status']} {r.get('repose_angle') or float('nan'):.2f} deg, "
+                f"{r['wall_time']:.0f} s wall{' (cached)' if r.get('cached') else ''}",
+                flush=True,
+            )
 
 
 def analyse(workdir: Path, views: int) -> list[dict]:
@@ -118,11 +132,20 @@ def analyse(workdir: Path, views: int) -> list[dict]:
         if cache.is_file():
             row = json.loads(cache.read_text())
         else:
-            row = {"variant": name, "seed": seed, "job_id": jd.name, "status": res["status"],
-                   "angle_4views": res.get("repose_angle"), "sim_time": res.get("sim_time"),
-                   "wall_time": res.get("wall_time"), "cpu_time": res.get("cpu_time"),
-                   "stop_reason": res.get("stop_reason"), "ke_final": res.get("ke_final"),
-                   "beans": res.get("bean_count"), "beans_lost": res.get("beans_lost")}
+            row = {
+                "variant": name,
+                "seed": seed,
+                "job_id": jd.name,
+                "status": res["status"],
+                "angle_4views": res.get("repose_angle"),
+                "sim_time": res.get("sim_time"),
+                "wall_time": res.get("wall_time"),
+                "cpu_time": res.get("cpu_time"),
+                "stop_reason": res.get("stop_reason"),
+                "ke_final": res.get("ke_final"),
+                "beans": res.get("bean_count"),
+                "beans_lost": res.get("beans_lost"),
+            }
             dump = jd / jobs.FINAL_DUMP
             if dump.is_file():
                 atoms = pile.read_dump(dump).atoms
@@ -130,21 +153,54 @@ def analyse(workdir: Path, views: int) -> list[dict]:
                 s, n = pile.alignment(atoms)
                 lefts = [f.angle for f in a.flanks if f.side == "left"]
                 rights = [f.angle for f in a.flanks if f.side == "right"]
-                row.update({"angle": a.mean, "angle_left": float(np.mean(lefts)), "angle_right": float(np.mean(rights)),
-                            "flank_sd": a.std, "radial": a.radial, "r2": a.r2, "apex_mm": 1e3 * a.apex_height,
-                            "flank_height_mm": 1e3 * (a.fit_heights[1] - a.fit_heights[0]),
-                            "plateau_mm": 1e3 * a.plateau_radius,
-                            "points_per_flank": float(np.mean([f.n_points for f in a.flanks])),
-                            "alignment_S": s, "alignment_n": n})
+                row.update(
+                    {
+                        "angle": a.mean,
+                        "angle_left": float(np.mean(lefts)),
+                        "angle_right": float(np.mean(rights)),
+                        "flank_sd": a.std,
+                        "radial": a.radial,
+                        "r2": a.r2,
+                        "apex_mm": 1e3 * a.apex_height,
+                        "flank_height_mm": 1e3 * (a.fit_heights[1] - a.fit_heights[0]),
+                        "plateau_mm": 1e3 * a.plateau_radius,
+                        "points_per_flank": float(np.mean([f.n_points for f in a.flanks])),
+                        "alignment_S": s,
+                        "alignment_n": n,
+                    }
+                )
             atomic_write_text(cache, json.dumps(row))
         rows.append(row)
     rows.sort(key=lambda r: (list(VARIANTS).index(r["variant"]), r["seed"]))
     return rows
 
 
-COLUMNS = ["variant", "seed", "job_id", "status", "angle", "angle_left", "angle_right", "angle_4views", "flank_sd",
-           "radial", "r2", "apex_mm", "flank_height_mm", "plateau_mm", "points_per_flank", "alignment_S",
-           "alignment_n", "sim_time", "wall_time", "cpu_time", "stop_reason", "ke_final", "beans", "beans_lost"]
+COLUMNS = [
+    "variant",
+    "seed",
+    "job_id",
+    "status",
+    "angle",
+    "angle_left",
+    "angle_right",
+    "angle_4views",
+    "flank_sd",
+    "radial",
+    "r2",
+    "apex_mm",
+    "flank_height_mm",
+    "plateau_mm",
+    "points_per_flank",
+    "alignment_S",
+    "alignment_n",
+    "sim_time",
+    "wall_time",
+    "cpu_time",
+    "stop_reason",
+    "ke_final",
+    "beans",
+    "beans_lost",
+]
 
 
 def write_records(rows: list[dict]) -> None:
@@ -173,8 +229,10 @@ def summary(vals: list[float]) -> tuple[float, float, float, float, float]:
 
 
 def table(rows: list[dict]) -> None:
-    print("\n| variant | runs ok | mean angle ° (95 % CI) | per-run sd ° (95 % CI) | SE ° | radial ° | "
-          "flank height mm | points/flank | S | sim s | wall s | CPU s | stop | SE in 1 CPU-h ° |")
+    print(
+        "\n| variant | runs ok | mean angle ° (95 % CI) | per-run sd ° (95 % CI) | SE ° | radial ° | "
+        "flank height mm | points/flank | S | sim s | wall s | CPU s | stop | SE in 1 CPU-h ° |"
+    )
     print("|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|")
     for name in VARIANTS:
         rs = [r for r in rows if r["variant"] == name]
@@ -182,20 +240,26 @@ def table(rows: list[dict]) -> None:
             continue
         ok = [r for r in rs if r["status"] == "ok" and r.get("angle") is not None]
         if not ok:
-            print(f"| {name} | 0/{len(rs)} | | | | | | | | | | | {', '.join(sorted({str(r['status']) for r in rs}))} | |")
+            print(
+                f"| {name} | 0/{len(rs)} | | | | | | | | | | | {', '.join(sorted({str(r['status']) for r in rs}))} | |"
+            )
             continue
         m, sd, half, lo, hi = summary([r["angle"] for r in ok])
         se = sd / math.sqrt(len(ok)) if len(ok) > 1 else float("nan")
-        mean = lambda k: statistics.fmean(r[k] for r in ok if r.get(k) is not None)  # noqa: E731
+        mean = lambda k, ok=ok: statistics.fmean(r[k] for r in ok if r.get(k) is not None)  # noqa: E731
         cpu = mean("cpu_time") if any(r.get("cpu_time") for r in ok) else mean("wall_time")
-        stops = ", ".join(f"{k} {sum(1 for r in rs if r.get('stop_reason') == k)}"
-                          for k in sorted({str(r.get("stop_reason")) for r in rs}))
+        stops = ", ".join(
+            f"{k} {sum(1 for r in rs if r.get('stop_reason') == k)}"
+            for k in sorted({str(r.get("stop_reason")) for r in rs})
+        )
         # precision per cost: the SE a budget of one CPU-hour buys, sqrt(sd^2 * CPU-h per run)
-        eff = math.sqrt(sd ** 2 * cpu / 3600.0) if len(ok) > 1 else float("nan")
-        print(f"| {name} | {len(ok)}/{len(rs)} | {m:.2f} ({m - half:.2f}–{m + half:.2f}) | {sd:.2f} ({lo:.2f}–{hi:.2f}) "
-              f"| {se:.2f} | {mean('radial'):.2f} | {mean('flank_height_mm'):.0f} | {mean('points_per_flank'):.1f} | "
-              f"{mean('alignment_S'):.3f} | {mean('sim_time'):.2f} | {mean('wall_time'):.0f} | {cpu:.0f} | {stops} "
-              f"| {eff:.3f} |")
+        eff = math.sqrt(sd**2 * cpu / 3600.0) if len(ok) > 1 else float("nan")
+        print(
+            f"| {name} | {len(ok)}/{len(rs)} | {m:.2f} ({m - half:.2f}–{m + half:.2f}) | {sd:.2f} ({lo:.2f}–{hi:.2f}) "
+            f"| {se:.2f} | {mean('radial'):.2f} | {mean('flank_height_mm'):.0f} | {mean('points_per_flank'):.1f} | "
+            f"{mean('alignment_S'):.3f} | {mean('sim_time'):.2f} | {mean('wall_time'):.0f} | {cpu:.0f} | {stops} "
+            f"| {eff:.3f} |"
+        )
     # bean count at a fixed fill ratio: does the mean still move?
     series = [n for n in SERIES if any(r["variant"] == n and r["status"] == "ok" for r in rows)]
     if len(series) > 1:
@@ -204,8 +268,10 @@ def table(rows: list[dict]) -> None:
         stats_of = {}
         for n in series:
             vals = [r["angle"] for r in rows if r["variant"] == n and r["status"] == "ok"]
-            stats_of[n] = (statistics.fmean(vals), statistics.stdev(vals) / math.sqrt(len(vals)) if len(vals) > 1
-                           else float("nan"))
+            stats_of[n] = (
+                statistics.fmean(vals),
+                statistics.stdev(vals) / math.sqrt(len(vals)) if len(vals) > 1 else float("nan"),
+            )
         for a, b in zip(series, series[1:]):
             d = stats_of[b][0] - stats_of[a][0]
             se = math.hypot(stats_of[a][1], stats_of[b][1])
@@ -224,8 +290,10 @@ def rolling_table() -> None:
             for partner in (None, r, 2 * r):
                 d = spindown.spin_down(Path(tmp, f"{model}-{partner}"), model=model, radius=r, partner_radius=partner)
                 radii = f"{r * 1e3:g} on wall" if partner is None else f"{r * 1e3:g} on {partner * 1e3:g}"
-                print(f"| {model} | {d.partner} | {radii} | {d.alpha:.1f} | {d.lever * 1e3:.4f} | "
-                      f"{d.expected * 1e3:.4f} | {d.lever / d.expected:.4f} |")
+                print(
+                    f"| {model} | {d.partner} | {radii} | {d.alpha:.1f} | {d.lever * 1e3:.4f} | "
+                    f"{d.expected * 1e3:.4f} | {d.lever / d.expected:.4f} |"
+                )
     case = load_case(BASE)
     for lever in rolling.LEVERS:
         s = rolling.rolling_scale(case.bean.spheres, "edem", lever)

@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rkbcal.stats.optimizers import OPTIMIZERS  # noqa: E402
+from rkbcal.stats.optimizers import OPTIMIZERS
 
 MEASURED_RPA = 22.1
 CODED_BOX = [(-1.414, 1.414), (-1.414, 1.414)]

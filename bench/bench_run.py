@@ -20,16 +20,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rkbcal.run import engine, jobs  # noqa: E402
-from rkbcal.case import load_case  # noqa: E402
+from rkbcal.case import load_case
+from rkbcal.run import engine, jobs
 
 RKBCAL = str(Path(sys.executable).with_name("rkbcal"))
 
 
 def _timed(argv, cwd):
     t = time.perf_counter()
-    subprocess.run(argv, cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                   stdin=subprocess.DEVNULL)
+    subprocess.run(
+        argv, cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL
+    )
     return time.perf_counter() - t
 
 
@@ -71,8 +72,10 @@ def moment(seeds=(0, 1, 2), case_path: str = "cases/smoke.toml"):
     print("| stop | seed | status | simulated s | wall s | repose angle deg | KE at stop J |")
     print("|---|---:|---|---:|---:|---:|---:|")
     for label, seed, r in rows:
-        print(f"| {label} | {seed} | {r['status']} | {r['sim_time']:.2f} | {r['wall_time']:.1f} | "
-              f"{r['repose_angle']:.2f} | {r['ke_final']:.2e} |")
+        print(
+            f"| {label} | {seed} | {r['status']} | {r['sim_time']:.2f} | {r['wall_time']:.1f} | "
+            f"{r['repose_angle']:.2f} | {r['ke_final']:.2e} |"
+        )
     for what in ("sim_time", "wall_time"):
         a = statistics.mean(r[what] for lab, _, r in rows if lab == "adaptive")
         f = statistics.mean(r[what] for lab, _, r in rows if lab != "adaptive")
@@ -90,15 +93,19 @@ def rkb(case_path: str = "cases/rkb.toml", ranks=(1, 2), workdir: str = "work-be
         r = jobs.run_job(case, case.defaults(), 0, ROOT / workdir, ranks=k)
         rows.append((k, r))
     print(f"\n### One `{case_path}` run ({case.process.bean_count} beans) on 1 and 2 MPI ranks\n")
-    print("| ranks | status | beans | lost | simulated s | wall s | peak RSS per rank MB | peak RSS all ranks MB "
-          "| repose angle deg (L / R / sd) | cached |")
+    print(
+        "| ranks | status | beans | lost | simulated s | wall s | peak RSS per rank MB | peak RSS all ranks MB "
+        "| repose angle deg (L / R / sd) | cached |"
+    )
     print("|---:|---|---:|---:|---:|---:|---:|---:|---|---|")
     for k, r in rows:
-        print(f"| {k} | {r['status']} | {r['bean_count']} | {r['beans_lost']} | {r['sim_time']:.2f} | "
-              f"{r['wall_time']:.0f} | {r['peak_memory_mb']:.0f} | {r['peak_memory_total_mb']:.0f} | "
-              f"{r['repose_angle']:.2f} "
-              f"({r['repose_angle_left']:.2f} / {r['repose_angle_right']:.2f} / {r['repose_angle_std']:.2f}) | "
-              f"{r['cached']} |")
+        print(
+            f"| {k} | {r['status']} | {r['bean_count']} | {r['beans_lost']} | {r['sim_time']:.2f} | "
+            f"{r['wall_time']:.0f} | {r['peak_memory_mb']:.0f} | {r['peak_memory_total_mb']:.0f} | "
+            f"{r['repose_angle']:.2f} "
+            f"({r['repose_angle_left']:.2f} / {r['repose_angle_right']:.2f} / {r['repose_angle_std']:.2f}) | "
+            f"{r['cached']} |"
+        )
     if len(rows) == 2:
         print(f"\nspeed-up 2 ranks = **{rows[0][1]['wall_time'] / rows[1][1]['wall_time']:.2f}x**")
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from rkbcal.stages.noise import mean_ci  # noqa: E402
+from rkbcal.stages.noise import mean_ci
 
 DEFAULT = ROOT / "docs" / "data" / "calibration-rkb" / "work-cal-rkb"
 
@@ -34,10 +34,19 @@ def jobs(directory: Path) -> list[dict]:
         except (OSError, ValueError):
             continue
         point = params.get("point") or {}
-        rows.append({"job_id": job.name, "C": point.get("static_friction_pp"), "D": point.get("rolling_friction_pp"),
-                     "seed": params.get("seed"), "status": result.get("status"),
-                     "angle": result.get("repose_angle"), "quality": result.get("repose_angle_quality", ""),
-                     "cpu": result.get("cpu_time") or math.nan, "wall": result.get("wall_time") or math.nan})
+        rows.append(
+            {
+                "job_id": job.name,
+                "C": point.get("static_friction_pp"),
+                "D": point.get("rolling_friction_pp"),
+                "seed": params.get("seed"),
+                "status": result.get("status"),
+                "angle": result.get("repose_angle"),
+                "quality": result.get("repose_angle_quality", ""),
+                "cpu": result.get("cpu_time") or math.nan,
+                "wall": result.get("wall_time") or math.nan,
+            }
+        )
     return rows
 
 
@@ -54,8 +63,10 @@ def main(argv=None) -> None:
     for r in sorted(rows, key=lambda r: (r["C"], r["D"], r["seed"])):
         by_point[(r["C"], r["D"])].append(r)
         angle = f"{r['angle']:.2f}" if isinstance(r["angle"], (int, float)) else r["status"]
-        print(f"| {r['C']:.5g} | {r['D']:.5g} | {r['seed']} | {angle} | {r['quality']} | {r['cpu']:.0f} | "
-              f"{r['wall']:.0f} | {r['job_id']} |")
+        print(
+            f"| {r['C']:.5g} | {r['D']:.5g} | {r['seed']} | {angle} | {r['quality']} | {r['cpu']:.0f} | "
+            f"{r['wall']:.0f} | {r['job_id']} |"
+        )
     print("\n| C | D | runs | mean ° | 95 % CI |")
     print("|---:|---:|---:|---:|---|")
     for (c, d), rs in sorted(by_point.items()):

@@ -61,17 +61,16 @@ import random
 import re
 import shutil
 import signal
-import stat
 import subprocess
 import sys
 import tempfile
 import time
-import tomllib
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import tomli_w
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 RKBCAL = str(ROOT / ".venv" / "bin" / "rkbcal")
@@ -84,11 +83,22 @@ TABLE6 = ROOT / "tests" / "data" / "paper" / "table6.csv"
 SEED = 14
 TIMEOUT = 60.0
 NO_ENGINE = "fuzz-no-engine/liggghts"
-CLASSES = ("HANG", "TRACEBACK", "EXIT", "MULTILINE", "UNNAMED", "PYWARN", "PARTIAL", "WRONG_ACCEPT",
-           "WRONG_REFUSE", "ENGINE")
+CLASSES = (
+    "HANG",
+    "TRACEBACK",
+    "EXIT",
+    "MULTILINE",
+    "UNNAMED",
+    "PYWARN",
+    "PARTIAL",
+    "WRONG_ACCEPT",
+    "WRONG_REFUSE",
+    "ENGINE",
+)
 
 
 # --------------------------------------------------------------------------- kinds
+
 
 @dataclass
 class Kind:
@@ -106,24 +116,60 @@ class Inline(dict):
 
 
 BAD_VALUES = {  # mutation -> value written into the TOML
-    "string": "fuzz", "bool": True, "list": [1.0, 2.0], "table": Inline(a=1), "empty": "",
-    "nan": math.nan, "inf": math.inf, "-inf": -math.inf, "negative": None, "zero": None,
-    "huge": 1e308, "tiny": 1e-308, "long-string": "x" * 10000, "newline-string": "two\nlines",
+    "string": "fuzz",
+    "bool": True,
+    "list": [1.0, 2.0],
+    "table": Inline(a=1),
+    "empty": "",
+    "nan": math.nan,
+    "inf": math.inf,
+    "-inf": -math.inf,
+    "negative": None,
+    "zero": None,
+    "huge": 1e308,
+    "tiny": 1e-308,
+    "long-string": "x" * 10000,
+    "newline-string": "two\nlines",
     "numeric-string": None,
 }
 BIG_INT = 10**20
 
 # Optional keys the README documents that the seed cases leave out.
-README_OPTIONAL = {"geometry": ["floor_radius"], "process": ["measurement_moment", "settle_ke_threshold",
-                                                             "fill_max_time", "settle_max_time"],
-                   "lab": ["tube_diameter", "tube_height", "bean_count", "fill_mass"]}
-REQUIRED = {"case.name", "bean.spheres_mm", "bean.density", "wall.poisson", "wall.shear_modulus",
-            "wall.density", "geometry.cylinder_diameter", "geometry.cylinder_height", "process.bean_count",
-            "process.lift_speed", "process.ke_threshold", "process.max_time", "case", "bean", "wall", "factors",
-            "geometry", "process"}
-FACTOR_KIND = {"poisson_bean": "poisson", "youngs_modulus_bean": "youngs", "static_friction_pp": "friction",
-               "rolling_friction_pp": "friction", "restitution_pp": "restitution", "static_friction_pw": "friction",
-               "rolling_friction_pw": "friction", "restitution_pw": "restitution"}
+README_OPTIONAL = {
+    "geometry": ["floor_radius"],
+    "process": ["measurement_moment", "settle_ke_threshold", "fill_max_time", "settle_max_time"],
+    "lab": ["tube_diameter", "tube_height", "bean_count", "fill_mass"],
+}
+REQUIRED = {
+    "case.name",
+    "bean.spheres_mm",
+    "bean.density",
+    "wall.poisson",
+    "wall.shear_modulus",
+    "wall.density",
+    "geometry.cylinder_diameter",
+    "geometry.cylinder_height",
+    "process.bean_count",
+    "process.lift_speed",
+    "process.ke_threshold",
+    "process.max_time",
+    "case",
+    "bean",
+    "wall",
+    "factors",
+    "geometry",
+    "process",
+}
+FACTOR_KIND = {
+    "poisson_bean": "poisson",
+    "youngs_modulus_bean": "youngs",
+    "static_friction_pp": "friction",
+    "rolling_friction_pp": "friction",
+    "restitution_pp": "restitution",
+    "static_friction_pw": "friction",
+    "rolling_friction_pw": "friction",
+    "restitution_pw": "restitution",
+}
 SYMBOLS = dict(zip("ABCDEFGH", FACTOR_KIND))
 
 
@@ -133,14 +179,14 @@ def sane(path: str, value, doc: dict) -> bool | None:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         return False
     v = float(value)
-    leaf = path.split(".")[-1]
     g = doc.get("geometry", {}) if isinstance(doc.get("geometry"), dict) else {}
     p = doc.get("process", {}) if isinstance(doc.get("process"), dict) else {}
     if path.startswith("factors."):
         name, key = path.split(".")[1:3]
         kind = FACTOR_KIND[name]
-        ok = {"poisson": 0 < v < 0.5, "youngs": 1e5 <= v <= 1e12, "friction": 0 <= v <= 10,
-              "restitution": 0 < v <= 1}[kind]
+        ok = {"poisson": 0 < v < 0.5, "youngs": 1e5 <= v <= 1e12, "friction": 0 <= v <= 10, "restitution": 0 < v <= 1}[
+            kind
+        ]
         if not ok:
             return False
         body = doc["factors"][name]
@@ -152,17 +198,29 @@ def sane(path: str, value, doc: dict) -> bool | None:
         return abs(v) <= 1000  # mm
     if path == "bean.spheres_mm[0][3]":
         return 0.01 <= v <= 1000  # mm
-    ints = {"geometry.wall_segments": (8, 720), "geometry.wall_rings": (1, 200), "process.bean_count": (1, 10**6),
-            "run.repeats": (1, 1000), "run.mpi_ranks": (1, 4096)}
+    ints = {
+        "geometry.wall_segments": (8, 720),
+        "geometry.wall_rings": (1, 200),
+        "process.bean_count": (1, 10**6),
+        "run.repeats": (1, 1000),
+        "run.mpi_ranks": (1, 4096),
+    }
     if path in ints:
         lo, hi = ints[path]
         return float(v).is_integer() and lo <= v <= hi
     table = {
-        "bean.density": (100, 1e5), "wall.shear_modulus": (1e6, 1e12),
-        "wall.density": (100, 1e5), "geometry.cylinder_diameter": (0.032, 10), "geometry.cylinder_height": (0.032, 10),
-        "process.lift_speed": (1e-4, 10), "process.max_time": (0.01, 86400), "process.fill_max_time": (0.01, 86400),
-        "process.check_interval": (1e-4, 86400), "numerics.timestep_fraction": (1e-4, 0.9999),
-        "numerics.ke_log_interval": (1e-4, 86400), "run.timeout": (1, 1e7),
+        "bean.density": (100, 1e5),
+        "wall.shear_modulus": (1e6, 1e12),
+        "wall.density": (100, 1e5),
+        "geometry.cylinder_diameter": (0.032, 10),
+        "geometry.cylinder_height": (0.032, 10),
+        "process.lift_speed": (1e-4, 10),
+        "process.max_time": (0.01, 86400),
+        "process.fill_max_time": (0.01, 86400),
+        "process.check_interval": (1e-4, 86400),
+        "numerics.timestep_fraction": (1e-4, 0.9999),
+        "numerics.ke_log_interval": (1e-4, 86400),
+        "run.timeout": (1, 1e7),
     }
     if path == "wall.poisson":  # cork's is about 0
         return None if 0 < v < 0.5 else False
@@ -212,7 +270,7 @@ def walk(doc, prefix=""):
 def case_kinds(case: Path, rng: random.Random) -> list[Kind]:
     base = tomllib.loads(case.read_text())
     for sec, keys in README_OPTIONAL.items():
-        for k in keys:
+        for _k in keys:
             base.setdefault(sec, {})
     kinds = []
     cname = case.name
@@ -249,29 +307,57 @@ def case_kinds(case: Path, rng: random.Random) -> list[Kind]:
             _prune(doc)
             expect = _case_expect(path, mut, orig, value, doc, base)
             leaf = path.split("[")[0].split(".")[-1]
-            kinds.append(Kind("case", f"{cname} {path} {mut}", ["check", "{T}/" + cname], expect,
-                              hints=(path.split("[")[0], leaf), mutation=f"{mut}",
-                              setup=[("write", cname, tomli_w.dumps(doc).encode())]))
+            kinds.append(
+                Kind(
+                    "case",
+                    f"{cname} {path} {mut}",
+                    ["check", "{T}/" + cname],
+                    expect,
+                    hints=(path.split("[")[0], leaf),
+                    mutation=f"{mut}",
+                    setup=[("write", cname, tomli_w.dumps(doc).encode())],
+                )
+            )
     for path, _, _ in [(p, c, k) for p, c, k in paths if isinstance(_get_path(base, p), dict)] + [("", None, None)]:
         doc = copy.deepcopy(base)
         target = _get_path(doc, path) if path else doc
         target["fuzz_extra"] = 1.0
         _prune(doc)
-        kinds.append(Kind("case", f"{cname} {path or '<top>'} unknown-key", ["check", "{T}/" + cname], "refuse",
-                          hints=("fuzz_extra",), mutation="unknown-key",
-                          setup=[("write", cname, tomli_w.dumps(doc).encode())]))
+        kinds.append(
+            Kind(
+                "case",
+                f"{cname} {path or '<top>'} unknown-key",
+                ["check", "{T}/" + cname],
+                "refuse",
+                hints=("fuzz_extra",),
+                mutation="unknown-key",
+                setup=[("write", cname, tomli_w.dumps(doc).encode())],
+            )
+        )
     text = case.read_bytes()
     whole = {
-        "empty-file": (b"", "refuse"), "binary": (bytes(rng.randrange(256) for _ in range(512)), "refuse"),
-        "truncated-half": (text[: len(text) // 2], "refuse"), "bom": (b"\xef\xbb\xbf" + text, "either"),
-        "crlf": (text.replace(b"\n", b"\r\n"), "accept"), "latin1-comment": (b"# caf\xe9\n" + text, "either"),
-        "duplicate-key": (text + b"\n[case]\nname = \"x\"\n", "refuse"),
+        "empty-file": (b"", "refuse"),
+        "binary": (bytes(rng.randrange(256) for _ in range(512)), "refuse"),
+        "truncated-half": (text[: len(text) // 2], "refuse"),
+        "bom": (b"\xef\xbb\xbf" + text, "either"),
+        "crlf": (text.replace(b"\n", b"\r\n"), "accept"),
+        "latin1-comment": (b"# caf\xe9\n" + text, "either"),
+        "duplicate-key": (text + b'\n[case]\nname = "x"\n', "refuse"),
         "nul-bytes": (text[:200] + b"\x00\x00" + text[200:], "refuse"),
         "deep-nesting": (b"a = " + b"[" * 5000 + b"]" * 5000 + b"\n" + text, "refuse"),
     }
     for mut, (data, expect) in whole.items():
-        kinds.append(Kind("case", f"{cname} file {mut}", ["check", "{T}/" + cname], expect, hints=(cname,),
-                          mutation=mut, setup=[("write", cname, data)]))
+        kinds.append(
+            Kind(
+                "case",
+                f"{cname} file {mut}",
+                ["check", "{T}/" + cname],
+                expect,
+                hints=(cname,),
+                mutation=mut,
+                setup=[("write", cname, data)],
+            )
+        )
     return kinds
 
 
@@ -304,16 +390,24 @@ def _del_path(doc, path):
 
 
 def _prune(doc):
-    for k in [k for k, v in doc.items() if isinstance(v, dict) and not isinstance(v, Inline) and not v
-              and k in README_OPTIONAL]:
+    for k in [
+        k
+        for k, v in doc.items()
+        if isinstance(v, dict) and not isinstance(v, Inline) and not v and k in README_OPTIONAL
+    ]:
         del doc[k]
 
 
 def _case_expect(path, mut, orig, value, doc, base) -> str:
     leaf = path.split(".")[-1]
     if mut == "missing":
-        return "refuse" if path in REQUIRED or re.match(r"factors\.\w+(\.(default|low|high))?$", path) \
-            or path.startswith("bean.spheres_mm[0][") else "either"  # a row less is another clump
+        return (
+            "refuse"
+            if path in REQUIRED
+            or re.match(r"factors\.\w+(\.(default|low|high))?$", path)
+            or path.startswith("bean.spheres_mm[0][")
+            else "either"
+        )  # a row less is another clump
     if isinstance(orig, dict):
         return "refuse"  # a table replaced by a value
     if path in ("case.name",):
@@ -332,19 +426,57 @@ def _case_expect(path, mut, orig, value, doc, base) -> str:
     return "either" if ok is None else "accept" if ok else "refuse"
 
 
-SET_KEYS = list("ABCDEFGH") + ["bean.density", "wall.poisson", "geometry.cylinder_diameter", "process.lift_speed",
-                               "numerics.timestep_fraction", "run.repeats", "contact.rolling_model", "case.name",
-                               "lab.repose_angle_mean"]
-SET_LITERALS = {"string": '"fuzz"', "bool": "true", "list": "[1, 2]", "table": "{a = 1}", "empty": '""',
-                "nan": "nan", "inf": "inf", "-inf": "-inf", "negative": "-1", "zero": "0", "huge": "1e308",
-                "tiny": "1e-308", "bare-word": "abc"}
+SET_KEYS = list("ABCDEFGH") + [
+    "bean.density",
+    "wall.poisson",
+    "geometry.cylinder_diameter",
+    "process.lift_speed",
+    "numerics.timestep_fraction",
+    "run.repeats",
+    "contact.rolling_model",
+    "case.name",
+    "lab.repose_angle_mean",
+]
+SET_LITERALS = {
+    "string": '"fuzz"',
+    "bool": "true",
+    "list": "[1, 2]",
+    "table": "{a = 1}",
+    "empty": '""',
+    "nan": "nan",
+    "inf": "inf",
+    "-inf": "-inf",
+    "negative": "-1",
+    "zero": "0",
+    "huge": "1e308",
+    "tiny": "1e-308",
+    "bare-word": "abc",
+}
 SET_MALFORMED = {  # text -> expectation
-    "C": "refuse", "=0.3": "refuse", "C=": "refuse", "C==0.3": "refuse", "C=0.3=0.4": "refuse",
-    "c=0.3": "refuse", "Z=1": "refuse", "process=1": "refuse", "process.=1": "refuse", ".lift_speed=1": "refuse",
-    "process.lift_speed.x=1": "refuse", "factors.C=0.3": "refuse", "C=[0.3": "refuse", 'C="0.3': "refuse",
-    "C = 0.3": "accept", "C=0.3 # note": "accept", "C=0x10": "refuse", "C=0_1": "refuse", "run.repeats=2.5": "refuse",
-    "process.measurement_moment=12": "accept", "bean.spheres_mm=[[0,0,0,1]]": "either", "C=\x01": "refuse",
-    "nosuch.field=1": "refuse", "factors.static_friction_pp.default=0.3": "either",
+    "C": "refuse",
+    "=0.3": "refuse",
+    "C=": "refuse",
+    "C==0.3": "refuse",
+    "C=0.3=0.4": "refuse",
+    "c=0.3": "refuse",
+    "Z=1": "refuse",
+    "process=1": "refuse",
+    "process.=1": "refuse",
+    ".lift_speed=1": "refuse",
+    "process.lift_speed.x=1": "refuse",
+    "factors.C=0.3": "refuse",
+    "C=[0.3": "refuse",
+    'C="0.3': "refuse",
+    "C = 0.3": "accept",
+    "C=0.3 # note": "accept",
+    "C=0x10": "refuse",
+    "C=0_1": "refuse",
+    "run.repeats=2.5": "refuse",
+    "process.measurement_moment=12": "accept",
+    "bean.spheres_mm=[[0,0,0,1]]": "either",
+    "C=\x01": "refuse",
+    "nosuch.field=1": "refuse",
+    "factors.static_friction_pp.default=0.3": "either",
 }
 
 
@@ -370,15 +502,32 @@ def set_kinds() -> list[Kind]:
             expect = _case_expect(path, mut, orig, value, doc, base)
             if mut == "bare-word":
                 expect = "accept" if key == "case.name" else "refuse"
-            kinds.append(Kind("set", f"--set {key}={lit}", ["check", str(RKB), "--set", f"{key}={lit}"], expect,
-                              hints=(key, key.split(".")[-1], SYMBOLS.get(key, "~"), "--set"), mutation=mut))
+            kinds.append(
+                Kind(
+                    "set",
+                    f"--set {key}={lit}",
+                    ["check", str(RKB), "--set", f"{key}={lit}"],
+                    expect,
+                    hints=(key, key.split(".")[-1], SYMBOLS.get(key, "~"), "--set"),
+                    mutation=mut,
+                )
+            )
     for text, expect in SET_MALFORMED.items():
-        kinds.append(Kind("set", f"--set {text!r}", ["check", str(RKB), "--set", text], expect,
-                          hints=("--set", text.split("=")[0].strip() or "--set"), mutation="malformed"))
+        kinds.append(
+            Kind(
+                "set",
+                f"--set {text!r}",
+                ["check", str(RKB), "--set", text],
+                expect,
+                hints=("--set", text.split("=")[0].strip() or "--set"),
+                mutation="malformed",
+            )
+        )
     return kinds
 
 
 # --------------------------------------------------------------------------- CSV damage
+
 
 def parse_csv(data: bytes) -> tuple[list[str], list[list[str]]]:
     rows = [r.split(",") for r in data.decode().splitlines() if r.strip()]
@@ -404,8 +553,8 @@ def csv_mutations(data: bytes, rng: random.Random, *, extra_cells=False, text_co
     row = min(len(rows) - 1, 1) if rows else 0
     for i, col in enumerate(header):
         numeric = _numeric_col(rows, i) and col not in text_cols
-        h2 = header[:i] + header[i + 1:]
-        out.append(("drop-column", join_csv(h2, [r[:i] + r[i + 1:] for r in rows]), "either", col))
+        h2 = header[:i] + header[i + 1 :]
+        out.append(("drop-column", join_csv(h2, [r[:i] + r[i + 1 :] for r in rows]), "either", col))
         h3 = header.copy()
         h3[i] = col + "_x"
         out.append(("rename-column", join_csv(h3, rows), "refuse", col))
@@ -425,8 +574,9 @@ def csv_mutations(data: bytes, rng: random.Random, *, extra_cells=False, text_co
             out.append((mut, join_csv(header, r2), expect, col))
     if header:
         i = rng.randrange(len(header))
-        out.append(("duplicate-column", join_csv(header + [header[i]], [r + [r[i]] for r in rows]), "refuse",
-                    header[i]))
+        out.append(
+            ("duplicate-column", join_csv(header + [header[i]], [r + [r[i]] for r in rows]), "refuse", header[i])
+        )
     out += [
         ("header-only", join_csv(header, []), "refuse", None),
         ("empty-file", b"", "refuse", None),
@@ -440,27 +590,33 @@ def csv_mutations(data: bytes, rng: random.Random, *, extra_cells=False, text_co
         ("short-row", join_csv(header, [r[:-1] if k == row else r for k, r in enumerate(rows)]), "refuse", None),
         ("long-row", join_csv(header, [r + ["9"] if k == row else r for k, r in enumerate(rows)]), "refuse", None),
         ("latin1-cell", join_csv(header, rows).replace(b"\n", "\n# caf\xe9\n".encode("latin-1"), 1), "refuse", None),
-        ("nul-byte", data[: len(data) // 2] + b"\x00" + data[len(data) // 2:], "refuse", None),
+        ("nul-byte", data[: len(data) // 2] + b"\x00" + data[len(data) // 2 :], "refuse", None),
     ]
     return out
 
 
 def results_kinds(rng: random.Random, runs_csv: bytes) -> list[Kind]:
     seeds = [
-        ("table3", TABLE3.read_bytes(), lambda f: ["screen", str(RKB), "--workdir", "{T}/W", "--results", f,
-                                                   "--quiet"], None),
-        ("table5", TABLE5.read_bytes(), lambda f: ["ascent", "--workdir", "{T}/W", "--results", f, "--quiet"],
-         "screen"),
-        ("table6", TABLE6.read_bytes(), lambda f: ["ccd", "--workdir", "{T}/W", "--results", f, "--quiet"],
-         "ascent"),
-        ("runs.csv", runs_csv, lambda f: ["screen", str(RKB), "--workdir", "{T}/W", "--results", f, "--quiet"],
-         None),
+        (
+            "table3",
+            TABLE3.read_bytes(),
+            lambda f: ["screen", str(RKB), "--workdir", "{T}/W", "--results", f, "--quiet"],
+            None,
+        ),
+        (
+            "table5",
+            TABLE5.read_bytes(),
+            lambda f: ["ascent", "--workdir", "{T}/W", "--results", f, "--quiet"],
+            "screen",
+        ),
+        ("table6", TABLE6.read_bytes(), lambda f: ["ccd", "--workdir", "{T}/W", "--results", f, "--quiet"], "ascent"),
+        ("runs.csv", runs_csv, lambda f: ["screen", str(RKB), "--workdir", "{T}/W", "--results", f, "--quiet"], None),
     ]
     kinds = []
     for label, data, argv, template in seeds:
-        for mut, blob, expect, col in csv_mutations(data, rng, text_cols=("status", "job_id", "message",
-                                                                           "rolling_convention",
-                                                                           "repose_angle_quality")):
+        for mut, blob, expect, col in csv_mutations(
+            data, rng, text_cols=("status", "job_id", "message", "rolling_convention", "repose_angle_quality")
+        ):
             if mut == "empty-cell" and col not in RESULTS_USED:
                 expect = "either"  # the README's --results columns are the factors, repose_angle, seed, point
             if label == "runs.csv" and mut == "rename-column":
@@ -470,8 +626,17 @@ def results_kinds(rng: random.Random, runs_csv: bytes) -> list[Kind]:
             setup = [("write", "res.csv", blob)]
             if template:
                 setup.insert(0, ("tree", template, "W"))
-            kinds.append(Kind("results", f"{label} {mut}{' ' + col if col else ''}", argv("{T}/res.csv"), expect,
-                              hints=("res.csv",) + ((col,) if col else ()), setup=setup, mutation=mut))
+            kinds.append(
+                Kind(
+                    "results",
+                    f"{label} {mut}{' ' + col if col else ''}",
+                    argv("{T}/res.csv"),
+                    expect,
+                    hints=("res.csv",) + ((col,) if col else ()),
+                    setup=setup,
+                    mutation=mut,
+                )
+            )
     return kinds
 
 
@@ -496,10 +661,17 @@ def lab_kinds(rng: random.Random) -> list[Kind]:
                 expect = "either" if col in LAB_INDEX else "refuse"
             if mut == "rename-column" and col in LAB_INDEX:
                 expect = "either"
-            kinds.append(Kind("lab", f"{f.name} {mut}{' ' + col if col else ''}",
-                              ["lab", "{T}/lab", "--out", "{T}/out"], expect,
-                              hints=(f.name,) + ((col,) if col else ()), mutation=mut,
-                              setup=[("tree", str(LAB), "lab"), ("write", f"lab/{f.name}", blob)]))
+            kinds.append(
+                Kind(
+                    "lab",
+                    f"{f.name} {mut}{' ' + col if col else ''}",
+                    ["lab", "{T}/lab", "--out", "{T}/out"],
+                    expect,
+                    hints=(f.name,) + ((col,) if col else ()),
+                    mutation=mut,
+                    setup=[("tree", str(LAB), "lab"), ("write", f"lab/{f.name}", blob)],
+                )
+            )
     return kinds
 
 
@@ -513,9 +685,17 @@ def boundary_kinds(rng: random.Random) -> list[Kind]:
             expect = "refuse"
         if mut == "duplicate-column":
             expect = "refuse"
-        kinds.append(Kind("boundary", f"repose_1.csv {mut}{' ' + col if col else ''}",
-                          ["angle", "--boundary", "{T}/b.csv"], expect, hints=("b.csv",) + ((col,) if col else ()),
-                          mutation=mut, setup=[("write", "b.csv", blob)]))
+        kinds.append(
+            Kind(
+                "boundary",
+                f"repose_1.csv {mut}{' ' + col if col else ''}",
+                ["angle", "--boundary", "{T}/b.csv"],
+                expect,
+                hints=("b.csv",) + ((col,) if col else ()),
+                mutation=mut,
+                setup=[("write", "b.csv", blob)],
+            )
+        )
     return kinds
 
 
@@ -553,8 +733,10 @@ def pile_rows(seed: int = SEED, angle: float = 25.0, base: float = 0.06, r: floa
 
 def dump_bytes(rows, timestep=1000, n=None, header=DUMP_COLUMNS, box="-0.2 0.2\n-0.2 0.2\n-0.001 0.3") -> bytes:
     n = len(rows) if n is None else n
-    text = (f"ITEM: TIMESTEP\n{timestep}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff ff\n{box}\n"
-            f"ITEM: ATOMS {header}\n" + "".join(r + "\n" for r in rows))
+    text = (
+        f"ITEM: TIMESTEP\n{timestep}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff ff\n{box}\n"
+        f"ITEM: ATOMS {header}\n" + "".join(r + "\n" for r in rows)
+    )
     return text.encode()
 
 
@@ -603,38 +785,78 @@ def dump_kinds(rng: random.Random) -> list[Kind]:
     variants["binary"] = (bytes(rng.randrange(256) for _ in range(4096)), "refuse")
     variants["binary-after-header"] = (good[:200] + bytes(rng.randrange(256) for _ in range(4096)), "refuse")
     variants["crlf"] = (good.replace(b"\n", b"\r\n"), "accept")
-    variants["short-row"] = (dump_bytes([r if i != 5 else " ".join(r.split()[:6]) for i, r in enumerate(rows)]),
-                             "refuse")
+    variants["short-row"] = (
+        dump_bytes([r if i != 5 else " ".join(r.split()[:6]) for i, r in enumerate(rows)]),
+        "refuse",
+    )
     variants["long-row"] = (dump_bytes([r if i != 5 else r + " 7" for i, r in enumerate(rows)]), "refuse")
     variants["one-sphere-below-floor"] = (dump_bytes(col(rows, "z", "-1")), "either")
-    variants["all-spheres-below-floor"] = (dump_bytes([" ".join(t[:5] + [repr(float(t[5]) - 1.0)] + t[6:]) for t in
-                                                       (r.split() for r in rows)]), "refuse")
+    variants["all-spheres-below-floor"] = (
+        dump_bytes([" ".join(t[:5] + [repr(float(t[5]) - 1.0)] + t[6:]) for t in (r.split() for r in rows)]),
+        "refuse",
+    )
     variants["scaled-xs-ys-zs"] = (dump_bytes(rows, header=DUMP_COLUMNS.replace("x y z", "xs ys zs")), "either")
     import gzip
 
     kinds = []
     for mut, (blob, expect) in variants.items():
-        kinds.append(Kind("dump", f"pile.dump {mut}", ["angle", "{T}/pile.dump"], expect, hints=("pile.dump",),
-                          mutation=mut, setup=[("write", "pile.dump", blob)]))
+        kinds.append(
+            Kind(
+                "dump",
+                f"pile.dump {mut}",
+                ["angle", "{T}/pile.dump"],
+                expect,
+                hints=("pile.dump",),
+                mutation=mut,
+                setup=[("write", "pile.dump", blob)],
+            )
+        )
     gz = gzip.compress(good, mtime=0)
-    for mut, (blob, expect) in {"gzip": (gz, "accept"), "gzip-truncated": (gz[: len(gz) // 2], "refuse"),
-                                "gzip-name-plain-text": (good, "refuse"),
-                                "gzip-garbage": (b"\x1f\x8b" + gz[10:200], "refuse"),
-                                "gzip-empty": (gzip.compress(b"", mtime=0), "refuse")}.items():
-        kinds.append(Kind("dump", f"pile.dump.gz {mut}", ["angle", "{T}/pile.dump.gz"], expect,
-                          hints=("pile.dump.gz",), mutation=mut, setup=[("write", "pile.dump.gz", blob)]))
+    for mut, (blob, expect) in {
+        "gzip": (gz, "accept"),
+        "gzip-truncated": (gz[: len(gz) // 2], "refuse"),
+        "gzip-name-plain-text": (good, "refuse"),
+        "gzip-garbage": (b"\x1f\x8b" + gz[10:200], "refuse"),
+        "gzip-empty": (gzip.compress(b"", mtime=0), "refuse"),
+    }.items():
+        kinds.append(
+            Kind(
+                "dump",
+                f"pile.dump.gz {mut}",
+                ["angle", "{T}/pile.dump.gz"],
+                expect,
+                hints=("pile.dump.gz",),
+                mutation=mut,
+                setup=[("write", "pile.dump.gz", blob)],
+            )
+        )
     return kinds
 
 
 # --------------------------------------------------------------------------- options
 
 NUMERIC_METAVARS = ("INTEGER RANGE", "FLOAT RANGE", "INTEGER", "FLOAT", "V1,V2,...", "LIMIT", "SIZE", "C,D")
-FACTOR_LIST_VALUES = {"empty": ("", "refuse"), "unknown": ("Z", "refuse"), "twice": ("C,C", "refuse"),
-                      "empty-item": ("C,,D", "either"), "lower-case": ("c,d", "either"), "comma": (",", "refuse"),
-                      "nine": ("A,B,C,D,E,F,G,H,I", "refuse"), "by-name": ("static_friction_pp", "either"),
-                      "spaces": (" C , D ", "either"), "number": ("1", "refuse")}
-OPTION_VALUES = {"negative": "-1", "zero": "0", "huge": "1e308", "bigint": str(BIG_INT), "nan": "nan", "inf": "inf",
-                 "text": "abc"}
+FACTOR_LIST_VALUES = {
+    "empty": ("", "refuse"),
+    "unknown": ("Z", "refuse"),
+    "twice": ("C,C", "refuse"),
+    "empty-item": ("C,,D", "either"),
+    "lower-case": ("c,d", "either"),
+    "comma": (",", "refuse"),
+    "nine": ("A,B,C,D,E,F,G,H,I", "refuse"),
+    "by-name": ("static_friction_pp", "either"),
+    "spaces": (" C , D ", "either"),
+    "number": ("1", "refuse"),
+}
+OPTION_VALUES = {
+    "negative": "-1",
+    "zero": "0",
+    "huge": "1e308",
+    "bigint": str(BIG_INT),
+    "nan": "nan",
+    "inf": "inf",
+    "text": "abc",
+}
 ZERO_OK = {"--floor", "--initial", "--retries", "--seed", "--center-points"}
 NEG_OK = {"--floor"}
 
@@ -670,8 +892,9 @@ _HELP: dict[str, str] = {}
 
 def help_text(cmd: str) -> str:
     if cmd not in _HELP:
-        _HELP[cmd] = subprocess.run([RKBCAL, cmd, "--help"], capture_output=True, text=True,
-                                    env={**os.environ, "COLUMNS": "200"}).stdout
+        _HELP[cmd] = subprocess.run(
+            [RKBCAL, cmd, "--help"], capture_output=True, text=True, env={**os.environ, "COLUMNS": "200"}
+        ).stdout
     return _HELP[cmd]
 
 
@@ -740,12 +963,22 @@ def option_kinds() -> list[Kind]:
                     expect = "either"  # "0.01,,0.02": an empty item is skipped
                 args = [*argv, *extra, f"{opt}={val}"]
                 files = tuple(Path(a).name for a in argv if a.startswith("{T}/") and "." in Path(a).name)
-                kinds.append(Kind("option", f"{cmd} {opt} {val}", args, expect, hints=(opt, val) + files,
-                                  setup=list(setup), mutation=mut))
+                kinds.append(
+                    Kind(
+                        "option",
+                        f"{cmd} {opt} {val}",
+                        args,
+                        expect,
+                        hints=(opt, val) + files,
+                        setup=list(setup),
+                        mutation=mut,
+                    )
+                )
     return kinds
 
 
 # --------------------------------------------------------------------------- paths
+
 
 def path_kinds() -> list[Kind]:
     bases = command_bases()
@@ -754,8 +987,11 @@ def path_kinds() -> list[Kind]:
 
     def add(cmd, label, argv, expect, setup, template=None, hints=()):
         s = ([("tree", template, "W")] if template else []) + setup
-        kinds.append(Kind("path", f"{cmd} {label}", argv, expect, hints=hints or ("{T}",), setup=s,
-                          mutation=label.split(" ")[-1]))
+        kinds.append(
+            Kind(
+                "path", f"{cmd} {label}", argv, expect, hints=hints or ("{T}",), setup=s, mutation=label.split(" ")[-1]
+            )
+        )
 
     file_damage = {  # label -> (path as given, setup, expectation)
         "nonexistent": ("{T}/nope.x", [], "refuse"),
@@ -772,19 +1008,35 @@ def path_kinds() -> list[Kind]:
         for label, (p, setup, expect) in file_damage.items():
             add(cmd, label, make_argv(p), expect, setup, template, hints=(p.replace("{T}/", "")[:40], p))
         # unreadable: root reads it anyway, so the command is expected to accept it
-        add(cmd, "chmod-000", make_argv("{T}/" + good_rel), "either" if os.geteuid() == 0 else "refuse",
-            [("write", good_rel, good_blob), ("chmod", good_rel, 0)], template, hints=(good_rel,))
+        add(
+            cmd,
+            "chmod-000",
+            make_argv("{T}/" + good_rel),
+            "either" if os.geteuid() == 0 else "refuse",
+            [("write", good_rel, good_blob), ("chmod", good_rel, 0)],
+            template,
+            hints=(good_rel,),
+        )
 
     file_kinds("check", lambda p: ["check", p], "c.toml", smoke)
     file_kinds("run", lambda p: ["run", p, "--workdir", "{T}/W"], "c.toml", smoke)
     file_kinds("angle", lambda p: ["angle", p], "pile.dump", dump_bytes(pile_rows()))
     file_kinds("angle --boundary", lambda p: ["angle", "--boundary", p], "b.csv", (LAB / "repose_1.csv").read_bytes())
-    file_kinds("screen --results", lambda p: ["screen", str(RKB), "--workdir", "{T}/W", "--results", p, "--quiet"],
-               "r.csv", TABLE3.read_bytes())
-    file_kinds("ccd --case", lambda p: ["ccd", "--workdir", "{T}/W", "--case", p, "--results", str(TABLE6),
-                                        "--quiet"], "c.toml", RKB.read_bytes())
-    file_kinds("lab FILE", lambda p: ["lab", p, "--out", "{T}/out"], "slip_bean.csv",
-               (LAB / "slip_bean.csv").read_bytes())
+    file_kinds(
+        "screen --results",
+        lambda p: ["screen", str(RKB), "--workdir", "{T}/W", "--results", p, "--quiet"],
+        "r.csv",
+        TABLE3.read_bytes(),
+    )
+    file_kinds(
+        "ccd --case",
+        lambda p: ["ccd", "--workdir", "{T}/W", "--case", p, "--results", str(TABLE6), "--quiet"],
+        "c.toml",
+        RKB.read_bytes(),
+    )
+    file_kinds(
+        "lab FILE", lambda p: ["lab", p, "--out", "{T}/out"], "slip_bean.csv", (LAB / "slip_bean.csv").read_bytes()
+    )
     # directories given where rkbcal writes or reads a folder
     dir_damage = {
         "is-a-file": ("{T}/afile", [("write", "afile", b"x")], "refuse"),
@@ -792,8 +1044,11 @@ def path_kinds() -> list[Kind]:
         "in-proc": ("/proc/fuzz-rkbcal", [], "refuse"),
         "name-too-long": ("{T}/" + "w" * 300, [], "refuse"),
         "symlink-loop": ("{T}/loop", [("symlink", "loop", "loop")], "refuse"),
-        "chmod-000-dir": ("{T}/locked", [("mkdir", "locked"), ("chmod", "locked", 0)],
-                          "either" if os.geteuid() == 0 else "refuse"),
+        "chmod-000-dir": (
+            "{T}/locked",
+            [("mkdir", "locked"), ("chmod", "locked", 0)],
+            "either" if os.geteuid() == 0 else "refuse",
+        ),
     }
     for cmd in list_commands():
         argv, template = bases.get(cmd) or (generic_base(cmd), None)
@@ -805,57 +1060,126 @@ def path_kinds() -> list[Kind]:
             a[i + 1] = p
             add(cmd, f"--workdir {label}", a, expect, setup, None, hints=(p.replace("{T}/", "")[:40], p, "workdir"))
         # an existing W whose case.toml / jobs are of the wrong kind
-        for label, setup in {"case.toml-is-dir": [("mkdir", "W/case.toml")],
-                             "jobs-is-file": [("write", "W/jobs", b"x")]}.items():
+        for label, setup in {
+            "case.toml-is-dir": [("mkdir", "W/case.toml")],
+            "jobs-is-file": [("write", "W/jobs", b"x")],
+        }.items():
             add(cmd, f"--workdir {label}", argv, "refuse", setup, template, hints=("case.toml", "jobs", "W"))
     for label, (p, setup, expect) in dir_damage.items():
-        add("report --out", label, ["report", "--workdir", "{T}/W", "--out", p], expect, setup, "optimize",
-            hints=(p.replace("{T}/", "")[:40], p, "--out"))
-        add("lab --out", label, ["lab", str(LAB), "--out", p], expect, setup, hints=(p.replace("{T}/", "")[:40], p,
-                                                                                     "--out"))
+        add(
+            "report --out",
+            label,
+            ["report", "--workdir", "{T}/W", "--out", p],
+            expect,
+            setup,
+            "optimize",
+            hints=(p.replace("{T}/", "")[:40], p, "--out"),
+        )
+        add(
+            "lab --out",
+            label,
+            ["lab", str(LAB), "--out", p],
+            expect,
+            setup,
+            hints=(p.replace("{T}/", "")[:40], p, "--out"),
+        )
     add("lab", "empty-dir", ["lab", "{T}/adir"], "refuse", [("mkdir", "adir")], hints=("adir",))
-    add("lab", "dir-of-non-csv", ["lab", "{T}/adir"], "refuse", [("mkdir", "adir"), ("write", "adir/x.txt", b"1")],
-        hints=("adir",))
-    add("lab", "unknown-csv-name", ["lab", "{T}/zz.csv"], "refuse", [("write", "zz.csv", b"a,b\n1,2\n")],
-        hints=("zz.csv",))
-    add("report", "empty-workdir", ["report", "--workdir", "{T}/adir"], "either", [("mkdir", "adir")],
-        hints=("adir",))
+    add(
+        "lab",
+        "dir-of-non-csv",
+        ["lab", "{T}/adir"],
+        "refuse",
+        [("mkdir", "adir"), ("write", "adir/x.txt", b"1")],
+        hints=("adir",),
+    )
+    add(
+        "lab",
+        "unknown-csv-name",
+        ["lab", "{T}/zz.csv"],
+        "refuse",
+        [("write", "zz.csv", b"a,b\n1,2\n")],
+        hints=("zz.csv",),
+    )
+    add("report", "empty-workdir", ["report", "--workdir", "{T}/adir"], "either", [("mkdir", "adir")], hints=("adir",))
     add("report", "nonexistent-workdir", ["report", "--workdir", "{T}/nope"], "refuse", [], hints=("nope",))
-    add("report --out", "html-is-dir", ["report", "--workdir", "{T}/W", "--out", "{T}/r.html"], "either",
-        [("mkdir", "r.html")], "optimize", hints=("r.html",))
-    add("full-run --lab", "not-lab", ["full-run", str(SMOKE), "--workdir", "{T}/W", "--lab", "{T}/x.txt"], "refuse",
-        [("write", "x.txt", b"hello")], hints=("x.txt",))
+    add(
+        "report --out",
+        "html-is-dir",
+        ["report", "--workdir", "{T}/W", "--out", "{T}/r.html"],
+        "either",
+        [("mkdir", "r.html")],
+        "optimize",
+        hints=("r.html",),
+    )
+    add(
+        "full-run --lab",
+        "not-lab",
+        ["full-run", str(SMOKE), "--workdir", "{T}/W", "--lab", "{T}/x.txt"],
+        "refuse",
+        [("write", "x.txt", b"hello")],
+        hints=("x.txt",),
+    )
     add("optimize", "no-ccd", ["optimize", "--workdir", "{T}/W"], "refuse", [], "ascent", hints=("model.json", "ccd"))
-    add("validate", "no-optimize", ["validate", "--workdir", "{T}/W"], "refuse", [], "ccd",
-        hints=("summary.csv", "optimize"))
-    add("ascent", "no-screen", ["ascent", "--workdir", "{T}/W", "--case", str(RKB)], "refuse", [], None,
-        hints=("screen", "significant"))
+    add(
+        "validate",
+        "no-optimize",
+        ["validate", "--workdir", "{T}/W"],
+        "refuse",
+        [],
+        "ccd",
+        hints=("summary.csv", "optimize"),
+    )
+    add(
+        "ascent",
+        "no-screen",
+        ["ascent", "--workdir", "{T}/W", "--case", str(RKB)],
+        "refuse",
+        [],
+        None,
+        hints=("screen", "significant"),
+    )
     return kinds
 
 
 def wfile_kinds(templates: dict[str, Path], rng: random.Random) -> list[Kind]:
     """Files of a finished chain (W after optimize), damaged, read by report and the next stage."""
     w = templates["optimize"]
-    consumers = {"screen": ["ascent", "--workdir", "{T}/W", "--results", str(TABLE5), "--quiet"],
-                 "ascent": ["ccd", "--workdir", "{T}/W", "--quiet", "--results", str(TABLE6)],
-                 "ccd": ["optimize", "--workdir", "{T}/W", "--seeds", "1", "--iterations", "100"],
-                 "optimize": ["validate", "--workdir", "{T}/W", "--quiet", "--no-render"]}
+    consumers = {
+        "screen": ["ascent", "--workdir", "{T}/W", "--results", str(TABLE5), "--quiet"],
+        "ascent": ["ccd", "--workdir", "{T}/W", "--quiet", "--results", str(TABLE6)],
+        "ccd": ["optimize", "--workdir", "{T}/W", "--seeds", "1", "--iterations", "100"],
+        "optimize": ["validate", "--workdir", "{T}/W", "--quiet", "--no-render"],
+    }
     kinds = []
-    files = sorted(p.relative_to(w) for p in w.rglob("*") if p.is_file() and (p.suffix in (".csv", ".json", ".toml")
-                                                                                 or p.name == ".rkbcal.lock"))
+    files = sorted(
+        p.relative_to(w)
+        for p in w.rglob("*")
+        if p.is_file() and (p.suffix in (".csv", ".json", ".toml") or p.name == ".rkbcal.lock")
+    )
     for rel in files:
         data = (w / rel).read_bytes()
-        damage = {"empty": b"", "truncated": data[: len(data) // 2],
-                  "binary": bytes(rng.randrange(256) for _ in range(300))}
+        damage = {
+            "empty": b"",
+            "truncated": data[: len(data) // 2],
+            "binary": bytes(rng.randrange(256) for _ in range(300)),
+        }
         users = [["report", "--workdir", "{T}/W"]]
         stage = rel.parts[0] if len(rel.parts) > 1 else None
         if stage in consumers:
             users.append(consumers[stage])
         for mut, blob in damage.items():
             for argv in users:
-                kinds.append(Kind("wfile", f"W/{rel} {mut} -> {argv[0]}", argv, "either",
-                                  hints=(rel.name, str(rel), stage or rel.name), mutation=mut,
-                                  setup=[("tree", "optimize", "W"), ("write", f"W/{rel}", blob)]))
+                kinds.append(
+                    Kind(
+                        "wfile",
+                        f"W/{rel} {mut} -> {argv[0]}",
+                        argv,
+                        "either",
+                        hints=(rel.name, str(rel), stage or rel.name),
+                        mutation=mut,
+                        setup=[("tree", "optimize", "W"), ("write", f"W/{rel}", blob)],
+                    )
+                )
     return kinds
 
 
@@ -868,9 +1192,18 @@ _MARK: Path | None = None
 
 def env_for(root: Path) -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("RKBCAL_", "SLURM_"))}
-    env.update({"RKBCAL_LIGGGHTS": str(root / NO_ENGINE), "PATH": f"{root / 'fakebin'}:{env.get('PATH', '')}",
-                "PYTHONWARNINGS": "default", "MPLBACKEND": "Agg", "COLUMNS": "200", "LC_ALL": "C.UTF-8",
-                "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
+    env.update(
+        {
+            "RKBCAL_LIGGGHTS": str(root / NO_ENGINE),
+            "PATH": f"{root / 'fakebin'}:{env.get('PATH', '')}",
+            "PYTHONWARNINGS": "default",
+            "MPLBACKEND": "Agg",
+            "COLUMNS": "200",
+            "LC_ALL": "C.UTF-8",
+            "OPENBLAS_NUM_THREADS": "1",
+            "OMP_NUM_THREADS": "1",
+        }
+    )
     return env
 
 
@@ -880,22 +1213,23 @@ def make_fakebin(root: Path) -> None:
     for name in ("liggghts", "lmp_auto", "mpirun", "mpiexec", "sbatch", "srun", "squeue", "scancel", "sacct", "sinfo"):
         mark = "SLURM_CALLED" if name.startswith("s") else "ENGINE_LAUNCHED"
         p = fb / name
-        p.write_text(f"#!/bin/sh\necho \"$0 $*\" >> {root / mark}\necho fuzz-fake-{name} >&2\nexit 1\n")
+        p.write_text(f'#!/bin/sh\necho "$0 $*" >> {root / mark}\necho fuzz-fake-{name} >&2\nexit 1\n')
         p.chmod(0o755)
 
 
 def build_templates(root: Path) -> dict[str, Path]:
     """W after screen, ascent, ccd and optimize on the paper's tables (no simulation)."""
     env = env_for(root)
-    steps = [("screen", ["screen", str(RKB), "--results", str(TABLE3), "--quiet"]),
-             ("ascent", ["ascent", "--results", str(TABLE5), "--quiet"]),
-             ("ccd", ["ccd", "--results", str(TABLE6), "--quiet"]),
-             ("optimize", ["optimize", "--seeds", "1", "--iterations", "200"])]
+    steps = [
+        ("screen", ["screen", str(RKB), "--results", str(TABLE3), "--quiet"]),
+        ("ascent", ["ascent", "--results", str(TABLE5), "--quiet"]),
+        ("ccd", ["ccd", "--results", str(TABLE6), "--quiet"]),
+        ("optimize", ["optimize", "--seeds", "1", "--iterations", "200"]),
+    ]
     w = root / "templates" / "W"
     out = {}
     for name, argv in steps:
-        r = subprocess.run([RKBCAL, *argv, "--workdir", str(w)], capture_output=True, text=True, env=env,
-                           timeout=300)
+        r = subprocess.run([RKBCAL, *argv, "--workdir", str(w)], capture_output=True, text=True, env=env, timeout=300)
         if r.returncode != 0:
             raise SystemExit(f"template {name} failed: {r.stderr.strip()[-2000:]}")
         dest = root / "templates" / name
@@ -947,6 +1281,7 @@ def preload() -> bool:
     os.environ.update({"MPLBACKEND": "Agg", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
     try:
         import click
+
         import rkbcal.cli as cli
     except Exception:  # noqa: BLE001 -- whatever it is, the exec mode shows it per kind
         return False
@@ -1047,8 +1382,15 @@ def _run_forked(argv, T, env, timeout, io_dir: Path) -> tuple[int, str, str, boo
 
 
 def _run_exec(argv, T, env, timeout) -> tuple[int, str, str, bool]:
-    proc = subprocess.Popen([RKBCAL, *argv], cwd=T, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen(
+        [RKBCAL, *argv],
+        cwd=T,
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     try:
         out, err = proc.communicate(timeout=timeout)
         hung = False
@@ -1073,8 +1415,7 @@ def run_kind(args) -> dict:
         slurm_before = slurm.stat().st_size if slurm.exists() else 0
         t0 = time.monotonic()
         env = env_for(root)
-        rc, out, err, hung = (_run_forked(argv, T, env, timeout, io_dir) if forked
-                              else _run_exec(argv, T, env, timeout))
+        rc, out, err, hung = _run_forked(argv, T, env, timeout, io_dir) if forked else _run_exec(argv, T, env, timeout)
         dt = time.monotonic() - t0
         after = _snapshot(T)
         launched = (mark.stat().st_size if mark.exists() else 0) > mark_before
@@ -1128,9 +1469,19 @@ def judge(kind, rc, out, err, hung, launched, before, after, T, slurm_called=Fal
     empties = [k for k, v in new.items() if v == 0 and not k.endswith((".rkbcal.lock", "stage.log"))]
     if tmps or (rc != 0 and empties):
         classes.append("PARTIAL")
-    return {"group": kind.group, "name": kind.name, "mutation": kind.mutation, "expect": kind.expect, "rc": rc,
-            "accepted": accepted, "engine": engine, "classes": classes,
-            "stderr": "\n".join(lines[-6:])[:1500].replace(T, "{T}"), "tmp": tmps[:5], "empty": empties[:5]}
+    return {
+        "group": kind.group,
+        "name": kind.name,
+        "mutation": kind.mutation,
+        "expect": kind.expect,
+        "rc": rc,
+        "accepted": accepted,
+        "engine": engine,
+        "classes": classes,
+        "stderr": "\n".join(lines[-6:])[:1500].replace(T, "{T}"),
+        "tmp": tmps[:5],
+        "empty": empties[:5],
+    }
 
 
 def quick_sample(kinds: list[Kind], rng: random.Random, fraction: float = 0.12) -> list[Kind]:
@@ -1148,17 +1499,25 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="every kind of damage once plus a seeded sample")
     ap.add_argument("--jobs", type=int, default=2, help="parallel kinds (at most 2)")
-    ap.add_argument("--only", default=None, help="comma-separated groups (case,set,results,lab,boundary,dump,"
-                                                 "option,path,wfile)")
+    ap.add_argument(
+        "--only", default=None, help="comma-separated groups (case,set,results,lab,boundary,dump,option,path,wfile)"
+    )
     ap.add_argument("--json", default=None, help="write every verdict to this file")
     ap.add_argument("--timeout", type=float, default=TIMEOUT)
     ap.add_argument("--list", action="store_true", help="list the kinds and exit")
     ap.add_argument("--show", type=int, default=400, help="not-clean kinds to print")
-    ap.add_argument("--exec", dest="exec_mode", action="store_true",
-                    help="exec .venv/bin/rkbcal for every kind (slow: ~2 s of imports each) instead of forking "
-                         "a child of a process that imported rkbcal once")
-    ap.add_argument("--compare", action="store_true",
-                    help="run the kinds both forked and exec'd and list the kinds whose verdicts differ")
+    ap.add_argument(
+        "--exec",
+        dest="exec_mode",
+        action="store_true",
+        help="exec .venv/bin/rkbcal for every kind (slow: ~2 s of imports each) instead of forking "
+        "a child of a process that imported rkbcal once",
+    )
+    ap.add_argument(
+        "--compare",
+        action="store_true",
+        help="run the kinds both forked and exec'd and list the kinds whose verdicts differ",
+    )
     a = ap.parse_args()
     jobs = max(1, min(2, a.jobs))
     rng = random.Random(SEED)
@@ -1198,8 +1557,11 @@ def main() -> int:
             print(f"{len(kinds)} kinds")
             return 0
         forked = not a.exec_mode and preload()
-        print(f"fuzz: {len(kinds)} kinds, {jobs} worker(s), timeout {a.timeout:g} s, "
-              f"{'forked children' if forked else 'exec'}, root {root}", file=sys.stderr)
+        print(
+            f"fuzz: {len(kinds)} kinds, {jobs} worker(s), timeout {a.timeout:g} s, "
+            f"{'forked children' if forked else 'exec'}, root {root}",
+            file=sys.stderr,
+        )
         results = []
         ctx = mp.get_context("fork")
         with ctx.Pool(jobs) as pool:
@@ -1210,6 +1572,7 @@ def main() -> int:
         if a.compare and forked:
             with ctx.Pool(jobs) as pool:
                 execd = pool.map(run_kind, [(k, root, a.timeout, False) for k in kinds], chunksize=1)
+
             def verdict(r):
                 return r["rc"], sorted(r["classes"]), r["accepted"]
 
@@ -1240,15 +1603,19 @@ def report(results, seconds, show) -> None:
     clean = sum(not r["classes"] for r in results)
     bad = Counter(c for r in results for c in set(r["classes"]))
     print(f"{'total':<9} {total:>6} {clean:>6}")
-    print(f"kinds tried {total}, clean {clean}, not clean {total - clean} "
-          f"({', '.join(f'{c} {bad[c]}' for c in CLASSES if bad[c]) or 'none'}); {seconds:.0f} s")
+    print(
+        f"kinds tried {total}, clean {clean}, not clean {total - clean} "
+        f"({', '.join(f'{c} {bad[c]}' for c in CLASSES if bad[c]) or 'none'}); {seconds:.0f} s"
+    )
     shown = 0
     for r in results:
         if r["classes"] and shown < show:
             shown += 1
             last = r["stderr"].splitlines()[-1] if r["stderr"] else ""
-            print(f"NOT CLEAN [{','.join(r['classes'])}] {r['group']}: {r['name']} (expect {r['expect']}, rc "
-                  f"{r['rc']}): {last[:240]}")
+            print(
+                f"NOT CLEAN [{','.join(r['classes'])}] {r['group']}: {r['name']} (expect {r['expect']}, rc "
+                f"{r['rc']}): {last[:240]}"
+            )
 
 
 if __name__ == "__main__":

@@ -6,15 +6,15 @@ sphere table, which is in millimetres as in the paper's Table 1.
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import copy
 import functools
 import math
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, cast
+from types import MappingProxyType
+from typing import Any, cast
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -23,8 +23,8 @@ else:  # pragma: no cover
 
 from . import rolling, usermesh
 from .errors import InputError
-from .stats.designs import Factor
 from .limits import MAX_DUMPS, MAX_ENGINE_STEPS, MAX_MPI_RANKS, MAX_REPEATS, MAX_TIMEOUT, MIN_TIMEOUT
+from .stats.designs import Factor
 
 # Hertz in LIGGGHTS refuses softer materials (see liggghts-notes.md).
 YOUNGS_MODULUS_FLOOR = 5e6
@@ -59,16 +59,18 @@ FILL_PACKING = 0.55
 SUMMARY_FACTOR_FIELDS = ("name", "symbol", "default", "low", "high", "kind", "description")
 
 # Canonical factor table: name -> (symbol, kind, description). Table 2 order A..H.
-FACTOR_TABLE: Mapping[str, tuple[str, str, str]] = MappingProxyType({
-    "poisson_bean": ("A", "poisson", "Poisson's ratio of the bean"),
-    "youngs_modulus_bean": ("B", "youngs_modulus", "Young's modulus of the bean, Pa"),
-    "static_friction_pp": ("C", "friction", "coefficient of static friction bean-bean"),
-    "rolling_friction_pp": ("D", "friction", "coefficient of rolling friction bean-bean"),
-    "restitution_pp": ("E", "restitution", "coefficient of restitution bean-bean"),
-    "static_friction_pw": ("F", "friction", "coefficient of static friction bean-wall"),
-    "rolling_friction_pw": ("G", "friction", "coefficient of rolling friction bean-wall"),
-    "restitution_pw": ("H", "restitution", "coefficient of restitution bean-wall"),
-})
+FACTOR_TABLE: Mapping[str, tuple[str, str, str]] = MappingProxyType(
+    {
+        "poisson_bean": ("A", "poisson", "Poisson's ratio of the bean"),
+        "youngs_modulus_bean": ("B", "youngs_modulus", "Young's modulus of the bean, Pa"),
+        "static_friction_pp": ("C", "friction", "coefficient of static friction bean-bean"),
+        "rolling_friction_pp": ("D", "friction", "coefficient of rolling friction bean-bean"),
+        "restitution_pp": ("E", "restitution", "coefficient of restitution bean-bean"),
+        "static_friction_pw": ("F", "friction", "coefficient of static friction bean-wall"),
+        "rolling_friction_pw": ("G", "friction", "coefficient of rolling friction bean-wall"),
+        "restitution_pw": ("H", "restitution", "coefficient of restitution bean-wall"),
+    }
+)
 SYMBOL_TO_NAME = MappingProxyType({sym: name for name, (sym, _, _) in FACTOR_TABLE.items()})
 
 
@@ -126,7 +128,7 @@ def _clump_volume(spheres: tuple) -> float:
 
 
 @functools.lru_cache(maxsize=64)
-def _rolling_scale(spheres: tuple, convention: str, lever: str) -> "rolling.RollingScale":
+def _rolling_scale(spheres: tuple, convention: str, lever: str) -> rolling.RollingScale:
     return rolling.rolling_scale(spheres, convention, lever)
 
 
@@ -150,8 +152,8 @@ class Geometry:
     floor: str  # "plane" (primitive z = 0) or "mesh" (square STL plate, or floor_mesh)
     floor_radius: float  # half-width of the floor and the box, m (0 = derive from bean count)
     # the user's own tube / floor (rkbcal.usermesh), None = rkbcal's own
-    cylinder_mesh: "usermesh.UserMesh | None" = None
-    floor_mesh: "usermesh.UserMesh | None" = None
+    cylinder_mesh: usermesh.UserMesh | None = None
+    floor_mesh: usermesh.UserMesh | None = None
 
 
 @dataclass(frozen=True)
@@ -219,7 +221,7 @@ class Case:
     raw: Mapping[str, Any] = field(repr=False, compare=False, default_factory=dict)
 
     @property
-    def rolling_scale(self) -> "rolling.RollingScale":
+    def rolling_scale(self) -> rolling.RollingScale:
         """Factors from D and G to the deck's LIGGGHTS coefficients (rkbcal.rolling)."""
         return _rolling_scale(self.bean.spheres, self.rolling_convention, self.rolling_lever)
 
@@ -252,7 +254,7 @@ class Case:
     def timestep(self, point: Mapping[str, float]) -> float:
         return self.numerics.timestep_fraction * self.rayleigh_time(point)
 
-    def with_overrides(self, overrides: Mapping[str, Any]) -> "Case":
+    def with_overrides(self, overrides: Mapping[str, Any]) -> Case:
         return load_case_dict(apply_overrides(self.raw, overrides, self.path), self.path)
 
 
@@ -264,51 +266,65 @@ def rayleigh_time(bean: Bean, poisson: float, youngs_modulus: float) -> float:
 
 
 # --------------------------------------------------------------------------- loading
-SCHEMA: Mapping[str, dict[str, tuple[type, bool]]] = MappingProxyType({
-    # section -> field -> (type, required)
-    "case": {"name": (str, True), "description": (str, False)},
-    "bean": {"spheres_mm": (list, True), "density": (float, True)},
-    "wall": {"poisson": (float, True), "shear_modulus": (float, True), "density": (float, True)},
-    "contact": {"rolling_model": (str, False), "rolling_convention": (str, False), "rolling_lever": (str, False)},
-    "geometry": {
-        "cylinder_diameter": (float, False),  # required unless [lab] states the tube
-        "cylinder_height": (float, False),
-        "wall_segments": (int, False),
-        "wall_rings": (int, False),
-        "floor": (str, False),
-        "floor_radius": (float, False),
-        "cylinder_mesh": (str, False),  # an STL / OBJ file, relative to the case file
-        "floor_mesh": (str, False),
-        "mesh_scale": (float, False),  # m per mesh unit
-    },
-    "process": {
-        "bean_count": (int, False),  # required unless [lab] states the fill
-        "lift_speed": (float, True),
-        "ke_threshold": (float, True),
-        "hold_time": (float, False),
-        "check_interval": (float, False),
-        "max_time": (float, True),
-        "clearance": (float, False),
-        "settle_ke_threshold": (float, False),
-        "fill_max_time": (float, False),
-        "settle_max_time": (float, False),
-        "measurement_moment": (float, False),
-    },
-    "numerics": {
-        "timestep_fraction": (float, False),
-        "skin": (float, False),
-        "dump_interval": (float, False),
-        "ke_log_interval": (float, False),
-    },
-    "run": {"repeats": (int, False), "mpi_ranks": (int, False), "timeout": (float, False), "alpha": (float, False),
-            "noise_sd": (float, False)},
-    "lab": {"repose_angles": (list, False), "repose_angle_mean": (float, False),
+SCHEMA: Mapping[str, dict[str, tuple[type, bool]]] = MappingProxyType(
+    {
+        # section -> field -> (type, required)
+        "case": {"name": (str, True), "description": (str, False)},
+        "bean": {"spheres_mm": (list, True), "density": (float, True)},
+        "wall": {"poisson": (float, True), "shear_modulus": (float, True), "density": (float, True)},
+        "contact": {"rolling_model": (str, False), "rolling_convention": (str, False), "rolling_lever": (str, False)},
+        "geometry": {
+            "cylinder_diameter": (float, False),  # required unless [lab] states the tube
+            "cylinder_height": (float, False),
+            "wall_segments": (int, False),
+            "wall_rings": (int, False),
+            "floor": (str, False),
+            "floor_radius": (float, False),
+            "cylinder_mesh": (str, False),  # an STL / OBJ file, relative to the case file
+            "floor_mesh": (str, False),
+            "mesh_scale": (float, False),  # m per mesh unit
+        },
+        "process": {
+            "bean_count": (int, False),  # required unless [lab] states the fill
+            "lift_speed": (float, True),
+            "ke_threshold": (float, True),
+            "hold_time": (float, False),
+            "check_interval": (float, False),
+            "max_time": (float, True),
+            "clearance": (float, False),
+            "settle_ke_threshold": (float, False),
+            "fill_max_time": (float, False),
+            "settle_max_time": (float, False),
+            "measurement_moment": (float, False),
+        },
+        "numerics": {
+            "timestep_fraction": (float, False),
+            "skin": (float, False),
+            "dump_interval": (float, False),
+            "ke_log_interval": (float, False),
+        },
+        "run": {
+            "repeats": (int, False),
+            "mpi_ranks": (int, False),
+            "timeout": (float, False),
+            "alpha": (float, False),
+            "noise_sd": (float, False),
+        },
+        "lab": {
+            "repose_angles": (list, False),
+            "repose_angle_mean": (float, False),
             # the lab's own raising-cylinder set-up, which the simulation reproduces
-            "tube_diameter": (float, False), "tube_height": (float, False),
-            "bean_count": (int, False), "fill_mass": (float, False)},
-    "factors": {},  # handled separately
-})
-FACTOR_FIELDS = MappingProxyType({"symbol": (str, False), "default": (float, True), "low": (float, True), "high": (float, True)})
+            "tube_diameter": (float, False),
+            "tube_height": (float, False),
+            "bean_count": (int, False),
+            "fill_mass": (float, False),
+        },
+        "factors": {},  # handled separately
+    }
+)
+FACTOR_FIELDS = MappingProxyType(
+    {"symbol": (str, False), "default": (float, True), "low": (float, True), "high": (float, True)}
+)
 OPTIONAL_SECTIONS = frozenset({"contact", "numerics", "run", "lab"})
 
 
@@ -316,8 +332,10 @@ def load_case(path: str | Path, overrides: Mapping[str, Any] | None = None) -> C
     path = Path(path)
     spath = str(path)
     if not path.is_file():
-        raise InputError("is a directory, not a case file; allowed: a case .toml file" if path.is_dir()
-                         else "case file not found", file=spath)
+        raise InputError(
+            "is a directory, not a case file; allowed: a case .toml file" if path.is_dir() else "case file not found",
+            file=spath,
+        )
     try:
         raw = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
@@ -367,8 +385,11 @@ def apply_overrides(raw: Mapping[str, Any], overrides: Mapping[str, Any], path: 
             raise InputError(f"unknown override {key!r}; allowed: {allowed}", file=path, field="--set")
         section, fname = key.split(".", 1)
         if section not in SCHEMA or (section != "factors" and fname not in SCHEMA[section]):
-            allowed = ", ".join(f"{section}.{f}" for f in SCHEMA[section]) if section in SCHEMA and SCHEMA[section] \
+            allowed = (
+                ", ".join(f"{section}.{f}" for f in SCHEMA[section])
+                if section in SCHEMA and SCHEMA[section]
                 else ", ".join(list(FACTOR_TABLE) + [f"{s}.<field>" for s in SCHEMA if s != "factors"])
+            )
             raise InputError(f"unknown override {key!r}; allowed: {allowed}", file=path, field="--set")
         if not isinstance(out.setdefault(section, {}), dict):
             raise InputError("expected a table", file=path, field=section)
@@ -414,18 +435,19 @@ def _typed(value: Any, ftype: type, path: str, where: str):
             raise InputError(f"value {value!r} has the wrong type; allowed: an integer", file=path, field=where)
         return value
     if not isinstance(value, ftype):
-        raise InputError(
-            f"value {value!r} has the wrong type; allowed: {ftype.__name__}", file=path, field=where
-        )
+        raise InputError(f"value {value!r} has the wrong type; allowed: {ftype.__name__}", file=path, field=where)
     return value
 
 
-def range_problem(value: float, lo: float | None, hi: float | None, lo_open: bool = False,
-                  hi_open: bool = False, unit: str = "") -> str | None:
+def range_problem(
+    value: float, lo: float | None, hi: float | None, lo_open: bool = False, hi_open: bool = False, unit: str = ""
+) -> str | None:
     """``value X is out of range; allowed: [lo, hi]`` when value is outside, else None."""
     value = float(value)
-    bad = math.isnan(value) or (lo is not None and (value < lo or (lo_open and value == lo))) or (
-        hi is not None and (value > hi or (hi_open and value == hi))
+    bad = (
+        math.isnan(value)
+        or (lo is not None and (value < lo or (lo_open and value == lo)))
+        or (hi is not None and (value > hi or (hi_open and value == hi)))
     )
     if not bad:
         return None
@@ -436,20 +458,30 @@ def range_problem(value: float, lo: float | None, hi: float | None, lo_open: boo
     return f"value {value:g}{unit} is out of range; allowed: {left}{lo_s}, {hi_s}{right}{unit}"
 
 
-def _range(path: str, where: str, value: float, lo: float | None, hi: float | None,
-           lo_open: bool = False, hi_open: bool = False, unit: str = "") -> None:
+def _range(
+    path: str,
+    where: str,
+    value: float,
+    lo: float | None,
+    hi: float | None,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    unit: str = "",
+) -> None:
     problem = range_problem(value, lo, hi, lo_open, hi_open, unit)
     if problem:
         raise InputError(problem, file=path, field=where)
 
 
-def _at_most(path: str, where: str, value: float, hi: float, unit: str = "",
-             why: str = "far beyond any raising-cylinder test") -> None:
+def _at_most(
+    path: str, where: str, value: float, hi: float, unit: str = "", why: str = "far beyond any raising-cylinder test"
+) -> None:
     """The upper bound of a field whose own range is open above (kept apart so that its
     lower-bound message stays ``allowed: [lo, inf]``)."""
     if float(value) > hi:
-        raise InputError(f"value {float(value):g}{unit} is out of range ({why}); allowed: <= {hi:g}{unit}",
-                         file=path, field=where)
+        raise InputError(
+            f"value {float(value):g}{unit} is out of range ({why}); allowed: <= {hi:g}{unit}", file=path, field=where
+        )
 
 
 def _agree(path: str, where: str, value, lab_where: str, lab_value):
@@ -459,8 +491,12 @@ def _agree(path: str, where: str, value, lab_where: str, lab_value):
     if value is not None and lab_value is not None:
         same = value == lab_value if isinstance(value, int) else math.isclose(value, lab_value, rel_tol=1e-9)
         if not same:
-            raise InputError(f"value {value:g} differs from {lab_where} = {lab_value:g}; allowed: the lab's value, "
-                             f"or leave {where} out", file=path, field=where)
+            raise InputError(
+                f"value {value:g} differs from {lab_where} = {lab_value:g}; allowed: the lab's value, "
+                f"or leave {where} out",
+                file=path,
+                field=where,
+            )
     return value if value is not None else lab_value
 
 
@@ -470,16 +506,18 @@ def factor_value_problem(kind: str, value: float) -> str | None:
     if kind == "restitution":
         return range_problem(value, 0.0, 1.0, lo_open=True)
     if kind == "friction":
-        return range_problem(value, 0.0, None) or _ceiling(value, 0.0, FRICTION_CEILING, "",
-                                                           "no grain has a friction coefficient that large")
+        return range_problem(value, 0.0, None) or _ceiling(
+            value, 0.0, FRICTION_CEILING, "", "no grain has a friction coefficient that large"
+        )
     if kind == "poisson":
         return range_problem(value, 0.0, 0.5, lo_open=True, hi_open=True)
     if kind == "youngs_modulus":
         problem = range_problem(value, YOUNGS_MODULUS_FLOOR, None, unit=" Pa")
         if problem and YOUNGS_MODULUS_FLOOR <= float(value) * 1e6 <= YOUNGS_MODULUS_CEILING:
             problem += f" (it looks like MPa: {float(value):g} MPa is {float(value) * 1e6:g} Pa; give it in Pa)"
-        return problem or _ceiling(value, YOUNGS_MODULUS_FLOOR, YOUNGS_MODULUS_CEILING, " Pa",
-                                   "stiffer than any seed or wall material")
+        return problem or _ceiling(
+            value, YOUNGS_MODULUS_FLOOR, YOUNGS_MODULUS_CEILING, " Pa", "stiffer than any seed or wall material"
+        )
     return None
 
 
@@ -504,20 +542,24 @@ def _check_unknown(raw: Mapping, path: str) -> None:
         if section == "factors":
             for fname, fbody in body.items():
                 if fname not in FACTOR_TABLE:
-                    raise InputError(f"unknown factor; allowed: {', '.join(FACTOR_TABLE)}",
-                                     file=path, field=f"factors.{fname}")
+                    raise InputError(
+                        f"unknown factor; allowed: {', '.join(FACTOR_TABLE)}", file=path, field=f"factors.{fname}"
+                    )
                 if not isinstance(fbody, dict):
-                    raise InputError("expected a table with default, low, high",
-                                     file=path, field=f"factors.{fname}")
+                    raise InputError("expected a table with default, low, high", file=path, field=f"factors.{fname}")
                 for key in fbody:
                     if key not in FACTOR_FIELDS:
-                        raise InputError(f"unknown field; allowed: {', '.join(FACTOR_FIELDS)}",
-                                         file=path, field=f"factors.{fname}.{key}")
+                        raise InputError(
+                            f"unknown field; allowed: {', '.join(FACTOR_FIELDS)}",
+                            file=path,
+                            field=f"factors.{fname}.{key}",
+                        )
             continue
         for key in body:
             if key not in SCHEMA[section]:
-                raise InputError(f"unknown field; allowed: {', '.join(SCHEMA[section])}",
-                                 file=path, field=f"{section}.{key}")
+                raise InputError(
+                    f"unknown field; allowed: {', '.join(SCHEMA[section])}", file=path, field=f"{section}.{key}"
+                )
     for section in SCHEMA:
         if section not in raw and section not in OPTIONAL_SECTIONS:
             raise InputError("missing required section", file=path, field=section)
@@ -530,8 +572,11 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     spheres_raw = _get(raw, "bean", "spheres_mm", path)
     spheres = []
     if len(spheres_raw) > MAX_SPHERES:
-        raise InputError(f"{len(spheres_raw)} spheres; allowed: 1..{MAX_SPHERES} [x, y, z, r] rows", file=path,
-                         field="bean.spheres_mm")
+        raise InputError(
+            f"{len(spheres_raw)} spheres; allowed: 1..{MAX_SPHERES} [x, y, z, r] rows",
+            file=path,
+            field="bean.spheres_mm",
+        )
     for i, row in enumerate(spheres_raw):
         where = f"bean.spheres_mm[{i}]"
         if not isinstance(row, list) or len(row) != 4:
@@ -539,16 +584,21 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         x, y, z, r = (_typed(v, float, path, where) for v in row)
         _range(path, where + ".r", r, 0.0, None, lo_open=True, unit=" mm")
         if 0 < r < MIN_SPHERE_MM:
-            raise InputError(f"value {r:g} mm is out of range; allowed: r >= {MIN_SPHERE_MM:g} mm", file=path,
-                             field=where + ".r")
+            raise InputError(
+                f"value {r:g} mm is out of range; allowed: r >= {MIN_SPHERE_MM:g} mm", file=path, field=where + ".r"
+            )
         for name, v in zip("xyzr", (x, y, z, r)):
             if abs(v) > MAX_SPHERE_MM:
-                raise InputError(f"value {v:g} mm is out of range; allowed: |{name}| <= {MAX_SPHERE_MM:g} mm",
-                                 file=path, field=f"{where}.{name}")
+                raise InputError(
+                    f"value {v:g} mm is out of range; allowed: |{name}| <= {MAX_SPHERE_MM:g} mm",
+                    file=path,
+                    field=f"{where}.{name}",
+                )
         spheres.append((x * 1e-3, y * 1e-3, z * 1e-3, r * 1e-3))
     if not spheres:
-        raise InputError("value [] has no spheres; allowed: 1 or more [x, y, z, r] rows", file=path,
-                         field="bean.spheres_mm")
+        raise InputError(
+            "value [] has no spheres; allowed: 1 or more [x, y, z, r] rows", file=path, field="bean.spheres_mm"
+        )
     density = _get(raw, "bean", "density", path)
     _range(path, "bean.density", density, MIN_DENSITY, None, unit=" kg/m3")
     _at_most(path, "bean.density", density, MAX_DENSITY, " kg/m3", "denser than any material")
@@ -563,10 +613,17 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     _range(path, "wall.poisson", wall.poisson, 0.0, 0.5, lo_open=True, hi_open=True)
     _range(path, "wall.density", wall.density, MIN_DENSITY, None, unit=" kg/m3")
     _at_most(path, "wall.density", wall.density, MAX_DENSITY, " kg/m3", "denser than any material")
-    _range(path, "wall.youngs_modulus (from shear_modulus)", wall.youngs_modulus, YOUNGS_MODULUS_FLOOR, None,
-           unit=" Pa")
-    _at_most(path, "wall.youngs_modulus (from shear_modulus)", wall.youngs_modulus, YOUNGS_MODULUS_CEILING, " Pa",
-             "stiffer than any wall material")
+    _range(
+        path, "wall.youngs_modulus (from shear_modulus)", wall.youngs_modulus, YOUNGS_MODULUS_FLOOR, None, unit=" Pa"
+    )
+    _at_most(
+        path,
+        "wall.youngs_modulus (from shear_modulus)",
+        wall.youngs_modulus,
+        YOUNGS_MODULUS_CEILING,
+        " Pa",
+        "stiffer than any wall material",
+    )
 
     # factors: every one of Table 2 must be present
     fraw = raw.get("factors", {})
@@ -584,25 +641,38 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             _check_factor_value(path, where, kind, vals[key])
         sym = body.get("symbol", symbol)
         if sym != symbol:
-            raise InputError(f"value {sym!r} does not match the paper's symbol; allowed: {symbol!r}",
-                             file=path, field=f"factors.{name}.symbol")
+            raise InputError(
+                f"value {sym!r} does not match the paper's symbol; allowed: {symbol!r}",
+                file=path,
+                field=f"factors.{name}.symbol",
+            )
         if not vals["low"] < vals["high"]:
-            raise InputError(f"low {vals['low']:g} must be below high {vals['high']:g}",
-                             file=path, field=f"factors.{name}")
+            raise InputError(
+                f"low {vals['low']:g} must be below high {vals['high']:g}", file=path, field=f"factors.{name}"
+            )
         factors.append(Factor(name=name, symbol=symbol, kind=kind, description=desc, **vals))
 
     rolling_model = _get(raw, "contact", "rolling_model", path, DEFAULT_ROLLING_MODEL)
     if rolling_model not in ROLLING_MODELS:
-        raise InputError(f"value {rolling_model!r} is not allowed; allowed: {', '.join(ROLLING_MODELS)}",
-                         file=path, field="contact.rolling_model")
+        raise InputError(
+            f"value {rolling_model!r} is not allowed; allowed: {', '.join(ROLLING_MODELS)}",
+            file=path,
+            field="contact.rolling_model",
+        )
     rolling_convention = _get(raw, "contact", "rolling_convention", path, rolling.DEFAULT_CONVENTION)
     if rolling_convention not in rolling.CONVENTIONS:
-        raise InputError(f"value {rolling_convention!r} is not allowed; allowed: {', '.join(rolling.CONVENTIONS)}",
-                         file=path, field="contact.rolling_convention")
+        raise InputError(
+            f"value {rolling_convention!r} is not allowed; allowed: {', '.join(rolling.CONVENTIONS)}",
+            file=path,
+            field="contact.rolling_convention",
+        )
     rolling_lever = _get(raw, "contact", "rolling_lever", path, rolling.DEFAULT_LEVER)
     if rolling_lever not in rolling.LEVERS:
-        raise InputError(f"value {rolling_lever!r} is not allowed; allowed: {', '.join(rolling.LEVERS)}",
-                         file=path, field="contact.rolling_lever")
+        raise InputError(
+            f"value {rolling_lever!r} is not allowed; allowed: {', '.join(rolling.LEVERS)}",
+            file=path,
+            field="contact.rolling_lever",
+        )
 
     # geometry
     lab_d = _get(raw, "lab", "tube_diameter", path)
@@ -613,8 +683,9 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             _at_most(path, where, v, MAX_LENGTH, " m")
     tube, floor_mesh, cyl_d, cyl_h = _user_meshes(raw, path, bean)
     geometry = Geometry(
-        cylinder_diameter=_tube_size(path, "geometry.cylinder_diameter", cyl_d, "inner diameter", "lab.tube_diameter",
-                                     lab_d, raw),
+        cylinder_diameter=_tube_size(
+            path, "geometry.cylinder_diameter", cyl_d, "inner diameter", "lab.tube_diameter", lab_d, raw
+        ),
         cylinder_height=_tube_size(path, "geometry.cylinder_height", cyl_h, "height", "lab.tube_height", lab_h, raw),
         wall_segments=_get(raw, "geometry", "wall_segments", path, 48),
         wall_rings=_get(raw, "geometry", "wall_rings", path, 1),
@@ -624,51 +695,79 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         floor_mesh=floor_mesh,
     )
     if floor_mesh is not None and geometry.floor != "mesh":
-        raise InputError(f"value {geometry.floor!r} with geometry.floor_mesh {floor_mesh.given!r}; allowed: "
-                         f"\"mesh\" (or leave geometry.floor out), or no floor_mesh", file=path, field="geometry.floor")
+        raise InputError(
+            f"value {geometry.floor!r} with geometry.floor_mesh {floor_mesh.given!r}; allowed: "
+            f'"mesh" (or leave geometry.floor out), or no floor_mesh',
+            file=path,
+            field="geometry.floor",
+        )
     if geometry.floor not in ("plane", "mesh"):
-        raise InputError(f"value {geometry.floor!r} is not allowed; allowed: plane, mesh",
-                         file=path, field="geometry.floor")
+        raise InputError(
+            f"value {geometry.floor!r} is not allowed; allowed: plane, mesh", file=path, field="geometry.floor"
+        )
     _range(path, "geometry.wall_segments", geometry.wall_segments, 8, 720)
     _range(path, "geometry.wall_rings", geometry.wall_rings, 1, 200)
     _range(path, "geometry.floor_radius", geometry.floor_radius, 0.0, None, unit=" m")
     _at_most(path, "geometry.floor_radius", geometry.floor_radius, MAX_LENGTH, " m")
-    for where, v in (("geometry.cylinder_diameter", geometry.cylinder_diameter),
-                     ("geometry.cylinder_height", geometry.cylinder_height)):
+    for where, v in (
+        ("geometry.cylinder_diameter", geometry.cylinder_diameter),
+        ("geometry.cylinder_height", geometry.cylinder_height),
+    ):
         _at_most(path, where, v, MAX_LENGTH, " m")
     # insertion needs room for a whole bean inside the tube
     min_d = 2.0 * bean.length
     if geometry.cylinder_diameter < min_d:
         raise InputError(
             f"value {geometry.cylinder_diameter:g} m is smaller than the bean; allowed: >= {min_d:.4g} m "
-            f"(twice the bean length {bean.length * 1e3:.3g} mm)", file=path, field="geometry.cylinder_diameter")
+            f"(twice the bean length {bean.length * 1e3:.3g} mm)",
+            file=path,
+            field="geometry.cylinder_diameter",
+        )
     if geometry.cylinder_height < min_d:
-        raise InputError(f"value {geometry.cylinder_height:g} m is out of range; allowed: >= {min_d:.4g} m",
-                         file=path, field="geometry.cylinder_height")
+        raise InputError(
+            f"value {geometry.cylinder_height:g} m is out of range; allowed: >= {min_d:.4g} m",
+            file=path,
+            field="geometry.cylinder_height",
+        )
     min_floor = (tube.outer_radius if tube is not None else 0.5 * geometry.cylinder_diameter) + bean.length
     if geometry.floor_radius and geometry.floor_radius < min_floor:
-        raise InputError(f"value {geometry.floor_radius:g} m is smaller than the tube with a bean beside it; allowed: "
-                         f"0 (derived from the bean count) or >= {min_floor:.4g} m (the tube radius plus a bean length)",
-                         file=path, field="geometry.floor_radius")
+        raise InputError(
+            f"value {geometry.floor_radius:g} m is smaller than the tube with a bean beside it; allowed: "
+            f"0 (derived from the bean count) or >= {min_floor:.4g} m (the tube radius plus a bean length)",
+            file=path,
+            field="geometry.floor_radius",
+        )
 
     # process
     proc = raw.get("process", {})
     lab_n = _get(raw, "lab", "bean_count", path)
     lab_mass = _get(raw, "lab", "fill_mass", path)
     if lab_n is not None and lab_mass is not None:
-        raise InputError("the fill is given twice; allowed: lab.bean_count or lab.fill_mass, not both",
-                         file=path, field="lab.fill_mass")
+        raise InputError(
+            "the fill is given twice; allowed: lab.bean_count or lab.fill_mass, not both",
+            file=path,
+            field="lab.fill_mass",
+        )
     if lab_mass is not None:
         _range(path, "lab.fill_mass", lab_mass, 0.0, None, lo_open=True, unit=" kg")
         bean_mass = bean.density * bean.volume_estimate
         beans = lab_mass / bean_mass if bean_mass > 0 else math.inf
         if not 0.5 <= beans <= 1_000_000:  # also catches an overflow to inf
-            raise InputError(f"value {lab_mass:g} kg is about {beans:.3g} beans of {bean_mass * 1e3:.3g} g; "
-                             f"allowed: a fill of 1..1e+06 beans", file=path, field="lab.fill_mass")
+            raise InputError(
+                f"value {lab_mass:g} kg is about {beans:.3g} beans of {bean_mass * 1e3:.3g} g; "
+                f"allowed: a fill of 1..1e+06 beans",
+                file=path,
+                field="lab.fill_mass",
+            )
         lab_n = max(1, int(round(beans)))
     process = Process(
-        bean_count=_agree(path, "process.bean_count", _get(raw, "process", "bean_count", path),
-                          "lab.fill_mass" if lab_mass is not None else "lab.bean_count", lab_n),
+        bean_count=_agree(
+            path,
+            "process.bean_count",
+            _get(raw, "process", "bean_count", path),
+            "lab.fill_mass" if lab_mass is not None else "lab.bean_count",
+            lab_n,
+        ),
         lift_speed=_get(raw, "process", "lift_speed", path),
         ke_threshold=_get(raw, "process", "ke_threshold", path),
         hold_time=_get(raw, "process", "hold_time", path, 0.1),
@@ -678,7 +777,8 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         settle_ke_threshold=_get(raw, "process", "settle_ke_threshold", path, 1e-5),
         fill_max_time=_get(raw, "process", "fill_max_time", path, 3.0),
         settle_max_time=_get(raw, "process", "settle_max_time", path, 2.0),
-        measurement_moment=_get(raw, "process", "measurement_moment", path, None) if "measurement_moment" in proc
+        measurement_moment=_get(raw, "process", "measurement_moment", path, None)
+        if "measurement_moment" in proc
         else None,
     )
     _range(path, "process.bean_count", process.bean_count, 1, 1_000_000)
@@ -697,15 +797,25 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     for name in ("check_interval", "hold_time", "max_time", "fill_max_time", "settle_max_time"):
         _at_most(path, f"process.{name}", getattr(process, name), MAX_SIM_TIME, " s", "more than a simulated day")
     if process.measurement_moment is not None:
-        _range(path, "process.measurement_moment", process.measurement_moment, 0.0, process.max_time,
-               lo_open=True, unit=" s")
-    fill_height = process.bean_count * bean.volume_estimate / (
-        FILL_PACKING * math.pi * (0.5 * geometry.cylinder_diameter) ** 2)
+        _range(
+            path,
+            "process.measurement_moment",
+            process.measurement_moment,
+            0.0,
+            process.max_time,
+            lo_open=True,
+            unit=" s",
+        )
+    fill_height = (
+        process.bean_count * bean.volume_estimate / (FILL_PACKING * math.pi * (0.5 * geometry.cylinder_diameter) ** 2)
+    )
     if fill_height > geometry.cylinder_height:
         raise InputError(
             f"value {process.bean_count} beans needs a fill of about {fill_height * 1e3:.0f} mm; allowed: a "
-            f"count that fits the {geometry.cylinder_height * 1e3:.0f} mm cylinder", file=path,
-            field="process.bean_count")
+            f"count that fits the {geometry.cylinder_height * 1e3:.0f} mm cylinder",
+            file=path,
+            field="process.bean_count",
+        )
 
     numerics = Numerics(
         timestep_fraction=_get(raw, "numerics", "timestep_fraction", path, 0.14),
@@ -748,15 +858,23 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         mean = sum(angles) / len(angles) if angles else float("nan")
     else:
         _range(path, "lab.repose_angle_mean", mean, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
-    lab = Lab(repose_angles=tuple(angles), repose_angle_mean=mean,
-              tube_stated=lab_d is not None and lab_h is not None,
-              fill_stated=lab_n is not None, fill_mass=lab_mass)
+    lab = Lab(
+        repose_angles=tuple(angles),
+        repose_angle_mean=mean,
+        tube_stated=lab_d is not None and lab_h is not None,
+        fill_stated=lab_n is not None,
+        fill_mass=lab_mass,
+    )
 
     name = _get(raw, "case", "name", path)
     if not name.strip() or len(name) > 200 or not name.isprintable():
         why = "empty" if not name.strip() else "too long" if len(name) > 200 else "not one printable line"
-        raise InputError(f"value {name[:40]!r} is {why}; allowed: a name of 1..200 printable characters on one line "
-                         f"(it names the jobs' decks)", file=path, field="case.name")
+        raise InputError(
+            f"value {name[:40]!r} is {why}; allowed: a name of 1..200 printable characters on one line "
+            f"(it names the jobs' decks)",
+            file=path,
+            field="case.name",
+        )
     case = Case(
         name=name,
         description=_get(raw, "case", "description", path, ""),
@@ -788,26 +906,43 @@ def _user_meshes(raw: Mapping, path: str, bean: Bean):
     given = _get(raw, "geometry", "cylinder_mesh", path)
     if given is not None:
         tube = usermesh.read_mesh(given, case_file=path, where="geometry.cylinder_mesh", scale=scale)
-        usermesh.check_tube(tube, case_file=path, where="geometry.cylinder_mesh", min_diameter=2.0 * bean.length,
-                            tolerance=tol)
+        usermesh.check_tube(
+            tube, case_file=path, where="geometry.cylinder_mesh", min_diameter=2.0 * bean.length, tolerance=tol
+        )
         d, h = 2.0 * tube.inner_radius, float(tube.bounds[1][2])
         for what, v in (("inner diameter", d), ("height", h), ("outer radius", tube.outer_radius)):
             if v > MAX_LENGTH:
-                raise InputError(f"value {given!r}: its {what} is {v:.4g} m (far beyond any raising-cylinder test); "
-                                 f"allowed: <= {MAX_LENGTH:g} m (geometry.mesh_scale is metres per mesh unit, "
-                                 f"0.001 for mm)", file=path, field="geometry.cylinder_mesh")
+                raise InputError(
+                    f"value {given!r}: its {what} is {v:.4g} m (far beyond any raising-cylinder test); "
+                    f"allowed: <= {MAX_LENGTH:g} m (geometry.mesh_scale is metres per mesh unit, "
+                    f"0.001 for mm)",
+                    file=path,
+                    field="geometry.cylinder_mesh",
+                )
     given = _get(raw, "geometry", "floor_mesh", path)
     if given is not None:
         floor = usermesh.read_mesh(given, case_file=path, where="geometry.floor_mesh", scale=scale)
-        d_tube = d if d is not None else _get(raw, "geometry", "cylinder_diameter", path) \
-            or _get(raw, "lab", "tube_diameter", path) or 0.0
+        d_tube = (
+            d
+            if d is not None
+            else _get(raw, "geometry", "cylinder_diameter", path) or _get(raw, "lab", "tube_diameter", path) or 0.0
+        )
         r_out = tube.outer_radius if tube is not None else 0.5 * d_tube
-        usermesh.check_floor(floor, case_file=path, where="geometry.floor_mesh", cover_radius=r_out + bean.length,
-                             tolerance=tol, depth=bean.length)
+        usermesh.check_floor(
+            floor,
+            case_file=path,
+            where="geometry.floor_mesh",
+            cover_radius=r_out + bean.length,
+            tolerance=tol,
+            depth=bean.length,
+        )
         if max(abs(float(v)) for v in (*floor.bounds[0][:2], *floor.bounds[1][:2])) > MAX_LENGTH:
-            raise InputError(f"value {given!r}: reaches beyond {MAX_LENGTH:g} m from the axis; allowed: a floor "
-                             f"within {MAX_LENGTH:g} m (geometry.mesh_scale is metres per mesh unit, 0.001 for mm)",
-                             file=path, field="geometry.floor_mesh")
+            raise InputError(
+                f"value {given!r}: reaches beyond {MAX_LENGTH:g} m from the axis; allowed: a floor "
+                f"within {MAX_LENGTH:g} m (geometry.mesh_scale is metres per mesh unit, 0.001 for mm)",
+                file=path,
+                field="geometry.floor_mesh",
+            )
     return tube, floor, d, h
 
 
@@ -819,8 +954,12 @@ def _tube_size(path: str, where: str, from_mesh: float | None, what: str, lab_wh
         return _agree(path, where, given, lab_where, lab_value)
     for field_, v in ((where, given), (lab_where, lab_value)):
         if v is not None and not math.isclose(v, from_mesh, rel_tol=0.01):
-            raise InputError(f"value {v:g} m differs from the {what} of geometry.cylinder_mesh ({from_mesh:.4g} m); "
-                             f"allowed: the mesh's value (to 1 %), or leave {field_} out", file=path, field=field_)
+            raise InputError(
+                f"value {v:g} m differs from the {what} of geometry.cylinder_mesh ({from_mesh:.4g} m); "
+                f"allowed: the mesh's value (to 1 %), or leave {field_} out",
+                file=path,
+                field=field_,
+            )
     return from_mesh
 
 
@@ -832,43 +971,66 @@ def _check_timing(path: str, bean: Bean, factors, process: Process, numerics: Nu
     the fill by process.max_time (and by a fixed measurement moment)."""
     by = {f.name: f for f in factors}
     nu, e = by["poisson_bean"], by["youngs_modulus_bean"]
-    dts = [numerics.timestep_fraction * rayleigh_time(bean, a, b)
-           for a in (nu.low, nu.default, nu.high) for b in (e.low, e.default, e.high)]
+    dts = [
+        numerics.timestep_fraction * rayleigh_time(bean, a, b)
+        for a in (nu.low, nu.default, nu.high)
+        for b in (e.low, e.default, e.high)
+    ]
     dt_min, dt_max = min(dts), max(dts)
     n = process.max_time / dt_min if dt_min > 0 else math.inf
     if not n <= MAX_ENGINE_STEPS:
-        raise InputError(f"value {numerics.timestep_fraction:g} makes a time step of {dt_min:.3g} s: process.max_time "
-                         f"{process.max_time:g} s is {n:.3g} steps; allowed: at most {MAX_ENGINE_STEPS:g} steps (a "
-                         f"larger timestep_fraction, larger spheres, denser or softer beans, or a shorter max_time)",
-                         file=path, field="numerics.timestep_fraction")
-    spans = [("process.max_time", process.max_time), ("process.fill_max_time", process.fill_max_time),
-             ("process.check_interval", process.check_interval), ("numerics.ke_log_interval", numerics.ke_log_interval),
-             ("process.measurement_moment", process.measurement_moment),
-             ("numerics.dump_interval", numerics.dump_interval or None)]
+        raise InputError(
+            f"value {numerics.timestep_fraction:g} makes a time step of {dt_min:.3g} s: process.max_time "
+            f"{process.max_time:g} s is {n:.3g} steps; allowed: at most {MAX_ENGINE_STEPS:g} steps (a "
+            f"larger timestep_fraction, larger spheres, denser or softer beans, or a shorter max_time)",
+            file=path,
+            field="numerics.timestep_fraction",
+        )
+    spans = [
+        ("process.max_time", process.max_time),
+        ("process.fill_max_time", process.fill_max_time),
+        ("process.check_interval", process.check_interval),
+        ("numerics.ke_log_interval", numerics.ke_log_interval),
+        ("process.measurement_moment", process.measurement_moment),
+        ("numerics.dump_interval", numerics.dump_interval or None),
+    ]
     for where, seconds in spans:
         if seconds is not None and seconds < dt_max:
-            raise InputError(f"value {seconds:g} s is shorter than one time step ({dt_max:.3g} s); allowed: >= "
-                             f"{dt_max:.3g} s", file=path, field=where)
+            raise InputError(
+                f"value {seconds:g} s is shorter than one time step ({dt_max:.3g} s); allowed: >= {dt_max:.3g} s",
+                file=path,
+                field=where,
+            )
     if numerics.dump_interval and process.max_time / numerics.dump_interval > MAX_DUMPS:
-        raise InputError(f"value {numerics.dump_interval:g} s is {process.max_time / numerics.dump_interval:.3g} dumps "
-                         f"in process.max_time {process.max_time:g} s; allowed: 0 (final dump only) or >= "
-                         f"{process.max_time / MAX_DUMPS:.3g} s (at most {MAX_DUMPS} dumps, a file each)", file=path,
-                         field="numerics.dump_interval")
+        raise InputError(
+            f"value {numerics.dump_interval:g} s is {process.max_time / numerics.dump_interval:.3g} dumps "
+            f"in process.max_time {process.max_time:g} s; allowed: 0 (final dump only) or >= "
+            f"{process.max_time / MAX_DUMPS:.3g} s (at most {MAX_DUMPS} dumps, a file each)",
+            file=path,
+            field="numerics.dump_interval",
+        )
     # The tube need not rise above the fill: beans flow out beneath it, and the pile left is far lower
     # (cases/rkb.toml: a 126 mm fill, the tube clear of a 38 mm pile after ~60 mm of lift). Whether it
     # cleared the pile is checked on the run (jobs.analyse: cylinder_gap); refused here is only a lift
     # under one bean length, beneath which no bean can leave.
     v, gap = process.lift_speed, bean.length
     if v * process.max_time < gap:
-        raise InputError(f"value {v:g} m/s lifts the tube {v * process.max_time * 1e3:.3g} mm in process.max_time = "
-                         f"{process.max_time:g} s, less than one bean length ({gap * 1e3:.3g} mm): no bean can leave "
-                         f"it; allowed: >= {gap / process.max_time:.3g} m/s, or a longer max_time", file=path,
-                         field="process.lift_speed")
+        raise InputError(
+            f"value {v:g} m/s lifts the tube {v * process.max_time * 1e3:.3g} mm in process.max_time = "
+            f"{process.max_time:g} s, less than one bean length ({gap * 1e3:.3g} mm): no bean can leave "
+            f"it; allowed: >= {gap / process.max_time:.3g} m/s, or a longer max_time",
+            file=path,
+            field="process.lift_speed",
+        )
     moment = process.measurement_moment
     if moment is not None and v * moment < gap:
-        raise InputError(f"value {moment:g} s: at process.lift_speed {v:g} m/s the tube has risen "
-                         f"{v * moment * 1e3:.3g} mm by then, less than one bean length ({gap * 1e3:.3g} mm), so no "
-                         f"bean has left it; allowed: >= {gap / v:.3g} s", file=path, field="process.measurement_moment")
+        raise InputError(
+            f"value {moment:g} s: at process.lift_speed {v:g} m/s the tube has risen "
+            f"{v * moment * 1e3:.3g} mm by then, less than one bean length ({gap * 1e3:.3g} mm), so no "
+            f"bean has left it; allowed: >= {gap / v:.3g} s",
+            file=path,
+            field="process.measurement_moment",
+        )
 
 
 def case_summary(case: Case) -> dict[str, Any]:
@@ -888,8 +1050,7 @@ def case_summary(case: Case) -> dict[str, Any]:
         "rolling_convention": case.rolling_convention,
         "rolling_lever": case.rolling_lever,
         "rolling_scale": case.rolling_scale.to_dict(),
-        "factors": {f.symbol: {key: getattr(f, key) for key in SUMMARY_FACTOR_FIELDS}
-                    for f in case.factors},
+        "factors": {f.symbol: {key: getattr(f, key) for key in SUMMARY_FACTOR_FIELDS} for f in case.factors},
     }
 
 
@@ -901,6 +1062,8 @@ def lab_setup_line(case: Case) -> str:
     if case.lab.setup_stated:
         return f"{tube}, {fill}: the lab's set-up ([lab])"
     missing = " and ".join(w for w, ok in (("tube", case.lab.tube_stated), ("fill", case.lab.fill_stated)) if not ok)
-    return (f"{tube}, {fill}: the lab's {missing} not stated, so these are defaults; the angle depends on "
-            f"them (docs/instrument.md): state lab.tube_diameter, lab.tube_height and lab.bean_count or "
-            f"lab.fill_mass")
+    return (
+        f"{tube}, {fill}: the lab's {missing} not stated, so these are defaults; the angle depends on "
+        f"them (docs/instrument.md): state lab.tube_diameter, lab.tube_height and lab.bean_count or "
+        f"lab.fill_mass"
+    )

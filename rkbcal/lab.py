@@ -36,15 +36,15 @@ Pure functions (``restitution``, ``static_friction``, ``rolling_friction``,
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import csv
 import io
 import math
 import re
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence, cast
+from types import MappingProxyType
+from typing import cast
 
 import numpy as np
 import pandas as pd
@@ -55,8 +55,19 @@ from .limits import MAX_SPREAD, check_float
 from .util import atomic_write_csv, atomic_write_text, check_columns_once, ensure_dir
 
 __all__ = [
-    "restitution", "static_friction", "rolling_friction", "particle_density", "describe", "suggest_levels",
-    "classify", "collect_files", "read_readings", "analyse_lab", "LabOutput", "KINDS", "DEFAULT_SPREAD",
+    "restitution",
+    "static_friction",
+    "rolling_friction",
+    "particle_density",
+    "describe",
+    "suggest_levels",
+    "classify",
+    "collect_files",
+    "read_readings",
+    "analyse_lab",
+    "LabOutput",
+    "KINDS",
+    "DEFAULT_SPREAD",
     "FACTOR_OF",
 ]
 
@@ -67,21 +78,47 @@ RESTITUTION_FLOOR = 0.01  # restitution levels are clipped to [0.01, 1]; frictio
 
 PAIRS = MappingProxyType({"bean": "bean-bean", "acrylic": "bean-acrylic"})
 # (quantity, pair) -> case factor name, symbol (paper Table 2)
-FACTOR_OF = MappingProxyType({
-    ("static_friction", "bean-bean"): ("static_friction_pp", "C"),
-    ("rolling_friction", "bean-bean"): ("rolling_friction_pp", "D"),
-    ("restitution", "bean-bean"): ("restitution_pp", "E"),
-    ("static_friction", "bean-acrylic"): ("static_friction_pw", "F"),
-    ("rolling_friction", "bean-acrylic"): ("rolling_friction_pw", "G"),
-    ("restitution", "bean-acrylic"): ("restitution_pw", "H"),
-})
-UNITS = MappingProxyType({"restitution": "-", "static_friction": "-", "rolling_friction": "-", "density": "kg/m3",
-         "thousand_kernel_weight": "g", "length": "mm", "width": "mm", "thickness": "mm", "repose_angle": "deg"})
+FACTOR_OF = MappingProxyType(
+    {
+        ("static_friction", "bean-bean"): ("static_friction_pp", "C"),
+        ("rolling_friction", "bean-bean"): ("rolling_friction_pp", "D"),
+        ("restitution", "bean-bean"): ("restitution_pp", "E"),
+        ("static_friction", "bean-acrylic"): ("static_friction_pw", "F"),
+        ("rolling_friction", "bean-acrylic"): ("rolling_friction_pw", "G"),
+        ("restitution", "bean-acrylic"): ("restitution_pw", "H"),
+    }
+)
+UNITS = MappingProxyType(
+    {
+        "restitution": "-",
+        "static_friction": "-",
+        "rolling_friction": "-",
+        "density": "kg/m3",
+        "thousand_kernel_weight": "g",
+        "length": "mm",
+        "width": "mm",
+        "thickness": "mm",
+        "repose_angle": "deg",
+    }
+)
 SUMMARY_COLUMNS = ("quantity", "pair", "mean", "sd", "n", "ci95_low", "ci95_high", "unit", "min", "max")
 READING_COLUMNS = ("quantity", "pair", "value", "unit", "file", "line", "note")
 # left/right/mean: the band rule of the dump extractor; whole_*: the paper's line through the whole side
-REPOSE_COLUMNS = ("photo", "file", "left", "right", "mean", "left_r2", "right_r2", "n_left", "n_right",
-                  "whole_left", "whole_right", "whole", "quality")
+REPOSE_COLUMNS = (
+    "photo",
+    "file",
+    "left",
+    "right",
+    "mean",
+    "left_r2",
+    "right_r2",
+    "n_left",
+    "n_right",
+    "whole_left",
+    "whole_right",
+    "whole",
+    "quality",
+)
 
 
 # --------------------------------------------------------------------------- formulas
@@ -118,8 +155,15 @@ def describe(values: Iterable[float]) -> dict:
     v = np.asarray(list(values), dtype=float)
     n = int(len(v))
     if n == 0:
-        return {"mean": math.nan, "sd": math.nan, "n": 0, "ci95_low": math.nan, "ci95_high": math.nan,
-                "min": math.nan, "max": math.nan}
+        return {
+            "mean": math.nan,
+            "sd": math.nan,
+            "n": 0,
+            "ci95_low": math.nan,
+            "ci95_high": math.nan,
+            "min": math.nan,
+            "max": math.nan,
+        }
     mean = float(v.mean())
     sd = float(v.std(ddof=1)) if n > 1 else math.nan
     if n > 1:
@@ -127,8 +171,15 @@ def describe(values: Iterable[float]) -> dict:
         lo, hi = mean - half, mean + half
     else:
         lo = hi = math.nan
-    return {"mean": mean, "sd": sd, "n": n, "ci95_low": lo, "ci95_high": hi, "min": float(v.min()),
-            "max": float(v.max())}
+    return {
+        "mean": mean,
+        "sd": sd,
+        "n": n,
+        "ci95_low": lo,
+        "ci95_high": hi,
+        "min": float(v.min()),
+        "max": float(v.max()),
+    }
 
 
 def suggest_levels(quantity: str, mean: float, sd: float, spread: float = DEFAULT_SPREAD) -> tuple[float, float]:
@@ -148,8 +199,10 @@ def suggest_levels(quantity: str, mean: float, sd: float, spread: float = DEFAUL
         lo = max(lo, 0.0)
     lo, hi = _sig(lo), _sig(hi)
     if not lo < hi:  # only when the mean sits on a physical bound
-        raise InputError(f"cannot suggest levels for {quantity}: mean {mean:g} leaves no range inside the "
-                         f"physical bounds", field=quantity)
+        raise InputError(
+            f"cannot suggest levels for {quantity}: mean {mean:g} leaves no range inside the physical bounds",
+            field=quantity,
+        )
     return lo, hi
 
 
@@ -169,22 +222,34 @@ class Kind:
 
 
 KINDS = (
-    Kind("restitution", re.compile(r"^restitution_(bean|acrylic)(_.*)?$"),
-         ((("H_m", "h_m"), ("H_mm", "h_mm"), ("H_cm", "h_cm"), ("H", "h")),)),
+    Kind(
+        "restitution",
+        re.compile(r"^restitution_(bean|acrylic)(_.*)?$"),
+        ((("H_m", "h_m"), ("H_mm", "h_mm"), ("H_cm", "h_cm"), ("H", "h")),),
+    ),
     Kind("slip", re.compile(r"^slip_(bean|acrylic)(_.*)?$"), ((("alpha_deg",), ("alpha",)),)),
-    Kind("rolling", re.compile(r"^rolling_(bean|acrylic)(_.*)?$"),
-         ((("d_i", "d_h"), ("d_i_m", "d_h_m"), ("d_i_mm", "d_h_mm"), ("d_i_cm", "d_h_cm")),
-          (("theta_deg",), ("theta",)))),
-    Kind("density", re.compile(r"^density(_.*)?$"),
-         ((("mass_g",),), (("volume_ml",), ("volume_cm3",)))),
+    Kind(
+        "rolling",
+        re.compile(r"^rolling_(bean|acrylic)(_.*)?$"),
+        (
+            (("d_i", "d_h"), ("d_i_m", "d_h_m"), ("d_i_mm", "d_h_mm"), ("d_i_cm", "d_h_cm")),
+            (("theta_deg",), ("theta",)),
+        ),
+    ),
+    Kind("density", re.compile(r"^density(_.*)?$"), ((("mass_g",),), (("volume_ml",), ("volume_cm3",)))),
     Kind("tkw", re.compile(r"^tkw(_.*)?$"), ((("mass_g",), ("tkw_g",)),)),
     Kind("dimensions", re.compile(r"^dimensions(_.*)?$"), ((("L_mm", "W_mm", "T_mm"), ("L", "W", "T")),)),
     Kind("repose", re.compile(r"^repose(_.*)?$")),
-    Kind("setup", re.compile(r"^setup(_.*)?$"),
-         ((("tube_diameter_mm",),), (("tube_height_mm",),), (("bean_count",), ("fill_mass_g",)))),
+    Kind(
+        "setup",
+        re.compile(r"^setup(_.*)?$"),
+        ((("tube_diameter_mm",),), (("tube_height_mm",),), (("bean_count",), ("fill_mass_g",))),
+    ),
 )
-ALLOWED_NAMES = ("restitution_bean, restitution_acrylic, slip_bean, slip_acrylic, rolling_bean, "
-                 "rolling_acrylic, density, tkw, dimensions, repose_<photo>, setup (each .csv, optional _suffix)")
+ALLOWED_NAMES = (
+    "restitution_bean, restitution_acrylic, slip_bean, slip_acrylic, rolling_bean, "
+    "rolling_acrylic, density, tkw, dimensions, repose_<photo>, setup (each .csv, optional _suffix)"
+)
 
 
 def classify(path: str | Path) -> tuple[Kind, str | None]:
@@ -268,15 +333,17 @@ def read_readings(path: str | Path, groups: Sequence[Sequence[Sequence[str]]]) -
         if pick is None:
             want = " or ".join(",".join(a) for a in alts)
             missing = next(c for c in alts[0] if c not in header)
-            raise InputError(f"missing column; allowed: {want} (have: {','.join(header)})", file=name,
-                             field=missing)
+            raise InputError(f"missing column; allowed: {want} (have: {','.join(header)})", file=name, field=missing)
         chosen.extend(pick)
     index = {c: header.index(c) for c in chosen}
     rows: list[Row] = []
     for k, (line, rec) in enumerate(numbered[1:], start=1):
-        if any(c.strip() for c in rec[len(header):]):
-            raise InputError(f"{_where(line, k)}: {len(rec)} fields but the header has {len(header)} columns; "
-                             f"allowed: one field per header column", file=name)
+        if any(c.strip() for c in rec[len(header) :]):
+            raise InputError(
+                f"{_where(line, k)}: {len(rec)} fields but the header has {len(header)} columns; "
+                f"allowed: one field per header column",
+                file=name,
+            )
         vals = {}
         for col, j in index.items():
             cell = rec[j].strip() if j < len(rec) else ""
@@ -289,8 +356,11 @@ def read_readings(path: str | Path, groups: Sequence[Sequence[Sequence[str]]]) -
             if not math.isfinite(v):
                 raise InputError(f"{_where(line, k)}: non-finite value {cell!r}", file=name, field=col)
             if abs(v) > MAX_READING:
-                raise InputError(f"{_where(line, k)}: value {cell} is out of range; allowed: a reading within "
-                                 f"+-{MAX_READING:g}", file=name, field=col)
+                raise InputError(
+                    f"{_where(line, k)}: value {cell} is out of range; allowed: a reading within +-{MAX_READING:g}",
+                    file=name,
+                    field=col,
+                )
             vals[col] = v
         rows.append(Row(line, k, vals))
     if not rows:
@@ -313,8 +383,7 @@ def _read_restitution(path, kind) -> list[tuple[float, int]]:
         if h < 0:
             raise _bad(path, r, c_h, f"value {h:g} out of range; allowed: rebound height h >= 0")
         if h > H:
-            raise _bad(path, r, c_h, f"value {h:g} out of range; allowed: rebound height h <= drop height "
-                                     f"H = {H:g}")
+            raise _bad(path, r, c_h, f"value {h:g} out of range; allowed: rebound height h <= drop height H = {H:g}")
         out.append((restitution(H, h), r.line))
     return out
 
@@ -417,12 +486,22 @@ class LabOutput:
     setup: Setup | None = None
 
 
-QUANTITY_ORDER = ("restitution", "static_friction", "rolling_friction", "density", "thousand_kernel_weight",
-                  "length", "width", "thickness", "repose_angle")
+QUANTITY_ORDER = (
+    "restitution",
+    "static_friction",
+    "rolling_friction",
+    "density",
+    "thousand_kernel_weight",
+    "length",
+    "width",
+    "thickness",
+    "repose_angle",
+)
 
 
-def analyse_lab(inputs: Sequence[str | Path], out_dir: str | Path = "lab-out", *,
-                spread: float = DEFAULT_SPREAD) -> LabOutput:
+def analyse_lab(
+    inputs: Sequence[str | Path], out_dir: str | Path = "lab-out", *, spread: float = DEFAULT_SPREAD
+) -> LabOutput:
     """Read every lab file, derive the readings, write the summary, fragment and histogram."""
     spread = check_float(spread, 0.0, MAX_SPREAD, lo_open=True, field="--spread", what="a spread in sd")
     files = collect_files(inputs)
@@ -434,8 +513,17 @@ def analyse_lab(inputs: Sequence[str | Path], out_dir: str | Path = "lab-out", *
 
     def add(quantity, pair, values, path, note=""):
         for v, line in values:
-            readings.append({"quantity": quantity, "pair": pair, "value": v, "unit": UNITS[quantity],
-                             "file": str(path), "line": line, "note": note})
+            readings.append(
+                {
+                    "quantity": quantity,
+                    "pair": pair,
+                    "value": v,
+                    "unit": UNITS[quantity],
+                    "file": str(path),
+                    "line": line,
+                    "note": note,
+                }
+            )
 
     for path, kind, pair in classified:
         if kind.name == "restitution":
@@ -457,8 +545,9 @@ def analyse_lab(inputs: Sequence[str | Path], out_dir: str | Path = "lab-out", *
             b = pile.boundary_angle(path)
             for side, a in (("left", b.left), ("right", b.right)):
                 if not 0.0 < a < 90.0:
-                    raise InputError(f"{side} flank angle {a:g} deg out of range; allowed: (0, 90) deg",
-                                     file=str(path), field=side)
+                    raise InputError(
+                        f"{side} flank angle {a:g} deg out of range; allowed: (0, 90) deg", file=str(path), field=side
+                    )
             photos.append({"photo": len(photos) + 1, "file": str(path), **b.to_dict()})
             add("repose_angle", "bean", [(b.left, None)], path, "left flank")
             add("repose_angle", "bean", [(b.right, None)], path, "right flank")
@@ -479,12 +568,15 @@ def analyse_lab(inputs: Sequence[str | Path], out_dir: str | Path = "lab-out", *
         if (q, pair) not in measured:
             notes.append(f"no {q.replace('_', ' ')} {pair} readings: factor {sym} ({fname}) not in the fragment")
     if len(setups) > 1:
-        raise InputError(f"the set-up is given twice (also {setups[0].file}); allowed: one setup*.csv",
-                         file=setups[1].file)
+        raise InputError(
+            f"the set-up is given twice (also {setups[0].file}); allowed: one setup*.csv", file=setups[1].file
+        )
     setup = setups[0] if setups else None
     if setup is None:
-        notes.append("no setup.csv: the lab's tube and fill are not in the fragment, and the simulated angle "
-                     "depends on them (docs/instrument.md)")
+        notes.append(
+            "no setup.csv: the lab's tube and fill are not in the fragment, and the simulated angle "
+            "depends on them (docs/instrument.md)"
+        )
     if repose.empty:
         notes.append("no repose_*.csv photographs: the fragment has no lab repose angles")
     elif len(repose) < 3:
@@ -516,8 +608,14 @@ def _toml_float(v: float) -> str:
     return s if any(ch in s for ch in ".en") else s + ".0"
 
 
-def case_fragment(summary: pd.DataFrame, repose: pd.DataFrame, *, spread: float = DEFAULT_SPREAD,
-                  sources: Sequence[str] = (), setup: Setup | None = None) -> str:
+def case_fragment(
+    summary: pd.DataFrame,
+    repose: pd.DataFrame,
+    *,
+    spread: float = DEFAULT_SPREAD,
+    sources: Sequence[str] = (),
+    setup: Setup | None = None,
+) -> str:
     """TOML to paste into a case: ``[lab]`` and one ``[factors.<name>]`` per measured pair."""
     get = {(r.quantity, r.pair): r for r in summary.itertuples()}
     lines = [
@@ -530,8 +628,13 @@ def case_fragment(summary: pd.DataFrame, repose: pd.DataFrame, *, spread: float 
         f"[{RESTITUTION_FLOOR:g}, 1], friction >= 0);",
         "# default = the measured mean.",
     ]
-    for q, label in (("density", "bean.density"), ("thousand_kernel_weight", "thousand-kernel weight"),
-                     ("length", "bean length"), ("width", "bean width"), ("thickness", "bean thickness")):
+    for q, label in (
+        ("density", "bean.density"),
+        ("thousand_kernel_weight", "thousand-kernel weight"),
+        ("length", "bean length"),
+        ("width", "bean width"),
+        ("thickness", "bean thickness"),
+    ):
         r = get.get((q, "bean"))
         if r is not None:
             sd = "" if math.isnan(r.sd) else f", sd {r.sd:.4g}"
@@ -541,17 +644,22 @@ def case_fragment(summary: pd.DataFrame, repose: pd.DataFrame, *, spread: float 
         lines += ["", "[lab]"]
     if not repose.empty:
         angles = [a for p in repose.itertuples() for a in (p.left, p.right)]
-        lines += [f"# {len(repose)} photograph(s) x 2 flanks (left, right per photograph)",
-                  "repose_angles = [" + ", ".join(f"{a:.2f}" for a in angles) + "]",
-                  f"repose_angle_mean = {float(np.mean(angles)):.3f}"]
+        lines += [
+            f"# {len(repose)} photograph(s) x 2 flanks (left, right per photograph)",
+            "repose_angles = [" + ", ".join(f"{a:.2f}" for a in angles) + "]",
+            f"repose_angle_mean = {float(np.mean(angles)):.3f}",
+        ]
     if setup is not None:
         fill_mass = cast(float, setup.fill_mass)  # when bean_count is None (_read_setup sets exactly one)
-        lines += [f"# the lab's raising cylinder ({setup.file}): the simulation reproduces this tube and fill;",
-                  "# leave geometry.cylinder_diameter, geometry.cylinder_height and process.bean_count out",
-                  f"tube_diameter = {_toml_float(setup.tube_diameter)}   # m, inner",
-                  f"tube_height = {_toml_float(setup.tube_height)}     # m",
-                  f"bean_count = {setup.bean_count}" if setup.bean_count is not None
-                  else f"fill_mass = {_toml_float(fill_mass)}       # kg (bean count = mass / bean mass)"]
+        lines += [
+            f"# the lab's raising cylinder ({setup.file}): the simulation reproduces this tube and fill;",
+            "# leave geometry.cylinder_diameter, geometry.cylinder_height and process.bean_count out",
+            f"tube_diameter = {_toml_float(setup.tube_diameter)}   # m, inner",
+            f"tube_height = {_toml_float(setup.tube_height)}     # m",
+            f"bean_count = {setup.bean_count}"
+            if setup.bean_count is not None
+            else f"fill_mass = {_toml_float(fill_mass)}       # kg (bean count = mass / bean mass)",
+        ]
     for (q, pair), (fname, sym) in FACTOR_OF.items():
         r = get.get((q, pair))
         if r is None:
@@ -559,13 +667,15 @@ def case_fragment(summary: pd.DataFrame, repose: pd.DataFrame, *, spread: float 
         lo, hi = suggest_levels(q, r.mean, r.sd, spread)
         default = min(max(_sig(r.mean), lo), hi)
         sd = "n/a" if math.isnan(r.sd) else f"{r.sd:.4g}"
-        lines += ["", f"[factors.{fname}]",
-                  f"# {q.replace('_', ' ')} {pair}: mean {r.mean:.4g}, sd {sd}, n {r.n}, "
-                  f"readings {r.min:.4g}..{r.max:.4g}",
-                  f'symbol = "{sym}"',
-                  f"default = {_toml_float(default)}",
-                  f"low = {_toml_float(lo)}",
-                  f"high = {_toml_float(hi)}"]
+        lines += [
+            "",
+            f"[factors.{fname}]",
+            f"# {q.replace('_', ' ')} {pair}: mean {r.mean:.4g}, sd {sd}, n {r.n}, readings {r.min:.4g}..{r.max:.4g}",
+            f'symbol = "{sym}"',
+            f"default = {_toml_float(default)}",
+            f"low = {_toml_float(lo)}",
+            f"high = {_toml_float(hi)}",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -585,8 +695,13 @@ def dimensions_figure(dims: dict, path: str | Path) -> Path:
         if len(v) > 1 and v.std(ddof=1) > 0:
             mu, sd = float(v.mean()), float(v.std(ddof=1))
             xs = np.linspace(edges[0], edges[-1], 200)
-            ax.plot(xs, stats.norm.pdf(xs, mu, sd) * len(v) * (edges[1] - edges[0]), color="black", linewidth=1.2,
-                    label="normal fit")
+            ax.plot(
+                xs,
+                stats.norm.pdf(xs, mu, sd) * len(v) * (edges[1] - edges[0]),
+                color="black",
+                linewidth=1.2,
+                label="normal fit",
+            )
             ax.set_title(f"{labels[q]}: {mu:.2f} ± {sd:.2f} mm (n={len(v)})", fontsize=10)
         else:
             ax.set_title(f"{labels[q]}: {float(v.mean()):.2f} mm (n={len(v)})", fontsize=10)

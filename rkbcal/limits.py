@@ -47,8 +47,9 @@ MAX_ITERATIONS = 100_000
 MAX_OPT_SEEDS = 100
 
 
-def check_int(value, lo: int | None, hi: int | None, *, field: str, file: str | None = None,
-              what: str = "an integer") -> int:
+def check_int(
+    value, lo: int | None, hi: int | None, *, field: str, file: str | None = None, what: str = "an integer"
+) -> int:
     """``value`` as an int in [lo, hi]; InputError naming the field, the value and the range."""
     rng = f"{lo if lo is not None else '-inf'}..{hi if hi is not None else 'inf'}"
     if isinstance(value, bool) or not isinstance(value, int):
@@ -76,8 +77,17 @@ def check_seed(seed, *, field: str = "seed", file: str | None = None) -> int:
     return check_int(seed, 0, MAX_SEED, field=field, file=file, what="a seed")
 
 
-def check_float(value, lo: float | None, hi: float | None, *, field: str, file: str | None = None,
-                lo_open: bool = False, what: str = "a number", unit: str = "") -> float:
+def check_float(
+    value,
+    lo: float | None,
+    hi: float | None,
+    *,
+    field: str,
+    file: str | None = None,
+    lo_open: bool = False,
+    what: str = "a number",
+    unit: str = "",
+) -> float:
     """``value`` as a finite float in [lo, hi] ((lo, hi] with ``lo_open``); InputError naming the field."""
     import math
 

@@ -243,12 +243,17 @@ def _scan_snapshots(lines: list[str], name: str) -> list[_Snapshot]:
             snaps.append(_Snapshot(timestep=_header_int(data, i, "timestep", name), line=i))
             continue
         snap = snaps[-1]
-        for item, attr in (("ITEM: NUMBER OF ATOMS", "n_atoms"), ("ITEM: BOX BOUNDS", "box"),
-                           ("ITEM: ATOMS", "columns")):
+        for item, attr in (
+            ("ITEM: NUMBER OF ATOMS", "n_atoms"),
+            ("ITEM: BOX BOUNDS", "box"),
+            ("ITEM: ATOMS", "columns"),
+        ):
             if head.startswith(item) and getattr(snap, attr) is not None:  # its snapshot's TIMESTEP line was lost
-                raise InputError(f"line {i + 1}: a second '{item}' in the snapshot at timestep {snap.timestep} (a "
-                                 f"snapshot cut short mid-line?); allowed: 'ITEM: TIMESTEP' before each snapshot",
-                                 file=name)
+                raise InputError(
+                    f"line {i + 1}: a second '{item}' in the snapshot at timestep {snap.timestep} (a "
+                    f"snapshot cut short mid-line?); allowed: 'ITEM: TIMESTEP' before each snapshot",
+                    file=name,
+                )
         if head.startswith("ITEM: NUMBER OF ATOMS"):
             snap.n_atoms = _header_int(data, i, "number of atoms", name)
         elif head.startswith("ITEM: BOX BOUNDS"):
@@ -259,8 +264,11 @@ def _scan_snapshots(lines: list[str], name: str) -> list[_Snapshot]:
                 raise InputError(f"line {i + 1}: 'ITEM: ATOMS' header lists no columns", file=name)
             twice = next((c for k, c in enumerate(snap.columns) if c in snap.columns[:k]), None)
             if twice is not None:
-                raise InputError(f"line {i + 1}: 'ITEM: ATOMS' header lists column {twice!r} twice; allowed: each "
-                                 f"column once", file=name, field=twice)
+                raise InputError(
+                    f"line {i + 1}: 'ITEM: ATOMS' header lists column {twice!r} twice; allowed: each column once",
+                    file=name,
+                    field=twice,
+                )
             end = nxt
             while end > i + 1 and not lines[end - 1].strip():
                 end -= 1  # trailing blank lines are not atom rows
@@ -318,8 +326,11 @@ def _header_box(data: list[str], i: int, name: str) -> tuple | None:
         except ValueError:
             raise InputError(f"line {i + k + 2}: box bounds need two numbers 'lo hi'", file=name) from None
         if not all(math.isfinite(v) and abs(v) <= MAX_COORD for v in (lo, hi)):
-            raise InputError(f"line {i + k + 2}: box bounds {lo:g} {hi:g} are out of range; allowed: finite bounds "
-                             f"within +-{MAX_COORD:g} m", file=name)
+            raise InputError(
+                f"line {i + k + 2}: box bounds {lo:g} {hi:g} are out of range; allowed: finite bounds "
+                f"within +-{MAX_COORD:g} m",
+                file=name,
+            )
         box.append((lo, hi))
     return tuple(box)
 
@@ -364,8 +375,12 @@ def _parse_snapshot(lines: list[str], snap: _Snapshot, name: str) -> Dump:
             big[:, c] = np.abs(values[:, c]) > MAX_COORD
     if big.any():
         r, c = np.argwhere(big)[0]
-        raise InputError(f"line {first + r + 1}: value {tokens[r * ncol + c]} m is out of range; allowed: "
-                         f"|{cols[c]}| <= {MAX_COORD:g} m", file=name, field=cols[c])
+        raise InputError(
+            f"line {first + r + 1}: value {tokens[r * ncol + c]} m is out of range; allowed: "
+            f"|{cols[c]}| <= {MAX_COORD:g} m",
+            file=name,
+            field=cols[c],
+        )
 
     atoms = pd.DataFrame(values, columns=cols)
     for col in cols:
@@ -533,7 +548,7 @@ SIDE_ARC = 22.5  # degrees each way: the flanks averaged into one side's steep/g
 
 
 def quality(points_per_flank: float, r2: float, spread: float, skipped: float = 0.0) -> str:
-    """"good", or "poor: <why>" naming every figure past its limit.
+    """ "good", or "poor: <why>" naming every figure past its limit.
 
     The limits: a line through fewer than 6 points per flank, a mean R² below 0.8 or a
     spread of the flank angles above 5° reads several degrees off on piles of known
@@ -604,12 +619,26 @@ def repose_angle(
     diameter = 2.0 * float(np.median(pile_arrays(atoms)[3])) if len(atoms) else 0.0
     for factor in AUTO_BIN_DIAMETERS[:-1]:
         try:
-            return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=factor * diameter or None, band=band,
-                                 min_radial=AUTO_MIN_POINTS, view_slab=view_slab)
+            return _repose_angle(
+                atoms,
+                floor_z,
+                n_views=n_views,
+                bin_width=factor * diameter or None,
+                band=band,
+                min_radial=AUTO_MIN_POINTS,
+                view_slab=view_slab,
+            )
         except SparseFlank:
             pass
-    return _repose_angle(atoms, floor_z, n_views=n_views, bin_width=AUTO_BIN_DIAMETERS[-1] * diameter or None,
-                         band=band, min_radial=0, view_slab=view_slab)  # the last width: a SparseFlank is raised
+    return _repose_angle(
+        atoms,
+        floor_z,
+        n_views=n_views,
+        bin_width=AUTO_BIN_DIAMETERS[-1] * diameter or None,
+        band=band,
+        min_radial=0,
+        view_slab=view_slab,
+    )  # the last width: a SparseFlank is raised
 
 
 def _check_views_floor(n_views, floor_z) -> None:
@@ -621,12 +650,22 @@ def _check_views_floor(n_views, floor_z) -> None:
     except (TypeError, ValueError):
         raise InputError(f"value {floor_z!r} is not a number; allowed: a floor height in m", field="floor_z") from None
     if not (math.isfinite(z) and abs(z) <= MAX_FLOOR):
-        raise InputError(f"value {z:g} m is out of range; allowed: a floor height in [-{MAX_FLOOR:g}, {MAX_FLOOR:g}] m",
-                         field="floor_z")
+        raise InputError(
+            f"value {z:g} m is out of range; allowed: a floor height in [-{MAX_FLOOR:g}, {MAX_FLOOR:g}] m",
+            field="floor_z",
+        )
 
 
-def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_width: float | None,
-                  band: tuple, min_radial: int = 0, view_slab: float | None = None) -> PileAngle:
+def _repose_angle(
+    atoms: pd.DataFrame,
+    floor_z: float,
+    *,
+    n_views: int,
+    bin_width: float | None,
+    band: tuple,
+    min_radial: int = 0,
+    view_slab: float | None = None,
+) -> PileAngle:
     """The measurement at one bin width (``None``: ``DEFAULT_BIN_DIAMETERS`` median
     sphere diameters). ``atoms`` needs columns x, y, z, radius (m); ``mol`` (clump
     id), if present, keeps the spheres of a bean together when strays are dropped.
@@ -675,8 +714,9 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
 
     arc = max(bin_width, RADIAL_CELL_DIAMETERS * diameter)
     env_r, env_h = _radial_envelope(dx, dy, top, bin_width, arc)
-    radial, radial_r2, n_radial, plateau, _ = _fit_flank(env_r, env_h, lo, hi, bin_width,
-                                                         "pooled radial envelope", rounded=True)
+    radial, radial_r2, n_radial, plateau, _ = _fit_flank(
+        env_r, env_h, lo, hi, bin_width, "pooled radial envelope", rounded=True
+    )
 
     sections = []  # (view, side, d, h) of every flank
     for k in range(n_views):
@@ -711,9 +751,14 @@ def _repose_angle(atoms: pd.DataFrame, floor_z: float, *, n_views: int, bin_widt
     n_flanks = 2 * n_views
     thin = len(sparse) + sum(f.n_points < min_radial for f in flanks)
     if thin > n_flanks // 2 or len(flanks) < max(1, n_flanks - n_flanks // 2):
-        raise sparse[0] if sparse else SparseFlank(
-            f"{thin} of {n_flanks} flanks have fewer than {min_radial} envelope points at bin width "
-            f"{bin_width * 1e3:.2f} mm")  # too many thin flanks at this width: try a finer one
+        raise (
+            sparse[0]
+            if sparse
+            else SparseFlank(
+                f"{thin} of {n_flanks} flanks have fewer than {min_radial} envelope points at bin width "
+                f"{bin_width * 1e3:.2f} mm"
+            )
+        )  # too many thin flanks at this width: try a finer one
     view0 = {f.side: f for f in flanks if f.view == 0.0}
     if len(view0) < 2:
         raise next((e for e in sparse if "of the 0° view" in str(e)), sparse[0] if sparse else SparseFlank("0° view"))
@@ -764,8 +809,10 @@ def pile_arrays(atoms: pd.DataFrame):
         if not np.all(np.isfinite(v)):
             raise InputError("non-numeric or non-finite value in atoms table", field=c)
         if np.any(np.abs(v) > MAX_COORD):
-            raise InputError(f"value {float(v[np.abs(v) > MAX_COORD][0]):g} m is out of range; allowed: "
-                             f"|{c}| <= {MAX_COORD:g} m", field=c)
+            raise InputError(
+                f"value {float(v[np.abs(v) > MAX_COORD][0]):g} m is out of range; allowed: |{c}| <= {MAX_COORD:g} m",
+                field=c,
+            )
         cols[c] = v
     if np.any(cols["radius"] <= 0):
         raise InputError("sphere radius must be > 0 m", field="radius")
@@ -1097,16 +1144,24 @@ def boundary_angle(csv_path: str | os.PathLike, band: tuple = DEFAULT_BAND) -> B
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", pd.errors.ParserWarning)
             table = pd.read_csv(
-                p, dtype=str, keep_default_na=False, skipinitialspace=True,
-                skip_blank_lines=False, encoding="utf-8-sig", index_col=False,
+                p,
+                dtype=str,
+                keep_default_na=False,
+                skipinitialspace=True,
+                skip_blank_lines=False,
+                encoding="utf-8-sig",
+                index_col=False,
             )
     except pd.errors.EmptyDataError:
         raise InputError("empty file, no boundary points", file=name) from None
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise InputError(f"not a readable CSV: {str(exc).splitlines()[0]}", file=name) from None
     if any(issubclass(w.category, pd.errors.ParserWarning) for w in caught):
-        raise InputError(f"rows have more fields than the header's {len(table.columns)} columns; allowed: one "
-                         f"field per header column", file=name)
+        raise InputError(
+            f"rows have more fields than the header's {len(table.columns)} columns; allowed: one "
+            f"field per header column",
+            file=name,
+        )
     check_columns_once([c.strip().lower() for c in csv_header(p)], name)
     table.columns = [str(c).strip().lower() for c in table.columns]
     table = table[(table.apply(lambda col: col.str.strip()) != "").any(axis=1)]
@@ -1159,8 +1214,23 @@ def boundary_angle(csv_path: str | os.PathLike, band: tuple = DEFAULT_BAND) -> B
             why.append(f"{s} side fitted whole: {int(inside.sum())} points in the band")
     (la, lr2, ln), (ra, rr2, rn) = fits["left"], fits["right"]
     (wl, wlr2), (wr, wrr2) = whole["left"], whole["right"]
-    return BoundaryAngle(la, ra, (la + ra) / 2.0, lr2, rr2, ln, rn, wl, wr, (wl + wr) / 2.0, wlr2, wrr2,
-                         (lo_frac, hi_frac), (lo - toe, hi - toe), "poor: " + "; ".join(why) if why else "good")
+    return BoundaryAngle(
+        la,
+        ra,
+        (la + ra) / 2.0,
+        lr2,
+        rr2,
+        ln,
+        rn,
+        wl,
+        wr,
+        (wl + wr) / 2.0,
+        wlr2,
+        wrr2,
+        (lo_frac, hi_frac),
+        (lo - toe, hi - toe),
+        "poor: " + "; ".join(why) if why else "good",
+    )
 
 
 def _numeric(table: pd.DataFrame, col: str, name: str, rows=None) -> np.ndarray:
@@ -1176,8 +1246,12 @@ def _numeric(table: pd.DataFrame, col: str, name: str, rows=None) -> np.ndarray:
     big = np.abs(vals.to_numpy(dtype=float)) > MAX_TRACE
     if big.any():
         row = int(raw.index[np.flatnonzero(big)[0]])
-        raise InputError(f"line {row + 2}: value {raw.loc[row]} is out of range; allowed: |{col}| <= {MAX_TRACE:g} "
-                         f"(pixels or mm of the photograph)", file=name, field=col)
+        raise InputError(
+            f"line {row + 2}: value {raw.loc[row]} is out of range; allowed: |{col}| <= {MAX_TRACE:g} "
+            f"(pixels or mm of the photograph)",
+            file=name,
+            field=col,
+        )
     return vals.to_numpy(dtype=float)
 
 

@@ -29,29 +29,33 @@ text) and per-simulation ``progress`` callbacks, both optional.
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import json
 import math
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from types import MappingProxyType
+from typing import Any
 
 import pandas as pd
 
 from . import __version__
-from .run import jobs, lock
 from .errors import InputError
-from .util import atomic_write_json, fmt_num
+from .run import jobs, lock
 from .run.runner import Runner, runner_for
 from .run.workdir import CASE_NAME
+from .util import atomic_write_json, fmt_num
 
 RECORD = ("pipeline", "full_run.json")
-FACTOR_RULE = ("the screening's significant factors if at least two; otherwise the significant ones topped up "
-               "to two in order of |t| (the Pareto order)")
-REGION_RULE = ("the CCD's factorial box; the axial box [-alpha, +alpha] if the model does not reach the measured "
-               "angle in the factorial box")
+FACTOR_RULE = (
+    "the screening's significant factors if at least two; otherwise the significant ones topped up "
+    "to two in order of |t| (the Pareto order)"
+)
+REGION_RULE = (
+    "the CCD's factorial box; the axial box [-alpha, +alpha] if the model does not reach the measured "
+    "angle in the factorial box"
+)
 
 Echo = Callable[[str], None]
 
@@ -74,10 +78,12 @@ class Settings:
     timeout: float | None = None
 
 
-PRESETS: Mapping[str, Settings] = MappingProxyType({
-    "paper": Settings(),
-    "smoke": Settings(repeats=1, ascent_steps=3, ccd_center_points=2, validate_repeats=2),
-})
+PRESETS: Mapping[str, Settings] = MappingProxyType(
+    {
+        "paper": Settings(),
+        "smoke": Settings(repeats=1, ascent_steps=3, ccd_center_points=2, validate_repeats=2),
+    }
+)
 
 
 @dataclass
@@ -116,12 +122,14 @@ def count_jobs(workdir: str | Path) -> int:
     root = Path(workdir) / "jobs"
     if not root.is_dir():
         return 0
-    return sum(1 for d in root.iterdir() if d.is_dir() and not d.name.startswith(".")
-               and (d / jobs.RESULT_NAME).is_file())
+    return sum(
+        1 for d in root.iterdir() if d.is_dir() and not d.name.startswith(".") and (d / jobs.RESULT_NAME).is_file()
+    )
 
 
-def make_settings(preset: str = "paper", stage_options: Mapping[str, Any] | None = None, *,
-                  repeats: int | None = None) -> Settings:
+def make_settings(
+    preset: str = "paper", stage_options: Mapping[str, Any] | None = None, *, repeats: int | None = None
+) -> Settings:
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; allowed: {', '.join(PRESETS)}", field="--preset")
     s = PRESETS[preset]
@@ -131,8 +139,9 @@ def make_settings(preset: str = "paper", stage_options: Mapping[str, Any] | None
     known = {f.name for f in fields(Settings)}
     unknown = sorted(set(opts) - known)
     if unknown:
-        raise InputError(f"unknown stage option {unknown[0]!r}; allowed: {', '.join(sorted(known))}",
-                         field="stage_options")
+        raise InputError(
+            f"unknown stage option {unknown[0]!r}; allowed: {', '.join(sorted(known))}", field="stage_options"
+        )
     return replace(s, **opts)
 
 
@@ -146,8 +155,11 @@ def check_factors(case, spec) -> list[str] | None:
     forced = parse_factors(case, spec)
     assert forced is not None  # spec is not None
     if len(forced) < 2:
-        raise InputError(f"value {spec!r} gives {len(forced)} factor; allowed: 2 or more factors (the CCD fits a "
-                         f"quadratic model in them), e.g. C,D", field="--factors")
+        raise InputError(
+            f"value {spec!r} gives {len(forced)} factor; allowed: 2 or more factors (the CCD fits a "
+            f"quadratic model in them), e.g. C,D",
+            field="--factors",
+        )
     return forced
 
 
@@ -165,8 +177,10 @@ def choose_factors(effects: pd.DataFrame, significant: list[str], minimum: int =
     added = [s for s in chosen if s not in significant]
     sig = ", ".join(significant) if significant else "none"
     ts = ", ".join(f"{s} |t| {abs(float(ranked.set_index('symbol').loc[s, 't'])):.3g}" for s in added)
-    return chosen, (f"significant in the screening: {sig}; a CCD needs {minimum} factors, so the largest |t| "
-                    f"were added ({ts}) -- a forced choice, not evidence of an effect")
+    return chosen, (
+        f"significant in the screening: {sig}; a CCD needs {minimum} factors, so the largest |t| "
+        f"were added ({ts}) -- a forced choice, not evidence of an effect"
+    )
 
 
 def _runs_count(path: Path) -> int:
@@ -176,9 +190,17 @@ def _runs_count(path: Path) -> int:
         return 0
 
 
-def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = None,
-             lab: str | Path | None = None, repeats: int | None = None, preset: str = "paper",
-             stage_options: Mapping[str, Any] | None = None, echo: Echo | None = None) -> FullRunOutcome:
+def full_run(
+    workdir: str | Path,
+    case: str | Path,
+    *,
+    runner: Runner | None = None,
+    lab: str | Path | None = None,
+    repeats: int | None = None,
+    preset: str = "paper",
+    stage_options: Mapping[str, Any] | None = None,
+    echo: Echo | None = None,
+) -> FullRunOutcome:
     """Run lab (when ``lab`` is a folder or CSVs of lab readings) -> screen -> ascent -> ccd ->
     optimize -> validate on ``workdir``, resuming whatever finished before.
 
@@ -207,9 +229,12 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
     check_factors(the_case, settings.factors)  # a typo must not wait for the screening's simulations
     target = w / CASE_NAME
     if target.is_file() and target.read_text() != case_path.read_text():
-        raise InputError(f"the work directory already holds a different {CASE_NAME} (case "
-                         f"{load_case(target).name!r}); allowed: the same case, or a fresh --workdir",
-                         file=str(case_path), field="case")
+        raise InputError(
+            f"the work directory already holds a different {CASE_NAME} (case "
+            f"{load_case(target).name!r}); allowed: the same case, or a fresh --workdir",
+            file=str(case_path),
+            field="case",
+        )
     lock.prepare_workdir(w)
 
     t_start = time.perf_counter()
@@ -218,14 +243,26 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
     record_path = w.joinpath(*RECORD)
 
     def write_record(status: str, error: str | None = None) -> None:
-        atomic_write_json(record_path, {
-            "case": the_case.name, "case_path": str(case_path), "workdir": str(w), "preset": preset,
-            "settings": asdict(settings), "jobs": jobs_n, "lab": str(lab) if lab is not None else None,
-            "status": status, "error": error, "decisions": decisions,
-            "stages": [asdict(r) for r in records], "elapsed_s": round(time.perf_counter() - t_start, 3),
-            "distinct_jobs": count_jobs(w), "rkbcal_version": __version__,
-            "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        })
+        atomic_write_json(
+            record_path,
+            {
+                "case": the_case.name,
+                "case_path": str(case_path),
+                "workdir": str(w),
+                "preset": preset,
+                "settings": asdict(settings),
+                "jobs": jobs_n,
+                "lab": str(lab) if lab is not None else None,
+                "status": status,
+                "error": error,
+                "decisions": decisions,
+                "stages": [asdict(r) for r in records],
+                "elapsed_s": round(time.perf_counter() - t_start, 3),
+                "distinct_jobs": count_jobs(w),
+                "rkbcal_version": __version__,
+                "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            },
+        )
 
     say(f"full-run: case {the_case.name} ({case_path}), work directory {w}, preset {preset}, {jobs_n} job(s)")
     say("settings: " + ", ".join(f"{k}={v}" for k, v in asdict(settings).items() if v is not None))
@@ -237,12 +274,27 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
         try:
             line, notes = fn()
         except InputError as exc:
-            records.append(StageRecord(name, "failed", round(time.perf_counter() - t0, 3),
-                                       _runs_count(runs_csv) if runs_csv else 0, count_jobs(w) - before, str(exc)))
+            records.append(
+                StageRecord(
+                    name,
+                    "failed",
+                    round(time.perf_counter() - t0, 3),
+                    _runs_count(runs_csv) if runs_csv else 0,
+                    count_jobs(w) - before,
+                    str(exc),
+                )
+            )
             write_record("failed", f"{name}: {exc}")
             raise
-        rec = StageRecord(name, "done", round(time.perf_counter() - t0, 3),
-                          _runs_count(runs_csv) if runs_csv else 0, count_jobs(w) - before, line, list(notes))
+        rec = StageRecord(
+            name,
+            "done",
+            round(time.perf_counter() - t0, 3),
+            _runs_count(runs_csv) if runs_csv else 0,
+            count_jobs(w) - before,
+            line,
+            list(notes),
+        )
         records.append(rec)
         say(f"{name}: {line}")
         for n in notes:
@@ -253,6 +305,7 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
 
     # -- lab
     if lab is not None:
+
         def do_lab():
             from .lab import analyse_lab
 
@@ -265,18 +318,20 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
                 line += f"; lab repose angle {m:.4g} deg"
                 cm = the_case.lab.repose_angle_mean
                 if not math.isnan(cm) and abs(m - cm) > 0.005:
-                    notes.append(f"the lab readings give {m:.4g} deg but the case's lab.repose_angle_mean is "
-                                 f"{cm:g} deg, which the chain calibrates against; paste {w / 'lab'}/"
-                                 f"case-fragment.toml into the case to use the readings")
+                    notes.append(
+                        f"the lab readings give {m:.4g} deg but the case's lab.repose_angle_mean is "
+                        f"{cm:g} deg, which the chain calibrates against; paste {w / 'lab'}/"
+                        f"case-fragment.toml into the case to use the readings"
+                    )
             return line, notes
+
         stage("lab", do_lab)
     else:
         records.append(StageRecord("lab", "skipped", summary="no lab data given"))
 
     # -- screen
     def do_screen():
-        out = screen(w, case_path, runner=runner, repeats=settings.repeats,
-                     center_points=settings.screen_center_points)
+        out = screen(w, case_path, runner=runner, repeats=settings.repeats, center_points=settings.screen_center_points)
         decisions["screen_significant"] = list(out.significant)
         if settings.factors:
             chosen, why = None, f"forced: {settings.factors}"
@@ -284,28 +339,43 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
             chosen, why = choose_factors(out.effects, list(out.significant))
         decisions["ascent_factors"] = chosen if chosen is not None else settings.factors
         decisions["ascent_factors_why"] = why
-        line = (f"{out.n_runs} runs ({out.n_valid} valid), R2 {out.result.r2:.3f}; significant (p < {out.alpha:g}): "
-                f"{', '.join(out.significant) or 'none'}; pareto order {' > '.join(out.pareto_order)}")
+        line = (
+            f"{out.n_runs} runs ({out.n_valid} valid), R2 {out.result.r2:.3f}; significant (p < {out.alpha:g}): "
+            f"{', '.join(out.significant) or 'none'}; pareto order {' > '.join(out.pareto_order)}"
+        )
         return line, [*out.notes, f"ascent factors: {', '.join(chosen) if chosen else settings.factors} ({why})"]
+
     stage("screen", do_screen, w / "screen" / "runs.csv")
 
     # -- ascent
     def do_ascent():
         f = decisions["ascent_factors"]
-        out = ascent(w, runner=runner, repeats=settings.repeats, step=settings.ascent_step,
-                     steps=settings.ascent_steps, factors=",".join(f) if isinstance(f, list) else f)
+        out = ascent(
+            w,
+            runner=runner,
+            repeats=settings.repeats,
+            step=settings.ascent_step,
+            steps=settings.ascent_steps,
+            factors=",".join(f) if isinstance(f, list) else f,
+        )
         region = ", ".join(f"{r.symbol} {r.low:.4g}..{r.high:.4g}" for r in out.region.itertuples())
         decisions["region"] = {r.symbol: [float(r.low), float(r.high)] for r in out.region.itertuples()}
-        return (f"{len(out.path)} steps along {', '.join(out.symbols)}; best step point {out.best_point} RPA "
-                f"{out.best_angle:.4g} deg (RE {100 * out.best_relative_error:.2f} %); region {region}"), out.notes
+        return (
+            f"{len(out.path)} steps along {', '.join(out.symbols)}; best step point {out.best_point} RPA "
+            f"{out.best_angle:.4g} deg (RE {100 * out.best_relative_error:.2f} %); region {region}"
+        ), out.notes
+
     stage("ascent", do_ascent, w / "ascent" / "runs.csv")
 
     # -- ccd
     def do_ccd():
         out = ccd(w, runner=runner, repeats=settings.repeats, center_points=settings.ccd_center_points)
         st = out.model.statistics
-        return (f"{out.n_runs} runs ({out.n_valid} valid); R2 {st.r2:.3f}, adj R2 {st.adj_r2:.3f}, pred R2 "
-                f"{st.pred_r2:.3f}, lack of fit p {fmt_num(st.lack_of_fit_p)}"), out.notes
+        return (
+            f"{out.n_runs} runs ({out.n_valid} valid); R2 {st.r2:.3f}, adj R2 {st.adj_r2:.3f}, pred R2 "
+            f"{st.pred_r2:.3f}, lack of fit p {fmt_num(st.lack_of_fit_p)}"
+        ), out.notes
+
     stage("ccd", do_ccd, w / "ccd" / "runs.csv")
 
     # -- optimize
@@ -315,37 +385,50 @@ def full_run(workdir: str | Path, case: str | Path, *, runner: Runner | None = N
         region, why = pick_region(w)
         decisions["optimize_region"] = region
         decisions["optimize_region_why"] = why
-        out = opt.optimize(w, seeds=settings.optimize_seeds, iterations=settings.optimize_iterations,
-                                 population=settings.optimize_population, region=region)
+        out = opt.optimize(
+            w,
+            seeds=settings.optimize_seeds,
+            iterations=settings.optimize_iterations,
+            population=settings.optimize_population,
+            region=region,
+        )
         rec = ", ".join(f"{s}={v:.5g}" for s, v in out.recommended.items())
         span = ", ".join(f"{s} {lo:.4g}..{hi:.4g}" for s, (lo, hi) in out.span.items())
         decisions["recommended"] = dict(out.recommended)
-        return (f"recommended {rec} ({opt.RULE}); {len(out.solutions)} solutions, span {span}; region {region}"), \
-            [why, *out.notes]
+        return (f"recommended {rec} ({opt.RULE}); {len(out.solutions)} solutions, span {span}; region {region}"), [
+            why,
+            *out.notes,
+        ]
+
     stage("optimize", do_optimize)
 
     # -- validate
     def do_validate():
         out = validate(w, runner=runner, repeats=settings.validate_repeats)
         r = out.summary.iloc[0]
-        return (f"simulated mean {fmt_num(r['mean_repose_angle'])} deg (sd {fmt_num(r['sd_repose_angle'])}, n "
-                f"{int(r['n_valid'])}/{int(r['n_runs'])}) vs measured {out.measured:g} deg, RE "
-                f"{fmt_num(r['relative_error_percent'], '.2f')} %, Welch p {fmt_num(r['welch_p'])}; "
-                f"{r['verdict']}"), out.notes
+        return (
+            f"simulated mean {fmt_num(r['mean_repose_angle'])} deg (sd {fmt_num(r['sd_repose_angle'])}, n "
+            f"{int(r['n_valid'])}/{int(r['n_runs'])}) vs measured {out.measured:g} deg, RE "
+            f"{fmt_num(r['relative_error_percent'], '.2f')} %, Welch p {fmt_num(r['welch_p'])}; "
+            f"{r['verdict']}"
+        ), out.notes
+
     stage("validate", do_validate, w / "validate" / "runs.csv")
 
     elapsed = time.perf_counter() - t_start
     write_record("done")
-    say(f"full-run: done in {elapsed:.0f} s; {sum(r.new_jobs for r in records)} new simulation(s), "
-        f"{count_jobs(w)} distinct in {w / 'jobs'}")
+    say(
+        f"full-run: done in {elapsed:.0f} s; {sum(r.new_jobs for r in records)} new simulation(s), "
+        f"{count_jobs(w)} distinct in {w / 'jobs'}"
+    )
     return FullRunOutcome(w, the_case.name, preset, settings, records, decisions, elapsed, record_path)
 
 
 def pick_region(workdir: str | Path) -> tuple[str, str]:
     """:data:`REGION_RULE` -> (region kind, why)."""
+    from .run.workdir import measured_angle
     from .stages import optimize as opt
     from .stages import stage_case
-    from .run.workdir import measured_angle
     from .stats.surface import Surface, prediction_range
 
     lm = opt.load_model(workdir)
@@ -359,12 +442,16 @@ def pick_region(workdir: str | Path) -> tuple[str, str]:
         ranges[kind] = (ymin, ymax)
         if ymin - 1e-9 <= target <= ymax + 1e-9:
             if kind == "factorial":
-                return kind, (f"region factorial: the model predicts {ymin:.4g}..{ymax:.4g} deg there, "
-                              f"the measured {target:g} deg is inside")
+                return kind, (
+                    f"region factorial: the model predicts {ymin:.4g}..{ymax:.4g} deg there, "
+                    f"the measured {target:g} deg is inside"
+                )
             lo, hi = ranges["factorial"]
-            return kind, (f"region axial: the model predicts only {lo:.4g}..{hi:.4g} deg in the factorial box, "
-                          f"{ymin:.4g}..{ymax:.4g} deg in the axial box [-{lm.alpha:.4g}, +{lm.alpha:.4g}]; the "
-                          f"recommended point may be an extrapolation")
+            return kind, (
+                f"region axial: the model predicts only {lo:.4g}..{hi:.4g} deg in the factorial box, "
+                f"{ymin:.4g}..{ymax:.4g} deg in the axial box [-{lm.alpha:.4g}, +{lm.alpha:.4g}]; the "
+                f"recommended point may be an extrapolation"
+            )
     return "factorial", "no region reaches the measured angle; optimize says why"
 
 

@@ -9,22 +9,23 @@ from __future__ import annotations
 
 import io
 import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")  # headless: set before pyplot is imported
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from scipy import stats  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from scipy import stats
 
-from .stats.designs import coded_column  # noqa: E402
-from .stats.gp import Box, Surrogate, log_prob_within, set_quantile  # noqa: E402
-from .errors import InputError  # noqa: E402
-from .stats.rsm import QuadraticModel, ScreeningResult  # noqa: E402
-from .util import atomic_write_bytes  # noqa: E402
+from .errors import InputError
+from .stats.designs import coded_column
+from .stats.gp import Box, Surrogate, log_prob_within, set_quantile
+from .stats.rsm import QuadraticModel, ScreeningResult
+from .util import atomic_write_bytes
 
 __all__ = ["save_figure", "pareto_chart", "surface_contour", "calibrate_surface_plot"]
 
@@ -170,11 +171,27 @@ def surface_contour(
         ax.plot([], [], color="red", linewidth=2.5, label=f"target {model.response} = {target:g}")
     elif target is not None:
         ax.plot([], [], " ", label=f"target {target:g} outside predicted range")
-    ax.add_patch(plt.Rectangle((fx.low, fy.low), fx.high - fx.low, fy.high - fy.low,
-                               fill=False, edgecolor="white", linestyle=":", linewidth=1))
+    ax.add_patch(
+        plt.Rectangle(
+            (fx.low, fy.low),
+            fx.high - fx.low,
+            fy.high - fy.low,
+            fill=False,
+            edgecolor="white",
+            linestyle=":",
+            linewidth=1,
+        )
+    )
     if pts is not None and len(pts):
-        ax.scatter(_natural_column(pts, fx), _natural_column(pts, fy), c="white", edgecolors="black",
-                   s=30, zorder=3, label="design points")
+        ax.scatter(
+            _natural_column(pts, fx),
+            _natural_column(pts, fy),
+            c="white",
+            edgecolors="black",
+            s=30,
+            zorder=3,
+            label="design points",
+        )
     if sols is not None and len(sols):
         sx, sy = _natural_column(sols, fx), _natural_column(sols, fy)
         if len(sols) > 5:
@@ -198,8 +215,20 @@ def surface_contour(
 # --------------------------------------------------------------------------- calibrate: the GP surface
 
 
-def calibrate_surface_plot(sur: Surrogate, symbols, fs, box: Box, target: float, delta: float, best_x,
-                           reused: Sequence, own: Sequence, status: str, path: Path, df: float | None = None) -> Path:
+def calibrate_surface_plot(
+    sur: Surrogate,
+    symbols,
+    fs,
+    box: Box,
+    target: float,
+    delta: float,
+    best_x,
+    reused: Sequence,
+    own: Sequence,
+    status: str,
+    path: Path,
+    df: float | None = None,
+) -> Path:
     """``calibrate``'s surface.png: the GP's posterior mean with the target contour (+- tolerance) and the runs
     (the stage's observations: ``x``, ``y``, ``key``, ``row['kind']``); beside it the map of P."""
     from matplotlib.ticker import FuncFormatter
@@ -218,13 +247,22 @@ def calibrate_surface_plot(sur: Surrogate, symbols, fs, box: Box, target: float,
         ax.axhline(target, color="red", label=f"target {target:g} deg +- {delta:.3g}")
         styles: list[tuple[Sequence, dict[str, Any]]] = [
             (reused, dict(marker="s", c="lightgrey", label="reused runs")),
-            (own, dict(marker="o", c="white", label="calibrate runs"))]
+            (own, dict(marker="o", c="white", label="calibrate runs")),
+        ]
         for obs, style in styles:
             ok = [o for o in obs if o.y is not None]
             if ok:
                 ax.scatter([o.x[0] for o in ok], [o.y for o in ok], edgecolors="black", s=28, zorder=3, **style)
-        ax.scatter([best_x[0]], [sur.predict(ub[None, :])[0][0]], marker="*", s=220, c="orange",
-                   edgecolors="black", zorder=4, label="best point")
+        ax.scatter(
+            [best_x[0]],
+            [sur.predict(ub[None, :])[0][0]],
+            marker="*",
+            s=220,
+            c="orange",
+            edgecolors="black",
+            zorder=4,
+            label="best point",
+        )
         ax.set_xlabel(f"{fs[0].symbol}: {fs[0].name}")
         if box.log[0]:
             ax.set_xscale("log")
@@ -290,15 +328,37 @@ def _calibrate_points(ax, reused: Sequence, own: Sequence, best_x) -> None:
     rc = counts([o for o in reused if o.y is not None])
     if rc:
         pts = np.array([k for k in rc])
-        ax.scatter(pts[:, 0], pts[:, 1], marker="s", c="lightgrey", edgecolors="black", s=[20 + 8 * v for v in
-                   rc.values()], zorder=3, label="reused runs")
-    styles = {"design": ("o", "white"), "search": ("o", "#fdae6b"), "refine": ("D", "#74c476"),
-              "repeat": ("D", "#238b45"), "confirm": ("P", "#e31a1c")}
+        ax.scatter(
+            pts[:, 0],
+            pts[:, 1],
+            marker="s",
+            c="lightgrey",
+            edgecolors="black",
+            s=[20 + 8 * v for v in rc.values()],
+            zorder=3,
+            label="reused runs",
+        )
+    styles = {
+        "design": ("o", "white"),
+        "search": ("o", "#fdae6b"),
+        "refine": ("D", "#74c476"),
+        "repeat": ("D", "#238b45"),
+        "confirm": ("P", "#e31a1c"),
+    }
     for kind, (marker, colour) in styles.items():
         c = counts([o for o in own if o.row.get("kind") == kind])
         if c:
             pts = np.array([k for k in c])
-            ax.scatter(pts[:, 0], pts[:, 1], marker=marker, c=colour, edgecolors="black",
-                       s=[24 + 10 * v for v in c.values()], zorder=4, label=f"{kind} runs")
-    ax.scatter([best_x[0]], [best_x[1]], marker="*", s=260, c="orange", edgecolors="black", zorder=5,
-               label="best point")
+            ax.scatter(
+                pts[:, 0],
+                pts[:, 1],
+                marker=marker,
+                c=colour,
+                edgecolors="black",
+                s=[24 + 10 * v for v in c.values()],
+                zorder=4,
+                label=f"{kind} runs",
+            )
+    ax.scatter(
+        [best_x[0]], [best_x[1]], marker="*", s=260, c="orange", edgecolors="black", zorder=5, label="best point"
+    )

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import pandas as pd
@@ -31,8 +31,15 @@ import pandas as pd
 from . import pile
 from .plots import plt, save_figure
 
-__all__ = ["PilePanel", "SideProfile", "RenderResult", "side_profile", "render_side_image", "pile_figure",
-           "pyvista_available"]
+__all__ = [
+    "PilePanel",
+    "SideProfile",
+    "RenderResult",
+    "side_profile",
+    "render_side_image",
+    "pile_figure",
+    "pyvista_available",
+]
 
 BEAN_COLOUR = "#8e1b1b"  # red kidney bean
 IMAGE_SIZE = (900, 640)
@@ -84,7 +91,7 @@ class RenderResult:
 def pyvista_available() -> bool:
     try:
         import pyvista  # noqa: F401
-    except Exception:  # ImportError, or a broken VTK build
+    except Exception:  # noqa: BLE001 -- ImportError, or a broken VTK build
         return False
     return True
 
@@ -131,11 +138,29 @@ def side_profile(atoms: pd.DataFrame, floor_z: float = 0.0, band: tuple = pile.D
         icpt = float(h[sel].mean() - slope * d[sel].mean())
         d0, d1 = float(d[sel].min()), float(d[sel].max())
         off = angle_of.get(side)
-        flanks.append(FlankLine(side, float(off.angle) if off else math.degrees(math.atan(abs(slope))),
-                                float(off.r2) if off else r2, (sign * d0, sign * d1),
-                                (icpt + slope * d0, icpt + slope * d1), int(sel.sum())))
-    return SideProfile(s, top, env_s, env_h, (lo, hi), apex, (float(xa), float(ya)), tuple(flanks),
-                       int(official.n_strays), width, float(official.mean))
+        flanks.append(
+            FlankLine(
+                side,
+                float(off.angle) if off else math.degrees(math.atan(abs(slope))),
+                float(off.r2) if off else r2,
+                (sign * d0, sign * d1),
+                (icpt + slope * d0, icpt + slope * d1),
+                int(sel.sum()),
+            )
+        )
+    return SideProfile(
+        s,
+        top,
+        env_s,
+        env_h,
+        (lo, hi),
+        apex,
+        (float(xa), float(ya)),
+        tuple(flanks),
+        int(official.n_strays),
+        width,
+        float(official.mean),
+    )
 
 
 # --------------------------------------------------------------------------- the 3-D view
@@ -153,12 +178,14 @@ def render_side_image(atoms: pd.DataFrame, size: tuple[int, int] = IMAGE_SIZE) -
     rad = atoms["radius"].to_numpy(dtype=float)
     cloud = pv.PolyData(pts)
     cloud["diameter"] = 2.0 * rad
-    balls = cloud.glyph(geom=pv.Sphere(radius=0.5, theta_resolution=14, phi_resolution=14), scale="diameter",
-                        orient=False)
+    balls = cloud.glyph(
+        geom=pv.Sphere(radius=0.5, theta_resolution=14, phi_resolution=14), scale="diameter", orient=False
+    )
     span = float(np.ptp(pts[:, 0])) if len(pts) > 1 else 1.0
     cx, cy = float(np.median(pts[:, 0])), float(np.median(pts[:, 1]))
-    floor = pv.Plane(center=(cx, cy, 0.0), direction=(0, 0, 1), i_size=1.3 * span + 4 * rad.max(),
-                     j_size=1.3 * span + 4 * rad.max())
+    floor = pv.Plane(
+        center=(cx, cy, 0.0), direction=(0, 0, 1), i_size=1.3 * span + 4 * rad.max(), j_size=1.3 * span + 4 * rad.max()
+    )
     plotter = pv.Plotter(off_screen=True, window_size=list(size))
     try:
         plotter.set_background("white")  # type: ignore[arg-type]  # pyvista's decorator types drop the bound self
@@ -166,11 +193,14 @@ def render_side_image(atoms: pd.DataFrame, size: tuple[int, int] = IMAGE_SIZE) -
         plotter.add_mesh(balls, color=BEAN_COLOUR, smooth_shading=True, specular=0.3)
         try:
             plotter.enable_anti_aliasing("ssaa")
-        except Exception:  # older VTK: jagged edges are fine
+        except Exception:  # noqa: BLE001 -- older VTK: jagged edges are fine
             pass
         plotter.enable_parallel_projection()  # type: ignore[call-arg]  # pyvista's decorator types drop the bound self
-        plotter.camera_position = [(cx, cy - 10.0 * span - 1.0, float(np.median(pts[:, 2]))),
-                                   (cx, cy, float(np.median(pts[:, 2]))), (0.0, 0.0, 1.0)]
+        plotter.camera_position = [
+            (cx, cy - 10.0 * span - 1.0, float(np.median(pts[:, 2]))),
+            (cx, cy, float(np.median(pts[:, 2]))),
+            (0.0, 0.0, 1.0),
+        ]
         plotter.reset_camera()  # type: ignore[call-arg]  # pyvista's decorator types drop the bound self
         plotter.camera.zoom(1.1)
         img = plotter.screenshot(return_img=True)
@@ -200,11 +230,19 @@ def _draw_side_matplotlib(ax, atoms: pd.DataFrame) -> None:
     d = 2.0 * atoms["radius"].to_numpy(dtype=float)
     order = np.argsort(-y)  # far (large y) first; the camera is at -y
     depth = (y - y.min()) / (np.ptp(y) or 1.0)
-    base = np.array([0x8e, 0x1b, 0x1b]) / 255.0
+    base = np.array([0x8E, 0x1B, 0x1B]) / 255.0
     colours = np.clip(base[None, :] * (1.15 - 0.6 * depth[:, None]), 0, 1)
-    coll = EllipseCollection(d[order], d[order], np.zeros(len(x)), units="xy", offsets=np.column_stack([x, z])[order],
-                             offset_transform=ax.transData, facecolors=colours[order], edgecolors="black",
-                             linewidths=0.2)
+    coll = EllipseCollection(
+        d[order],
+        d[order],
+        np.zeros(len(x)),
+        units="xy",
+        offsets=np.column_stack([x, z])[order],
+        offset_transform=ax.transData,
+        facecolors=colours[order],
+        edgecolors="black",
+        linewidths=0.2,
+    )
     ax.add_collection(coll)
     pad = float(d.max())
     ax.set_xlim(x.min() - pad, x.max() + pad)
@@ -222,14 +260,24 @@ def _draw_profile(ax, prof: SideProfile, measured: float | None) -> None:
     ax.axhspan(prof.band[0] * mm, prof.band[1] * mm, color="#fdd49e", alpha=0.35, label="fitted height band")
     colours = {"left": "#1f78b4", "right": "#d95f02"}
     for f in prof.flanks:
-        ax.plot(np.array(f.s) * mm, np.array(f.h) * mm, color=colours[f.side], linewidth=2.5,
-                label=f"{f.side} flank {f.angle:.1f}° (R² {f.r2:.2f}, n={f.n_points})")
+        ax.plot(
+            np.array(f.s) * mm,
+            np.array(f.h) * mm,
+            color=colours[f.side],
+            linewidth=2.5,
+            label=f"{f.side} flank {f.angle:.1f}° (R² {f.r2:.2f}, n={f.n_points})",
+        )
         if measured is not None:  # the measured slope through the line's midpoint, for comparison
             sm, hm = np.mean(f.s), np.mean(f.h)
             half = 0.5 * abs(f.s[1] - f.s[0])
             slope = math.tan(math.radians(measured)) * (1 if f.side == "left" else -1)
-            ax.plot(np.array([sm - half, sm + half]) * mm, np.array([hm - slope * half, hm + slope * half]) * mm,
-                    color="green", linestyle="--", linewidth=1.2)
+            ax.plot(
+                np.array([sm - half, sm + half]) * mm,
+                np.array([hm - slope * half, hm + slope * half]) * mm,
+                color="green",
+                linestyle="--",
+                linewidth=1.2,
+            )
     if measured is not None and prof.flanks:
         ax.plot([], [], color="green", linestyle="--", label=f"measured {measured:g}° (lab)")
     ax.axhline(0, color="grey", linewidth=1)
@@ -254,13 +302,14 @@ def pile_figure(panels: Sequence[PilePanel], path: str | os.PathLike, *, use_pyv
         if backend == "pyvista":
             try:
                 img = render_side_image(atoms)
-            except Exception as exc:  # VTK without a usable OpenGL: say so and fall back
+            except Exception as exc:  # noqa: BLE001 -- VTK without a usable OpenGL: say so and fall back
                 backend = "matplotlib"
                 notes.append(f"pyvista could not render ({type(exc).__name__}: {exc}); drawn with matplotlib")
         images.append(img)
 
-    fig, axes = plt.subplots(len(loaded), 2, figsize=(14, 3.9 * len(loaded)), squeeze=False,
-                             gridspec_kw={"width_ratios": [1.15, 1]})
+    fig, axes = plt.subplots(
+        len(loaded), 2, figsize=(14, 3.9 * len(loaded)), squeeze=False, gridspec_kw={"width_ratios": [1.15, 1]}
+    )
     for row, ((panel, atoms), img) in enumerate(zip(loaded, images)):
         left, right = axes[row]
         if img is not None and backend == "pyvista":
@@ -271,13 +320,20 @@ def pile_figure(panels: Sequence[PilePanel], path: str | os.PathLike, *, use_pyv
         left.set_title(panel.title or panel.dump.parent.parent.name, fontsize=10)
         try:
             prof = side_profile(atoms)
-        except Exception as exc:  # an unmeasurable pile still gets its picture
-            right.text(0.5, 0.5, f"no flank fit: {exc}", ha="center", va="center", wrap=True, fontsize=9,
-                       transform=right.transAxes)
+        except Exception as exc:  # noqa: BLE001 -- an unmeasurable pile still gets its picture
+            right.text(
+                0.5,
+                0.5,
+                f"no flank fit: {exc}",
+                ha="center",
+                va="center",
+                wrap=True,
+                fontsize=9,
+                transform=right.transAxes,
+            )
             right.set_axis_off()
             continue
         _draw_profile(right, prof, panel.measured)
-        right.set_title(f"silhouette of the 0° view; repose angle over all views {prof.mean_angle:.1f}°",
-                        fontsize=10)
+        right.set_title(f"silhouette of the 0° view; repose angle over all views {prof.mean_angle:.1f}°", fontsize=10)
     fig.tight_layout()
     return RenderResult(save_figure(fig, path), backend, tuple(notes))

@@ -18,25 +18,25 @@ sum over ``W/jobs/*/result.json`` of ``wall_time x mpi_ranks``.
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import base64
 import datetime as _dt
 import json
 import math
 import platform
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from types import MappingProxyType
+from typing import Any, Mapping
 
 import pandas as pd
 
 from . import __version__
-from .run import jobs, lock
 from .errors import InputError
-from .util import atomic_write_text, fmt_num
+from .run import jobs, lock
 from .run.workdir import CASE_NAME
+from .util import atomic_write_text, fmt_num
 
 TEMPLATE = "report.html.j2"
 TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "templates"
@@ -46,8 +46,17 @@ REPORT_NAME = "report.html"
 RUN_STAGES = ("screen", "ascent", "ccd", "validate", "study")
 NOT_RUN = "not run"
 EXTERNAL = "external"
-KEY_LABELS = MappingProxyType({"lab": "Lab", "screen": "Screening", "ascent": "Steepest ascent", "ccd": "Response surface (CCD)",
-              "optimize": "Optimisation", "validate": "Validation", "study": "Process study"})
+KEY_LABELS = MappingProxyType(
+    {
+        "lab": "Lab",
+        "screen": "Screening",
+        "ascent": "Steepest ascent",
+        "ccd": "Response surface (CCD)",
+        "optimize": "Optimisation",
+        "validate": "Validation",
+        "study": "Process study",
+    }
+)
 
 
 # --------------------------------------------------------------------------- formatting
@@ -71,16 +80,21 @@ class Table:
     text: list[bool] | None = None  # per column: text (left-aligned) rather than numbers
 
 
-def table(frame: pd.DataFrame, columns: Sequence[str] | None = None, *, headers: Mapping[str, str] | None = None,
-          formats: Mapping[str, Callable[[Any], str]] | None = None, mark: Iterable[bool] | None = None,
-          caption: str = "") -> Table:
+def table(
+    frame: pd.DataFrame,
+    columns: Sequence[str] | None = None,
+    *,
+    headers: Mapping[str, str] | None = None,
+    formats: Mapping[str, Callable[[Any], str]] | None = None,
+    mark: Iterable[bool] | None = None,
+    caption: str = "",
+) -> Table:
     cols = [c for c in (columns or list(frame.columns)) if c in frame.columns]
     headers = dict(headers or {})
     formats = dict(formats or {})
     rows = [[formats.get(c, num)(r[c]) for c in cols] for _, r in frame.iterrows()]
     marked = [bool(m) for m in mark] if mark is not None else [False] * len(rows)
-    text = [not (pd.api.types.is_numeric_dtype(frame[c]) and not pd.api.types.is_bool_dtype(frame[c]))
-            for c in cols]
+    text = [not (pd.api.types.is_numeric_dtype(frame[c]) and not pd.api.types.is_bool_dtype(frame[c])) for c in cols]
     return Table([headers.get(c, c) for c in cols], rows, marked, caption, text)
 
 
@@ -93,7 +107,8 @@ def data_uri(path: Path) -> str | None:
     if not path.is_file():
         return None
     kind = {"png": "image/png", "jpg": "image/jpeg", "jpeg": "image/jpeg", "svg": "image/svg+xml"}.get(
-        path.suffix.lower().lstrip("."), "application/octet-stream")
+        path.suffix.lower().lstrip("."), "application/octet-stream"
+    )
     return f"data:{kind};base64," + base64.b64encode(path.read_bytes()).decode("ascii")
 
 
@@ -189,22 +204,37 @@ def _case_section(w: Path, case) -> Section:
     info = case_summary(case)
     s.intro = case.description or ""
     lab = case.lab
-    s.facts = kv_table([
-        ("name", case.name), ("file", str(w / CASE_NAME)),
-        ("beans", f"{info['bean_count']} × {info['spheres_per_bean']} spheres (length {info['bean_length_mm']} mm)"),
-        ("cylinder", f"{case.geometry.cylinder_diameter * 1000:g} mm × {case.geometry.cylinder_height * 1000:g} mm"),
-        ("lift speed", f"{case.process.lift_speed:g} m/s"),
-        ("time step", f"{info['timestep_s']:.4g} s ({info['timestep_fraction']:g} of Rayleigh)"),
-        ("lab set-up", ("" if case.lab.setup_stated else "⚠ ") + info["lab_setup"]),
-        ("rolling model", f"{info['rolling_model']}; D and G in the {info['rolling_convention']} convention "
-                          f"(deck: D × {info['rolling_scale']['factor_pp']:.4g}, "
-                          f"G × {info['rolling_scale']['factor_pw']:.4g})"),
-        ("repeats / MPI ranks / alpha", f"{case.run.repeats} / {case.run.mpi_ranks} / {case.run.alpha:g}"),
-        ("measured repose angle", f"{num(lab.repose_angle_mean)}° (readings: "
-                                  f"{', '.join(num(v) for v in lab.repose_angles) or 'none'})"),
-    ])
-    rows = [{"symbol": f.symbol, "name": f.name, "default": f.default, "low": f.low, "high": f.high}
-            for f in case.factors]
+    s.facts = kv_table(
+        [
+            ("name", case.name),
+            ("file", str(w / CASE_NAME)),
+            (
+                "beans",
+                f"{info['bean_count']} × {info['spheres_per_bean']} spheres (length {info['bean_length_mm']} mm)",
+            ),
+            (
+                "cylinder",
+                f"{case.geometry.cylinder_diameter * 1000:g} mm × {case.geometry.cylinder_height * 1000:g} mm",
+            ),
+            ("lift speed", f"{case.process.lift_speed:g} m/s"),
+            ("time step", f"{info['timestep_s']:.4g} s ({info['timestep_fraction']:g} of Rayleigh)"),
+            ("lab set-up", ("" if case.lab.setup_stated else "⚠ ") + info["lab_setup"]),
+            (
+                "rolling model",
+                f"{info['rolling_model']}; D and G in the {info['rolling_convention']} convention "
+                f"(deck: D × {info['rolling_scale']['factor_pp']:.4g}, "
+                f"G × {info['rolling_scale']['factor_pw']:.4g})",
+            ),
+            ("repeats / MPI ranks / alpha", f"{case.run.repeats} / {case.run.mpi_ranks} / {case.run.alpha:g}"),
+            (
+                "measured repose angle",
+                f"{num(lab.repose_angle_mean)}° (readings: {', '.join(num(v) for v in lab.repose_angles) or 'none'})",
+            ),
+        ]
+    )
+    rows = [
+        {"symbol": f.symbol, "name": f.name, "default": f.default, "low": f.low, "high": f.high} for f in case.factors
+    ]
     s.tables.append(table(pd.DataFrame(rows), caption="Factors (Table 2): default and Plackett-Burman levels"))
     s.raw = (w / CASE_NAME).read_text()
     return s
@@ -213,11 +243,21 @@ def _case_section(w: Path, case) -> Section:
 def _lab(s: Section, w: Path) -> None:
     d = w / "lab"
     summ = _read_csv(d / "summary.csv")
-    s.tables.append(table(summ, ["quantity", "pair", "mean", "sd", "n", "ci95_low", "ci95_high", "unit"],
-                          caption="Lab properties (mean, sample sd, 95 % confidence interval)"))
+    s.tables.append(
+        table(
+            summ,
+            ["quantity", "pair", "mean", "sd", "n", "ci95_low", "ci95_high", "unit"],
+            caption="Lab properties (mean, sample sd, 95 % confidence interval)",
+        )
+    )
     if (d / "repose.csv").is_file():
-        s.tables.append(table(_read_csv(d / "repose.csv"), ["photo", "file", "left", "right", "mean", "left_r2",
-                                                            "right_r2"], caption="Repose angle per photograph"))
+        s.tables.append(
+            table(
+                _read_csv(d / "repose.csv"),
+                ["photo", "file", "left", "right", "mean", "left_r2", "right_r2"],
+                caption="Repose angle per photograph",
+            )
+        )
     rep = summ[summ["quantity"] == "repose_angle"]
     s.key_figure = f"{len(summ)} quantities, no repose angle photographs"
     if len(rep):
@@ -232,29 +272,45 @@ def _screen(s: Section, w: Path) -> None:
     runs = _read_csv(d / "runs.csv") if (d / "runs.csv").is_file() else None
     syms = [c for c in _symbols(design)]
     t3 = _with_rpa(design, runs)
-    s.tables.append(table(t3, ["point", "kind", *syms, "RPA", "RPA_sd", "n"],
-                          headers={"RPA": "RPA °", "RPA_sd": "sd"},
-                          caption="Plackett-Burman design and response (Table 3; natural units, B in Pa)"))
+    s.tables.append(
+        table(
+            t3,
+            ["point", "kind", *syms, "RPA", "RPA_sd", "n"],
+            headers={"RPA": "RPA °", "RPA_sd": "sd"},
+            caption="Plackett-Burman design and response (Table 3; natural units, B in Pa)",
+        )
+    )
     eff = _read_csv(d / "effects.csv")
-    s.tables.append(table(eff, ["rank", "symbol", "name", "coefficient", "effect", "t", "sum_sq", "F", "p",
-                                "significant"], formats={"p": pvalue}, mark=eff["significant"].astype(bool),
-                          caption=f"Effects and significance (Table 4), alpha {num(summary.get('alpha'))}"))
+    s.tables.append(
+        table(
+            eff,
+            ["rank", "symbol", "name", "coefficient", "effect", "t", "sum_sq", "F", "p", "significant"],
+            formats={"p": pvalue},
+            mark=eff["significant"].astype(bool),
+            caption=f"Effects and significance (Table 4), alpha {num(summary.get('alpha'))}",
+        )
+    )
     anova = _read_csv(d / "anova.csv")
     s.tables.append(table(anova, formats={"p": pvalue}, caption="Main-effects ANOVA"))
     sig = list(summary.get("significant") or [])
-    s.facts = kv_table([
-        ("runs", f"{summary.get('n_runs')} ({summary.get('n_valid')} valid)"
-                 + (f", external results {summary['external_results']}" if summary.get("external_results") else "")),
-        ("R² / adj R²", f"{num(summary.get('r2'), '.4f')} / {num(summary.get('adj_r2'), '.4f')}"),
-        ("Pareto order", " > ".join(summary.get("pareto_order") or [])),
-        ("significant factors", ", ".join(sig) or "none"),
-    ])
+    s.facts = kv_table(
+        [
+            (
+                "runs",
+                f"{summary.get('n_runs')} ({summary.get('n_valid')} valid)"
+                + (f", external results {summary['external_results']}" if summary.get("external_results") else ""),
+            ),
+            ("R² / adj R²", f"{num(summary.get('r2'), '.4f')} / {num(summary.get('adj_r2'), '.4f')}"),
+            ("Pareto order", " > ".join(summary.get("pareto_order") or [])),
+            ("significant factors", ", ".join(sig) or "none"),
+        ]
+    )
     s.key_figure = f"significant factors: {', '.join(sig) or 'none'}"
     _figure(s, "Pareto chart of standardised effects (Figure 11)", d / "pareto.png")
 
 
 # the ascent's sign (summary.json "sign", may be absent) in words
-_DIRECTIONS: dict[Any, str] = {1: "ascent", -1: "descent", 0: "given steps"}
+_DIRECTIONS: Mapping[Any, str] = MappingProxyType({1: "ascent", -1: "descent", 0: "given steps"})
 
 
 def _ascent(s: Section, w: Path) -> None:
@@ -264,21 +320,44 @@ def _ascent(s: Section, w: Path) -> None:
     region = _read_csv(d / "region.csv")
     moved = list(summary.get("symbols") or region["symbol"])
     path["RE_percent"] = 100 * path["relative_error"]
-    s.tables.append(table(path, ["point", "step", *moved, *[f"{m}_coded" for m in moved], "repose_angle",
-                                 "repose_angle_sd", "n", "RE_percent", "best"],
-                          headers={"repose_angle": "RPA °", "repose_angle_sd": "sd", "RE_percent": "RE %"},
-                          formats={"RE_percent": lambda v: num(v, ".2f")}, mark=path["best"].astype(bool),
-                          caption="Steepest-ascent path (Table 5)"))
+    s.tables.append(
+        table(
+            path,
+            [
+                "point",
+                "step",
+                *moved,
+                *[f"{m}_coded" for m in moved],
+                "repose_angle",
+                "repose_angle_sd",
+                "n",
+                "RE_percent",
+                "best",
+            ],
+            headers={"repose_angle": "RPA °", "repose_angle_sd": "sd", "RE_percent": "RE %"},
+            formats={"RE_percent": lambda v: num(v, ".2f")},
+            mark=path["best"].astype(bool),
+            caption="Steepest-ascent path (Table 5)",
+        )
+    )
     s.tables.append(table(region, caption="Region for the CCD (the steps bracketing the best one)"))
     reg_text = region_text(region)
-    s.facts = kv_table([
-        ("moved factors", ", ".join(moved)),
-        ("direction", _DIRECTIONS.get(summary.get("sign"), "–")
-         + (f", base {summary['base']}, step {num(summary.get('step'))} coded" if summary.get("base") else "")),
-        ("best step", f"point {summary.get('best_point')}: RPA {num(summary.get('best_repose_angle'))}° "
-                      f"(RE {num(100 * float(summary.get('best_relative_error', math.nan)), '.2f')} %)"),
-        ("region", reg_text),
-    ])
+    s.facts = kv_table(
+        [
+            ("moved factors", ", ".join(moved)),
+            (
+                "direction",
+                _DIRECTIONS.get(summary.get("sign"), "–")
+                + (f", base {summary['base']}, step {num(summary.get('step'))} coded" if summary.get("base") else ""),
+            ),
+            (
+                "best step",
+                f"point {summary.get('best_point')}: RPA {num(summary.get('best_repose_angle'))}° "
+                f"(RE {num(100 * float(summary.get('best_relative_error', math.nan)), '.2f')} %)",
+            ),
+            ("region", reg_text),
+        ]
+    )
     s.notes.extend(summary.get("notes") or [])
     s.key_figure = f"region {reg_text}"
 
@@ -294,40 +373,68 @@ def _ccd(s: Section, w: Path) -> None:
     runs = _read_csv(d / "runs.csv") if (d / "runs.csv").is_file() else None
     moved = [f["symbol"] for f in model["factors"]]
     t6 = _with_rpa(design, runs)
-    s.tables.append(table(t6, ["point", "kind", *moved, *[f"{m}_coded" for m in moved], "RPA", "RPA_sd", "n"],
-                          headers={"RPA": "RPA °", "RPA_sd": "sd"},
-                          caption=f"Central composite design and response (Table 6), alpha {num(model.get('alpha'))}"))
+    s.tables.append(
+        table(
+            t6,
+            ["point", "kind", *moved, *[f"{m}_coded" for m in moved], "RPA", "RPA_sd", "n"],
+            headers={"RPA": "RPA °", "RPA_sd": "sd"},
+            caption=f"Central composite design and response (Table 6), alpha {num(model.get('alpha'))}",
+        )
+    )
     coef = _read_csv(d / "coefficients.csv")
-    s.tables.append(table(coef, formats={"coded_p": pvalue, "natural": lambda v: num(v, ".6g"),
-                                         "natural_se": lambda v: num(v, ".4g")},
-                          mark=coef["coded_p"] < float(model.get("significance_level") or 0.05),
-                          caption="Quadratic model coefficients, coded and natural units (Eq. 4)"))
+    s.tables.append(
+        table(
+            coef,
+            formats={"coded_p": pvalue, "natural": lambda v: num(v, ".6g"), "natural_se": lambda v: num(v, ".4g")},
+            mark=coef["coded_p"] < float(model.get("significance_level") or 0.05),
+            caption="Quadratic model coefficients, coded and natural units (Eq. 4)",
+        )
+    )
     anova = _read_csv(d / "anova.csv")
-    s.tables.append(table(anova, formats={"p": pvalue},
-                          mark=anova["significant"].astype(bool) if "significant" in anova else None,
-                          caption="ANOVA of the quadratic model"))
+    s.tables.append(
+        table(
+            anova,
+            formats={"p": pvalue},
+            mark=anova["significant"].astype(bool) if "significant" in anova else None,
+            caption="ANOVA of the quadratic model",
+        )
+    )
     st = model["statistics"]
     can = model.get("canonical") or {}
     coded = model["coefficients"]["coded"]
     terms = list(model.get("terms") or coded)
     s.equation = "RPA = " + _equation(coded, terms, ".4g")
     s.equation_natural = "RPA = " + _equation(model["coefficients"]["natural"], terms, ".6g")
-    s.facts = kv_table([
-        ("observations", f"{st.get('n_obs')} at {st.get('n_points')} points ({model.get('n_valid')} valid of "
-                         f"{model.get('n_runs')})"),
-        ("R²", num(st.get("r2"), ".4f")), ("adj R²", num(st.get("adj_r2"), ".4f")),
-        ("pred R² (PRESS)", f"{num(st.get('pred_r2'), '.4f')} ({num(st.get('press'))})"),
-        ("model F, p", f"{num(st.get('model_F'))}, {pvalue(st.get('model_p'))}"),
-        ("lack of fit F, p", f"{num(st.get('lack_of_fit_F'))}, {pvalue(st.get('lack_of_fit_p'))} "
-                             f"(df {st.get('df_lack_of_fit')}, pure error df {st.get('df_pure_error')})"),
-        ("adequate precision", num(st.get("adeq_precision"))),
-        ("std dev / CV %", f"{num(st.get('std_dev'))} / {num(st.get('cv_percent'))}"),
-        ("canonical", f"{can.get('nature', '–')}; stationary point "
-                      f"{point_text(can.get('stationary_natural') or {})} (coded distance "
-                      f"{num(can.get('distance_coded'))}), predicted {num(can.get('predicted'))}°"),
-    ])
-    s.key_figure = (f"R² {num(st.get('r2'), '.4f')}, adj R² {num(st.get('adj_r2'), '.4f')}, "
-                    f"pred R² {num(st.get('pred_r2'), '.4f')}, lack of fit p {pvalue(st.get('lack_of_fit_p'))}")
+    s.facts = kv_table(
+        [
+            (
+                "observations",
+                f"{st.get('n_obs')} at {st.get('n_points')} points ({model.get('n_valid')} valid of "
+                f"{model.get('n_runs')})",
+            ),
+            ("R²", num(st.get("r2"), ".4f")),
+            ("adj R²", num(st.get("adj_r2"), ".4f")),
+            ("pred R² (PRESS)", f"{num(st.get('pred_r2'), '.4f')} ({num(st.get('press'))})"),
+            ("model F, p", f"{num(st.get('model_F'))}, {pvalue(st.get('model_p'))}"),
+            (
+                "lack of fit F, p",
+                f"{num(st.get('lack_of_fit_F'))}, {pvalue(st.get('lack_of_fit_p'))} "
+                f"(df {st.get('df_lack_of_fit')}, pure error df {st.get('df_pure_error')})",
+            ),
+            ("adequate precision", num(st.get("adeq_precision"))),
+            ("std dev / CV %", f"{num(st.get('std_dev'))} / {num(st.get('cv_percent'))}"),
+            (
+                "canonical",
+                f"{can.get('nature', '–')}; stationary point "
+                f"{point_text(can.get('stationary_natural') or {})} (coded distance "
+                f"{num(can.get('distance_coded'))}), predicted {num(can.get('predicted'))}°",
+            ),
+        ]
+    )
+    s.key_figure = (
+        f"R² {num(st.get('r2'), '.4f')}, adj R² {num(st.get('adj_r2'), '.4f')}, "
+        f"pred R² {num(st.get('pred_r2'), '.4f')}, lack of fit p {pvalue(st.get('lack_of_fit_p'))}"
+    )
     _figure(s, "Response surface (contour) with the measured angle in red", d / "surface.png")
 
 
@@ -346,37 +453,68 @@ def _optimize(s: Section, w: Path) -> None:
     summary = _read_csv(d / "summary.csv")
     info = _read_json(d / "optimize.json") if (d / "optimize.json").is_file() else {}
     syms = _symbols(summary)
-    cols = ["algorithm", *syms, "predicted_repose_angle", "relative_error", "iterations_to_1e-6",
-            "iterations_to_1e-6_median", "iterations_to_1e-6_min", "iterations_to_1e-6_max", "seeds_reaching_1e-6",
-            "distance_coded", "wall_time_per_run_s"]
-    s.tables.append(table(summary, cols, headers={"predicted_repose_angle": "RSM RPA °", "relative_error": "RE",
-                                                  "iterations_to_1e-6": "it. to RE<1e-6 (best seed)",
-                                                  "iterations_to_1e-6_median": "median",
-                                                  "iterations_to_1e-6_min": "min", "iterations_to_1e-6_max": "max",
-                                                  "seeds_reaching_1e-6": "seeds reaching",
-                                                  "distance_coded": "coded distance",
-                                                  "wall_time_per_run_s": "s per run"},
-                          formats={"relative_error": lambda v: num(v, ".2e")},
-                          mark=summary["algorithm"] == "recommended",
-                          caption="GWO and FPA optima and the recommended point (Table 7)"))
+    cols = [
+        "algorithm",
+        *syms,
+        "predicted_repose_angle",
+        "relative_error",
+        "iterations_to_1e-6",
+        "iterations_to_1e-6_median",
+        "iterations_to_1e-6_min",
+        "iterations_to_1e-6_max",
+        "seeds_reaching_1e-6",
+        "distance_coded",
+        "wall_time_per_run_s",
+    ]
+    s.tables.append(
+        table(
+            summary,
+            cols,
+            headers={
+                "predicted_repose_angle": "RSM RPA °",
+                "relative_error": "RE",
+                "iterations_to_1e-6": "it. to RE<1e-6 (best seed)",
+                "iterations_to_1e-6_median": "median",
+                "iterations_to_1e-6_min": "min",
+                "iterations_to_1e-6_max": "max",
+                "seeds_reaching_1e-6": "seeds reaching",
+                "distance_coded": "coded distance",
+                "wall_time_per_run_s": "s per run",
+            },
+            formats={"relative_error": lambda v: num(v, ".2e")},
+            mark=summary["algorithm"] == "recommended",
+            caption="GWO and FPA optima and the recommended point (Table 7)",
+        )
+    )
     rec = summary[summary["algorithm"] == "recommended"]
     recommended = {s_: float(rec[s_].iloc[0]) for s_ in syms} if len(rec) else {}
     span = (info.get("solutions") or {}).get("span") or {}
     settings = info.get("settings") or {}
     reg = info.get("region") or {}
-    s.facts = kv_table([
-        ("target", f"{num(info.get('measured_repose_angle', summary['measured_repose_angle'].iloc[0]))}°"),
-        ("region", f"{reg.get('kind', summary['region'].iloc[0])}: "
-                   + ", ".join(f"{k} {num(a)}..{num(b)}" for k, (a, b) in (reg.get("natural") or {}).items())),
-        ("model predicts there", "..".join(num(v) for v in info.get("predicted_range") or []) + "°"),
-        ("search", f"{settings.get('seeds')} seed(s) × {settings.get('iterations')} iterations × population "
-                   f"{settings.get('population')}, {settings.get('space')} units"),
-        ("recommended point", point_text(recommended, ".4g")),
-        ("rule", str(rec["rule"].iloc[0]) if len(rec) and "rule" in rec else "–"),
-        ("solution set", f"{(info.get('solutions') or {}).get('points', '–')} points in "
-                         f"{(info.get('solutions') or {}).get('branches', '–')} branch(es), span "
-                         + ", ".join(f"{k} {num(a)}..{num(b)}" for k, (a, b) in span.items())),
-    ])
+    s.facts = kv_table(
+        [
+            ("target", f"{num(info.get('measured_repose_angle', summary['measured_repose_angle'].iloc[0]))}°"),
+            (
+                "region",
+                f"{reg.get('kind', summary['region'].iloc[0])}: "
+                + ", ".join(f"{k} {num(a)}..{num(b)}" for k, (a, b) in (reg.get("natural") or {}).items()),
+            ),
+            ("model predicts there", "..".join(num(v) for v in info.get("predicted_range") or []) + "°"),
+            (
+                "search",
+                f"{settings.get('seeds')} seed(s) × {settings.get('iterations')} iterations × population "
+                f"{settings.get('population')}, {settings.get('space')} units",
+            ),
+            ("recommended point", point_text(recommended, ".4g")),
+            ("rule", str(rec["rule"].iloc[0]) if len(rec) and "rule" in rec else "–"),
+            (
+                "solution set",
+                f"{(info.get('solutions') or {}).get('points', '–')} points in "
+                f"{(info.get('solutions') or {}).get('branches', '–')} branch(es), span "
+                + ", ".join(f"{k} {num(a)}..{num(b)}" for k, (a, b) in span.items()),
+            ),
+        ]
+    )
     s.notes.extend(info.get("notes") or [])
     s.key_figure = f"recommended point {point_text(recommended, '.4g')}"
     _figure(s, "Convergence of GWO and FPA (Figure 12)", d / "convergence.png")
@@ -388,47 +526,115 @@ def _validate(s: Section, w: Path) -> None:
     summary = _read_csv(d / "summary.csv")
     info = _read_json(d / "validate.json") if (d / "validate.json").is_file() else {}
     syms = _symbols(summary)
-    s.tables.append(table(summary, ["label", *syms, "predicted_repose_angle", "n_valid", "n_runs",
-                                    "mean_repose_angle", "sd_repose_angle", "relative_error_percent"],
-                          headers={"predicted_repose_angle": "RSM RPA °", "mean_repose_angle": "DEM mean °",
-                                   "sd_repose_angle": "sd", "relative_error_percent": "RE %"},
-                          formats={"relative_error_percent": lambda v: num(v, ".2f")},
-                          caption="Validation: DEM runs at the optimum (Eq. 3)"))
-    s.tables.append(table(summary, ["label", "welch_t", "welch_df", "welch_p", "welch_verdict", "onesample_t",
-                                    "onesample_df", "onesample_p", "onesample_verdict"],
-                          formats={"welch_p": pvalue, "onesample_p": pvalue},
-                          caption=f"t-tests against the lab (alpha {num(info.get('alpha'))})"))
+    s.tables.append(
+        table(
+            summary,
+            [
+                "label",
+                *syms,
+                "predicted_repose_angle",
+                "n_valid",
+                "n_runs",
+                "mean_repose_angle",
+                "sd_repose_angle",
+                "relative_error_percent",
+            ],
+            headers={
+                "predicted_repose_angle": "RSM RPA °",
+                "mean_repose_angle": "DEM mean °",
+                "sd_repose_angle": "sd",
+                "relative_error_percent": "RE %",
+            },
+            formats={"relative_error_percent": lambda v: num(v, ".2f")},
+            caption="Validation: DEM runs at the optimum (Eq. 3)",
+        )
+    )
+    s.tables.append(
+        table(
+            summary,
+            [
+                "label",
+                "welch_t",
+                "welch_df",
+                "welch_p",
+                "welch_verdict",
+                "onesample_t",
+                "onesample_df",
+                "onesample_p",
+                "onesample_verdict",
+            ],
+            formats={"welch_p": pvalue, "onesample_p": pvalue},
+            caption=f"t-tests against the lab (alpha {num(info.get('alpha'))})",
+        )
+    )
     if "tost_p" in summary.columns:  # issue 12: CI, equivalence test and power
-        s.tables.append(table(summary, ["label", "mean_ci_low", "mean_ci_high", "relative_error_ci_low_percent",
-                                        "relative_error_ci_high_percent", "tost_p", "tost_welch_p",
-                                        "onesample_power_margin", "welch_power_margin", "tost_n_needed",
-                                        "tost_verdict", "tost_note"],
-                              formats={"tost_p": pvalue, "tost_welch_p": pvalue},
-                              caption=f"Mean with its 95 % CI and equivalence (TOST) within "
-                                      f"±{num(info.get('margin_percent', 1))} % of the target; power of the "
-                                      f"t-tests to detect that difference"))
+        s.tables.append(
+            table(
+                summary,
+                [
+                    "label",
+                    "mean_ci_low",
+                    "mean_ci_high",
+                    "relative_error_ci_low_percent",
+                    "relative_error_ci_high_percent",
+                    "tost_p",
+                    "tost_welch_p",
+                    "onesample_power_margin",
+                    "welch_power_margin",
+                    "tost_n_needed",
+                    "tost_verdict",
+                    "tost_note",
+                ],
+                formats={"tost_p": pvalue, "tost_welch_p": pvalue},
+                caption=f"Mean with its 95 % CI and equivalence (TOST) within "
+                f"±{num(info.get('margin_percent', 1))} % of the target; power of the "
+                f"t-tests to detect that difference",
+            )
+        )
     if (d / "runs.csv").is_file():
         runs = _read_csv(d / "runs.csv")
-        s.tables.append(table(runs, ["label", "seed", "status", "repose_angle", "repose_angle_left",
-                                     "repose_angle_right", "sim_time", "wall_time", "job_id", "message"],
-                              caption="Validation runs"))
+        s.tables.append(
+            table(
+                runs,
+                [
+                    "label",
+                    "seed",
+                    "status",
+                    "repose_angle",
+                    "repose_angle_left",
+                    "repose_angle_right",
+                    "sim_time",
+                    "wall_time",
+                    "job_id",
+                    "message",
+                ],
+                caption="Validation runs",
+            )
+        )
     r = summary.iloc[0]
-    s.facts = kv_table([
-        ("measured", f"{num(info.get('measured_repose_angle', r.get('measured_mean')))}° "
-                     f"(lab readings {', '.join(num(v) for v in info.get('lab_readings') or []) or 'none'})"),
-        ("simulated mean", validation_text(r)),
-        ("verdict", str(r.get("verdict", "–"))),
-        *([("equivalence", f"{r.get('tost_verdict')}: {r.get('tost_note')}")] if "tost_verdict" in r else []),
-    ])
+    s.facts = kv_table(
+        [
+            (
+                "measured",
+                f"{num(info.get('measured_repose_angle', r.get('measured_mean')))}° "
+                f"(lab readings {', '.join(num(v) for v in info.get('lab_readings') or []) or 'none'})",
+            ),
+            ("simulated mean", validation_text(r)),
+            ("verdict", str(r.get("verdict", "–"))),
+            *([("equivalence", f"{r.get('tost_verdict')}: {r.get('tost_note')}")] if "tost_verdict" in r else []),
+        ]
+    )
     s.notes.extend(info.get("notes") or [])
     s.key_figure = validation_text(r)
     _figure(s, "Simulated pile at the optimum (Figure 13)", d / "pile.png")
 
 
 def validation_text(r: Mapping[str, Any]) -> str:
-    return (f"mean {num(r.get('mean_repose_angle'))}° ± {num(r.get('sd_repose_angle'), '.3g')} "
-            f"(n {num(r.get('n_valid'))}), RE {num(r.get('relative_error_percent'), '.2f')} %, "
-            f"Welch p {pvalue(r.get('welch_p'))}, one-sample p {pvalue(r.get('onesample_p'))}")
+    return (
+        f"mean {num(r.get('mean_repose_angle'))}° ± {num(r.get('sd_repose_angle'), '.3g')} "
+        f"(n {num(r.get('n_valid'))}), RE {num(r.get('relative_error_percent'), '.2f')} %, "
+        f"Welch p {pvalue(r.get('welch_p'))}, one-sample p {pvalue(r.get('onesample_p'))}"
+    )
 
 
 def _study(s: Section, w: Path) -> None:
@@ -438,15 +644,23 @@ def _study(s: Section, w: Path) -> None:
         rec = _read_csv(d / "recommendation.csv")
         s.tables.append(table(rec, caption="Process settings: recommendation"))
         found = True
-        parts = [f"{r.item} {num(r.value)} {r.unit}" for r in rec.itertuples()
-                 if r.item in ("lift_speed", "measurement_moment")]
+        parts = [
+            f"{r.item} {num(r.value)} {r.unit}"
+            for r in rec.itertuples()
+            if r.item in ("lift_speed", "measurement_moment")
+        ]
         s.key_figure = "study: " + ", ".join(parts)
     if (d / "lift_speed_summary.csv").is_file():
         s.tables.append(table(_read_csv(d / "lift_speed_summary.csv"), caption="Lift-speed sweep (Figure 8)"))
         found = True
     if (d / "lift_speed_anova.csv").is_file():
-        s.tables.append(table(_read_csv(d / "lift_speed_anova.csv"), formats={"p": pvalue},
-                              caption="One-way ANOVA of the angle across speeds"))
+        s.tables.append(
+            table(
+                _read_csv(d / "lift_speed_anova.csv"),
+                formats={"p": pvalue},
+                caption="One-way ANOVA of the angle across speeds",
+            )
+        )
     _figure(s, "Lift speed (Figure 8)", d / "lift_speed.png")
     _figure(s, "Measurement moment (Figure 10)", d / "moment.png")
     if not found and not s.figures:
@@ -483,9 +697,13 @@ def cpu_hours(results: Iterable[dict]) -> float:
 
 def stage_job_ids(w: Path) -> dict[str, list[str]]:
     """Job ids of each stage's runs table, in order (external rows left out)."""
-    files = {"screen": w / "screen" / "runs.csv", "ascent": w / "ascent" / "runs.csv",
-             "ccd": w / "ccd" / "runs.csv", "validate": w / "validate" / "runs.csv",
-             "study": w / "study" / "lift_speed.csv"}
+    files = {
+        "screen": w / "screen" / "runs.csv",
+        "ascent": w / "ascent" / "runs.csv",
+        "ccd": w / "ccd" / "runs.csv",
+        "validate": w / "validate" / "runs.csv",
+        "study": w / "study" / "lift_speed.csv",
+    }
     out: dict[str, list[str]] = {}
     for stage, p in files.items():
         if not p.is_file():
@@ -511,22 +729,42 @@ def cost(w: Path) -> dict[str, Any]:
         distinct = list(dict.fromkeys(sim))
         new = [j for j in distinct if j not in seen]
         seen.update(distinct)
-        rows.append({"stage": stage, "simulations": len(sim), "external_rows": len(ids) - len(sim),
-                     "distinct_jobs": len(distinct), "not_in_earlier_stage": len(new),
-                     "cpu_hours": cpu_hours(results[j] for j in distinct if j in results)})
+        rows.append(
+            {
+                "stage": stage,
+                "simulations": len(sim),
+                "external_rows": len(ids) - len(sim),
+                "distinct_jobs": len(distinct),
+                "not_in_earlier_stage": len(new),
+                "cpu_hours": cpu_hours(results[j] for j in distinct if j in results),
+            }
+        )
     other = [j for j in results if j not in seen]
     if other:
-        rows.append({"stage": "other (rkbcal run, study moment run, ...)", "simulations": len(other),
-                     "external_rows": 0, "distinct_jobs": len(other), "not_in_earlier_stage": len(other),
-                     "cpu_hours": cpu_hours(results[j] for j in other)})
+        rows.append(
+            {
+                "stage": "other (rkbcal run, study moment run, ...)",
+                "simulations": len(other),
+                "external_rows": 0,
+                "distinct_jobs": len(other),
+                "not_in_earlier_stage": len(other),
+                "cpu_hours": cpu_hours(results[j] for j in other),
+            }
+        )
     statuses: dict[str, int] = {}
     for r in results.values():
         statuses[str(r.get("status"))] = statuses.get(str(r.get("status")), 0) + 1
     versions = sorted({str(r["liggghts_version"]) for r in results.values() if r.get("liggghts_version")})
     walls = [float(r["wall_time"]) for r in results.values() if isinstance(r.get("wall_time"), (int, float))]
-    return {"distinct_jobs": len(results), "cpu_hours": cpu_hours(results.values()), "per_stage": rows,
-            "statuses": statuses, "liggghts_versions": versions,
-            "wall_hours": sum(walls) / 3600.0, "median_wall_s": float(pd.Series(walls).median()) if walls else math.nan}
+    return {
+        "distinct_jobs": len(results),
+        "cpu_hours": cpu_hours(results.values()),
+        "per_stage": rows,
+        "statuses": statuses,
+        "liggghts_versions": versions,
+        "wall_hours": sum(walls) / 3600.0,
+        "median_wall_s": float(pd.Series(walls).median()) if walls else math.nan,
+    }
 
 
 # --------------------------------------------------------------------------- the report
@@ -555,36 +793,62 @@ def build_context(workdir: str | Path) -> dict[str, Any]:
 
     w = lock.check_workdir(workdir)  # W's own entries of the right kind (a jobs file would read as no runs)
     if not (w / CASE_NAME).is_file():
-        raise InputError(f"no {CASE_NAME} in the work directory; allowed: a work directory written by "
-                         f"`rkbcal full-run` or the stage commands", file=str(w), field="workdir")
+        raise InputError(
+            f"no {CASE_NAME} in the work directory; allowed: a work directory written by "
+            f"`rkbcal full-run` or the stage commands",
+            file=str(w),
+            field="workdir",
+        )
     case = load_case(w / CASE_NAME)
     case_s = _case_section(w, case)
     sections = [
         _section("lab", "Lab properties", lambda s: _lab(s, w), w / "lab" / "summary.csv"),
-        _section("screen", "Screening: Plackett-Burman (Tables 3-4, Figure 11)", lambda s: _screen(s, w),
-                 w / "screen" / "summary.json"),
+        _section(
+            "screen",
+            "Screening: Plackett-Burman (Tables 3-4, Figure 11)",
+            lambda s: _screen(s, w),
+            w / "screen" / "summary.json",
+        ),
         _section("ascent", "Steepest ascent (Table 5)", lambda s: _ascent(s, w), w / "ascent" / "summary.json"),
-        _section("ccd", "Central composite design and response surface (Table 6, Eq. 4)", lambda s: _ccd(s, w),
-                 w / "ccd" / "model.json"),
-        _section("optimize", "Optimisation: GWO, FPA and the solution set (Table 7, Figure 12)",
-                 lambda s: _optimize(s, w), w / "optimize" / "summary.csv"),
-        _section("validate", "Validation (Eq. 3, Figure 13)", lambda s: _validate(s, w),
-                 w / "validate" / "summary.csv"),
-        _section("study", "Process study: lift speed and measurement moment (Figures 8, 10)",
-                 lambda s: _study(s, w), w / "study"),
+        _section(
+            "ccd",
+            "Central composite design and response surface (Table 6, Eq. 4)",
+            lambda s: _ccd(s, w),
+            w / "ccd" / "model.json",
+        ),
+        _section(
+            "optimize",
+            "Optimisation: GWO, FPA and the solution set (Table 7, Figure 12)",
+            lambda s: _optimize(s, w),
+            w / "optimize" / "summary.csv",
+        ),
+        _section(
+            "validate", "Validation (Eq. 3, Figure 13)", lambda s: _validate(s, w), w / "validate" / "summary.csv"
+        ),
+        _section(
+            "study",
+            "Process study: lift speed and measurement moment (Figures 8, 10)",
+            lambda s: _study(s, w),
+            w / "study",
+        ),
     ]
     c = cost(w)
-    key = [(KEY_LABELS[s.key], s.key_figure if s.done else s.status) for s in sections
-           if s.key != "study" or s.done]
+    key = [(KEY_LABELS[s.key], s.key_figure if s.done else s.status) for s in sections if s.key != "study" or s.done]
     key.append(("Cost", cost_text(c)))
     record = _pipeline_record(w)
-    per_stage = table(pd.DataFrame(c["per_stage"]) if c["per_stage"] else
-                      pd.DataFrame(columns=["stage", "simulations", "distinct_jobs", "cpu_hours"]),
-                      formats={"cpu_hours": lambda v: num(v, ".3f")},
-                      caption="Simulations per stage (a job shared by two stages is counted once in the total)")
-    versions = [("rkbcal", __version__),
-                ("LIGGGHTS", ", ".join(c["liggghts_versions"]) or "unknown (no simulation result in W)"),
-                ("Python", platform.python_version()), ("pandas", pd.__version__)]
+    per_stage = table(
+        pd.DataFrame(c["per_stage"])
+        if c["per_stage"]
+        else pd.DataFrame(columns=["stage", "simulations", "distinct_jobs", "cpu_hours"]),
+        formats={"cpu_hours": lambda v: num(v, ".3f")},
+        caption="Simulations per stage (a job shared by two stages is counted once in the total)",
+    )
+    versions = [
+        ("rkbcal", __version__),
+        ("LIGGGHTS", ", ".join(c["liggghts_versions"]) or "unknown (no simulation result in W)"),
+        ("Python", platform.python_version()),
+        ("pandas", pd.__version__),
+    ]
     return {
         "title": f"rkbcal report: {case.name}",
         "generated": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
@@ -596,20 +860,23 @@ def build_context(workdir: str | Path) -> dict[str, Any]:
         "cost": c,
         "cost_text": cost_text(c),
         "cost_table": per_stage,
-        "cost_facts": kv_table([
-            ("simulations", cost_text(c)),
-            ("statuses", ", ".join(f"{k} {v}" for k, v in sorted(c["statuses"].items())) or "none"),
-            ("engine wall time", f"{c['wall_hours']:.3f} h in total, median {num(c['median_wall_s'], '.1f')} s "
-                                 f"per run"),
-        ]),
+        "cost_facts": kv_table(
+            [
+                ("simulations", cost_text(c)),
+                ("statuses", ", ".join(f"{k} {v}" for k, v in sorted(c["statuses"].items())) or "none"),
+                (
+                    "engine wall time",
+                    f"{c['wall_hours']:.3f} h in total, median {num(c['median_wall_s'], '.1f')} s per run",
+                ),
+            ]
+        ),
         "versions": versions,
         "pipeline": record,
     }
 
 
 def cost_text(c: Mapping[str, Any]) -> str:
-    return (f"{c['distinct_jobs']} distinct simulation(s), {c['cpu_hours']:.3f} CPU-hours "
-            f"(sum of wall time × MPI ranks)")
+    return f"{c['distinct_jobs']} distinct simulation(s), {c['cpu_hours']:.3f} CPU-hours (sum of wall time × MPI ranks)"
 
 
 def _pipeline_record(w: Path) -> dict | None:
@@ -620,18 +887,28 @@ def _pipeline_record(w: Path) -> dict | None:
         return None
     d = rec.get("decisions") or {}
     status = str(rec.get("status")) + (f": {rec['error']}" if rec.get("error") else "")
-    items = [("preset", str(rec.get("preset"))), ("status", status),
-             ("settings", ", ".join(f"{k}={v}" for k, v in (rec.get("settings") or {}).items() if v is not None)),
-             ("concurrent jobs", rec.get("jobs")),
-             ("ascent factors", f"{_listed(d.get('ascent_factors'))} ({d.get('ascent_factors_why', '–')})"),
-             ("factor rule", d.get("factor_rule", "–")),
-             ("optimisation region", f"{d.get('optimize_region', '–')} ({d.get('optimize_region_why', '–')})"),
-             ("region rule", d.get("region_rule", "–")),
-             ("elapsed", f"{float(rec.get('elapsed_s') or 0):.0f} s, finished {rec.get('finished_at')}")]
+    items = [
+        ("preset", str(rec.get("preset"))),
+        ("status", status),
+        ("settings", ", ".join(f"{k}={v}" for k, v in (rec.get("settings") or {}).items() if v is not None)),
+        ("concurrent jobs", rec.get("jobs")),
+        ("ascent factors", f"{_listed(d.get('ascent_factors'))} ({d.get('ascent_factors_why', '–')})"),
+        ("factor rule", d.get("factor_rule", "–")),
+        ("optimisation region", f"{d.get('optimize_region', '–')} ({d.get('optimize_region_why', '–')})"),
+        ("region rule", d.get("region_rule", "–")),
+        ("elapsed", f"{float(rec.get('elapsed_s') or 0):.0f} s, finished {rec.get('finished_at')}"),
+    ]
     stages = pd.DataFrame(rec.get("stages") or [])
-    t = table(stages, ["stage", "status", "elapsed_s", "simulations", "new_jobs", "summary"],
-              formats={"elapsed_s": lambda v: num(v, ".1f")}, caption="Stages of the last full run") \
-        if len(stages) else None
+    t = (
+        table(
+            stages,
+            ["stage", "status", "elapsed_s", "simulations", "new_jobs", "summary"],
+            formats={"elapsed_s": lambda v: num(v, ".1f")},
+            caption="Stages of the last full run",
+        )
+        if len(stages)
+        else None
+    )
     return {"facts": kv_table([(k, v if isinstance(v, str) else num(v)) for k, v in items]), "stages": t}
 
 
@@ -644,8 +921,13 @@ def _listed(v) -> str:
 def render_html(context: Mapping[str, Any]) -> str:
     import jinja2
 
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)), undefined=jinja2.StrictUndefined,
-                             autoescape=True, trim_blocks=True, lstrip_blocks=True)
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)),
+        undefined=jinja2.StrictUndefined,
+        autoescape=True,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
     return env.get_template(TEMPLATE).render(**context)
 
 
@@ -655,9 +937,21 @@ def write_report(workdir: str | Path, out: str | Path | None = None) -> ReportOu
     text = render_html(ctx)
     path = report_path(workdir, out)
     atomic_write_text(path, text)
-    return ReportOutcome(path, {"case": "done", **{s.key: s.status for s in ctx["sections"]}},
-                         list(ctx["key_figures"]), ctx["cost"])
+    return ReportOutcome(
+        path, {"case": "done", **{s.key: s.status for s in ctx["sections"]}}, list(ctx["key_figures"]), ctx["cost"]
+    )
 
 
-__all__ = ["write_report", "build_context", "render_html", "report_path", "cost", "cpu_hours", "job_results",
-           "ReportOutcome", "num", "validation_text", "region_text"]
+__all__ = [
+    "write_report",
+    "build_context",
+    "render_html",
+    "report_path",
+    "cost",
+    "cpu_hours",
+    "job_results",
+    "ReportOutcome",
+    "num",
+    "validation_text",
+    "region_text",
+]

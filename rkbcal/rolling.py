@@ -23,8 +23,9 @@ place where the conversion is made.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import numpy as np
@@ -48,8 +49,15 @@ class RollingScale:
     pw: float  # rolling_friction_pw (G) factor
 
     def to_dict(self) -> dict:
-        return {"convention": self.convention, "lever": self.lever, "lever_arm_m": self.lever_arm,
-                "reff_pp_m": self.reff_pp, "reff_pw_m": self.reff_pw, "factor_pp": self.pp, "factor_pw": self.pw}
+        return {
+            "convention": self.convention,
+            "lever": self.lever,
+            "lever_arm_m": self.lever_arm,
+            "reff_pp_m": self.reff_pp,
+            "reff_pw_m": self.reff_pw,
+            "factor_pp": self.pp,
+            "factor_pw": self.pw,
+        }
 
 
 def surface_lever(spheres: Sequence[Sequence[float]], points_per_sphere: int = 20000) -> float:
@@ -64,7 +72,7 @@ def surface_lever(spheres: Sequence[Sequence[float]], points_per_sphere: int = 2
     com = _union_centroid(sph)
     k = np.arange(points_per_sphere) + 0.5
     polar = np.arccos(1.0 - 2.0 * k / points_per_sphere)
-    azim = math.pi * (1.0 + 5.0 ** 0.5) * k
+    azim = math.pi * (1.0 + 5.0**0.5) * k
     unit = np.stack([np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)], axis=1)
     dist = []
     for i, (x, y, z, r) in enumerate(sph):
@@ -77,7 +85,7 @@ def surface_lever(spheres: Sequence[Sequence[float]], points_per_sphere: int = 2
     return float(np.concatenate(dist).mean())
 
 
-def _union_centroid(sph) -> "np.ndarray":
+def _union_centroid(sph) -> np.ndarray:
     import numpy as np
 
     from .case import clump_union  # case imports this module at load time; the grid is cached there

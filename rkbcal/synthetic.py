@@ -86,16 +86,27 @@ def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
     q = rng.normal(size=(n, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        1,
+    )
 
 
-def deposit(cone: Cone, *, seed: int = 0, shell: float = 0.025, trials_per_volume: float = 3.0e7,
-            clump=TABLE1_MM, n_strays: int = 0, batch: int = 2000,
-            stray_side: float | None = None) -> pd.DataFrame:
+def deposit(
+    cone: Cone,
+    *,
+    seed: int = 0,
+    shell: float = 0.025,
+    trials_per_volume: float = 3.0e7,
+    clump=TABLE1_MM,
+    n_strays: int = 0,
+    batch: int = 2000,
+    stray_side: float | None = None,
+) -> pd.DataFrame:
     """Spheres (x, y, z, radius, mol) of clumps packed under ``cone.surface`` on z = 0.
 
     Random sequential placement: candidate clumps at uniformly random positions in the
@@ -219,8 +230,11 @@ def true_flank_angles(cone: Cone, n_views: int, slab: float | None = None, n_gri
     the two slopes; the slab flank is the own half's slope except within the slab of the
     join. Returns {(view, side): angle}."""
     h0 = float(cone.surface(cone.x0, cone.y0))
-    foot = cone.plateau + cone.height / min(math.tan(math.radians(cone.angle_left)),
-                                            math.tan(math.radians(cone.angle_right))) + cone.round_top
+    foot = (
+        cone.plateau
+        + cone.height / min(math.tan(math.radians(cone.angle_left)), math.tan(math.radians(cone.angle_right)))
+        + cone.round_top
+    )
     depth = foot if slab is None else slab
     t = np.linspace(-depth, depth, n_grid if slab is None else 41)
     d = np.linspace(0.0, foot, 200)
@@ -246,8 +260,14 @@ def true_flank_angles(cone: Cone, n_views: int, slab: float | None = None, n_gri
     return out
 
 
-def bias_rows(kinds=None, angles=(15.0, 22.0, 30.0, 38.0, 45.0), seeds=range(8), radius: float = RADIUS,
-              n_views: int | None = None, estimator=None) -> list[dict]:
+def bias_rows(
+    kinds=None,
+    angles=(15.0, 22.0, 30.0, 38.0, 45.0),
+    seeds=range(8),
+    radius: float = RADIUS,
+    n_views: int | None = None,
+    estimator=None,
+) -> list[dict]:
     """One row per synthetic pile and compared quantity: ``mean`` (over every flank of every
     view) against the mean of the true flank angles of the same views, and for ``unequal``
     piles also ``left`` / ``right`` (the 0° view) against the true left and right slopes."""
@@ -270,9 +290,15 @@ def bias_rows(kinds=None, angles=(15.0, 22.0, 30.0, 38.0, 45.0), seeds=range(8),
                     slab = getattr(estimator, "VIEW_SLAB_DIAMETERS", 0.0) * 2.0 * R_SPHERE or None
                     truth = true_flank_angles(cone, res.n_views, slab)
                 true_mean = float(np.mean([truth[(f.view, f.side)] for f in res.flanks]))
-                base = {"kind": kind, "angle": a, "seed": seed, "radius": radius,
-                        "n_beans": int(atoms["mol"].nunique()),
-                        "quality": res.quality, "axis_error": math.hypot(res.axis[0] - cone.x0, res.axis[1] - cone.y0)}
+                base = {
+                    "kind": kind,
+                    "angle": a,
+                    "seed": seed,
+                    "radius": radius,
+                    "n_beans": int(atoms["mol"].nunique()),
+                    "quality": res.quality,
+                    "axis_error": math.hypot(res.axis[0] - cone.x0, res.axis[1] - cone.y0),
+                }
                 rows.append({**base, "what": "mean", "true": true_mean, "read": res.mean})
                 if kind == "unequal":
                     rows.append({**base, "what": "left", "true": truth[(0.0, "left")], "read": res.left})
@@ -295,8 +321,20 @@ def summarise(rows: list[dict]) -> list[dict]:
         n = len(e)
         sd = float(e.std(ddof=1)) if n > 1 else math.nan
         half = float(stats.t.ppf(0.975, n - 1) * sd / math.sqrt(n)) if n > 1 else math.nan
-        out.append({"kind": kind, "angle": a, "what": what, "n": n, "true": float(np.mean([r["true"] for r in rs])),
-                    "mean_error": float(e.mean()), "ci": half, "sd": sd, "max_abs": float(np.abs(e).max()),
-                    "radius": rs[0]["radius"], "n_beans": float(np.mean([r["n_beans"] for r in rs])),
-                    "poor": sum(r["quality"] != "good" for r in rs)})
+        out.append(
+            {
+                "kind": kind,
+                "angle": a,
+                "what": what,
+                "n": n,
+                "true": float(np.mean([r["true"] for r in rs])),
+                "mean_error": float(e.mean()),
+                "ci": half,
+                "sd": sd,
+                "max_abs": float(np.abs(e).max()),
+                "radius": rs[0]["radius"],
+                "n_beans": float(np.mean([r["n_beans"] for r in rs])),
+                "poor": sum(r["quality"] != "good" for r in rs),
+            }
+        )
     return out

@@ -11,7 +11,7 @@ Subclass and override :meth:`SyntheticEngine.respond`, or pass ``response(point,
 from __future__ import annotations
 
 import contextlib
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 from .run import engine, jobs
 from .util import atomic_write_json
@@ -49,9 +49,16 @@ class SyntheticEngine:
         self.before_run(spec, seed)
         self.started += 1
         d.mkdir(parents=True, exist_ok=True)
-        result = {"status": "ok", "message": "", "job_id": spec.job_id, "seed": int(seed),
-                  "point": spec.params["point"], "wall_time": self.wall_time, "bean_count": case.process.bean_count,
-                  "mpi_ranks": spec.params["mpi_ranks"]}
+        result = {
+            "status": "ok",
+            "message": "",
+            "job_id": spec.job_id,
+            "seed": int(seed),
+            "point": spec.params["point"],
+            "wall_time": self.wall_time,
+            "bean_count": case.process.bean_count,
+            "mpi_ranks": spec.params["mpi_ranks"],
+        }
         result.update(self.respond(case, spec, int(seed), d))
         atomic_write_json(d / jobs.PARAMS_NAME, spec.params)
         atomic_write_json(d / jobs.RESULT_NAME, result)

@@ -63,6 +63,7 @@ def axis_distance(tri: np.ndarray) -> np.ndarray:
         den = np.einsum("ij,ij->i", ab, ab)
         t = np.clip(np.divide(-np.einsum("ij,ij->i", a, ab), den, out=np.zeros_like(den), where=den > 0), 0.0, 1.0)
         best = np.minimum(best, np.hypot(*(a + t[:, None] * ab).T))
+
     # the origin inside the projection: the same sign of all three edge cross products
     def cross2(u, v):
         return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
@@ -76,6 +77,7 @@ def read_mesh(given: str, *, case_file: str, where: str, scale: float) -> UserMe
     """The triangles of the mesh file `given` (relative to `case_file`), in metres; InputError naming
     the case file, `where` (the field) and the value for a file that is missing, unreadable, not
     triangles, empty or degenerate."""
+
     def bad(what: str, allowed: str) -> InputError:
         return InputError(f"value {given!r}: {what}; allowed: {allowed}", file=case_file, field=where)
 
@@ -83,14 +85,19 @@ def read_mesh(given: str, *, case_file: str, where: str, scale: float) -> UserMe
     if not given.strip():
         raise bad("no file named", "the path of an STL or OBJ file, relative to the case file")
     if not rel.is_absolute() and ".." in rel.parts:
-        raise bad("leaves the case file's folder", "a path inside the case file's folder (the work directory "
-                  "keeps a copy beside its case.toml), or an absolute path")
+        raise bad(
+            "leaves the case file's folder",
+            "a path inside the case file's folder (the work directory "
+            "keeps a copy beside its case.toml), or an absolute path",
+        )
     if rel.suffix.lower() not in SUFFIXES:
         raise bad(f"is not an STL or OBJ file (suffix {rel.suffix or 'none'!r})", "a .stl or .obj file")
     path = Path(given) if rel.is_absolute() else Path(case_file).parent / given
     if not path.is_file():
-        raise bad(f"{'is not a file' if path.exists() else 'no such file'} ({path})",
-                  "an STL or OBJ file, relative to the case file")
+        raise bad(
+            f"{'is not a file' if path.exists() else 'no such file'} ({path})",
+            "an STL or OBJ file, relative to the case file",
+        )
     try:
         data = path.read_bytes() if path.stat().st_size <= MAX_MESH_BYTES else None
     except OSError as exc:
@@ -106,8 +113,10 @@ def read_mesh(given: str, *, case_file: str, where: str, scale: float) -> UserMe
         raise bad(f"holds {', '.join(other)} cells", "triangles only (export the surface triangulated)")
     index = np.concatenate([np.asarray(c, dtype=np.int64) for k, c in cells if k == "triangle" and len(c)])
     if len(index) > MAX_MESH_TRIANGLES:
-        raise bad(f"has {len(index)} triangles", f"at most {MAX_MESH_TRIANGLES} (the run's cost grows with them; "
-                  "a tube needs one ring of tall facets)")
+        raise bad(
+            f"has {len(index)} triangles",
+            f"at most {MAX_MESH_TRIANGLES} (the run's cost grows with them; a tube needs one ring of tall facets)",
+        )
     points = np.asarray(points, dtype=float)[:, :3] if len(points) else np.zeros((0, 3))
     if index.min() < 0 or index.max() >= len(points):
         raise bad("has faces naming missing vertices", "a well-formed STL or OBJ file")
@@ -119,8 +128,9 @@ def read_mesh(given: str, *, case_file: str, where: str, scale: float) -> UserMe
     flat = int((area <= (1e-9 * size) ** 2).sum()) if size > 0 else len(tri)
     if flat:
         raise bad(f"has {flat} of {len(tri)} triangles of zero area", "triangles with three distinct corners")
-    return UserMesh(given=given, path=str(path), scale=float(scale), sha256=hashlib.sha256(data).hexdigest(),
-                    triangles=tri)
+    return UserMesh(
+        given=given, path=str(path), scale=float(scale), sha256=hashlib.sha256(data).hexdigest(), triangles=tri
+    )
 
 
 def _read_cells(path: Path, bad):
@@ -134,14 +144,16 @@ def _read_cells(path: Path, bad):
             mesh = meshio.read(str(path), file_format="stl" if path.suffix.lower() == ".stl" else "obj")
     except Exception as exc:  # noqa: BLE001 -- meshio raises ReadError, ValueError, IndexError, ... on a bad file
         msg = " ".join(str(exc).split())[:120] or type(exc).__name__
-        raise bad(f"cannot be read as {path.suffix.lower()[1:].upper()} ({msg})", "an STL (ASCII or binary) or "
-                  "OBJ file") from None
+        raise bad(
+            f"cannot be read as {path.suffix.lower()[1:].upper()} ({msg})", "an STL (ASCII or binary) or OBJ file"
+        ) from None
     return mesh.points, [(c.type, c.data) for c in mesh.cells]
 
 
 def check_tube(mesh: UserMesh, *, case_file: str, where: str, min_diameter: float, tolerance: float) -> None:
     """A tube the deck can fill and lift: around the z axis (vertices all round it, none on it),
     open at both ends, its lower rim at z = 0, its inner diameter at least `min_diameter`."""
+
     def bad(what: str, allowed: str) -> InputError:
         return InputError(f"value {mesh.given!r}: {what}; allowed: {allowed}", file=case_file, field=where)
 
@@ -149,16 +161,23 @@ def check_tube(mesh: UserMesh, *, case_file: str, where: str, min_diameter: floa
     pts = mesh.triangles.reshape(-1, 3)
     hint = " (geometry.mesh_scale: metres per mesh unit, 0.001 for mm)"
     if (axis_distance(mesh.triangles) <= 0.0).any():
-        raise bad("covers the z axis (a closed end or a floor)", "an open tube around the z axis: no cap, the "
-                  "floor is geometry.floor or geometry.floor_mesh")
+        raise bad(
+            "covers the z axis (a closed end or a floor)",
+            "an open tube around the z axis: no cap, the floor is geometry.floor or geometry.floor_mesh",
+        )
     azimuth = np.sort(np.degrees(np.arctan2(pts[:, 1], pts[:, 0])))
     gap = float(np.max(np.diff(np.concatenate([azimuth, azimuth[:1] + 360.0])))) if len(azimuth) else 360.0
     if gap > MAX_ANGLE_GAP:
-        raise bad(f"does not go round the z axis (a gap of {gap:.0f} deg in azimuth; x {lo[0]:.4g}..{hi[0]:.4g} m, "
-                  f"y {lo[1]:.4g}..{hi[1]:.4g} m)", "a tube centred on the z axis (move its axis to x = y = 0)")
+        raise bad(
+            f"does not go round the z axis (a gap of {gap:.0f} deg in azimuth; x {lo[0]:.4g}..{hi[0]:.4g} m, "
+            f"y {lo[1]:.4g}..{hi[1]:.4g} m)",
+            "a tube centred on the z axis (move its axis to x = y = 0)",
+        )
     if abs(lo[2]) > tolerance:
-        raise bad(f"its lower rim is at z = {lo[2]:.4g} m", f"the lower rim at z = 0 (within {tolerance:.2g} m: the "
-                  f"tube stands on the floor)")
+        raise bad(
+            f"its lower rim is at z = {lo[2]:.4g} m",
+            f"the lower rim at z = 0 (within {tolerance:.2g} m: the tube stands on the floor)",
+        )
     d = 2.0 * mesh.inner_radius
     if d < min_diameter:
         raise bad(f"its inner diameter is {d:.4g} m", f">= {min_diameter:.4g} m (twice the bean length){hint}")
@@ -166,23 +185,29 @@ def check_tube(mesh: UserMesh, *, case_file: str, where: str, min_diameter: floa
         raise bad(f"its height is {hi[2]:.4g} m", f">= {min_diameter:.4g} m{hint}")
 
 
-def check_floor(mesh: UserMesh, *, case_file: str, where: str, cover_radius: float, tolerance: float,
-                depth: float) -> None:
+def check_floor(
+    mesh: UserMesh, *, case_file: str, where: str, cover_radius: float, tolerance: float, depth: float
+) -> None:
     """A floor the tube stands on: its top at z = 0, no deeper than `depth` (the box's bottom), reaching
     `cover_radius` from the axis every way (under the tube and a bean beyond it)."""
+
     def bad(what: str, allowed: str) -> InputError:
         return InputError(f"value {mesh.given!r}: {what}; allowed: {allowed}", file=case_file, field=where)
 
     lo, hi = mesh.bounds
     if abs(hi[2]) > tolerance:
-        raise bad(f"its top is at z = {hi[2]:.4g} m", f"the top at z = 0 (within {tolerance:.2g} m), below the fill "
-                  f"and under the tube's rim")
+        raise bad(
+            f"its top is at z = {hi[2]:.4g} m",
+            f"the top at z = 0 (within {tolerance:.2g} m), below the fill and under the tube's rim",
+        )
     if lo[2] < -depth:
         raise bad(f"reaches down to z = {lo[2]:.4g} m", f"a floor within {depth:.4g} m (one bean length) below z = 0")
     reach = float(min(-lo[0], hi[0], -lo[1], hi[1]))
     if reach < cover_radius:
-        raise bad(f"reaches {reach:.4g} m from the z axis (x {lo[0]:.4g}..{hi[0]:.4g} m, y {lo[1]:.4g}..{hi[1]:.4g} "
-                  f"m)", f">= {cover_radius:.4g} m every way (the tube and a bean beside it; geometry.mesh_scale is "
-                  f"metres per mesh unit)")
+        raise bad(
+            f"reaches {reach:.4g} m from the z axis (x {lo[0]:.4g}..{hi[0]:.4g} m, y {lo[1]:.4g}..{hi[1]:.4g} m)",
+            f">= {cover_radius:.4g} m every way (the tube and a bean beside it; geometry.mesh_scale is "
+            f"metres per mesh unit)",
+        )
     if not math.isfinite(reach):
         raise bad("has no extent", "a plate under the tube")

@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import errno
 import json
 import math
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from types import MappingProxyType
+from typing import Any
 
 from .errors import InputError
-
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -98,11 +97,19 @@ def check_columns_once(header, file: str) -> None:
         raise InputError(f"column {dup!r} appears twice; allowed: each column once", file=file, field=dup)
 
 
-_OS_ALLOWED: Mapping[int | None, str] = MappingProxyType({errno.ENAMETOOLONG: "a shorter path (at most 255 bytes per name)",
-               errno.EACCES: "a path this user may use", errno.EPERM: "a path this user may use",
-               errno.EROFS: "a path on a writable file system", errno.ENOSPC: "free space on the device",
-               errno.EDQUOT: "free quota on the device", errno.ELOOP: "a path without a symbolic link loop",
-               errno.ENOTDIR: "a path whose folders are folders", errno.EISDIR: "a file, not a directory"})
+_OS_ALLOWED: Mapping[int | None, str] = MappingProxyType(
+    {
+        errno.ENAMETOOLONG: "a shorter path (at most 255 bytes per name)",
+        errno.EACCES: "a path this user may use",
+        errno.EPERM: "a path this user may use",
+        errno.EROFS: "a path on a writable file system",
+        errno.ENOSPC: "free space on the device",
+        errno.EDQUOT: "free quota on the device",
+        errno.ELOOP: "a path without a symbolic link loop",
+        errno.ENOTDIR: "a path whose folders are folders",
+        errno.EISDIR: "a file, not a directory",
+    }
+)
 
 
 def os_error_input(exc: OSError) -> InputError | None:
@@ -144,8 +151,9 @@ def path_problem(path: str | os.PathLike, exc: OSError | None = None) -> str:
     return f"cannot create or write it in {anc} ({why})" if anc != p else f"cannot write in it ({why})"
 
 
-def ensure_dir(path: str | os.PathLike, *, field: str | None = None,
-               hint: str = "a directory in a writable place") -> Path:
+def ensure_dir(
+    path: str | os.PathLike, *, field: str | None = None, hint: str = "a directory in a writable place"
+) -> Path:
     """Make the directory ``path`` (and its parents); InputError, one line, when it is a file,
     lies under a file, or cannot be made or written (/proc, /sys, a read-only mount)."""
     p = Path(path)
@@ -168,8 +176,9 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as exc:
-        raise InputError(f"cannot write: {path_problem(path.parent, exc)}; allowed: a writable place",
-                         file=str(path)) from None
+        raise InputError(
+            f"cannot write: {path_problem(path.parent, exc)}; allowed: a writable place", file=str(path)
+        ) from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)

@@ -151,9 +151,20 @@ def start(root: Path) -> Cluster:
     munge_dir.mkdir(parents=True, exist_ok=True)
     os.chmod(munge_dir, 0o755)
     sock = munge_dir / "munge.socket"
-    subprocess.run(["munged", "--force", f"--socket={sock}", f"--pid-file={munge_dir / 'munged.pid'}",
-                    f"--log-file={munge_dir / 'munged.log'}", f"--seed-file={munge_dir / 'munged.seed'}",
-                    f"--key-file={MUNGE_KEY}"], check=True, capture_output=True, timeout=30)
+    subprocess.run(
+        [
+            "munged",
+            "--force",
+            f"--socket={sock}",
+            f"--pid-file={munge_dir / 'munged.pid'}",
+            f"--log-file={munge_dir / 'munged.log'}",
+            f"--seed-file={munge_dir / 'munged.seed'}",
+            f"--key-file={MUNGE_KEY}",
+        ],
+        check=True,
+        capture_output=True,
+        timeout=30,
+    )
     conf = write_conf(root, host, cpus, sock)
     cluster = Cluster(root, conf, host, cpus)
     env = cluster.env()

@@ -34,11 +34,11 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal.run import deck, engine, jobs, lock
 from rkbcal import limits, pile
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
+from rkbcal.run import deck, engine, jobs, lock
 from rkbcal.run.workdir import RUN_COLUMNS, read_results, result_columns
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -112,11 +112,14 @@ def test_workdir_that_cannot_be_one(tmp_path, no_engine, where):
     assert (tmp_path / "afile").read_text() == "x"
 
 
-@pytest.mark.parametrize("entry,make,words", [
-    ("case.toml", "dir", ("case.toml", "is a directory, not a file")),
-    ("jobs", "file", ("jobs", "is a file, not a directory")),
-    (".rkbcal.lock", "dir", (".rkbcal.lock", "is a directory")),
-])
+@pytest.mark.parametrize(
+    "entry,make,words",
+    [
+        ("case.toml", "dir", ("case.toml", "is a directory, not a file")),
+        ("jobs", "file", ("jobs", "is a file, not a directory")),
+        (".rkbcal.lock", "dir", (".rkbcal.lock", "is a directory")),
+    ],
+)
 def test_workdir_entries_of_the_wrong_kind(tmp_path, no_engine, entry, make, words):
     w = tmp_path / "w"
     w.mkdir()
@@ -176,12 +179,14 @@ def test_case_path_that_is_a_directory(tmp_path):
 
 # --------------------------------------------------------------------------- 2 --results
 
+
 def _set_first(col, value):
     def fn(t):
         t = t.copy()
         t[col] = t[col].astype(object)
         t.loc[0, col] = value
         return t
+
     return fn
 
 
@@ -199,8 +204,11 @@ BAD_RESULTS = [
     ("1e308", _set_first("C", 1e308), ("C", "1e+308", "allowed: [0, 10]")),
     ("text in a factor", _set_first("E", "high"), ("E", "'high'", "not a number")),
     ("empty factor cell", _set_first("F", None), ("F", "empty cell")),
-    ("unknown column", lambda t: t.assign(static_frictoin_pp=0.3), ("static_frictoin_pp", "unknown column",
-                                                                    "allowed: A, B", "repose_angle", "seed")),
+    (
+        "unknown column",
+        lambda t: t.assign(static_frictoin_pp=0.3),
+        ("static_frictoin_pp", "unknown column", "allowed: A, B", "repose_angle", "seed"),
+    ),
     ("saved index", lambda t: t.reset_index(), ("'index'", "unknown column")),
     ("negative Poisson", lambda t: t.assign(A=-t["A"]), ("A", "row 2", "(0, 0.5)")),
     ("Poisson 0.5", _set_first("A", 0.5), ("A", "(0, 0.5)")),
@@ -253,8 +261,11 @@ def test_paper_table3_in_mpa_is_refused_naming_b():
     assert "1.7e+07 Pa" in msg
 
 
-@pytest.mark.parametrize("path", [STAGES / "table3_corrected_pa.csv", STAGES / "table3_pa.csv", PAPER / "table5.csv",
-                                  PAPER / "table6.csv"], ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "path",
+    [STAGES / "table3_corrected_pa.csv", STAGES / "table3_pa.csv", PAPER / "table5.csv", PAPER / "table6.csv"],
+    ids=lambda p: p.name,
+)
 def test_the_papers_tables_still_load(path):
     case = load_case(RKB)
     out = read_results(path, case)
@@ -289,6 +300,7 @@ def test_constant_response_is_refused(tmp_path, stage):
 
 
 # --------------------------------------------------------------------------- 3 bounds
+
 
 def test_seed_bound_in_one_place():
     assert deck.seed_primes(limits.MAX_SEED)  # the largest allowed seed is quick
@@ -335,12 +347,15 @@ def ccd_workdir(tmp_path):
     return w
 
 
-@pytest.mark.parametrize("option,value,words", [
-    ("--population", 10**9, ("--population", "4<=x<=1000")),
-    ("--population", 3, ("--population",)),
-    ("--iterations", 10**9, ("--iterations", "1<=x<=100000")),
-    ("--seeds", 10**9, ("--seeds", "1<=x<=100")),
-])
+@pytest.mark.parametrize(
+    "option,value,words",
+    [
+        ("--population", 10**9, ("--population", "4<=x<=1000")),
+        ("--population", 3, ("--population",)),
+        ("--iterations", 10**9, ("--iterations", "1<=x<=100000")),
+        ("--seeds", 10**9, ("--seeds", "1<=x<=100")),
+    ],
+)
 def test_optimize_sizes_are_bounded(ccd_workdir, option, value, words):
     assert_one_line(cli("optimize", "--workdir", ccd_workdir, option, value), *words)
     assert not (ccd_workdir / "optimize" / "summary.csv").exists()
@@ -349,8 +364,12 @@ def test_optimize_sizes_are_bounded(ccd_workdir, option, value, words):
 def test_optimize_library_checks_its_sizes(ccd_workdir):
     from rkbcal.stages.optimize import optimize
 
-    for kw, field in (({"population": 10**9}, "--population"), ({"iterations": 10**9}, "--iterations"),
-                      ({"seeds": 10**6}, "--seeds"), ({"population": 2}, "--population")):
+    for kw, field in (
+        ({"population": 10**9}, "--population"),
+        ({"iterations": 10**9}, "--iterations"),
+        ({"seeds": 10**6}, "--seeds"),
+        ({"population": 2}, "--population"),
+    ):
         with pytest.raises(InputError, match=field):
             optimize(ccd_workdir, **kw)
 
@@ -358,8 +377,8 @@ def test_optimize_library_checks_its_sizes(ccd_workdir):
 def test_repeats_and_retries_are_bounded(tmp_path, no_engine):
     assert_one_line(cli("screen", SMOKE, "--workdir", tmp_path / "w", "--repeats", 10**9), "--repeats", "1000")
     assert_one_line(cli("screen", SMOKE, "--workdir", tmp_path / "w", "--retries", 10**6), "--retries")
-    from rkbcal.stats.designs import as_factors, plackett_burman
     from rkbcal.run.runner import Runner
+    from rkbcal.stats.designs import as_factors, plackett_burman
 
     case = load_case(SMOKE)
     design = plackett_burman(as_factors(case.factors))
@@ -370,12 +389,16 @@ def test_repeats_and_retries_are_bounded(tmp_path, no_engine):
 
 # --------------------------------------------------------------------------- 4 late checks
 
+
 def test_full_run_refuses_unknown_factors_before_simulating(tmp_path, no_engine):
     w = tmp_path / "w"
-    assert_one_line(cli("full-run", SMOKE, "--workdir", w, "--factors", "Z", "--quiet"), "--factors", "'Z'",
-                    "allowed: A (poisson_bean)")
-    assert_one_line(cli("full-run", SMOKE, "--workdir", w, "--factors", "C", "--quiet"), "--factors",
-                    "2 or more")
+    assert_one_line(
+        cli("full-run", SMOKE, "--workdir", w, "--factors", "Z", "--quiet"),
+        "--factors",
+        "'Z'",
+        "allowed: A (poisson_bean)",
+    )
+    assert_one_line(cli("full-run", SMOKE, "--workdir", w, "--factors", "C", "--quiet"), "--factors", "2 or more")
     assert not no_engine and not w.exists()  # refused before the lock: no W at all
     from rkbcal.pipeline import full_run
 
@@ -385,8 +408,11 @@ def test_full_run_refuses_unknown_factors_before_simulating(tmp_path, no_engine)
 
 
 def test_stage_factor_lists_name_the_option(tmp_path, no_engine):
-    assert_one_line(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", TABLE6, "--factors", "C,Q"),
-                    "--factors", "'Q'")
+    assert_one_line(
+        cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", TABLE6, "--factors", "C,Q"),
+        "--factors",
+        "'Q'",
+    )
     assert_one_line(cli("ascent", "--case", SMOKE, "--workdir", tmp_path / "w", "--factors", "Z"), "--factors")
     assert_one_line(cli("study", SMOKE, "--workdir", tmp_path / "w", "--speeds", "0.01,fast"), "--speeds", "'fast'")
     assert not (tmp_path / "w").exists() and not no_engine
@@ -406,18 +432,22 @@ def test_case_timeout_range_matches_the_option(tmp_path):
 
 # --------------------------------------------------------------------------- 5 messages
 
-@pytest.mark.parametrize("args,words", [
-    (["angle", "x.dump", "--views", "0"], ("angle:", "--views")),
-    (["check"], ("check:", "Missing argument 'CASE'")),
-    (["angle", "--bogus"], ("No such option '--bogus'",)),
-    (["bogus"], ("No such command 'bogus'",)),
-    (["--bogus"], ("No such option",)),
-    (["optimize", "--region", "nope"], ("'nope' is not one of",)),
-    (["check", str(SMOKE), "extra"], ("unexpected extra argument",)),
-    (["run", str(SMOKE), "--timeout", "abc"], ("--timeout", "'abc'")),
-    (["screen", "--alpha", "nan"], ("--alpha", "not a finite number")),
-    (["ascent", "--step", "inf"], ("--step", "not a finite number")),
-])
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["angle", "x.dump", "--views", "0"], ("angle:", "--views")),
+        (["check"], ("check:", "Missing argument 'CASE'")),
+        (["angle", "--bogus"], ("No such option '--bogus'",)),
+        (["bogus"], ("No such command 'bogus'",)),
+        (["--bogus"], ("No such option",)),
+        (["optimize", "--region", "nope"], ("'nope' is not one of",)),
+        (["check", str(SMOKE), "extra"], ("unexpected extra argument",)),
+        (["run", str(SMOKE), "--timeout", "abc"], ("--timeout", "'abc'")),
+        (["screen", "--alpha", "nan"], ("--alpha", "not a finite number")),
+        (["ascent", "--step", "inf"], ("--step", "not a finite number")),
+    ],
+)
 def test_usage_errors_are_one_line(args, words):
     line = assert_one_line(cli(*args), *words)
     assert "Usage:" not in line and "Try '" not in line
@@ -427,16 +457,18 @@ def test_usage_error_subprocess_exit_code():
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "rkbcal.cli", "angle", "--views", "0", "x"], capture_output=True,
-                         text=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "rkbcal.cli", "angle", "--views", "0", "x"], capture_output=True, text=True
+    )
     assert out.returncode == 2 and out.stderr.count("\n") == 1 and out.stderr.startswith("rkbcal: error: ")
 
 
 def test_hints_fit_the_command(tmp_path):
     line = assert_one_line(cli("optimize", "--workdir", tmp_path / "w", "--case", SMOKE), "run `rkbcal ccd` first")
     assert "--results" not in line
-    line = assert_one_line(cli("validate", "--workdir", tmp_path / "w2", "--case", SMOKE),
-                           "run `rkbcal optimize` first")
+    line = assert_one_line(
+        cli("validate", "--workdir", tmp_path / "w2", "--case", SMOKE), "run `rkbcal optimize` first"
+    )
     assert "--results" not in line
     # ascent has --results, so it may say so
     assert_one_line(cli("ascent", "--workdir", tmp_path / "w3", "--case", SMOKE), "rkbcal screen", "--results")
@@ -469,8 +501,17 @@ def test_bad_results_create_no_lock_or_log(tmp_path):
 def test_angle_floor_not_finite_is_one_line(tmp_path):
     dump = tmp_path / "pile.dump"
     atoms = _pile_atoms()
-    lines = ["ITEM: TIMESTEP", "0", "ITEM: NUMBER OF ATOMS", str(len(atoms)), "ITEM: BOX BOUNDS ff ff ff",
-             "-0.3 0.3", "-0.3 0.3", "0 0.3", "ITEM: ATOMS id x y z radius"]
+    lines = [
+        "ITEM: TIMESTEP",
+        "0",
+        "ITEM: NUMBER OF ATOMS",
+        str(len(atoms)),
+        "ITEM: BOX BOUNDS ff ff ff",
+        "-0.3 0.3",
+        "-0.3 0.3",
+        "0 0.3",
+        "ITEM: ATOMS id x y z radius",
+    ]
     lines += [f"{i + 1} {r.x} {r.y} {r.z} {r.radius}" for i, r in enumerate(atoms.itertuples())]
     dump.write_text("\n".join(lines) + "\n")
     for value in ("nan", "inf", "-inf", "1e300"):
@@ -510,6 +551,7 @@ def test_nothing_half_written_on_bad_input(tmp_path):
 
 # --------------------------------------------------------------------------- found by tests/test_properties.py
 
+
 def test_lab_readings_that_would_overflow(tmp_path):
     trace = tmp_path / "repose_1.csv"
     trace.write_text("side,x,y\nleft,1E200,4.43\nleft,-129.66,11.02\nleft,-120.46,14.0\nright,10,20\nright,20,10\n")
@@ -523,8 +565,16 @@ def test_lab_readings_that_would_overflow(tmp_path):
 def test_dump_with_a_column_twice_or_absurd_coordinates(tmp_path):
     atoms = _pile_atoms()
     rows = [f"{i + 1} {r.x} {r.y} {r.z} {r.radius}" for i, r in enumerate(atoms.itertuples())]
-    head = ["ITEM: TIMESTEP", "0", "ITEM: NUMBER OF ATOMS", str(len(atoms)), "ITEM: BOX BOUNDS ff ff ff",
-            "-0.3 0.3", "-0.3 0.3", "0 0.3"]
+    head = [
+        "ITEM: TIMESTEP",
+        "0",
+        "ITEM: NUMBER OF ATOMS",
+        str(len(atoms)),
+        "ITEM: BOX BOUNDS ff ff ff",
+        "-0.3 0.3",
+        "-0.3 0.3",
+        "0 0.3",
+    ]
     twice = tmp_path / "twice.dump"
     twice.write_text("\n".join(head + ["ITEM: ATOMS id x x z radius"] + rows) + "\n")
     assert_one_line(cli("angle", twice), "'x' twice")
@@ -538,18 +588,23 @@ def test_dump_with_a_column_twice_or_absurd_coordinates(tmp_path):
 
 def test_case_values_a_run_could_not_use(tmp_path):
     text = SMOKE.read_text()
-    for old, new, words in [('name = "smoke"', 'name = ""', ("case.name", "empty")),
-                            ("2.825]", "0.001]", ("bean.spheres_mm[0].r", "0.01 mm")),
-                            ("cylinder_diameter = 0.050", "cylinder_diameter = 1e200",
-                             ("cylinder_diameter", "<= 10 m")),
-                            ("max_time = 8.0", "max_time = 1e300", ("process.max_time", "<= 86400 s"))]:
+    for old, new, words in [
+        ('name = "smoke"', 'name = ""', ("case.name", "empty")),
+        ("2.825]", "0.001]", ("bean.spheres_mm[0].r", "0.01 mm")),
+        ("cylinder_diameter = 0.050", "cylinder_diameter = 1e200", ("cylinder_diameter", "<= 10 m")),
+        ("max_time = 8.0", "max_time = 1e300", ("process.max_time", "<= 86400 s")),
+    ]:
         p = tmp_path / "c.toml"
         p.write_text(text.replace(old, new, 1))
         assert_one_line(cli("check", p), *words)
     # a time step too small for any run: refused by `check` (the case's levels of A and B), and
     # again when the deck of a point beyond them is made, before anything runs
-    assert_one_line(cli("check", SMOKE, "--set", "numerics.timestep_fraction=1e-300"), "timestep_fraction",
-                    "1e+12 steps", "--set numerics.timestep_fraction")
+    assert_one_line(
+        cli("check", SMOKE, "--set", "numerics.timestep_fraction=1e-300"),
+        "timestep_fraction",
+        "1e+12 steps",
+        "--set numerics.timestep_fraction",
+    )
     case = load_case(SMOKE, {"numerics.timestep_fraction": 1e-6})
     with pytest.raises(InputError, match="time steps"):
         jobs.job_spec(case, {"youngs_modulus_bean": 1e12}, 0)
@@ -558,29 +613,33 @@ def test_case_values_a_run_could_not_use(tmp_path):
 def test_set_into_a_section_that_is_not_a_table(tmp_path):
     text = SMOKE.read_text()
     p = tmp_path / "c.toml"
-    p.write_text("run = 3\n" + text[:text.index("[run]")] + text[text.index("[lab]"):])
+    p.write_text("run = 3\n" + text[: text.index("[run]")] + text[text.index("[lab]") :])
     assert_one_line(cli("check", p, "--set", "run.repeats=2"), "run", "expected a table")
 
 
 # --------------------------------------------------------------------------- 6 found by bench/fuzz_inputs.py
 
-@pytest.mark.parametrize("setting,words", [
-    ("numerics.timestep_fraction=1e-308", ("numerics.timestep_fraction", "at most 1e+12 steps")),
-    ("process.check_interval=1e-308", ("process.check_interval", "shorter than one time step")),
-    ("numerics.ke_log_interval=1e-308", ("numerics.ke_log_interval", "shorter than one time step")),
-    ("process.fill_max_time=1e-308", ("process.fill_max_time", "shorter than one time step")),
-    ("numerics.dump_interval=1e-308", ("numerics.dump_interval", "shorter than one time step")),
-    ("numerics.dump_interval=5e-5", ("numerics.dump_interval", "at most 100000 dumps")),
-    # the bean's length, 16.0 mm: a lift below it lets no bean out (smoke: 8 s at 0.014 m/s)
-    ("process.lift_speed=1e-308", ("process.lift_speed", "one bean length (16 mm)", "allowed: >= 0.002 m/s")),
-    ("process.max_time=1", ("process.lift_speed", "process.max_time = 1 s", "14 mm")),
-    ("process.measurement_moment=1", ("process.measurement_moment", "no bean has left it", ">= 1.15 s")),
-    ("process.measurement_moment=1e-308", ("process.measurement_moment", "shorter than one time step")),
-    ("geometry.floor_radius=1e-308", ("geometry.floor_radius", "tube radius plus a bean length")),
-    ("bean.density=1e-308", ("bean.density", "[1, inf] kg/m3")),
-    ("wall.density=1e-308", ("wall.density", "[1, inf] kg/m3")),
-    ('case.name="two\nlines"', ("case.name", "one line")),
-])
+
+@pytest.mark.parametrize(
+    "setting,words",
+    [
+        ("numerics.timestep_fraction=1e-308", ("numerics.timestep_fraction", "at most 1e+12 steps")),
+        ("process.check_interval=1e-308", ("process.check_interval", "shorter than one time step")),
+        ("numerics.ke_log_interval=1e-308", ("numerics.ke_log_interval", "shorter than one time step")),
+        ("process.fill_max_time=1e-308", ("process.fill_max_time", "shorter than one time step")),
+        ("numerics.dump_interval=1e-308", ("numerics.dump_interval", "shorter than one time step")),
+        ("numerics.dump_interval=5e-5", ("numerics.dump_interval", "at most 100000 dumps")),
+        # the bean's length, 16.0 mm: a lift below it lets no bean out (smoke: 8 s at 0.014 m/s)
+        ("process.lift_speed=1e-308", ("process.lift_speed", "one bean length (16 mm)", "allowed: >= 0.002 m/s")),
+        ("process.max_time=1", ("process.lift_speed", "process.max_time = 1 s", "14 mm")),
+        ("process.measurement_moment=1", ("process.measurement_moment", "no bean has left it", ">= 1.15 s")),
+        ("process.measurement_moment=1e-308", ("process.measurement_moment", "shorter than one time step")),
+        ("geometry.floor_radius=1e-308", ("geometry.floor_radius", "tube radius plus a bean length")),
+        ("bean.density=1e-308", ("bean.density", "[1, inf] kg/m3")),
+        ("wall.density=1e-308", ("wall.density", "[1, inf] kg/m3")),
+        ('case.name="two\nlines"', ("case.name", "one line")),
+    ],
+)
 def test_case_fields_that_together_describe_no_run(setting, words):
     """Each value is in its own range; with the rest of the case no run can use it. `check` says so."""
     key = setting.split("=")[0]
@@ -599,13 +658,16 @@ def test_the_study_cases_still_pass_the_timing_checks():
 
 
 def test_set_values_are_named_as_set():
-    for text, words in [("C=", ("factors.static_friction_pp.default", "value ''", "--set C")),
-                        ("C=0x10", ("value 16", "--set C")),
-                        ("run.repeats=2.5", ("run.repeats", "--set run.repeats"))]:
+    for text, words in [
+        ("C=", ("factors.static_friction_pp.default", "value ''", "--set C")),
+        ("C=0x10", ("value 16", "--set C")),
+        ("run.repeats=2.5", ("run.repeats", "--set run.repeats")),
+    ]:
         assert_one_line(cli("check", RKB, "--set", text), *words)
     # a value from the file is not blamed on --set
-    line = assert_one_line(cli("check", RKB, "--set", "C=0.2", "--set", "geometry.cylinder_diameter=0.001"),
-                           "cylinder_diameter")
+    line = assert_one_line(
+        cli("check", RKB, "--set", "C=0.2", "--set", "geometry.cylinder_diameter=0.001"), "cylinder_diameter"
+    )
     assert "--set C" not in line
 
 
@@ -643,8 +705,17 @@ def test_lab_and_boundary_csvs_with_a_column_twice_a_long_row_or_a_nul(tmp_path)
 
 
 def _dump(rows, timestep):
-    head = ["ITEM: TIMESTEP", str(timestep), "ITEM: NUMBER OF ATOMS", str(len(rows)), "ITEM: BOX BOUNDS ff ff ff",
-            "-0.3 0.3", "-0.3 0.3", "0 0.3", "ITEM: ATOMS id x y z radius"]
+    head = [
+        "ITEM: TIMESTEP",
+        str(timestep),
+        "ITEM: NUMBER OF ATOMS",
+        str(len(rows)),
+        "ITEM: BOX BOUNDS ff ff ff",
+        "-0.3 0.3",
+        "-0.3 0.3",
+        "0 0.3",
+        "ITEM: ATOMS id x y z radius",
+    ]
     return "\n".join(head + rows) + "\n"
 
 
@@ -670,20 +741,22 @@ def test_dump_snapshot_cut_mid_line_or_a_cut_gzip(tmp_path):
 
 def test_options_have_upper_bounds(tmp_path, no_engine):
     w = tmp_path / "w"
-    for args, words in [(["screen", RKB, "--workdir", w, "--jobs", 10**20], ("--jobs", "10000")),
-                        (["run", SMOKE, "--workdir", w, "--timeout", "1e308"], ("--timeout", "10000000")),
-                        (["ascent", "--workdir", w, "--step", "1e308"], ("--step", "10")),
-                        (["full-run", SMOKE, "--workdir", w, "--step", "11"], ("--step",)),
-                        (["lab", LAB_EXAMPLE, "--out", tmp_path / "o", "--spread", "1e308"], ("--spread",)),
-                        (["study", SMOKE, "--workdir", w, "--tolerance", "91"], ("--tolerance", "90")),
-                        (["study", SMOKE, "--workdir", w, "--fixed-moment", "1e308"], ("--fixed-moment",))]:
+    for args, words in [
+        (["screen", RKB, "--workdir", w, "--jobs", 10**20], ("--jobs", "10000")),
+        (["run", SMOKE, "--workdir", w, "--timeout", "1e308"], ("--timeout", "10000000")),
+        (["ascent", "--workdir", w, "--step", "1e308"], ("--step", "10")),
+        (["full-run", SMOKE, "--workdir", w, "--step", "11"], ("--step",)),
+        (["lab", LAB_EXAMPLE, "--out", tmp_path / "o", "--spread", "1e308"], ("--spread",)),
+        (["study", SMOKE, "--workdir", w, "--tolerance", "91"], ("--tolerance", "90")),
+        (["study", SMOKE, "--workdir", w, "--fixed-moment", "1e308"], ("--fixed-moment",)),
+    ]:
         assert_one_line(cli(*args), *words)
     assert not no_engine and not w.exists()
     # and the library functions behind them
     from rkbcal.lab import analyse_lab
+    from rkbcal.run.runner import Runner
     from rkbcal.stages import study as st
     from rkbcal.stages.ascent import ascent
-    from rkbcal.run.runner import Runner
 
     case = load_case(SMOKE)
     with pytest.raises(InputError, match="--jobs"):
@@ -701,10 +774,12 @@ def test_options_have_upper_bounds(tmp_path, no_engine):
 
 def test_a_factor_twice_in_factors(tmp_path, no_engine):
     w = tmp_path / "w"
-    assert_one_line(cli("ascent", "--workdir", w, "--case", RKB, "--results", PAPER / "table5.csv", "--factors",
-                        "C,C"), "--factors", "factor C is given twice")
-    assert_one_line(cli("calibrate", SMOKE, "--workdir", w, "--factors", "C,static_friction_pp"), "--factors",
-                    "twice")
+    assert_one_line(
+        cli("ascent", "--workdir", w, "--case", RKB, "--results", PAPER / "table5.csv", "--factors", "C,C"),
+        "--factors",
+        "factor C is given twice",
+    )
+    assert_one_line(cli("calibrate", SMOKE, "--workdir", w, "--factors", "C,static_friction_pp"), "--factors", "twice")
     assert not no_engine
 
 
@@ -715,16 +790,25 @@ def test_a_fifo_as_the_case_does_not_hang(tmp_path):
     fifo = tmp_path / "case.fifo"
     os.mkfifo(fifo)
     exe = Path(sys.executable).with_name("rkbcal")
-    res = subprocess.run([str(exe), "ccd", "--case", str(fifo), "--workdir", str(tmp_path / "w"), "--results",
-                          str(TABLE6)], capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [str(exe), "ccd", "--case", str(fifo), "--workdir", str(tmp_path / "w"), "--results", str(TABLE6)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 2 and "case.fifo" in res.stderr and len(res.stderr.strip().splitlines()) == 1
 
 
 def test_a_name_too_long_for_the_system(tmp_path, no_engine):
     long_file = tmp_path / ("n" * 300 + ".toml")
     long_dir = tmp_path / ("w" * 300)
-    for args in (["check", long_file], ["angle", long_file], ["lab", long_file],
-                 ["screen", RKB, "--workdir", long_dir, "--results", TABLE3], ["report", "--workdir", long_dir]):
+    for args in (
+        ["check", long_file],
+        ["angle", long_file],
+        ["lab", long_file],
+        ["screen", RKB, "--workdir", long_dir, "--results", TABLE3],
+        ["report", "--workdir", long_dir],
+    ):
         line = assert_one_line(cli(*args), "File name too long", "allowed: a shorter path")
         assert "characters)" in line and len(line) < 400  # the path shortened in the message
     assert not no_engine

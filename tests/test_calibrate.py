@@ -17,13 +17,13 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal.run import jobs
 from rkbcal import testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
-from rkbcal.stages import calibrate as cal
+from rkbcal.run import jobs
 from rkbcal.run.runner import Runner
+from rkbcal.stages import calibrate as cal
 from rkbcal.stats import gp
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -165,7 +165,9 @@ def test_deterministic_for_a_seed(fake, tmp_path):
 
 def test_resume_after_interruption_reuses_every_run(fake, tmp_path):
     ref = fake(noise=0.3)
-    full = cal.calibrate(tmp_path / "ref", RKB, runner=Runner(tmp_path / "ref", jobs=2), factors="C,D", seed=1, budget=30)
+    full = cal.calibrate(
+        tmp_path / "ref", RKB, runner=Runner(tmp_path / "ref", jobs=2), factors="C,D", seed=1, budget=30
+    )
     n = full.runs_used
     assert n > 8
     w = tmp_path / "w"
@@ -174,7 +176,9 @@ def test_resume_after_interruption_reuses_every_run(fake, tmp_path):
         cal.calibrate(w, RKB, runner=Runner(w, jobs=2), factors="C,D", seed=1, budget=30)
     assert first.started == 7
     again = fake(noise=0.3)
-    out = cal.calibrate(w, RKB, runner=Runner(w, jobs=1), factors="C,D", seed=1, budget=30)  # --jobs changed: batch 2 kept
+    out = cal.calibrate(
+        w, RKB, runner=Runner(w, jobs=1), factors="C,D", seed=1, budget=30
+    )  # --jobs changed: batch 2 kept
     assert any(n_.startswith("batch 2 as the calibration already in W") for n_ in out.notes)
     assert again.started == n - 7  # nothing that finished before the interruption is run again
     assert out.runs_used == n and out.runs_new == n - 7
@@ -279,8 +283,7 @@ def test_external_results_are_observations(fake, tmp_path):
 def test_smoke_calibrate_on_liggghts(tmp_path):
     """A small real calibration: runs through job directories, a status either way, and a rerun
     that simulates nothing. (The smoke pile is too small for a meaningful angle.)"""
-    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "6", "--jobs", "2", "--initial", "4",
-              "--quiet")
+    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "6", "--jobs", "2", "--initial", "4", "--quiet")
     assert res.exit_code == 0, res.output
     s = pd.read_csv(tmp_path / "calibrate" / "summary.csv").iloc[0]
     assert s["status"] in cal.STATUSES and s["runs_used"] <= 6
@@ -323,7 +326,7 @@ def test_solution_set_of_a_known_quadratic():
 
     def predict(U):
         U = np.atleast_2d(U)
-        return 20.0 + 3.0 * (U ** 2).sum(axis=1), np.full(len(U), 0.1)
+        return 20.0 + 3.0 * (U**2).sum(axis=1), np.full(len(U), 0.1)
 
     fs = [SimpleNamespace(centre=0.5, half_range=0.5)] * 2
     box = gp.Box([0.0, 0.0], [1.0, 1.0], "linear")
@@ -335,11 +338,18 @@ def test_solution_set_of_a_known_quadratic():
     for s in ("C", "D"):
         assert st[f"{s}_set_min"] == 0.0 and st[f"{s}_set_max"] == pytest.approx(r_hi, abs=step)
         assert st[f"{s}_band_max"] == pytest.approx(math.sqrt((2.1 + 0.221) / 3), abs=step)
-    assert st["set_fraction"] == pytest.approx(math.pi / 4 * (r_hi ** 2 - r_lo ** 2), abs=0.01)
+    assert st["set_fraction"] == pytest.approx(math.pi / 4 * (r_hi**2 - r_lo**2), abs=0.01)
     r = np.hypot(frame["C"], frame["D"])
     assert r.min() >= r_lo - 1e-9 and r.max() <= r_hi + 1e-9
-    assert set(frame.columns) >= {"C", "D", "C_coded", "predicted_repose_angle", "posterior_sd", "probability",
-                                  "in_band"}
+    assert set(frame.columns) >= {
+        "C",
+        "D",
+        "C_coded",
+        "predicted_repose_angle",
+        "posterior_sd",
+        "probability",
+        "in_band",
+    }
     rb = r[frame["in_band"]]
     assert rb.min() >= math.sqrt((2.1 - 0.221) / 3) - 1e-9 and rb.max() <= math.sqrt((2.1 + 0.221) / 3) + 1e-9
     # with Student's t (a noise measured from 4 runs) the set is wider
@@ -387,8 +397,7 @@ def test_measured_noise_is_read_from_w_noise(fake, tmp_path):
     fake(noise=0.5)
     p = noise_path(tmp_path)
     p.parent.mkdir(parents=True)
-    p.write_text(json.dumps({"case_digest": case_digest(load_case(SMOKE)), "sd": 0.5, "n": 8,
-                             "sd_ci": [0.33, 1.02]}))
+    p.write_text(json.dumps({"case_digest": case_digest(load_case(SMOKE)), "sd": 0.5, "n": 8, "sd_ci": [0.33, 1.02]}))
     out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0, budget=8, plots=False)
     assert out.noise is not None and out.noise.n == 8 and out.noise_source.endswith("noise.json")
     assert out.noise_sd == pytest.approx(0.5, rel=1e-9)
@@ -429,8 +438,7 @@ def test_unreachable_target_names_the_range(fake, tmp_path):
 def test_target_below_the_box_stops_out_of_reach_at_the_edge(fake, tmp_path):
     # the quadratic's least value in the box is 18.0 deg, at its low corner (C 0.1, D 0.02)
     fake(noise=0.5)
-    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0, budget=60, target=16.0, noise_sd=0.5,
-                        plots=False)
+    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0, budget=60, target=16.0, noise_sd=0.5, plots=False)
     assert out.status == "not_converged" and out.reason.startswith("out of reach"), out.reason
     assert out.runs_used < 60  # stopped by the rule, not by the budget
     assert out.best["C"] == pytest.approx(0.1, abs=0.03) and out.best["D"] == pytest.approx(0.02, abs=0.01)
@@ -438,8 +446,11 @@ def test_target_below_the_box_stops_out_of_reach_at_the_edge(fake, tmp_path):
     # the runs near the edge: at least 8, and their CI holds the true 18.0 there (up to the 5 % radius)
     import re
 
-    m = re.search(r"the (\d+) runs near its closest approach .* read ([\d.]+) deg "
-                  r"\(95 % CI ([\d.]+)\.\.([\d.]+)\)", out.reason)
+    m = re.search(
+        r"the (\d+) runs near its closest approach .* read ([\d.]+) deg "
+        r"\(95 % CI ([\d.]+)\.\.([\d.]+)\)",
+        out.reason,
+    )
     assert m and int(m.group(1)) >= cal.REACH_RUNS
     assert float(m.group(3)) - 0.3 <= 18.0 <= float(m.group(4)) + 0.3
     assert out.trace.iloc[-1]["action"] == "stop"

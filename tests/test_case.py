@@ -25,8 +25,16 @@ def test_rkb_case_matches_paper_tables():
     assert case.bean.volume_estimate == pytest.approx(5.119e-4 / 1271, rel=0.02)
     # Table 2 levels
     levels = {f.symbol: (f.low, f.high) for f in case.factors}
-    assert levels == {"A": (0.2, 0.4), "B": (13e6, 17e6), "C": (0.1, 0.7), "D": (0.02, 0.22),
-                      "E": (0.13, 0.37), "F": (0.22, 0.59), "G": (0.02, 0.16), "H": (0.19, 0.55)}
+    assert levels == {
+        "A": (0.2, 0.4),
+        "B": (13e6, 17e6),
+        "C": (0.1, 0.7),
+        "D": (0.02, 0.22),
+        "E": (0.13, 0.37),
+        "F": (0.22, 0.59),
+        "G": (0.02, 0.16),
+        "H": (0.19, 0.55),
+    }
     assert case.wall.youngs_modulus == pytest.approx(2 * 82e6 * 1.33)
     assert case.process.lift_speed == 0.014 and case.process.ke_threshold == 1e-6
     assert case.lab.repose_angle_mean == 22.1 and len(case.lab.repose_angles) == 6
@@ -45,8 +53,16 @@ def test_rayleigh_time_matches_hand_calculation():
 
 
 def test_overrides_by_name_symbol_and_path():
-    case = load_case(SMOKE, dict([parse_override("C=0.3"), parse_override("rolling_friction_pp=0.05"),
-                                  parse_override("process.lift_speed=0.02")]))
+    case = load_case(
+        SMOKE,
+        dict(
+            [
+                parse_override("C=0.3"),
+                parse_override("rolling_friction_pp=0.05"),
+                parse_override("process.lift_speed=0.02"),
+            ]
+        ),
+    )
     assert case.factor("C").default == 0.3
     assert case.factor("D").default == 0.05
     assert case.process.lift_speed == 0.02
@@ -69,16 +85,30 @@ BAD = [
     ("restitution > 1", "high = 0.55", "high = 1.2", "factors.restitution_pw.high", "(0, 1]"),
     ("poisson 0.5", "default = 0.3\n", "default = 0.5\n", "factors.poisson_bean.default", "(0, 0.5)"),
     ("young floor", "low = 13e6", "low = 4e6", "factors.youngs_modulus_bean.low", "[5e+06, inf] Pa"),
-    ("cylinder < bean", "cylinder_diameter = 0.050", "cylinder_diameter = 0.012", "geometry.cylinder_diameter",
-     "smaller than the bean"),
+    (
+        "cylinder < bean",
+        "cylinder_diameter = 0.050",
+        "cylinder_diameter = 0.012",
+        "geometry.cylinder_diameter",
+        "smaller than the bean",
+    ),
     ("bean count 0", "bean_count = 100", "bean_count = 0", "process.bean_count", "[1, 1e+06]"),
     ("low >= high", "low = 0.1\nhigh = 0.7", "low = 0.7\nhigh = 0.1", "factors.static_friction_pp", "below high"),
-    ("bad rolling model", 'rolling_model = "epsd2"', 'rolling_model = "magic"', "contact.rolling_model",
-     "epsd2, cdt"),
-    ("bad rolling convention", 'rolling_convention = "liggghts"', 'rolling_convention = "rocky"',
-     "contact.rolling_convention", "edem, liggghts"),
-    ("bad rolling lever", 'rolling_lever = "centre_of_mass"', 'rolling_lever = "tip"', "contact.rolling_lever",
-     "centre_of_mass, sphere"),
+    ("bad rolling model", 'rolling_model = "epsd2"', 'rolling_model = "magic"', "contact.rolling_model", "epsd2, cdt"),
+    (
+        "bad rolling convention",
+        'rolling_convention = "liggghts"',
+        'rolling_convention = "rocky"',
+        "contact.rolling_convention",
+        "edem, liggghts",
+    ),
+    (
+        "bad rolling lever",
+        'rolling_lever = "centre_of_mass"',
+        'rolling_lever = "tip"',
+        "contact.rolling_lever",
+        "centre_of_mass, sphere",
+    ),
     ("too many beans", "bean_count = 100", "bean_count = 5000", "process.bean_count", "fits"),
 ]
 
@@ -120,27 +150,41 @@ def _with_lab(tmp_path, drop=(), lab=LAB_SETUP):
 
 
 def test_lab_setup_defines_the_tube_and_fill(tmp_path):
-    case = load_case(_with_lab(tmp_path, drop=("cylinder_diameter = 0.050", "cylinder_height = 0.080",
-                                                "bean_count = 100")))
+    case = load_case(
+        _with_lab(tmp_path, drop=("cylinder_diameter = 0.050", "cylinder_height = 0.080", "bean_count = 100"))
+    )
     assert case.lab.setup_stated
     assert (case.geometry.cylinder_diameter, case.geometry.cylinder_height, case.process.bean_count) == (
-        0.05, 0.08, 100)
+        0.05,
+        0.08,
+        100,
+    )
     # stated in both places alike is fine too
     assert load_case(_with_lab(tmp_path)).lab.setup_stated
     assert not load_case(SMOKE).lab.setup_stated
 
 
-@pytest.mark.parametrize("lab, field, words", [
-    ("[lab]\ntube_diameter = 0.06\ntube_height = 0.08\nbean_count = 100\n", "geometry.cylinder_diameter",
-     "differs from lab.tube_diameter"),
-    ("[lab]\ntube_diameter = 0.05\ntube_height = 0.08\nbean_count = 90\n", "process.bean_count",
-     "differs from lab.bean_count"),
-    ("[lab]\nbean_count = 100\nfill_mass = 0.05\n", "lab.fill_mass", "not both"),
-    ("[lab]\ntube_diameter = -0.05\n", "lab.tube_diameter", "out of range"),
-])
+@pytest.mark.parametrize(
+    "lab, field, words",
+    [
+        (
+            "[lab]\ntube_diameter = 0.06\ntube_height = 0.08\nbean_count = 100\n",
+            "geometry.cylinder_diameter",
+            "differs from lab.tube_diameter",
+        ),
+        (
+            "[lab]\ntube_diameter = 0.05\ntube_height = 0.08\nbean_count = 90\n",
+            "process.bean_count",
+            "differs from lab.bean_count",
+        ),
+        ("[lab]\nbean_count = 100\nfill_mass = 0.05\n", "lab.fill_mass", "not both"),
+        ("[lab]\ntube_diameter = -0.05\n", "lab.tube_diameter", "out of range"),
+    ],
+)
 def test_lab_setup_conflicts_are_one_line(tmp_path, lab, field, words):
-    r = subprocess.run([sys.executable, "-m", "rkbcal.cli", "check", str(_with_lab(tmp_path, lab=lab))],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "rkbcal.cli", "check", str(_with_lab(tmp_path, lab=lab))], capture_output=True, text=True
+    )
     assert r.returncode == 2, r.stdout + r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and field in lines[0] and words in lines[0], lines
@@ -150,9 +194,11 @@ def test_check_says_when_the_setup_is_a_default(tmp_path):
     r = subprocess.run([sys.executable, "-m", "rkbcal.cli", "check", str(SMOKE)], capture_output=True, text=True)
     assert r.returncode == 0 and "tube and fill are not both stated" in r.stderr
     assert "passed through" in r.stdout  # the smoke case keeps LIGGGHTS's meaning
-    r = subprocess.run([sys.executable, "-m", "rkbcal.cli", "check", str(SMOKE.parent / "rkb.toml")],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "rkbcal.cli", "check", str(SMOKE.parent / "rkb.toml")], capture_output=True, text=True
+    )
     assert r.returncode == 0 and "D x 3.604, G x 1.802" in r.stdout  # EDEM's coefficients, converted
-    r = subprocess.run([sys.executable, "-m", "rkbcal.cli", "check", str(_with_lab(tmp_path))], capture_output=True,
-                       text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "rkbcal.cli", "check", str(_with_lab(tmp_path))], capture_output=True, text=True
+    )
     assert r.returncode == 0 and r.stderr == "" and "the lab's set-up" in r.stdout

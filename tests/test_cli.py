@@ -39,8 +39,10 @@ def test_angle_from_traced_boundary(tmp_path):
 def test_truncated_dump_is_one_line_exit_2(tmp_path):
     dump = tmp_path / "final.dump"
     atoms = "\n".join(f"{i} 1 {i // 7 + 1} 0.0{i} 0.0 0.001 0 0 0 0.002825" for i in range(1, 40))
-    dump.write_text("ITEM: TIMESTEP\n100\nITEM: NUMBER OF ATOMS\n70\nITEM: BOX BOUNDS ff ff ff\n"
-                    "-0.1 0.1\n-0.1 0.1\n0 0.2\nITEM: ATOMS id type mol x y z vx vy vz radius\n" + atoms + "\n")
+    dump.write_text(
+        "ITEM: TIMESTEP\n100\nITEM: NUMBER OF ATOMS\n70\nITEM: BOX BOUNDS ff ff ff\n"
+        "-0.1 0.1\n-0.1 0.1\n0 0.2\nITEM: ATOMS id type mol x y z vx vy vz radius\n" + atoms + "\n"
+    )
     out = rkbcal("angle", dump)
     assert out.returncode == 2
     assert out.stderr.count("\n") == 1 and str(dump) in out.stderr and "truncated" in out.stderr

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from rkbcal.run import backends, engine, jobs
 from rkbcal.errors import InputError
+from rkbcal.run import backends, engine, jobs
 
 KEEP = ("result.json", "engine.json", "log.liggghts", "post/final.dump", "post/final.vtk")
 
@@ -68,6 +68,7 @@ def break_second_rename(monkeypatch, job_id: str):
 
 # --------------------------------------------------------------------------- 1. atomic replacement
 
+
 def test_failed_swap_puts_the_old_job_back(tmp_path, monkeypatch):
     job_id = "0123456789abcdef"
     final = tmp_path / "jobs" / job_id
@@ -121,7 +122,13 @@ def test_swap_killed_between_its_renames_is_repaired_by_the_next_holder(tmp_path
     counts = workdir.clean_workdir(tmp_path)
     assert counts["restored"] == 1 and counts["removed"] == 1
     assert snapshot(root / killed) == old  # the old job, whole, at its own name
-    assert snapshot(root / finished) == {"result.json": b"{}\n", } and leftovers(tmp_path) == []
+    assert (
+        snapshot(root / finished)
+        == {
+            "result.json": b"{}\n",
+        }
+        and leftovers(tmp_path) == []
+    )
 
 
 @pytest.mark.liggghts
@@ -153,6 +160,7 @@ def test_retried_job_whose_swap_fails_keeps_the_old_dump(smoke_run, smoke_case, 
 
 
 # --------------------------------------------------------------------------- 2. unreadable result.json
+
 
 @pytest.mark.liggghts
 def test_truncated_result_is_analysed_again_not_rerun(smoke_run, smoke_case, tmp_path):
@@ -223,6 +231,7 @@ def test_unreadable_result_without_a_dump_is_rerun_with_a_warning(smoke_run, smo
 
 # --------------------------------------------------------------------------- 3. failed and timeout records
 
+
 @pytest.mark.liggghts
 def test_timeout_is_recorded_as_killed_and_a_longer_limit_reruns_it(tmp_path, smoke_case):
     r = jobs.run_job(smoke_case, smoke_case.defaults(), 0, tmp_path, timeout=2.0)
@@ -289,20 +298,23 @@ def test_stage_runs_reuse_a_cached_failure_unless_retry_failed(smoke_run, smoke_
     src, final = copy_job(smoke_run, w, smoke_case)
     rec = json.loads((final / jobs.RESULT_NAME).read_text())
     here = jobs._engine_identity(str(engine.find_liggghts()))
-    (final / jobs.RESULT_NAME).write_text(json.dumps({**rec, "status": "failed", "message": "LIGGGHTS failed: x",
-                                                      **here}))
+    (final / jobs.RESULT_NAME).write_text(
+        json.dumps({**rec, "status": "failed", "message": "LIGGGHTS failed: x", **here})
+    )
     defaults = smoke_case.defaults()
     design = pd.DataFrame([{"point": 1, **{f.symbol: defaults[f.name] for f in smoke_case.factors}}])
     replay = Replay(src)
     runs = Runner(w, backend=replay, retries=0).run_points(smoke_case, design, repeats=1, stage="test")
     assert replay.runs == 0 and list(runs["status"]) == ["failed"]
-    runs = Runner(w, backend=replay, retries=0, retry_failed=True).run_points(smoke_case, design, repeats=1,
-                                                                              stage="test")
+    runs = Runner(w, backend=replay, retries=0, retry_failed=True).run_points(
+        smoke_case, design, repeats=1, stage="test"
+    )
     assert replay.runs == 1 and list(runs["status"]) == ["ok"] and list(runs["seed"]) == [0]
     assert jobs.load_result(final)["status"] == "ok" and leftovers(w) == []
 
 
 # --------------------------------------------------------------------------- 4. $RKBCAL_LIGGGHTS
+
 
 def test_wrong_engine_setting_is_bad_input_not_a_fallback(tmp_path, monkeypatch):
     monkeypatch.setattr(engine, "DEFAULT_BINARY", "/bin/true")  # a fallback that would be found

@@ -35,7 +35,8 @@ def test_every_case_parameter_reaches_the_deck(smoke_case):
     # rolling friction: EDEM's D and G times the case's lever conversion (rkbcal.rolling)
     k = case.rolling_scale
     assert _fix_values(text, "coefficientRollingFriction") == pytest.approx(
-        [0.0456 * k.pp, 0.0789 * k.pw, 0.0789 * k.pw, 0.0789 * k.pw], rel=1e-15)
+        [0.0456 * k.pp, 0.0789 * k.pw, 0.0789 * k.pw, 0.0789 * k.pw], rel=1e-15
+    )
     # contact model, on the pair style and on both walls
     assert re.search(r"^pair_style\s+gran model hertz tangential history rolling_friction epsd2$", text, re.M)
     assert len(re.findall(r"wall/gran model hertz tangential history rolling_friction epsd2", text)) == 2
@@ -54,7 +55,7 @@ def test_every_case_parameter_reaches_the_deck(smoke_case):
     assert len(set(seeds)) == 3 and all(s > 10000 for s in seeds)
     assert not re.search(r"\{\{|\}\}|\{%", text)
     # hold: ceil(hold_time / check_interval) consecutive checks
-    assert f">= {math.ceil(case.process.hold_time / case.process.check_interval)}\"" in text
+    assert f'>= {math.ceil(case.process.hold_time / case.process.check_interval)}"' in text
 
 
 def test_rolling_model_cdt_and_fixed_moment(smoke_case):
@@ -75,7 +76,9 @@ def test_edem_convention_converts_rolling_friction_for_the_deck():
     assert (k.convention, k.lever) == ("edem", "centre_of_mass") and k.pp == pytest.approx(2 * k.pw)
     text = deck.render_deck(deck.deck_params(case, POINT, seed=0))
     assert _fix_values(text, "coefficientRollingFriction") == pytest.approx(
-        [0.0456 * k.pp, 0.0789 * k.pw, 0.0789 * k.pw, 0.0789 * k.pw], rel=1e-15)
+        [0.0456 * k.pp, 0.0789 * k.pw, 0.0789 * k.pw, 0.0789 * k.pw], rel=1e-15
+    )
+
 
 def test_seeds_give_distinct_primes():
     from rkbcal.run.deck import seed_primes
@@ -83,7 +86,7 @@ def test_seeds_give_distinct_primes():
     seen = set()
     for s in range(300):
         primes = seed_primes(s)
-        assert all(p > 10000 and all(p % d for d in range(2, int(p ** 0.5) + 1)) for p in primes)
+        assert all(p > 10000 and all(p % d for d in range(2, int(p**0.5) + 1)) for p in primes)
         assert not seen & set(primes)
         seen |= set(primes)
 
@@ -133,9 +136,16 @@ def test_floor_mesh_is_closed_square(tmp_path, smoke_case):
     mesh = meshio.read(path)
     pts = mesh.points
     assert np.allclose(pts[:, 2], 0.0)
-    area = 0.5 * np.linalg.norm(np.cross(pts[mesh.cells_dict["triangle"][:, 1]] - pts[mesh.cells_dict["triangle"][:, 0]],
-                                          pts[mesh.cells_dict["triangle"][:, 2]] - pts[mesh.cells_dict["triangle"][:, 0]]),
-                                 axis=1).sum()
+    area = (
+        0.5
+        * np.linalg.norm(
+            np.cross(
+                pts[mesh.cells_dict["triangle"][:, 1]] - pts[mesh.cells_dict["triangle"][:, 0]],
+                pts[mesh.cells_dict["triangle"][:, 2]] - pts[mesh.cells_dict["triangle"][:, 0]],
+            ),
+            axis=1,
+        ).sum()
+    )
     half = geometry.layout(case).floor_radius * 0.999
     assert area == pytest.approx((2 * half) ** 2)
     text = deck.render_deck(deck.deck_params(case, {}, 0))

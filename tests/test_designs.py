@@ -10,8 +10,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rkbcal.stats.designs import PAPER_FACTORS, Factor, as_factor, ascent_path, central_composite, check_orthogonal, coded_to_natural, natural_to_coded, plackett_burman, rotatable_alpha
 from rkbcal.errors import InputError
+from rkbcal.stats.designs import (
+    PAPER_FACTORS,
+    Factor,
+    as_factor,
+    ascent_path,
+    central_composite,
+    check_orthogonal,
+    coded_to_natural,
+    natural_to_coded,
+    plackett_burman,
+    rotatable_alpha,
+)
 
 DATA = Path(__file__).parent / "data" / "paper"
 SCREEN = [PAPER_FACTORS[s] for s in "ABCDEFGH"]
@@ -158,7 +169,7 @@ def test_ccd_three_factors_and_numeric_alpha():
     assert fac[:, 0].tolist() == [-1, 1] * 4
     assert fac[:, 2].tolist() == [-1] * 4 + [1] * 4
     ax = d[d["kind"] == "axial"][["A_coded", "C_coded", "D_coded"]].to_numpy()
-    assert np.max(np.abs(ax)) == pytest.approx(8 ** 0.25)
+    assert np.max(np.abs(ax)) == pytest.approx(8**0.25)
     d1 = central_composite(CCD_REGION, center_points=1, alpha=1.0)  # face-centred distance
     assert np.max(np.abs(d1[["C_coded", "D_coded"]].to_numpy())) == pytest.approx(1.0)
     with pytest.raises(InputError, match="alpha"):

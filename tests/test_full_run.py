@@ -34,16 +34,22 @@ LAB = ROOT / "cases" / "lab-example"
 def linear_response(point: dict, seed: int) -> float:
     """C and D matter (both significant in the screening), every factor adds a little noise."""
     c, d = point["static_friction_pp"], point["rolling_friction_pp"]
-    noise = 0.15 * math.sin(3.1 * seed + 11.0 * c + 17.0 * d + 5.0 * point["restitution_pp"]
-                            + 2.0 * point["poisson_bean"])
+    noise = 0.15 * math.sin(
+        3.1 * seed + 11.0 * c + 17.0 * d + 5.0 * point["restitution_pp"] + 2.0 * point["poisson_bean"]
+    )
     return 10.0 + 40.0 * c + 60.0 * d + noise
 
 
 def c_only_response(point: dict, seed: int) -> float:
     """Only C matters: the screening finds one significant factor and the rule adds the next by |t|."""
     c = point["static_friction_pp"]
-    noise = 0.6 * math.sin(3.1 * seed + 11.0 * c + 23.0 * point["rolling_friction_pp"]
-                           + 7.0 * point["restitution_pw"] + 5.0 * point["poisson_bean"])
+    noise = 0.6 * math.sin(
+        3.1 * seed
+        + 11.0 * c
+        + 23.0 * point["rolling_friction_pp"]
+        + 7.0 * point["restitution_pw"]
+        + 5.0 * point["poisson_bean"]
+    )
     return 12.0 + 30.0 * c + 20.0 * point["rolling_friction_pp"] + noise
 
 
@@ -55,8 +61,11 @@ class FakeEngine(testing.SyntheticEngine):
         self.ranks, self.wall_time = ranks, wall
 
     def respond(self, case, spec, seed, job_dir):
-        return {**super().respond(case, spec, seed, job_dir), "mpi_ranks": self.ranks,
-                "liggghts_version": "3.8.0 (fake)"}
+        return {
+            **super().respond(case, spec, seed, job_dir),
+            "mpi_ranks": self.ranks,
+            "liggghts_version": "3.8.0 (fake)",
+        }
 
 
 def install_fake(monkeypatch, **kw) -> FakeEngine:
@@ -98,8 +107,9 @@ def test_factor_rule():
 def test_fake_full_run_end_to_end_and_resume(fake_engine, tmp_path):
     w = tmp_path / "w"
     lines = []
-    out = pipeline.full_run(w, SMOKE, runner=Runner(w, jobs=2), lab=LAB, preset="smoke", stage_options=FAST,
-                            echo=lines.append)
+    out = pipeline.full_run(
+        w, SMOKE, runner=Runner(w, jobs=2), lab=LAB, preset="smoke", stage_options=FAST, echo=lines.append
+    )
     assert [s.stage for s in out.stages] == ["lab", "screen", "ascent", "ccd", "optimize", "validate"]
     assert all(s.status == "done" for s in out.stages), out.stages
     assert out.decisions["screen_significant"][:2] == ["C", "D"]
@@ -112,8 +122,15 @@ def test_fake_full_run_end_to_end_and_resume(fake_engine, tmp_path):
     assert by["ccd"].simulations == 10
     assert by["validate"].simulations == 2 and by["validate"].new_jobs == 2
     assert out.simulations == fake_engine.started == 13 + 2 + by["ccd"].new_jobs + 2
-    for f in ("lab/summary.csv", "screen/effects.csv", "ascent/region.csv", "ccd/model.json",
-              "optimize/summary.csv", "validate/summary.csv", "pipeline/full_run.json"):
+    for f in (
+        "lab/summary.csv",
+        "screen/effects.csv",
+        "ascent/region.csv",
+        "ccd/model.json",
+        "optimize/summary.csv",
+        "validate/summary.csv",
+        "pipeline/full_run.json",
+    ):
         assert (w / f).is_file(), f
     rec = json.loads((w / "pipeline" / "full_run.json").read_text())
     assert rec["status"] == "done" and rec["preset"] == "smoke" and rec["settings"]["ascent_steps"] == 3
@@ -163,8 +180,9 @@ def test_stage_failure_is_recorded_and_cli_exits_2(monkeypatch, tmp_path):
     """A stage's InputError stops the chain with one line; the record and a partial report say where."""
     fake = install_fake(monkeypatch)
     fake.response = lambda point, seed: 45.0  # flat: no direction for the ascent
-    res = CliRunner().invoke(main, ["full-run", str(SMOKE), "--workdir", str(tmp_path / "w"), "--preset", "smoke",
-                                    "--quiet"])
+    res = CliRunner().invoke(
+        main, ["full-run", str(SMOKE), "--workdir", str(tmp_path / "w"), "--preset", "smoke", "--quiet"]
+    )
     assert res.exit_code == 2, res.output
     err = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(err) == 1 and err[0].startswith("rkbcal: error: "), res.stderr
@@ -178,9 +196,29 @@ def test_stage_failure_is_recorded_and_cli_exits_2(monkeypatch, tmp_path):
 
 def test_cli_full_run_prints_the_chain_and_the_report(fake_engine, tmp_path):
     w = tmp_path / "w"
-    res = CliRunner().invoke(main, ["full-run", str(SMOKE), "--workdir", str(w), "--preset", "smoke", "--jobs", "2",
-                                    "--validate-repeats", "3", "--steps", "3", "--center-points", "3",
-                                    "--retries", "0", "--backend", "local"])
+    res = CliRunner().invoke(
+        main,
+        [
+            "full-run",
+            str(SMOKE),
+            "--workdir",
+            str(w),
+            "--preset",
+            "smoke",
+            "--jobs",
+            "2",
+            "--validate-repeats",
+            "3",
+            "--steps",
+            "3",
+            "--center-points",
+            "3",
+            "--retries",
+            "0",
+            "--backend",
+            "local",
+        ],
+    )
     assert res.exit_code == 0, res.output + res.stderr
     # the stage commands' run options (backend, retries) reach the chain's runs
     start = (w / "pipeline" / "stage.log").read_text().splitlines()[0]
@@ -208,8 +246,7 @@ def test_bad_case_is_one_line(tmp_path):
 
 def test_makefile_full_run_target():
     def dry(*args):
-        p = subprocess.run(["make", "-n", "full-run", *args], cwd=ROOT, capture_output=True,
-                           text=True)
+        p = subprocess.run(["make", "-n", "full-run", *args], cwd=ROOT, capture_output=True, text=True)
         assert p.returncode == 0, p.stderr
         return [ln for ln in p.stdout.splitlines() if "full-run" in ln and "rkbcal" in ln][-1]
 
@@ -234,8 +271,12 @@ def test_smoke_full_run_on_liggghts(tmp_path):
     w = tmp_path / "w"
     rk = str(Path(sys.executable).with_name("rkbcal"))
     t0 = time.time()
-    p = subprocess.run([rk, "full-run", str(SMOKE), "--workdir", str(w), "--preset", "smoke", "--jobs", "2",
-                        "--lab", str(LAB)], capture_output=True, text=True, cwd=ROOT)
+    p = subprocess.run(
+        [rk, "full-run", str(SMOKE), "--workdir", str(w), "--preset", "smoke", "--jobs", "2", "--lab", str(LAB)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     print(p.stdout)
     assert p.returncode == 0, p.stderr[-3000:]
     elapsed = time.time() - t0
@@ -266,8 +307,12 @@ def test_smoke_full_run_on_liggghts(tmp_path):
 
     # resume: a second full run simulates nothing and is quick
     t1 = time.time()
-    p = subprocess.run([rk, "full-run", str(SMOKE), "--workdir", str(w), "--preset", "smoke", "--jobs", "2",
-                        "--lab", str(LAB)], capture_output=True, text=True, cwd=ROOT)
+    p = subprocess.run(
+        [rk, "full-run", str(SMOKE), "--workdir", str(w), "--preset", "smoke", "--jobs", "2", "--lab", str(LAB)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert p.returncode == 0, p.stderr[-2000:]
     progress = [ln for ln in p.stderr.splitlines() if ln.startswith("[")]
     assert progress and all("(cached)" in ln for ln in progress)  # a retried run's message follows the mark

@@ -112,11 +112,13 @@ def test_small_folder_summary(small, tmp_path):
     assert s.loc[("static_friction", "bean-bean"), "mean"] == pytest.approx((1 + 1 / math.sqrt(3)) / 2)
     assert s.loc[("static_friction", "bean-acrylic"), "mean"] == pytest.approx(math.tan(math.radians(20)))
     assert s.loc[("rolling_friction", "bean-bean"), "mean"] == pytest.approx(
-        (0.3660254 + math.tan(math.radians(10))) / 2, abs=1e-7)
+        (0.3660254 + math.tan(math.radians(10))) / 2, abs=1e-7
+    )
     assert s.loc[("rolling_friction", "bean-acrylic"), "mean"] == pytest.approx(
-        50 * math.sin(math.radians(10)) / (50 * math.cos(math.radians(10)) + 47.2))
+        50 * math.sin(math.radians(10)) / (50 * math.cos(math.radians(10)) + 47.2)
+    )
     assert s.loc[("density", "bean"), "mean"] == pytest.approx(1260.5)
-    assert s.loc[("density", "bean"), "sd"] == pytest.approx(math.sqrt(2 * 10.5 ** 2))
+    assert s.loc[("density", "bean"), "sd"] == pytest.approx(math.sqrt(2 * 10.5**2))
     assert s.loc[("thousand_kernel_weight", "bean"), "mean"] == pytest.approx(465.0)
     assert s.loc[("length", "bean"), "mean"] == pytest.approx(16.0)
     assert s.loc[("width", "bean"), "sd"] == pytest.approx(1.0)
@@ -145,8 +147,14 @@ def test_fragment_is_toml_and_pastes_into_a_case(small, tmp_path):
     e = frag["factors"]["restitution_pp"]
     # mean 0.25, sd 0.0707107: 0.25 -/+ 0.1414214
     assert (e["symbol"], e["default"], e["low"], e["high"]) == ("E", 0.25, 0.1086, 0.3914)
-    assert set(frag["factors"]) == {"static_friction_pp", "rolling_friction_pp", "restitution_pp",
-                                    "static_friction_pw", "rolling_friction_pw", "restitution_pw"}
+    assert set(frag["factors"]) == {
+        "static_friction_pp",
+        "rolling_friction_pp",
+        "restitution_pp",
+        "static_friction_pw",
+        "rolling_friction_pw",
+        "restitution_pw",
+    }
     case = load_case(SMOKE)
     raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in case.raw.items()}
     raw["lab"] = frag["lab"]
@@ -212,8 +220,9 @@ def test_bad_files(tmp_path):
         lab.analyse_lab([empty], tmp_path / "o")
     # the traced-boundary files go through pile.boundary_angle, which names the line and column too
     with pytest.raises(InputError, match=r"repose_1.csv: x: line 3: non-numeric value 'q'"):
-        lab.analyse_lab([write(tmp_path, "repose_1.csv", "side,x,y\nleft,-1,0\nleft,q,1\nright,0,1\nright,1,0\n")],
-                        tmp_path / "o")
+        lab.analyse_lab(
+            [write(tmp_path, "repose_1.csv", "side,x,y\nleft,-1,0\nleft,q,1\nright,0,1\nright,1,0\n")], tmp_path / "o"
+        )
 
 
 # --------------------------------------------------------------------------- the example data
@@ -285,12 +294,15 @@ def test_example_setup_reaches_a_case_that_states_it(tmp_path):
     assert case.process.bean_count == round(0.25 / 5.119e-4)
 
 
-@pytest.mark.parametrize("text, words", [
-    ("tube_diameter_mm,tube_height_mm\n60,220\n", ["bean_count or fill_mass_g"]),
-    ("tube_diameter_mm,tube_height_mm,bean_count\n60,220,250.5\n", ["whole number", "bean_count"]),
-    ("tube_diameter_mm,tube_height_mm,bean_count\n60,220,250\n70,220,250\n", ["exactly 1"]),
-    ("tube_diameter_mm,tube_height_mm,bean_count\n-60,220,250\n", ["tube_diameter_mm", "> 0"]),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("tube_diameter_mm,tube_height_mm\n60,220\n", ["bean_count or fill_mass_g"]),
+        ("tube_diameter_mm,tube_height_mm,bean_count\n60,220,250.5\n", ["whole number", "bean_count"]),
+        ("tube_diameter_mm,tube_height_mm,bean_count\n60,220,250\n70,220,250\n", ["exactly 1"]),
+        ("tube_diameter_mm,tube_height_mm,bean_count\n-60,220,250\n", ["tube_diameter_mm", "> 0"]),
+    ],
+)
 def test_bad_setup_file(tmp_path, text, words):
     f = write(tmp_path, "setup.csv", text)
     with pytest.raises(InputError) as e:

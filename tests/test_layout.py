@@ -7,11 +7,34 @@ import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parent.parent / "rkbcal"
-MUTABLE_CALLS = {"dict", "list", "set", "defaultdict", "OrderedDict", "deque", "Counter", "Event", "Lock", "RLock",
-                 "WeakSet", "WeakValueDictionary", "Queue", "Condition", "Semaphore"}
+MUTABLE_CALLS = {
+    "dict",
+    "list",
+    "set",
+    "defaultdict",
+    "OrderedDict",
+    "deque",
+    "Counter",
+    "Event",
+    "Lock",
+    "RLock",
+    "WeakSet",
+    "WeakValueDictionary",
+    "Queue",
+    "Condition",
+    "Semaphore",
+}
 # lowest first: a module may import its own layer and the ones before it
-LAYERS = [{"errors", "util", "limits"}, {"stats"}, {"case", "rolling", "usermesh"}, {"run", "pile", "synthetic"},
-          {"plots", "render"}, {"lab", "stages"}, {"pipeline", "report", "testing"}, {"cli"}]
+LAYERS = [
+    {"errors", "util", "limits"},
+    {"stats"},
+    {"case", "rolling", "usermesh"},
+    {"run", "pile", "synthetic"},
+    {"plots", "render"},
+    {"lab", "stages"},
+    {"pipeline", "report", "testing"},
+    {"cli"},
+]
 
 
 def _modules():
@@ -35,8 +58,11 @@ def test_no_module_level_mutable_state():
             value = node.value if isinstance(node, (ast.Assign, ast.AnnAssign)) else None
             targets = node.targets if isinstance(node, ast.Assign) else [getattr(node, "target", None)]
             if value is not None and _mutable(value):
-                found += [f"{path.name}:{node.lineno} {t.id}" for t in targets
-                          if isinstance(t, ast.Name) and t.id != "__all__"]
+                found += [
+                    f"{path.name}:{node.lineno} {t.id}"
+                    for t in targets
+                    if isinstance(t, ast.Name) and t.id != "__all__"
+                ]
         found += [f"{path.name}:{n.lineno} global" for n in ast.walk(tree) if isinstance(n, ast.Global)]
     assert found == []
 
@@ -69,7 +95,7 @@ def test_no_upward_imports():
         pkg = parts[:-1] if path.name != "__init__.py" else parts
         for n in ast.walk(tree):
             if isinstance(n, ast.ImportFrom) and n.level:
-                base = pkg[:len(pkg) - (n.level - 1)]
+                base = pkg[: len(pkg) - (n.level - 1)]
                 target = ".".join(base + ([n.module] if n.module else []))
                 names = [f"{target}.{a.name}" for a in n.names] if target == "rkbcal" else [target]
                 for t in names:

@@ -15,7 +15,6 @@ from scipy import stats
 from statsmodels.stats.power import TTestIndPower, TTestPower
 from statsmodels.stats.weightstats import DescrStatsW, ttost_ind
 
-from rkbcal.run import jobs
 from rkbcal import testing
 from rkbcal.case import load_case
 from rkbcal.errors import InputError
@@ -108,8 +107,9 @@ def test_noise_level_prefers_the_measured_noise_of_the_same_case(tmp_path):
     lv = nz.noise_level(case, w)
     assert (lv.sd, lv.n, lv.source) == (0.9, 0, "case run.noise_sd") and all(math.isnan(v) for v in lv.ci)
     (w / "noise").mkdir(parents=True)
-    (w / "noise" / "noise.json").write_text(json.dumps(
-        {"case_digest": nz.case_digest(case), "sd": 1.2, "n": 8, "sd_ci": [0.79, 2.44]}))
+    (w / "noise" / "noise.json").write_text(
+        json.dumps({"case_digest": nz.case_digest(case), "sd": 1.2, "n": 8, "sd_ci": [0.79, 2.44]})
+    )
     lv = nz.noise_level(case, w)
     assert (lv.sd, lv.n, lv.ci) == (1.2, 8, (0.79, 2.44)) and lv.source.endswith("noise/noise.json")
     # another point of the same case: same digest; another tube: not this case's noise
@@ -122,8 +122,18 @@ def test_noise_level_prefers_the_measured_noise_of_the_same_case(tmp_path):
 def test_target_se_without_noise_is_one_line(tmp_path):
     line = one_error_line(invoke("screen", SMOKE, "--workdir", tmp_path / "W", "--target-se", "0.3"))
     assert "--target-se" in line and "rkbcal noise" in line and "run.noise_sd" in line
-    both = one_error_line(invoke("screen", case_with(tmp_path, noise_sd=1.0), "--workdir", tmp_path / "W2",
-                                 "--target-se", "0.3", "--repeats", "2"))
+    both = one_error_line(
+        invoke(
+            "screen",
+            case_with(tmp_path, noise_sd=1.0),
+            "--workdir",
+            tmp_path / "W2",
+            "--target-se",
+            "0.3",
+            "--repeats",
+            "2",
+        )
+    )
     assert "both given" in both
 
 
@@ -133,8 +143,9 @@ def test_choose_repeats_says_what_and_from_where(tmp_path):
     assert n == 16 and line.startswith("ccd: repeats 16 per point") and "case run.noise_sd" in line
     w = tmp_path / "W"
     (w / "noise").mkdir(parents=True)
-    (w / "noise" / "noise.json").write_text(json.dumps(
-        {"case_digest": nz.case_digest(case), "sd": 1.2, "n": 8, "sd_ci": list(nz.sd_ci(1.2, 8))}))
+    (w / "noise" / "noise.json").write_text(
+        json.dumps({"case_digest": nz.case_digest(case), "sd": 1.2, "n": 8, "sd_ci": list(nz.sd_ci(1.2, 8))})
+    )
     n, line = nz.choose_repeats(case, w, 0.3)
     assert n == 16 and "from 8 runs" in line and "upper 95 % bound 2.44 deg it would be 67" in line
 
@@ -193,8 +204,9 @@ def test_equivalence_verdicts():
     assert st["mean_ci_low"] < np.mean(tight) < st["mean_ci_high"]
     assert st["relative_error_ci_low_percent"] == pytest.approx(100 * (st["mean_ci_low"] - 22.1) / 22.1)
     noisy = [21.96, 21.97, 22.95, 23.61, 21.27, 23.09, 19.92, 22.42]
-    st = val.equivalence_statistics(noisy, [21.6, 22.5, 21.8, 22.6, 21.7, 22.4], 22.1, noise_sd=1.2,
-                                    noise_source="W/noise/noise.json")
+    st = val.equivalence_statistics(
+        noisy, [21.6, 22.5, 21.8, 22.6, 21.7, 22.4], 22.1, noise_sd=1.2, noise_source="W/noise/noise.json"
+    )
     assert st["tost_verdict"] == "not shown" and "too few runs to decide" in st["tost_note"]
     assert st["tost_n_needed"] == val.tost_sample_size(1.2, 0.221) and "254 runs" in st["tost_note"]
     assert st["onesample_power_margin"] == pytest.approx(TTestPower().power(0.221 / 1.2, 8, 0.05))
@@ -211,8 +223,10 @@ class FlankEngine(testing.SyntheticEngine):
 
     def respond(self, case, spec, seed, job_dir):
         a = 22.0 + self.OFFSETS[seed % len(self.OFFSETS)]
-        flanks = [{"angle": a + d, "side": s, "view": 0.0} for d, s in ((-1, "left"), (1, "right"),
-                                                                      (-1, "left"), (1, "right"))]
+        flanks = [
+            {"angle": a + d, "side": s, "view": 0.0}
+            for d, s in ((-1, "left"), (1, "right"), (-1, "left"), (1, "right"))
+        ]
         return {"repose_angle": a, "cpu_time": 10.0, "sim_time": 3.0, "pile": {"flanks": flanks}}
 
 

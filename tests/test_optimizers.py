@@ -208,7 +208,7 @@ def test_history_non_increasing_and_consistent(algo):
 
 def test_result_is_frozen_and_read_only():
     res = gwo(sphere, [(-1, 1)] * 2, iterations=5, seed=0)
-    with pytest.raises(Exception):
+    with pytest.raises(AttributeError):  # dataclasses.FrozenInstanceError
         res.fun = 1.0  # type: ignore[misc]
     with pytest.raises(ValueError):
         res.history[0] = 1.0

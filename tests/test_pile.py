@@ -201,8 +201,10 @@ def test_to_dict_is_plain_json():
     assert data["mean"] == pytest.approx(res.mean)
     # the per-view table: one row per view, columns as lists (compact: a few kB for 90 views)
     table = data["flanks"]
-    assert set(table) == {"view", *(f"{s}{c}" for s in ("left", "right")
-                                     for c in ("", "_r2", "_n", "_plateau", "_whole"))}
+    assert set(table) == {
+        "view",
+        *(f"{s}{c}" for s in ("left", "right") for c in ("", "_r2", "_n", "_plateau", "_whole")),
+    }
     assert len(table["view"]) == 180 and len(text) < 40_000
     assert table["left"][0] == pytest.approx(res.left, abs=1e-4)
     assert data["quality"] == "good" and data["axis"] == pytest.approx(list(res.axis))
@@ -226,9 +228,7 @@ def dump_text(frame: pd.DataFrame, timestep: int) -> str:
         f"ITEM: ATOMS {COLUMNS}",
     ]
     for row in frame.itertuples(index=False):
-        lines.append(
-            f"{row.id} 1 {row.mol} {row.x:.9g} {row.y:.9g} {row.z:.9g} 0 0 -0.001 {row.radius:.9g}"
-        )
+        lines.append(f"{row.id} 1 {row.mol} {row.x:.9g} {row.y:.9g} {row.z:.9g} 0 0 -0.001 {row.radius:.9g}")
     return "\n".join(lines) + "\n"
 
 
@@ -487,8 +487,10 @@ def test_clump_table_matches_the_case():
 # on configurations whose bound the 16-seed table shows met with a per-pile sd <= 0.1° at
 # synthetic.RADIUS (so one pile is a meaningful check). 2 seeds each, to stay within seconds.
 # The bound over 16 seeds is the benchmark's (bench/bench_estimator.py bias), not a test.
-@pytest.mark.parametrize("kind, angle", [("sharp", 30.0), ("off-axis", 30.0), ("unequal", 30.0),
-                                         ("sharp", 45.0), ("truncated", 45.0), ("round", 45.0)])
+@pytest.mark.parametrize(
+    "kind, angle",
+    [("sharp", 30.0), ("off-axis", 30.0), ("unequal", 30.0), ("sharp", 45.0), ("truncated", 45.0), ("round", 45.0)],
+)
 def test_clump_piles_read_near_their_slope(kind, angle):
     # dense random-sequential packing of Table 1 clumps under a cone of known slope; the true
     # value of `mean` is the mean of the generating surface's own flank angles over the same

@@ -32,19 +32,19 @@ except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
 hypothesis = pytest.importorskip("hypothesis")
-import tomli_w  # noqa: E402
-from click.testing import CliRunner  # noqa: E402
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-from hypothesis.configuration import set_hypothesis_home_dir  # noqa: E402
+import tomli_w
+from click.testing import CliRunner
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.configuration import set_hypothesis_home_dir
 
 set_hypothesis_home_dir(Path(tempfile.gettempdir()) / "rkbcal-hypothesis")  # its caches stay out of the tree
 
+from rkbcal import lab
+from rkbcal.case import SCHEMA, SYMBOL_TO_NAME, load_case
+from rkbcal.cli import main
+from rkbcal.errors import InputError
 from rkbcal.run import jobs
-from rkbcal import lab  # noqa: E402
-from rkbcal.case import SCHEMA, SYMBOL_TO_NAME, load_case  # noqa: E402
-from rkbcal.cli import main  # noqa: E402
-from rkbcal.errors import InputError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "cases" / "smoke.toml"
@@ -53,11 +53,21 @@ TABLE3 = ROOT / "tests" / "data" / "stages" / "table3_corrected_pa.csv"
 TABLE6 = ROOT / "tests" / "data" / "paper" / "table6.csv"
 LAB_EXAMPLE = ROOT / "cases" / "lab-example"
 
-settings.register_profile("rkbcal", max_examples=40, deadline=None, derandomize=True, database=None,
-                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-settings.register_profile("explore", max_examples=int(os.environ.get("HYPOTHESIS_EXAMPLES", 400)), deadline=None,
-                          database=None,
-                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+settings.register_profile(
+    "rkbcal",
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+settings.register_profile(
+    "explore",
+    max_examples=int(os.environ.get("HYPOTHESIS_EXAMPLES", 400)),
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "rkbcal"))
 
 # warnings that Python shows on stderr by default (DeprecationWarning & co. are hidden)
@@ -65,6 +75,7 @@ HIDDEN = (DeprecationWarning, PendingDeprecationWarning, ImportWarning, Resource
 
 
 # --------------------------------------------------------------------------- the property
+
 
 def invoke(args):
     with warnings.catch_warnings(record=True) as caught:
@@ -109,14 +120,20 @@ def _tidy():
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
 numbers = st.one_of(
-    finite, st.floats(allow_nan=True, allow_infinity=True),
-    st.sampled_from([0.0, -0.0, -1.0, 1e-300, 1e300, 1e308, -1e308, 0.5, 1.0, 90.0, 1e6, 5e6, 1e12, 2.0 ** 63]),
-    st.integers(-(10 ** 20), 10 ** 20), st.integers(-3, 3),
+    finite,
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, -0.0, -1.0, 1e-300, 1e300, 1e308, -1e308, 0.5, 1.0, 90.0, 1e6, 5e6, 1e12, 2.0**63]),
+    st.integers(-(10**20), 10**20),
+    st.integers(-3, 3),
 )
 texts = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=["Cs"]), max_size=12)
 scalars = st.one_of(numbers, texts, st.booleans())
-values = st.one_of(scalars, st.lists(scalars, max_size=4), st.lists(st.lists(numbers, max_size=5), max_size=3),
-                   st.dictionaries(st.sampled_from(["a", "default", "low"]), numbers, max_size=2))
+values = st.one_of(
+    scalars,
+    st.lists(scalars, max_size=4),
+    st.lists(st.lists(numbers, max_size=5), max_size=3),
+    st.dictionaries(st.sampled_from(["a", "default", "low"]), numbers, max_size=2),
+)
 
 
 def toml_value(v) -> str:
@@ -184,16 +201,26 @@ def mutated(raw: dict, edits) -> dict:
     return out
 
 
-NUMERIC_PATHS = [p for p in PATHS if isinstance(p[-1], int) or p[-1] in ("default", "low", "high")
-                 or not isinstance(SMOKE_RAW.get(p[0], {}).get(p[1], "") if len(p) == 2 else "", str)]
+NUMERIC_PATHS = [
+    p
+    for p in PATHS
+    if isinstance(p[-1], int)
+    or p[-1] in ("default", "low", "high")
+    or not isinstance(SMOKE_RAW.get(p[0], {}).get(p[1], "") if len(p) == 2 else "", str)
+]
 factors_of_ten = st.sampled_from([1e-6, 1e-3, 0.1, 0.5, 0.9, 1.1, 2.0, 10.0, 1e3, 1e6])
-edits = st.lists(st.one_of(
-    st.tuples(st.sampled_from(["set", "set", "drop", "add"]), st.sampled_from(PATHS + SECTIONS), values),
-    st.tuples(st.just("scale"), st.sampled_from(NUMERIC_PATHS), factors_of_ten),
-), min_size=1, max_size=3)
+edits = st.lists(
+    st.one_of(
+        st.tuples(st.sampled_from(["set", "set", "drop", "add"]), st.sampled_from(PATHS + SECTIONS), values),
+        st.tuples(st.just("scale"), st.sampled_from(NUMERIC_PATHS), factors_of_ten),
+    ),
+    min_size=1,
+    max_size=3,
+)
 
 
 # --------------------------------------------------------------------------- case fields
+
 
 @given(edits)
 def test_case_fields(changes):
@@ -210,16 +237,20 @@ def test_case_fields(changes):
             pass
 
 
-OVERRIDE_KEYS = sorted(set(SYMBOL_TO_NAME) | set(SYMBOL_TO_NAME.values())
-                       | {f"{s}.{f}" for s, fields in SCHEMA.items() for f in fields})
+OVERRIDE_KEYS = sorted(
+    set(SYMBOL_TO_NAME) | set(SYMBOL_TO_NAME.values()) | {f"{s}.{f}" for s, fields in SCHEMA.items() for f in fields}
+)
 override_text = st.one_of(
-    texts, st.builds(toml_value, values), st.sampled_from(["", "=", "[", "[[[[[[", '"', "'", "1e400", "0x10",
-                                                           "{a=1}", "nan", "-inf", "1_000", "true"]),
+    texts,
+    st.builds(toml_value, values),
+    st.sampled_from(["", "=", "[", "[[[[[[", '"', "'", "1e400", "0x10", "{a=1}", "nan", "-inf", "1_000", "true"]),
 )
 
 
-@given(st.lists(st.tuples(st.one_of(st.sampled_from(OVERRIDE_KEYS), texts), override_text), min_size=1, max_size=2),
-       st.booleans())
+@given(
+    st.lists(st.tuples(st.one_of(st.sampled_from(OVERRIDE_KEYS), texts), override_text), min_size=1, max_size=2),
+    st.booleans(),
+)
 def test_set_values(sets, with_equals):
     args = ["check", SMOKE]
     for key, value in sets:
@@ -230,8 +261,24 @@ def test_set_values(sets, with_equals):
 # --------------------------------------------------------------------------- --results CSVs
 
 cells = st.one_of(numbers.map(lambda v: v if not isinstance(v, float) else float(v)), texts, st.none())
-column_names = st.one_of(st.sampled_from(["A", "C", "seed", "point", "repose_angle", "rolling_convention",
-                                          "static_friction_pp", "C_coded", "status", "Unnamed: 0", ""]), texts)
+column_names = st.one_of(
+    st.sampled_from(
+        [
+            "A",
+            "C",
+            "seed",
+            "point",
+            "repose_angle",
+            "rolling_convention",
+            "static_friction_pp",
+            "C_coded",
+            "status",
+            "Unnamed: 0",
+            "",
+        ]
+    ),
+    texts,
+)
 
 
 @st.composite
@@ -266,8 +313,11 @@ def test_results_files(stage_and_frame):
     f = d / "results.csv"
     frame.to_csv(f, index=False)
     w = d / "w"
-    args = (["screen", RKB, "--workdir", w, "--results", f] if stage == "screen"
-            else ["ccd", "--case", RKB, "--workdir", w, "--results", f])
+    args = (
+        ["screen", RKB, "--workdir", w, "--results", f]
+        if stage == "screen"
+        else ["ccd", "--case", RKB, "--workdir", w, "--results", f]
+    )
     res = check_clean(args, w)
     if res.exit_code == 2:  # a refused file writes none of the stage's results
         assert not list((w / stage).glob("*.csv")) if (w / stage).is_dir() else True
@@ -303,8 +353,7 @@ def test_results_text(data):
 
 # --------------------------------------------------------------------------- lab files
 
-LAB_FILES = {k.name: next(p for p in sorted(LAB_EXAMPLE.glob("*.csv")) if k.pattern.match(p.stem))
-             for k in lab.KINDS}
+LAB_FILES = {k.name: next(p for p in sorted(LAB_EXAMPLE.glob("*.csv")) if k.pattern.match(p.stem)) for k in lab.KINDS}
 
 
 @st.composite
@@ -332,8 +381,12 @@ def lab_file(draw):
             lines[0] = ",".join(parts)
         elif op == "drop" and len(lines) > 1:
             del lines[i]
-    name = draw(st.one_of(st.just(src.name), st.sampled_from(["notes.csv", "tkw_2.csv", "slip_bean.txt",
-                                                              "setup_b.csv", "repose_9.csv"])))
+    name = draw(
+        st.one_of(
+            st.just(src.name),
+            st.sampled_from(["notes.csv", "tkw_2.csv", "slip_bean.txt", "setup_b.csv", "repose_9.csv"]),
+        )
+    )
     return name, "\n".join(lines) + draw(st.sampled_from(["\n", "", "\n\n"]))
 
 
@@ -353,13 +406,23 @@ def test_lab_files(files, spread):
 
 # --------------------------------------------------------------------------- dumps
 
+
 def pile_lines(n=80, seed=0):
     rng = np.random.default_rng(seed)
     r = 2.825e-3
     x, y = rng.uniform(-0.04, 0.04, n), rng.uniform(-0.04, 0.04, n)
     z = np.maximum(r, 0.03 - 0.6 * np.hypot(x, y)) + rng.uniform(0, 0.002, n)
-    head = ["ITEM: TIMESTEP", "1000", "ITEM: NUMBER OF ATOMS", str(n), "ITEM: BOX BOUNDS ff ff ff", "-0.3 0.3",
-            "-0.3 0.3", "-0.001 0.3", "ITEM: ATOMS id type mol x y z vx vy vz radius"]
+    head = [
+        "ITEM: TIMESTEP",
+        "1000",
+        "ITEM: NUMBER OF ATOMS",
+        str(n),
+        "ITEM: BOX BOUNDS ff ff ff",
+        "-0.3 0.3",
+        "-0.3 0.3",
+        "-0.001 0.3",
+        "ITEM: ATOMS id type mol x y z vx vy vz radius",
+    ]
     rows = [f"{i + 1} 1 {i // 7 + 1} {x[i]:.6g} {y[i]:.6g} {z[i]:.6g} 0 0 0 {r}" for i in range(n)]
     return head + rows
 
@@ -377,17 +440,30 @@ def dump_text(draw):
         i = draw(st.integers(0, len(lines) - 1))
         if op == "token":
             parts = lines[i].split(" ")
-            parts[draw(st.integers(0, len(parts) - 1))] = draw(st.one_of(texts.map(lambda t: t.replace("\n", "")),
-                                                                         numbers.map(str)))
+            parts[draw(st.integers(0, len(parts) - 1))] = draw(
+                st.one_of(texts.map(lambda t: t.replace("\n", "")), numbers.map(str))
+            )
             lines[i] = " ".join(parts)
         elif op == "cut":
             lines = lines[: i + 1]
         elif op == "line":
-            lines.insert(i, draw(st.sampled_from(["ITEM: TIMESTEP", "ITEM: ATOMS", "ITEM: NUMBER OF ATOMS", "",
-                                                  "ITEM: BOX BOUNDS", "1 2 3"])))
+            lines.insert(
+                i,
+                draw(
+                    st.sampled_from(
+                        ["ITEM: TIMESTEP", "ITEM: ATOMS", "ITEM: NUMBER OF ATOMS", "", "ITEM: BOX BOUNDS", "1 2 3"]
+                    )
+                ),
+            )
         elif op == "header" and len(lines) > 8:
-            lines[8] = "ITEM: ATOMS " + " ".join(draw(st.lists(st.sampled_from(
-                ["id", "type", "mol", "x", "y", "z", "xs", "ys", "zs", "radius", "vx"]), max_size=10)))
+            lines[8] = "ITEM: ATOMS " + " ".join(
+                draw(
+                    st.lists(
+                        st.sampled_from(["id", "type", "mol", "x", "y", "z", "xs", "ys", "zs", "radius", "vx"]),
+                        max_size=10,
+                    )
+                )
+            )
         elif op == "drop" and len(lines) > 1:
             del lines[i]
     return "\n".join(lines) + "\n"

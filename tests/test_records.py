@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from rkbcal.run import jobs
 from rkbcal.cli import main
 from rkbcal.errors import InputError
+from rkbcal.run import jobs
 from rkbcal.run.records import restore_records, save_records
 
 pytestmark = pytest.mark.liggghts
@@ -23,7 +23,7 @@ def smoke_workdir(smoke_run, tmp_path, smoke_case):
     w = tmp_path / "W"
     shutil.copytree(jobs.job_dir(src_w, r["job_id"]), jobs.job_dir(w, r["job_id"]))
     (w / "validate").mkdir()
-    (w / "validate" / "runs.csv").write_text("seed,repose_angle\n0,%r\n" % r["repose_angle"])
+    (w / "validate" / "runs.csv").write_text(f"seed,repose_angle\n0,{r['repose_angle']!r}\n")
     (w / "validate" / "plot.png").write_bytes(b"\x89PNG not a record")
     shutil.copy2(SMOKE, w / "case.toml")
     return w, r
@@ -36,8 +36,12 @@ def test_saved_records_resume_without_running(smoke_run, smoke_case, tmp_path):
     counts = save_records(w, dest)
     assert counts == {"jobs": 1, "stage_files": 1}
     saved = sorted(str(p.relative_to(dest)) for p in dest.rglob("*") if p.is_file())
-    assert saved == ["case.toml", f"jobs/{r['job_id']}/params.json", f"jobs/{r['job_id']}/result.json",
-                     "validate/runs.csv"]  # no dump, no log, no plot, nothing of the old save
+    assert saved == [
+        "case.toml",
+        f"jobs/{r['job_id']}/params.json",
+        f"jobs/{r['job_id']}/result.json",
+        "validate/runs.csv",
+    ]  # no dump, no log, no plot, nothing of the old save
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp or aside left
 
     fresh = tmp_path / "fresh"

@@ -18,16 +18,15 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from test_full_run import FAST, LAB, SMOKE, install_fake
 
 from rkbcal import pipeline, report
 from rkbcal.cli import main
+from rkbcal.run.runner import Runner
 from rkbcal.stages.ascent import ascent
 from rkbcal.stages.ccd import ccd
 from rkbcal.stages.optimize import optimize
 from rkbcal.stages.screen import screen
-from rkbcal.run.runner import Runner
-
-from test_full_run import FAST, LAB, SMOKE, install_fake
 
 ROOT = Path(__file__).resolve().parent.parent
 RKB = ROOT / "cases" / "rkb.toml"
@@ -111,8 +110,10 @@ def test_report_of_a_ccd_only_workdir(tmp_path):
     assert cli("optimize", "--workdir", w, "--seeds", 2, "--iterations", 200).exit_code == 0
     res = cli("report", "--workdir", w)
     assert res.exit_code == 0, res.output + res.stderr
-    assert "sections: case done, lab not run, screen not run, ascent not run, ccd done, optimize done, " \
-           "validate not run, study not run" in res.stdout
+    assert (
+        "sections: case done, lab not run, screen not run, ascent not run, ccd done, optimize done, "
+        "validate not run, study not run" in res.stdout
+    )
     html = (w / "report" / "report.html").read_text()
     assert html.count("Not run: no output of this stage") == 5
     assert "Screening</th><td>not run" in html
@@ -179,10 +180,12 @@ def test_study_figures_when_present(paper_w, tmp_path):
     w = tmp_path / "W"
     shutil.copytree(paper_w, w)
     (w / "study").mkdir()
-    pd.DataFrame([{"item": "lift_speed", "value": 0.014, "unit": "m/s", "repose_angle": 22.0, "rule": "r",
-                   "detail": "d"},
-                  {"item": "measurement_moment", "value": 3.0, "unit": "s", "repose_angle": 22.0, "rule": "r",
-                   "detail": "d"}]).to_csv(w / "study" / "recommendation.csv", index=False)
+    pd.DataFrame(
+        [
+            {"item": "lift_speed", "value": 0.014, "unit": "m/s", "repose_angle": 22.0, "rule": "r", "detail": "d"},
+            {"item": "measurement_moment", "value": 3.0, "unit": "s", "repose_angle": 22.0, "rule": "r", "detail": "d"},
+        ]
+    ).to_csv(w / "study" / "recommendation.csv", index=False)
     shutil.copy(w / "screen" / "pareto.png", w / "study" / "lift_speed.png")
     out = report.write_report(w)
     assert out.sections["study"] == "done"
@@ -224,8 +227,9 @@ def test_report_write_is_atomic(paper_w, tmp_path, monkeypatch):
 
 
 def test_cost_helpers():
-    assert report.cpu_hours([{"wall_time": 3600, "mpi_ranks": 2}, {"wall_time": 1800}, {"wall_time": None},
-                             {"wall_time": "x"}]) == pytest.approx(2.5)
+    assert report.cpu_hours(
+        [{"wall_time": 3600, "mpi_ranks": 2}, {"wall_time": 1800}, {"wall_time": None}, {"wall_time": "x"}]
+    ) == pytest.approx(2.5)
     assert report.num(float("nan")) == "–" and report.num(None) == "–" and report.num(3.0) == "3"
     assert report.num(15e6) == "1.5e+07" and report.num(0.13412950784) == "0.1341"
     assert report.report_path("W") == Path("W/report/report.html")
@@ -237,15 +241,28 @@ def test_cost_helpers():
 
 
 def screenshot(html: Path, png: Path, tmp: Path, height: int = 3000) -> subprocess.CompletedProcess:
-    args = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-            "--disable-background-networking", "--disable-component-update", "--disable-sync",
-            "--hide-scrollbars", f"--user-data-dir={tmp / 'profile'}", f"--screenshot={png}",
-            f"--window-size=1200,{height}", html.resolve().as_uri()]
+    args = [
+        CHROMIUM,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--hide-scrollbars",
+        f"--user-data-dir={tmp / 'profile'}",
+        f"--screenshot={png}",
+        f"--window-size=1200,{height}",
+        html.resolve().as_uri(),
+    ]
     return subprocess.run(args, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
 
 
-@pytest.mark.skipif(CHROMIUM is None and not os.environ.get("CI"),
-                    reason="chromium not installed (bash scripts/install-chromium.sh)")
+@pytest.mark.skipif(
+    CHROMIUM is None and not os.environ.get("CI"), reason="chromium not installed (bash scripts/install-chromium.sh)"
+)
 def test_report_renders_in_chromium(fake_w, tmp_path):
     from PIL import Image
 
@@ -260,10 +277,10 @@ def test_report_renders_in_chromium(fake_w, tmp_path):
     colours = np.unique(img.reshape(-1, 3)[::97], axis=0)
     assert len(colours) > 50  # text, tables and figures, not a blank page
     # the page's accent colour (headings, #8e1b1b) is drawn: the CSS applied
-    assert np.any(np.all(np.abs(img.astype(int) - [0x8e, 0x1b, 0x1b]) < 12, axis=-1))
+    assert np.any(np.all(np.abs(img.astype(int) - [0x8E, 0x1B, 0x1B]) < 12, axis=-1))
     # something is drawn in every 500-px band of the page (no empty half: the figures loaded)
     for y in range(0, 3000, 500):
-        band = img[y:y + 500]
+        band = img[y : y + 500]
         assert (band.std(axis=(0, 1)) > 5).any(), y
     print(f"screenshot: {png} ({png.stat().st_size} bytes, {len(colours)} colours in the sample)")
 

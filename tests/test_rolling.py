@@ -7,10 +7,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rkbcal import pile
-from rkbcal import rolling
-from rkbcal.run import spindown
+from rkbcal import pile, rolling
 from rkbcal.errors import InputError
+from rkbcal.run import spindown
 
 R = 2.825e-3
 
@@ -20,7 +19,9 @@ def test_sphere_lever_doubles_bean_bean_and_keeps_bean_wall():
     s = rolling.rolling_scale([(0, 0, 0, R), (0.004, 0, 0, R)], "edem", "sphere")
     assert (s.pp, s.pw) == (pytest.approx(2.0), pytest.approx(1.0))
     assert rolling.engine_coefficients(s, {"rolling_friction_pp": 0.03, "rolling_friction_pw": 0.09}) == (
-        pytest.approx(0.06), pytest.approx(0.09))
+        pytest.approx(0.06),
+        pytest.approx(0.09),
+    )
 
 
 def test_liggghts_convention_passes_coefficients_through():

@@ -27,10 +27,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rkbcal.stats.designs import PAPER_FACTORS, Factor, central_composite, coded_to_natural
 from rkbcal.errors import InputError
 from rkbcal.plots import pareto_chart, surface_contour
-from rkbcal.stats.rsm import QuadraticModel, eval_polynomial, fit_quadratic, main_effects_anova, min_points_quadratic, significant
+from rkbcal.stats.designs import PAPER_FACTORS, Factor, central_composite, coded_to_natural
+from rkbcal.stats.rsm import (
+    QuadraticModel,
+    eval_polynomial,
+    fit_quadratic,
+    main_effects_anova,
+    min_points_quadratic,
+    significant,
+)
 
 DATA = Path(__file__).parent / "data" / "paper"
 SYMBOLS = list("ABCDEFGH")
@@ -172,7 +179,9 @@ def test_fit_statistics_and_lack_of_fit(ccd_model):
     assert st.model_p < 1e-4
     assert st.adeq_precision > 4
     # Partial SS per term equal t^2 * MSE; the terms' p match the coefficient table.
-    assert a.loc[list(ccd_model.terms[1:]), "p"].to_numpy() == pytest.approx(ccd_model.coef_coded["p"].iloc[1:].to_numpy())
+    assert a.loc[list(ccd_model.terms[1:]), "p"].to_numpy() == pytest.approx(
+        ccd_model.coef_coded["p"].iloc[1:].to_numpy()
+    )
     assert set(ccd_model.anova_frame().columns) == {"sum_sq", "df", "mean_sq", "F", "p"}
 
 
@@ -195,8 +204,16 @@ def test_natural_coefficients_are_exact(table6, ccd_model):
     # An OLS refit on natural values gives the same coefficients and standard errors.
     import statsmodels.api as sm
 
-    X = pd.DataFrame({"Intercept": 1.0, "C": nat["C"], "D": nat["D"], "C:D": nat["C"] * nat["D"],
-                      "C^2": nat["C"] ** 2, "D^2": nat["D"] ** 2})
+    X = pd.DataFrame(
+        {
+            "Intercept": 1.0,
+            "C": nat["C"],
+            "D": nat["D"],
+            "C:D": nat["C"] * nat["D"],
+            "C^2": nat["C"] ** 2,
+            "D^2": nat["D"] ** 2,
+        }
+    )
     refit = sm.OLS(table6["repose_angle"].to_numpy(), X).fit()
     assert refit.params.to_numpy() == pytest.approx(ccd_model.coef_natural["estimate"].to_numpy(), rel=1e-7)
     assert refit.bse.to_numpy() == pytest.approx(ccd_model.coef_natural["se"].to_numpy(), rel=1e-7)
@@ -231,8 +248,15 @@ def test_json_round_trip(ccd_model):
     d = json.loads(json.dumps(ccd_model.to_dict(), allow_nan=False))
     assert d["coefficients"]["coded"]["C:D"] == pytest.approx(-0.1125)
     assert set(d["coefficients"]["natural"]) == {"Intercept", "C", "D", "C:D", "C^2", "D^2"}
-    assert d["factors"][0] == {"symbol": "C", "name": "static_friction_pp", "low": 0.1, "high": 0.16,
-                               "unit": "", "centre": pytest.approx(0.13), "half_range": pytest.approx(0.03)}
+    assert d["factors"][0] == {
+        "symbol": "C",
+        "name": "static_friction_pp",
+        "low": 0.1,
+        "high": 0.16,
+        "unit": "",
+        "centre": pytest.approx(0.13),
+        "half_range": pytest.approx(0.03),
+    }
     m = QuadraticModel.from_dict(d)
     pts = np.array([[0.1, 0.02], [0.13, 0.03], [0.172, 0.044]])
     assert m.predict(pts) == pytest.approx(ccd_model.predict(pts), rel=1e-12)
@@ -245,8 +269,18 @@ def test_json_round_trip(ccd_model):
 def test_three_factor_ccd_recovers_known_surface():
     fs = [PAPER_FACTORS[s] for s in "CDA"]
     d = central_composite(fs, center_points=4)
-    true = {"Intercept": 30.0, "C": 5.0, "D": 2.0, "A": -0.5, "C:D": 0.3, "C:A": 0.0, "D:A": 0.1,
-            "C^2": -1.0, "D^2": 0.4, "A^2": 0.2}
+    true = {
+        "Intercept": 30.0,
+        "C": 5.0,
+        "D": 2.0,
+        "A": -0.5,
+        "C:D": 0.3,
+        "C:A": 0.0,
+        "D:A": 0.1,
+        "C^2": -1.0,
+        "D^2": 0.4,
+        "A^2": 0.2,
+    }
     d["repose_angle"] = eval_polynomial(true, {s: d[f"{s}_coded"] for s in "CDA"})
     d.loc[d["kind"] == "center", "repose_angle"] += [0.1, -0.1, 0.05, -0.05]  # some pure error
     m = fit_quadratic(d.drop(columns=[f"{s}_coded" for s in "CDA"]), fs)  # natural columns only
@@ -272,8 +306,9 @@ def test_too_few_design_points_raise(table6):
     with pytest.raises(InputError, match=r"at least 6 distinct design points; got 5"):
         fit_quadratic(few, CCD_REGION)
     # 6 distinct points but D at two levels only: D^2 is not estimable
-    flat = pd.DataFrame({"C_coded": [-1, 0, 1, -1, 0, 1], "D_coded": [-1, -1, -1, 1, 1, 1],
-                         "repose_angle": [20, 21, 22, 21, 22, 23.5]})
+    flat = pd.DataFrame(
+        {"C_coded": [-1, 0, 1, -1, 0, 1], "D_coded": [-1, -1, -1, 1, 1, 1], "repose_angle": [20, 21, 22, 21, 22, 23.5]}
+    )
     with pytest.raises(InputError, match="cannot estimate"):
         fit_quadratic(flat, CCD_REGION)
 

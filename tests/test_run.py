@@ -8,15 +8,32 @@ from pathlib import Path
 
 import pytest
 
+from rkbcal.errors import InputError
 from rkbcal.run import deck as deck_mod
 from rkbcal.run import engine, jobs
-from rkbcal.errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "cases" / "smoke.toml"
-RESULT_KEYS = {"status", "repose_angle", "repose_angle_left", "repose_angle_right", "repose_angle_std",
-               "fit_r2", "bean_count", "beans_lost", "sim_time", "wall_time", "peak_memory_mb",
-               "liggghts_version", "job_id", "seed", "point", "stop_reason", "ke_final", "cylinder_gap"}
+RESULT_KEYS = {
+    "status",
+    "repose_angle",
+    "repose_angle_left",
+    "repose_angle_right",
+    "repose_angle_std",
+    "fit_r2",
+    "bean_count",
+    "beans_lost",
+    "sim_time",
+    "wall_time",
+    "peak_memory_mb",
+    "liggghts_version",
+    "job_id",
+    "seed",
+    "point",
+    "stop_reason",
+    "ke_final",
+    "cylinder_gap",
+}
 
 pytestmark = pytest.mark.liggghts
 
@@ -40,8 +57,17 @@ def test_smoke_run_is_a_valid_pile(smoke_run, smoke_case):
 def test_job_directory_is_complete(smoke_run):
     workdir, r = smoke_run
     d = jobs.job_dir(workdir, r["job_id"])
-    for name in ("params.json", "in.rcm", "cylinder.stl", "bean.clump", "log.liggghts", "ke.dat",
-                 "result.json", "post/final.dump", "post/final.vtk"):
+    for name in (
+        "params.json",
+        "in.rcm",
+        "cylinder.stl",
+        "bean.clump",
+        "log.liggghts",
+        "ke.dat",
+        "result.json",
+        "post/final.dump",
+        "post/final.vtk",
+    ):
         assert (d / name).is_file(), name
     stored = json.loads((d / "result.json").read_text())
     assert RESULT_KEYS <= set(stored)
@@ -76,8 +102,11 @@ def test_job_id_depends_on_what_determines_the_result(smoke_case):
 
 def test_cli_run_prints_the_result(smoke_run):
     workdir, r = smoke_run
-    out = subprocess.run([sys.executable, "-m", "rkbcal.cli", "run", str(SMOKE), "--workdir", str(workdir)],
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "rkbcal.cli", "run", str(SMOKE), "--workdir", str(workdir)],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode == 0, out.stderr
     assert f"repose_angle: {r['repose_angle']:.6g}" in out.stdout
     assert "cached: True" in out.stdout
@@ -86,8 +115,9 @@ def test_cli_run_prints_the_result(smoke_run):
 def test_angle_command_on_the_final_dump(smoke_run):
     workdir, r = smoke_run
     dump = jobs.job_dir(workdir, r["job_id"]) / "post" / "final.dump"
-    out = subprocess.run([sys.executable, "-m", "rkbcal.cli", "angle", str(dump), "--json"],
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "rkbcal.cli", "angle", str(dump), "--json"], capture_output=True, text=True
+    )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["mean"] == pytest.approx(r["repose_angle"])
 
@@ -135,10 +165,15 @@ def test_missing_engine_is_bad_input(tmp_path, smoke_case, monkeypatch):
 
 def test_missing_engine_cli_exit_2(tmp_path):
     env = {**os.environ, "RKBCAL_LIGGGHTS": "/nonexistent/liggghts", "PATH": "/nonexistent"}
-    code = ("import rkbcal.run.engine as e; e.DEFAULT_BINARY='/nonexistent/liggghts'; "
-            "from rkbcal.cli import main; main()")
-    out = subprocess.run([sys.executable, "-c", code, "run", str(SMOKE), "--workdir", str(tmp_path)],
-                         capture_output=True, text=True, env=env)
+    code = (
+        "import rkbcal.run.engine as e; e.DEFAULT_BINARY='/nonexistent/liggghts'; from rkbcal.cli import main; main()"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, "run", str(SMOKE), "--workdir", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     assert out.returncode == 2
     assert out.stderr.count("\n") == 1 and "engine not found" in out.stderr and "Traceback" not in out.stderr
 

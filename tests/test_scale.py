@@ -30,23 +30,22 @@ import pandas as pd
 import psutil
 import pytest
 from click.testing import CliRunner
+from slurm_cluster import slurm_cluster  # noqa: F401 -- the session fixture
 
-from rkbcal.run import backends, engine, jobs, lock, workdir
-from rkbcal.run.runner import Runner
-from rkbcal.stats import designs
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.cli.common import ProgressDisplay, run_line
 from rkbcal.errors import InputError
-
-from slurm_cluster import slurm_cluster  # noqa: F401 -- the session fixture
+from rkbcal.run import backends, engine, jobs, lock, workdir
+from rkbcal.run.runner import Runner
+from rkbcal.stats import designs
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "cases" / "smoke.toml"
 RKBCAL = str(Path(sys.executable).with_name("rkbcal"))
 MEASURED = ("wall_time", "peak_memory_mb")  # columns that measure the machine, not the result
 
-FAKE = r'''
+FAKE = r"""
 import hashlib, math, os, random, re, sys, time
 args = sys.argv[1:]
 deck = args[args.index("-in") + 1]
@@ -102,7 +101,7 @@ for k, v in (("inserted_spheres", spheres), ("lift_start_time", 1.0), ("stop_rea
              ("sim_time", 3.0), ("ke_total", 1e-8), ("cylinder_gap", 0.01), ("final_spheres", spheres)):
     out.write("RKBCAL %s %s\n" % (k, v))
 out.close()
-'''
+"""
 
 
 @pytest.fixture
@@ -191,6 +190,7 @@ def assert_same_csvs(a: Path, b: Path, stage: str):
 
 # --------------------------------------------------------------------------- options
 
+
 def test_jobs_default_is_cores_over_ranks(monkeypatch, tmp_path):
     import rkbcal.stages.screen as scr
 
@@ -224,17 +224,33 @@ def test_jobs_default_is_cores_over_ranks(monkeypatch, tmp_path):
 def test_slurm_options_are_validated(tmp_path):
     w = tmp_path / "w"
     one_line_error(cli("screen", SMOKE, "--workdir", w, "--partition", "debug"), "--partition", "--backend slurm")
-    one_line_error(cli("screen", SMOKE, "--workdir", w, "--backend", "slurm", "--mpi", 2,
-                       "--sbatch-args", "--ntasks=4"), "--ntasks", "--mpi")
-    for bad in ("-n 4", "-n4", "--ntasks 2", "--time=5", "-p debug", "--mem=1G", "--array=1-3",
-                "--output=x.log", "-J name"):
+    one_line_error(
+        cli("screen", SMOKE, "--workdir", w, "--backend", "slurm", "--mpi", 2, "--sbatch-args", "--ntasks=4"),
+        "--ntasks",
+        "--mpi",
+    )
+    for bad in (
+        "-n 4",
+        "-n4",
+        "--ntasks 2",
+        "--time=5",
+        "-p debug",
+        "--mem=1G",
+        "--array=1-3",
+        "--output=x.log",
+        "-J name",
+    ):
         with pytest.raises(InputError):
             backends.parse_sbatch_args(bad, ranks_given=True)
-    assert backends.parse_sbatch_args("--qos=short --account 'my acct' -N 1") == \
-        ["--qos=short", "--account", "my acct", "-N", "1"]
+    assert backends.parse_sbatch_args("--qos=short --account 'my acct' -N 1") == [
+        "--qos=short",
+        "--account",
+        "my acct",
+        "-N",
+        "1",
+    ]
     one_line_error(cli("screen", SMOKE, "--workdir", w, "--backend", "slurm", "--mem", "lots"), "--mem")
-    one_line_error(cli("screen", SMOKE, "--workdir", w, "--backend", "slurm", "--time-limit", "soon"),
-                   "--time-limit")
+    one_line_error(cli("screen", SMOKE, "--workdir", w, "--backend", "slurm", "--time-limit", "soon"), "--time-limit")
     assert backends.slurm_seconds("30") == 1800 and backends.slurm_seconds("1:00:00") == 3600
     assert backends.slurm_seconds("1-02") == 93600 and backends.slurm_seconds("5:30") == 330
     be = backends.SlurmBackend(time_limit="5")
@@ -260,6 +276,7 @@ def test_sbatch_command_line(tmp_path):
 
 # --------------------------------------------------------------------------- progress and log
 
+
 def test_progress_display_on_a_terminal():
     buf = io.StringIO()
     d = ProgressDisplay("screen", stream=buf, tty=True, refresh=0)
@@ -276,8 +293,10 @@ def test_progress_display_on_a_terminal():
     d(1, 2, {"status": "ok", "repose_angle": 20.0, "job_id": "a"})
     d.close()
     assert plain.getvalue() == "[1/2] ok 20.00 deg job a\n"  # no status line, no escapes off a terminal
-    assert run_line(3, 5, {"status": "ok", "repose_angle": 1.0, "job_id": "x", "message": "retry 1 (seed +1000)"}) \
+    assert (
+        run_line(3, 5, {"status": "ok", "repose_angle": 1.0, "job_id": "x", "message": "retry 1 (seed +1000)"})
         == "[3/5] ok 1.00 deg job x (retry 1 (seed +1000))"
+    )
 
 
 def test_stage_log_and_progress_through_the_cli(fake_liggghts, tmp_path):
@@ -301,21 +320,34 @@ def test_stage_log_and_progress_through_the_cli(fake_liggghts, tmp_path):
 
 # --------------------------------------------------------------------------- the lock
 
+
 def test_second_writer_refused_and_a_dead_holder_does_not_stick(fake_liggghts, tmp_path):
     w = tmp_path / "w"
     w.mkdir()
-    holder = subprocess.Popen([sys.executable, "-c", f"""
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            f"""
 import sys, time
 sys.path.insert(0, {str(ROOT)!r})
 from rkbcal.run import lock
 with lock.hold({str(w)!r}, "rkbcal screen (test holder)"):
     print("held", flush=True)
     time.sleep(120)
-"""], stdout=subprocess.PIPE, text=True)
+""",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
-        line = one_line_error(cli("screen", SMOKE, "--workdir", w, "--repeats", 1), "in use by",
-                              f"pid {holder.pid}", "rkbcal screen (test holder)")
+        line = one_line_error(
+            cli("screen", SMOKE, "--workdir", w, "--repeats", 1),
+            "in use by",
+            f"pid {holder.pid}",
+            "rkbcal screen (test holder)",
+        )
         assert str(w) in line
         assert lock.is_locked(w)
         holder.send_signal(signal.SIGKILL)
@@ -342,6 +374,7 @@ def test_lock_is_reentrant_through_its_object_only(tmp_path):
 
 # --------------------------------------------------------------------------- failures and retries
 
+
 def pb_points(case):
     fs = designs.as_factors(case.factors)
     from rkbcal.stages import tidy_natural
@@ -353,8 +386,10 @@ def pb_points(case):
 def test_failed_run_retried_with_a_new_recorded_seed(fake_liggghts, tmp_path, monkeypatch):
     case = load_case(SMOKE)
     design, points = pb_points(case)
-    monkeypatch.setenv("FAKE_FAIL_KEYS", ",".join([deck_key(case, points[2], 0), deck_key(case, points[5], 0),
-                                                   deck_key(case, points[5], 1000)]))
+    monkeypatch.setenv(
+        "FAKE_FAIL_KEYS",
+        ",".join([deck_key(case, points[2], 0), deck_key(case, points[5], 0), deck_key(case, points[5], 1000)]),
+    )
     w = tmp_path / "w"
     res = cli("screen", SMOKE, "--workdir", w, "--repeats", 1, "--jobs", 2)
     assert res.exit_code == 0, res.output
@@ -380,8 +415,12 @@ def test_all_failed_stops_with_one_line_naming_jobs_and_log_tails(fake_liggghts,
     _, points = pb_points(case)
     keys = [deck_key(case, p, s) for p in points for s in (0, 1000)]
     monkeypatch.setenv("FAKE_FAIL_KEYS", ",".join(keys))
-    line = one_line_error(cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 1, "--quiet"),
-                          "all 13 runs failed", "ERROR: fake failure", "stage.log")
+    line = one_line_error(
+        cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 1, "--quiet"),
+        "all 13 runs failed",
+        "ERROR: fake failure",
+        "stage.log",
+    )
     assert "failed" in line
 
 
@@ -408,6 +447,7 @@ def test_lost_beans_is_a_status(fake_liggghts, tmp_path, monkeypatch):
 
 # --------------------------------------------------------------------------- interrupted stages
 
+
 @pytest.fixture(scope="module")
 def reference_screen(tmp_path_factory):
     """An uninterrupted `rkbcal screen --repeats 1` on the fake engine."""
@@ -419,8 +459,13 @@ def reference_screen(tmp_path_factory):
     for k in ("FAKE_FAIL_KEYS", "FAKE_HANG_KEYS", "FAKE_COUNT_DIR"):
         env.pop(k, None)
     w = d / "w"
-    p = subprocess.run([RKBCAL, "screen", str(SMOKE), "--workdir", str(w), "--repeats", "1", "--quiet"],
-                       capture_output=True, text=True, env=env, timeout=300)
+    p = subprocess.run(
+        [RKBCAL, "screen", str(SMOKE), "--workdir", str(w), "--repeats", "1", "--quiet"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
     return w
 
@@ -459,8 +504,9 @@ def test_kill_mid_stage_then_resume(how, fake_liggghts, reference_screen, tmp_pa
     p = subprocess.run(argv + ["--quiet"], env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert not processes_of(fake_liggghts)
-    assert {p.parent.name: p.stat().st_mtime_ns for p in (w / "jobs").glob("*/result.json")
-            if p.parent.name in finished} == finished  # no finished simulation was redone
+    assert {
+        p.parent.name: p.stat().st_mtime_ns for p in (w / "jobs").glob("*/result.json") if p.parent.name in finished
+    } == finished  # no finished simulation was redone
     new = {p.name.split(".")[0] for p in (tmp_path / "starts").iterdir()} - {s.split(".")[0] for s in starts}
     keys_done = {hashlib.sha256((w / "jobs" / j / jobs.DECK_NAME).read_bytes()).hexdigest()[:12] for j in finished}
     assert not (new & keys_done)
@@ -504,9 +550,22 @@ def test_orphan_recorded_by_a_dead_driver_is_killed(fake_liggghts, tmp_path, mon
     d.mkdir(parents=True)
     (d / "in.rcm").write_text("v_natoms>=700\n")
     # started by a process that exits at once, as an orphan is: not our child (init reaps it)
-    launch = subprocess.run([sys.executable, "-c", "import subprocess, sys; print(subprocess.Popen(sys.argv[1:], "
-                             "start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).pid)", str(fake_liggghts),
-                             "-in", "in.rcm", "-log", "log.liggghts"], cwd=d, capture_output=True, text=True)
+    launch = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import subprocess, sys; print(subprocess.Popen(sys.argv[1:], "
+            "start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).pid)",
+            str(fake_liggghts),
+            "-in",
+            "in.rcm",
+            "-log",
+            "log.liggghts",
+        ],
+        cwd=d,
+        capture_output=True,
+        text=True,
+    )
     pid = int(launch.stdout.strip())
     engine.write_pid_record(d / engine.PID_NAME, pid)
     assert wait_until(lambda: processes_of(fake_liggghts), 10) == [pid]
@@ -538,10 +597,18 @@ def test_orphan_recorded_by_a_dead_driver_is_killed(fake_liggghts, tmp_path, mon
 def test_group_members_take_descendants_in_their_own_groups():
     """A run's tree as _MemoryProbe sees it: the leader's group and its descendants, also those in a
     group of their own (Open MPI's ranks); not the driver."""
-    leader = subprocess.Popen([sys.executable, "-c", "import subprocess, sys, time\n"
-                               "k = subprocess.Popen(['sleep', '30'], start_new_session=True)\n"
-                               "print(k.pid, flush=True)\ntime.sleep(30)"],
-                              stdout=subprocess.PIPE, text=True, start_new_session=True)
+    leader = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import subprocess, sys, time\n"
+            "k = subprocess.Popen(['sleep', '30'], start_new_session=True)\n"
+            "print(k.pid, flush=True)\ntime.sleep(30)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         kid = int(leader.stdout.readline())
         members = engine._group_members(leader.pid)
@@ -579,15 +646,40 @@ def test_interrupted_run_leaves_no_record(fake_liggghts, tmp_path, monkeypatch):
 
 # --------------------------------------------------------------------------- SLURM
 
+
 def test_slurm_backend_matches_local_on_the_fake_engine(slurm_cluster, fake_liggghts, tmp_path):
     env = {**os.environ, "RKBCAL_SLURM_POLL": "0.3"}
     a, b = tmp_path / "local", tmp_path / "slurm"
-    p = subprocess.run([RKBCAL, "screen", str(SMOKE), "--workdir", str(a), "--repeats", "1", "--quiet"],
-                       env=env, capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [RKBCAL, "screen", str(SMOKE), "--workdir", str(a), "--repeats", "1", "--quiet"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr
-    p = subprocess.run([RKBCAL, "screen", str(SMOKE), "--workdir", str(b), "--repeats", "1", "--quiet",
-                        "--backend", "slurm", "--partition", slurm_cluster.partition, "--mem", "200M"],
-                       env=env, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [
+            RKBCAL,
+            "screen",
+            str(SMOKE),
+            "--workdir",
+            str(b),
+            "--repeats",
+            "1",
+            "--quiet",
+            "--backend",
+            "slurm",
+            "--partition",
+            slurm_cluster.partition,
+            "--mem",
+            "200M",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr
     assert_same_csvs(a, b, "screen")
     ra = [json.loads(x.read_text()) for x in sorted((a / "jobs").glob("*/result.json"))]
@@ -604,8 +696,13 @@ def test_slurm_backend_matches_local_on_the_fake_engine(slurm_cluster, fake_ligg
 def test_slurm_ctrl_c_cancels_and_a_cancelled_job_is_a_status(slurm_cluster, fake_liggghts, tmp_path):
     env = {**os.environ, "RKBCAL_SLURM_POLL": "0.3", "FAKE_SLEEP": "30"}
     w = tmp_path / "w"
-    proc = subprocess.Popen([RKBCAL, "screen", str(SMOKE), "--workdir", str(w), "--repeats", "1", "--backend",
-                             "slurm"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [RKBCAL, "screen", str(SMOKE), "--workdir", str(w), "--repeats", "1", "--backend", "slurm"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert wait_until(lambda: len(processes_of(fake_liggghts)) >= 1, 60)
         assert slurm_cluster.queue()
@@ -623,8 +720,9 @@ def test_slurm_ctrl_c_cancels_and_a_cancelled_job_is_a_status(slurm_cluster, fak
     be = backends.SlurmBackend(poll_interval=0.3)
     os.environ["FAKE_SLEEP"] = "30"
     box = {}
-    t = threading.Thread(target=lambda: box.update(r=jobs.run_job(case, case.defaults(), 0, tmp_path / "x",
-                                                                  backend=be)))
+    t = threading.Thread(
+        target=lambda: box.update(r=jobs.run_job(case, case.defaults(), 0, tmp_path / "x", backend=be))
+    )
     try:
         t.start()
         jid = wait_until(lambda: [line.split()[0] for line in slurm_cluster.queue() if "RUNNING" in line], 60)
@@ -640,6 +738,7 @@ def test_slurm_ctrl_c_cancels_and_a_cancelled_job_is_a_status(slurm_cluster, fak
 
 
 # --------------------------------------------------------------------------- real engine
+
 
 def _run_two_seeds(w: Path, backend) -> pd.DataFrame:
     case = load_case(SMOKE)
@@ -667,8 +766,12 @@ def _optimum(w: Path):
     """A W ready for `rkbcal validate`: the case and an optimize/summary.csv at the defaults."""
     case = load_case(SMOKE)
     (w / "optimize").mkdir(parents=True)
-    row = {"algorithm": "recommended", "C": case.factor("C").default, "D": case.factor("D").default,
-           "predicted_repose_angle": 22.1}
+    row = {
+        "algorithm": "recommended",
+        "C": case.factor("C").default,
+        "D": case.factor("D").default,
+        "predicted_repose_angle": 22.1,
+    }
     pd.DataFrame([row]).to_csv(w / "optimize" / "summary.csv", index=False)
 
 
@@ -682,14 +785,17 @@ def test_real_kill_mid_validate_then_resume(tmp_path):
     for d in (ref, w):
         _optimum(d)
     base = [RKBCAL, "validate", "--case", str(SMOKE), "--repeats", "3", "--no-render"]
-    p = subprocess.run(base + ["--workdir", str(ref), "--jobs", "2", "--quiet"], capture_output=True, text=True,
-                       timeout=900)
+    p = subprocess.run(
+        base + ["--workdir", str(ref), "--jobs", "2", "--quiet"], capture_output=True, text=True, timeout=900
+    )
     assert p.returncode == 0, p.stderr
-    proc = subprocess.Popen(base + ["--workdir", str(w), "--jobs", "1"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        base + ["--workdir", str(w), "--jobs", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
-        assert wait_until(lambda: list((w / "jobs").glob("*/result.json")) if (w / "jobs").is_dir() else [],
-                          600, every=0.5)
+        assert wait_until(
+            lambda: list((w / "jobs").glob("*/result.json")) if (w / "jobs").is_dir() else [], 600, every=0.5
+        )
         time.sleep(1.0)  # the second run is under way
         proc.send_signal(signal.SIGKILL)
         proc.wait(30)
@@ -698,10 +804,12 @@ def test_real_kill_mid_validate_then_resume(tmp_path):
     assert wait_until(lambda: not _liggghts_running(tmp_path), 15), "an orphan LIGGGHTS outlived its driver"
     finished = {x.parent.name: x.stat().st_mtime_ns for x in (w / "jobs").glob("*/result.json")}
     assert 1 <= len(finished) < 3
-    p = subprocess.run(base + ["--workdir", str(w), "--jobs", "2", "--quiet"], capture_output=True, text=True,
-                       timeout=900)
+    p = subprocess.run(
+        base + ["--workdir", str(w), "--jobs", "2", "--quiet"], capture_output=True, text=True, timeout=900
+    )
     assert p.returncode == 0, p.stderr
-    assert {x.parent.name: x.stat().st_mtime_ns for x in (w / "jobs").glob("*/result.json")
-            if x.parent.name in finished} == finished
+    assert {
+        x.parent.name: x.stat().st_mtime_ns for x in (w / "jobs").glob("*/result.json") if x.parent.name in finished
+    } == finished
     assert_same_csvs(w, ref, "validate")
     assert not _liggghts_running(tmp_path)

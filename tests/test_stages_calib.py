@@ -14,13 +14,13 @@ from click.testing import CliRunner
 from scipy import stats
 
 from rkbcal import render
-from rkbcal.stats import rsm
 from rkbcal.cli import main
-from rkbcal.stats.designs import Factor, central_composite
 from rkbcal.errors import InputError
 from rkbcal.stages import optimize as opt
-from rkbcal.stats import surface as rs
 from rkbcal.stages import validate as val
+from rkbcal.stats import rsm
+from rkbcal.stats import surface as rs
+from rkbcal.stats.designs import Factor, central_composite
 
 ROOT = Path(__file__).resolve().parent.parent
 TABLE6 = ROOT / "tests" / "data" / "paper" / "table6.csv"
@@ -39,8 +39,9 @@ def table6_model() -> rsm.QuadraticModel:
     return rsm.fit_quadratic(pd.read_csv(TABLE6), CD)
 
 
-def make_workdir(tmp_path: Path, case: Path = RKB, model: rsm.QuadraticModel | None = None,
-                 case_text: str | None = None) -> Path:
+def make_workdir(
+    tmp_path: Path, case: Path = RKB, model: rsm.QuadraticModel | None = None, case_text: str | None = None
+) -> Path:
     w = tmp_path / "W"
     (w / "ccd").mkdir(parents=True)
     (w / "ccd" / "model.json").write_text(json.dumps((model or table6_model()).to_dict()))
@@ -139,8 +140,11 @@ def test_one_and_three_factor_solution_sets():
     s1 = rs.solution_set(m1, opt.make_region(m1, "factorial", 1.0), 21.0)
     assert len(s1) == 1 and s1["C_coded"].iloc[0] == pytest.approx(math.sqrt(2) - 1, abs=1e-10)
     # k = 3: a CCD of a known quadratic, level set sampled
-    f3 = [Factor("C", "static_friction_pp", 0.1, 0.3), Factor("D", "rolling_friction_pp", 0.02, 0.06),
-          Factor("F", "static_friction_pw", 0.2, 0.6)]
+    f3 = [
+        Factor("C", "static_friction_pp", 0.1, 0.3),
+        Factor("D", "rolling_friction_pp", 0.02, 0.06),
+        Factor("F", "static_friction_pw", 0.2, 0.6),
+    ]
     d = central_composite(f3, center_points=3)
     xc = d[["C_coded", "D_coded", "F_coded"]].to_numpy()
     d["repose_angle"] = 25 + 2 * xc[:, 0] + xc[:, 1] - 0.5 * xc[:, 2] + 0.3 * xc[:, 0] * xc[:, 1] + 0.4 * xc[:, 2] ** 2
@@ -268,7 +272,8 @@ def test_broken_model_is_one_line(tmp_path):
 def test_missing_measured_angle_is_one_line(tmp_path):
     text = RKB.read_text()
     text = text.replace("repose_angle_mean = 22.1", "").replace(
-        "repose_angles = [21.6, 22.5, 21.8, 22.6, 21.7, 22.4]", "")
+        "repose_angles = [21.6, 22.5, 21.8, 22.6, 21.7, 22.4]", ""
+    )
     w = make_workdir(tmp_path, case_text=text)
     line = one_error_line(invoke("optimize", "--workdir", w))
     assert "missing measured repose angle" in line
@@ -284,8 +289,9 @@ def test_validate_refuses_a_stale_summary(optimized, tmp_path):
     w, _ = optimized
     w2 = tmp_path / "W2"
     shutil.copytree(w, w2)
-    (w2 / "case.toml").write_text((w2 / "case.toml").read_text().replace("repose_angle_mean = 22.1",
-                                                                         "repose_angle_mean = 22.5"))
+    (w2 / "case.toml").write_text(
+        (w2 / "case.toml").read_text().replace("repose_angle_mean = 22.1", "repose_angle_mean = 22.5")
+    )
     line = one_error_line(invoke("validate", "--workdir", w2))
     assert "stale" in line and "22.1" in line
     w3 = tmp_path / "W3"
@@ -360,8 +366,17 @@ def cone_dump(path: Path, angle: float = 30.0, r: float = 0.0028) -> Path:
     keep = z + r <= height - np.hypot(x, y) * math.tan(math.radians(angle)) + r
     x, y, z = x[keep] + rng.normal(0, 2e-4, keep.sum()), y[keep], z[keep]
     n = len(x)
-    lines = ["ITEM: TIMESTEP", "100", "ITEM: NUMBER OF ATOMS", str(n), "ITEM: BOX BOUNDS ff ff ff",
-             "-0.2 0.2", "-0.2 0.2", "0 0.2", "ITEM: ATOMS id type mol x y z vx vy vz radius"]
+    lines = [
+        "ITEM: TIMESTEP",
+        "100",
+        "ITEM: NUMBER OF ATOMS",
+        str(n),
+        "ITEM: BOX BOUNDS ff ff ff",
+        "-0.2 0.2",
+        "-0.2 0.2",
+        "0 0.2",
+        "ITEM: ATOMS id type mol x y z vx vy vz radius",
+    ]
     lines += [f"{i + 1} 1 {i + 1} {x[i]:.6g} {y[i]:.6g} {z[i]:.6g} 0 0 0 {r}" for i in range(n)]
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -444,7 +459,8 @@ def test_validate_smoke_on_liggghts(tmp_path):
     again = invoke("validate", "--workdir", w, "--repeats", 2, "--quiet", "--no-render")
     assert again.exit_code == 0
     assert pd.read_csv(w / "validate" / "summary.csv").iloc[0]["mean_repose_angle"] == pytest.approx(
-        row["mean_repose_angle"])
+        row["mean_repose_angle"]
+    )
 
 
 def test_natural_search_space_reproduces_table7_ordering(tmp_path):
@@ -469,7 +485,7 @@ def test_coded_search_space_reports_natural_units(tmp_path):
         opt.optimize(w, space="polar")
 
 
-# --------------------------------------------------------------------------- --target, unreachable targets, TOST (issue 12)
+# ---------------------------------------------------------------- --target, unreachable targets, TOST (issue 12)
 def test_optimize_target_option_replaces_the_lab_angle(tmp_path):
     w = make_workdir(tmp_path)
     res = invoke("optimize", "--workdir", w, "--target", "22.5", "--seeds", 2, "--iterations", 100)
@@ -514,7 +530,9 @@ def test_validate_reports_ci_tost_and_power_with_a_synthetic_engine(optimized, t
     s = pd.read_csv(w / "validate" / "summary.csv").iloc[0]
     x = 22.1 + np.array(offsets)
     half = stats.t.ppf(0.975, 7) * np.std(x, ddof=1) / math.sqrt(8)
-    assert s["mean_ci_low"] == pytest.approx(np.mean(x) - half) and s["mean_ci_high"] == pytest.approx(np.mean(x) + half)
+    assert s["mean_ci_low"] == pytest.approx(np.mean(x) - half) and s["mean_ci_high"] == pytest.approx(
+        np.mean(x) + half
+    )
     assert s["tost_verdict"] == "equivalent within ±1 %" and s["tost_p"] < 0.05
     assert math.isfinite(s["tost_welch_p"]) and math.isfinite(s["welch_power_margin"])
     assert "equivalence: equivalent within ±1 %" in res.output and "95 % CI" in res.output
@@ -528,7 +546,9 @@ def test_validate_reports_ci_tost_and_power_with_a_synthetic_engine(optimized, t
     shutil.rmtree(w2 / "jobs")
     res = invoke("validate", "--workdir", w2, "--repeats", 3, "--no-render", "--jobs", 1)
     assert res.exit_code == 0, res.output
-    assert "not shown: too few runs to decide" in res.output and f"{val.tost_sample_size(1.2, 0.221)} runs" in res.output
+    assert (
+        "not shown: too few runs to decide" in res.output and f"{val.tost_sample_size(1.2, 0.221)} runs" in res.output
+    )
     # --target-se picks the repeats from run.noise_sd and says so; --margin widens the TOST
     res = invoke("validate", "--workdir", w2, "--target-se", "0.6", "--margin", "5", "--no-render", "--jobs", 1)
     assert res.exit_code == 0, res.output

@@ -22,17 +22,17 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal.stats import designs
-from rkbcal.run import engine, jobs
 from rkbcal import testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
-from rkbcal.stats.rsm import QuadraticModel, eval_polynomial
+from rkbcal.run import engine, jobs
+from rkbcal.run.runner import Runner
 from rkbcal.stages.ascent import ascent
 from rkbcal.stages.ccd import ccd
 from rkbcal.stages.screen import screen
-from rkbcal.run.runner import Runner
+from rkbcal.stats import designs
+from rkbcal.stats.rsm import QuadraticModel, eval_polynomial
 
 ROOT = Path(__file__).resolve().parent.parent
 RKB = ROOT / "cases" / "rkb.toml"
@@ -61,6 +61,7 @@ def assert_bad_input(res, *words):
 
 
 # --------------------------------------------------------------------------- synthetic engine
+
 
 def synthetic_angle(point: dict, seed: int) -> float:
     """A known response in natural units: linear in C and D, plus seed noise (a function of C only,
@@ -91,6 +92,7 @@ def assert_runs_consistent(w: Path, stage: str):
 
 
 # --------------------------------------------------------------------------- paper data via --results
+
 
 @pytest.fixture(scope="module")
 def paper_chain(tmp_path_factory):
@@ -154,18 +156,21 @@ def test_ccd_table6_reproduces_eq4(paper_chain):
     assert coding["C"]["centre"] == pytest.approx(0.13) and coding["C"]["half_range"] == pytest.approx(0.03)
     assert coding["D"]["centre"] == pytest.approx(0.03) and coding["D"]["half_range"] == pytest.approx(0.01)
     assert model["measured_repose_angle"] == pytest.approx(22.1)
-    assert model["alpha"] == pytest.approx(2 ** 0.5)
+    assert model["alpha"] == pytest.approx(2**0.5)
     # natural-unit coefficients predict the same RPA at every design point
     design = pd.read_csv(w / "ccd" / "design.csv")
     coded = eval_polynomial(model["coefficients"]["coded"], {s: design[f"{s}_coded"] for s in "CD"})
-    natural = eval_polynomial(model["coefficients"]["natural"],
-                              {s: coding[s]["centre"] + design[f"{s}_coded"] * coding[s]["half_range"] for s in "CD"})
+    natural = eval_polynomial(
+        model["coefficients"]["natural"],
+        {s: coding[s]["centre"] + design[f"{s}_coded"] * coding[s]["half_range"] for s in "CD"},
+    )
     assert natural == pytest.approx(coded, abs=1e-9)
     restored = QuadraticModel.from_dict(model)
     assert restored.predict(design[["C", "D"]]) == pytest.approx(c.model.predict(design[["C", "D"]]), abs=1e-9)
     anova = pd.read_csv(w / "ccd" / "anova.csv").set_index("source")
-    assert {"Model", "C", "D", "C:D", "C^2", "D^2", "Residual", "Lack of Fit", "Pure Error", "Cor Total"} \
-        <= set(anova.index)
+    assert {"Model", "C", "D", "C:D", "C^2", "D^2", "Residual", "Lack of Fit", "Pure Error", "Cor Total"} <= set(
+        anova.index
+    )
     assert anova.loc["Pure Error", "df"] == 4 and anova.loc["Lack of Fit", "df"] == 3
     st = model["statistics"]
     assert 0.9 < st["r2"] <= 1 and st["adj_r2"] < st["r2"] and st["pred_r2"] < st["adj_r2"]
@@ -178,8 +183,10 @@ def test_ccd_results_on_fresh_workdir_reads_region_off_the_table(tmp_path):
     res = cli("ccd", "--case", RKB, "--workdir", tmp_path, "--results", TABLE6)
     assert res.exit_code == 0, res.output
     model = json.loads((tmp_path / "ccd" / "model.json").read_text())
-    assert {r["symbol"]: (r["low"], r["high"]) for r in model["region"]} == \
-        {"C": pytest.approx((0.1, 0.16)), "D": pytest.approx((0.02, 0.04))}
+    assert {r["symbol"]: (r["low"], r["high"]) for r in model["region"]} == {
+        "C": pytest.approx((0.1, 0.16)),
+        "D": pytest.approx((0.02, 0.04)),
+    }
     for term, value in EQ4.items():
         assert model["coefficients"]["coded"][term] == pytest.approx(value, abs=0.01), term
     assert "R2" in res.output and "canonical" in res.output
@@ -199,9 +206,18 @@ def test_paper_chain_reproducible(paper_chain, tmp_path):
     screen(tmp_path, RKB, results=TABLE3)
     ascent(tmp_path, results=TABLE5)
     ccd(tmp_path, results=TABLE6)
-    for name in ("screen/design.csv", "screen/runs.csv", "screen/effects.csv", "screen/significant.csv",
-                 "screen/anova.csv", "ascent/path.csv", "ascent/region.csv", "ccd/design.csv", "ccd/anova.csv",
-                 "ccd/coefficients.csv"):
+    for name in (
+        "screen/design.csv",
+        "screen/runs.csv",
+        "screen/effects.csv",
+        "screen/significant.csv",
+        "screen/anova.csv",
+        "ascent/path.csv",
+        "ascent/region.csv",
+        "ccd/design.csv",
+        "ccd/anova.csv",
+        "ccd/coefficients.csv",
+    ):
         assert (w / name).read_text() == (tmp_path / name).read_text(), name
     a, b = (json.loads((d / "ccd" / "model.json").read_text()) for d in (w, tmp_path))
     a.pop("external_results"), b.pop("external_results")
@@ -209,6 +225,7 @@ def test_paper_chain_reproducible(paper_chain, tmp_path):
 
 
 # --------------------------------------------------------------------------- designs as used by the stages
+
 
 def test_pb_columns_orthogonal():
     case = load_case(RKB)
@@ -223,17 +240,18 @@ def test_pb_columns_orthogonal():
 def test_ccd_design_equals_table6(fake_engine, tmp_path):
     region = tmp_path / "ascent" / "region.csv"
     region.parent.mkdir(parents=True)
-    region.write_text("symbol,name,low,high,centre,half_range\nC,static_friction_pp,0.1,0.16,0.13,0.03\n"
-                      "D,rolling_friction_pp,0.02,0.04,0.03,0.01\n")
+    region.write_text(
+        "symbol,name,low,high,centre,half_range\nC,static_friction_pp,0.1,0.16,0.13,0.03\n"
+        "D,rolling_friction_pp,0.02,0.04,0.03,0.01\n"
+    )
     out = ccd(tmp_path, case=RKB, repeats=1)
     t6 = pd.read_csv(TABLE6)
     design = pd.read_csv(tmp_path / "ccd" / "design.csv")
     assert len(design) == 13
-    assert design[["C_coded", "D_coded"]].to_numpy() == pytest.approx(t6[["C_coded", "D_coded"]].to_numpy(),
-                                                                      abs=5e-4)
+    assert design[["C_coded", "D_coded"]].to_numpy() == pytest.approx(t6[["C_coded", "D_coded"]].to_numpy(), abs=5e-4)
     assert design[["C", "D"]].to_numpy() == pytest.approx(t6[["C", "D"]].to_numpy(), abs=5e-4)
     assert (design["A"] == 0.3).all() and (design["B"] == 15e6).all()  # the others at the case default
-    assert out.alpha == pytest.approx(2 ** 0.5)
+    assert out.alpha == pytest.approx(2**0.5)
     assert list(design["kind"]) == ["factorial"] * 4 + ["axial"] * 4 + ["center"] * 5
     # the 5 centre runs are replicates: each its own seed and job, not one cached simulation
     runs = pd.read_csv(tmp_path / "ccd" / "runs.csv")
@@ -244,6 +262,7 @@ def test_ccd_design_equals_table6(fake_engine, tmp_path):
 
 
 # --------------------------------------------------------------------------- simulated chain (synthetic engine)
+
 
 @pytest.fixture
 def fake_chain(fake_engine, tmp_path):
@@ -382,6 +401,7 @@ def test_cli_progress_lines(fake_engine, tmp_path):
 
 # --------------------------------------------------------------------------- bad input
 
+
 def test_stage_before_its_predecessor(tmp_path):
     assert_bad_input(cli("screen", "--workdir", tmp_path), "case.toml", "rkbcal screen CASE")
     assert_bad_input(cli("ccd", "--workdir", tmp_path), "case.toml", "--case")
@@ -395,7 +415,7 @@ def test_malformed_upstream_csv(tmp_path):
     screen(w, RKB, results=TABLE3)
     (w / "screen" / "effects.csv").write_text("symbol,coefficient,p\nC,abc,0.01\n")
     assert_bad_input(cli("ascent", "--workdir", w), "effects.csv", "coefficient")
-    (w / "screen" / "effects.csv").write_text("just,garbage\n\"unterminated\n")
+    (w / "screen" / "effects.csv").write_text('just,garbage\n"unterminated\n')
     assert_bad_input(cli("ascent", "--workdir", w), "effects.csv")
     (w / "ascent").mkdir(exist_ok=True)
     (w / "ascent" / "region.csv").write_text("symbol,low\nC,0.1\n")
@@ -410,8 +430,7 @@ def test_bad_results_file(tmp_path):
     assert_bad_input(cli("screen", RKB, "--workdir", tmp_path / "w", "--results", f), "repose_angle")
     f.write_text("C,D,repose_angle,rolling_convention\n0.1,0.02,x,edem\n")
     assert_bad_input(cli("screen", RKB, "--workdir", tmp_path / "w", "--results", f), "not a number")
-    assert_bad_input(cli("screen", RKB, "--workdir", tmp_path / "w", "--results", tmp_path / "none.csv"),
-                     "not found")
+    assert_bad_input(cli("screen", RKB, "--workdir", tmp_path / "w", "--results", tmp_path / "none.csv"), "not found")
 
 
 def test_results_must_state_their_rolling_convention_and_never_mix(tmp_path):
@@ -419,21 +438,35 @@ def test_results_must_state_their_rolling_convention_and_never_mix(tmp_path):
     t6 = pd.read_csv(TABLE6)
     bare = tmp_path / "bare.csv"
     t6.drop(columns=["rolling_convention"]).to_csv(bare, index=False)
-    assert_bad_input(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w1", "--results", bare),
-                     "rolling_convention", "--results-convention")
+    assert_bad_input(
+        cli("ccd", "--case", RKB, "--workdir", tmp_path / "w1", "--results", bare),
+        "rolling_convention",
+        "--results-convention",
+    )
     # the option states it for a file without the column
-    assert cli("ccd", "--case", RKB, "--workdir", tmp_path / "w2", "--results", bare,
-               "--results-convention", "edem").exit_code == 0
+    assert (
+        cli(
+            "ccd", "--case", RKB, "--workdir", tmp_path / "w2", "--results", bare, "--results-convention", "edem"
+        ).exit_code
+        == 0
+    )
     # a file in the other convention than the case's is refused, by column or by option
-    assert_bad_input(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w3", "--results", bare,
-                         "--results-convention", "liggghts"), "would mix", "edem")
+    assert_bad_input(
+        cli("ccd", "--case", RKB, "--workdir", tmp_path / "w3", "--results", bare, "--results-convention", "liggghts"),
+        "would mix",
+        "edem",
+    )
     mixed = t6.copy()
     mixed.loc[0, "rolling_convention"] = "liggghts"
     f = tmp_path / "mixed.csv"
     mixed.to_csv(f, index=False)
     assert_bad_input(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w4", "--results", f), "mix")
-    assert_bad_input(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w5", "--results", TABLE6,
-                         "--results-convention", "liggghts"), "says")
+    assert_bad_input(
+        cli(
+            "ccd", "--case", RKB, "--workdir", tmp_path / "w5", "--results", TABLE6, "--results-convention", "liggghts"
+        ),
+        "says",
+    )
     # no rolling column, nothing to mix
     g = tmp_path / "c_only.csv"
     t6[["C", "repose_angle"]].to_csv(g, index=False)
@@ -473,6 +506,7 @@ def test_ccd_needs_two_factors(tmp_path):
 
 # --------------------------------------------------------------------------- real engine
 
+
 @pytest.mark.liggghts
 def test_smoke_chain_on_liggghts(tmp_path):
     """screen -> ascent -> ccd on cases/smoke.toml with LIGGGHTS: ~27 runs, a few minutes on 2 cores."""
@@ -501,9 +535,11 @@ def test_smoke_chain_on_liggghts(tmp_path):
     if p.returncode == 2:  # failed runs that leave too few points: still one clear line
         assert len(p.stderr.strip().splitlines()) == 1 and "rkbcal: error:" in p.stderr
         pytest.fail(f"ccd could not fit: {p.stderr}")
-    for stage, names in {"screen": ("design.csv", "runs.csv", "effects.csv", "significant.csv", "pareto.png"),
-                         "ascent": ("path.csv", "region.csv", "runs.csv"),
-                         "ccd": ("design.csv", "runs.csv", "model.json", "anova.csv", "surface.png")}.items():
+    for stage, names in {
+        "screen": ("design.csv", "runs.csv", "effects.csv", "significant.csv", "pareto.png"),
+        "ascent": ("path.csv", "region.csv", "runs.csv"),
+        "ccd": ("design.csv", "runs.csv", "model.json", "anova.csv", "surface.png"),
+    }.items():
         for n in names:
             assert (w / stage / n).is_file(), (stage, n)
         runs = assert_runs_consistent(w, stage)

@@ -16,15 +16,15 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from rkbcal.run import jobs
 from rkbcal import testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
+from rkbcal.run import jobs
 from rkbcal.run.geometry import layout
+from rkbcal.run.runner import Runner
 from rkbcal.stages import study as st
 from rkbcal.util import atomic_write_text
-from rkbcal.run.runner import Runner
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "cases" / "smoke.toml"
@@ -41,9 +41,20 @@ def runs_frame(data: dict[float, list], status: dict | None = None) -> pd.DataFr
     for speed, angles in data.items():
         for rep, a in enumerate(angles):
             s = (status or {}).get((speed, rep), "ok")
-            rows.append({"speed": speed, "repeat": rep, "seed": rep, "repose_angle": a if s == "ok" else math.nan,
-                         "sim_time": 3.0, "time_to_rest": 2.0, "wall_time": 10.0 / speed ** 0.5,
-                         "peak_memory_mb": 50.0, "status": s, "job_id": f"j{speed}{rep}"})
+            rows.append(
+                {
+                    "speed": speed,
+                    "repeat": rep,
+                    "seed": rep,
+                    "repose_angle": a if s == "ok" else math.nan,
+                    "sim_time": 3.0,
+                    "time_to_rest": 2.0,
+                    "wall_time": 10.0 / speed**0.5,
+                    "peak_memory_mb": 50.0,
+                    "status": s,
+                    "job_id": f"j{speed}{rep}",
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -94,8 +105,9 @@ def test_recommend_fastest_within_tolerance():
 
 
 def test_recommend_skips_speeds_with_failed_runs():
-    runs = runs_frame({0.004: [22.0, 22.2], 0.014: [22.0, 22.1], 0.054: [22.1, 22.0]},
-                      status={(0.054, 0): "not_settled"})
+    runs = runs_frame(
+        {0.004: [22.0, 22.2], 0.014: [22.0, 22.1], 0.054: [22.1, 22.0]}, status={(0.054, 0): "not_settled"}
+    )
     rec = st.recommend_speed(st.summarise_speeds(runs), runs, tolerance=0.5)
     assert rec["speed"] == 0.014 and "not eligible (failed runs): 0.054" in rec["detail"]
     # the slowest failing: the next one is the reference
@@ -115,8 +127,16 @@ def test_recommend_ttest_rule():
 # --------------------------------------------------------------------------- moment, by hand
 def ke_frame(times, ke, cyl, top, clearance=0.005):
     t = np.asarray(times, float)
-    df = pd.DataFrame({"step": np.arange(len(t)), "time": t, "ke_translational": ke, "ke_rotational": 0.0,
-                       "top_z": top, "cylinder_z": cyl})
+    df = pd.DataFrame(
+        {
+            "step": np.arange(len(t)),
+            "time": t,
+            "ke_translational": ke,
+            "ke_rotational": 0.0,
+            "top_z": top,
+            "cylinder_z": cyl,
+        }
+    )
     df["ke_total"] = df["ke_translational"]
     df["gap"] = df["cylinder_z"] - df["top_z"] - clearance
     return df
@@ -171,8 +191,10 @@ def test_settle_moment_undefined_says_why():
 
 def test_read_ke(tmp_path):
     p = tmp_path / "ke.dat"
-    p.write_text("# Time-averaged data for fix kelog\n# TimeStep v_tsim c_ke c_erot v_ztop v_zcyl\n"
-                 "0 0 0 0 -1e+20 0\n100 0.5 2e-6 1e-6 0.05 0.0\n200 1.0 1e-9 1e-9 0.02 0.03\n")
+    p.write_text(
+        "# Time-averaged data for fix kelog\n# TimeStep v_tsim c_ke c_erot v_ztop v_zcyl\n"
+        "0 0 0 0 -1e+20 0\n100 0.5 2e-6 1e-6 0.05 0.0\n200 1.0 1e-9 1e-9 0.02 0.03\n"
+    )
     k = st.read_ke(p, clearance=0.005)
     assert list(k.columns) == list(st.KE_COLUMNS) and len(k) == 3
     assert k["ke_total"].tolist() == pytest.approx([0.0, 3e-6, 2e-9])
@@ -237,8 +259,17 @@ def cone(angle: float, base: float = 0.08) -> pd.DataFrame:
 
 
 def dump_text(atoms: pd.DataFrame, step: int) -> str:
-    head = ["ITEM: TIMESTEP", str(step), "ITEM: NUMBER OF ATOMS", str(len(atoms)), "ITEM: BOX BOUNDS ff ff ff",
-            "-0.2 0.2", "-0.2 0.2", "-0.01 0.3", "ITEM: ATOMS id type mol x y z vx vy vz radius"]
+    head = [
+        "ITEM: TIMESTEP",
+        str(step),
+        "ITEM: NUMBER OF ATOMS",
+        str(len(atoms)),
+        "ITEM: BOX BOUNDS ff ff ff",
+        "-0.2 0.2",
+        "-0.2 0.2",
+        "-0.01 0.3",
+        "ITEM: ATOMS id type mol x y z vx vy vz radius",
+    ]
     body = [f"{i + 1} 1 0 {r.x:.6g} {r.y:.6g} {r.z:.6g} 0 0 0 {r.radius:.6g}" for i, r in enumerate(atoms.itertuples())]
     return "\n".join(head + body) + "\n"
 
@@ -267,8 +298,9 @@ class FakeEngine(testing.SyntheticEngine):
         fixed = case.process.measurement_moment
         result = {"wall_time": 1.0 / v, "peak_memory_mb": 40.0, "lift_start_time": 0.7}
         if fixed is None:
-            result.update({"repose_angle": self.angle(v, seed), "sim_time": 0.7 + 0.03 / v + 0.2,
-                           "stop_reason": "settled"})
+            result.update(
+                {"repose_angle": self.angle(v, seed), "sim_time": 0.7 + 0.03 / v + 0.2, "stop_reason": "settled"}
+            )
         else:
             dt = spec.params["timestep"]
             t = np.round(np.arange(0.0, fixed + 1e-9, 0.01), 6)
@@ -297,12 +329,21 @@ def fake_engine(monkeypatch):
 
 def test_fake_study_end_to_end(fake_engine, tmp_path):
     w = tmp_path / "w"
-    out = st.study(w, SMOKE, runner=Runner(w, jobs=2), speeds="0.004,0.014,0.054", repeats=2, dump_interval=1.0,
-                   fixed_moment=5.0)
+    out = st.study(
+        w, SMOKE, runner=Runner(w, jobs=2), speeds="0.004,0.014,0.054", repeats=2, dump_interval=1.0, fixed_moment=5.0
+    )
     assert fake_engine.started == 3 * 2 + 1  # 0.014 is the case's speed: its seed 0 is the adaptive reference
     folder = w / "study"
-    for name in ("lift_speed.csv", "lift_speed_summary.csv", "lift_speed_anova.csv", "lift_speed.png", "moment.csv",
-                 "moment_ke.csv", "moment.png", "recommendation.csv"):
+    for name in (
+        "lift_speed.csv",
+        "lift_speed_summary.csv",
+        "lift_speed_anova.csv",
+        "lift_speed.png",
+        "moment.csv",
+        "moment_ke.csv",
+        "moment.png",
+        "recommendation.csv",
+    ):
         assert (folder / name).is_file(), name
     assert (folder / "lift_speed.png").read_bytes()[:8] == PNG and (folder / "moment.png").read_bytes()[:8] == PNG
     runs = pd.read_csv(folder / "lift_speed.csv")
@@ -358,17 +399,33 @@ def test_study_refuses_a_different_case_in_the_workdir(fake_engine, tmp_path):
 
 
 def test_cli_study_fake(fake_engine, tmp_path):
-    res = cli("study", SMOKE, "--workdir", tmp_path / "w", "--speeds", "0.014,0.054", "--repeats", "2",
-              "--moment-dump-interval", "1", "--fixed-moment", "5", "--quiet")
+    res = cli(
+        "study",
+        SMOKE,
+        "--workdir",
+        tmp_path / "w",
+        "--speeds",
+        "0.014,0.054",
+        "--repeats",
+        "2",
+        "--moment-dump-interval",
+        "1",
+        "--fixed-moment",
+        "5",
+        "--quiet",
+    )
     assert res.exit_code == 0, res.output + res.stderr
     assert "one-way ANOVA: F" in res.output and "t* 4 s" in res.output
     assert "recommended lift_speed" in res.output and "--set process.measurement_moment=4" in res.output
 
 
-@pytest.mark.parametrize("args,words", [
-    (["--speeds", "0.004,abc"], "--speeds: value 'abc' is not a number"),
-    (["--moment-dump-interval", "6", "--fixed-moment", "5"], "below the fixed moment"),
-])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--speeds", "0.004,abc"], "--speeds: value 'abc' is not a number"),
+        (["--moment-dump-interval", "6", "--fixed-moment", "5"], "below the fixed moment"),
+    ],
+)
 def test_cli_study_bad_input_exit_2(fake_engine, tmp_path, args, words):
     res = cli("study", SMOKE, "--workdir", tmp_path / "w", *args)
     assert res.exit_code == 2
@@ -380,8 +437,9 @@ def test_cli_study_bad_input_exit_2(fake_engine, tmp_path, args, words):
 @pytest.mark.liggghts
 def test_real_smoke_study(tmp_path):
     w = tmp_path / "w"
-    out = st.study(w, SMOKE, runner=Runner(w, jobs=2), speeds="0.014,0.054", repeats=1, dump_interval=0.5,
-                   fixed_moment=5.0)
+    out = st.study(
+        w, SMOKE, runner=Runner(w, jobs=2), speeds="0.014,0.054", repeats=1, dump_interval=0.5, fixed_moment=5.0
+    )
     assert out.runs["status"].tolist() == ["ok", "ok"], out.runs["message"].tolist()
     assert out.runs["repose_angle"].between(5, 60).all()
     # faster lift, less simulated time to rest

@@ -94,8 +94,10 @@ def test_obj_tube_and_stl_floor_reach_the_job(tmp_path):
     assert spec.params["floor_mesh"]["triangles"] == 2
     tube_mesh(tmp_path / "cad" / "tube.obj", diameter=0.054, height=0.085, scale=0.001)
     other = jobs.job_spec(load_case(path), case.defaults(), 0)
-    assert other.job_id != spec.job_id and other.params["cylinder_mesh"]["sha256"] != spec.params["cylinder_mesh"][
-        "sha256"]
+    assert (
+        other.job_id != spec.job_id
+        and other.params["cylinder_mesh"]["sha256"] != spec.params["cylinder_mesh"]["sha256"]
+    )
     # the work directory keeps a copy beside its case.toml, where W's case finds it
     w = init_workdir(tmp_path / "w", path)
     assert (tmp_path / "w" / "cad" / "tube.obj").read_bytes() == (tmp_path / "cad" / "tube.obj").read_bytes()
@@ -105,8 +107,9 @@ def test_obj_tube_and_stl_floor_reach_the_job(tmp_path):
 def test_builtin_geometry_unchanged(smoke_case):
     """No mesh named: the same STL text and no mesh entries in params (job ids of old runs stand)."""
     spec = jobs.job_spec(smoke_case, smoke_case.defaults(), 0)
-    assert spec.files[deck.CYLINDER_FILE] == geometry.stl_text("cylinder", geometry.cylinder_triangles(
-        0.050, 0.080, 48, 1))
+    assert spec.files[deck.CYLINDER_FILE] == geometry.stl_text(
+        "cylinder", geometry.cylinder_triangles(0.050, 0.080, 48, 1)
+    )
     assert "cylinder_mesh" not in spec.params and "floor_mesh" not in spec.params
 
 
@@ -117,8 +120,9 @@ def test_check_prints_the_user_meshes(tmp_path):
     res = cli("check", path)
     assert res.exit_code == 0, res.output + res.stderr
     assert "is valid" in res.output
-    assert re.search(r"tube mesh: tube\.stl \(96 triangles, scale 1 m per unit, inner diameter 50 mm, height 80 mm",
-                     res.output), res.output
+    assert re.search(
+        r"tube mesh: tube\.stl \(96 triangles, scale 1 m per unit, inner diameter 50 mm, height 80 mm", res.output
+    ), res.output
     assert "floor mesh: floor.obj (2 triangles" in res.output
 
 
@@ -127,32 +131,80 @@ BAD = [
     ("missing", lambda t: {"cylinder_mesh": '"nope.stl"'}, ["geometry.cylinder_mesh", "'nope.stl'", "no such file"]),
     ("suffix", lambda t: {"cylinder_mesh": '"tube.step"'}, ["geometry.cylinder_mesh", ".stl or .obj"]),
     ("outside", lambda t: {"cylinder_mesh": '"../tube.stl"'}, ["geometry.cylinder_mesh", "case file's folder"]),
-    ("garbage", lambda t: (t.joinpath("g.stl").write_text("solid x\nfacet nonsense\n"), {"cylinder_mesh": '"g.stl"'})[1],
-     ["geometry.cylinder_mesh", "'g.stl'", "cannot be read as STL"]),
-    ("empty", lambda t: (t.joinpath("e.obj").write_text("# nothing\n"), {"floor_mesh": '"e.obj"'})[1],
-     ["geometry.floor_mesh", "'e.obj'", "no faces"]),
-    ("quads", lambda t: (tube_mesh(t / "q.obj", quads=True), {"cylinder_mesh": '"q.obj"'})[1],
-     ["geometry.cylinder_mesh", "quad", "triangles only"]),
-    ("capped", lambda t: (tube_mesh(t / "c.stl", cap=True), {"cylinder_mesh": '"c.stl"'})[1],
-     ["geometry.cylinder_mesh", "covers the z axis"]),
-    ("in mm, no scale", lambda t: (tube_mesh(t / "mm.stl", scale=0.001), {"cylinder_mesh": '"mm.stl"'})[1],
-     ["geometry.cylinder_mesh", "mesh_scale"]),
-    ("too narrow", lambda t: (tube_mesh(t / "n.stl", diameter=0.02), {"cylinder_mesh": '"n.stl"'})[1],
-     ["geometry.cylinder_mesh", "inner diameter is 0.02 m", "twice the bean length"]),
-    ("off axis", lambda t: (meshio.write_points_cells(str(t / "o.stl"), (geometry.cylinder_triangles(
-        0.05, 0.08, 48, 1) + [0.1, 0, 0]).reshape(-1, 3), [("triangle", np.arange(288).reshape(-1, 3))]),
-        {"cylinder_mesh": '"o.stl"'})[1], ["geometry.cylinder_mesh", "centred on the z axis"]),
-    ("raised", lambda t: (meshio.write_points_cells(str(t / "r.stl"), (geometry.cylinder_triangles(
-        0.05, 0.08, 48, 1) + [0, 0, 0.01]).reshape(-1, 3), [("triangle", np.arange(288).reshape(-1, 3))]),
-        {"cylinder_mesh": '"r.stl"'})[1], ["geometry.cylinder_mesh", "lower rim is at z = 0.01 m"]),
-    ("diameter differs", lambda t: (tube_mesh(t / "d.stl"), {"cylinder_mesh": '"d.stl"', "cylinder_diameter": "0.06"})[1],
-     ["geometry.cylinder_diameter", "0.06", "inner diameter of geometry.cylinder_mesh"]),
-    ("floor above the fill", lambda t: (floor_mesh(t / "f.stl", z=0.01), {"floor_mesh": '"f.stl"'})[1],
-     ["geometry.floor_mesh", "'f.stl'", "top is at z = 0.01 m"]),
-    ("floor too small", lambda t: (floor_mesh(t / "s.stl", half=0.03), {"floor_mesh": '"s.stl"'})[1],
-     ["geometry.floor_mesh", "reaches 0.03 m"]),
-    ("floor and plane", lambda t: (floor_mesh(t / "p.stl"), {"floor_mesh": '"p.stl"', "floor": '"plane"'})[1],
-     ["geometry.floor", "'plane'", "floor_mesh"]),
+    (
+        "garbage",
+        lambda t: (t.joinpath("g.stl").write_text("solid x\nfacet nonsense\n"), {"cylinder_mesh": '"g.stl"'})[1],
+        ["geometry.cylinder_mesh", "'g.stl'", "cannot be read as STL"],
+    ),
+    (
+        "empty",
+        lambda t: (t.joinpath("e.obj").write_text("# nothing\n"), {"floor_mesh": '"e.obj"'})[1],
+        ["geometry.floor_mesh", "'e.obj'", "no faces"],
+    ),
+    (
+        "quads",
+        lambda t: (tube_mesh(t / "q.obj", quads=True), {"cylinder_mesh": '"q.obj"'})[1],
+        ["geometry.cylinder_mesh", "quad", "triangles only"],
+    ),
+    (
+        "capped",
+        lambda t: (tube_mesh(t / "c.stl", cap=True), {"cylinder_mesh": '"c.stl"'})[1],
+        ["geometry.cylinder_mesh", "covers the z axis"],
+    ),
+    (
+        "in mm, no scale",
+        lambda t: (tube_mesh(t / "mm.stl", scale=0.001), {"cylinder_mesh": '"mm.stl"'})[1],
+        ["geometry.cylinder_mesh", "mesh_scale"],
+    ),
+    (
+        "too narrow",
+        lambda t: (tube_mesh(t / "n.stl", diameter=0.02), {"cylinder_mesh": '"n.stl"'})[1],
+        ["geometry.cylinder_mesh", "inner diameter is 0.02 m", "twice the bean length"],
+    ),
+    (
+        "off axis",
+        lambda t: (
+            meshio.write_points_cells(
+                str(t / "o.stl"),
+                (geometry.cylinder_triangles(0.05, 0.08, 48, 1) + [0.1, 0, 0]).reshape(-1, 3),
+                [("triangle", np.arange(288).reshape(-1, 3))],
+            ),
+            {"cylinder_mesh": '"o.stl"'},
+        )[1],
+        ["geometry.cylinder_mesh", "centred on the z axis"],
+    ),
+    (
+        "raised",
+        lambda t: (
+            meshio.write_points_cells(
+                str(t / "r.stl"),
+                (geometry.cylinder_triangles(0.05, 0.08, 48, 1) + [0, 0, 0.01]).reshape(-1, 3),
+                [("triangle", np.arange(288).reshape(-1, 3))],
+            ),
+            {"cylinder_mesh": '"r.stl"'},
+        )[1],
+        ["geometry.cylinder_mesh", "lower rim is at z = 0.01 m"],
+    ),
+    (
+        "diameter differs",
+        lambda t: (tube_mesh(t / "d.stl"), {"cylinder_mesh": '"d.stl"', "cylinder_diameter": "0.06"})[1],
+        ["geometry.cylinder_diameter", "0.06", "inner diameter of geometry.cylinder_mesh"],
+    ),
+    (
+        "floor above the fill",
+        lambda t: (floor_mesh(t / "f.stl", z=0.01), {"floor_mesh": '"f.stl"'})[1],
+        ["geometry.floor_mesh", "'f.stl'", "top is at z = 0.01 m"],
+    ),
+    (
+        "floor too small",
+        lambda t: (floor_mesh(t / "s.stl", half=0.03), {"floor_mesh": '"s.stl"'})[1],
+        ["geometry.floor_mesh", "reaches 0.03 m"],
+    ),
+    (
+        "floor and plane",
+        lambda t: (floor_mesh(t / "p.stl"), {"floor_mesh": '"p.stl"', "floor": '"plane"'})[1],
+        ["geometry.floor", "'plane'", "floor_mesh"],
+    ),
     ("scale", lambda t: {"mesh_scale": "0"}, ["geometry.mesh_scale", "out of range"]),
 ]
 

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import sys
+from types import MappingProxyType
 
 import click
 
@@ -16,9 +15,25 @@ EXIT_BAD_INPUT = 2
 
 # Stage commands live beside their stages and are imported on first use, so that
 # `rkbcal run` does not pay for statsmodels and matplotlib at start-up.
-LAZY_COMMANDS = MappingProxyType({"check": "check", "run": "run", "angle": "angle", "records": "records", "screen": "screen", "ascent": "ascent", "ccd": "ccd", "optimize": "optimize",
-                 "validate": "validate", "lab": "lab", "study": "study", "report": "report",
-                 "full-run": "full_run", "calibrate": "calibrate", "noise": "noise"})
+LAZY_COMMANDS = MappingProxyType(
+    {
+        "check": "check",
+        "run": "run",
+        "angle": "angle",
+        "records": "records",
+        "screen": "screen",
+        "ascent": "ascent",
+        "ccd": "ccd",
+        "optimize": "optimize",
+        "validate": "validate",
+        "lab": "lab",
+        "study": "study",
+        "report": "report",
+        "full-run": "full_run",
+        "calibrate": "calibrate",
+        "noise": "noise",
+    }
+)
 
 
 class OneLineUsageError(click.UsageError):

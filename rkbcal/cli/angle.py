@@ -15,13 +15,19 @@ from .common import Finite
 @click.command()
 @click.argument("dump", required=False, type=click.Path())
 @click.option("--boundary", type=click.Path(), help="CSV of traced boundary points (side,x,y).")
-@click.option("--floor", "floor_z", default=0.0, show_default=True, type=Finite(-1000, 1000),
-              help="Floor height, m.")
-@click.option("--views", default=None, type=click.IntRange(1, MAX_VIEWS),
-              help="Side views over 180° (default: pile.DEFAULT_VIEWS, 180).")
-@click.option("--section", is_flag=True,
-              help="Section views through the apex (the pile surface's own slope) instead of the silhouette a "
-                   "photograph sees (docs/estimator.md); dumps only.")
+@click.option("--floor", "floor_z", default=0.0, show_default=True, type=Finite(-1000, 1000), help="Floor height, m.")
+@click.option(
+    "--views",
+    default=None,
+    type=click.IntRange(1, MAX_VIEWS),
+    help="Side views over 180° (default: pile.DEFAULT_VIEWS, 180).",
+)
+@click.option(
+    "--section",
+    is_flag=True,
+    help="Section views through the apex (the pile surface's own slope) instead of the silhouette a "
+    "photograph sees (docs/estimator.md); dumps only.",
+)
 @click.option("--json", "as_json", is_flag=True)
 def angle(dump, boundary, floor_z, views, section, as_json):
     """Repose angle of a pile from a LIGGGHTS DUMP, or from a --boundary CSV (the lab method)."""
@@ -30,15 +36,20 @@ def angle(dump, boundary, floor_z, views, section, as_json):
     if bool(dump) == bool(boundary):
         raise InputError("give either a DUMP file or --boundary CSV, not both or neither", field="angle")
     if boundary and section:
-        raise InputError("--section measures a dump's pile; a traced --boundary is already a silhouette",
-                         field="--section")
+        raise InputError(
+            "--section measures a dump's pile; a traced --boundary is already a silhouette", field="--section"
+        )
     if boundary:
         res = pile.boundary_angle(boundary)
     else:
         atoms = pile.read_dump(dump).atoms
         try:
-            res = pile.repose_angle(atoms, floor_z=floor_z, n_views=views or pile.DEFAULT_VIEWS,
-                                    view_slab=pile.SECTION_VIEW_DIAMETERS if section else None)
+            res = pile.repose_angle(
+                atoms,
+                floor_z=floor_z,
+                n_views=views or pile.DEFAULT_VIEWS,
+                view_slab=pile.SECTION_VIEW_DIAMETERS if section else None,
+            )
         except InputError as exc:  # the measurement's own messages name no file
             raise (InputError(str(exc), file=dump) if exc.file is None else exc) from None
     data = res.to_dict()

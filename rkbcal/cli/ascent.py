@@ -22,39 +22,82 @@ from .common import (
 @doe_options
 @run_options("ascent")
 @case_option
-@click.option("--step", default=DEFAULT_STEP, show_default=True, type=Finite(min=0, max=MAX_ASCENT_STEP, min_open=True),
-              help="Coded move of the base factor (largest |coefficient|) per step.")
-@click.option("--steps", default=DEFAULT_STEPS, show_default=True, type=click.IntRange(2, MAX_STEPS),
-              help="Points on the path, the start included (Table 5 has 8).")
-@click.option("--factors", default=None, metavar="C,D",
-              help="Factors to move (symbols or names), instead of the screening's significant ones.")
-@click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
-              help="Move the factors with screening p < ALPHA instead of W/screen/significant.csv.")
-@click.option("--direction", default="auto", show_default=True, type=click.Choice(["auto", "up", "down"]),
-              help="auto: toward the measured RPA from the first-order model's prediction at the start.")
-def ascent_cmd(runner, workdir, repeats, results, results_convention, target_se, case_path, step, steps, factors,
-               alpha, direction):
+@click.option(
+    "--step",
+    default=DEFAULT_STEP,
+    show_default=True,
+    type=Finite(min=0, max=MAX_ASCENT_STEP, min_open=True),
+    help="Coded move of the base factor (largest |coefficient|) per step.",
+)
+@click.option(
+    "--steps",
+    default=DEFAULT_STEPS,
+    show_default=True,
+    type=click.IntRange(2, MAX_STEPS),
+    help="Points on the path, the start included (Table 5 has 8).",
+)
+@click.option(
+    "--factors",
+    default=None,
+    metavar="C,D",
+    help="Factors to move (symbols or names), instead of the screening's significant ones.",
+)
+@click.option(
+    "--alpha",
+    default=None,
+    type=Finite(0, 1, min_open=True, max_open=True),
+    help="Move the factors with screening p < ALPHA instead of W/screen/significant.csv.",
+)
+@click.option(
+    "--direction",
+    default="auto",
+    show_default=True,
+    type=click.Choice(["auto", "up", "down"]),
+    help="auto: toward the measured RPA from the first-order model's prediction at the start.",
+)
+def ascent_cmd(
+    runner, workdir, repeats, results, results_convention, target_se, case_path, step, steps, factors, alpha, direction
+):
     """Steepest ascent along the significant factors; writes the CCD region."""
     from ..stages.ascent import ascent
 
     repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ascent", results=results)
-    out = ascent(workdir, case_path, runner=runner, results=results, results_convention=results_convention,
-                 repeats=repeats, step=step, steps=steps, factors=factors, alpha=alpha, direction=direction)
+    out = ascent(
+        workdir,
+        case_path,
+        runner=runner,
+        results=results,
+        results_convention=results_convention,
+        repeats=repeats,
+        step=step,
+        steps=steps,
+        factors=factors,
+        alpha=alpha,
+        direction=direction,
+    )
     click.echo(runs_line("ascent", out))
     if not out.external:
         word = "ascent" if out.sign > 0 else "descent"
         coefs = ", ".join(f"{s} {fmt_num(c)}" for s, c in out.coefficients.items())
-        click.echo(f"direction: steepest {word} of the first-order model (coefficients {coefs}); "
-                   f"base {out.base}, step {out.step:g} coded")
+        click.echo(
+            f"direction: steepest {word} of the first-order model (coefficients {coefs}); "
+            f"base {out.base}, step {out.step:g} coded"
+        )
     click.echo(f"{'point':>5} " + " ".join(f"{s:>10}" for s in out.symbols) + f" {'RPA':>8} {'RE %':>7}")
     for _, r in out.path.iterrows():
         mark = "  <- best" if r["best"] else ""
-        click.echo(f"{int(r['point']):>5} " + " ".join(f"{fmt_num(r[s]):>10}" for s in out.symbols)
-                   + f" {fmt_num(r['repose_angle']):>8} {fmt_num(100 * r['relative_error'], '.2f'):>7}{mark}")
-    click.echo(f"best: point {out.best_point}, RPA {fmt_num(out.best_angle)} deg vs measured {fmt_num(out.measured)} "
-               f"(relative error {100 * out.best_relative_error:.2f} %)")
-    click.echo("region: " + ", ".join(f"{r.symbol} {fmt_num(r.low)}..{fmt_num(r.high)}"
-                                      for r in out.region.itertuples()))
+        click.echo(
+            f"{int(r['point']):>5} "
+            + " ".join(f"{fmt_num(r[s]):>10}" for s in out.symbols)
+            + f" {fmt_num(r['repose_angle']):>8} {fmt_num(100 * r['relative_error'], '.2f'):>7}{mark}"
+        )
+    click.echo(
+        f"best: point {out.best_point}, RPA {fmt_num(out.best_angle)} deg vs measured {fmt_num(out.measured)} "
+        f"(relative error {100 * out.best_relative_error:.2f} %)"
+    )
+    click.echo(
+        "region: " + ", ".join(f"{r.symbol} {fmt_num(r.low)}..{fmt_num(r.high)}" for r in out.region.itertuples())
+    )
     stage_footer(out)
 
 

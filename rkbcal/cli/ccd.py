@@ -22,41 +22,70 @@ from .common import (
 @doe_options
 @run_options("ccd")
 @case_option
-@click.option("--center-points", default=DEFAULT_CENTER_POINTS, show_default=True,
-              type=click.IntRange(1, MAX_CENTER_POINTS),
-              help="Centre runs of the CCD.")
-@click.option("--factors", default=None, metavar="C,D",
-              help="Factors of the model when the region comes from --results (default: those that vary).")
-@click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
-              help="Significance level for marking model terms (default: the case's run.alpha).")
-def ccd_cmd(runner, workdir, repeats, results, results_convention, target_se, case_path, center_points, factors,
-            alpha):
+@click.option(
+    "--center-points",
+    default=DEFAULT_CENTER_POINTS,
+    show_default=True,
+    type=click.IntRange(1, MAX_CENTER_POINTS),
+    help="Centre runs of the CCD.",
+)
+@click.option(
+    "--factors",
+    default=None,
+    metavar="C,D",
+    help="Factors of the model when the region comes from --results (default: those that vary).",
+)
+@click.option(
+    "--alpha",
+    default=None,
+    type=Finite(0, 1, min_open=True, max_open=True),
+    help="Significance level for marking model terms (default: the case's run.alpha).",
+)
+def ccd_cmd(runner, workdir, repeats, results, results_convention, target_se, case_path, center_points, factors, alpha):
     """Rotatable central composite design over the ascent's region; fits the quadratic model."""
     from ..stages.ccd import ccd
 
     repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ccd", results=results)
-    out = ccd(workdir, case_path, runner=runner, results=results, results_convention=results_convention,
-              repeats=repeats, center_points=center_points, factors=factors, alpha=alpha)
+    out = ccd(
+        workdir,
+        case_path,
+        runner=runner,
+        results=results,
+        results_convention=results_convention,
+        repeats=repeats,
+        center_points=center_points,
+        factors=factors,
+        alpha=alpha,
+    )
     m, st, can = out.model, out.model.statistics, out.model.canonical
     click.echo(runs_line("ccd", out) + f", alpha {out.alpha:.5g}")
-    click.echo("region: " + ", ".join(f"{r.symbol} {fmt_num(r.low)}..{fmt_num(r.high)}"
-                                      for r in out.region.itertuples()))
-    coded = " ".join(f"{'+' if v >= 0 else '-'} {abs(v):.4g}{'' if t == 'Intercept' else '*' + t}"
-                     for t, v in m.coefficients.items())
+    click.echo(
+        "region: " + ", ".join(f"{r.symbol} {fmt_num(r.low)}..{fmt_num(r.high)}" for r in out.region.itertuples())
+    )
+    coded = " ".join(
+        f"{'+' if v >= 0 else '-'} {abs(v):.4g}{'' if t == 'Intercept' else '*' + t}" for t, v in m.coefficients.items()
+    )
     click.echo(f"RPA (coded) = {coded.lstrip('+ ')}")
-    natural = " ".join(f"{'+' if v >= 0 else '-'} {abs(v):.6g}{'' if t == 'Intercept' else '*' + t}"
-                       for t, v in m.coefficients_natural.items())
+    natural = " ".join(
+        f"{'+' if v >= 0 else '-'} {abs(v):.6g}{'' if t == 'Intercept' else '*' + t}"
+        for t, v in m.coefficients_natural.items()
+    )
     click.echo(f"RPA (natural) = {natural.lstrip('+ ')}")
     click.echo(f"{'source':<12} {'SS':>10} {'df':>3} {'F':>9} {'p':>8}")
     for source, r in m.anova.iterrows():
-        click.echo(f"{source:<12} {fmt_num(r['sum_sq']):>10} {int(r['df']):>3} {fmt_num(r['F']):>9} "
-                   f"{fmt_num(r['p']):>8}")
-    click.echo(f"R2 {fmt_num(st.r2)}, adj R2 {fmt_num(st.adj_r2)}, pred R2 {fmt_num(st.pred_r2)} "
-               f"(PRESS {fmt_num(st.press)}), lack of fit p {fmt_num(st.lack_of_fit_p)}, "
-               f"adeq precision {fmt_num(st.adeq_precision)}")
+        click.echo(
+            f"{source:<12} {fmt_num(r['sum_sq']):>10} {int(r['df']):>3} {fmt_num(r['F']):>9} {fmt_num(r['p']):>8}"
+        )
+    click.echo(
+        f"R2 {fmt_num(st.r2)}, adj R2 {fmt_num(st.adj_r2)}, pred R2 {fmt_num(st.pred_r2)} "
+        f"(PRESS {fmt_num(st.press)}), lack of fit p {fmt_num(st.lack_of_fit_p)}, "
+        f"adeq precision {fmt_num(st.adeq_precision)}"
+    )
     stat = ", ".join(f"{s}={fmt_num(v)}" for s, v in can.stationary_natural.items())
-    click.echo(f"canonical: {can.nature}, stationary point {stat} (coded distance {fmt_num(can.distance_coded)}), "
-               f"predicted {fmt_num(can.predicted)}; eigenvalues {', '.join(fmt_num(v) for v in can.eigenvalues)}")
+    click.echo(
+        f"canonical: {can.nature}, stationary point {stat} (coded distance {fmt_num(can.distance_coded)}), "
+        f"predicted {fmt_num(can.predicted)}; eigenvalues {', '.join(fmt_num(v) for v in can.eigenvalues)}"
+    )
     stage_footer(out)
 
 

@@ -17,8 +17,9 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Callable
+from typing import IO
 
 import click
 
@@ -47,9 +48,12 @@ class Finite(click.FloatRange):
         except (TypeError, ValueError):
             return super().convert(value, param, ctx)  # click's own "is not a valid float"
         if not math.isfinite(f):
-            self.fail(f"{value!r} is not a finite number; allowed: a finite number"
-                      + (f" in the range {self._describe_range()}" if self.min is not None or self.max is not None
-                         else ""), param, ctx)
+            self.fail(
+                f"{value!r} is not a finite number; allowed: a finite number"
+                + (f" in the range {self._describe_range()}" if self.min is not None or self.max is not None else ""),
+                param,
+                ctx,
+            )
         return super().convert(value, param, ctx)
 
 
@@ -57,8 +61,13 @@ class Finite(click.FloatRange):
 dash = functools.partial(fmt_num, nan="-")
 
 
-case_option = click.option("--case", "case_path", default=None, type=click.Path(dir_okay=False),
-                           help="Case file, when the work directory holds none.")
+case_option = click.option(
+    "--case",
+    "case_path",
+    default=None,
+    type=click.Path(dir_okay=False),
+    help="Case file, when the work directory holds none.",
+)
 
 
 def echo_footer(notes, files, failed=()) -> None:
@@ -108,8 +117,16 @@ class ProgressDisplay:
     The terminal part is rich's Live display: it redraws the line from its own thread, prints
     each run's line above it, crops it to the terminal's width and erases it on close."""
 
-    def __init__(self, stage: str, *, stream: IO[str] | None = None, tty: bool | None = None, backend=None,
-                 refresh: float = 1.0, width: int = 24):
+    def __init__(
+        self,
+        stage: str,
+        *,
+        stream: IO[str] | None = None,
+        tty: bool | None = None,
+        backend=None,
+        refresh: float = 1.0,
+        width: int = 24,
+    ):
         self.stage = stage
         self.stream = stream or sys.stderr
         self.tty = bool(self.stream.isatty()) if tty is None else tty
@@ -125,11 +142,24 @@ class ProgressDisplay:
 
             # plain text: no markup ("[1/4]" is not a tag), no highlighting, no colour; a run line is never
             # wrapped or cropped by rich (the terminal wraps it)
-            self._console = Console(file=self.stream, force_terminal=True, color_system=None, markup=False,
-                                    highlight=False, emoji=False, soft_wrap=True)
-            self._live = Live(get_renderable=self._render, console=self._console, transient=True,
-                              auto_refresh=refresh > 0, refresh_per_second=1.0 / refresh if refresh > 0 else 1.0,
-                              redirect_stdout=False, redirect_stderr=False)  # stdout must stay stdout
+            self._console = Console(
+                file=self.stream,
+                force_terminal=True,
+                color_system=None,
+                markup=False,
+                highlight=False,
+                emoji=False,
+                soft_wrap=True,
+            )
+            self._live = Live(
+                get_renderable=self._render,
+                console=self._console,
+                transient=True,
+                auto_refresh=refresh > 0,
+                refresh_per_second=1.0 / refresh if refresh > 0 else 1.0,
+                redirect_stdout=False,
+                redirect_stderr=False,
+            )  # stdout must stay stdout
             self._live.start()
 
     def __call__(self, done: int, total: int, result: dict, label: str = "") -> None:
@@ -162,8 +192,10 @@ class ProgressDisplay:
         bar = "#" * fill + "-" * (self.width - fill)
         queued = f", {c['queued']} queued" if c.get("queued") else ""
         total = self.total or "?"
-        return (f"{self.stage} [{bar}] {self.done}/{total} done, {c.get('running', 0)} running{queued}, "
-                f"{self.failed} failed | elapsed {_clock(elapsed)}, eta {_clock(eta)}")
+        return (
+            f"{self.stage} [{bar}] {self.done}/{total} done, {c.get('running', 0)} running{queued}, "
+            f"{self.failed} failed | elapsed {_clock(elapsed)}, eta {_clock(eta)}"
+        )
 
     def _render(self):
         """Live's renderable, asked for at each redraw: the status line while runs are under way, else
@@ -191,12 +223,15 @@ class ProgressDisplay:
         assert self._console is not None  # made with the Live display
         if self.total:
             elapsed = _clock(time.monotonic() - self.started)
-            self._console.print(f"{self.stage}: {self.done}/{self.total} runs ({self.cached} cached, "
-                                f"{self.failed} failed) in {elapsed}{outcome}")
+            self._console.print(
+                f"{self.stage}: {self.done}/{self.total} runs ({self.cached} cached, "
+                f"{self.failed} failed) in {elapsed}{outcome}"
+            )
         self._live = None
 
 
 # --------------------------------------------------------------------------- run options
+
 
 class Terminated(KeyboardInterrupt):
     """SIGTERM / SIGHUP of the driver: stop like Ctrl-C."""
@@ -228,9 +263,17 @@ def _peek_ranks(kwargs: dict) -> int:
 SLURM_OPTIONS = ("partition", "time_limit", "mem", "sbatch_args")
 
 
-def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: bool = True, quiet: bool = True,
-                retries: bool = True, check: Callable[[dict, object], None] | None = None,
-                label: Callable[[dict, str], str] | None = None):
+def run_options(
+    stage: str,
+    *,
+    jobs: bool = True,
+    mpi: bool = True,
+    timeout: bool = True,
+    quiet: bool = True,
+    retries: bool = True,
+    check: Callable[[dict, object], None] | None = None,
+    label: Callable[[dict, str], str] | None = None,
+):
     """Decorator: the run options of a command that simulates, and its run context.
 
     The command function gets ``runner`` (a :class:`rkbcal.run.runner.Runner` built from the
@@ -259,49 +302,110 @@ def run_options(stage: str, *, jobs: bool = True, mpi: bool = True, timeout: boo
             if jobs and jobs_n is None:
                 jobs_n = backend.default_jobs(ranks or _peek_ranks(kwargs))
             workdir = kwargs.get("workdir") or "work"
-            detail = (f"backend {backend.describe()}" + (f" jobs {jobs_n}" if jobs else "")
-                      + (f" mpi {ranks}" if ranks else "") + (f" retries {n_retries}" if retries else "")
-                      + (" retry-failed" if retry_failed else ""))
+            detail = (
+                f"backend {backend.describe()}"
+                + (f" jobs {jobs_n}" if jobs else "")
+                + (f" mpi {ranks}" if ranks else "")
+                + (f" retries {n_retries}" if retries else "")
+                + (" retry-failed" if retry_failed else "")
+            )
             preflight(kwargs, check)  # bad input stops here: no W, no lock file, no stage.log
-            runner = Runner(workdir, backend=backend, jobs=jobs_n if jobs else 1, ranks=ranks, timeout=timeout_s,
-                            retries=int(n_retries or 0) if retries else 0, retry_failed=retry_failed)
+            runner = Runner(
+                workdir,
+                backend=backend,
+                jobs=jobs_n if jobs else 1,
+                ranks=ranks,
+                timeout=timeout_s,
+                retries=int(n_retries or 0) if retries else 0,
+                retry_failed=retry_failed,
+            )
             # a command without --quiet prints its own lines
-            ctx = run_context(stage, runner, quiet=is_quiet, detail=detail, display=quiet and not is_quiet,
-                              label=label)
+            ctx = run_context(stage, runner, quiet=is_quiet, detail=detail, display=quiet and not is_quiet, label=label)
             with ctx:
                 return func(runner=runner, **kwargs)
 
-        opts = [click.option("--backend", type=click.Choice(["local", "slurm"]), default="local", show_default=True,
-                             help="Where runs execute: this machine, or one sbatch job per run on SLURM."),
-                click.option("--partition", default=None, help="SLURM partition (--backend slurm)."),
-                click.option("--time-limit", default=None, metavar="LIMIT",
-                             help="SLURM time limit per run, e.g. 30 or 1:00:00 (default: --timeout + 2 min)."),
-                click.option("--mem", default=None, metavar="SIZE", help="SLURM memory per run, e.g. 2G."),
-                click.option("--sbatch-args", default=None, metavar="'ARGS'",
-                             help="More sbatch options, e.g. '--qos=short --account=x' (not --ntasks, --time, "
-                                  "--partition, --mem: use --mpi, --time-limit, --partition, --mem).")]
+        opts = [
+            click.option(
+                "--backend",
+                type=click.Choice(["local", "slurm"]),
+                default="local",
+                show_default=True,
+                help="Where runs execute: this machine, or one sbatch job per run on SLURM.",
+            ),
+            click.option("--partition", default=None, help="SLURM partition (--backend slurm)."),
+            click.option(
+                "--time-limit",
+                default=None,
+                metavar="LIMIT",
+                help="SLURM time limit per run, e.g. 30 or 1:00:00 (default: --timeout + 2 min).",
+            ),
+            click.option("--mem", default=None, metavar="SIZE", help="SLURM memory per run, e.g. 2G."),
+            click.option(
+                "--sbatch-args",
+                default=None,
+                metavar="'ARGS'",
+                help="More sbatch options, e.g. '--qos=short --account=x' (not --ntasks, --time, "
+                "--partition, --mem: use --mpi, --time-limit, --partition, --mem).",
+            ),
+        ]
         if retries:
-            opts.insert(0, click.option("--retry-failed", is_flag=True,
-                                        help="Rerun a job whose cached record says failed or timeout (at its "
-                                             "own seed), instead of reusing that record."))
-            opts.insert(0, click.option("--retries", default=1, show_default=True,
-                                        type=click.IntRange(0, MAX_RETRIES),
-                                        help="Retries of a failed run (error, timeout, short insertion, not "
-                                             "settled), each with seed + 1000 x attempt."))
+            opts.insert(
+                0,
+                click.option(
+                    "--retry-failed",
+                    is_flag=True,
+                    help="Rerun a job whose cached record says failed or timeout (at its "
+                    "own seed), instead of reusing that record.",
+                ),
+            )
+            opts.insert(
+                0,
+                click.option(
+                    "--retries",
+                    default=1,
+                    show_default=True,
+                    type=click.IntRange(0, MAX_RETRIES),
+                    help="Retries of a failed run (error, timeout, short insertion, not "
+                    "settled), each with seed + 1000 x attempt.",
+                ),
+            )
         if quiet:
-            opts.insert(0, click.option("--quiet", is_flag=True, help="No progress on stderr (stage.log is "
-                                                                      "still written)."))
+            opts.insert(
+                0, click.option("--quiet", is_flag=True, help="No progress on stderr (stage.log is still written).")
+            )
         if timeout:
-            opts.insert(0, click.option("--timeout", default=None, type=Finite(min=MIN_TIMEOUT, max=MAX_TIMEOUT),
-                                        help="Wall-clock limit per run, s (default: the case's run.timeout)."))
+            opts.insert(
+                0,
+                click.option(
+                    "--timeout",
+                    default=None,
+                    type=Finite(min=MIN_TIMEOUT, max=MAX_TIMEOUT),
+                    help="Wall-clock limit per run, s (default: the case's run.timeout).",
+                ),
+            )
         if mpi:
-            opts.insert(0, click.option("--mpi", "ranks", default=None, type=click.IntRange(1, MAX_MPI_RANKS),
-                                        help="MPI ranks per simulation (mpirun -np K; default: the case's "
-                                             "run.mpi_ranks)."))
+            opts.insert(
+                0,
+                click.option(
+                    "--mpi",
+                    "ranks",
+                    default=None,
+                    type=click.IntRange(1, MAX_MPI_RANKS),
+                    help="MPI ranks per simulation (mpirun -np K; default: the case's run.mpi_ranks).",
+                ),
+            )
         if jobs:
-            opts.insert(0, click.option("--jobs", "jobs_n", default=None, type=click.IntRange(1, MAX_JOBS),
-                                        help="Simulations run concurrently (default: cores // ranks per run "
-                                             "locally; every pending run with --backend slurm)."))
+            opts.insert(
+                0,
+                click.option(
+                    "--jobs",
+                    "jobs_n",
+                    default=None,
+                    type=click.IntRange(1, MAX_JOBS),
+                    help="Simulations run concurrently (default: cores // ranks per run "
+                    "locally; every pending run with --backend slurm).",
+                ),
+            )
         for opt in reversed(opts):
             wrapper = opt(wrapper)
         return wrapper
@@ -341,9 +445,11 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
         parse_speeds(kwargs["speeds"])
     if kwargs.get("target_se") is not None:
         if kwargs.get("results"):
-            raise InputError(f"value {kwargs['target_se']:g} chooses the repeats of simulated runs, and --results "
-                             f"{kwargs['results']} simulates none; allowed: one of --target-se, --results",
-                             field="--target-se")
+            raise InputError(
+                f"value {kwargs['target_se']:g} chooses the repeats of simulated runs, and --results "
+                f"{kwargs['results']} simulates none; allowed: one of --target-se, --results",
+                field="--target-se",
+            )
         if case is not None:  # no noise known, or more repeats than allowed: before W is touched
             from ..stages.noise import resolve_repeats
 
@@ -352,28 +458,47 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
         check(kwargs, case)
 
 
-def make_backend(name: str = "local", *, ranks_given: bool = False, partition=None, time_limit=None, mem=None,
-                 sbatch_args=None):
+def make_backend(
+    name: str = "local", *, ranks_given: bool = False, partition=None, time_limit=None, mem=None, sbatch_args=None
+):
     """The backend of --backend and its options; SLURM options without --backend slurm are refused
     (they would be silently ignored)."""
     from ..run import backends
 
-    given = {k: v for k, v in (("--partition", partition), ("--time-limit", time_limit), ("--mem", mem),
-                               ("--sbatch-args", sbatch_args)) if v is not None}
+    given = {
+        k: v
+        for k, v in (
+            ("--partition", partition),
+            ("--time-limit", time_limit),
+            ("--mem", mem),
+            ("--sbatch-args", sbatch_args),
+        )
+        if v is not None
+    }
     if name != "slurm":
         if given:
-            raise InputError(f"{', '.join(given)} only apply to SLURM runs; allowed: add --backend slurm",
-                             field=next(iter(given)))
+            raise InputError(
+                f"{', '.join(given)} only apply to SLURM runs; allowed: add --backend slurm", field=next(iter(given))
+            )
         return backends.LOCAL
-    return backends.SlurmBackend(partition=partition, time_limit=time_limit, mem=mem, sbatch_args=sbatch_args,
-                                 ranks_given=ranks_given)
+    return backends.SlurmBackend(
+        partition=partition, time_limit=time_limit, mem=mem, sbatch_args=sbatch_args, ranks_given=ranks_given
+    )
 
 
-class run_context:  # noqa: N801 -- used as a context manager
+class run_context:
     """A runner's stage session (lock + stage.log) + progress display + clean stop on SIGINT/SIGTERM/SIGHUP."""
 
-    def __init__(self, stage: str, runner, *, quiet: bool = False, detail: str = "", display: bool = True,
-                 label: Callable[[dict, str], str] | None = None):
+    def __init__(
+        self,
+        stage: str,
+        runner,
+        *,
+        quiet: bool = False,
+        detail: str = "",
+        display: bool = True,
+        label: Callable[[dict, str], str] | None = None,
+    ):
         self.stage, self.runner, self.quiet, self.detail = stage, runner, quiet, detail
         self.display = display and not quiet
         self.label = label
@@ -414,21 +539,30 @@ class run_context:  # noqa: N801 -- used as a context manager
         if isinstance(exc, KeyboardInterrupt):
             self.runner.interrupt()  # a stage that did not catch it (or it came between runs)
         if display is not None:
-            display.close("" if exc is None else " (interrupted)" if isinstance(exc, KeyboardInterrupt)
-                          else " (stopped)")
+            display.close(
+                "" if exc is None else " (interrupted)" if isinstance(exc, KeyboardInterrupt) else " (stopped)"
+            )
         session = getattr(self, "session", None)
         self._stack.__exit__(etype, exc, tb)  # signal handlers, the end line of stage.log, the lock
-        if isinstance(exc, InputError) and session is not None and session.failed \
-                and "failed runs:" not in str(exc) \
-                and not any(str(f.get("job_id")) in str(exc) for f in session.failed):
-            raise InputError(f"{exc}; failed runs: {session.failed_summary()} (log tails in "
-                             f"{session.log_path})") from None
+        if (
+            isinstance(exc, InputError)
+            and session is not None
+            and session.failed
+            and "failed runs:" not in str(exc)
+            and not any(str(f.get("job_id")) in str(exc) for f in session.failed)
+        ):
+            raise InputError(
+                f"{exc}; failed runs: {session.failed_summary()} (log tails in {session.log_path})"
+            ) from None
         if isinstance(exc, KeyboardInterrupt):
             code = 143 if isinstance(exc, Terminated) else 130
             what = "terminated" if code == 143 else "interrupted"
             c = session.counts if session is not None else {"runs": 0, "failed": 0}
-            click.echo(f"rkbcal: {what}: every run was stopped; {c['runs'] - c['failed']} finished run(s) are "
-                       f"kept in {self.runner.workdir / 'jobs'}; run the same command again to resume", err=True)
+            click.echo(
+                f"rkbcal: {what}: every run was stopped; {c['runs'] - c['failed']} finished run(s) are "
+                f"kept in {self.runner.workdir / 'jobs'}; run the same command again to resume",
+                err=True,
+            )
             raise click.exceptions.Exit(code)
         return False
 
@@ -438,18 +572,25 @@ def _terminate(signum, frame):
 
 
 RESULTS_CONVENTION = click.option(
-    "--results-convention", default=None, type=click.Choice(["edem", "liggghts"]),
+    "--results-convention",
+    default=None,
+    type=click.Choice(["edem", "liggghts"]),
     help="What the rolling-friction columns (D, G) of --results mean, if the file has no rolling_convention "
-         "column: EDEM's coefficients or LIGGGHTS's (docs/rolling-friction.md). It must be the case's.")
+    "column: EDEM's coefficients or LIGGGHTS's (docs/rolling-friction.md). It must be the case's.",
+)
 
 
 # --------------------------------------------------------------------------- options the stage commands share
 
 target_se_option = click.option(
-    "--target-se", default=None, type=Finite(min=0, min_open=True), metavar="DEG",
+    "--target-se",
+    default=None,
+    type=Finite(min=0, min_open=True),
+    metavar="DEG",
     help="Choose the repeats per design point so that the standard error of each point's mean is at most DEG: "
-         "n = ceil((sd/DEG)^2), sd from W/noise/noise.json (`rkbcal noise`) or the case's run.noise_sd "
-         "(docs/noise.md). Not with --repeats.")
+    "n = ceil((sd/DEG)^2), sd from W/noise/noise.json (`rkbcal noise`) or the case's run.noise_sd "
+    "(docs/noise.md). Not with --repeats.",
+)
 
 
 def stage_repeats(workdir, case_path, repeats, target_se, *, floor: int = 1, stage: str = "", results=None):
@@ -462,8 +603,11 @@ def stage_repeats(workdir, case_path, repeats, target_se, *, floor: int = 1, sta
     from ..errors import InputError
 
     if results is not None:
-        raise InputError(f"value {target_se:g} chooses the repeats of simulated runs, and --results {results} "
-                         f"simulates none; allowed: one of --target-se, --results", field="--target-se")
+        raise InputError(
+            f"value {target_se:g} chooses the repeats of simulated runs, and --results {results} "
+            f"simulates none; allowed: one of --target-se, --results",
+            field="--target-se",
+        )
     from ..stages.noise import resolve_repeats
 
     path = Path(workdir) / "case.toml"
@@ -477,13 +621,26 @@ def stage_repeats(workdir, case_path, repeats, target_se, *, floor: int = 1, sta
 
 def doe_options(func):
     opts = [
-        click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
-                     help="Work directory (holds case.toml, jobs/ and one folder per stage)."),
-        click.option("--repeats", default=None, type=click.IntRange(1, MAX_REPEATS),
-                     help="Repeats per design point, each with its own seed (default: the case's run.repeats)."),
-        click.option("--results", default=None, type=click.Path(dir_okay=False),
-                     help="Analyse this CSV instead of simulating (factor columns by symbol or name in natural "
-                          "units, repose_angle in deg, optional seed/point)."),
+        click.option(
+            "--workdir",
+            default="work",
+            show_default=True,
+            type=click.Path(file_okay=False),
+            help="Work directory (holds case.toml, jobs/ and one folder per stage).",
+        ),
+        click.option(
+            "--repeats",
+            default=None,
+            type=click.IntRange(1, MAX_REPEATS),
+            help="Repeats per design point, each with its own seed (default: the case's run.repeats).",
+        ),
+        click.option(
+            "--results",
+            default=None,
+            type=click.Path(dir_okay=False),
+            help="Analyse this CSV instead of simulating (factor columns by symbol or name in natural "
+            "units, repose_angle in deg, optional seed/point).",
+        ),
         RESULTS_CONVENTION,
         target_se_option,
     ]
@@ -498,15 +655,27 @@ def stage_footer(out) -> None:
 
 def runs_line(stage: str, out) -> str:
     src = "external results" if out.external else "simulations"
-    return (f"{stage}: case {out.case_name}, {len(out.design)} points, {out.n_runs} {src} "
-            f"({out.n_valid} valid, {len(out.failed)} failed)")
+    return (
+        f"{stage}: case {out.case_name}, {len(out.design)} points, {out.n_runs} {src} "
+        f"({out.n_valid} valid, {len(out.failed)} failed)"
+    )
 
 
-target_option = click.option("--target", default=None, type=Finite(0, 90, min_open=True, max_open=True), metavar="DEG",
-                       help="Target angle instead of the lab's (W/case.toml's lab.repose_angle_mean), deg.")
+target_option = click.option(
+    "--target",
+    default=None,
+    type=Finite(0, 90, min_open=True, max_open=True),
+    metavar="DEG",
+    help="Target angle instead of the lab's (W/case.toml's lab.repose_angle_mean), deg.",
+)
 
-model_workdir_option = click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
-                        help="Work directory (holds case.toml, ccd/model.json, ...).")
+model_workdir_option = click.option(
+    "--workdir",
+    default="work",
+    show_default=True,
+    type=click.Path(file_okay=False),
+    help="Work directory (holds case.toml, ccd/model.json, ...).",
+)
 
 
 def case_with_overrides(case_path, sets=()):

@@ -12,11 +12,21 @@ from .common import Finite, echo_footer
 
 @click.command("lab")
 @click.argument("inputs", metavar="LAB_DIR_OR_CSVS", nargs=-1, required=True, type=click.Path())
-@click.option("--out", "out_dir", default="lab-out", show_default=True, type=click.Path(file_okay=False),
-              help="Output folder (summary.csv, readings.csv, repose.csv, case-fragment.toml, dimensions.png).")
-@click.option("--spread", default=DEFAULT_SPREAD, show_default=True,
-              type=Finite(min=0, max=MAX_SPREAD, min_open=True),
-              help="Suggested factor levels: mean -/+ SPREAD sd of the readings.")
+@click.option(
+    "--out",
+    "out_dir",
+    default="lab-out",
+    show_default=True,
+    type=click.Path(file_okay=False),
+    help="Output folder (summary.csv, readings.csv, repose.csv, case-fragment.toml, dimensions.png).",
+)
+@click.option(
+    "--spread",
+    default=DEFAULT_SPREAD,
+    show_default=True,
+    type=Finite(min=0, max=MAX_SPREAD, min_open=True),
+    help="Suggested factor levels: mean -/+ SPREAD sd of the readings.",
+)
 def lab_cmd(inputs, out_dir, spread):
     """Lab readings (one CSV per test, see docs/lab.md) -> summary table and a case fragment."""
     from ..lab import analyse_lab

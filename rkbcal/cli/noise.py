@@ -10,12 +10,26 @@ from .common import dash, echo_footer, run_options
 
 @click.command("noise")
 @click.argument("case_path", metavar="CASE", required=False, type=click.Path(dir_okay=False))
-@click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
-              help="Override a factor (the point measured, e.g. C=0.13) or a field, as `rkbcal run --set`.")
-@click.option("--seeds", required=True, type=click.IntRange(2, MAX_REPEATS),
-              help="Runs at the point, seeds 0..N-1 (8 or more for an sd worth quoting).")
-@click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
-              help="Work directory (jobs/ are shared with the stages; writes noise/).")
+@click.option(
+    "--set",
+    "sets",
+    multiple=True,
+    metavar="NAME=VALUE",
+    help="Override a factor (the point measured, e.g. C=0.13) or a field, as `rkbcal run --set`.",
+)
+@click.option(
+    "--seeds",
+    required=True,
+    type=click.IntRange(2, MAX_REPEATS),
+    help="Runs at the point, seeds 0..N-1 (8 or more for an sd worth quoting).",
+)
+@click.option(
+    "--workdir",
+    default="work",
+    show_default=True,
+    type=click.Path(file_okay=False),
+    help="Work directory (jobs/ are shared with the stages; writes noise/).",
+)
 @click.option("--no-plot", is_flag=True, help="Do not draw noise/noise.png.")
 @run_options("noise")
 def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot):
@@ -24,28 +38,37 @@ def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot):
     from ..case import parse_override
     from ..stages.noise import noise
 
-    out = noise(workdir, case_path, runner=runner, seeds=seeds, sets=dict(parse_override(s) for s in sets),
-                plot=not no_plot)
+    out = noise(
+        workdir, case_path, runner=runner, seeds=seeds, sets=dict(parse_override(s) for s in sets), plot=not no_plot
+    )
     r = out.report
     point = ", ".join(f"{s}={v:.5g}" for s, v in r["point"].items())
     click.echo(f"noise: case {r['case']}, {r['n']} valid of {r['n_runs']} runs (seeds 0..{seeds - 1}) at {point}")
     click.echo("angles: " + ", ".join(f"{a:.2f}" for a in r["angles"]) + " deg")
-    click.echo(f"mean {dash(r['mean'], '.4g')} deg, 95 % CI {dash(r['mean_ci'][0], '.4g')}.."
-               f"{dash(r['mean_ci'][1], '.4g')} (SE {dash(r['se_of_mean'], '.3g')})")
-    click.echo(f"per-run sd {dash(r['sd'], '.3g')} deg, 95 % CI {dash(r['sd_ci'][0], '.3g')}.."
-               f"{dash(r['sd_ci'][1], '.3g')} (chi-square, {r['n'] - 1} dof)")
+    click.echo(
+        f"mean {dash(r['mean'], '.4g')} deg, 95 % CI {dash(r['mean_ci'][0], '.4g')}.."
+        f"{dash(r['mean_ci'][1], '.4g')} (SE {dash(r['se_of_mean'], '.3g')})"
+    )
+    click.echo(
+        f"per-run sd {dash(r['sd'], '.3g')} deg, 95 % CI {dash(r['sd_ci'][0], '.3g')}.."
+        f"{dash(r['sd_ci'][1], '.3g')} (chi-square, {r['n'] - 1} dof)"
+    )
     e = r["estimator"]
     if e["runs_with_flanks"]:
         share = e["variance_share"]
-        click.echo(f"estimator: rms sd/sqrt(n) of the flank fits {dash(e['rms_flank_se'], '.3g')} deg over "
-                   f"{e['runs_with_flanks']} runs; at most {dash(100 * share, '.3g')} % of the run-to-run variance "
-                   f"(an upper bound, docs/noise.md)")
+        click.echo(
+            f"estimator: rms sd/sqrt(n) of the flank fits {dash(e['rms_flank_se'], '.3g')} deg over "
+            f"{e['runs_with_flanks']} runs; at most {dash(100 * share, '.3g')} % of the run-to-run variance "
+            f"(an upper bound, docs/noise.md)"
+        )
     else:
         click.echo("estimator: no pile.flanks in the runs' result.json; share unknown")
     c = r["cost"]
     cpu, wall = c["cpu_time_s"], c["wall_time_s"]
-    click.echo(f"cost per run: cpu {dash(cpu['mean'], '.4g')} s, wall {dash(wall['mean'], '.4g')} s, simulated "
-               f"{dash(c['sim_time_s']['mean'], '.3g')} s (total cpu {dash(cpu['total'], '.4g')} s)")
+    click.echo(
+        f"cost per run: cpu {dash(cpu['mean'], '.4g')} s, wall {dash(wall['mean'], '.4g')} s, simulated "
+        f"{dash(c['sim_time_s']['mean'], '.3g')} s (total cpu {dash(cpu['total'], '.4g')} s)"
+    )
     ex = ", ".join(f"SE {k} deg: {v}" for k, v in r["repeats_for_target_se"].items())
     click.echo(f"repeats per point for --target-se: {ex}")
     echo_footer(out.notes, out.paths)

@@ -9,9 +9,9 @@ from ..limits import MAX_ITERATIONS, MAX_OPT_SEEDS, MAX_POPULATION, MIN_POPULATI
 from ..stages.optimize import REGIONS, SPACES, THRESHOLD_COLUMN
 from .common import (
     case_option,
+    dash,
     echo_footer,
     model_workdir_option,
-    dash,
     target_option,
 )
 
@@ -19,47 +19,88 @@ from .common import (
 @click.command("optimize")
 @model_workdir_option
 @case_option
-@click.option("--seeds", default=5, show_default=True, type=click.IntRange(1, MAX_OPT_SEEDS),
-              help="Runs per algorithm, seeds 0..N-1.")
+@click.option(
+    "--seeds",
+    default=5,
+    show_default=True,
+    type=click.IntRange(1, MAX_OPT_SEEDS),
+    help="Runs per algorithm, seeds 0..N-1.",
+)
 @click.option("--iterations", default=1000, show_default=True, type=click.IntRange(1, MAX_ITERATIONS))
 @click.option("--population", default=30, show_default=True, type=click.IntRange(MIN_POPULATION, MAX_POPULATION))
-@click.option("--region", default="factorial", show_default=True, type=click.Choice(REGIONS),
-              help="factorial: the CCD's coded [-1, 1] box (as the paper); axial: [-alpha, alpha].")
-@click.option("--space", default="coded", show_default=True, type=click.Choice(SPACES),
-              help="Coordinates the swarms move in (GWO is faster in coded units; FPA does not care).")
+@click.option(
+    "--region",
+    default="factorial",
+    show_default=True,
+    type=click.Choice(REGIONS),
+    help="factorial: the CCD's coded [-1, 1] box (as the paper); axial: [-alpha, alpha].",
+)
+@click.option(
+    "--space",
+    default="coded",
+    show_default=True,
+    type=click.Choice(SPACES),
+    help="Coordinates the swarms move in (GWO is faster in coded units; FPA does not care).",
+)
 @target_option
 def optimize_cmd(workdir, case_path, seeds, iterations, population, region, space, target):
     """GWO and FPA on the CCD model (Table 7), the set of all optima, and the recommended point."""
     from ..stages.optimize import RULE, optimize
 
-    out = optimize(workdir, case_path, seeds=seeds, iterations=iterations, population=population,
-                         region=region, space=space, target=target)
+    out = optimize(
+        workdir,
+        case_path,
+        seeds=seeds,
+        iterations=iterations,
+        population=population,
+        region=region,
+        space=space,
+        target=target,
+    )
     symbols = list(out.region.symbols)
-    click.echo(f"optimize: target {out.target:g} deg ({'--target' if target is not None else 'lab'}), "
-               f"{out.region.describe()}; "
-               f"{seeds} seed(s) x {iterations} iterations x population {population}, {space} units")
-    click.echo(f"{'algorithm':<12} " + " ".join(f"{s:>10}" for s in symbols)
-               + f" {'RPA':>9} {'RE':>10} {'it<1e-6':>8} {'median':>7} {'min':>5} {'max':>5} {'reached':>8}")
+    click.echo(
+        f"optimize: target {out.target:g} deg ({'--target' if target is not None else 'lab'}), "
+        f"{out.region.describe()}; "
+        f"{seeds} seed(s) x {iterations} iterations x population {population}, {space} units"
+    )
+    click.echo(
+        f"{'algorithm':<12} "
+        + " ".join(f"{s:>10}" for s in symbols)
+        + f" {'RPA':>9} {'RE':>10} {'it<1e-6':>8} {'median':>7} {'min':>5} {'max':>5} {'reached':>8}"
+    )
     for _, r in out.summary.iterrows():
         extra = ""
         if r["algorithm"] != "recommended":
-            extra = (f" {dash(r[THRESHOLD_COLUMN + '_median'], '.0f'):>7} {dash(r[THRESHOLD_COLUMN + '_min'], '.0f'):>5}"
-                     f" {dash(r[THRESHOLD_COLUMN + '_max'], '.0f'):>5} {int(r['seeds_reaching_1e-6'])}/{seeds:<6}")
+            extra = (
+                f" {dash(r[THRESHOLD_COLUMN + '_median'], '.0f'):>7} {dash(r[THRESHOLD_COLUMN + '_min'], '.0f'):>5}"
+                f" {dash(r[THRESHOLD_COLUMN + '_max'], '.0f'):>5} {int(r['seeds_reaching_1e-6'])}/{seeds:<6}"
+            )
         its = r[THRESHOLD_COLUMN]
-        click.echo(f"{r['algorithm']:<12} " + " ".join(f"{dash(r[s], '.5g'):>10}" for s in symbols)
-                   + f" {dash(r['predicted_repose_angle'], '.5g'):>9} {dash(r['relative_error'], '.2e'):>10}"
-                   f" {'-' if pd.isna(its) else str(int(its)):>8}" + extra)
+        click.echo(
+            f"{r['algorithm']:<12} "
+            + " ".join(f"{dash(r[s], '.5g'):>10}" for s in symbols)
+            + f" {dash(r['predicted_repose_angle'], '.5g'):>9} {dash(r['relative_error'], '.2e'):>10}"
+            f" {'-' if pd.isna(its) else str(int(its)):>8}" + extra
+        )
     for name in (n for n in out.runs):
         r = out.summary[out.summary["algorithm"] == name].iloc[0]
-        click.echo(f"spread of {name} over seeds: " + ", ".join(
-            f"{s} {dash(r[s + '_min'], '.4g')}..{dash(r[s + '_max'], '.4g')} (sd {dash(r[s + '_sd'], '.2g')})"
-            for s in symbols))
+        click.echo(
+            f"spread of {name} over seeds: "
+            + ", ".join(
+                f"{s} {dash(r[s + '_min'], '.4g')}..{dash(r[s + '_max'], '.4g')} (sd {dash(r[s + '_sd'], '.2g')})"
+                for s in symbols
+            )
+        )
     span = ", ".join(f"{s} {dash(lo, '.5g')}..{dash(hi, '.5g')}" for s, (lo, hi) in out.span.items())
-    click.echo(f"solutions: {len(out.solutions)} points with predicted RPA = {out.target:g} deg in the region "
-               f"({out.n_branches} branch(es)); span {span}")
+    click.echo(
+        f"solutions: {len(out.solutions)} points with predicted RPA = {out.target:g} deg in the region "
+        f"({out.n_branches} branch(es)); span {span}"
+    )
     rec = ", ".join(f"{s}={dash(v, '.5g')}" for s, v in out.recommended.items())
-    click.echo(f"recommended: {rec} (rule: {RULE}); the optimisers' answers differ only by where on the "
-               f"solution set they landed")
+    click.echo(
+        f"recommended: {rec} (rule: {RULE}); the optimisers' answers differ only by where on the "
+        f"solution set they landed"
+    )
     echo_footer(out.notes, out.paths)
 
 

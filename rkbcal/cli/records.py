@@ -39,11 +39,16 @@ def records_restore(src, workdir):
     check_workdir(workdir)
     with hold(workdir, "rkbcal records restore"):
         n = restore_records(src, workdir)
-    click.echo(f"restored {n['jobs']} job records ({n['kept']} already there) and {n['stage_files']} stage files "
-               f"into {workdir}")
+    click.echo(
+        f"restored {n['jobs']} job records ({n['kept']} already there) and {n['stage_files']} stage files "
+        f"into {workdir}"
+    )
     if n["stale"]:
-        click.echo(f"rkbcal: warning: {n['stale']} restored jobs were measured by another estimator version and "
-                   "have no dump to measure again: their angles stand as recorded", err=True)
+        click.echo(
+            f"rkbcal: warning: {n['stale']} restored jobs were measured by another estimator version and "
+            "have no dump to measure again: their angles stand as recorded",
+            err=True,
+        )
 
 
 def register(main) -> None:

@@ -6,10 +6,19 @@ import click
 
 
 @click.command("report")
-@click.option("--workdir", default="work", show_default=True, type=click.Path(file_okay=False),
-              help="Work directory (holds case.toml and the stages' folders).")
-@click.option("--out", default=None, type=click.Path(),
-              help="Output folder (report.html inside) or a .html path [default: W/report].")
+@click.option(
+    "--workdir",
+    default="work",
+    show_default=True,
+    type=click.Path(file_okay=False),
+    help="Work directory (holds case.toml and the stages' folders).",
+)
+@click.option(
+    "--out",
+    default=None,
+    type=click.Path(),
+    help="Output folder (report.html inside) or a .html path [default: W/report].",
+)
 def report_cmd(workdir, out):
     """One self-contained HTML report of W: case, lab, every stage's tables and figures, cost, versions."""
     from ..report import write_report

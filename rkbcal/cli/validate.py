@@ -9,9 +9,9 @@ from ..stages.validate import DEFAULT_MARGIN_PERCENT, POINTS
 from .common import (
     Finite,
     case_option,
+    dash,
     echo_footer,
     model_workdir_option,
-    dash,
     run_options,
     stage_repeats,
     target_option,
@@ -22,17 +22,35 @@ from .common import (
 @click.command("validate")
 @model_workdir_option
 @case_option
-@click.option("--point", default="recommended", show_default=True, type=click.Choice(POINTS),
-              help="Which row of optimize/summary.csv to simulate.")
-@click.option("--repeats", default=None, type=click.IntRange(1, MAX_REPEATS),
-              help="Simulations per point, seeds 0..N-1 (default: the case's run.repeats).")
-@click.option("--alpha", default=None, type=Finite(0, 1, min_open=True, max_open=True),
-              help="Significance level of the t-tests (default: the case's run.alpha).")
+@click.option(
+    "--point",
+    default="recommended",
+    show_default=True,
+    type=click.Choice(POINTS),
+    help="Which row of optimize/summary.csv to simulate.",
+)
+@click.option(
+    "--repeats",
+    default=None,
+    type=click.IntRange(1, MAX_REPEATS),
+    help="Simulations per point, seeds 0..N-1 (default: the case's run.repeats).",
+)
+@click.option(
+    "--alpha",
+    default=None,
+    type=Finite(0, 1, min_open=True, max_open=True),
+    help="Significance level of the t-tests (default: the case's run.alpha).",
+)
 @target_se_option
 @target_option
-@click.option("--margin", default=DEFAULT_MARGIN_PERCENT, show_default=True,
-              type=Finite(0, 100, min_open=True, max_open=True), metavar="PERCENT",
-              help="Equivalence margin of the TOST, percent of the target angle.")
+@click.option(
+    "--margin",
+    default=DEFAULT_MARGIN_PERCENT,
+    show_default=True,
+    type=Finite(0, 100, min_open=True, max_open=True),
+    metavar="PERCENT",
+    help="Equivalence margin of the TOST, percent of the target angle.",
+)
 @click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
 @run_options("validate")
 def validate_cmd(runner, workdir, case_path, point, repeats, target_se, target, margin, alpha, no_render):
@@ -41,31 +59,53 @@ def validate_cmd(runner, workdir, case_path, point, repeats, target_se, target, 
     from ..stages.validate import validate
 
     repeats = stage_repeats(workdir, case_path, repeats, target_se, floor=2, stage="validate")
-    out = validate(workdir, case_path, runner=runner, point=point, repeats=repeats, alpha=alpha,
-                   render=not no_render, target=target, margin_percent=margin)
+    out = validate(
+        workdir,
+        case_path,
+        runner=runner,
+        point=point,
+        repeats=repeats,
+        alpha=alpha,
+        render=not no_render,
+        target=target,
+        margin_percent=margin,
+    )
     symbols = [c for c in out.summary.columns if len(c) == 1 and c.isupper()]
     what = "target (--target)" if target is not None else "measured"
     click.echo(f"validate: {what} {out.measured:g} deg; {len(out.runs)} simulation(s)")
     for _, r in out.summary.iterrows():
         shown = ", ".join(f"{s}={dash(r[s], '.5g')}" for s in symbols)
-        click.echo(f"{r['label']} ({shown}): RSM {dash(r['predicted_repose_angle'], '.4g')} deg; simulated mean "
-                   f"{dash(r['mean_repose_angle'], '.4g')} deg, sd {dash(r['sd_repose_angle'], '.3g')}, "
-                   f"n {int(r['n_valid'])}/{int(r['n_runs'])}")
-        click.echo(f"  mean {dash(r['mean_repose_angle'], '.4g')} deg, 95 % CI {dash(r['mean_ci_low'], '.4g')}.."
-                   f"{dash(r['mean_ci_high'], '.4g')}; relative error {dash(r['relative_error_signed_percent'], '+.2f')} %,"
-                   f" 95 % CI {dash(r['relative_error_ci_low_percent'], '+.2f')}..{dash(r['relative_error_ci_high_percent'], '+.2f')} %"
-                   f" (Eq. 3 RE {dash(r['relative_error_percent'], '.2f')} %)")
+        click.echo(
+            f"{r['label']} ({shown}): RSM {dash(r['predicted_repose_angle'], '.4g')} deg; simulated mean "
+            f"{dash(r['mean_repose_angle'], '.4g')} deg, sd {dash(r['sd_repose_angle'], '.3g')}, "
+            f"n {int(r['n_valid'])}/{int(r['n_runs'])}"
+        )
+        click.echo(
+            f"  mean {dash(r['mean_repose_angle'], '.4g')} deg, 95 % CI {dash(r['mean_ci_low'], '.4g')}.."
+            f"{dash(r['mean_ci_high'], '.4g')}; relative error {dash(r['relative_error_signed_percent'], '+.2f')} %,"
+            f" 95 % CI {dash(r['relative_error_ci_low_percent'], '+.2f')}.."
+            f"{dash(r['relative_error_ci_high_percent'], '+.2f')} %"
+            f" (Eq. 3 RE {dash(r['relative_error_percent'], '.2f')} %)"
+        )
         pw = f"power {dash(r['welch_power_margin'], '.2f')} to detect ±{r['margin_percent']:g} %"
-        click.echo(f"  Welch t-test vs lab readings: t {dash(r['welch_t'], '.3g')}, df {dash(r['welch_df'], '.3g')}: "
-                   f"{r['welch_verdict']}; {pw}")
-        click.echo(f"  one-sample t-test vs {out.measured:g} deg: t {dash(r['onesample_t'], '.3g')}: "
-                   f"{r['onesample_verdict']}; power {dash(r['onesample_power_margin'], '.2f')} to detect "
-                   f"±{r['margin_percent']:g} %")
-        click.echo(f"  (power at sd {dash(r['power_sd'], '.3g')} deg from {r['power_sd_source']}; a t-test that finds "
-                   f"no difference does not show a match)")
-        click.echo(f"  TOST ±{r['margin_percent']:g} % (±{dash(r['margin_deg'], '.3g')} deg) vs {out.measured:g} deg: "
-                   f"p {dash(r['tost_p'], '.3g')} (lower {dash(r['tost_p_lower'], '.3g')}, upper "
-                   f"{dash(r['tost_p_upper'], '.3g')}); Welch TOST vs lab readings: p {dash(r['tost_welch_p'], '.3g')}")
+        click.echo(
+            f"  Welch t-test vs lab readings: t {dash(r['welch_t'], '.3g')}, df {dash(r['welch_df'], '.3g')}: "
+            f"{r['welch_verdict']}; {pw}"
+        )
+        click.echo(
+            f"  one-sample t-test vs {out.measured:g} deg: t {dash(r['onesample_t'], '.3g')}: "
+            f"{r['onesample_verdict']}; power {dash(r['onesample_power_margin'], '.2f')} to detect "
+            f"±{r['margin_percent']:g} %"
+        )
+        click.echo(
+            f"  (power at sd {dash(r['power_sd'], '.3g')} deg from {r['power_sd_source']}; a t-test that finds "
+            f"no difference does not show a match)"
+        )
+        click.echo(
+            f"  TOST ±{r['margin_percent']:g} % (±{dash(r['margin_deg'], '.3g')} deg) vs {out.measured:g} deg: "
+            f"p {dash(r['tost_p'], '.3g')} (lower {dash(r['tost_p_lower'], '.3g')}, upper "
+            f"{dash(r['tost_p_upper'], '.3g')}); Welch TOST vs lab readings: p {dash(r['tost_welch_p'], '.3g')}"
+        )
         click.echo(f"  equivalence: {r['tost_verdict']}: {r['tost_note']}")
         click.echo(f"  verdict (paper's t-test): {r['verdict']}")
     if out.render_backend:

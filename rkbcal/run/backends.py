@@ -34,8 +34,6 @@ local run measures them. Every SLURM command is an argument list, never a shell.
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import json
 import math
 import os
@@ -48,11 +46,12 @@ import sys
 import threading
 import time
 from pathlib import Path
+from types import MappingProxyType
 
-from . import engine
-from .engine import ENGINE_RECORD
 from ..errors import InputError
 from ..util import atomic_write_json, atomic_write_text
+from . import engine
+from .engine import ENGINE_RECORD
 
 SLURM_JOB_FILE = "slurm.jobid"
 SLURM_SCRIPT = "slurm-job.py"
@@ -74,8 +73,16 @@ class Backend:
     def prepare(self, *, ranks: int, timeout: float) -> None:
         """Refuse options that cannot work for runs of `ranks` ranks and `timeout` s."""
 
-    def run(self, job_dir: Path, deck: str, *, ranks: int, timeout: float,
-            binary: str | None = None, stop: engine.Stop | None = None) -> engine.EngineRun:
+    def run(
+        self,
+        job_dir: Path,
+        deck: str,
+        *,
+        ranks: int,
+        timeout: float,
+        binary: str | None = None,
+        stop: engine.Stop | None = None,
+    ) -> engine.EngineRun:
         raise NotImplementedError
 
     def default_jobs(self, ranks: int) -> int:
@@ -134,25 +141,40 @@ _TIME = re.compile(r"^(?:(\d+)-)?(\d+)(?::(\d+))?(?::(\d+))?$")
 _MEM = re.compile(r"^\d+(?:\.\d+)?[KMGT]?$", re.I)
 _PARTITION = re.compile(r"^[A-Za-z0-9_.\-]+(?:,[A-Za-z0-9_.\-]+)*$")
 # options rkbcal sets itself: an --sbatch-args string must not set them behind its back
-_OWN = MappingProxyType({
-    "--ntasks": ("-n", "--mpi K (the MPI ranks are part of the job id)"),
-    "--ntasks-per-node": (None, "--mpi K"),
-    "--cpus-per-task": ("-c", "--mpi K (one core per rank)"),
-    "--time": ("-t", "--time-limit"),
-    "--partition": ("-p", "--partition"),
-    "--mem": (None, "--mem"),
-    "--mem-per-cpu": (None, "--mem"),
-    "--chdir": ("-D", "nothing: runs execute in their job directory"),
-    "--output": ("-o", "nothing: the job writes slurm.out in its job directory"),
-    "--error": ("-e", "nothing: the job writes slurm.out in its job directory"),
-    "--job-name": ("-J", "nothing: jobs are named rkbcal-<job id>"),
-    "--array": ("-a", "nothing: one SLURM job per run"),
-    "--wrap": (None, "nothing: rkbcal writes the batch script"),
-    "--parsable": (None, "nothing"),
-})
+_OWN = MappingProxyType(
+    {
+        "--ntasks": ("-n", "--mpi K (the MPI ranks are part of the job id)"),
+        "--ntasks-per-node": (None, "--mpi K"),
+        "--cpus-per-task": ("-c", "--mpi K (one core per rank)"),
+        "--time": ("-t", "--time-limit"),
+        "--partition": ("-p", "--partition"),
+        "--mem": (None, "--mem"),
+        "--mem-per-cpu": (None, "--mem"),
+        "--chdir": ("-D", "nothing: runs execute in their job directory"),
+        "--output": ("-o", "nothing: the job writes slurm.out in its job directory"),
+        "--error": ("-e", "nothing: the job writes slurm.out in its job directory"),
+        "--job-name": ("-J", "nothing: jobs are named rkbcal-<job id>"),
+        "--array": ("-a", "nothing: one SLURM job per run"),
+        "--wrap": (None, "nothing: rkbcal writes the batch script"),
+        "--parsable": (None, "nothing"),
+    }
+)
 _TRANSIENT = re.compile(r"unable to contact|timed out|temporarily unavailable|try again|connection refused", re.I)
-TERMINAL = frozenset({"COMPLETED", "FAILED", "TIMEOUT", "CANCELLED", "NODE_FAIL", "PREEMPTED", "BOOT_FAIL", "DEADLINE",
-            "OUT_OF_MEMORY", "REVOKED", "SPECIAL_EXIT"})
+TERMINAL = frozenset(
+    {
+        "COMPLETED",
+        "FAILED",
+        "TIMEOUT",
+        "CANCELLED",
+        "NODE_FAIL",
+        "PREEMPTED",
+        "BOOT_FAIL",
+        "DEADLINE",
+        "OUT_OF_MEMORY",
+        "REVOKED",
+        "SPECIAL_EXIT",
+    }
+)
 QUEUED = frozenset({"PENDING", "CONFIGURING", "REQUEUED", "REQUEUE_HOLD", "REQUEUE_FED", "RESV_DEL_HOLD", "SUSPENDED"})
 
 
@@ -160,8 +182,11 @@ def slurm_seconds(limit: str) -> float:
     """Seconds of a SLURM time limit: M, M:S, H:M:S, D-H, D-H:M, D-H:M:S."""
     m = _TIME.match(limit.strip())
     if not m or limit.strip() in ("",):
-        raise InputError(f"value {limit!r} is not a SLURM time limit; allowed: minutes, MM:SS, HH:MM:SS, "
-                         f"D-HH, D-HH:MM or D-HH:MM:SS", field="--time-limit")
+        raise InputError(
+            f"value {limit!r} is not a SLURM time limit; allowed: minutes, MM:SS, HH:MM:SS, "
+            f"D-HH, D-HH:MM or D-HH:MM:SS",
+            field="--time-limit",
+        )
     d, a, b, c = m.groups()
     if d is not None:  # D-H[:M[:S]]
         return int(d) * 86400 + int(a) * 3600 + int(b or 0) * 60 + int(c or 0)
@@ -189,8 +214,10 @@ def parse_sbatch_args(text: str | None, *, ranks_given: bool = False) -> list[st
                 hit = hit or tok == short or (tok.startswith(short) and len(tok) > 2 and short[1] == tok[1])
             if hit:
                 why = " (and --mpi is given)" if long in ("--ntasks", "--ntasks-per-node") and ranks_given else ""
-                raise InputError(f"--sbatch-args sets {long} ({tok!r}), which rkbcal sets itself{why}; "
-                                 f"allowed: {use}", field="--sbatch-args")
+                raise InputError(
+                    f"--sbatch-args sets {long} ({tok!r}), which rkbcal sets itself{why}; allowed: {use}",
+                    field="--sbatch-args",
+                )
     return args
 
 
@@ -208,21 +235,37 @@ class SlurmBackend(Backend):
 
     name = "slurm"
 
-    def __init__(self, *, partition: str | None = None, time_limit: str | None = None, mem: str | None = None,
-                 sbatch_args: str | list[str] | None = None, poll_interval: float | None = None,
-                 python: str | None = None, ranks_given: bool = False):
+    def __init__(
+        self,
+        *,
+        partition: str | None = None,
+        time_limit: str | None = None,
+        mem: str | None = None,
+        sbatch_args: str | list[str] | None = None,
+        poll_interval: float | None = None,
+        python: str | None = None,
+        ranks_given: bool = False,
+    ):
         if partition is not None and not _PARTITION.match(partition):
-            raise InputError(f"value {partition!r} is not a partition name; allowed: letters, digits, _ . - "
-                             f"(comma-separated list)", field="--partition")
+            raise InputError(
+                f"value {partition!r} is not a partition name; allowed: letters, digits, _ . - (comma-separated list)",
+                field="--partition",
+            )
         if mem is not None and not _MEM.match(str(mem)):
-            raise InputError(f"value {mem!r} is not a SLURM memory size; allowed: a number with an optional "
-                             f"K/M/G/T suffix (per node), e.g. 2G", field="--mem")
+            raise InputError(
+                f"value {mem!r} is not a SLURM memory size; allowed: a number with an optional "
+                f"K/M/G/T suffix (per node), e.g. 2G",
+                field="--mem",
+            )
         self.partition = partition
         self.time_limit = time_limit
         self.time_limit_s = slurm_seconds(time_limit) if time_limit else None
         self.mem = mem
-        self.extra = (parse_sbatch_args(sbatch_args, ranks_given=ranks_given) if isinstance(sbatch_args, str)
-                      or sbatch_args is None else list(sbatch_args))
+        self.extra = (
+            parse_sbatch_args(sbatch_args, ranks_given=ranks_given)
+            if isinstance(sbatch_args, str) or sbatch_args is None
+            else list(sbatch_args)
+        )
         if not isinstance(sbatch_args, str) and sbatch_args:
             parse_sbatch_args(shlex.join(self.extra), ranks_given=ranks_given)
         env_poll = os.environ.get("RKBCAL_SLURM_POLL")
@@ -235,9 +278,12 @@ class SlurmBackend(Backend):
 
     # ---------------------------------------------------------------- interface
     def describe(self) -> str:
-        bits = [f"partition {self.partition}" if self.partition else "default partition",
-                f"time limit {self.time_limit}" if self.time_limit else "time limit from --timeout",
-                f"mem {self.mem}" if self.mem else None, f"extra {shlex.join(self.extra)}" if self.extra else None]
+        bits = [
+            f"partition {self.partition}" if self.partition else "default partition",
+            f"time limit {self.time_limit}" if self.time_limit else "time limit from --timeout",
+            f"mem {self.mem}" if self.mem else None,
+            f"extra {shlex.join(self.extra)}" if self.extra else None,
+        ]
         return "slurm (" + ", ".join(b for b in bits if b) + ")"
 
     def default_jobs(self, ranks: int) -> int:
@@ -247,16 +293,20 @@ class SlurmBackend(Backend):
         for tool in ("sbatch", "squeue", "scancel"):
             self._tool(tool)
         if self.time_limit_s is not None and self.time_limit_s < timeout:
-            raise InputError(f"SLURM time limit {self.time_limit} ({self.time_limit_s:.0f} s) is shorter than the "
-                             f"run timeout {timeout:g} s: SLURM would kill runs that rkbcal still waits for; "
-                             f"allowed: --time-limit of at least the timeout, or a smaller --timeout",
-                             field="--time-limit")
+            raise InputError(
+                f"SLURM time limit {self.time_limit} ({self.time_limit_s:.0f} s) is shorter than the "
+                f"run timeout {timeout:g} s: SLURM would kill runs that rkbcal still waits for; "
+                f"allowed: --time-limit of at least the timeout, or a smaller --timeout",
+                field="--time-limit",
+            )
 
     def counts(self, stop: engine.Stop | None = None) -> dict:
         with self._mutex:
             states = [w.state for w in self._waiters.values()]
-        return {"running": sum(s in ("RUNNING", "COMPLETING") for s in states),
-                "queued": sum(s in QUEUED for s in states)}
+        return {
+            "running": sum(s in ("RUNNING", "COMPLETING") for s in states),
+            "queued": sum(s in QUEUED for s in states),
+        }
 
     def run(self, job_dir, deck, *, ranks, timeout, binary=None, stop=None):
         job_dir = Path(job_dir)
@@ -277,9 +327,13 @@ class SlurmBackend(Backend):
             time.sleep(pause)
         if out.returncode != 0:
             msg = (out.stderr or out.stdout).strip().splitlines()
-            raise InputError(f"sbatch refused the job: {msg[-1] if msg else f'exit code {out.returncode}'}; "
-                             f"allowed: options this cluster accepts (--partition, --time-limit, --mem, --mpi, "
-                             f"--sbatch-args)", file=str(job_dir), field="--backend slurm")
+            raise InputError(
+                f"sbatch refused the job: {msg[-1] if msg else f'exit code {out.returncode}'}; "
+                f"allowed: options this cluster accepts (--partition, --time-limit, --mem, --mpi, "
+                f"--sbatch-args)",
+                file=str(job_dir),
+                field="--backend slurm",
+            )
         jid = out.stdout.strip().split(";")[0].strip()
         if not jid.isdigit():
             raise InputError(f"sbatch printed {out.stdout.strip()!r}, not a job id", field="--backend slurm")
@@ -309,9 +363,17 @@ class SlurmBackend(Backend):
     def sbatch_argv(self, job_dir: Path, ranks: int, timeout: float) -> list[str]:
         minutes = math.ceil((float(timeout) + SLURM_MARGIN) / 60.0)
         name = job_dir.name.lstrip(".").split(".")[0]  # the job id of a scratch dir .<id>.<host>.<pid>.tmp
-        argv = [self._tool("sbatch"), "--parsable", f"--job-name=rkbcal-{name}",
-                f"--chdir={job_dir}", f"--output={job_dir / SLURM_OUT}", f"--ntasks={ranks}", "--cpus-per-task=1",
-                f"--time={self.time_limit or minutes}", "--export=ALL"]
+        argv = [
+            self._tool("sbatch"),
+            "--parsable",
+            f"--job-name=rkbcal-{name}",
+            f"--chdir={job_dir}",
+            f"--output={job_dir / SLURM_OUT}",
+            f"--ntasks={ranks}",
+            "--cpus-per-task=1",
+            f"--time={self.time_limit or minutes}",
+            "--export=ALL",
+        ]
         if self.partition:
             argv.append(f"--partition={self.partition}")
         if self.mem:
@@ -320,26 +382,31 @@ class SlurmBackend(Backend):
 
     def _script(self, job_dir: Path, deck: str, ranks: int, timeout: float, binary: str | None) -> str:
         root = str(Path(__file__).resolve().parents[2])
-        args = {"job_dir": str(job_dir), "deck": deck, "ranks": ranks, "timeout": float(timeout),
-                "binary": binary}
-        return (f"#!{self.python}\n"
-                f"# rkbcal SLURM job: LIGGGHTS in its job directory, then engine.json for the driver\n"
-                f"import sys\n"
-                f"sys.path.insert(0, {root!r})\n"
-                f"from rkbcal.run.backends import slurm_job_main\n"
-                f"sys.exit(slurm_job_main({json.dumps(args)!r}))\n")
+        args = {"job_dir": str(job_dir), "deck": deck, "ranks": ranks, "timeout": float(timeout), "binary": binary}
+        return (
+            f"#!{self.python}\n"
+            f"# rkbcal SLURM job: LIGGGHTS in its job directory, then engine.json for the driver\n"
+            f"import sys\n"
+            f"sys.path.insert(0, {root!r})\n"
+            f"from rkbcal.run.backends import slurm_job_main\n"
+            f"sys.exit(slurm_job_main({json.dumps(args)!r}))\n"
+        )
 
     def _tool(self, name: str) -> str:
         if name not in self._tools:
             path = shutil.which(name)
             if not path:
-                raise InputError(f"{name} not found; allowed: the SLURM client tools on PATH "
-                                 f"(apt-get install -y slurm-client), or --backend local", field="--backend")
+                raise InputError(
+                    f"{name} not found; allowed: the SLURM client tools on PATH "
+                    f"(apt-get install -y slurm-client), or --backend local",
+                    field="--backend",
+                )
             self._tools[name] = path
         return self._tools[name]
 
-    def _outcome(self, job_dir: Path, deck: str, ranks: int, binary: str | None, w: _Waiter,
-                 elapsed: float) -> engine.EngineRun:
+    def _outcome(
+        self, job_dir: Path, deck: str, ranks: int, binary: str | None, w: _Waiter, elapsed: float
+    ) -> engine.EngineRun:
         state = w.final.get("state", "UNKNOWN")
         rec = job_dir / ENGINE_RECORD
         for _ in range(20 if state == "COMPLETED" else 2):  # a shared file system may lag
@@ -350,20 +417,39 @@ class SlurmBackend(Backend):
         if data is not None:
             er = engine.EngineRun.from_dict(data)
             note = "" if state in ("COMPLETED", "UNKNOWN") else f"SLURM job {w.job_id} ended {state}"
-            return engine.EngineRun(er.returncode, er.timed_out, er.wall_time, er.peak_memory_mb,
-                                    er.peak_memory_total_mb, er.argv, note=note or er.note, host=er.host,
-                                    backend_job_id=w.job_id)
+            return engine.EngineRun(
+                er.returncode,
+                er.timed_out,
+                er.wall_time,
+                er.peak_memory_mb,
+                er.peak_memory_total_mb,
+                er.argv,
+                note=note or er.note,
+                host=er.host,
+                backend_job_id=w.job_id,
+            )
         try:
             argv = tuple(engine.command(binary or engine.find_liggghts(None), deck, ranks))
         except InputError:
             argv = ()
         reason = w.final.get("reason")
-        note = f"SLURM job {w.job_id} ended {state}" + (f" ({reason})" if reason else "") + \
-            f", exit code {w.final.get('exit_code', '?')}, no engine record"
+        note = (
+            f"SLURM job {w.job_id} ended {state}"
+            + (f" ({reason})" if reason else "")
+            + f", exit code {w.final.get('exit_code', '?')}, no engine record"
+        )
         rc = w.final.get("exit_code")
-        return engine.EngineRun(rc if isinstance(rc, int) and rc != 0 else -1, state in ("TIMEOUT", "DEADLINE"),
-                                float(w.final.get("elapsed") or elapsed), float("nan"), float("nan"), argv,
-                                note=note, host=w.final.get("node", ""), backend_job_id=w.job_id)
+        return engine.EngineRun(
+            rc if isinstance(rc, int) and rc != 0 else -1,
+            state in ("TIMEOUT", "DEADLINE"),
+            float(w.final.get("elapsed") or elapsed),
+            float("nan"),
+            float("nan"),
+            argv,
+            note=note,
+            host=w.final.get("node", ""),
+            backend_job_id=w.job_id,
+        )
 
     def _on_stop(self) -> None:
         """The Stop's hook: scancel every job in flight and wait (60 s at most) until gone."""
@@ -438,23 +524,32 @@ class SlurmBackend(Backend):
         """State, exit code, elapsed and node of a finished job: sacct, else scontrol."""
         sacct = shutil.which("sacct")
         if sacct:
-            out = _call([sacct, "-n", "-X", "-P", "-j", jid, "-o", "State,ExitCode,ElapsedRaw,NodeList,Reason"],
-                        timeout=60)
+            out = _call(
+                [sacct, "-n", "-X", "-P", "-j", jid, "-o", "State,ExitCode,ElapsedRaw,NodeList,Reason"], timeout=60
+            )
             line = out.stdout.strip().splitlines()[:1] if out.returncode == 0 else []
             if line:
                 parts = line[0].split("|")
                 if len(parts) >= 4 and parts[0]:
-                    return {"state": parts[0].split()[0].rstrip("+"), "exit_code": _exit_code(parts[1]),
-                            "elapsed": _float(parts[2]), "node": parts[3],
-                            "reason": parts[4] if len(parts) > 4 and parts[4] not in ("None", "") else None}
+                    return {
+                        "state": parts[0].split()[0].rstrip("+"),
+                        "exit_code": _exit_code(parts[1]),
+                        "elapsed": _float(parts[2]),
+                        "node": parts[3],
+                        "reason": parts[4] if len(parts) > 4 and parts[4] not in ("None", "") else None,
+                    }
         scontrol = shutil.which("scontrol")
         if scontrol:
             out = _call([scontrol, "-o", "show", "job", jid], timeout=60)
             if out.returncode == 0 and "JobState=" in out.stdout:
                 kv = dict(t.split("=", 1) for t in out.stdout.split() if "=" in t)
-                return {"state": kv.get("JobState", seen or "UNKNOWN"), "exit_code": _exit_code(kv.get("ExitCode")),
-                        "elapsed": _runtime(kv.get("RunTime")), "node": kv.get("BatchHost", ""),
-                        "reason": kv.get("Reason") if kv.get("Reason") not in (None, "None") else None}
+                return {
+                    "state": kv.get("JobState", seen or "UNKNOWN"),
+                    "exit_code": _exit_code(kv.get("ExitCode")),
+                    "elapsed": _runtime(kv.get("RunTime")),
+                    "node": kv.get("BatchHost", ""),
+                    "reason": kv.get("Reason") if kv.get("Reason") not in (None, "None") else None,
+                }
         return {"state": seen or "UNKNOWN"}
 
 
@@ -513,8 +608,9 @@ def slurm_job_main(args_json: str) -> int:
     signal.signal(signal.SIGTERM, stop)
     started = time.time()
     try:
-        er = engine.run(job_dir, args["deck"], ranks=int(args["ranks"]), timeout=float(args["timeout"]),
-                        binary=args.get("binary"))
+        er = engine.run(
+            job_dir, args["deck"], ranks=int(args["ranks"]), timeout=float(args["timeout"]), binary=args.get("binary")
+        )
     except KeyboardInterrupt:
         return 143
     data = er.to_dict()

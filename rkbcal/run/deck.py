@@ -9,9 +9,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 import jinja2
 import numpy as np
@@ -19,8 +19,8 @@ import numpy as np
 from .. import rolling
 from ..case import Case
 from ..errors import InputError
-from .geometry import Box, layout
 from ..limits import MAX_ENGINE_STEPS, check_seed
+from .geometry import Box, layout
 
 TEMPLATE_DIR = Path(__file__).resolve().parents[2] / "templates"
 if not TEMPLATE_DIR.is_dir():  # installed without the source tree
@@ -109,7 +109,7 @@ def seed_primes(seed: int, count: int = 3) -> tuple[int, ...]:
     while True:
         sieve = np.ones(limit + 1, dtype=bool)
         sieve[:2] = False
-        for i in range(2, int(limit ** 0.5) + 1):
+        for i in range(2, int(limit**0.5) + 1):
             if sieve[i]:
                 sieve[i * i :: i] = False
         primes = np.flatnonzero(sieve[10001:]) + 10001
@@ -127,9 +127,13 @@ def deck_params(case: Case, point: Mapping[str, float], seed: int) -> DeckParams
     def steps(seconds: float) -> int:
         n = seconds / dt if dt > 0 else math.inf
         if not n <= MAX_ENGINE_STEPS:  # a tiny sphere or density makes a tiny Rayleigh time
-            raise InputError(f"{seconds:g} s of simulated time is {n:.3g} time steps of {dt:.3g} s; allowed: at most "
-                             f"{MAX_ENGINE_STEPS:g} steps (a larger time step: larger spheres, denser or softer beans, "
-                             f"or numerics.timestep_fraction)", file=case.path, field="numerics.timestep_fraction")
+            raise InputError(
+                f"{seconds:g} s of simulated time is {n:.3g} time steps of {dt:.3g} s; allowed: at most "
+                f"{MAX_ENGINE_STEPS:g} steps (a larger time step: larger spheres, denser or softer beans, "
+                f"or numerics.timestep_fraction)",
+                file=case.path,
+                field="numerics.timestep_fraction",
+            )
         return max(1, int(round(n)))
 
     check = steps(proc.check_interval)

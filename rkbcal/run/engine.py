@@ -20,8 +20,8 @@ import signal
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 from pathlib import Path
 
 import psutil
@@ -53,7 +53,9 @@ def find_liggghts(binary: str | None = None) -> str:
         raise InputError(
             f"LIGGGHTS engine not found at {env!r}: {ENV_BINARY}={env!r} is not an executable file; "
             f"allowed: the path of an executable liggghts, or unset {ENV_BINARY} to use {DEFAULT_BINARY} "
-            f"or liggghts on PATH", field=ENV_BINARY)
+            f"or liggghts on PATH",
+            field=ENV_BINARY,
+        )
     candidates = [binary] if binary else [DEFAULT_BINARY, shutil.which("liggghts")]
     for cand in candidates:
         if cand and os.path.isfile(cand) and os.access(cand, os.X_OK):
@@ -61,14 +63,18 @@ def find_liggghts(binary: str | None = None) -> str:
     wanted = binary or DEFAULT_BINARY
     raise InputError(
         f"LIGGGHTS engine not found at {wanted!r}; allowed: an executable liggghts "
-        f"(apt-get install -y liggghts, or set {ENV_BINARY})", field="engine")
+        f"(apt-get install -y liggghts, or set {ENV_BINARY})",
+        field="engine",
+    )
 
 
 def find_mpirun() -> str:
     path = shutil.which("mpirun")
     if not path:
-        raise InputError("mpirun not found; allowed: Open MPI's mpirun on PATH (apt-get install -y openmpi-bin)",
-                         field="run.mpi_ranks")
+        raise InputError(
+            "mpirun not found; allowed: Open MPI's mpirun on PATH (apt-get install -y openmpi-bin)",
+            field="run.mpi_ranks",
+        )
     return path
 
 
@@ -97,23 +103,36 @@ class EngineRun:
     cpu_time: float | None = None  # s, user + system of the run's process tree (wait4), None if unknown
 
     def to_dict(self) -> dict:
-        return {"returncode": self.returncode, "timed_out": self.timed_out, "wall_time": self.wall_time,
-                "cpu_time": self.cpu_time,
-                "peak_memory_mb": self.peak_memory_mb, "peak_memory_total_mb": self.peak_memory_total_mb,
-                "argv": list(self.argv), "note": self.note, "host": self.host or socket.gethostname(),
-                "backend_job_id": self.backend_job_id}
+        return {
+            "returncode": self.returncode,
+            "timed_out": self.timed_out,
+            "wall_time": self.wall_time,
+            "cpu_time": self.cpu_time,
+            "peak_memory_mb": self.peak_memory_mb,
+            "peak_memory_total_mb": self.peak_memory_total_mb,
+            "argv": list(self.argv),
+            "note": self.note,
+            "host": self.host or socket.gethostname(),
+            "backend_job_id": self.backend_job_id,
+        }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "EngineRun":
+    def from_dict(cls, d: dict) -> EngineRun:
         def num(v):
             return float("nan") if v is None else float(v)
 
-        return cls(returncode=d.get("returncode"), timed_out=bool(d.get("timed_out")),
-                   wall_time=num(d.get("wall_time")), peak_memory_mb=num(d.get("peak_memory_mb")),
-                   peak_memory_total_mb=num(d.get("peak_memory_total_mb")), argv=tuple(d.get("argv") or ()),
-                   note=str(d.get("note") or ""), host=str(d.get("host") or ""),
-                   backend_job_id=d.get("backend_job_id"),
-                   cpu_time=None if d.get("cpu_time") is None else float(d["cpu_time"]))
+        return cls(
+            returncode=d.get("returncode"),
+            timed_out=bool(d.get("timed_out")),
+            wall_time=num(d.get("wall_time")),
+            peak_memory_mb=num(d.get("peak_memory_mb")),
+            peak_memory_total_mb=num(d.get("peak_memory_total_mb")),
+            argv=tuple(d.get("argv") or ()),
+            note=str(d.get("note") or ""),
+            host=str(d.get("host") or ""),
+            backend_job_id=d.get("backend_job_id"),
+            cpu_time=None if d.get("cpu_time") is None else float(d["cpu_time"]),
+        )
 
 
 def _terminate(pid: int, grace: float = 5.0):
@@ -223,8 +242,15 @@ def sys_is_linux() -> bool:
     return sys.platform.startswith("linux")
 
 
-def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600.0,
-        binary: str | None = None, stop: Stop | None = None) -> EngineRun:
+def run(
+    job_dir: str | Path,
+    deck: str,
+    *,
+    ranks: int = 1,
+    timeout: float = 3600.0,
+    binary: str | None = None,
+    stop: Stop | None = None,
+) -> EngineRun:
     """Run LIGGGHTS on `deck` inside `job_dir`; never raises for a failed run.
 
     Raises Interrupted when `stop` was set while it ran (or before it started)."""
@@ -239,8 +265,14 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
         raise Interrupted("the driver is stopping")
     start = time.monotonic()
     with open(job_dir / STDOUT_NAME, "wb") as out:
-        proc = subprocess.Popen(_pdeathsig_prefix() + argv, cwd=job_dir, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+        proc = subprocess.Popen(
+            _pdeathsig_prefix() + argv,
+            cwd=job_dir,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         stop._started(proc.pid)
         timed_out = False
         status = None
@@ -276,11 +308,20 @@ def run(job_dir: str | Path, deck: str, *, ranks: int = 1, timeout: float = 3600
         raise Interrupted(f"run stopped by the driver (exit code {proc.returncode})")
     # wait4 counts the leader and every descendant it reaped (mpirun reaps its ranks)
     cpu = round(rusage.ru_utime + rusage.ru_stime, 3) if rusage is not None else None
-    return EngineRun(proc.returncode, timed_out, wall, memory.peak_mb, memory.total_mb, tuple(argv),
-                     host=socket.gethostname(), cpu_time=cpu)
+    return EngineRun(
+        proc.returncode,
+        timed_out,
+        wall,
+        memory.peak_mb,
+        memory.total_mb,
+        tuple(argv),
+        host=socket.gethostname(),
+        cpu_time=cpu,
+    )
 
 
 # --------------------------------------------------------------------------- orphans
+
 
 def _boot_id() -> str:
     # psutil has boot_time() but not the kernel's boot id; the id cannot collide across reboots
@@ -311,8 +352,16 @@ def _start_ticks(pid: int) -> int | None:
 def write_pid_record(path: str | Path, pgid: int) -> None:
     from ..util import atomic_write_json
 
-    atomic_write_json(path, {"pgid": pgid, "host": socket.gethostname(), "boot_id": _boot_id(),
-                             "create_time": _create_time(pgid), "driver_pid": os.getpid()})
+    atomic_write_json(
+        path,
+        {
+            "pgid": pgid,
+            "host": socket.gethostname(),
+            "boot_id": _boot_id(),
+            "create_time": _create_time(pgid),
+            "driver_pid": os.getpid(),
+        },
+    )
 
 
 def kill_recorded(path: str | Path) -> str:
@@ -463,8 +512,13 @@ def parse_log(text: str) -> LogInfo:
         except ValueError:
             markers[key] = value
     errors = tuple(line.strip() for line in text.splitlines() if line.startswith("ERROR"))
-    return LogInfo(version=version_of(text), errors=errors, warnings=text.count("WARNING"), markers=markers,
-                   rayleigh_fraction_max=_rayleigh_fraction(text))
+    return LogInfo(
+        version=version_of(text),
+        errors=errors,
+        warnings=text.count("WARNING"),
+        markers=markers,
+        rayleigh_fraction_max=_rayleigh_fraction(text),
+    )
 
 
 def _rayleigh_fraction(text: str) -> float:
@@ -505,6 +559,12 @@ def engine_version(binary: str | None = None) -> str:
     exe = find_liggghts(binary)
     with tempfile.TemporaryDirectory() as tmp:
         Path(tmp, "in.empty").write_text("")
-        out = subprocess.run([exe, "-in", "in.empty", "-log", "none"], cwd=tmp, capture_output=True, text=True,
-                             timeout=60, stdin=subprocess.DEVNULL)
+        out = subprocess.run(
+            [exe, "-in", "in.empty", "-log", "none"],
+            cwd=tmp,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            stdin=subprocess.DEVNULL,
+        )
     return version_of(out.stdout + out.stderr)

@@ -117,8 +117,9 @@ def cylinder_stl(case: Case) -> str:
     g = case.geometry
     if g.cylinder_mesh is not None:
         return stl_text("cylinder", g.cylinder_mesh.triangles)
-    return stl_text("cylinder", cylinder_triangles(g.cylinder_diameter, g.cylinder_height,
-                                                   g.wall_segments, g.wall_rings))
+    return stl_text(
+        "cylinder", cylinder_triangles(g.cylinder_diameter, g.cylinder_height, g.wall_segments, g.wall_rings)
+    )
 
 
 def floor_stl(case: Case) -> str:

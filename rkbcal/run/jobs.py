@@ -15,16 +15,17 @@ import shutil
 import socket
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from .. import __version__, limits
-from . import deck, engine, geometry
-from .engine import ENGINE_RECORD
 from ..case import Case
 from ..errors import InputError
 from ..util import atomic_write_json
+from . import deck, engine, geometry
+from .engine import ENGINE_RECORD
 
 DECK_NAME = "in.rcm"
 RESULT_NAME = "result.json"
@@ -49,8 +50,11 @@ def job_spec(case: Case, point: Mapping[str, float], seed: int, ranks: int | Non
     ranks = int(ranks or case.run.mpi_ranks)
     full = case.point(point)
     dp = deck.deck_params(case, full, seed)
-    files = {DECK_NAME: deck.render_deck(dp), deck.CYLINDER_FILE: geometry.cylinder_stl(case),
-             deck.CLUMP_FILE: geometry.clump_text(case)}
+    files = {
+        DECK_NAME: deck.render_deck(dp),
+        deck.CYLINDER_FILE: geometry.cylinder_stl(case),
+        deck.CLUMP_FILE: geometry.clump_text(case),
+    }
     if case.geometry.floor == "mesh":
         files[deck.FLOOR_FILE] = geometry.floor_stl(case)
     digest = hashlib.sha256()
@@ -109,9 +113,20 @@ def _read_result(path: Path) -> tuple[dict | None, str]:
     return data, ""
 
 
-def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Path, *,
-            ranks: int | None = None, timeout: float | None = None, binary: str | None = None,
-            retry_failed: bool = False, backend=None, stop: engine.Stop | None = None, log=None) -> dict:
+def run_job(
+    case: Case,
+    point: Mapping[str, float],
+    seed: int,
+    workdir: str | Path,
+    *,
+    ranks: int | None = None,
+    timeout: float | None = None,
+    binary: str | None = None,
+    retry_failed: bool = False,
+    backend=None,
+    stop: engine.Stop | None = None,
+    log=None,
+) -> dict:
     """Run one RCM simulation unless its job directory already holds a result.
 
     ``backend``: a :class:`rkbcal.run.backends.Backend`, "local" or "slurm" (None: local).
@@ -157,8 +172,14 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
         record(adopted)
         return adopted
     exe = engine.find_liggghts(binary)  # a missing engine is bad input, not a failed run
-    run_timeout = limits.check_float(timeout or case.run.timeout, limits.MIN_TIMEOUT, limits.MAX_TIMEOUT,
-                                     field="--timeout", what="a wall-clock limit", unit=" s")
+    run_timeout = limits.check_float(
+        timeout or case.run.timeout,
+        limits.MIN_TIMEOUT,
+        limits.MAX_TIMEOUT,
+        field="--timeout",
+        what="a wall-clock limit",
+        unit=" s",
+    )
     be.prepare(ranks=spec.params["mpi_ranks"], timeout=run_timeout)
 
     # run in a private scratch dir and rename it into place: a job dir that exists
@@ -175,8 +196,13 @@ def run_job(case: Case, point: Mapping[str, float], seed: int, workdir: str | Pa
         _prefetch_analysis()
         er = be.run(scratch, DECK_NAME, ranks=spec.params["mpi_ranks"], timeout=run_timeout, binary=exe, stop=stop)
         # the limit and the engine go into the record: a timeout or failure is final only for them
-        run_info = {**er.to_dict(), "started_at": started, "backend": be.name, "run_timeout": run_timeout,
-                    **_engine_identity(exe)}
+        run_info = {
+            **er.to_dict(),
+            "started_at": started,
+            "backend": be.name,
+            "run_timeout": run_timeout,
+            **_engine_identity(exe),
+        }
         atomic_write_json(scratch / ENGINE_RECORD, run_info)
     except BaseException:  # stopped or refused before the engine finished: nothing worth keeping
         if not (scratch / ENGINE_RECORD).is_file():
@@ -199,14 +225,15 @@ def _prefetch_analysis() -> None:
     def load():
         try:
             from .. import pile  # noqa: F401
-        except Exception:  # analyse() imports it again and reports any error there
+        except Exception:  # noqa: BLE001 -- analyse() imports it again and reports any error there
             pass
 
     threading.Thread(target=load, name="rkbcal-prefetch", daemon=True).start()
 
 
-def _record(scratch: Path, final: Path, case: Case, spec: JobSpec, er: engine.EngineRun, run_info: dict, *,
-            note: str = "") -> dict:
+def _record(
+    scratch: Path, final: Path, case: Case, spec: JobSpec, er: engine.EngineRun, run_info: dict, *, note: str = ""
+) -> dict:
     """Analyse a finished scratch dir, write its result.json and rename it into place.
 
     ``run_info``: the data of its engine.json (started_at, backend, run_timeout, engine_binary)."""
@@ -218,16 +245,29 @@ def _record(scratch: Path, final: Path, case: Case, spec: JobSpec, er: engine.En
     return result
 
 
-def _result_record(path: Path, case: Case, spec: JobSpec, er: engine.EngineRun, run_info: dict,
-                   finished: float) -> dict:
+def _result_record(
+    path: Path, case: Case, spec: JobSpec, er: engine.EngineRun, run_info: dict, finished: float
+) -> dict:
     """result.json data of a finished run: analyse() plus what identifies the job and the run."""
     result = analyse(path, case, er)
-    result.update({"job_id": spec.job_id, "seed": int(spec.params["seed"]), "mpi_ranks": spec.params["mpi_ranks"],
-                   "point": spec.params["point"], "started_at": float(run_info.get("started_at") or finished),
-                   "finished_at": finished, "host": er.host or socket.gethostname(), "argv": list(er.argv),
-                   "backend": str(run_info.get("backend") or "local"), "backend_job_id": er.backend_job_id,
-                   "run_timeout": run_info.get("run_timeout"), "engine_binary": run_info.get("engine_binary"),
-                   "engine_stamp": run_info.get("engine_stamp"), "estimator_version": _estimator_version()})
+    result.update(
+        {
+            "job_id": spec.job_id,
+            "seed": int(spec.params["seed"]),
+            "mpi_ranks": spec.params["mpi_ranks"],
+            "point": spec.params["point"],
+            "started_at": float(run_info.get("started_at") or finished),
+            "finished_at": finished,
+            "host": er.host or socket.gethostname(),
+            "argv": list(er.argv),
+            "backend": str(run_info.get("backend") or "local"),
+            "backend_job_id": er.backend_job_id,
+            "run_timeout": run_info.get("run_timeout"),
+            "engine_binary": run_info.get("engine_binary"),
+            "engine_stamp": run_info.get("engine_stamp"),
+            "estimator_version": _estimator_version(),
+        }
+    )
     return result
 
 
@@ -260,9 +300,12 @@ def _swap_into_place(scratch: Path, final: Path, job_id: str) -> None:
             raise
     except OSError as exc:
         old = f"the previous job dir is at {aside}" if moved else "the previous job dir (if any) is kept"
-        raise InputError(f"job {job_id}: cannot move the new run {scratch.name} into place ({exc.strerror or exc}); "
-                         f"{old}, the new run is kept in {scratch}; allowed: fix the file system "
-                         f"(space, permissions) and run again", file=str(final)) from None
+        raise InputError(
+            f"job {job_id}: cannot move the new run {scratch.name} into place ({exc.strerror or exc}); "
+            f"{old}, the new run is kept in {scratch}; allowed: fix the file system "
+            f"(space, permissions) and run again",
+            file=str(final),
+        ) from None
     if moved:
         shutil.rmtree(aside, ignore_errors=True)  # the new job is in place: the old one is garbage
 
@@ -313,8 +356,10 @@ def _retry_reason(result: dict, retry_failed: bool, timeout: float | None, binar
             now = _engine_identity(engine.find_liggghts(binary))
         except InputError:
             return None  # no engine to rerun it with: the record is still the best answer
-        if result["engine_binary"] != now["engine_binary"] or \
-                result.get("engine_stamp") not in (None, now["engine_stamp"]):
+        if result["engine_binary"] != now["engine_binary"] or result.get("engine_stamp") not in (
+            None,
+            now["engine_stamp"],
+        ):
             return "another engine"
     return None
 
@@ -377,8 +422,10 @@ def _reanalyse(case: Case, spec: JobSpec, final: Path, previous: dict | None = N
     result["reanalysed_at"] = time.time()
     old = previous  # the record already read by run_job (None: it was unreadable)
     if old is not None and old.get("estimator_version") != result["estimator_version"]:
-        result["previous_estimate"] = {k: old.get(k) for k in ("estimator_version", "status", "repose_angle",
-                                                                "repose_angle_left", "repose_angle_right")}
+        result["previous_estimate"] = {
+            k: old.get(k)
+            for k in ("estimator_version", "status", "repose_angle", "repose_angle_left", "repose_angle_right")
+        }
     atomic_write_json(final / RESULT_NAME, result)
     return result, ""
 
@@ -474,21 +521,38 @@ def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
         res["beans_lost"] = res["beans_inserted"] - beans
     try:
         angle = pile.repose_angle(atoms, floor_z=0.0)
-        res.update({"repose_angle": angle.mean, "repose_angle_left": angle.left, "repose_angle_right": angle.right,
-                    "repose_angle_std": angle.std, "repose_angle_radial": angle.radial, "fit_r2": angle.r2,
-                    "repose_angle_quality": angle.quality, "pile": angle.to_dict()})
+        res.update(
+            {
+                "repose_angle": angle.mean,
+                "repose_angle_left": angle.left,
+                "repose_angle_right": angle.right,
+                "repose_angle_std": angle.std,
+                "repose_angle_radial": angle.radial,
+                "fit_r2": angle.r2,
+                "repose_angle_quality": angle.quality,
+                "pile": angle.to_dict(),
+            }
+        )
     except InputError as exc:
         return fail("bad_dump", f"no repose angle: {exc}")
     if (res["beans_inserted"] or 0) < case.process.bean_count:
         return fail("short_insertion", f"only {res['beans_inserted']} of {case.process.bean_count} beans inserted")
     if (res["beans_lost"] or 0) > LOST_TOLERANCE * case.process.bean_count:
-        return fail("lost_beans", f"{res['beans_lost']} of {res['beans_inserted']} beans left the simulation box "
-                                  f"(more than {100 * LOST_TOLERANCE:g} %): the pile is incomplete")
-    if (res["cylinder_gap"] is not None and res["cylinder_gap"] < 0
-            and case.process.measurement_moment is not None):
-        return fail("not_settled", f"the cylinder had not cleared the pile at the measurement moment "
-                                   f"{case.process.measurement_moment} s (gap {res['cylinder_gap']:.4f} m)")
+        return fail(
+            "lost_beans",
+            f"{res['beans_lost']} of {res['beans_inserted']} beans left the simulation box "
+            f"(more than {100 * LOST_TOLERANCE:g} %): the pile is incomplete",
+        )
+    if res["cylinder_gap"] is not None and res["cylinder_gap"] < 0 and case.process.measurement_moment is not None:
+        return fail(
+            "not_settled",
+            f"the cylinder had not cleared the pile at the measurement moment "
+            f"{case.process.measurement_moment} s (gap {res['cylinder_gap']:.4f} m)",
+        )
     if m.get("stop_reason") == "max_time":
-        return fail("not_settled", f"kinetic energy {m.get('ke_total')} J not below "
-                                   f"{case.process.ke_threshold} J by max_time {case.process.max_time} s")
+        return fail(
+            "not_settled",
+            f"kinetic energy {m.get('ke_total')} J not below "
+            f"{case.process.ke_threshold} J by max_time {case.process.max_time} s",
+        )
     return res

@@ -18,8 +18,6 @@ the recorded host says which machine holds W.
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import fcntl
 import json
 import os
@@ -27,10 +25,11 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from types import MappingProxyType
 
 from ..errors import InputError
 from ..util import ensure_dir
@@ -79,8 +78,13 @@ def check_workdir(workdir: str | Path) -> Path:
     w = Path(workdir)
     if not w.exists():
         anc = first_existing(w)
-        problem = (f"{anc} is a file, not a directory" if not anc.is_dir()
-                   else f"{anc} is not writable" if not os.access(anc, os.W_OK | os.X_OK) else None)
+        problem = (
+            f"{anc} is a file, not a directory"
+            if not anc.is_dir()
+            else f"{anc} is not writable"
+            if not os.access(anc, os.W_OK | os.X_OK)
+            else None
+        )
         if problem:
             raise InputError(f"{problem}; allowed: {WORKDIR_HINT}", file=str(w), field="workdir")
         return w
@@ -93,8 +97,12 @@ def check_workdir(workdir: str | Path) -> Path:
         ok = p.is_file() if kind == "file" else p.is_dir()
         if not ok:
             other = "a directory" if kind == "file" else "a file" if p.exists() else "a broken link"
-            raise InputError(f"is {other}, not a {kind}; allowed: a work directory whose {name} is a {kind} "
-                             f"(remove it), or another --workdir", file=str(p), field="workdir")
+            raise InputError(
+                f"is {other}, not a {kind}; allowed: a work directory whose {name} is a {kind} "
+                f"(remove it), or another --workdir",
+                file=str(p),
+                field="workdir",
+            )
     if not os.access(w, os.W_OK | os.X_OK):
         raise InputError(f"is not writable; allowed: {WORKDIR_HINT}", file=str(w), field="workdir")
     return w
@@ -109,8 +117,7 @@ class WorkdirLock:
     """W's lock, re-entrant through this object: :meth:`held` nests, the outermost hold takes
     the flock (and runs ``on_first``), the last release drops it."""
 
-    def __init__(self, workdir: str | Path, what: str = "rkbcal",
-                 on_first: Callable[[Path], object] | None = None):
+    def __init__(self, workdir: str | Path, what: str = "rkbcal", on_first: Callable[[Path], object] | None = None):
         self.workdir = Path(workdir)
         self.what = what
         self.on_first = on_first
@@ -151,23 +158,24 @@ class WorkdirLock:
         try:
             fd = os.open(w / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         except OSError as exc:
-            raise InputError(f"cannot create the lock file: {exc.strerror or exc}; allowed: {WORKDIR_HINT}",
-                             file=str(w / LOCK_NAME), field="workdir") from None
+            raise InputError(
+                f"cannot create the lock file: {exc.strerror or exc}; allowed: {WORKDIR_HINT}",
+                file=str(w / LOCK_NAME),
+                field="workdir",
+            ) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             os.close(fd)
             raise _busy(w) from None
-        info = {"pid": os.getpid(), "host": socket.gethostname(), "command": what, "since": _stamp(),
-                "argv": sys.argv}
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "command": what, "since": _stamp(), "argv": sys.argv}
         os.ftruncate(fd, 0)
         os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
         return fd
 
 
 @contextmanager
-def hold(workdir: str | Path, what: str = "rkbcal",
-         on_first: Callable[[Path], object] | None = None) -> Iterator[Path]:
+def hold(workdir: str | Path, what: str = "rkbcal", on_first: Callable[[Path], object] | None = None) -> Iterator[Path]:
     """Hold W's lock for the block (a one-off :class:`WorkdirLock`); InputError if another has it."""
     with WorkdirLock(workdir, what, on_first).held() as w:
         yield w
@@ -175,13 +183,19 @@ def hold(workdir: str | Path, what: str = "rkbcal",
 
 def _busy(w: Path) -> InputError:
     h = holder(w) or {}
-    who = f"`{h.get('command', 'rkbcal')}` (pid {h.get('pid', '?')} on host {h.get('host', '?')}, " \
-          f"since {h.get('since', '?')})"
-    return InputError(f"the work directory is in use by {who}; allowed: wait for it to finish, stop it, "
-                      f"or use another --workdir", file=str(w), field="workdir")
+    who = (
+        f"`{h.get('command', 'rkbcal')}` (pid {h.get('pid', '?')} on host {h.get('host', '?')}, "
+        f"since {h.get('since', '?')})"
+    )
+    return InputError(
+        f"the work directory is in use by {who}; allowed: wait for it to finish, stop it, or use another --workdir",
+        file=str(w),
+        field="workdir",
+    )
 
 
 # --------------------------------------------------------------------------- stage log
+
 
 @dataclass
 class Session:
@@ -215,8 +229,7 @@ class Session:
         wall_s = f" wall {wall:.1f} s" if isinstance(wall, (int, float)) else ""
         backend = result.get("backend") or "local"
         extra = f" {backend} {result['backend_job_id']}" if result.get("backend_job_id") else ""
-        line = (f"run job {result.get('job_id')} seed {result.get('seed')} {status} {shown}{wall_s} "
-                f"({how}{extra})")
+        line = f"run job {result.get('job_id')} seed {result.get('seed')} {status} {shown}{wall_s} ({how}{extra})"
         if status != "ok" and result.get("message"):
             line += f": {result['message']}"
         self.write(line)
@@ -241,11 +254,17 @@ def session(wlock: WorkdirLock, stage: str, *, what: str | None = None, detail: 
     """W's lock (held through `wlock` for the block) plus ``W/<stage>/stage.log``: a start line,
     the run lines (:meth:`Session.record`), an end line with the outcome and the counts."""
     with wlock.held(what or f"rkbcal {stage}") as w:
-        ensure_dir(w / stage, field="workdir", hint=f"a work directory whose {stage} is a folder (remove the file), "
-                                                    f"or another --workdir")
+        ensure_dir(
+            w / stage,
+            field="workdir",
+            hint=f"a work directory whose {stage} is a folder (remove the file), or another --workdir",
+        )
         s = Session(w, stage, w / stage / LOG_NAME)
-        s.write(f"start {stage} pid {os.getpid()} host {socket.gethostname()}"
-                + (f" {detail}" if detail else "") + f" argv {' '.join(sys.argv)}")
+        s.write(
+            f"start {stage} pid {os.getpid()} host {socket.gethostname()}"
+            + (f" {detail}" if detail else "")
+            + f" argv {' '.join(sys.argv)}"
+        )
         outcome = "ok"
         try:
             yield s
@@ -257,5 +276,7 @@ def session(wlock: WorkdirLock, stage: str, *, what: str | None = None, detail: 
             raise
         finally:
             c = s.counts
-            s.write(f"end {stage} {outcome}: {c['runs']} runs ({c['new']} new, {c['cached']} cached, "
-                    f"{c['failed']} failed) in {time.time() - s.started:.1f} s")
+            s.write(
+                f"end {stage} {outcome}: {c['runs']} runs ({c['new']} new, {c['cached']} cached, "
+                f"{c['failed']} failed) in {time.time() - s.started:.1f} s"
+            )

@@ -54,8 +54,12 @@ def save_records(workdir: str | os.PathLike, dest: str | os.PathLike) -> dict:
         counts["jobs"] += 1
     for stage in sorted(p for p in w.iterdir() if p.is_dir() and p.name != "jobs" and not p.name.startswith(".")):
         for f in sorted(stage.rglob("*")):
-            if f.is_file() and f.suffix in STAGE_SUFFIXES and f.stat().st_size <= MAX_STAGE_FILE \
-                    and not any(part.startswith(".") for part in f.relative_to(w).parts):
+            if (
+                f.is_file()
+                and f.suffix in STAGE_SUFFIXES
+                and f.stat().st_size <= MAX_STAGE_FILE
+                and not any(part.startswith(".") for part in f.relative_to(w).parts)
+            ):
                 target = tmp / f.relative_to(w)
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(f, target)
@@ -87,10 +91,16 @@ def restore_records(src: str | os.PathLike, workdir: str | os.PathLike) -> dict:
     (the jobs would belong to another case). Each job moves in whole (copied beside, then renamed).
     Returns counts, with ``stale``: restored jobs measured by another estimator version."""
     src, w = check_source(src), Path(workdir)
-    if (src / CASE_NAME).is_file() and (w / CASE_NAME).is_file() and not filecmp.cmp(src / CASE_NAME, w / CASE_NAME,
-                                                                                   shallow=False):
-        raise InputError(f"{w / CASE_NAME}: differs from the saved {src / CASE_NAME}; allowed: a work directory "
-                         "of the same case, or a new one", field="workdir")
+    if (
+        (src / CASE_NAME).is_file()
+        and (w / CASE_NAME).is_file()
+        and not filecmp.cmp(src / CASE_NAME, w / CASE_NAME, shallow=False)
+    ):
+        raise InputError(
+            f"{w / CASE_NAME}: differs from the saved {src / CASE_NAME}; allowed: a work directory "
+            "of the same case, or a new one",
+            field="workdir",
+        )
     (w / "jobs").mkdir(parents=True, exist_ok=True)
     counts = {"jobs": 0, "kept": 0, "stage_files": 0, "stale": 0}
     if (src / CASE_NAME).is_file() and not (w / CASE_NAME).is_file():

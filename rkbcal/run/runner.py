@@ -21,11 +21,12 @@ Nothing here is process-wide: two runners on two work directories do not share s
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 from .. import limits
 from ..case import Case
@@ -58,16 +59,26 @@ class Task:
 class Runner:
     """The execution context of simulations in one work directory (see the module docstring)."""
 
-    def __init__(self, workdir: str | Path, *, backend: backends.Backend | str | None = None,
-                 jobs: int | None = None, ranks: int | None = None, timeout: float | None = None,
-                 retries: int = DEFAULT_RETRIES, retry_failed: bool = False, progress: Progress | None = None):
+    def __init__(
+        self,
+        workdir: str | Path,
+        *,
+        backend: backends.Backend | str | None = None,
+        jobs: int | None = None,
+        ranks: int | None = None,
+        timeout: float | None = None,
+        retries: int = DEFAULT_RETRIES,
+        retry_failed: bool = False,
+        progress: Progress | None = None,
+    ):
         self.workdir = Path(workdir)
         self.backend = backends.resolve(backend)
         self.jobs = None if jobs is None else check_int(jobs, 1, limits.MAX_JOBS, field="--jobs")
         self.ranks = None if ranks is None else check_int(ranks, 1, limits.MAX_MPI_RANKS, field="--mpi")
         if timeout is not None:
-            timeout = limits.check_float(timeout, limits.MIN_TIMEOUT, limits.MAX_TIMEOUT, field="--timeout",
-                                         what="a wall-clock limit", unit=" s")
+            timeout = limits.check_float(
+                timeout, limits.MIN_TIMEOUT, limits.MAX_TIMEOUT, field="--timeout", what="a wall-clock limit", unit=" s"
+            )
         self.timeout = timeout
         self.retries = check_int(retries, 0, MAX_RETRIES, field="--retries")
         self.retry_failed = bool(retry_failed)
@@ -80,8 +91,12 @@ class Runner:
     def describe(self) -> str:
         """What goes into the start line of a stage log: backend, jobs, ranks, retries."""
         jobs_s = f" jobs {self.jobs}" if self.jobs is not None else ""
-        return (f"backend {self.backend.describe()}{jobs_s}" + (f" mpi {self.ranks}" if self.ranks else "")
-                + f" retries {self.retries}" + (" retry-failed" if self.retry_failed else ""))
+        return (
+            f"backend {self.backend.describe()}{jobs_s}"
+            + (f" mpi {self.ranks}" if self.ranks else "")
+            + f" retries {self.retries}"
+            + (" retry-failed" if self.retry_failed else "")
+        )
 
     def counts(self) -> dict:
         """Runs running and queued now, for a progress display."""
@@ -101,8 +116,7 @@ class Runner:
             with self._lock.held(what or f"rkbcal {stage}"):
                 yield self._sessions[-1]
             return
-        with lock.session(self._lock, stage, what=what,
-                          detail=self.describe() if detail is None else detail) as s:
+        with lock.session(self._lock, stage, what=what, detail=self.describe() if detail is None else detail) as s:
             self._sessions.append(s)
             try:
                 yield s
@@ -119,8 +133,9 @@ class Runner:
         """Stop every run in flight and start no new one (Ctrl-C, SIGTERM)."""
         self.stop.set()
 
-    def run(self, tasks: Sequence[Task], *, stage: str, retries: int | None = None,
-            progress: Progress | None = None) -> list[dict]:
+    def run(
+        self, tasks: Sequence[Task], *, stage: str, retries: int | None = None, progress: Progress | None = None
+    ) -> list[dict]:
         """Run every task with exactly its seed, at most :meth:`workers` at a time. Finished jobs
         come back from their directories at once; the engine is looked up only if some job has
         no result yet.
@@ -139,25 +154,43 @@ class Runner:
         try:
             check_seed(top)
         except InputError:
-            raise InputError(f"{len(tasks)} runs with {n_retries} retries would need seeds up to {top}; allowed: "
-                             f"seeds <= {limits.MAX_SEED}: fewer repeats, centre points or retries",
-                             field="--repeats") from None
+            raise InputError(
+                f"{len(tasks)} runs with {n_retries} retries would need seeds up to {top}; allowed: "
+                f"seeds <= {limits.MAX_SEED}: fewer repeats, centre points or retries",
+                field="--repeats",
+            ) from None
         with self.session(stage) as log:
-            pending = [t for t in tasks if jobs.load_result(jobs.job_dir(
-                self.workdir, jobs.job_spec(t.case, t.point, t.seed, self.ranks).job_id)) is None]
+            pending = [
+                t
+                for t in tasks
+                if jobs.load_result(
+                    jobs.job_dir(self.workdir, jobs.job_spec(t.case, t.point, t.seed, self.ranks).job_id)
+                )
+                is None
+            ]
             if pending:
                 engine.find_liggghts()  # fail fast, before any job directory is made
                 case0 = pending[0].case
-                self.backend.prepare(ranks=int(self.ranks or case0.run.mpi_ranks),
-                                     timeout=float(self.timeout or case0.run.timeout))
+                self.backend.prepare(
+                    ranks=int(self.ranks or case0.run.mpi_ranks), timeout=float(self.timeout or case0.run.timeout)
+                )
             if not self.stop.active():
                 self.stop.clear()  # a new batch: re-arm after an earlier interrupted one
 
             def one(i: int, attempt: int) -> dict:
                 t = tasks[i]
-                return jobs.run_job(t.case, t.point, retry_seed(t.seed, attempt), self.workdir, ranks=self.ranks,
-                                    timeout=self.timeout, backend=self.backend, retry_failed=self.retry_failed,
-                                    stop=self.stop, log=log)
+                return jobs.run_job(
+                    t.case,
+                    t.point,
+                    retry_seed(t.seed, attempt),
+                    self.workdir,
+                    ranks=self.ranks,
+                    timeout=self.timeout,
+                    backend=self.backend,
+                    retry_failed=self.retry_failed,
+                    stop=self.stop,
+                    log=log,
+                )
 
             results: list[dict | None] = [None] * len(tasks)
             attempts = [0] * len(tasks)
@@ -196,8 +229,9 @@ class Runner:
             pool.shutdown(wait=True)
         return [r for r in results if r is not None]
 
-    def run_points(self, case: Case, design: pd.DataFrame, *, stage: str, repeats: int | None = None,
-                   retries: int | None = None) -> pd.DataFrame:
+    def run_points(
+        self, case: Case, design: pd.DataFrame, *, stage: str, repeats: int | None = None, retries: int | None = None
+    ) -> pd.DataFrame:
         """Run every design point (natural columns by symbol, a ``point`` column) ``repeats`` times
         (None: the case's run.repeats), seeds 0..repeats-1. A setting that occurs several times in
         the design (centre points) gets fresh seeds for each occurrence (repeats..2*repeats-1 for
@@ -248,7 +282,8 @@ def runner_for(workdir: str | Path, runner: Runner | None) -> Runner:
     if runner is None:
         return Runner(workdir)
     if Path(workdir).resolve() != runner.workdir.resolve():
-        raise InputError(f"the runner is for {runner.workdir}, not {workdir}; allowed: a runner of the same "
-                         f"work directory", field="workdir")
+        raise InputError(
+            f"the runner is for {runner.workdir}, not {workdir}; allowed: a runner of the same work directory",
+            field="workdir",
+        )
     return runner
-

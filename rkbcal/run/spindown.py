@@ -56,8 +56,16 @@ class SpinDown:
     expected: float  # m, r_eff of the LIGGGHTS formula
 
 
-def spin_down(workdir: str | Path, *, model: str, radius: float, partner_radius: float | None,
-              mu: float = 0.1, omega0: float = 100.0, binary: str | None = None) -> SpinDown:
+def spin_down(
+    workdir: str | Path,
+    *,
+    model: str,
+    radius: float,
+    partner_radius: float | None,
+    mu: float = 0.1,
+    omega0: float = 100.0,
+    binary: str | None = None,
+) -> SpinDown:
     """Spin a sphere on a frozen sphere (or the floor) and measure its lever arm.
 
     Sliding friction is zero, so the only torque is rolling friction: I dw/dt = -mu F_n R,
@@ -76,25 +84,43 @@ def spin_down(workdir: str | Path, *, model: str, radius: float, partner_radius:
     work.mkdir(parents=True, exist_ok=True)
     wall = partner_radius is None
     if partner_radius is None:  # the wall
-        partner = (f"fix floor all wall/gran model hertz tangential history rolling_friction {model} "
-                   f"primitive type 1 zplane 0.0")
+        partner = (
+            f"fix floor all wall/gran model hertz tangential history rolling_friction {model} "
+            f"primitive type 1 zplane 0.0"
+        )
         z_a = radius
     else:
         partner = f"create_atoms 1 single 0 0 0 units box\nset atom 2 diameter {2 * partner_radius!r} density 1271"
         z_a = radius + partner_radius
-    (work / "in.spin").write_text(SPIN_DECK.format(mu=repr(float(mu)), model=model, z_a=repr(z_a),
-                                                   d_a=repr(2 * radius), partner=partner, settle=50000,
-                                                   omega0=repr(float(omega0)), spin=80000))
+    (work / "in.spin").write_text(
+        SPIN_DECK.format(
+            mu=repr(float(mu)),
+            model=model,
+            z_a=repr(z_a),
+            d_a=repr(2 * radius),
+            partner=partner,
+            settle=50000,
+            omega0=repr(float(omega0)),
+            spin=80000,
+        )
+    )
     exe = engine.find_liggghts(binary)
-    subprocess.run([exe, "-in", "in.spin", "-log", "log.spin", "-echo", "none"], cwd=work, check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, timeout=300)
+    subprocess.run(
+        [exe, "-in", "in.spin", "-log", "log.spin", "-echo", "none"],
+        cwd=work,
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        timeout=300,
+    )
     data = np.loadtxt(work / "omega.dat", comments="#")
     t, w = data[:, 0], data[:, 1]
     t0 = t[0]
     sel = (t > t0 + 0.002) & (t < t0 + 0.06) & (w > 0.05 * omega0)
     alpha = -float(np.polyfit(t[sel], w[sel], 1)[0])
     g = 9.81
-    lever = 0.4 * radius ** 2 * alpha / (mu * g)
+    lever = 0.4 * radius**2 * alpha / (mu * g)
     if partner_radius is None:
         expected, partner_r = radius, 0.0
     else:

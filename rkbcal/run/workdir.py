@@ -8,28 +8,48 @@ from __future__ import annotations
 
 import math
 import shutil
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # pandas costs 0.3 s to import; `rkbcal run` never needs it
     import pandas as pd
 
-from . import engine, jobs, lock
 from ..case import Case, load_case
 from ..errors import InputError
 from ..limits import check_int, check_seed
 from ..util import atomic_write_bytes, atomic_write_text, check_columns_once, csv_header, ensure_dir, shown
+from . import engine, jobs, lock
 
 CASE_NAME = "case.toml"
-RUN_COLUMNS = ("point", "repeat", "seed", "status", "repose_angle", "repose_angle_left", "repose_angle_right",
-               "repose_angle_std", "fit_r2", "repose_angle_quality", "bean_count", "beans_lost", "sim_time", "wall_time",
-               "peak_memory_mb", "job_id", "message")
+RUN_COLUMNS = (
+    "point",
+    "repeat",
+    "seed",
+    "status",
+    "repose_angle",
+    "repose_angle_left",
+    "repose_angle_right",
+    "repose_angle_std",
+    "fit_r2",
+    "repose_angle_quality",
+    "bean_count",
+    "beans_lost",
+    "sim_time",
+    "wall_time",
+    "peak_memory_mb",
+    "job_id",
+    "message",
+)
 
 
 def stage_dir(workdir: str | Path, stage: str) -> Path:
     lock.prepare_workdir(workdir)
-    return ensure_dir(Path(workdir) / stage, field="workdir",
-                      hint=f"a work directory whose {stage} is a folder (remove the file), or another --workdir")
+    return ensure_dir(
+        Path(workdir) / stage,
+        field="workdir",
+        hint=f"a work directory whose {stage} is a folder (remove the file), or another --workdir",
+    )
 
 
 def init_workdir(workdir: str | Path, case_path: str | Path) -> Case:
@@ -56,8 +76,11 @@ def workdir_case(workdir: str | Path, case_path: str | Path | None = None) -> Ca
     if target.is_file():
         return load_case(target)
     if case_path is None:
-        raise InputError(f"no {CASE_NAME} in the work directory; allowed: run the previous stage first, "
-                         f"or pass --case CASE", file=str(workdir), field="case")
+        raise InputError(
+            f"no {CASE_NAME} in the work directory; allowed: run the previous stage first, or pass --case CASE",
+            file=str(workdir),
+            field="case",
+        )
     return init_workdir(workdir, case_path)
 
 
@@ -85,12 +108,16 @@ def read_csv(path: Path, required: Sequence[str] = ()) -> pd.DataFrame:
         why = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise InputError(f"not a readable CSV: {why}", file=str(path)) from None
     if any(issubclass(w.category, pd.errors.ParserWarning) for w in caught):
-        raise InputError(f"rows have more fields than the header's {len(frame.columns)} columns; allowed: one "
-                         f"field per header column", file=str(path))
+        raise InputError(
+            f"rows have more fields than the header's {len(frame.columns)} columns; allowed: one "
+            f"field per header column",
+            file=str(path),
+        )
     for col in required:
         if col not in frame.columns:
-            raise InputError(f"missing column; allowed columns include: {', '.join(required)}",
-                             file=str(path), field=col)
+            raise InputError(
+                f"missing column; allowed columns include: {', '.join(required)}", file=str(path), field=col
+            )
     return frame
 
 
@@ -102,14 +129,38 @@ ROLLING_FACTORS = ("D", "G")  # the coefficients whose meaning depends on the co
 # <S>_coded columns: what the paper's tables (tests/data/paper, tests/data/stages) and the
 # stages' own runs.csv hold; anything else is refused, since a misspelt factor would
 # otherwise be silently taken at the case default
-RESULT_EXTRA_COLUMNS = tuple(dict.fromkeys(("repose_angle", "seed", "point", "repeat", "attempt", "rolling_convention",
-                                            "relative_error_percent", *RUN_COLUMNS)))
+RESULT_EXTRA_COLUMNS = tuple(
+    dict.fromkeys(
+        (
+            "repose_angle",
+            "seed",
+            "point",
+            "repeat",
+            "attempt",
+            "rolling_convention",
+            "relative_error_percent",
+            *RUN_COLUMNS,
+        )
+    )
+)
 MAX_POINT = 10**9
 # the numeric columns of the above that rkbcal does not use (the stages' own runs.csv carries them, the
 # paper's tables carry relative_error_percent; <S>_coded columns are recomputed from the natural values):
 # each cell is empty or a finite number, so that a damaged file is not taken for a good one
-UNUSED_NUMBERS = ("repeat", "attempt", "relative_error_percent", "repose_angle_left", "repose_angle_right",
-                  "repose_angle_std", "fit_r2", "bean_count", "beans_lost", "sim_time", "wall_time", "peak_memory_mb")
+UNUSED_NUMBERS = (
+    "repeat",
+    "attempt",
+    "relative_error_percent",
+    "repose_angle_left",
+    "repose_angle_right",
+    "repose_angle_std",
+    "fit_r2",
+    "bean_count",
+    "beans_lost",
+    "sim_time",
+    "wall_time",
+    "peak_memory_mb",
+)
 
 
 def result_columns(case: Case) -> list[str]:
@@ -121,8 +172,9 @@ def result_columns(case: Case) -> list[str]:
     return out + [c for c in RESULT_EXTRA_COLUMNS if c not in out]
 
 
-def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = None,
-                 convention: str | None = None) -> pd.DataFrame:
+def read_results(
+    path: str | Path, case: Case, symbols: Sequence[str] | None = None, convention: str | None = None
+) -> pd.DataFrame:
     """External results (EDEM runs, the paper's tables): one column per factor named by
     its name or symbol (natural units), `repose_angle` in degrees, optional seed/point.
     Factors not given are taken at the case default. Returns columns by symbol.
@@ -140,15 +192,17 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
 
     path = Path(path)
     if not path.is_file():
-        raise InputError("is a directory, not a results file" if path.is_dir() else "results file not found",
-                         file=str(path))
+        raise InputError(
+            "is a directory, not a results file" if path.is_dir() else "results file not found", file=str(path)
+        )
     raw = read_csv(path, required=("repose_angle",))
     check_columns_once(csv_header(path) or [str(c) for c in raw.columns], str(path))
     allowed = result_columns(case)
     unknown = [str(c) for c in raw.columns if str(c) not in allowed]
     if unknown:
-        raise InputError(f"unknown column {unknown[0]!r}; allowed: {', '.join(allowed)}", file=str(path),
-                         field=unknown[0])
+        raise InputError(
+            f"unknown column {unknown[0]!r}; allowed: {', '.join(allowed)}", file=str(path), field=unknown[0]
+        )
     if raw.empty:
         raise InputError("no data rows below the header; allowed: one row per run", file=str(path))
     _check_convention(raw, path, case, convention)
@@ -159,8 +213,11 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
     given = []
     for f in case.factors:
         if f.symbol in raw.columns and f.name in raw.columns:
-            raise InputError(f"factor {f.symbol} is given twice, as {f.symbol} and as {f.name}; allowed: one column",
-                             file=str(path), field=f.name)
+            raise InputError(
+                f"factor {f.symbol} is given twice, as {f.symbol} and as {f.name}; allowed: one column",
+                file=str(path),
+                field=f.name,
+            )
         col = f.symbol if f.symbol in raw.columns else f.name if f.name in raw.columns else None
         if col is None:
             if symbols and f.symbol in symbols:
@@ -178,8 +235,11 @@ def read_results(path: str | Path, case: Case, symbols: Sequence[str] | None = N
     bad = out.index[(out["repose_angle"] <= 0) | (out["repose_angle"] >= 90)]
     if len(bad):
         i = int(bad[0])
-        raise InputError(f"row {i + 2}: value {shown(out.loc[i, 'repose_angle'])} out of range; allowed: (0, 90) deg",
-                         file=str(path), field="repose_angle")
+        raise InputError(
+            f"row {i + 2}: value {shown(out.loc[i, 'repose_angle'])} out of range; allowed: (0, 90) deg",
+            file=str(path),
+            field="repose_angle",
+        )
     out["seed"] = _integer_column(raw, "seed", path, 0, None, seed=True) if "seed" in raw.columns else 0
     if "point" in raw.columns:
         out["point"] = _integer_column(raw, "point", path, 0, MAX_POINT)
@@ -206,28 +266,43 @@ def _check_convention(raw: pd.DataFrame, path: Path, case: Case, stated: str | N
             raise InputError(f"empty cells; allowed: {allowed} in every row", file=str(path), field=ROLLING_COLUMN)
         bad = sorted(set(values) - set(CONVENTIONS))
         if bad:
-            raise InputError(f"value {bad[0]!r} is not allowed; allowed: {allowed}", file=str(path),
-                             field=ROLLING_COLUMN)
+            raise InputError(
+                f"value {bad[0]!r} is not allowed; allowed: {allowed}", file=str(path), field=ROLLING_COLUMN
+            )
         if len(set(values)) > 1:
-            raise InputError(f"rows mix the {' and '.join(sorted(set(values)))} rolling-friction conventions; "
-                             f"allowed: one convention per file", file=str(path), field=ROLLING_COLUMN)
+            raise InputError(
+                f"rows mix the {' and '.join(sorted(set(values)))} rolling-friction conventions; "
+                f"allowed: one convention per file",
+                file=str(path),
+                field=ROLLING_COLUMN,
+            )
         in_file = values[0]
     if stated is not None and in_file is not None and stated != in_file:
-        raise InputError(f"the file says {in_file!r} but --results-convention says {stated!r}", file=str(path),
-                         field=ROLLING_COLUMN)
+        raise InputError(
+            f"the file says {in_file!r} but --results-convention says {stated!r}", file=str(path), field=ROLLING_COLUMN
+        )
     conv = stated or in_file
-    rolling_cols = [f.symbol for f in case.factors if f.symbol in ROLLING_FACTORS
-                    and (f.symbol in raw.columns or f.name in raw.columns)]
+    rolling_cols = [
+        f.symbol
+        for f in case.factors
+        if f.symbol in ROLLING_FACTORS and (f.symbol in raw.columns or f.name in raw.columns)
+    ]
     if conv is None:
         if rolling_cols:
-            raise InputError(f"the file gives rolling friction ({', '.join(rolling_cols)}) but not what it means; "
-                             f"allowed: a {ROLLING_COLUMN} column or --results-convention ({allowed})",
-                             file=str(path), field=ROLLING_COLUMN)
+            raise InputError(
+                f"the file gives rolling friction ({', '.join(rolling_cols)}) but not what it means; "
+                f"allowed: a {ROLLING_COLUMN} column or --results-convention ({allowed})",
+                file=str(path),
+                field=ROLLING_COLUMN,
+            )
         return case.rolling_convention
     if conv != case.rolling_convention and rolling_cols:
-        raise InputError(f"results in the {conv!r} rolling-friction convention would mix with the case's "
-                         f"{case.rolling_convention!r}; allowed: a case with contact.rolling_convention = {conv!r}",
-                         file=str(path), field=ROLLING_COLUMN)
+        raise InputError(
+            f"results in the {conv!r} rolling-friction convention would mix with the case's "
+            f"{case.rolling_convention!r}; allowed: a case with contact.rolling_convention = {conv!r}",
+            file=str(path),
+            field=ROLLING_COLUMN,
+        )
     return conv
 
 
@@ -261,12 +336,16 @@ def _number_or_empty_column(raw: pd.DataFrame, col: str, path: Path) -> None:
             continue
         if not math.isfinite(values.loc[i]):
             what = "is not finite" if math.isinf(values.loc[i]) else "is not a number"
-            raise InputError(f"row {int(i) + 2}: value {shown(cell)} {what}; allowed: a finite number or an empty cell",
-                             file=str(path), field=str(col))
+            raise InputError(
+                f"row {int(i) + 2}: value {shown(cell)} {what}; allowed: a finite number or an empty cell",
+                file=str(path),
+                field=str(col),
+            )
 
 
-def _integer_column(raw: pd.DataFrame, col: str, path: Path, lo: int, hi: int | None, *,
-                    seed: bool = False) -> pd.Series:
+def _integer_column(
+    raw: pd.DataFrame, col: str, path: Path, lo: int, hi: int | None, *, seed: bool = False
+) -> pd.Series:
     """A column of whole numbers in [lo, hi] (a seed: limits.check_seed); InputError naming the cell."""
     import pandas as pd
 
@@ -280,8 +359,9 @@ def _integer_column(raw: pd.DataFrame, col: str, path: Path, lo: int, hi: int | 
             raise InputError(f"{where}{what}; allowed: a whole number in every row", file=str(path), field=col)
         v = float(v)
         if not v.is_integer():
-            raise InputError(f"{where}value {shown(cell)} is not an integer; allowed: a whole number",
-                             file=str(path), field=col)
+            raise InputError(
+                f"{where}value {shown(cell)} is not an integer; allowed: a whole number", file=str(path), field=col
+            )
         try:
             out.append(check_seed(int(v), field=col) if seed else check_int(int(v), lo, hi, field=col))
         except InputError as exc:
@@ -307,8 +387,13 @@ def retry_note(last: dict, attempt: int, first: dict | None) -> str:
     return f"{note}: {own}" if own else note
 
 
-def pending_jobs(case: Case, points_seeds: Sequence[tuple[Mapping[str, float], int]], workdir: str | Path, *,
-                 ranks: int | None = None) -> int:
+def pending_jobs(
+    case: Case,
+    points_seeds: Sequence[tuple[Mapping[str, float], int]],
+    workdir: str | Path,
+    *,
+    ranks: int | None = None,
+) -> int:
     """How many of (point, seed) have no result.json yet (cached runs need no engine)."""
     n = 0
     for point, seed in points_seeds:
@@ -346,8 +431,11 @@ def relative_error(angle: float, measured: float) -> float:
 
 def measured_angle(case: Case) -> float:
     if math.isnan(case.lab.repose_angle_mean):
-        raise InputError("missing measured repose angle; allowed: lab.repose_angle_mean or lab.repose_angles",
-                         file=case.path, field="lab")
+        raise InputError(
+            "missing measured repose angle; allowed: lab.repose_angle_mean or lab.repose_angles",
+            file=case.path,
+            field="lab",
+        )
     return case.lab.repose_angle_mean
 
 

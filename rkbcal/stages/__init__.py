@@ -10,24 +10,34 @@ Helpers shared by the stages live here.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 
-from ..run import jobs
 from ..case import Case
-from ..stats.designs import Factor, coded_column
 from ..errors import InputError
+from ..run import jobs
 from ..run.workdir import CASE_NAME, ROLLING_COLUMN, RUN_COLUMNS, init_workdir, workdir_case
+from ..stats.designs import Factor, coded_column
+
+__all__ = [
+    "stage_case",
+    "parse_factors",
+    "code_frame",
+    "external_runs",
+    "tidy_natural",
+    "failed_runs",
+    "physical_check",
+    "check_varying",
+    "poor_angle_note",
+]
 
 
-__all__ = ["stage_case", "parse_factors", "code_frame", "external_runs", "tidy_natural", "failed_runs", "physical_check",
-           "check_varying", "poor_angle_note"]
-
-
-def stage_case(workdir: str | Path, case_path: str | Path | None = None, *, first: bool = False) -> tuple[Case, list[str]]:
+def stage_case(
+    workdir: str | Path, case_path: str | Path | None = None, *, first: bool = False
+) -> tuple[Case, list[str]]:
     """The case a stage works on, and notes for the user.
 
     The first stage (``first=True``) copies ``case_path`` into W (replacing a
@@ -41,10 +51,17 @@ def stage_case(workdir: str | Path, case_path: str | Path | None = None, *, firs
         if target.is_file() and Path(case_path).is_file() and target.read_text() != Path(case_path).read_text():
             notes.append(f"{target} replaced by {case_path}; outputs of later stages in W predate it")
         return init_workdir(workdir, case_path), notes
-    if case_path is not None and target.is_file() and Path(case_path).is_file() \
-            and target.read_text() != Path(case_path).read_text():
-        raise InputError(f"the work directory already holds a different {CASE_NAME}; allowed: the same case, "
-                         f"or a fresh --workdir", file=str(case_path), field="case")
+    if (
+        case_path is not None
+        and target.is_file()
+        and Path(case_path).is_file()
+        and target.read_text() != Path(case_path).read_text()
+    ):
+        raise InputError(
+            f"the work directory already holds a different {CASE_NAME}; allowed: the same case, or a fresh --workdir",
+            file=str(case_path),
+            field="case",
+        )
     return workdir_case(workdir, case_path), notes
 
 
@@ -69,8 +86,9 @@ def parse_factors(case: Case, spec: str | Sequence[str] | None) -> list[str] | N
     return [f.symbol for f in case.factors if f.symbol in wanted]
 
 
-def code_frame(frame: pd.DataFrame, factors: Sequence[Factor], levels: Iterable[float] = (),
-               tol: float = 0.0) -> tuple[pd.DataFrame, int]:
+def code_frame(
+    frame: pd.DataFrame, factors: Sequence[Factor], levels: Iterable[float] = (), tol: float = 0.0
+) -> tuple[pd.DataFrame, int]:
     """Add ``<S>_coded`` columns coded with ``factors``; values within ``tol`` of a design
     level are set to it (published tables round natural values). Returns (frame, n snapped)."""
     out = frame.copy()
@@ -114,8 +132,16 @@ def tidy_natural(design: pd.DataFrame, symbols: Sequence[str], digits: int = 12)
 
 def failed_runs(runs: pd.DataFrame) -> list[dict]:
     bad = runs[(runs["status"] != jobs.VALID) | runs["repose_angle"].isna()]
-    return [{"point": int(r.point), "seed": int(r.seed), "status": str(r.status), "job_id": str(r.job_id),
-             "message": str(r.message or "")} for r in bad.itertuples()]
+    return [
+        {
+            "point": int(r.point),
+            "seed": int(r.seed),
+            "status": str(r.status),
+            "job_id": str(r.job_id),
+            "message": str(r.message or ""),
+        }
+        for r in bad.itertuples()
+    ]
 
 
 def physical_check(case: Case, design: pd.DataFrame, symbols: Sequence[str], where: str) -> None:
@@ -126,14 +152,18 @@ def physical_check(case: Case, design: pd.DataFrame, symbols: Sequence[str], whe
             case.point(values)
         except InputError as exc:
             shown = ", ".join(f"{s}={v:.6g}" for s, v in values.items())
-            raise InputError(f"design point {int(row.point)} ({shown}) is not physical: {exc}; "
-                             f"allowed: a region inside the physical ranges", file=where) from None
+            raise InputError(
+                f"design point {int(row.point)} ({shown}) is not physical: {exc}; "
+                f"allowed: a region inside the physical ranges",
+                file=where,
+            ) from None
 
 
 def check_varying(runs: pd.DataFrame, where) -> None:
     """Refuse external results whose repose angles are all the same: nothing to fit (the ANOVA
     would be rounding noise)."""
-    from ..stats.rsm import ConstantResponse, check_varying as varying
+    from ..stats.rsm import ConstantResponse
+    from ..stats.rsm import check_varying as varying
 
     try:
         varying(runs)
@@ -150,8 +180,10 @@ def poor_angle_note(runs: pd.DataFrame) -> str | None:
     poor = runs[q.str.startswith("poor")]
     if poor.empty:
         return None
-    names = [f"point {int(r.point)} seed {int(r.seed)} (job {r.job_id}: {r.repose_angle_quality[6:]})"
-             for r in poor.head(3).itertuples()]
+    names = [
+        f"point {int(r.point)} seed {int(r.seed)} (job {r.job_id}: {r.repose_angle_quality[6:]})"
+        for r in poor.head(3).itertuples()
+    ]
     more = f" and {len(poor) - 3} more" if len(poor) > 3 else ""
     return f"{len(poor)} of {len(runs)} runs have a poor-quality repose angle: {'; '.join(names)}{more}"
 

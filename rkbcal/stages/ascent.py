@@ -28,15 +28,22 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..stats import designs
 from ..errors import InputError
 from ..limits import MAX_ASCENT_STEP, check_float
-from ..util import atomic_write_csv, atomic_write_json, clean_json
-from ..util import shown
 from ..run.runner import Runner, runner_for
-from ..run.workdir import measured_angle, point_means, read_csv, read_results, relative_error, require, stage_dir, valid_runs
-from . import external_runs, failed_runs, parse_factors, point_ok, stage_case, tidy_natural
-from . import poor_angle_note
+from ..run.workdir import (
+    measured_angle,
+    point_means,
+    read_csv,
+    read_results,
+    relative_error,
+    require,
+    stage_dir,
+    valid_runs,
+)
+from ..stats import designs
+from ..util import atomic_write_csv, atomic_write_json, clean_json, shown
+from . import external_runs, failed_runs, parse_factors, point_ok, poor_angle_note, stage_case, tidy_natural
 
 STAGE = "ascent"
 DEFAULT_STEP = 0.5
@@ -80,47 +87,72 @@ def _screen_factors(w: Path, case, factors, alpha):
     known = {f.symbol for f in case.factors}
     bad = eff[~eff["symbol"].isin(known) | eff["coefficient"].isna()]
     if len(bad):
-        raise InputError(f"row {int(bad.index[0]) + 2}: bad symbol or coefficient "
-                         f"({shown(bad.iloc[0]['symbol'])}, {shown(cells.loc[bad.index[0]])}); allowed: factor symbols "
-                         f"A..H with numeric coefficients", file=str(eff_path), field="coefficient")
+        raise InputError(
+            f"row {int(bad.index[0]) + 2}: bad symbol or coefficient "
+            f"({shown(bad.iloc[0]['symbol'])}, {shown(cells.loc[bad.index[0]])}); allowed: factor symbols "
+            f"A..H with numeric coefficients",
+            file=str(eff_path),
+            field="coefficient",
+        )
     coef = dict(zip(eff["symbol"], eff["coefficient"].astype(float)))
     if factors is not None:
         missing = [s for s in factors if s not in coef]
         if missing:
-            raise InputError(f"no screening coefficient for {', '.join(missing)}; allowed: "
-                             f"{', '.join(coef)}", file=str(eff_path), field="--factors")
+            raise InputError(
+                f"no screening coefficient for {', '.join(missing)}; allowed: {', '.join(coef)}",
+                file=str(eff_path),
+                field="--factors",
+            )
         chosen = factors
     elif alpha is not None:
         ranked = eff.sort_values("p", kind="stable")
         chosen = [s for s, p in zip(ranked["symbol"], ranked["p"]) if p < alpha]
         if not chosen:
-            raise InputError(f"no factor has p < {alpha:g} in the screening; allowed: a larger --alpha, or "
-                             f"--factors C,D to force the factors", file=str(eff_path))
+            raise InputError(
+                f"no factor has p < {alpha:g} in the screening; allowed: a larger --alpha, or "
+                f"--factors C,D to force the factors",
+                file=str(eff_path),
+            )
     else:
         sig_path = require(screen / "significant.csv", "screen", results_option=True)
         sig = read_csv(sig_path, required=("symbol",))
         chosen = [str(s) for s in sig["symbol"]]
         unknown = [s for s in chosen if s not in coef]
         if unknown:
-            raise InputError(f"factor(s) {', '.join(unknown)} not in {eff_path}", file=str(sig_path),
-                             field="symbol")
+            raise InputError(f"factor(s) {', '.join(unknown)} not in {eff_path}", file=str(sig_path), field="symbol")
         if not chosen:
-            raise InputError("no factor was significant in the screening; allowed: --factors C,D to force "
-                             "the factors, or --alpha A to select by p < A", file=str(sig_path))
+            raise InputError(
+                "no factor was significant in the screening; allowed: --factors C,D to force "
+                "the factors, or --alpha A to select by p < A",
+                file=str(sig_path),
+            )
     chosen = [f.symbol for f in case.factors if f.symbol in chosen]
     summary_path = require(screen / "summary.json", "screen", results_option=True)
     try:
         intercept = float(json.loads(summary_path.read_text())["intercept"])
     except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-        raise InputError("not a screen summary with a numeric intercept; allowed: rerun `rkbcal screen`",
-                         file=str(summary_path), field="intercept") from None
+        raise InputError(
+            "not a screen summary with a numeric intercept; allowed: rerun `rkbcal screen`",
+            file=str(summary_path),
+            field="intercept",
+        ) from None
     return chosen, coef, intercept
 
 
-def ascent(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
-           results: str | Path | None = None, results_convention: str | None = None, repeats: int | None = None,
-           step: float = DEFAULT_STEP, steps: int = DEFAULT_STEPS, factors: str | list[str] | None = None,
-           alpha: float | None = None, direction: str = "auto") -> AscentOutput:
+def ascent(
+    workdir: str | Path,
+    case: str | Path | None = None,
+    *,
+    runner: Runner | None = None,
+    results: str | Path | None = None,
+    results_convention: str | None = None,
+    repeats: int | None = None,
+    step: float = DEFAULT_STEP,
+    steps: int = DEFAULT_STEPS,
+    factors: str | list[str] | None = None,
+    alpha: float | None = None,
+    direction: str = "auto",
+) -> AscentOutput:
     """Run (or read) the steepest-ascent path and write the bracketing CCD region.
 
     ``case``: a case file for a W without one (None: W's case); ``runner``: the run context
@@ -151,8 +183,10 @@ def ascent(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
         symbols, coef, intercept = _screen_factors(w, case, forced, alpha)
         coefs = {s: coef[s] for s in symbols}
         if all(c == 0 for c in coefs.values()):
-            raise InputError(f"screening coefficients of {', '.join(symbols)} are all zero: no direction",
-                             file=str(w / "screen" / "effects.csv"))
+            raise InputError(
+                f"screening coefficients of {', '.join(symbols)} are all zero: no direction",
+                file=str(w / "screen" / "effects.csv"),
+            )
         held = {s: fmap[s].centre if s in symbols else case.factor(s).default for s in all_symbols}
         predicted = intercept + sum(c * float(fmap[s].to_coded(held[s])) for s, c in coef.items() if s in fmap)
         if direction == "auto":
@@ -160,8 +194,13 @@ def ascent(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
         else:
             sign = 1 if direction == "up" else -1
         base = max(symbols, key=lambda s: abs(coefs[s]))
-        path = designs.ascent_path({s: sign * coefs[s] for s in symbols}, [fmap[s] for s in symbols],
-                                   step=step, n_steps=steps - 1, base_symbol=base)
+        path = designs.ascent_path(
+            {s: sign * coefs[s] for s in symbols},
+            [fmap[s] for s in symbols],
+            step=step,
+            n_steps=steps - 1,
+            base_symbol=base,
+        )
         design = pd.DataFrame({"point": path["step"].to_numpy() + 1, "step": path["step"].to_numpy()})
         for s in all_symbols:
             design[s] = path[s].to_numpy() if s in symbols else held[s]
@@ -173,12 +212,14 @@ def ascent(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
             first_bad = keep.index(False)
             row = design.iloc[first_bad]
             shown = ", ".join(f"{s}={row[s]:.6g}" for s in symbols)
-            notes.append(f"path stopped after step {first_bad - 1}: step {first_bad} ({shown}) leaves the "
-                         f"physical range")
+            notes.append(
+                f"path stopped after step {first_bad - 1}: step {first_bad} ({shown}) leaves the physical range"
+            )
             design = design.iloc[:first_bad].reset_index(drop=True)
         if len(design) < 2:
-            raise InputError("the path leaves the physical range after its start; allowed: a smaller --step",
-                             field="--step")
+            raise InputError(
+                "the path leaves the physical range after its start; allowed: a smaller --step", field="--step"
+            )
         runs = runner_for(w, runner).run_points(case, design, stage=STAGE, repeats=repeats)
         notes.extend(filter(None, [poor_angle_note(runs)]))
         atomic_write_csv(runs_path, runs)
@@ -194,13 +235,17 @@ def ascent(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
             symbols = [f.symbol for f in case.factors if f.symbol in set(sig["symbol"].astype(str))]
             missing = [s for s in symbols if s not in given]
             if missing:
-                raise InputError(f"missing column for significant factor(s) {', '.join(missing)}; allowed: "
-                                 f"the factors of W/screen/significant.csv, or --factors", file=str(results))
+                raise InputError(
+                    f"missing column for significant factor(s) {', '.join(missing)}; allowed: "
+                    f"the factors of W/screen/significant.csv, or --factors",
+                    file=str(results),
+                )
         else:
             symbols = [s for s in given if ext[s].nunique() > 1]
         if not symbols:
-            raise InputError("no factor varies along the path; allowed: columns named by factor symbol or name",
-                             file=str(results))
+            raise InputError(
+                "no factor varies along the path; allowed: columns named by factor symbol or name", file=str(results)
+            )
         runs = external_runs(ext, all_symbols)
         design = runs.drop_duplicates("point").sort_values("point")[["point", *all_symbols]].reset_index(drop=True)
         design.insert(1, "step", np.arange(len(design)))
@@ -218,8 +263,7 @@ def ascent(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
     path["repose_angle"] = path["point"].map(means["repose_angle"])
     path["repose_angle_sd"] = path["point"].map(means["repose_angle_sd"])
     path["n"] = path["point"].map(means["n"]).fillna(0).astype(int)
-    path["relative_error"] = [relative_error(a, measured) if not pd.isna(a) else math.nan
-                              for a in path["repose_angle"]]
+    path["relative_error"] = [relative_error(a, measured) if not pd.isna(a) else math.nan for a in path["repose_angle"]]
     if path["relative_error"].isna().all():
         raise InputError("no step has a valid run", file=str(runs_path))
     i_best = int(np.nanargmin(path["relative_error"].to_numpy()))
@@ -231,40 +275,94 @@ def ascent(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
 
     lo_i, hi_i = max(i_best - 1, 0), min(i_best + 1, len(path) - 1)
     if i_best == 0:
-        notes.append("the best step is the first of the path: the region runs from it to the next step "
-                     "(the optimum may lie before the start; consider --direction or a different start)")
+        notes.append(
+            "the best step is the first of the path: the region runs from it to the next step "
+            "(the optimum may lie before the start; consider --direction or a different start)"
+        )
     if i_best == len(path) - 1:
-        notes.append("the best step is the last of the path: the region runs from the previous step to it "
-                     "(the optimum may lie beyond; consider more --steps or a larger --step)")
+        notes.append(
+            "the best step is the last of the path: the region runs from the previous step to it "
+            "(the optimum may lie beyond; consider more --steps or a larger --step)"
+        )
     rows = []
     for s in symbols:
         a, b = float(path.loc[lo_i, s]), float(path.loc[hi_i, s])
         low, high = min(a, b), max(a, b)
         if not high > low:
-            raise InputError(f"factor {s} does not move between the bracketing steps; allowed: factors with a "
-                             f"non-zero coefficient (drop {s} with --factors)", field=s)
-        rows.append({"symbol": s, "name": fmap[s].name, "low": low, "high": high, "centre": (low + high) / 2,
-                     "half_range": (high - low) / 2})
+            raise InputError(
+                f"factor {s} does not move between the bracketing steps; allowed: factors with a "
+                f"non-zero coefficient (drop {s} with --factors)",
+                field=s,
+            )
+        rows.append(
+            {
+                "symbol": s,
+                "name": fmap[s].name,
+                "low": low,
+                "high": high,
+                "centre": (low + high) / 2,
+                "half_range": (high - low) / 2,
+            }
+        )
     region = pd.DataFrame(rows, columns=REGION_COLUMNS)
 
-    files = {"design": out_dir / "design.csv", "runs": runs_path, "path": out_dir / "path.csv",
-             "region": out_dir / "region.csv", "summary": out_dir / "summary.json"}
+    files = {
+        "design": out_dir / "design.csv",
+        "runs": runs_path,
+        "path": out_dir / "path.csv",
+        "region": out_dir / "region.csv",
+        "summary": out_dir / "summary.json",
+    }
     atomic_write_csv(files["design"], design)
     atomic_write_csv(files["path"], path)
     atomic_write_csv(files["region"], region)
     failed = failed_runs(runs)
     best = path.iloc[i_best]
-    atomic_write_json(files["summary"], clean_json({
-        "stage": STAGE, "case": case.name, "symbols": symbols, "coefficients": coefs, "sign": sign, "base": base,
-        "step": step if results is None else None, "measured_repose_angle": measured,
-        "best_point": int(best["point"]), "best_step": int(best["step"]),
-        "best_repose_angle": float(best["repose_angle"]), "best_relative_error": float(best["relative_error"]),
-        "bracket_points": [int(path.loc[lo_i, "point"]), int(path.loc[hi_i, "point"])],
-        "n_runs": len(runs), "n_valid": len(valid), "failed": failed, "notes": notes,
-        "external_results": str(results) if results is not None else None,
-    }))
-    return AscentOutput(case_name=case.name, workdir=w, symbols=symbols, coefficients=coefs, sign=sign, base=base,
-                        step=step if results is None else None, measured=measured, design=design, path=path, runs=runs,
-                        region=region, best_point=int(best["point"]), best_angle=float(best["repose_angle"]),
-                        best_relative_error=float(best["relative_error"]), n_runs=len(runs), n_valid=len(valid),
-                        failed=failed, external=external, files=files, notes=notes)
+    atomic_write_json(
+        files["summary"],
+        clean_json(
+            {
+                "stage": STAGE,
+                "case": case.name,
+                "symbols": symbols,
+                "coefficients": coefs,
+                "sign": sign,
+                "base": base,
+                "step": step if results is None else None,
+                "measured_repose_angle": measured,
+                "best_point": int(best["point"]),
+                "best_step": int(best["step"]),
+                "best_repose_angle": float(best["repose_angle"]),
+                "best_relative_error": float(best["relative_error"]),
+                "bracket_points": [int(path.loc[lo_i, "point"]), int(path.loc[hi_i, "point"])],
+                "n_runs": len(runs),
+                "n_valid": len(valid),
+                "failed": failed,
+                "notes": notes,
+                "external_results": str(results) if results is not None else None,
+            }
+        ),
+    )
+    return AscentOutput(
+        case_name=case.name,
+        workdir=w,
+        symbols=symbols,
+        coefficients=coefs,
+        sign=sign,
+        base=base,
+        step=step if results is None else None,
+        measured=measured,
+        design=design,
+        path=path,
+        runs=runs,
+        region=region,
+        best_point=int(best["point"]),
+        best_angle=float(best["repose_angle"]),
+        best_relative_error=float(best["relative_error"]),
+        n_runs=len(runs),
+        n_valid=len(valid),
+        failed=failed,
+        external=external,
+        files=files,
+        notes=notes,
+    )

@@ -129,26 +129,34 @@ Outputs (``W/calibrate/``)
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence, cast
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
 
+from ..case import Case
+from ..errors import InputError
+from ..limits import MAX_BUDGET, check_int, check_seed
 from ..run import jobs as _jobs
 from ..run.runner import Runner, runner_for
-from ..case import Case
+from ..run.workdir import RUN_COLUMNS, measured_angle, read_csv, read_results, relative_error, stage_dir
 from ..stats.designs import coded_column
 from ..stats.gp import Box, Surrogate, log_prob_within, maximise, norm_ppf, set_grid, solution_set, target_ei
-from ..errors import InputError
 from ..util import atomic_write_csv, atomic_write_json, clean_json
-from ..limits import MAX_BUDGET, check_int, check_seed
-from ..run.workdir import RUN_COLUMNS, measured_angle, read_csv, read_results, relative_error, stage_dir
 from . import parse_factors, stage_case
 
-__all__ = ["STAGE", "DEFAULT_BUDGET", "DEFAULT_TOLERANCE", "CONFIDENCE", "DEFAULT_FACTORS", "CalibrateOutput",
-           "calibrate"]
+__all__ = [
+    "STAGE",
+    "DEFAULT_BUDGET",
+    "DEFAULT_TOLERANCE",
+    "CONFIDENCE",
+    "DEFAULT_FACTORS",
+    "CalibrateOutput",
+    "calibrate",
+]
 
 STAGE = "calibrate"
 DEFAULT_BUDGET = 40
@@ -205,8 +213,9 @@ def _held_match(case: Case, values: Mapping[str, float], symbols: Sequence[str])
     return True
 
 
-def _stage_runs(w: Path, case: Case, symbols: Sequence[str], notes: list[str],
-                ranks: int | None = None) -> tuple[list[_Obs], list[_Obs]]:
+def _stage_runs(
+    w: Path, case: Case, symbols: Sequence[str], notes: list[str], ranks: int | None = None
+) -> tuple[list[_Obs], list[_Obs]]:
     """(valid observations, every run with this stage's MPI layout) of the other stages' runs.csv
     whose held factors are the case defaults."""
     own_ranks = int(ranks or case.run.mpi_ranks)
@@ -227,8 +236,12 @@ def _stage_runs(w: Path, case: Case, symbols: Sequence[str], notes: list[str],
             job_id = str(rec.get("job_id"))
             if job_id in seen or job_id in ("external", "nan", "None", ""):
                 continue
-            values = {f.symbol: float(rec[f.symbol]) if f.symbol in rec and pd.notna(rec[f.symbol])
-                      else cast(float, f.default) for f in case.factors}
+            values = {
+                f.symbol: float(rec[f.symbol])
+                if f.symbol in rec and pd.notna(rec[f.symbol])
+                else cast(float, f.default)
+                for f in case.factors
+            }
             if not _held_match(case, values, symbols):
                 continue
             result = _jobs.load_result(_jobs.job_dir(w, job_id))
@@ -247,8 +260,15 @@ def _stage_runs(w: Path, case: Case, symbols: Sequence[str], notes: list[str],
             angle = result.get("repose_angle")
             ok = result.get("status") == _jobs.VALID and isinstance(angle, (int, float)) and math.isfinite(angle)
             y = float(angle) if ok and isinstance(angle, (int, float)) else None  # (isinstance again: for mypy)
-            o = _Obs(np.array([values[s] for s in symbols]), y, seed, job_id, stage,
-                     str(result.get("status")), {**rec, "source": stage})
+            o = _Obs(
+                np.array([values[s] for s in symbols]),
+                y,
+                seed,
+                job_id,
+                stage,
+                str(result.get("status")),
+                {**rec, "source": stage},
+            )
             if int(result.get("mpi_ranks") or case.run.mpi_ranks) == own_ranks:
                 every.append(o)  # its seed is taken at this point (the job this stage would make exists)
             if ok:
@@ -258,18 +278,30 @@ def _stage_runs(w: Path, case: Case, symbols: Sequence[str], notes: list[str],
     return valid, every
 
 
-def _external(results: str | Path, case: Case, symbols: Sequence[str],
-              results_convention: str | None = None) -> list[_Obs]:
+def _external(
+    results: str | Path, case: Case, symbols: Sequence[str], results_convention: str | None = None
+) -> list[_Obs]:
     ext = read_results(results, case, symbols=symbols, convention=results_convention)
     out = []
     for rec in ext.to_dict("records"):
         values = {f.symbol: float(rec[f.symbol]) for f in case.factors}
         if _held_match(case, values, symbols):
-            out.append(_Obs(np.array([values[s] for s in symbols]), float(rec["repose_angle"]), int(rec["seed"]),
-                            "external", "external", _jobs.VALID, {**rec, "source": "external"}))
+            out.append(
+                _Obs(
+                    np.array([values[s] for s in symbols]),
+                    float(rec["repose_angle"]),
+                    int(rec["seed"]),
+                    "external",
+                    "external",
+                    _jobs.VALID,
+                    {**rec, "source": "external"},
+                )
+            )
     if not out:
-        raise InputError("no row with the other factors at the case defaults; allowed: rows varying only "
-                         f"{', '.join(symbols)}", file=str(results))
+        raise InputError(
+            f"no row with the other factors at the case defaults; allowed: rows varying only {', '.join(symbols)}",
+            file=str(results),
+        )
     return out
 
 
@@ -333,19 +365,28 @@ def _choose_symbols(w: Path, case: Case, factors, notes: list[str]) -> list[str]
         known = {f.symbol for f in case.factors}
         unknown = [s for s in chosen if s not in known]
         if unknown:
-            raise InputError(f"unknown factor(s) {', '.join(unknown)}; allowed: "
-                             f"{', '.join(sorted(known))}", file=str(sig_path), field="symbol")
+            raise InputError(
+                f"unknown factor(s) {', '.join(unknown)}; allowed: {', '.join(sorted(known))}",
+                file=str(sig_path),
+                field="symbol",
+            )
         if not chosen:
-            raise InputError("no factor was significant in the screening; allowed: --factors C,D to choose the "
-                             "factors", file=str(sig_path))
+            raise InputError(
+                "no factor was significant in the screening; allowed: --factors C,D to choose the factors",
+                file=str(sig_path),
+            )
         notes.append(f"factors {','.join(chosen)} from {sig_path}")
         return [f.symbol for f in case.factors if f.symbol in chosen]
     have = {f.symbol for f in case.factors}
     if not set(DEFAULT_FACTORS) <= have:
-        raise InputError("no W/screen/significant.csv and the case lacks the default factors C, D; allowed: "
-                         "--factors", field="--factors")
-    notes.append("no W/screen/significant.csv: calibrating C,D (the paper's significant factors, Table 4); "
-                 "--factors chooses others")
+        raise InputError(
+            "no W/screen/significant.csv and the case lacks the default factors C, D; allowed: --factors",
+            field="--factors",
+        )
+    notes.append(
+        "no W/screen/significant.csv: calibrating C,D (the paper's significant factors, Table 4); "
+        "--factors chooses others"
+    )
     return list(DEFAULT_FACTORS)
 
 
@@ -364,12 +405,15 @@ def _batch_size(out_dir: Path, batch: int | None, jobs: int, notes: list[str]) -
             prev = 0
         if prev >= 1:
             if prev != jobs:
-                notes.append(f"batch {prev} as the calibration already in W (so its decisions replay); "
-                             f"--batch {jobs} to change")
+                notes.append(
+                    f"batch {prev} as the calibration already in W (so its decisions replay); --batch {jobs} to change"
+                )
             return prev
     if jobs > MAX_DEFAULT_BATCH:  # e.g. --backend slurm submits everything pending (--jobs 256)
-        notes.append(f"batch {MAX_DEFAULT_BATCH}, not --jobs {jobs}: a sequential design gains little from larger "
-                     f"rounds; --batch to change")
+        notes.append(
+            f"batch {MAX_DEFAULT_BATCH}, not --jobs {jobs}: a sequential design gains little from larger "
+            f"rounds; --batch to change"
+        )
         return MAX_DEFAULT_BATCH
     return int(jobs)
 
@@ -377,8 +421,11 @@ def _batch_size(out_dir: Path, batch: int | None, jobs: int, notes: list[str]) -
 def _check_settings(w: Path, case_path, *, budget, batch, initial, seed, tolerance, target) -> tuple:
     """The checked (budget, batch, initial, seed); InputError naming the option otherwise."""
     if case_path is None and not (w / "case.toml").is_file():
-        raise InputError("no case.toml in the work directory; allowed: `rkbcal calibrate CASE --workdir W`",
-                         file=str(w), field="case")
+        raise InputError(
+            "no case.toml in the work directory; allowed: `rkbcal calibrate CASE --workdir W`",
+            file=str(w),
+            field="case",
+        )
     budget = check_int(budget, 1, MAX_BUDGET, field="--budget")
     if batch is not None:
         batch = check_int(batch, 1, MAX_BUDGET, field="--batch")
@@ -386,18 +433,25 @@ def _check_settings(w: Path, case_path, *, budget, batch, initial, seed, toleran
         initial = check_int(initial, 0, MAX_BUDGET, field="--initial")
     seed = check_seed(seed, field="--seed")  # also the GP's random_state, which must fit in 32 bits
     if not (isinstance(tolerance, (int, float)) and 0 < tolerance < 1):
-        raise InputError(f"value {tolerance!r} is out of range; allowed: a relative error in (0, 1), e.g. 0.01",
-                         field="--tolerance")
-    if target is not None and not (isinstance(target, (int, float)) and not isinstance(target, bool)
-                                   and math.isfinite(target) and 0 < target < 90):
-        raise InputError(f"value {target!r} is out of range; allowed: a repose angle in (0, 90) deg",
-                         field="--target")
+        raise InputError(
+            f"value {tolerance!r} is out of range; allowed: a relative error in (0, 1), e.g. 0.01", field="--tolerance"
+        )
+    if target is not None and not (
+        isinstance(target, (int, float)) and not isinstance(target, bool) and math.isfinite(target) and 0 < target < 90
+    ):
+        raise InputError(f"value {target!r} is out of range; allowed: a repose angle in (0, 90) deg", field="--target")
     return budget, batch, initial, seed
 
 
-def _reused_data(w: Path, case: Case, symbols: Sequence[str], notes: list[str], ranks: int | None,
-                 results: str | Path | None, results_convention: str | None
-                 ) -> tuple[list[_Obs], dict[tuple, set[int]]]:
+def _reused_data(
+    w: Path,
+    case: Case,
+    symbols: Sequence[str],
+    notes: list[str],
+    ranks: int | None,
+    results: str | Path | None,
+    results_convention: str | None,
+) -> tuple[list[_Obs], dict[tuple, set[int]]]:
     """(the observations of other stages and ``results=``, the seeds already taken at each point)."""
     reused, seen_runs = _stage_runs(w, case, symbols, notes, ranks)
     if results is not None:
@@ -422,17 +476,32 @@ def _design_size(reused: list[_Obs], box: Box, k: int, initial: int | None, budg
         n_design = budget
     if reused:
         srcs = sorted({o.source for o in reused})
-        notes.append(f"{len(reused)} run(s) at {len({o.key for o in reused})} point(s) reused from "
-                     f"{', '.join(srcs)} ({n_reused_points} point(s) in the box)")
+        notes.append(
+            f"{len(reused)} run(s) at {len({o.key for o in reused})} point(s) reused from "
+            f"{', '.join(srcs)} ({n_reused_points} point(s) in the box)"
+        )
     return n_design
 
 
-def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
-              factors: str | Sequence[str] | None = None, budget: int = DEFAULT_BUDGET,
-              tolerance: float = DEFAULT_TOLERANCE, batch: int | None = None, initial: int | None = None,
-              seed: int = 0, results: str | Path | None = None, results_convention: str | None = None,
-              scale: str = "auto", on_step: StepCallback | None = None, plots: bool = True,
-              target: float | None = None, noise_sd: Any = None) -> CalibrateOutput:
+def calibrate(
+    workdir: str | Path,
+    case: str | Path | None = None,
+    *,
+    runner: Runner | None = None,
+    factors: str | Sequence[str] | None = None,
+    budget: int = DEFAULT_BUDGET,
+    tolerance: float = DEFAULT_TOLERANCE,
+    batch: int | None = None,
+    initial: int | None = None,
+    seed: int = 0,
+    results: str | Path | None = None,
+    results_convention: str | None = None,
+    scale: str = "auto",
+    on_step: StepCallback | None = None,
+    plots: bool = True,
+    target: float | None = None,
+    noise_sd: Any = None,
+) -> CalibrateOutput:
     """Calibrate the factors on DEM runs with a GP surrogate (see the module docstring).
 
     ``case`` (a case file) is copied into W when W has no case (a W holding a different
@@ -453,8 +522,9 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
     """
     w = Path(workdir)
     case_path = case
-    budget, batch, initial, seed = _check_settings(w, case_path, budget=budget, batch=batch, initial=initial,
-                                                   seed=seed, tolerance=tolerance, target=target)
+    budget, batch, initial, seed = _check_settings(
+        w, case_path, budget=budget, batch=batch, initial=initial, seed=seed, tolerance=tolerance, target=target
+    )
     runner = runner_for(w, runner)
     ranks = runner.ranks
     case, notes = stage_case(w, case_path)
@@ -466,12 +536,19 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
     noise_df_t: float | None | str = "repeats"  # Student's t df in P: the exact repeats' (noise fitted)
     if level is not None:
         noise_df_t = float(level.n - 1) if level.n >= 2 else None
-        notes.append(f"noise: {level.describe()}; the GP's white-noise level is fixed at it"
-                     + (f" and P uses Student's t with {level.n - 1} df" if level.n >= 2 else
-                        " (taken as known: P uses the normal distribution)"))
+        notes.append(
+            f"noise: {level.describe()}; the GP's white-noise level is fixed at it"
+            + (
+                f" and P uses Student's t with {level.n - 1} df"
+                if level.n >= 2
+                else " (taken as known: P uses the normal distribution)"
+            )
+        )
     else:
-        notes.append("noise: fitted by the GP, not measured; `rkbcal noise CASE --workdir W --seeds 8` measures "
-                     "it (or give --noise-sd, or run.noise_sd in the case)")
+        notes.append(
+            "noise: fitted by the GP, not measured; `rkbcal noise CASE --workdir W --seeds 8` measures "
+            "it (or give --noise-sd, or run.noise_sd in the case)"
+        )
     symbols = _choose_symbols(w, case, factors, notes)
     k = len(symbols)
     fs = [case.factor(s) for s in symbols]
@@ -479,8 +556,9 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
     hi = np.array([f.high for f in fs], dtype=float)
     bad = [f.symbol for f in fs if not f.high > f.low]
     if bad:
-        raise InputError(f"factor {bad[0]} has low >= high; allowed: a box with low < high", file=case.path,
-                         field=bad[0])
+        raise InputError(
+            f"factor {bad[0]} has low >= high; allowed: a box with low < high", file=case.path, field=bad[0]
+        )
     for corner in (lo, hi):  # the box must be physical (negative friction, ...)
         case.point(dict(zip(symbols, corner)))
     box = Box(lo, hi, scale)
@@ -490,10 +568,20 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
     out_dir = stage_dir(w, STAGE)
     jobs = runner.workers(case)
     q = _batch_size(out_dir, batch, jobs, notes)
-    atomic_write_json(out_dir / SETTINGS_NAME, {"batch": q, "seed": int(seed), "factors": symbols, "scale": scale,
-                                                "initial": initial, "budget": int(budget),
-                                                "tolerance": float(tolerance), "target": target,
-                                                "noise_sd": level.sd if level is not None else None})
+    atomic_write_json(
+        out_dir / SETTINGS_NAME,
+        {
+            "batch": q,
+            "seed": int(seed),
+            "factors": symbols,
+            "scale": scale,
+            "initial": initial,
+            "budget": int(budget),
+            "tolerance": float(tolerance),
+            "target": target,
+            "noise_sd": level.sd if level is not None else None,
+        },
+    )
 
     # ------------------------------------------------------------------ data already in W
     reused, used_seeds = _reused_data(w, case, symbols, notes, ranks, results, results_convention)
@@ -529,12 +617,19 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
         for i, (x, s, kind) in enumerate(tasks):
             r = frame.iloc[i]
             if int(r["seed"]) != s and not ("attempt" in r.index and pd.notna(r["attempt"]) and r["attempt"] > 0):
-                raise RuntimeError(f"the runner ran seed {int(r['seed'])} where seed {s} was asked for: its "
-                                   f"seed-per-occurrence rule changed; rkbcal.stages.calibrate._run needs updating")
+                raise RuntimeError(
+                    f"the runner ran seed {int(r['seed'])} where seed {s} was asked for: its "
+                    f"seed-per-occurrence rule changed; rkbcal.stages.calibrate._run needs updating"
+                )
             key = _key(x)
             n_here = sum(1 for o in own if o.key == key)
-            row = {"iteration": iteration, "kind": kind, "point": point_numbers[key], "repeat": n_here,
-                   "seed": int(r["seed"])}
+            row = {
+                "iteration": iteration,
+                "kind": kind,
+                "point": point_numbers[key],
+                "repeat": n_here,
+                "seed": int(r["seed"]),
+            }
             full = case.point(dict(zip(symbols, x)))
             row.update({f.symbol: full[f.name] for f in case.factors})
             for col in RUN_COLUMNS[3:]:
@@ -548,8 +643,9 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
             y = float(angle) if ok and isinstance(angle, (int, float)) else None  # (isinstance again: for mypy)
             if not ok:
                 failures[key] = failures.get(key, 0) + 1
-            o = _Obs(np.array(x, dtype=float), y, int(r["seed"]), str(row.get("job_id")),
-                     STAGE, str(row.get("status")), row)
+            o = _Obs(
+                np.array(x, dtype=float), y, int(r["seed"]), str(row.get("job_id")), STAGE, str(row.get("status")), row
+            )
             own.append(o)
             out.append(o)
         return out
@@ -580,8 +676,9 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
                 reason = f"budget of {budget} runs spent before the surrogate could be fitted (too many failed runs)"
                 break
             # too little valid data to fit (failed runs): one more design point
-            extra = qmc.LatinHypercube(d=k, scramble=True,
-                                       seed=np.random.default_rng([int(seed), 100 + iteration])).random(1)
+            extra = qmc.LatinHypercube(
+                d=k, scramble=True, seed=np.random.default_rng([int(seed), 100 + iteration])
+            ).random(1)
             run_batch([box.proposal(extra[0])], ["design"], iteration)
             continue
         X = np.array([o.x for o in data])
@@ -619,8 +716,10 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
             reason = f"budget of {budget} runs spent; best P = {state['probability']:.3f}"
             nsd_now, ndf_now = _pure_error(data)
             if state["probability"] >= CONFIDENCE and ndf_now < MIN_REPEAT_DF and level is None:
-                reason += (f" but the seed scatter is not measured yet ({ndf_now} df of repeats, needs "
-                           f"{MIN_REPEAT_DF}) and no confirmation ran")
+                reason += (
+                    f" but the seed scatter is not measured yet ({ndf_now} df of repeats, needs "
+                    f"{MIN_REPEAT_DF}) and no confirmation ran"
+                )
             elif state["probability"] >= CONFIDENCE:
                 reason += " but no confirmation ran"
             else:
@@ -641,8 +740,16 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
                 noise = level.sd  # the measured per-run sd
             else:
                 noise = max(sur.noise_sd, nsd_now) if math.isfinite(nsd_now) else sur.noise_sd
-            confirming = {"key": _key(state["x"]), "x": state["x"], "mu": state["mu"], "sd": state["sd"],
-                          "noise": noise, "start": len(own), "n": n, "df": state["df"]}
+            confirming = {
+                "key": _key(state["x"]),
+                "x": state["x"],
+                "mu": state["mu"],
+                "sd": state["sd"],
+                "noise": noise,
+                "start": len(own),
+                "n": n,
+                "df": state["df"],
+            }
         else:
             xs, kinds = _propose(sur, state, data, n, cands, rng_cand, box, target, delta, failures)
         row["action"] = kinds[0] if len(set(kinds)) == 1 else "+".join(kinds)
@@ -661,34 +768,119 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
     solutions, set_frame, set_stats = _solution_outputs(sur, symbols, fs, box, target, delta, state, seed, notes)
     best_x = state["x"]
     at_best = [o.y for o in data if o.key == _key(best_x)]
-    failed = [{"point": int(o.row["point"]), "seed": o.seed, "status": o.status, "job_id": o.job_id,
-               "message": str(o.row.get("message") or "")} for o in own if o.y is None]
+    failed = [
+        {
+            "point": int(o.row["point"]),
+            "seed": o.seed,
+            "status": o.status,
+            "job_id": o.job_id,
+            "message": str(o.row.get("message") or ""),
+        }
+        for o in own
+        if o.y is None
+    ]
     best = {s: float(v) for s, v in zip(symbols, best_x)}
-    summary = _summary_frame(status=status, reason=reason, best=best, fs=fs, state=state, at_best=at_best,
-                             target=target, tolerance=tolerance, own=own, new_count=new_count, failed=failed,
-                             reused=reused, budget=budget, sur=sur, nsd=nsd, ndf=ndf, level=level,
-                             target_source=target_source, set_stats=set_stats, box=box, q=q, n_design=n_design,
-                             seed=seed, iteration=iteration)
+    summary = _summary_frame(
+        status=status,
+        reason=reason,
+        best=best,
+        fs=fs,
+        state=state,
+        at_best=at_best,
+        target=target,
+        tolerance=tolerance,
+        own=own,
+        new_count=new_count,
+        failed=failed,
+        reused=reused,
+        budget=budget,
+        sur=sur,
+        nsd=nsd,
+        ndf=ndf,
+        level=level,
+        target_source=target_source,
+        set_stats=set_stats,
+        box=box,
+        q=q,
+        n_design=n_design,
+        seed=seed,
+        iteration=iteration,
+    )
     runs_frame, reused_frame = _runs_frame(case, own, symbols), _reused_frame(case, reused)
     trace = pd.DataFrame(trace_rows)
-    files = _write_outputs(out_dir, runs=runs_frame, reused=reused_frame, trace=trace, solutions=solutions,
-                           set_frame=set_frame)
+    files = _write_outputs(
+        out_dir, runs=runs_frame, reused=reused_frame, trace=trace, solutions=solutions, set_frame=set_frame
+    )
     if plots and sur is not None:
         from ..plots import calibrate_surface_plot
 
-        files["surface"] = calibrate_surface_plot(sur, symbols, fs, box, target, delta, best_x, reused, own,
-                                                  status, out_dir / "surface.png", df=state["df"])
-    atomic_write_json(files["report"], clean_json(_report(
-        case=case, status=status, reason=reason, symbols=symbols, box=box, held=held, target=target,
-        target_source=target_source, tolerance=tolerance, budget=budget, q=q, jobs=jobs, n_design=n_design,
-        seed=seed, sur=sur, nsd=nsd, ndf=ndf, best=best, level=level, set_stats=set_stats, results=results,
-        notes=notes)))
+        files["surface"] = calibrate_surface_plot(
+            sur, symbols, fs, box, target, delta, best_x, reused, own, status, out_dir / "surface.png", df=state["df"]
+        )
+    atomic_write_json(
+        files["report"],
+        clean_json(
+            _report(
+                case=case,
+                status=status,
+                reason=reason,
+                symbols=symbols,
+                box=box,
+                held=held,
+                target=target,
+                target_source=target_source,
+                tolerance=tolerance,
+                budget=budget,
+                q=q,
+                jobs=jobs,
+                n_design=n_design,
+                seed=seed,
+                sur=sur,
+                nsd=nsd,
+                ndf=ndf,
+                best=best,
+                level=level,
+                set_stats=set_stats,
+                results=results,
+                notes=notes,
+            )
+        ),
+    )
     atomic_write_csv(files["summary"], summary)  # last
-    return _output(case=case, w=w, symbols=symbols, fs=fs, box=box, held=held, target=target, tolerance=tolerance,
-                   budget=budget, status=status, reason=reason, best=best, state=state, at_best=at_best, own=own,
-                   new_count=new_count, reused=reused, sur=sur, nsd=nsd, ndf=ndf, files=files, notes=notes,
-                   runs=runs_frame, reused_frame=reused_frame, trace=trace, summary=summary, solutions=solutions,
-                   set_frame=set_frame, set_stats=set_stats, failed=failed, target_source=target_source, level=level)
+    return _output(
+        case=case,
+        w=w,
+        symbols=symbols,
+        fs=fs,
+        box=box,
+        held=held,
+        target=target,
+        tolerance=tolerance,
+        budget=budget,
+        status=status,
+        reason=reason,
+        best=best,
+        state=state,
+        at_best=at_best,
+        own=own,
+        new_count=new_count,
+        reused=reused,
+        sur=sur,
+        nsd=nsd,
+        ndf=ndf,
+        files=files,
+        notes=notes,
+        runs=runs_frame,
+        reused_frame=reused_frame,
+        trace=trace,
+        summary=summary,
+        solutions=solutions,
+        set_frame=set_frame,
+        set_stats=set_stats,
+        failed=failed,
+        target_source=target_source,
+        level=level,
+    )
 
 
 # --------------------------------------------------------------------------- outputs
@@ -697,18 +889,37 @@ def calibrate(workdir: str | Path, case: str | Path | None = None, *, runner: Ru
 def _closest_run(data: list[_Obs], own: list[_Obs], target: float, out_dir: Path, notes: list[str]) -> dict:
     """The state without a surrogate (fewer than 2 points with a valid run): the run closest to the target."""
     if not data:
-        raise InputError(f"every run failed ({len(own)} run(s)); allowed: fix the failing runs (see "
-                         f"W/jobs/*/result.json and W/calibrate/stage.log)", file=str(out_dir))
+        raise InputError(
+            f"every run failed ({len(own)} run(s)); allowed: fix the failing runs (see "
+            f"W/jobs/*/result.json and W/calibrate/stage.log)",
+            file=str(out_dir),
+        )
     o = min(data, key=lambda o: abs(cast(float, o.y) - target))  # data: valid runs, y set
-    state = {"x": o.x, "mu": math.nan, "sd": math.nan, "probability": 0.0, "df": 1.0,
-             "n": sum(1 for d in data if d.key == o.key)}
-    notes.append("no surrogate (fewer than 2 points with a valid run): the best point is the run closest to "
-                 "the target")
+    state = {
+        "x": o.x,
+        "mu": math.nan,
+        "sd": math.nan,
+        "probability": 0.0,
+        "df": 1.0,
+        "n": sum(1 for d in data if d.key == o.key),
+    }
+    notes.append("no surrogate (fewer than 2 points with a valid run): the best point is the run closest to the target")
     return state
 
 
-def _closing_notes(status: str, reason: str, state: dict, sur: Surrogate | None, level, nsd: float, ndf: int,
-                   budget: int, delta: float, box: Box, notes: list[str]) -> str:
+def _closing_notes(
+    status: str,
+    reason: str,
+    state: dict,
+    sur: Surrogate | None,
+    level,
+    nsd: float,
+    ndf: int,
+    budget: int,
+    delta: float,
+    box: Box,
+    notes: list[str],
+) -> str:
     """The final reason; notes on the noise, the budget it would take and a best point on the box's edge."""
     noise_sd = sur.noise_sd if sur is not None else math.nan
     inconsistent = _noise_consistency(level, nsd, ndf)
@@ -719,32 +930,53 @@ def _closing_notes(status: str, reason: str, state: dict, sur: Surrogate | None,
     if status != "converged" and math.isfinite(noise_sd) and noise_sd > 0:
         need = int(math.ceil((1.96 * noise_sd / delta) ** 2))
         if need > budget:
-            notes.append(f"with a seed scatter of {noise_sd:.2g} deg, P >= {CONFIDENCE:g} within +-{delta:.3g} "
-                         f"deg needs about {need} runs at or near one point (sd / sqrt(n) <= tolerance / 1.96): "
-                         f"more than the budget; a larger case (more beans) has less scatter")
+            notes.append(
+                f"with a seed scatter of {noise_sd:.2g} deg, P >= {CONFIDENCE:g} within +-{delta:.3g} "
+                f"deg needs about {need} runs at or near one point (sd / sqrt(n) <= tolerance / 1.96): "
+                f"more than the budget; a larger case (more beans) has less scatter"
+            )
     if status != "converged" and state["probability"] < 0.5:
         u = box.unit(state["x"])
         if np.any(u <= 1e-9) or np.any(u >= 1 - 1e-9):
-            notes.append("the best point is on the edge of the factor box: the target may lie outside it "
-                         "(widen the factors' low/high in the case)")
+            notes.append(
+                "the best point is on the edge of the factor box: the target may lie outside it "
+                "(widen the factors' low/high in the case)"
+            )
     return reason
 
 
-def _solution_outputs(sur: Surrogate | None, symbols, fs, box: Box, target: float, delta: float, state: dict,
-                      seed: int, notes: list[str]) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+def _solution_outputs(
+    sur: Surrogate | None, symbols, fs, box: Box, target: float, delta: float, state: dict, seed: int, notes: list[str]
+) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """(solutions.csv, solution_set.csv, the solution set's summary); empty frames without a surrogate."""
-    solutions = (_solutions(sur, symbols, fs, box, target, delta, state["x"], state["df"]) if sur is not None
-                 else _solutions_frame_empty(symbols))
+    solutions = (
+        _solutions(sur, symbols, fs, box, target, delta, state["x"], state["df"])
+        if sur is not None
+        else _solutions_frame_empty(symbols)
+    )
     if sur is not None:
         set_frame, set_stats = solution_set(sur.predict, symbols, fs, box, target, delta, state["df"], seed=seed)
     else:
-        set_frame, set_stats = pd.DataFrame(columns=[*symbols, *[coded_column(s) for s in symbols],
-                                                     "predicted_repose_angle", "posterior_sd", "probability",
-                                                     "relative_error", "in_band"]), {}
+        set_frame, set_stats = (
+            pd.DataFrame(
+                columns=[
+                    *symbols,
+                    *[coded_column(s) for s in symbols],
+                    "predicted_repose_angle",
+                    "posterior_sd",
+                    "probability",
+                    "relative_error",
+                    "in_band",
+                ]
+            ),
+            {},
+        )
     if set_stats and set_stats["set_points"] == 0:
-        notes.append(f"the solution set is empty: the posterior mean spans {set_stats['mean_min']:.4g}.."
-                     f"{set_stats['mean_max']:.4g} deg in the box and excludes {target:.4g} +- {delta:.3g} deg "
-                     f"everywhere (widen the factors' low/high, or check the target)")
+        notes.append(
+            f"the solution set is empty: the posterior mean spans {set_stats['mean_min']:.4g}.."
+            f"{set_stats['mean_max']:.4g} deg in the box and excludes {target:.4g} +- {delta:.3g} deg "
+            f"everywhere (widen the factors' low/high, or check the target)"
+        )
     return solutions, set_frame, set_stats
 
 
@@ -755,44 +987,112 @@ def _at_best_stats(at_best: list[float]) -> tuple[float, float]:
     return sim_mean, sim_sd
 
 
-def _summary_frame(*, status, reason, best, fs, state, at_best, target, tolerance, own, new_count, failed, reused,
-                   budget, sur, nsd, ndf, level, target_source, set_stats, box, q, n_design, seed,
-                   iteration) -> pd.DataFrame:
+def _summary_frame(
+    *,
+    status,
+    reason,
+    best,
+    fs,
+    state,
+    at_best,
+    target,
+    tolerance,
+    own,
+    new_count,
+    failed,
+    reused,
+    budget,
+    sur,
+    nsd,
+    ndf,
+    level,
+    target_source,
+    set_stats,
+    box,
+    q,
+    n_design,
+    seed,
+    iteration,
+) -> pd.DataFrame:
     """summary.csv: one row."""
     symbols = list(best)
     sim_mean, sim_sd = _at_best_stats(at_best)
-    return pd.DataFrame([{
-        "status": status, "reason": reason, **best,
-        **{coded_column(s): float((v - f.centre) / f.half_range) for (s, v), f in zip(best.items(), fs)},
-        "predicted_repose_angle": state["mu"], "predicted_sd": state["sd"], "probability": state["probability"],
-        "simulated_repose_angle": sim_mean, "simulated_sd": sim_sd, "n_at_best": len(at_best),
-        "relative_error": relative_error(sim_mean, target) if at_best else math.nan,
-        "relative_error_predicted": relative_error(state["mu"], target),
-        "measured_repose_angle": target, "tolerance": float(tolerance), "confidence": CONFIDENCE,
-        "runs_used": len(own), "runs_new": new_count, "runs_failed": len(failed), "runs_reused": len(reused),
-        "budget": int(budget), "noise_sd": sur.noise_sd if sur is not None else math.nan, "noise_sd_repeats": nsd,
-        "noise_df": ndf, "noise_source": level.source if level is not None else "fitted",
-        "noise_sd_measured": level.sd if level is not None else math.nan,
-        "noise_sd_ci_low": level.ci[0] if level is not None else math.nan,
-        "noise_sd_ci_high": level.ci[1] if level is not None else math.nan,
-        "noise_n": level.n if level is not None else 0, "target_source": target_source,
-        **{key: set_stats.get(key, math.nan) for key in
-           ("set_points", "set_fraction", *[f"{s}_set_{e}" for s in symbols for e in ("min", "max")],
-            "band_points", "band_fraction", *[f"{s}_band_{e}" for s in symbols for e in ("min", "max")],
-            "mean_min", "mean_max")},
-        "factors": ",".join(symbols),
-        "scale": ",".join(f"{s}:{'log' if g else 'linear'}" for s, g in zip(symbols, box.log)),
-        "batch": q, "initial_points": n_design, "seed": int(seed),
-        "iterations": iteration, "kernel": str(sur.kernel) if sur is not None else "not fitted",
-    }])
+    return pd.DataFrame(
+        [
+            {
+                "status": status,
+                "reason": reason,
+                **best,
+                **{coded_column(s): float((v - f.centre) / f.half_range) for (s, v), f in zip(best.items(), fs)},
+                "predicted_repose_angle": state["mu"],
+                "predicted_sd": state["sd"],
+                "probability": state["probability"],
+                "simulated_repose_angle": sim_mean,
+                "simulated_sd": sim_sd,
+                "n_at_best": len(at_best),
+                "relative_error": relative_error(sim_mean, target) if at_best else math.nan,
+                "relative_error_predicted": relative_error(state["mu"], target),
+                "measured_repose_angle": target,
+                "tolerance": float(tolerance),
+                "confidence": CONFIDENCE,
+                "runs_used": len(own),
+                "runs_new": new_count,
+                "runs_failed": len(failed),
+                "runs_reused": len(reused),
+                "budget": int(budget),
+                "noise_sd": sur.noise_sd if sur is not None else math.nan,
+                "noise_sd_repeats": nsd,
+                "noise_df": ndf,
+                "noise_source": level.source if level is not None else "fitted",
+                "noise_sd_measured": level.sd if level is not None else math.nan,
+                "noise_sd_ci_low": level.ci[0] if level is not None else math.nan,
+                "noise_sd_ci_high": level.ci[1] if level is not None else math.nan,
+                "noise_n": level.n if level is not None else 0,
+                "target_source": target_source,
+                **{
+                    key: set_stats.get(key, math.nan)
+                    for key in (
+                        "set_points",
+                        "set_fraction",
+                        *[f"{s}_set_{e}" for s in symbols for e in ("min", "max")],
+                        "band_points",
+                        "band_fraction",
+                        *[f"{s}_band_{e}" for s in symbols for e in ("min", "max")],
+                        "mean_min",
+                        "mean_max",
+                    )
+                },
+                "factors": ",".join(symbols),
+                "scale": ",".join(f"{s}:{'log' if g else 'linear'}" for s, g in zip(symbols, box.log)),
+                "batch": q,
+                "initial_points": n_design,
+                "seed": int(seed),
+                "iterations": iteration,
+                "kernel": str(sur.kernel) if sur is not None else "not fitted",
+            }
+        ]
+    )
 
 
-def _write_outputs(out_dir: Path, *, runs: pd.DataFrame, reused: pd.DataFrame, trace: pd.DataFrame,
-                   solutions: pd.DataFrame, set_frame: pd.DataFrame) -> dict[str, Path]:
+def _write_outputs(
+    out_dir: Path,
+    *,
+    runs: pd.DataFrame,
+    reused: pd.DataFrame,
+    trace: pd.DataFrame,
+    solutions: pd.DataFrame,
+    set_frame: pd.DataFrame,
+) -> dict[str, Path]:
     """Write the tables (the figure, calibrate.json and, last, summary.csv follow); the files by name."""
-    files = {"runs": out_dir / "runs.csv", "reused": out_dir / "reused.csv", "trace": out_dir / "trace.csv",
-             "solutions": out_dir / "solutions.csv", "solution_set": out_dir / "solution_set.csv",
-             "report": out_dir / "calibrate.json", "summary": out_dir / "summary.csv"}
+    files = {
+        "runs": out_dir / "runs.csv",
+        "reused": out_dir / "reused.csv",
+        "trace": out_dir / "trace.csv",
+        "solutions": out_dir / "solutions.csv",
+        "solution_set": out_dir / "solution_set.csv",
+        "report": out_dir / "calibrate.json",
+        "summary": out_dir / "summary.csv",
+    }
     atomic_write_csv(files["runs"], runs)
     atomic_write_csv(files["reused"], reused)
     atomic_write_csv(files["trace"], trace)
@@ -801,60 +1101,181 @@ def _write_outputs(out_dir: Path, *, runs: pd.DataFrame, reused: pd.DataFrame, t
     return files
 
 
-def _report(*, case, status, reason, symbols, box, held, target, target_source, tolerance, budget, q, jobs,
-            n_design, seed, sur, nsd, ndf, best, level, set_stats, results, notes) -> dict:
+def _report(
+    *,
+    case,
+    status,
+    reason,
+    symbols,
+    box,
+    held,
+    target,
+    target_source,
+    tolerance,
+    budget,
+    q,
+    jobs,
+    n_design,
+    seed,
+    sur,
+    nsd,
+    ndf,
+    best,
+    level,
+    set_stats,
+    results,
+    notes,
+) -> dict:
     """calibrate.json: settings, kernel, noise, the solution set's summary, the rules, notes."""
     return {
-        "stage": STAGE, "case": case.name, "status": status, "reason": reason, "factors": symbols,
-        "box": {s: [float(a), float(b)] for s, a, b in zip(symbols, box.lo, box.hi)}, "held": held,
+        "stage": STAGE,
+        "case": case.name,
+        "status": status,
+        "reason": reason,
+        "factors": symbols,
+        "box": {s: [float(a), float(b)] for s, a, b in zip(symbols, box.lo, box.hi)},
+        "held": held,
         "scale": {s: "log" if g else "linear" for s, g in zip(symbols, box.log)},
-        "measured_repose_angle": target, "tolerance": tolerance, "confidence": CONFIDENCE, "budget": budget,
-        "batch": q, "jobs": jobs, "initial": n_design, "seed": seed,
+        "measured_repose_angle": target,
+        "tolerance": tolerance,
+        "confidence": CONFIDENCE,
+        "budget": budget,
+        "batch": q,
+        "jobs": jobs,
+        "initial": n_design,
+        "seed": seed,
         "kernel": str(sur.kernel) if sur is not None else "not fitted",
         "length_scales_unit_box": sur.length_scales.tolist() if sur is not None else None,
         "noise_sd": sur.noise_sd if sur is not None else math.nan,
-        "noise_sd_repeats": nsd, "noise_df": ndf, "best": best, "repeat_margin": REPEAT_MARGIN,
-        "target": target, "target_source": target_source,
-        "noise": {"source": level.source if level is not None else "fitted",
-                  "sd": level.sd if level is not None else None,
-                  "sd_ci": list(level.ci) if level is not None else None, "n": level.n if level is not None else 0,
-                  "white_kernel": "fixed at (sd / scale)^2" if level is not None else "fitted (1e-6..1)"},
-        "solution_set": {"definition": "grid points x with |mu(x) - T| <= tol*T + q * s(x) (mu, s: posterior mean "
-                                       "and sd of the seed-free RPA; q: 97.5 % quantile, normal or Student's t with "
-                                       "the noise's df): a pointwise 95 % confidence set for {x : |f(x) - T| <= "
-                                       "tol*T}; in_band: |mu - T| <= tol*T",
-                         **set_stats},
-        "rules": {"incumbent": "simulated point with the largest P(|f - T| < tol*T)",
-                  "search": "expected improvement of |f - T| while the incumbent's mean is off the band",
-                  "refine": "largest P; a simulated point (repeat) within the margin of the best new point",
-                  "confirm": f"P >= {CONFIDENCE}: runs at the incumbent; agree = mean within the 95 % predictive "
-                             f"interval and P still >= {CONFIDENCE}",
-                  "batch": "kriging believer"},
-        "external_results": str(results) if results is not None else None, "notes": notes}
+        "noise_sd_repeats": nsd,
+        "noise_df": ndf,
+        "best": best,
+        "repeat_margin": REPEAT_MARGIN,
+        "target": target,
+        "target_source": target_source,
+        "noise": {
+            "source": level.source if level is not None else "fitted",
+            "sd": level.sd if level is not None else None,
+            "sd_ci": list(level.ci) if level is not None else None,
+            "n": level.n if level is not None else 0,
+            "white_kernel": "fixed at (sd / scale)^2" if level is not None else "fitted (1e-6..1)",
+        },
+        "solution_set": {
+            "definition": "grid points x with |mu(x) - T| <= tol*T + q * s(x) (mu, s: posterior mean "
+            "and sd of the seed-free RPA; q: 97.5 % quantile, normal or Student's t with "
+            "the noise's df): a pointwise 95 % confidence set for {x : |f(x) - T| <= "
+            "tol*T}; in_band: |mu - T| <= tol*T",
+            **set_stats,
+        },
+        "rules": {
+            "incumbent": "simulated point with the largest P(|f - T| < tol*T)",
+            "search": "expected improvement of |f - T| while the incumbent's mean is off the band",
+            "refine": "largest P; a simulated point (repeat) within the margin of the best new point",
+            "confirm": f"P >= {CONFIDENCE}: runs at the incumbent; agree = mean within the 95 % predictive "
+            f"interval and P still >= {CONFIDENCE}",
+            "batch": "kriging believer",
+        },
+        "external_results": str(results) if results is not None else None,
+        "notes": notes,
+    }
 
 
-def _output(*, case, w, symbols, fs, box, held, target, tolerance, budget, status, reason, best, state, at_best,
-            own, new_count, reused, sur, nsd, ndf, files, notes, runs, reused_frame, trace, summary, solutions,
-            set_frame, set_stats, failed, target_source, level) -> CalibrateOutput:
+def _output(
+    *,
+    case,
+    w,
+    symbols,
+    fs,
+    box,
+    held,
+    target,
+    tolerance,
+    budget,
+    status,
+    reason,
+    best,
+    state,
+    at_best,
+    own,
+    new_count,
+    reused,
+    sur,
+    nsd,
+    ndf,
+    files,
+    notes,
+    runs,
+    reused_frame,
+    trace,
+    summary,
+    solutions,
+    set_frame,
+    set_stats,
+    failed,
+    target_source,
+    level,
+) -> CalibrateOutput:
     """What :func:`calibrate` returns."""
     sim_mean, sim_sd = _at_best_stats(at_best)
-    box_frame = pd.DataFrame({"symbol": symbols, "name": [f.name for f in fs], "low": box.lo, "high": box.hi,
-                              "scale": ["log" if g else "linear" for g in box.log]})
+    box_frame = pd.DataFrame(
+        {
+            "symbol": symbols,
+            "name": [f.name for f in fs],
+            "low": box.lo,
+            "high": box.hi,
+            "scale": ["log" if g else "linear" for g in box.log],
+        }
+    )
     return CalibrateOutput(
-        case_name=case.name, workdir=w, symbols=symbols, box=box_frame, held=held, target=target,
-        tolerance=float(tolerance), budget=int(budget), status=status, reason=reason, best=best,
-        predicted=float(state["mu"]), predicted_sd=float(state["sd"]), probability=float(state["probability"]),
-        simulated=sim_mean, simulated_sd=sim_sd, n_at_best=len(at_best),
+        case_name=case.name,
+        workdir=w,
+        symbols=symbols,
+        box=box_frame,
+        held=held,
+        target=target,
+        tolerance=float(tolerance),
+        budget=int(budget),
+        status=status,
+        reason=reason,
+        best=best,
+        predicted=float(state["mu"]),
+        predicted_sd=float(state["sd"]),
+        probability=float(state["probability"]),
+        simulated=sim_mean,
+        simulated_sd=sim_sd,
+        n_at_best=len(at_best),
         relative_error=relative_error(sim_mean, target) if at_best else math.nan,
-        relative_error_predicted=relative_error(state["mu"], target), runs_used=len(own), runs_new=new_count,
-        runs_reused=len(reused), noise_sd=sur.noise_sd if sur is not None else math.nan, noise_sd_repeats=nsd,
-        noise_df=ndf, runs=runs, reused=reused_frame, trace=trace, solutions=solutions, summary=summary,
-        failed=failed, files=files, notes=notes, solution_set=set_frame, solution_set_stats=set_stats,
-        target_source=target_source, noise_source=level.source if level is not None else "fitted", noise=level)
+        relative_error_predicted=relative_error(state["mu"], target),
+        runs_used=len(own),
+        runs_new=new_count,
+        runs_reused=len(reused),
+        noise_sd=sur.noise_sd if sur is not None else math.nan,
+        noise_sd_repeats=nsd,
+        noise_df=ndf,
+        runs=runs,
+        reused=reused_frame,
+        trace=trace,
+        solutions=solutions,
+        summary=summary,
+        failed=failed,
+        files=files,
+        notes=notes,
+        solution_set=set_frame,
+        solution_set_stats=set_stats,
+        target_source=target_source,
+        noise_source=level.source if level is not None else "fitted",
+        noise=level,
+    )
 
 
-def _run(runner: Runner, case: Case, tasks: Sequence[tuple[np.ndarray, int, str]], symbols: Sequence[str], *,
-         on_result: Callable[[dict], None]) -> pd.DataFrame:
+def _run(
+    runner: Runner,
+    case: Case,
+    tasks: Sequence[tuple[np.ndarray, int, str]],
+    symbols: Sequence[str],
+    *,
+    on_result: Callable[[dict], None],
+) -> pd.DataFrame:
     """Run (point, seed, kind) tasks with exactly their seeds, one row per task in order (the seed
     and RUN_COLUMNS[3:]). No retries: a failed run is re-planned by the stage, with the next seed."""
     from ..run.runner import Task
@@ -870,8 +1291,16 @@ def _run(runner: Runner, case: Case, tasks: Sequence[tuple[np.ndarray, int, str]
 # --------------------------------------------------------------------------- decisions
 
 
-def _assess(sur: Surrogate, data: list[_Obs], box: Box, target: float, delta: float, failures: Mapping[tuple, int],
-            force_key: tuple | None = None, df: float | None | str = "repeats") -> dict:
+def _assess(
+    sur: Surrogate,
+    data: list[_Obs],
+    box: Box,
+    target: float,
+    delta: float,
+    failures: Mapping[tuple, int],
+    force_key: tuple | None = None,
+    df: float | None | str = "repeats",
+) -> dict:
     """The incumbent: the simulated point with the largest P (ties: smaller |mu - T|, earlier).
 
     ``df``: the degrees of freedom of Student's t in P: "repeats" (those of the exact repeats,
@@ -895,14 +1324,23 @@ def _assess(sur: Surrogate, data: list[_Obs], box: Box, target: float, delta: fl
     i = order[0]
     if force_key is not None:
         i = next((j for j in range(len(P)) if _key(P[j]) == force_key), i)
-    return {"x": P[i], "mu": float(mu[i]), "sd": float(sd[i]), "log_p": float(lp[i]),
-            "probability": float(math.exp(lp[i])) if np.isfinite(lp[i]) else 0.0,
-            "n": sum(1 for o in data if o.key == _key(P[i])), "df": df,
-            "observed": P, "observed_mu": mu, "observed_lp": lp}
+    return {
+        "x": P[i],
+        "mu": float(mu[i]),
+        "sd": float(sd[i]),
+        "log_p": float(lp[i]),
+        "probability": float(math.exp(lp[i])) if np.isfinite(lp[i]) else 0.0,
+        "n": sum(1 for o in data if o.key == _key(P[i])),
+        "df": df,
+        "observed": P,
+        "observed_mu": mu,
+        "observed_lp": lp,
+    }
 
 
-def _out_of_reach(sur: Surrogate, state: dict, data: list[_Obs], symbols, fs, box: Box, target: float,
-                  delta: float, seed: int) -> str | None:
+def _out_of_reach(
+    sur: Surrogate, state: dict, data: list[_Obs], symbols, fs, box: Box, target: float, delta: float, seed: int
+) -> str | None:
     """The reason to stop when the box cannot meet the tolerance, else None.
 
     Out of reach means: the 95 % solution set is empty (the posterior excludes T +- delta at every
@@ -929,15 +1367,18 @@ def _out_of_reach(sur: Surrogate, state: dict, data: list[_Obs], symbols, fs, bo
     if hi >= target - delta and lo <= target + delta:  # the runs themselves do not exclude the band
         return None
     where = ", ".join(f"{s}={v:.5g}" for s, v in zip(symbols, box.natural(U0)))
-    return (f"out of reach: the 95 % solution set is empty (the posterior mean spans {stats['mean_min']:.4g}.."
-            f"{stats['mean_max']:.4g} deg in the box, target {target:.4g} +- {delta:.3g}); the {len(ys)} runs "
-            f"near its closest approach ({where}) read {ys.mean():.4g} deg (95 % CI {ys.mean() - half:.4g}.."
-            f"{ys.mean() + half:.4g})")
+    return (
+        f"out of reach: the 95 % solution set is empty (the posterior mean spans {stats['mean_min']:.4g}.."
+        f"{stats['mean_max']:.4g} deg in the box, target {target:.4g} +- {delta:.3g}); the {len(ys)} runs "
+        f"near its closest approach ({where}) read {ys.mean():.4g} deg (95 % CI {ys.mean() - half:.4g}.."
+        f"{ys.mean() + half:.4g})"
+    )
 
 
-def _agreement(conf: dict, own: list[_Obs], state: dict, box: Box, sur: Surrogate, target: float,
-               delta: float) -> tuple[bool, str]:
-    runs = own[conf["start"]:conf["start"] + conf["n"]]
+def _agreement(
+    conf: dict, own: list[_Obs], state: dict, box: Box, sur: Surrogate, target: float, delta: float
+) -> tuple[bool, str]:
+    runs = own[conf["start"] : conf["start"] + conf["n"]]
     ys = [o.y for o in runs if o.y is not None]
     if not ys:
         return False, "every confirmation run failed"
@@ -953,13 +1394,25 @@ def _agreement(conf: dict, own: list[_Obs], state: dict, box: Box, sur: Surrogat
     if abs(ybar - conf["mu"]) > half:
         return False, (f"confirmation {shown} deg outside the predicted {conf['mu']:.4g} +- {half:.3g} deg")
     if p_new < CONFIDENCE:
-        return False, (f"confirmation {shown} deg agreed with {conf['mu']:.4g} +- {half:.3g} deg, but P fell to "
-                       f"{p_new:.3f} with it")
+        return False, (
+            f"confirmation {shown} deg agreed with {conf['mu']:.4g} +- {half:.3g} deg, but P fell to "
+            f"{p_new:.3f} with it"
+        )
     return True, f"confirmation {shown} deg within {conf['mu']:.4g} +- {half:.3g} deg; P = {p_new:.3f}"
 
 
-def _propose(sur: Surrogate, state: dict, data: list[_Obs], n: int, cands: np.ndarray, rng, box: Box,
-             target: float, delta: float, failures: Mapping[tuple, int]) -> tuple[list[np.ndarray], list[str]]:
+def _propose(
+    sur: Surrogate,
+    state: dict,
+    data: list[_Obs],
+    n: int,
+    cands: np.ndarray,
+    rng,
+    box: Box,
+    target: float,
+    delta: float,
+    failures: Mapping[tuple, int],
+) -> tuple[list[np.ndarray], list[str]]:
     """``n`` points by the search / refine rule, kriging believer between them."""
     refine = abs(state["mu"] - target) <= delta
     observed = box.unit(state["observed"])
@@ -969,6 +1422,7 @@ def _propose(sur: Surrogate, state: dict, data: list[_Obs], n: int, cands: np.nd
     eps = abs(state["mu"] - target)
     for _ in range(n):
         if refine:
+
             def acq(U, s=cur):
                 m, sd = s.predict(U)
                 return log_prob_within(m, sd, target, delta, state["df"])
@@ -984,12 +1438,14 @@ def _propose(sur: Surrogate, state: dict, data: list[_Obs], n: int, cands: np.nd
             else:
                 x = box.proposal(u_new)
         else:
+
             def acq(U, s=cur):
                 m, sd = s.predict(U)
                 return target_ei(m, sd, target, eps)
 
             u, v = maximise(acq, cands, np.empty((0, cands.shape[1])), rng, exclude=bad)
             if not v > 1e-12:  # EI flat: the most uncertain point
+
                 def unc(U, s=cur):
                     return s.predict(U)[1]
 
@@ -1005,11 +1461,21 @@ def _propose(sur: Surrogate, state: dict, data: list[_Obs], n: int, cands: np.nd
 
 
 def _trace_row(iteration: int, own: list[_Obs], state: dict, sur: Surrogate, symbols, target: float) -> dict:
-    return {"iteration": iteration, "runs_used": len(own), "runs_valid": sum(o.y is not None for o in own),
-            **{s: float(v) for s, v in zip(symbols, state["x"])},
-            "predicted_repose_angle": state["mu"], "predicted_sd": state["sd"],
-            "relative_error_predicted": abs(state["mu"] - target) / target, "probability": state["probability"],
-            "n_at_best": state["n"], "noise_sd": sur.noise_sd, "action": "", "proposed": "", "confirmation": ""}
+    return {
+        "iteration": iteration,
+        "runs_used": len(own),
+        "runs_valid": sum(o.y is not None for o in own),
+        **{s: float(v) for s, v in zip(symbols, state["x"])},
+        "predicted_repose_angle": state["mu"],
+        "predicted_sd": state["sd"],
+        "relative_error_predicted": abs(state["mu"] - target) / target,
+        "probability": state["probability"],
+        "n_at_best": state["n"],
+        "noise_sd": sur.noise_sd,
+        "action": "",
+        "proposed": "",
+        "confirmation": "",
+    }
 
 
 def _pure_error(data: list[_Obs]) -> tuple[float, int]:
@@ -1036,8 +1502,7 @@ def _runs_frame(case: Case, own: list[_Obs], symbols) -> pd.DataFrame:
 
 
 def _reused_frame(case: Case, reused: list[_Obs]) -> pd.DataFrame:
-    cols = ["source", "point", "repeat", "seed", *[f.symbol for f in case.factors], "status", "repose_angle",
-            "job_id"]
+    cols = ["source", "point", "repeat", "seed", *[f.symbol for f in case.factors], "status", "repose_angle", "job_id"]
     rows = []
     for o in reused:
         r = {c: o.row.get(c) for c in cols}
@@ -1054,16 +1519,26 @@ def _reused_frame(case: Case, reused: list[_Obs]) -> pd.DataFrame:
 
 
 def _solution_columns(symbols) -> list[str]:
-    return ["branch", "order", *symbols, *[coded_column(s) for s in symbols], "predicted_repose_angle",
-            "posterior_sd", "probability", "relative_error", "distance_to_best_coded"]
+    return [
+        "branch",
+        "order",
+        *symbols,
+        *[coded_column(s) for s in symbols],
+        "predicted_repose_angle",
+        "posterior_sd",
+        "probability",
+        "relative_error",
+        "distance_to_best_coded",
+    ]
 
 
 def _solutions_frame_empty(symbols) -> pd.DataFrame:
     return pd.DataFrame(columns=_solution_columns(symbols))
 
 
-def _solutions(sur: Surrogate, symbols, fs, box: Box, target: float, delta: float,
-               best_x: np.ndarray, df: float | None = None) -> pd.DataFrame:
+def _solutions(
+    sur: Surrogate, symbols, fs, box: Box, target: float, delta: float, best_x: np.ndarray, df: float | None = None
+) -> pd.DataFrame:
     """Points of the box where the posterior mean equals the target (the identifiability view)."""
     k = len(symbols)
     branches: list[np.ndarray] = []
@@ -1129,10 +1604,14 @@ def _noise_setting(case: Case, w: Path, noise_sd: Any):
         return noise_level(case, w)
     if isinstance(noise_sd, NoiseLevel):
         return noise_sd
-    if isinstance(noise_sd, bool) or not isinstance(noise_sd, (int, float)) or not (
-            math.isfinite(noise_sd) and 0 < noise_sd < 90):
-        raise InputError(f"value {noise_sd!r} is out of range; allowed: a per-run sd in (0, 90) deg",
-                         field="--noise-sd")
+    if (
+        isinstance(noise_sd, bool)
+        or not isinstance(noise_sd, (int, float))
+        or not (math.isfinite(noise_sd) and 0 < noise_sd < 90)
+    ):
+        raise InputError(
+            f"value {noise_sd!r} is out of range; allowed: a per-run sd in (0, 90) deg", field="--noise-sd"
+        )
     return NoiseLevel(float(noise_sd), (math.nan, math.nan), 0, "--noise-sd")
 
 
@@ -1150,7 +1629,9 @@ def _noise_consistency(level, nsd: float, ndf: int) -> str | None:
         cdf = float(stats.chi2.cdf(ratio * ndf, ndf))
     p = 2 * min(cdf, 1 - cdf)
     if p < 0.05:
-        return (f"the exact repeats scatter by {nsd:.3g} deg ({ndf} df) against the {level.sd:.3g} deg the GP was "
-                f"given (p = {p:.3f}): the noise may differ across the box; measure it near the best point "
-                f"(`rkbcal noise CASE --set ...`)")
+        return (
+            f"the exact repeats scatter by {nsd:.3g} deg ({ndf} df) against the {level.sd:.3g} deg the GP was "
+            f"given (p = {p:.3f}): the noise may differ across the box; measure it near the best point "
+            f"(`rkbcal noise CASE --set ...`)"
+        )
     return None

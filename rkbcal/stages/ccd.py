@@ -25,14 +25,23 @@ from typing import cast
 import numpy as np
 import pandas as pd
 
-from ..stats import designs, rsm
 from .. import plots
 from ..errors import InputError
-from ..util import atomic_write_csv, atomic_write_json, clean_json, shown
 from ..run.runner import Runner, runner_for
 from ..run.workdir import measured_angle, read_csv, read_results, stage_dir, valid_runs
-from . import poor_angle_note
-from . import check_varying, code_frame, external_runs, failed_runs, parse_factors, physical_check, stage_case, tidy_natural
+from ..stats import designs, rsm
+from ..util import atomic_write_csv, atomic_write_json, clean_json, shown
+from . import (
+    check_varying,
+    code_frame,
+    external_runs,
+    failed_runs,
+    parse_factors,
+    physical_check,
+    poor_angle_note,
+    stage_case,
+    tidy_natural,
+)
 
 STAGE = "ccd"
 DEFAULT_CENTER_POINTS = 5
@@ -78,13 +87,17 @@ def read_region(path: Path, case) -> list[designs.Factor]:
         try:
             f = case.factor(sym)
         except InputError:
-            raise InputError(f"row {i + 2}: unknown factor {sym!r}; allowed: A..H", file=str(path),
-                             field="symbol") from None
+            raise InputError(
+                f"row {i + 2}: unknown factor {sym!r}; allowed: A..H", file=str(path), field="symbol"
+            ) from None
         try:
             low, high = float(row["low"]), float(row["high"])
         except (TypeError, ValueError):
-            raise InputError(f"row {i + 2}: low/high {shown(row['low'])}/{shown(row['high'])} are not numbers",
-                             file=str(path), field=sym) from None
+            raise InputError(
+                f"row {i + 2}: low/high {shown(row['low'])}/{shown(row['high'])} are not numbers",
+                file=str(path),
+                field=sym,
+            ) from None
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
             raise InputError(f"row {i + 2}: low {low:g} must be below high {high:g}", file=str(path), field=sym)
         out.append(designs.Factor(f.symbol, f.name, low, high))
@@ -101,9 +114,11 @@ def region_from_results(ext: pd.DataFrame, symbols: list[str], case, where: str)
     off = np.abs(values - centre) > 1e-12 * np.maximum(1.0, np.abs(centre))
     fact = values[off.all(axis=1)]
     if len(fact) < 2:
-        raise InputError("cannot read the CCD region off the results (no factorial runs, i.e. rows with every "
-                         "factor off its centre); allowed: run `rkbcal ascent` first for W/ascent/region.csv",
-                         file=where)
+        raise InputError(
+            "cannot read the CCD region off the results (no factorial runs, i.e. rows with every "
+            "factor off its centre); allowed: run `rkbcal ascent` first for W/ascent/region.csv",
+            file=where,
+        )
     out = []
     for j, s in enumerate(symbols):
         low, high = float(fact[:, j].min()), float(fact[:, j].max())
@@ -113,10 +128,18 @@ def region_from_results(ext: pd.DataFrame, symbols: list[str], case, where: str)
     return out
 
 
-def ccd(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
-        results: str | Path | None = None, results_convention: str | None = None, repeats: int | None = None,
-        center_points: int = DEFAULT_CENTER_POINTS, factors: str | list[str] | None = None,
-        alpha: float | None = None) -> CcdOutput:
+def ccd(
+    workdir: str | Path,
+    case: str | Path | None = None,
+    *,
+    runner: Runner | None = None,
+    results: str | Path | None = None,
+    results_convention: str | None = None,
+    repeats: int | None = None,
+    center_points: int = DEFAULT_CENTER_POINTS,
+    factors: str | list[str] | None = None,
+    alpha: float | None = None,
+) -> CcdOutput:
     """Run (or read) the rotatable CCD over the ascent's region and fit the quadratic model.
 
     ``case``: a case file for a W without one (None: W's case); ``runner``: the run context
@@ -138,26 +161,34 @@ def ccd(workdir: str | Path, case: str | Path | None = None, *, runner: Runner |
     if region_path.is_file():
         fs = read_region(region_path, case)
         if forced is not None and set(forced) != {f.symbol for f in fs}:
-            raise InputError(f"--factors {','.join(forced)} differ from the region's "
-                             f"{','.join(f.symbol for f in fs)}", file=str(region_path), field="--factors")
+            raise InputError(
+                f"--factors {','.join(forced)} differ from the region's {','.join(f.symbol for f in fs)}",
+                file=str(region_path),
+                field="--factors",
+            )
     elif results is not None:
         ext = read_results(results, case, symbols=forced, convention=results_convention)
         symbols = forced or [s for s in ext.attrs.get("given", []) if ext[s].nunique() > 1]
         if not symbols:
             raise InputError("no factor varies in the results", file=str(results))
         fs = region_from_results(ext, symbols, case, str(results))
-        notes.append("region read off the results' factorial runs: " + ", ".join(
-            f"{f.symbol} {f.low:g}..{f.high:g}" for f in fs))
+        notes.append(
+            "region read off the results' factorial runs: " + ", ".join(f"{f.symbol} {f.low:g}..{f.high:g}" for f in fs)
+        )
     else:
         raise InputError("missing; allowed: run `rkbcal ascent` first (or pass --results)", file=str(region_path))
     symbols = [f.symbol for f in fs]
     k = len(fs)
     if k < 2:
-        raise InputError(f"a central composite design needs at least 2 factors; the region has {k} ({symbols}); "
-                         f"allowed: force more with `rkbcal ascent --factors`", file=str(region_path))
+        raise InputError(
+            f"a central composite design needs at least 2 factors; the region has {k} ({symbols}); "
+            f"allowed: force more with `rkbcal ascent --factors`",
+            file=str(region_path),
+        )
     if center_points < 1:
-        raise InputError(f"value {center_points} is out of range; allowed: >= 1 centre point (pure error)",
-                         field="--center-points")
+        raise InputError(
+            f"value {center_points} is out of range; allowed: >= 1 centre point (pure error)", field="--center-points"
+        )
     a = designs.rotatable_alpha(k)
     held = {s: cast(float, case.factor(s).default) for s in all_symbols if s not in symbols}  # case factors: set
 
@@ -166,8 +197,9 @@ def ccd(workdir: str | Path, case: str | Path | None = None, *, runner: Runner |
         for s in all_symbols:
             if s not in design.columns:
                 design[s] = held[s]
-        design = tidy_natural(design[["point", "kind", *all_symbols, *[designs.coded_column(s) for s in symbols]]],
-                              all_symbols)
+        design = tidy_natural(
+            design[["point", "kind", *all_symbols, *[designs.coded_column(s) for s in symbols]]], all_symbols
+        )
         physical_check(case, design, symbols, str(region_path))
         runs = runner_for(w, runner).run_points(case, design, stage=STAGE, repeats=repeats)
         notes.extend(filter(None, [poor_angle_note(runs)]))
@@ -181,8 +213,10 @@ def ccd(workdir: str | Path, case: str | Path | None = None, *, runner: Runner |
         runs = external_runs(ext, all_symbols)
         runs, snapped = code_frame(runs, fs, levels=(0.0, -1.0, 1.0, -a, a), tol=SNAP)
         if snapped:
-            notes.append(f"{snapped} coded value(s) within {SNAP} of 0, +-1 or +-{a:.4g} set to it "
-                         f"(rounded natural values in {results})")
+            notes.append(
+                f"{snapped} coded value(s) within {SNAP} of 0, +-1 or +-{a:.4g} set to it "
+                f"(rounded natural values in {results})"
+            )
         coded_cols = [designs.coded_column(s) for s in symbols]
         design = runs.drop_duplicates("point").sort_values("point")[["point", *all_symbols, *coded_cols]]
         design = design.reset_index(drop=True)
@@ -195,15 +229,21 @@ def ccd(workdir: str | Path, case: str | Path | None = None, *, runner: Runner |
     try:
         model = rsm.fit_quadratic(analysed, fs)
     except InputError as exc:
-        raise InputError(f"too few valid runs to fit ({len(analysed)} of {len(runs)}): {exc}",
-                         file=str(results or runs_path)) from None
+        raise InputError(
+            f"too few valid runs to fit ({len(analysed)} of {len(runs)}): {exc}", file=str(results or runs_path)
+        ) from None
     failed = failed_runs(runs)
     if not math.isfinite(model.statistics.lack_of_fit_p):
         notes.append("lack of fit not testable (needs replicated points and spare degrees of freedom)")
 
-    files = {"design": out_dir / "design.csv", "runs": runs_path, "model": out_dir / "model.json",
-             "anova": out_dir / "anova.csv", "coefficients": out_dir / "coefficients.csv",
-             "surface": out_dir / "surface.png"}
+    files = {
+        "design": out_dir / "design.csv",
+        "runs": runs_path,
+        "model": out_dir / "model.json",
+        "anova": out_dir / "anova.csv",
+        "coefficients": out_dir / "coefficients.csv",
+        "surface": out_dir / "surface.png",
+    }
     if external:
         atomic_write_csv(runs_path, external_rows)
     atomic_write_csv(files["design"], design)
@@ -211,26 +251,68 @@ def ccd(workdir: str | Path, case: str | Path | None = None, *, runner: Runner |
     anova["significant"] = anova["p"] < sig_level
     atomic_write_csv(files["anova"], anova)
     cc, cn = model.coef_coded, model.coef_natural
-    coef = pd.DataFrame({"term": list(model.terms),
-                         "coded": cc["estimate"].to_numpy(), "coded_se": cc["se"].to_numpy(),
-                         "coded_p": cc["p"].to_numpy(), "natural": cn["estimate"].to_numpy(),
-                         "natural_se": cn["se"].to_numpy()})
+    coef = pd.DataFrame(
+        {
+            "term": list(model.terms),
+            "coded": cc["estimate"].to_numpy(),
+            "coded_se": cc["se"].to_numpy(),
+            "coded_p": cc["p"].to_numpy(),
+            "natural": cn["estimate"].to_numpy(),
+            "natural_se": cn["se"].to_numpy(),
+        }
+    )
     atomic_write_csv(files["coefficients"], coef)
     data = model.to_dict()
-    data.update(clean_json({
-        "stage": STAGE, "case": case.name, "measured_repose_angle": measured, "alpha": a, "rotatable": True,
-        "center_points": int((design["kind"] == "center").sum()), "held": held,
-        "region": [{"symbol": f.symbol, "name": f.name, "low": f.low, "high": f.high, "centre": f.centre,
-                    "half_range": f.half_range} for f in fs],
-        "significance_level": sig_level, "n_runs": len(runs), "n_valid": len(analysed), "failed": failed,
-        "external_results": str(results) if results is not None else None,
-    }))
+    data.update(
+        clean_json(
+            {
+                "stage": STAGE,
+                "case": case.name,
+                "measured_repose_angle": measured,
+                "alpha": a,
+                "rotatable": True,
+                "center_points": int((design["kind"] == "center").sum()),
+                "held": held,
+                "region": [
+                    {
+                        "symbol": f.symbol,
+                        "name": f.name,
+                        "low": f.low,
+                        "high": f.high,
+                        "centre": f.centre,
+                        "half_range": f.half_range,
+                    }
+                    for f in fs
+                ],
+                "significance_level": sig_level,
+                "n_runs": len(runs),
+                "n_valid": len(analysed),
+                "failed": failed,
+                "external_results": str(results) if results is not None else None,
+            }
+        )
+    )
     atomic_write_json(files["model"], data)
     plots.surface_contour(model, measured, files["surface"], points=design[[*symbols]])
-    return CcdOutput(case_name=case.name, workdir=w, symbols=symbols, region=pd.DataFrame(data["region"]),
-                     alpha=a, center_points=int((design["kind"] == "center").sum()), measured=measured,
-                     design=design, runs=runs, model=model, held=held, n_runs=len(runs), n_valid=len(analysed),
-                     failed=failed, external=external, files=files, notes=notes)
+    return CcdOutput(
+        case_name=case.name,
+        workdir=w,
+        symbols=symbols,
+        region=pd.DataFrame(data["region"]),
+        alpha=a,
+        center_points=int((design["kind"] == "center").sum()),
+        measured=measured,
+        design=design,
+        runs=runs,
+        model=model,
+        held=held,
+        n_runs=len(runs),
+        n_valid=len(analysed),
+        failed=failed,
+        external=external,
+        files=files,
+        notes=notes,
+    )
 
 
 def _kind(coded_row, a: float) -> str:

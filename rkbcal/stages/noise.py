@@ -12,9 +12,10 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, cast
+from typing import Any, cast
 
 from ..case import Case
 from ..errors import InputError
@@ -35,8 +36,9 @@ class NoiseLevel:
 
     def describe(self) -> str:
         if self.n:
-            return (f"sd {self.sd:.3g} deg (95 % CI {self.ci[0]:.3g}..{self.ci[1]:.3g}) from {self.n} runs, "
-                    f"{self.source}")
+            return (
+                f"sd {self.sd:.3g} deg (95 % CI {self.ci[0]:.3g}..{self.ci[1]:.3g}) from {self.n} runs, {self.source}"
+            )
         return f"sd {self.sd:.3g} deg from {self.source}"
 
 
@@ -71,14 +73,16 @@ def repeats_for(sd: float, target_se: float, floor: int = 1) -> int:
     is at most ``target_se``: n = ceil((sd/target_se)^2), at least ``floor`` (the case's
     run.repeats), and InputError above limits.MAX_REPEATS."""
     if not (target_se > 0 and math.isfinite(target_se)):
-        raise InputError(f"value {target_se!r} is out of range; allowed: a standard error > 0 deg",
-                         field="--target-se")
+        raise InputError(f"value {target_se!r} is out of range; allowed: a standard error > 0 deg", field="--target-se")
     ratio = (sd / target_se) ** 2
     n = max(int(floor), 1, math.ceil(ratio - 1e-9))  # 1e-9: (0.6/0.3)^2 is 4.000000000000001
     if n > MAX_REPEATS:
-        raise InputError(f"value {target_se:g} deg needs {n} repeats per point at sd {sd:.3g} deg; allowed: "
-                         f"a standard error >= {sd / math.sqrt(MAX_REPEATS):.3g} deg "
-                         f"(at most {MAX_REPEATS} repeats)", field="--target-se")
+        raise InputError(
+            f"value {target_se:g} deg needs {n} repeats per point at sd {sd:.3g} deg; allowed: "
+            f"a standard error >= {sd / math.sqrt(MAX_REPEATS):.3g} deg "
+            f"(at most {MAX_REPEATS} repeats)",
+            field="--target-se",
+        )
     return n
 
 
@@ -123,8 +127,9 @@ def noise_level(case: Case, workdir: str | Path | None) -> NoiseLevel | None:
     return None
 
 
-def choose_repeats(case: Case, workdir: str | Path | None, target_se: float, *, floor: int = 1,
-                   stage: str = "") -> tuple[int, str]:
+def choose_repeats(
+    case: Case, workdir: str | Path | None, target_se: float, *, floor: int = 1, stage: str = ""
+) -> tuple[int, str]:
     """The repeats per design point for ``--target-se`` and the line that says so.
 
     No noise known (no noise.json of this case, no run.noise_sd): InputError telling the
@@ -132,9 +137,12 @@ def choose_repeats(case: Case, workdir: str | Path | None, target_se: float, *, 
     level = noise_level(case, workdir)
     if level is None:
         where = f" in {noise_path(workdir)}" if workdir is not None else ""
-        raise InputError(f"value {target_se:g} deg needs the per-run sd of the angle, and none is known{where}; "
-                         f"allowed: run `rkbcal noise CASE --seeds 8 --workdir W` first, or set run.noise_sd "
-                         f"in the case", field="--target-se")
+        raise InputError(
+            f"value {target_se:g} deg needs the per-run sd of the angle, and none is known{where}; "
+            f"allowed: run `rkbcal noise CASE --seeds 8 --workdir W` first, or set run.noise_sd "
+            f"in the case",
+            field="--target-se",
+        )
     n = repeats_for(level.sd, target_se, floor)
     upper = ""
     if level.n and math.isfinite(level.ci[1]):
@@ -142,19 +150,29 @@ def choose_repeats(case: Case, workdir: str | Path | None, target_se: float, *, 
         upper = f"; at the sd's upper 95 % bound {level.ci[1]:.3g} deg it would be {hi}"
     floor_note = f", floor {floor}" if floor > 1 else ""
     who = f"{stage}: " if stage else ""
-    line = (f"{who}repeats {n} per point = ceil((sd {level.sd:.3g} / target SE {target_se:g})^2){floor_note}, "
-            f"noise from {level.describe()}{upper}")
+    line = (
+        f"{who}repeats {n} per point = ceil((sd {level.sd:.3g} / target SE {target_se:g})^2){floor_note}, "
+        f"noise from {level.describe()}{upper}"
+    )
     return n, line
 
 
-def resolve_repeats(workdir: str | Path | None, case: Case, repeats: int | None, target_se: float | None, *,
-                    floor: int = 1, stage: str = "") -> tuple[int | None, str | None]:
+def resolve_repeats(
+    workdir: str | Path | None,
+    case: Case,
+    repeats: int | None,
+    target_se: float | None,
+    *,
+    floor: int = 1,
+    stage: str = "",
+) -> tuple[int | None, str | None]:
     """--repeats / --target-se of a stage: (repeats to pass on, line to print or None)."""
     if target_se is None:
         return repeats, None
     if repeats is not None:
-        raise InputError(f"--repeats {repeats} and --target-se {target_se:g} both given; allowed: one of them",
-                         field="--target-se")
+        raise InputError(
+            f"--repeats {repeats} and --target-se {target_se:g} both given; allowed: one of them", field="--target-se"
+        )
     return choose_repeats(case, workdir, target_se, floor=floor, stage=stage)
 
 
@@ -197,17 +215,34 @@ def noise_statistics(angles, flank_se=(), confidence: float = CONFIDENCE) -> dic
     sd = float(x.std(ddof=1))
     mean, lo, hi = mean_ci(x, confidence)
     se = np.asarray([v for v in flank_se if v is not None and math.isfinite(v)], dtype=float)
-    est_var = float(np.mean(se ** 2)) if se.size else math.nan
+    est_var = float(np.mean(se**2)) if se.size else math.nan
     share = est_var / (sd * sd) if se.size and sd > 0 else math.nan
-    return {"n": n, "mean": mean, "mean_ci": [lo, hi], "sd": sd, "sd_ci": list(sd_ci(sd, n, confidence)),
-            "se_of_mean": sd / math.sqrt(n), "confidence": confidence,
-            "estimator": {"runs_with_flanks": int(se.size),
-                          "rms_flank_se": math.sqrt(est_var) if se.size else math.nan,
-                          "variance": est_var, "variance_share": share}}
+    return {
+        "n": n,
+        "mean": mean,
+        "mean_ci": [lo, hi],
+        "sd": sd,
+        "sd_ci": list(sd_ci(sd, n, confidence)),
+        "se_of_mean": sd / math.sqrt(n),
+        "confidence": confidence,
+        "estimator": {
+            "runs_with_flanks": int(se.size),
+            "rms_flank_se": math.sqrt(est_var) if se.size else math.nan,
+            "variance": est_var,
+            "variance_share": share,
+        },
+    }
 
 
-def noise(workdir: str | Path, case: str | Path | None = None, *, runner=None, seeds: int,
-          sets: Mapping[str, Any] | None = None, plot: bool = True) -> NoiseOutcome:
+def noise(
+    workdir: str | Path,
+    case: str | Path | None = None,
+    *,
+    runner=None,
+    seeds: int,
+    sets: Mapping[str, Any] | None = None,
+    plot: bool = True,
+) -> NoiseOutcome:
     """Run seeds 0..seeds-1 at the case's point (factor defaults after ``sets``) and measure the
     run-to-run noise; writes W/noise/noise.json, runs.csv and noise.png (see docs/noise.md).
 
@@ -215,12 +250,12 @@ def noise(workdir: str | Path, case: str | Path | None = None, *, runner=None, s
     context (None: :class:`rkbcal.run.runner.Runner` with the library's defaults)."""
     import pandas as pd
 
-    from ..run import jobs
     from ..case import load_case
     from ..limits import check_int
-    from ..util import atomic_write_csv, atomic_write_json
+    from ..run import jobs
     from ..run.runner import runner_for
     from ..run.workdir import CASE_NAME, stage_dir
+    from ..util import atomic_write_csv, atomic_write_json
     from . import failed_runs
 
     seeds = check_int(seeds, 2, MAX_REPEATS, field="--seeds", what="a number of seeds")
@@ -228,8 +263,11 @@ def noise(workdir: str | Path, case: str | Path | None = None, *, runner=None, s
     case_path = case
     if case_path is None:
         if not (w / CASE_NAME).is_file():
-            raise InputError(f"no {CASE_NAME} in the work directory; allowed: `rkbcal noise CASE --workdir W`",
-                             file=str(w), field="case")
+            raise InputError(
+                f"no {CASE_NAME} in the work directory; allowed: `rkbcal noise CASE --workdir W`",
+                file=str(w),
+                field="case",
+            )
         case_path = w / CASE_NAME
     case = load_case(case_path, dict(sets or {}))
     point = {f.symbol: float(cast(float, f.default)) for f in case.factors}  # a case factor's default is set
@@ -249,31 +287,45 @@ def noise(workdir: str | Path, case: str | Path | None = None, *, runner=None, s
     paths = {"runs": out / "runs.csv", "report": out / NOISE_JSON}
     atomic_write_csv(paths["runs"], runs)
     if len(ok) < 2:
-        raise InputError(f"{len(ok)} of {len(runs)} runs valid; allowed: at least 2 valid runs for an sd "
-                         f"(see {paths['runs']})", file=str(case_path), field="--seeds")
+        raise InputError(
+            f"{len(ok)} of {len(runs)} runs valid; allowed: at least 2 valid runs for an sd (see {paths['runs']})",
+            file=str(case_path),
+            field="--seeds",
+        )
     st = noise_statistics(ok["repose_angle"].to_numpy(dtype=float), ok["flank_se"].to_numpy(dtype=float))
     share = st["estimator"]["variance_share"]
     if math.isfinite(share) and share > 1:
-        notes.append(f"the flank spread ({st['estimator']['rms_flank_se']:.3g} deg) exceeds the run-to-run sd: "
-                     f"with {st['n']} runs the sd is itself uncertain (95 % CI {st['sd_ci'][0]:.3g}.."
-                     f"{st['sd_ci'][1]:.3g} deg)")
+        notes.append(
+            f"the flank spread ({st['estimator']['rms_flank_se']:.3g} deg) exceeds the run-to-run sd: "
+            f"with {st['n']} runs the sd is itself uncertain (95 % CI {st['sd_ci'][0]:.3g}.."
+            f"{st['sd_ci'][1]:.3g} deg)"
+        )
 
     def _stat(col):
         v = pd.to_numeric(ok[col], errors="coerce").dropna()
-        return {"mean": float(v.mean()) if len(v) else math.nan, "total": float(v.sum()) if len(v) else math.nan,
-                "runs": int(len(v))}
+        return {
+            "mean": float(v.mean()) if len(v) else math.nan,
+            "total": float(v.sum()) if len(v) else math.nan,
+            "runs": int(len(v)),
+        }
 
-    cost = {"cpu_time_s": _stat("cpu_time"), "wall_time_s": _stat("wall_time_result"),
-            "sim_time_s": _stat("sim_time")}
+    cost = {"cpu_time_s": _stat("cpu_time"), "wall_time_s": _stat("wall_time_result"), "sim_time_s": _stat("sim_time")}
     examples = {}
     for se in (0.5, 0.3, 0.22, 0.1):
         n_se = math.ceil((st["sd"] / se) ** 2 - 1e-9)
         examples[f"{se:g}"] = n_se
     report = {
-        "stage": STAGE, "case": case.name, "case_file": str(case_path), "case_digest": case_digest(case),
-        "point": point, "point_names": {f.symbol: f.name for f in case.factors},
-        "seeds": list(range(seeds)), "n_runs": int(len(runs)), "n_failed": int(len(runs) - len(ok)),
-        "angles": [float(a) for a in ok["repose_angle"]], "angle_seeds": [int(s) for s in ok["seed"]],
+        "stage": STAGE,
+        "case": case.name,
+        "case_file": str(case_path),
+        "case_digest": case_digest(case),
+        "point": point,
+        "point_names": {f.symbol: f.name for f in case.factors},
+        "seeds": list(range(seeds)),
+        "n_runs": int(len(runs)),
+        "n_failed": int(len(runs) - len(ok)),
+        "angles": [float(a) for a in ok["repose_angle"]],
+        "angle_seeds": [int(s) for s in ok["seed"]],
         **st,
         "cost": cost,
         "repeats_for_target_se": examples,
@@ -282,8 +334,8 @@ def noise(workdir: str | Path, case: str | Path | None = None, *, runner=None, s
             "sd_ci": "chi-square: s*sqrt((n-1)/chi2(1-a/2, n-1)) .. s*sqrt((n-1)/chi2(a/2, n-1))",
             "mean_ci": "Student t, n-1 dof",
             "estimator": "per run sd/sqrt(n) of the pile.flanks angles of result.json (the standard error of "
-                         "the mean of the flank fits); variance_share = mean(se^2) / sd^2, an upper bound "
-                         "if the flank fits are independent (real pile asymmetry counts as estimator error)",
+            "the mean of the flank fits); variance_share = mean(se^2) / sd^2, an upper bound "
+            "if the flank fits are independent (real pile asymmetry counts as estimator error)",
         },
         "notes": notes,
     }
@@ -307,8 +359,12 @@ def noise_plot(report: Mapping, path: str | Path) -> Path:
     ax.axvline(mean, color="black", label=f"mean {mean:.2f}°")
     ax.axvspan(lo, hi, color="orange", alpha=0.35, label=f"95 % CI of the mean {lo:.2f}..{hi:.2f}°")
     ax.axvline(mean - sd, color="grey", linestyle="--")
-    ax.axvline(mean + sd, color="grey", linestyle="--",
-               label=f"± sd {sd:.2f}° (95 % CI {report['sd_ci'][0]:.2f}..{report['sd_ci'][1]:.2f})")
+    ax.axvline(
+        mean + sd,
+        color="grey",
+        linestyle="--",
+        label=f"± sd {sd:.2f}° (95 % CI {report['sd_ci'][0]:.2f}..{report['sd_ci'][1]:.2f})",
+    )
     ax.set_ylabel("runs")
     ax.legend(fontsize=7)
     ax.set_title(f"{report['case']}: {report['n']} seeds at one point")

@@ -60,29 +60,50 @@ import hashlib
 import json
 import math
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from ..case import FRICTION_CEILING, YOUNGS_MODULUS_CEILING, YOUNGS_MODULUS_FLOOR, Case
-from ..stats.designs import coded_column, rotatable_alpha
 from ..errors import InputError
 from ..limits import MAX_ITERATIONS, MAX_OPT_SEEDS, MAX_POPULATION, MIN_POPULATION, check_int
+from ..run.workdir import measured_angle, require, stage_dir
+from ..stats.designs import coded_column, rotatable_alpha
 from ..stats.optimizers import OPTIMIZERS, OptimizeResult
 from ..stats.rsm import QuadraticModel
-from ..stats.surface import (Region, Surface, closest_to_centre, in_box, prediction_range, relative_error_objective,
-                             solution_frame, solution_set, stationary_point, with_recommended)
+from ..stats.surface import (
+    Region,
+    Surface,
+    closest_to_centre,
+    in_box,
+    prediction_range,
+    relative_error_objective,
+    solution_frame,
+    solution_set,
+    stationary_point,
+    with_recommended,
+)
 from ..util import atomic_write_csv, atomic_write_json
-from ..run.workdir import measured_angle, require, stage_dir
 from . import stage_case
 
 __all__ = [
-    "STAGE", "THRESHOLD", "THRESHOLD_COLUMN", "REGIONS", "SPACES", "RULE",
-    "LoadedModel", "OptimizeOutcome",
-    "load_model", "model_digest", "make_region", "optimize", "stationary_note",
+    "STAGE",
+    "THRESHOLD",
+    "THRESHOLD_COLUMN",
+    "REGIONS",
+    "SPACES",
+    "RULE",
+    "LoadedModel",
+    "OptimizeOutcome",
+    "load_model",
+    "model_digest",
+    "make_region",
+    "optimize",
+    "stationary_note",
 ]
 
 STAGE = "optimize"
@@ -120,15 +141,19 @@ def load_model(workdir: str | Path) -> LoadedModel:
     try:
         raw = json.loads(data)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"not valid JSON ({exc}); allowed: the model.json written by `rkbcal ccd`",
-                         file=str(path)) from None
+        raise InputError(
+            f"not valid JSON ({exc}); allowed: the model.json written by `rkbcal ccd`", file=str(path)
+        ) from None
     if not isinstance(raw, dict):
         raise InputError("not a JSON object; allowed: the model.json written by `rkbcal ccd`", file=str(path))
     try:
         model = QuadraticModel.from_dict(raw)
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
-        raise InputError(f"not a quadratic response-surface model ({type(exc).__name__}: {exc}); "
-                         f"allowed: the model.json written by `rkbcal ccd`", file=str(path)) from None
+        raise InputError(
+            f"not a quadratic response-surface model ({type(exc).__name__}: {exc}); "
+            f"allowed: the model.json written by `rkbcal ccd`",
+            file=str(path),
+        ) from None
     alpha, source = _design_alpha(raw, model)
     return LoadedModel(model, raw, path, hashlib.sha256(data).hexdigest(), alpha, source)
 
@@ -182,8 +207,12 @@ def make_region(model: QuadraticModel, kind: str, alpha: float, case: Case | Non
             try:
                 f = case.factor(s)
             except InputError:
-                raise InputError(f"the model's factor {s} is not a factor of the case; allowed: "
-                                 f"{', '.join(x.symbol for x in case.factors)}", file=case.path, field=s) from None
+                raise InputError(
+                    f"the model's factor {s} is not a factor of the case; allowed: "
+                    f"{', '.join(x.symbol for x in case.factors)}",
+                    file=case.path,
+                    field=s,
+                ) from None
             plo, phi = _physical_limits(f.kind)
             nlo, nhi = surface.to_natural(clo)[j], surface.to_natural(chi)[j]
             if nlo < plo or nhi > phi:
@@ -206,9 +235,11 @@ def stationary_note(surface: Surface, region: Region) -> str:
         return ""
     word, side = ("maximum", "above") if nature == "concave" else ("minimum", "below")
     where = "inside" if in_box(xs, region) else "outside"
-    return (f"; the surface is {nature} with its {word} {value:.4g} deg at "
-            f"{_fmt_point(surface.symbols, surface.to_natural(xs))} ({where} the box): no target {side} "
-            f"{value:.4g} deg is reachable anywhere")
+    return (
+        f"; the surface is {nature} with its {word} {value:.4g} deg at "
+        f"{_fmt_point(surface.symbols, surface.to_natural(xs))} ({where} the box): no target {side} "
+        f"{value:.4g} deg is reachable anywhere"
+    )
 
 
 # --------------------------------------------------------------------------- the stage
@@ -233,10 +264,19 @@ def _fmt_point(symbols, x) -> str:
     return ", ".join(f"{s}={v:.6g}" for s, v in zip(symbols, x))
 
 
-def optimize(workdir: str | Path, case: str | Path | None = None, *, seeds: int = 5,
-             iterations: int = 1000, population: int = 30, region: str = "factorial",
-             algorithms: Sequence[str] = ("gwo", "fpa"), space: str = "coded",
-             plots: bool = True, target: float | None = None) -> OptimizeOutcome:
+def optimize(
+    workdir: str | Path,
+    case: str | Path | None = None,
+    *,
+    seeds: int = 5,
+    iterations: int = 1000,
+    population: int = 30,
+    region: str = "factorial",
+    algorithms: Sequence[str] = ("gwo", "fpa"),
+    space: str = "coded",
+    plots: bool = True,
+    target: float | None = None,
+) -> OptimizeOutcome:
     """Run the optimize stage on W (see the module docstring); returns what it wrote.
 
     ``space``: the coordinates the swarms move in, ``natural`` (default, as the
@@ -258,8 +298,11 @@ def optimize(workdir: str | Path, case: str | Path | None = None, *, seeds: int 
     lm = load_model(workdir)
     case, notes = stage_case(workdir, case)
     if target is not None:
-        if isinstance(target, bool) or not isinstance(target, (int, float)) or not (
-                math.isfinite(target) and 0 < target < 90):
+        if (
+            isinstance(target, bool)
+            or not isinstance(target, (int, float))
+            or not (math.isfinite(target) and 0 < target < 90)
+        ):
             raise InputError(f"value {target!r} is out of range; allowed: an angle in (0, 90) deg", field="--target")
         target = float(target)
         target_source = "--target"
@@ -283,13 +326,16 @@ def optimize(workdir: str | Path, case: str | Path | None = None, *, seeds: int 
             f"{ymin:.4g}..{ymax:.4g} deg over the box); closest: {_fmt_point(symbols, surface.to_natural(xc))} "
             f"predicting {y:.4g} deg (RE {abs(y - target) / target:.3%}){stationary}; nothing written; allowed: "
             f"a target inside the predicted range, --region axial, or a CCD region around the target",
-            file=str(lm.path))
+            file=str(lm.path),
+        )
 
     if space == "natural":
         objective, bounds = relative_error_objective(surface, target), reg.bounds
     else:
+
         def objective(Xc):
             return np.abs(surface.coded(Xc) - target) / abs(target)
+
         bounds = reg.coded_bounds
     runs: dict[str, list[OptimizeResult]] = {}
     wall: dict[str, float] = {}
@@ -316,14 +362,26 @@ def optimize(workdir: str | Path, case: str | Path | None = None, *, seeds: int 
     if n_branches > 1:
         notes.append(f"the solution set has {n_branches} separate branches in the region")
 
-    history = pd.DataFrame([
-        {"algorithm": name, "seed": r.seed, "iteration": it + 1, "best_relative_error": float(v)}
-        for name, rs in runs.items() for r in rs for it, v in enumerate(r.history)])
+    history = pd.DataFrame(
+        [
+            {"algorithm": name, "seed": r.seed, "iteration": it + 1, "best_relative_error": float(v)}
+            for name, rs in runs.items()
+            for r in rs
+            for it, v in enumerate(r.history)
+        ]
+    )
 
     common: dict[str, Any] = {
-        "measured_repose_angle": target, "target_repose_angle": target, "target_source": target_source,
-        "region": reg.kind, "space": space, "seeds": seeds, "iterations": iterations,
-        "population": population, "model_sha256": lm.sha256}
+        "measured_repose_angle": target,
+        "target_repose_angle": target,
+        "target_source": target_source,
+        "region": reg.kind,
+        "space": space,
+        "seeds": seeds,
+        "iterations": iterations,
+        "population": population,
+        "model_sha256": lm.sha256,
+    }
     rows: list[dict[str, Any]] = []
     for name, rs in runs.items():
         best = min(rs, key=lambda r: (r.fun, r.seed))
@@ -331,66 +389,113 @@ def optimize(workdir: str | Path, case: str | Path | None = None, *, seeds: int 
         its = np.array([r.iterations_to(THRESHOLD) or np.nan for r in rs], dtype=float)
         reached = its[np.isfinite(its)]
         pred = float(model.predict(best.x[None, :])[0])
-        row: dict[str, Any] = {"algorithm": name, **{s: float(best.x[j]) for j, s in enumerate(symbols)},
-                               "predicted_repose_angle": pred, "relative_error": abs(pred - target) / target,
-                               THRESHOLD_COLUMN: best.iterations_to(THRESHOLD), "seed": best.seed}
-        row.update({
-            f"{THRESHOLD_COLUMN}_median": float(np.median(reached)) if reached.size else np.nan,
-            f"{THRESHOLD_COLUMN}_min": float(reached.min()) if reached.size else np.nan,
-            f"{THRESHOLD_COLUMN}_max": float(reached.max()) if reached.size else np.nan,
-            "seeds_reaching_1e-6": int(reached.size),
-            "relative_error_max_over_seeds": float(max(r.fun for r in rs)),
-            "relative_error_first_iteration_median": float(np.median([r.history[0] for r in rs])),
-        })
+        row: dict[str, Any] = {
+            "algorithm": name,
+            **{s: float(best.x[j]) for j, s in enumerate(symbols)},
+            "predicted_repose_angle": pred,
+            "relative_error": abs(pred - target) / target,
+            THRESHOLD_COLUMN: best.iterations_to(THRESHOLD),
+            "seed": best.seed,
+        }
+        row.update(
+            {
+                f"{THRESHOLD_COLUMN}_median": float(np.median(reached)) if reached.size else np.nan,
+                f"{THRESHOLD_COLUMN}_min": float(reached.min()) if reached.size else np.nan,
+                f"{THRESHOLD_COLUMN}_max": float(reached.max()) if reached.size else np.nan,
+                "seeds_reaching_1e-6": int(reached.size),
+                "relative_error_max_over_seeds": float(max(r.fun for r in rs)),
+                "relative_error_first_iteration_median": float(np.median([r.history[0] for r in rs])),
+            }
+        )
         for j, s in enumerate(symbols):
             row[f"{s}_min"], row[f"{s}_max"] = float(X[:, j].min()), float(X[:, j].max())
             row[f"{s}_sd"] = float(X[:, j].std(ddof=1)) if len(rs) > 1 else 0.0
-        row.update({"distance_coded": float(np.linalg.norm(surface.to_coded(best.x))),
-                    "wall_time_per_run_s": wall[name], "rule": "", **common})
+        row.update(
+            {
+                "distance_coded": float(np.linalg.norm(surface.to_coded(best.x))),
+                "wall_time_per_run_s": wall[name],
+                "rule": "",
+                **common,
+            }
+        )
         rows.append(row)
-    rows.append({"algorithm": "recommended", **recommended,
-                 "predicted_repose_angle": float(rec["predicted_repose_angle"]),
-                 "relative_error": float(rec["relative_error"]), THRESHOLD_COLUMN: None, "seed": None,
-                 "distance_coded": float(rec["distance_coded"]), "rule": RULE, **common})
+    rows.append(
+        {
+            "algorithm": "recommended",
+            **recommended,
+            "predicted_repose_angle": float(rec["predicted_repose_angle"]),
+            "relative_error": float(rec["relative_error"]),
+            THRESHOLD_COLUMN: None,
+            "seed": None,
+            "distance_coded": float(rec["distance_coded"]),
+            "rule": RULE,
+            **common,
+        }
+    )
     summary = pd.DataFrame(rows)
     summary = summary[[c for c in summary.columns if c != "rule"] + ["rule"]]
     for col in (THRESHOLD_COLUMN, "seed", "seeds_reaching_1e-6"):
         summary[col] = summary[col].astype("Int64")
 
     out = stage_dir(workdir, STAGE)
-    paths = {"history": out / "history.csv", "summary": out / "summary.csv", "solutions": out / "solutions.csv",
-             "report": out / "optimize.json"}
+    paths = {
+        "history": out / "history.csv",
+        "summary": out / "summary.csv",
+        "solutions": out / "solutions.csv",
+        "report": out / "optimize.json",
+    }
     if plots:
         paths["convergence"] = convergence_plot(history, out / "convergence.png", target=target)
         paths["surface"] = _surface_plot(model, target, solutions, summary, out / "surface.png")
     report = {
-        "stage": STAGE, "measured_repose_angle": target, "target_repose_angle": target,
-        "target_source": target_source, "model": str(lm.path), "model_sha256": lm.sha256,
-        "region": {"kind": reg.kind, "half_width_coded": reg.half_width, "alpha": lm.alpha,
-                   "alpha_source": lm.alpha_source,
-                   "natural": {s: [float(a), float(b)] for s, a, b in zip(symbols, reg.low, reg.high)}},
+        "stage": STAGE,
+        "measured_repose_angle": target,
+        "target_repose_angle": target,
+        "target_source": target_source,
+        "model": str(lm.path),
+        "model_sha256": lm.sha256,
+        "region": {
+            "kind": reg.kind,
+            "half_width_coded": reg.half_width,
+            "alpha": lm.alpha,
+            "alpha_source": lm.alpha_source,
+            "natural": {s: [float(a), float(b)] for s, a, b in zip(symbols, reg.low, reg.high)},
+        },
         "predicted_range": [ymin, ymax],
-        "settings": {"algorithms": list(algorithms), "space": space, "seeds": seeds, "iterations": iterations,
-                     "population": population, "threshold": THRESHOLD},
-        "solutions": {"points": int(len(solutions)), "branches": n_branches,
-                      "span": {s: list(v) for s, v in span.items()}},
-        "recommended": {"rule": RULE, **recommended, "predicted_repose_angle": float(rec["predicted_repose_angle"]),
-                        "distance_coded": float(rec["distance_coded"])},
+        "settings": {
+            "algorithms": list(algorithms),
+            "space": space,
+            "seeds": seeds,
+            "iterations": iterations,
+            "population": population,
+            "threshold": THRESHOLD,
+        },
+        "solutions": {
+            "points": int(len(solutions)),
+            "branches": n_branches,
+            "span": {s: list(v) for s, v in span.items()},
+        },
+        "recommended": {
+            "rule": RULE,
+            **recommended,
+            "predicted_repose_angle": float(rec["predicted_repose_angle"]),
+            "distance_coded": float(rec["distance_coded"]),
+        },
         "notes": notes,
     }
     atomic_write_csv(paths["history"], history)
     atomic_write_csv(paths["solutions"], solutions)
     atomic_write_json(paths["report"], report)
     atomic_write_csv(paths["summary"], summary)  # last: validate reads it
-    return OptimizeOutcome(summary, history, solutions, recommended, target, reg, span, n_branches, runs, notes,
-                           paths)
+    return OptimizeOutcome(summary, history, solutions, recommended, target, reg, span, n_branches, runs, notes, paths)
 
 
 # --------------------------------------------------------------------------- figures
 
 
-def convergence_plot(history: pd.DataFrame, path: str | Path, *, target: float | None = None,
-                     threshold: float = THRESHOLD) -> Path:
+def convergence_plot(
+    history: pd.DataFrame, path: str | Path, *, target: float | None = None, threshold: float = THRESHOLD
+) -> Path:
     """Figure 12: best RE (%) against iteration, log-log; every seed thin, the median bold."""
     from ..plots import plt, save_figure
 
@@ -403,10 +508,14 @@ def convergence_plot(history: pd.DataFrame, path: str | Path, *, target: float |
         it = wide.index.to_numpy()
         vals = np.maximum(wide.to_numpy(dtype=float), RE_FLOOR) * 100.0
         ax.plot(it, vals, color=c, linewidth=0.6, alpha=0.35)
-        ax.plot(it, np.median(vals, axis=1), color=c, linewidth=2.2,
-                label=f"{labels.get(name, name)} median of {vals.shape[1]} seed(s)")
-    ax.axhline(threshold * 100.0, color="black", linestyle="--", linewidth=1,
-               label=f"RE = {threshold * 100:g} %")
+        ax.plot(
+            it,
+            np.median(vals, axis=1),
+            color=c,
+            linewidth=2.2,
+            label=f"{labels.get(name, name)} median of {vals.shape[1]} seed(s)",
+        )
+    ax.axhline(threshold * 100.0, color="black", linestyle="--", linewidth=1, label=f"RE = {threshold * 100:g} %")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("iteration")
@@ -417,8 +526,9 @@ def convergence_plot(history: pd.DataFrame, path: str | Path, *, target: float |
     return save_figure(fig, path)
 
 
-def _surface_plot(model: QuadraticModel, target: float, solutions: pd.DataFrame, summary: pd.DataFrame,
-                  path: Path) -> Path:
+def _surface_plot(
+    model: QuadraticModel, target: float, solutions: pd.DataFrame, summary: pd.DataFrame, path: Path
+) -> Path:
     from ..plots import surface_contour
 
     symbols = model.symbols
@@ -434,8 +544,7 @@ def _surface_plot(model: QuadraticModel, target: float, solutions: pd.DataFrame,
     return surface_contour(model, target, path, solutions=optima, fixed=fixed)
 
 
-def _line_plot(model: QuadraticModel, target: float, solutions: pd.DataFrame, optima: pd.DataFrame,
-               path: Path) -> Path:
+def _line_plot(model: QuadraticModel, target: float, solutions: pd.DataFrame, optima: pd.DataFrame, path: Path) -> Path:
     from ..plots import plt, save_figure
 
     f = model.factors[0]
@@ -444,8 +553,16 @@ def _line_plot(model: QuadraticModel, target: float, solutions: pd.DataFrame, op
     ax.plot(x, model.predict(x[:, None]), label=f"predicted {model.response}")
     ax.axhline(target, color="red", label=f"target {target:g}")
     ax.axvspan(f.low, f.high, color="grey", alpha=0.15, label="factorial region")
-    ax.scatter(solutions[f.symbol], solutions["predicted_repose_angle"], marker="*", s=150, c="orange",
-               edgecolors="black", zorder=3, label="solutions")
+    ax.scatter(
+        solutions[f.symbol],
+        solutions["predicted_repose_angle"],
+        marker="*",
+        s=150,
+        c="orange",
+        edgecolors="black",
+        zorder=3,
+        label="solutions",
+    )
     ax.set_xlabel(f"{f.symbol}: {f.name}")
     ax.set_ylabel(model.response)
     ax.legend(fontsize=8)

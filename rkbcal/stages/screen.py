@@ -14,19 +14,31 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..stats import designs, rsm
 from .. import plots
 from ..errors import InputError
-from ..util import atomic_write_csv, atomic_write_json, clean_json
 from ..run.runner import Runner, runner_for
 from ..run.workdir import read_results, stage_dir, valid_runs
-from . import code_frame, external_runs, failed_runs, stage_case, tidy_natural
+from ..stats import designs, rsm
+from ..util import atomic_write_csv, atomic_write_json, clean_json
 from . import check_varying as _check_varying
-from . import poor_angle_note
+from . import code_frame, external_runs, failed_runs, poor_angle_note, stage_case, tidy_natural
 
 STAGE = "screen"
-EFFECT_COLUMNS = ("symbol", "name", "coefficient", "effect", "se", "t", "sum_sq", "df", "mean_sq", "F", "p",
-                  "rank", "significant")
+EFFECT_COLUMNS = (
+    "symbol",
+    "name",
+    "coefficient",
+    "effect",
+    "se",
+    "t",
+    "sum_sq",
+    "df",
+    "mean_sq",
+    "F",
+    "p",
+    "rank",
+    "significant",
+)
 SNAP = 0.05  # coded tolerance to the -1/0/+1 levels for published (rounded) tables
 
 
@@ -53,9 +65,17 @@ class ScreenOutput:
         return self.result.pareto_order
 
 
-def screen(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
-           results: str | Path | None = None, results_convention: str | None = None, repeats: int | None = None,
-           alpha: float | None = None, center_points: int = 1) -> ScreenOutput:
+def screen(
+    workdir: str | Path,
+    case: str | Path | None = None,
+    *,
+    runner: Runner | None = None,
+    results: str | Path | None = None,
+    results_convention: str | None = None,
+    repeats: int | None = None,
+    alpha: float | None = None,
+    center_points: int = 1,
+) -> ScreenOutput:
     """Screen the case's factors; ``case`` (a case file) is copied into W (None: use W's case).
     ``runner``: the run context (None: :class:`rkbcal.run.runner.Runner` with the library's defaults).
 
@@ -66,8 +86,9 @@ def screen(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
     w = Path(workdir)
     case_path = case
     if case_path is None and not (w / "case.toml").is_file():
-        raise InputError("no case.toml in the work directory; allowed: `rkbcal screen CASE --workdir W`",
-                         file=str(w), field="case")
+        raise InputError(
+            "no case.toml in the work directory; allowed: `rkbcal screen CASE --workdir W`", file=str(w), field="case"
+        )
     case, notes = stage_case(w, case_path, first=True)
     alpha = float(case.run.alpha if alpha is None else alpha)
     if not 0 < alpha < 1:
@@ -91,19 +112,33 @@ def screen(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
         ext = read_results(results, case, convention=results_convention)
         symbols = [s for s in ext.attrs.get("given", []) if ext[s].nunique() > 1]
         if not symbols:
-            raise InputError("no factor column with more than one value; allowed: columns named by factor "
-                             "symbol or name (A..H) in natural units", file=str(results))
+            raise InputError(
+                "no factor column with more than one value; allowed: columns named by factor "
+                "symbol or name (A..H) in natural units",
+                file=str(results),
+            )
         runs = external_runs(ext, all_symbols)
         fsel = [f for f in fs if f.symbol in symbols]
         runs, snapped = code_frame(runs, fsel, levels=(-1.0, 0.0, 1.0), tol=SNAP)
         if snapped:
-            notes.append(f"{snapped} coded value(s) within {SNAP} of a -1/0/+1 level set to it "
-                         f"(rounded natural values in {results})")
-        design = (runs.drop_duplicates("point").sort_values("point")
-                  [["point", *all_symbols, *[designs.coded_column(s) for s in symbols]]].reset_index(drop=True))
+            notes.append(
+                f"{snapped} coded value(s) within {SNAP} of a -1/0/+1 level set to it "
+                f"(rounded natural values in {results})"
+            )
+        design = (
+            runs.drop_duplicates("point")
+            .sort_values("point")[["point", *all_symbols, *[designs.coded_column(s) for s in symbols]]]
+            .reset_index(drop=True)
+        )
         xs = design[[designs.coded_column(s) for s in symbols]].to_numpy()
-        design.insert(1, "kind", ["center" if (abs(x) < 1e-9).all() else "factorial" if (abs(abs(x) - 1) < 1e-9).all()
-                                  else "other" for x in xs])
+        design.insert(
+            1,
+            "kind",
+            [
+                "center" if (abs(x) < 1e-9).all() else "factorial" if (abs(abs(x) - 1) < 1e-9).all() else "other"
+                for x in xs
+            ],
+        )
         try:
             designs.check_orthogonal(design, symbols)
         except InputError as exc:
@@ -115,19 +150,20 @@ def screen(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
         external = True
 
     try:
-        result = rsm.main_effects_anova(analysed, symbols, factors=[f for f in fs if f.symbol in symbols],
-                                        snap=0.0)
+        result = rsm.main_effects_anova(analysed, symbols, factors=[f for f in fs if f.symbol in symbols], snap=0.0)
     except InputError as exc:
-        raise InputError(f"too few valid runs to fit ({len(analysed)} of {len(runs)}): {exc}",
-                         file=str(results or runs_path)) from None
+        raise InputError(
+            f"too few valid runs to fit ({len(analysed)} of {len(runs)}): {exc}", file=str(results or runs_path)
+        ) from None
     sig = rsm.significant(result, alpha)
     names = {f.symbol: f.name for f in fs}
     eff = result.effects.reset_index()
     eff.insert(1, "name", eff["symbol"].map(names))
     eff["significant"] = eff["p"] < alpha
     eff = eff[list(EFFECT_COLUMNS)]
-    sig_frame = eff[eff["significant"]].sort_values("rank")[["symbol", "name", "coefficient", "effect", "t", "p",
-                                                               "rank"]]
+    sig_frame = eff[eff["significant"]].sort_values("rank")[
+        ["symbol", "name", "coefficient", "effect", "t", "p", "rank"]
+    ]
 
     files = {
         "design": out_dir / "design.csv",
@@ -145,27 +181,46 @@ def screen(workdir: str | Path, case: str | Path | None = None, *, runner: Runne
     atomic_write_csv(files["anova"], result.anova.reset_index())
     atomic_write_csv(files["significant"], sig_frame)
     failed = failed_runs(runs)
-    atomic_write_json(files["summary"], clean_json({
-        "stage": STAGE,
-        "case": case.name,
-        "alpha": alpha,
-        "symbols": symbols,
-        "intercept": result.intercept,
-        "significant": sig,
-        "pareto_order": result.pareto_order,
-        "r2": result.r2,
-        "adj_r2": result.adj_r2,
-        "df_resid": result.df_resid,
-        "mse": result.mse,
-        "curvature": result.curvature,
-        "n_runs": len(runs),
-        "n_valid": len(analysed),
-        "n_center_runs": result.n_center,
-        "failed": failed,
-        "external_results": str(results) if results is not None else None,
-        "measured_repose_angle": case.lab.repose_angle_mean,
-    }))
+    atomic_write_json(
+        files["summary"],
+        clean_json(
+            {
+                "stage": STAGE,
+                "case": case.name,
+                "alpha": alpha,
+                "symbols": symbols,
+                "intercept": result.intercept,
+                "significant": sig,
+                "pareto_order": result.pareto_order,
+                "r2": result.r2,
+                "adj_r2": result.adj_r2,
+                "df_resid": result.df_resid,
+                "mse": result.mse,
+                "curvature": result.curvature,
+                "n_runs": len(runs),
+                "n_valid": len(analysed),
+                "n_center_runs": result.n_center,
+                "failed": failed,
+                "external_results": str(results) if results is not None else None,
+                "measured_repose_angle": case.lab.repose_angle_mean,
+            }
+        ),
+    )
     plots.pareto_chart(result, alpha, files["pareto"], names=names)
-    return ScreenOutput(case_name=case.name, workdir=w, alpha=alpha, symbols=symbols, design=design, runs=runs,
-                        result=result, effects=eff, significant=sig, n_runs=len(runs), n_valid=len(analysed),
-                        failed=failed, external=external, files=files, notes=notes)
+    return ScreenOutput(
+        case_name=case.name,
+        workdir=w,
+        alpha=alpha,
+        symbols=symbols,
+        design=design,
+        runs=runs,
+        result=result,
+        effects=eff,
+        significant=sig,
+        n_runs=len(runs),
+        n_valid=len(analysed),
+        failed=failed,
+        external=external,
+        files=files,
+        notes=notes,
+    )

@@ -38,20 +38,21 @@ from __future__ import annotations
 import math
 import re
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from ..run import jobs
 from ..case import MAX_SIM_TIME, Case, load_case_dict
 from ..errors import InputError
 from ..limits import MAX_TOLERANCE_DEG, check_float
-from ..util import atomic_write_csv
+from ..run import jobs
 from ..run.runner import Runner, Task, runner_for
 from ..run.workdir import stage_dir
+from ..util import atomic_write_csv
 from . import stage_case
 
 STAGE = "study"
@@ -60,13 +61,50 @@ DEFAULT_DUMP_INTERVAL = 0.25  # s
 DEFAULT_FIXED_MOMENT = 12.0  # s, the paper's moment
 DEFAULT_TOLERANCE = 0.5  # deg
 SPEED_RULES = ("tolerance", "ttest")
-RUN_COLUMNS = ("speed", "repeat", "seed", "repose_angle", "sim_time", "time_to_rest", "wall_time", "peak_memory_mb",
-               "status", "job_id", "lift_start_time", "max_time", "stop_reason", "message")
-SUMMARY_COLUMNS = ("speed", "n_runs", "n_valid", "repose_angle_mean", "repose_angle_sd", "delta_vs_slowest",
-                   "sim_time_mean", "time_to_rest_mean", "wall_time_mean", "wall_time_sd", "peak_memory_mb_mean",
-                   "anova_F", "anova_p")
-MOMENT_COLUMNS = ("time", "step", "ke_total", "cylinder_z", "top_z", "gap", "cleared", "repose_angle",
-                  "repose_angle_std", "repose_angle_raw", "note")
+RUN_COLUMNS = (
+    "speed",
+    "repeat",
+    "seed",
+    "repose_angle",
+    "sim_time",
+    "time_to_rest",
+    "wall_time",
+    "peak_memory_mb",
+    "status",
+    "job_id",
+    "lift_start_time",
+    "max_time",
+    "stop_reason",
+    "message",
+)
+SUMMARY_COLUMNS = (
+    "speed",
+    "n_runs",
+    "n_valid",
+    "repose_angle_mean",
+    "repose_angle_sd",
+    "delta_vs_slowest",
+    "sim_time_mean",
+    "time_to_rest_mean",
+    "wall_time_mean",
+    "wall_time_sd",
+    "peak_memory_mb_mean",
+    "anova_F",
+    "anova_p",
+)
+MOMENT_COLUMNS = (
+    "time",
+    "step",
+    "ke_total",
+    "cylinder_z",
+    "top_z",
+    "gap",
+    "cleared",
+    "repose_angle",
+    "repose_angle_std",
+    "repose_angle_raw",
+    "note",
+)
 KE_COLUMNS = ("step", "time", "ke_translational", "ke_rotational", "ke_total", "top_z", "cylinder_z", "gap")
 RECOMMENDATION_COLUMNS = ("item", "value", "unit", "repose_angle", "rule", "detail")
 _DUMP_NAME = re.compile(r"^dump\.(\d+)\.txt$")
@@ -79,8 +117,10 @@ def sweep_base(case: Case) -> tuple[Case, list[str]]:
         return case, []
     raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in case.raw.items()}
     raw["process"] = {k: v for k, v in raw["process"].items() if k != "measurement_moment"}
-    note = (f"the case's process.measurement_moment {case.process.measurement_moment:g} s is ignored for the "
-            f"lift-speed sweep (it stops adaptively)")
+    note = (
+        f"the case's process.measurement_moment {case.process.measurement_moment:g} s is ignored for the "
+        f"lift-speed sweep (it stops adaptively)"
+    )
     return load_case_dict(raw, case.path), [note]
 
 
@@ -100,16 +140,24 @@ def speed_case(case: Case, speed: float) -> Case:
 
 def moment_case(case: Case, dump_interval: float, fixed_moment: float) -> Case:
     """The case with intermediate dumps and a fixed end (max_time two checks above it)."""
-    dump_interval = check_float(dump_interval, 0.0, MAX_SIM_TIME, lo_open=True, field="--moment-dump-interval",
-                                what="an interval", unit=" s")
-    fixed_moment = check_float(fixed_moment, 0.0, MAX_SIM_TIME, lo_open=True, field="--fixed-moment",
-                               what="a moment", unit=" s")
+    dump_interval = check_float(
+        dump_interval, 0.0, MAX_SIM_TIME, lo_open=True, field="--moment-dump-interval", what="an interval", unit=" s"
+    )
+    fixed_moment = check_float(
+        fixed_moment, 0.0, MAX_SIM_TIME, lo_open=True, field="--fixed-moment", what="a moment", unit=" s"
+    )
     if dump_interval >= fixed_moment:
-        raise InputError(f"value {dump_interval:g} s out of range; allowed: below the fixed moment "
-                         f"{fixed_moment:g} s", field="--moment-dump-interval")
-    return case.with_overrides({"numerics.dump_interval": float(dump_interval),
-                                "process.measurement_moment": float(fixed_moment),
-                                "process.max_time": float(fixed_moment) + 2.0 * case.process.check_interval})
+        raise InputError(
+            f"value {dump_interval:g} s out of range; allowed: below the fixed moment {fixed_moment:g} s",
+            field="--moment-dump-interval",
+        )
+    return case.with_overrides(
+        {
+            "numerics.dump_interval": float(dump_interval),
+            "process.measurement_moment": float(fixed_moment),
+            "process.max_time": float(fixed_moment) + 2.0 * case.process.check_interval,
+        }
+    )
 
 
 def parse_speeds(spec: str | Sequence[float] | None) -> list[float]:
@@ -121,8 +169,9 @@ def parse_speeds(spec: str | Sequence[float] | None) -> list[float]:
         try:
             v = float(s)
         except (TypeError, ValueError):
-            raise InputError(f"value {s!r} is not a number; allowed: speeds in m/s, e.g. 0.004,0.014",
-                             field="--speeds") from None
+            raise InputError(
+                f"value {s!r} is not a number; allowed: speeds in m/s, e.g. 0.004,0.014", field="--speeds"
+            ) from None
         if not (0 < v <= 10 and math.isfinite(v)):
             raise InputError(f"value {v:g} out of range; allowed: (0, 10] m/s", field="--speeds")
         out.append(v)
@@ -140,13 +189,20 @@ def summarise_speeds(runs: pd.DataFrame) -> pd.DataFrame:
     for s in speeds:
         g = runs[runs["speed"] == s]
         v = ok[ok["speed"] == s]
-        rows.append({
-            "speed": float(s), "n_runs": int(len(g)), "n_valid": int(len(v)),
-            "repose_angle_mean": _mean(v["repose_angle"]), "repose_angle_sd": _sd(v["repose_angle"]),
-            "sim_time_mean": _mean(v["sim_time"]), "time_to_rest_mean": _mean(v["time_to_rest"]),
-            "wall_time_mean": _mean(v["wall_time"]), "wall_time_sd": _sd(v["wall_time"]),
-            "peak_memory_mb_mean": _mean(v["peak_memory_mb"]),
-        })
+        rows.append(
+            {
+                "speed": float(s),
+                "n_runs": int(len(g)),
+                "n_valid": int(len(v)),
+                "repose_angle_mean": _mean(v["repose_angle"]),
+                "repose_angle_sd": _sd(v["repose_angle"]),
+                "sim_time_mean": _mean(v["sim_time"]),
+                "time_to_rest_mean": _mean(v["time_to_rest"]),
+                "wall_time_mean": _mean(v["wall_time"]),
+                "wall_time_sd": _sd(v["wall_time"]),
+                "peak_memory_mb_mean": _mean(v["peak_memory_mb"]),
+            }
+        )
     out = pd.DataFrame(rows)
     if out.empty:
         return pd.DataFrame(columns=SUMMARY_COLUMNS)
@@ -172,16 +228,25 @@ def one_way_anova(runs: pd.DataFrame, alpha: float = 0.05) -> dict:
         vals = ok.loc[ok["speed"] == s, "repose_angle"].to_numpy(dtype=float)
         (groups if len(vals) >= 2 else left_out).append((float(s), vals))
     res: dict[str, Any] = {
-        "test": "one-way ANOVA (scipy.stats.f_oneway)", "k": len(groups), "n": int(sum(len(v) for _, v in groups)),
-        "F": math.nan, "p": math.nan, "df_between": math.nan, "df_within": math.nan, "alpha": float(alpha),
-        "significant": None, "speeds": ",".join(f"{s:g}" for s, _ in groups), "note": ""}
+        "test": "one-way ANOVA (scipy.stats.f_oneway)",
+        "k": len(groups),
+        "n": int(sum(len(v) for _, v in groups)),
+        "F": math.nan,
+        "p": math.nan,
+        "df_between": math.nan,
+        "df_within": math.nan,
+        "alpha": float(alpha),
+        "significant": None,
+        "speeds": ",".join(f"{s:g}" for s, _ in groups),
+        "note": "",
+    }
     notes = []
     if left_out:
-        notes.append("left out (fewer than 2 valid runs): "
-                     + ", ".join(f"{s:g} m/s ({len(v)})" for s, v in left_out))
+        notes.append("left out (fewer than 2 valid runs): " + ", ".join(f"{s:g} m/s ({len(v)})" for s, v in left_out))
     if len(groups) < 2:
-        notes.append("needs at least 2 speeds with at least 2 valid runs each (use --repeats 2 or more); "
-                     "F and p not computed")
+        notes.append(
+            "needs at least 2 speeds with at least 2 valid runs each (use --repeats 2 or more); F and p not computed"
+        )
         res["note"] = "; ".join(notes)
         return res
     res["df_between"] = len(groups) - 1
@@ -200,8 +265,14 @@ def one_way_anova(runs: pd.DataFrame, alpha: float = 0.05) -> dict:
     return res
 
 
-def recommend_speed(summary: pd.DataFrame, runs: pd.DataFrame, *, tolerance: float = DEFAULT_TOLERANCE,
-                    rule: str = "tolerance", alpha: float = 0.05) -> dict:
+def recommend_speed(
+    summary: pd.DataFrame,
+    runs: pd.DataFrame,
+    *,
+    tolerance: float = DEFAULT_TOLERANCE,
+    rule: str = "tolerance",
+    alpha: float = 0.05,
+) -> dict:
     """The fastest acceptable speed, compared with the slowest speed (the quasi-static reference).
 
     Eligible speeds have every run valid. ``tolerance``: |mean angle - mean angle at
@@ -215,16 +286,22 @@ def recommend_speed(summary: pd.DataFrame, runs: pd.DataFrame, *, tolerance: flo
     elig = summary[(summary["n_valid"] > 0) & (summary["n_valid"] == summary["n_runs"])].sort_values("speed")
     skipped = summary[~summary["speed"].isin(elig["speed"])]
     if elig.empty:
-        return {"speed": math.nan, "repose_angle": math.nan, "rule": "no speed with all runs valid",
-                "detail": "every speed had a failed run"}
+        return {
+            "speed": math.nan,
+            "repose_angle": math.nan,
+            "rule": "no speed with all runs valid",
+            "detail": "every speed had a failed run",
+        }
     ref = elig.iloc[0]
     ok = _valid(runs)
     ref_vals = ok.loc[ok["speed"] == ref["speed"], "repose_angle"].to_numpy(dtype=float)
     details = []
     best = ref
     if rule == "tolerance":
-        words = (f"fastest speed whose mean RPA is within {tolerance:g} deg of the mean RPA at the slowest speed "
-                 f"({ref['speed']:g} m/s), all its runs valid")
+        words = (
+            f"fastest speed whose mean RPA is within {tolerance:g} deg of the mean RPA at the slowest speed "
+            f"({ref['speed']:g} m/s), all its runs valid"
+        )
         for r in elig.itertuples():
             d = r.repose_angle_mean - ref["repose_angle_mean"]
             details.append(f"{r.speed:g}: {d:+.2f}")
@@ -232,8 +309,10 @@ def recommend_speed(summary: pd.DataFrame, runs: pd.DataFrame, *, tolerance: flo
                 best = elig[elig["speed"] == r.speed].iloc[0]
         detail = "delta vs slowest (deg): " + ", ".join(details)
     else:
-        words = (f"fastest speed whose RPA is not significantly different from the slowest speed's "
-                 f"({ref['speed']:g} m/s; Welch t-test p >= {alpha:g}, 2+ runs each), all its runs valid")
+        words = (
+            f"fastest speed whose RPA is not significantly different from the slowest speed's "
+            f"({ref['speed']:g} m/s; Welch t-test p >= {alpha:g}, 2+ runs each), all its runs valid"
+        )
         for r in elig.itertuples():
             vals = ok.loc[ok["speed"] == r.speed, "repose_angle"].to_numpy(dtype=float)
             if r.speed == ref["speed"]:
@@ -250,8 +329,12 @@ def recommend_speed(summary: pd.DataFrame, runs: pd.DataFrame, *, tolerance: flo
         detail = "Welch t vs slowest: " + (", ".join(details) or "no other speed")
     if len(skipped):
         detail += "; not eligible (failed runs): " + ", ".join(f"{s:g}" for s in skipped["speed"])
-    return {"speed": float(best["speed"]), "repose_angle": float(best["repose_angle_mean"]), "rule": words,
-            "detail": detail}
+    return {
+        "speed": float(best["speed"]),
+        "repose_angle": float(best["repose_angle_mean"]),
+        "rule": words,
+        "detail": detail,
+    }
 
 
 # --------------------------------------------------------------------------- time series
@@ -266,8 +349,7 @@ def read_ke(path: str | Path, clearance: float = 0.0) -> pd.DataFrame:
         raise InputError(f"not a readable KE series: {exc}", file=str(p)) from None
     if data.size == 0 or data.shape[1] < 6:
         raise InputError("KE series needs 6 columns (step, time, KE trans, KE rot, top z, cylinder z)", file=str(p))
-    ke = pd.DataFrame(data[:, :6], columns=["step", "time", "ke_translational", "ke_rotational", "top_z",
-                                           "cylinder_z"])
+    ke = pd.DataFrame(data[:, :6], columns=["step", "time", "ke_translational", "ke_rotational", "top_z", "cylinder_z"])
     ke["step"] = ke["step"].astype(np.int64)
     ke.loc[ke["top_z"] < -1e19, "top_z"] = math.nan  # bound() of an empty group: no beans inserted yet
     ke["ke_total"] = ke["ke_translational"] + ke["ke_rotational"]
@@ -295,8 +377,9 @@ def rest_time(ke: pd.DataFrame, threshold: float) -> float:
     return float(ke["time"].iloc[k])
 
 
-def settle_moment(series: pd.DataFrame, ke: pd.DataFrame, threshold: float,
-                  tolerance: float = DEFAULT_TOLERANCE) -> dict:
+def settle_moment(
+    series: pd.DataFrame, ke: pd.DataFrame, threshold: float, tolerance: float = DEFAULT_TOLERANCE
+) -> dict:
     """t*: the first dump time at or after the rest time (tube clear and KE below the threshold
     for good) from which every angle stays within ``tolerance`` deg of the last angle.
 
@@ -305,8 +388,16 @@ def settle_moment(series: pd.DataFrame, ke: pd.DataFrame, threshold: float,
     t_rpa, t_star, the final angle and the angle at t*, and a note when undefined."""
     t_clear, t_ke = clear_time(ke), rest_time(ke, threshold)
     t_rest = max(t_clear, t_ke) if not (math.isnan(t_clear) or math.isnan(t_ke)) else math.nan
-    out: dict[str, Any] = {"t_clear": t_clear, "t_ke": t_ke, "t_rest": t_rest, "t_rpa": math.nan,
-                           "t_star": math.nan, "rpa_final": math.nan, "rpa_at_t_star": math.nan, "note": ""}
+    out: dict[str, Any] = {
+        "t_clear": t_clear,
+        "t_ke": t_ke,
+        "t_rest": t_rest,
+        "t_rpa": math.nan,
+        "t_star": math.nan,
+        "rpa_final": math.nan,
+        "rpa_at_t_star": math.nan,
+        "note": "",
+    }
     s = series.sort_values("time").reset_index(drop=True)
     notes = []
     if math.isnan(t_clear):
@@ -402,11 +493,19 @@ class StudyOutput:
     notes: list[str] = field(default_factory=list)
 
 
-def study(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
-          speeds: str | Sequence[float] | None = None, repeats: int | None = None,
-          dump_interval: float = DEFAULT_DUMP_INTERVAL, fixed_moment: float = DEFAULT_FIXED_MOMENT,
-          tolerance: float = DEFAULT_TOLERANCE, speed_rule: str = "tolerance",
-          alpha: float | None = None) -> StudyOutput:
+def study(
+    workdir: str | Path,
+    case: str | Path | None = None,
+    *,
+    runner: Runner | None = None,
+    speeds: str | Sequence[float] | None = None,
+    repeats: int | None = None,
+    dump_interval: float = DEFAULT_DUMP_INTERVAL,
+    fixed_moment: float = DEFAULT_FIXED_MOMENT,
+    tolerance: float = DEFAULT_TOLERANCE,
+    speed_rule: str = "tolerance",
+    alpha: float | None = None,
+) -> StudyOutput:
     """Run the lift-speed sweep and the measurement-moment run, write ``W/study/``.
 
     ``case``: a case file (None: W's case); ``runner``: the run context (None:
@@ -418,11 +517,13 @@ def study(workdir: str | Path, case: str | Path | None = None, *, runner: Runner
     repeats = int(repeats or case.run.repeats)
     if repeats < 1:
         raise InputError(f"value {repeats} out of range; allowed: >= 1", field="--repeats")
-    tolerance = check_float(tolerance, 0.0, MAX_TOLERANCE_DEG, lo_open=True, field="--tolerance",
-                            what="an angle tolerance", unit=" deg")
+    tolerance = check_float(
+        tolerance, 0.0, MAX_TOLERANCE_DEG, lo_open=True, field="--tolerance", what="an angle tolerance", unit=" deg"
+    )
     if speed_rule not in SPEED_RULES:
-        raise InputError(f"value {speed_rule!r} is not allowed; allowed: {', '.join(SPEED_RULES)}",
-                         field="--speed-rule")
+        raise InputError(
+            f"value {speed_rule!r} is not allowed; allowed: {', '.join(SPEED_RULES)}", field="--speed-rule"
+        )
     alpha = float(case.run.alpha if alpha is None else alpha)
     base, base_notes = sweep_base(case)
     notes += base_notes
@@ -442,7 +543,8 @@ def study(workdir: str | Path, case: str | Path | None = None, *, runner: Runner
     # one pool for all of them, exact seeds; a failed run is retried as the runner says (--retries)
     results = runner_for(w, runner).run(
         [Task(c, point, seed, {"speed": sp, "part": part}, f"{part} {sp:g} m/s") for part, sp, seed, c in tasks],
-        stage=STAGE)
+        stage=STAGE,
+    )
 
     out_dir = stage_dir(w, STAGE)
     files: dict[str, Path] = {}
@@ -460,8 +562,11 @@ def study(workdir: str | Path, case: str | Path | None = None, *, runner: Runner
     speed = recommend_speed(summary, runs, tolerance=tolerance, rule=speed_rule, alpha=alpha)
     if anova["note"]:
         notes.append(f"ANOVA: {anova['note']}")
-    failed = [{"speed": r.speed, "seed": int(r.seed), "status": r.status, "job_id": r.job_id,
-               "message": r.message} for r in runs.itertuples() if r.status != jobs.VALID]
+    failed = [
+        {"speed": r.speed, "seed": int(r.seed), "status": r.status, "job_id": r.job_id, "message": r.message}
+        for r in runs.itertuples()
+        if r.status != jobs.VALID
+    ]
     files["lift_speed"] = out_dir / "lift_speed.csv"
     files["lift_speed_summary"] = out_dir / "lift_speed_summary.csv"
     files["lift_speed_anova"] = out_dir / "lift_speed_anova.csv"
@@ -471,54 +576,84 @@ def study(workdir: str | Path, case: str | Path | None = None, *, runner: Runner
     files["lift_speed_png"] = lift_speed_figure(runs, summary, anova, speed.get("speed"), out_dir / "lift_speed.png")
 
     # ---- measurement moment
-    ref_i = next(i for i, t in enumerate(tasks) if t[0] in ("sweep", "reference") and abs(t[1] - v0) <= 1e-12
-                 and t[2] == 0)
+    ref_i = next(
+        i for i, t in enumerate(tasks) if t[0] in ("sweep", "reference") and abs(t[1] - v0) <= 1e-12 and t[2] == 0
+    )
     ref = results[ref_i]
     mres = results[-1]
     mpath = jobs.job_dir(w, mres["job_id"])
-    ke = read_ke(mpath / "ke.dat", base.process.clearance) if (mpath / "ke.dat").is_file() else \
-        pd.DataFrame(columns=KE_COLUMNS)
+    ke = (
+        read_ke(mpath / "ke.dat", base.process.clearance)
+        if (mpath / "ke.dat").is_file()
+        else pd.DataFrame(columns=KE_COLUMNS)
+    )
     if ke.empty:
         notes.append(f"moment run {mres['job_id']} ({mres['status']}) left no KE series")
         series = pd.DataFrame(columns=MOMENT_COLUMNS)
-        moment: dict[str, Any] = {k: math.nan for k in ("t_clear", "t_ke", "t_rest", "t_rpa", "t_star",
-                                                        "rpa_final", "rpa_at_t_star")}
+        moment: dict[str, Any] = {
+            k: math.nan for k in ("t_clear", "t_ke", "t_rest", "t_rpa", "t_star", "rpa_final", "rpa_at_t_star")
+        }
         moment["note"] = "no KE series"
     else:
         series = dump_series(mpath, mcase, ke)
         moment = settle_moment(series, ke, base.process.ke_threshold, tolerance)
     adaptive = ref.get("sim_time") if ref.get("status") == jobs.VALID else None
-    moment.update({
-        "fixed_moment": float(fixed_moment), "dump_interval": float(dump_interval),
-        "rpa_at_fixed_moment": _num(mres.get("repose_angle")),
-        "moment_status": mres.get("status"), "moment_job_id": mres.get("job_id"),
-        "adaptive_stop": _num(adaptive), "rpa_at_adaptive_stop": _num(ref.get("repose_angle"))
-        if ref.get("status") == jobs.VALID else math.nan,
-        "adaptive_job_id": ref.get("job_id"), "adaptive_status": ref.get("status"),
-        "lift_start_time": _num(mres.get("lift_start_time")), "speed": v0,
-    })
+    moment.update(
+        {
+            "fixed_moment": float(fixed_moment),
+            "dump_interval": float(dump_interval),
+            "rpa_at_fixed_moment": _num(mres.get("repose_angle")),
+            "moment_status": mres.get("status"),
+            "moment_job_id": mres.get("job_id"),
+            "adaptive_stop": _num(adaptive),
+            "rpa_at_adaptive_stop": _num(ref.get("repose_angle")) if ref.get("status") == jobs.VALID else math.nan,
+            "adaptive_job_id": ref.get("job_id"),
+            "adaptive_status": ref.get("status"),
+            "lift_start_time": _num(mres.get("lift_start_time")),
+            "speed": v0,
+        }
+    )
     if mres.get("status") != jobs.VALID:
         notes.append(f"moment run {mres['job_id']}: {mres['status']} {mres.get('message', '')}".rstrip())
     if ref.get("status") != jobs.VALID:
         notes.append(f"adaptive reference run {ref.get('job_id')}: {ref.get('status')} {ref.get('message', '')}")
     elif adaptive is not None and adaptive >= fixed_moment:
-        notes.append(f"the fixed moment {fixed_moment:g} s is not past the adaptive stop {adaptive:.3g} s; "
-                     f"raise --fixed-moment to see the pile at rest")
+        notes.append(
+            f"the fixed moment {fixed_moment:g} s is not past the adaptive stop {adaptive:.3g} s; "
+            f"raise --fixed-moment to see the pile at rest"
+        )
     if moment.get("note"):
         notes.append(f"moment: {moment['note']}")
     files["moment"] = out_dir / "moment.csv"
     files["moment_ke"] = out_dir / "moment_ke.csv"
     atomic_write_csv(files["moment"], series)
     atomic_write_csv(files["moment_ke"], ke)
-    files["moment_png"] = moment_figure(ke, series, moment, base.process.ke_threshold, tolerance,
-                                        out_dir / "moment.png")
+    files["moment_png"] = moment_figure(
+        ke, series, moment, base.process.ke_threshold, tolerance, out_dir / "moment.png"
+    )
 
     # ---- recommendation
     rec = recommendation_table(speed, anova, moment, base.process.ke_threshold, tolerance)
     files["recommendation"] = out_dir / "recommendation.csv"
     atomic_write_csv(files["recommendation"], rec)
-    return StudyOutput(case.name, w, speeds_l, repeats, float(tolerance), alpha, runs, summary, anova, speed,
-                       moment, series, rec, files, failed, notes)
+    return StudyOutput(
+        case.name,
+        w,
+        speeds_l,
+        repeats,
+        float(tolerance),
+        alpha,
+        runs,
+        summary,
+        anova,
+        speed,
+        moment,
+        series,
+        rec,
+        files,
+        failed,
+        notes,
+    )
 
 
 def recommendation_table(speed: dict, anova: dict, moment: dict, threshold: float, tolerance: float) -> pd.DataFrame:
@@ -527,26 +662,51 @@ def recommendation_table(speed: dict, anova: dict, moment: dict, threshold: floa
     t_star, fixed = moment.get("t_star", math.nan), moment.get("fixed_moment", math.nan)
     rpa_t, rpa_f = moment.get("rpa_at_t_star", math.nan), moment.get("rpa_at_fixed_moment", math.nan)
     rows = [
-        {"item": "lift_speed", "value": speed.get("speed", math.nan), "unit": "m/s",
-         "repose_angle": speed.get("repose_angle", math.nan), "rule": speed.get("rule", ""),
-         "detail": f"{speed.get('detail', '')}; ANOVA across speeds p {p:.3g} ({sig})"},
-        {"item": "measurement_moment", "value": round(t_star, 3) if t_star == t_star else t_star, "unit": "s",
-         "repose_angle": rpa_t,
-         "rule": (f"first dump time after which the tube is clear, the total KE stays below {threshold:g} J and "
-                  f"the RPA stays within {tolerance:g} deg of its value at the end ({fixed:g} s)"),
-         "detail": (f"tube clear {moment.get('t_clear', math.nan):.3g} s, KE below threshold from "
-                    f"{moment.get('t_ke', math.nan):.3g} s, RPA stable from {moment.get('t_rpa', math.nan):.3g} s; "
-                    f"speed {moment.get('speed', math.nan):g} m/s, seed 0"
-                    + (f"; {moment['note']}" if moment.get("note") else ""))},
-        {"item": "fixed_moment", "value": fixed, "unit": "s", "repose_angle": rpa_f,
-         "rule": "given (--fixed-moment), for comparison",
-         "detail": (f"RPA at t* minus RPA at the fixed moment: {rpa_t - rpa_f:+.3g} deg; "
-                    f"t* saves {fixed - t_star:.3g} s of simulated time" if t_star == t_star and rpa_f == rpa_f
-                    else "t* undefined")},
-        {"item": "adaptive_stop", "value": moment.get("adaptive_stop", math.nan), "unit": "s",
-         "repose_angle": moment.get("rpa_at_adaptive_stop", math.nan),
-         "rule": "the case's adaptive stop: KE below the threshold for the hold time after the tube cleared",
-         "detail": f"job {moment.get('adaptive_job_id')} ({moment.get('adaptive_status')}), seed 0"},
+        {
+            "item": "lift_speed",
+            "value": speed.get("speed", math.nan),
+            "unit": "m/s",
+            "repose_angle": speed.get("repose_angle", math.nan),
+            "rule": speed.get("rule", ""),
+            "detail": f"{speed.get('detail', '')}; ANOVA across speeds p {p:.3g} ({sig})",
+        },
+        {
+            "item": "measurement_moment",
+            "value": round(t_star, 3) if t_star == t_star else t_star,
+            "unit": "s",
+            "repose_angle": rpa_t,
+            "rule": (
+                f"first dump time after which the tube is clear, the total KE stays below {threshold:g} J and "
+                f"the RPA stays within {tolerance:g} deg of its value at the end ({fixed:g} s)"
+            ),
+            "detail": (
+                f"tube clear {moment.get('t_clear', math.nan):.3g} s, KE below threshold from "
+                f"{moment.get('t_ke', math.nan):.3g} s, RPA stable from {moment.get('t_rpa', math.nan):.3g} s; "
+                f"speed {moment.get('speed', math.nan):g} m/s, seed 0"
+                + (f"; {moment['note']}" if moment.get("note") else "")
+            ),
+        },
+        {
+            "item": "fixed_moment",
+            "value": fixed,
+            "unit": "s",
+            "repose_angle": rpa_f,
+            "rule": "given (--fixed-moment), for comparison",
+            "detail": (
+                f"RPA at t* minus RPA at the fixed moment: {rpa_t - rpa_f:+.3g} deg; "
+                f"t* saves {fixed - t_star:.3g} s of simulated time"
+                if t_star == t_star and rpa_f == rpa_f
+                else "t* undefined"
+            ),
+        },
+        {
+            "item": "adaptive_stop",
+            "value": moment.get("adaptive_stop", math.nan),
+            "unit": "s",
+            "repose_angle": moment.get("rpa_at_adaptive_stop", math.nan),
+            "rule": "the case's adaptive stop: KE below the threshold for the hold time after the tube cleared",
+            "detail": f"job {moment.get('adaptive_job_id')} ({moment.get('adaptive_status')}), seed 0",
+        },
     ]
     return pd.DataFrame(rows, columns=RECOMMENDATION_COLUMNS)
 
@@ -555,13 +715,22 @@ def _run_row(speed: float, rep: int, case: Case, r: dict) -> dict:
     sim, lift = _num(r.get("sim_time")), _num(r.get("lift_start_time"))
     ok = r.get("status") == jobs.VALID
     seed = r.get("seed")  # the retry's (seed + 1000 k) when the first attempt failed
-    return {"speed": float(speed), "repeat": rep, "seed": int(seed) if isinstance(seed, int) else rep,
-            "repose_angle": _num(r.get("repose_angle")) if ok else math.nan,
-            "sim_time": sim, "time_to_rest": sim - lift if ok else math.nan,
-            "wall_time": _num(r.get("wall_time")), "peak_memory_mb": _num(r.get("peak_memory_mb")),
-            "status": r.get("status"), "job_id": r.get("job_id"), "lift_start_time": lift,
-            "max_time": case.process.max_time, "stop_reason": r.get("stop_reason"),
-            "message": r.get("message") or ""}
+    return {
+        "speed": float(speed),
+        "repeat": rep,
+        "seed": int(seed) if isinstance(seed, int) else rep,
+        "repose_angle": _num(r.get("repose_angle")) if ok else math.nan,
+        "sim_time": sim,
+        "time_to_rest": sim - lift if ok else math.nan,
+        "wall_time": _num(r.get("wall_time")),
+        "peak_memory_mb": _num(r.get("peak_memory_mb")),
+        "status": r.get("status"),
+        "job_id": r.get("job_id"),
+        "lift_start_time": lift,
+        "max_time": case.process.max_time,
+        "stop_reason": r.get("stop_reason"),
+        "message": r.get("message") or "",
+    }
 
 
 def _valid(runs: pd.DataFrame) -> pd.DataFrame:
@@ -587,8 +756,9 @@ def _sd(s: pd.Series) -> float:
 
 
 # --------------------------------------------------------------------------- figures
-def lift_speed_figure(runs: pd.DataFrame, summary: pd.DataFrame, anova: dict, recommended: float | None,
-                      path: str | Path) -> Path:
+def lift_speed_figure(
+    runs: pd.DataFrame, summary: pd.DataFrame, anova: dict, recommended: float | None, path: str | Path
+) -> Path:
     """Figure 8: (a) RPA mean +/- sd and each run vs speed; (b) wall time and peak memory vs speed."""
     from ..plots import plt, save_figure
 
@@ -596,14 +766,31 @@ def lift_speed_figure(runs: pd.DataFrame, summary: pd.DataFrame, anova: dict, re
     ok = _valid(runs)
     a1.plot(ok["speed"], ok["repose_angle"], "o", color="0.6", markersize=4, label="runs")
     s = summary[summary["n_valid"] > 0]
-    a1.errorbar(s["speed"], s["repose_angle_mean"], yerr=s["repose_angle_sd"].fillna(0.0), fmt="s-",
-                color="#1b9e77", capsize=4, label="mean ± sd")
+    a1.errorbar(
+        s["speed"],
+        s["repose_angle_mean"],
+        yerr=s["repose_angle_sd"].fillna(0.0),
+        fmt="s-",
+        color="#1b9e77",
+        capsize=4,
+        label="mean ± sd",
+    )
     p = anova.get("p", math.nan)
-    a1.set_title("Effect of the lift speed" + (f" (one-way ANOVA p = {p:.3g})" if p == p else
-                                               " (ANOVA n/a: fewer than 2 runs per speed)"), fontsize=10)
+    a1.set_title(
+        "Effect of the lift speed"
+        + (f" (one-way ANOVA p = {p:.3g})" if p == p else " (ANOVA n/a: fewer than 2 runs per speed)"),
+        fontsize=10,
+    )
     a1.set_ylabel("repose angle / deg")
-    a2.errorbar(s["speed"], s["wall_time_mean"], yerr=s["wall_time_sd"].fillna(0.0), fmt="o-", color="#d95f02",
-                capsize=4, label="wall time")
+    a2.errorbar(
+        s["speed"],
+        s["wall_time_mean"],
+        yerr=s["wall_time_sd"].fillna(0.0),
+        fmt="o-",
+        color="#d95f02",
+        capsize=4,
+        label="wall time",
+    )
     a2.set_ylabel("wall time / s", color="#d95f02")
     a2.set_xlabel("lift speed / (m/s)")
     a3 = a2.twinx()
@@ -620,8 +807,9 @@ def lift_speed_figure(runs: pd.DataFrame, summary: pd.DataFrame, anova: dict, re
     return save_figure(fig, Path(path), dpi=130)
 
 
-def moment_figure(ke: pd.DataFrame, series: pd.DataFrame, moment: dict, threshold: float, tolerance: float,
-                  path: str | Path) -> Path:
+def moment_figure(
+    ke: pd.DataFrame, series: pd.DataFrame, moment: dict, threshold: float, tolerance: float, path: str | Path
+) -> Path:
     """Figure 10: (a) total KE (log) vs time with the threshold; (b) RPA vs time at the dumps."""
     from ..plots import plt, save_figure
 
@@ -630,9 +818,13 @@ def moment_figure(ke: pd.DataFrame, series: pd.DataFrame, moment: dict, threshol
         pos = ke[ke["ke_total"] > 0]
         a1.semilogy(pos["time"], pos["ke_total"], color="#1b9e77", linewidth=1.0, label="total KE")
     a1.axhline(threshold, color="red", linestyle="--", linewidth=1.0, label=f"threshold {threshold:g} J")
-    marks = [("lift_start_time", "lift start", "0.5", "-."), ("t_clear", "tube clear", "#7570b3", "-."),
-             ("adaptive_stop", "adaptive stop", "#d95f02", "--"), ("t_star", "t*", "black", "-"),
-             ("fixed_moment", "fixed moment", "0.3", ":")]
+    marks = [
+        ("lift_start_time", "lift start", "0.5", "-."),
+        ("t_clear", "tube clear", "#7570b3", "-."),
+        ("adaptive_stop", "adaptive stop", "#d95f02", "--"),
+        ("t_star", "t*", "black", "-"),
+        ("fixed_moment", "fixed moment", "0.3", ":"),
+    ]
     for key, label, colour, style in marks:
         t = moment.get(key, math.nan)
         if t is not None and t == t:
@@ -644,13 +836,21 @@ def moment_figure(ke: pd.DataFrame, series: pd.DataFrame, moment: dict, threshol
     a1.legend(fontsize=7, loc="lower left")
     if len(series):
         raw = series[~series["cleared"].astype(bool)]
-        a2.plot(raw["time"], raw["repose_angle_raw"], "o", mfc="none", color="0.6", markersize=4,
-                label="tube not clear (indicative)")
+        a2.plot(
+            raw["time"],
+            raw["repose_angle_raw"],
+            "o",
+            mfc="none",
+            color="0.6",
+            markersize=4,
+            label="tube not clear (indicative)",
+        )
         a2.plot(series["time"], series["repose_angle"], "o-", color="#1b9e77", markersize=4, label="repose angle")
         final = moment.get("rpa_final", math.nan)
         if final == final:
-            a2.axhspan(final - tolerance, final + tolerance, color="#1b9e77", alpha=0.12,
-                       label=f"final ± {tolerance:g} deg")
+            a2.axhspan(
+                final - tolerance, final + tolerance, color="#1b9e77", alpha=0.12, label=f"final ± {tolerance:g} deg"
+            )
     a2.set_ylabel("repose angle / deg")
     a2.set_xlabel("simulated time / s")
     a2.legend(fontsize=7, loc="best")

@@ -38,38 +38,90 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
 import pandas as pd
+from numpy.typing import ArrayLike
 from scipy import stats
 
-from ..run import jobs
 from ..errors import InputError
-from ..util import atomic_write_csv, atomic_write_json
+from ..run import jobs
 from ..run.runner import Runner, runner_for
 from ..run.workdir import measured_angle, read_csv, require, stage_dir, valid_runs
+from ..util import atomic_write_csv, atomic_write_json
 from . import failed_runs, stage_case
 from .optimize import MODEL_PATH, model_digest
 
-__all__ = ["STAGE", "POINTS", "validation_statistics", "verdict", "ValidateOutcome", "validate",
-           "equivalence_statistics", "tost_one_sample", "tost_welch", "power_tost_one_sample", "tost_sample_size",
-           "power_ttest_one_sample", "power_welch"]
+__all__ = [
+    "STAGE",
+    "POINTS",
+    "validation_statistics",
+    "verdict",
+    "ValidateOutcome",
+    "validate",
+    "equivalence_statistics",
+    "tost_one_sample",
+    "tost_welch",
+    "power_tost_one_sample",
+    "tost_sample_size",
+    "power_ttest_one_sample",
+    "power_welch",
+]
 
 STAGE = "validate"
 POINTS = ("recommended", "gwo", "fpa", "all")
-STAT_COLUMNS = ("n_valid", "mean_repose_angle", "sd_repose_angle", "measured_mean", "relative_error",
-                "relative_error_percent", "n_lab", "lab_sd", "welch_t", "welch_df", "welch_p", "welch_verdict",
-                "onesample_t", "onesample_df", "onesample_p", "onesample_verdict", "alpha", "verdict")
-EQUIV_COLUMNS = ("target_repose_angle", "mean_ci_low", "mean_ci_high", "relative_error_signed_percent",
-                 "relative_error_ci_low_percent", "relative_error_ci_high_percent", "margin_percent", "margin_deg",
-                 "tost_p_lower", "tost_p_upper", "tost_p", "tost_ci_low", "tost_ci_high", "tost_welch_p_lower",
-                 "tost_welch_p_upper", "tost_welch_p", "tost_welch_df", "lab_ci_half_width", "power_sd",
-                 "power_sd_source", "onesample_power_margin", "welch_power_margin", "tost_power", "tost_n_needed",
-                 "tost_verdict", "tost_note")
+STAT_COLUMNS = (
+    "n_valid",
+    "mean_repose_angle",
+    "sd_repose_angle",
+    "measured_mean",
+    "relative_error",
+    "relative_error_percent",
+    "n_lab",
+    "lab_sd",
+    "welch_t",
+    "welch_df",
+    "welch_p",
+    "welch_verdict",
+    "onesample_t",
+    "onesample_df",
+    "onesample_p",
+    "onesample_verdict",
+    "alpha",
+    "verdict",
+)
+EQUIV_COLUMNS = (
+    "target_repose_angle",
+    "mean_ci_low",
+    "mean_ci_high",
+    "relative_error_signed_percent",
+    "relative_error_ci_low_percent",
+    "relative_error_ci_high_percent",
+    "margin_percent",
+    "margin_deg",
+    "tost_p_lower",
+    "tost_p_upper",
+    "tost_p",
+    "tost_ci_low",
+    "tost_ci_high",
+    "tost_welch_p_lower",
+    "tost_welch_p_upper",
+    "tost_welch_p",
+    "tost_welch_df",
+    "lab_ci_half_width",
+    "power_sd",
+    "power_sd_source",
+    "onesample_power_margin",
+    "welch_power_margin",
+    "tost_power",
+    "tost_n_needed",
+    "tost_verdict",
+    "tost_note",
+)
 
 
 # --------------------------------------------------------------------------- equivalence and power
@@ -149,8 +201,9 @@ def power_tost_one_sample(n: int, sd: float, margin: float, alpha: float = 0.05,
     return float(min(1.0, max(0.0, val)))
 
 
-def tost_sample_size(sd: float, margin: float, alpha: float = 0.05, power: float = POWER_GOAL,
-                     diff: float = 0.0) -> int | None:
+def tost_sample_size(
+    sd: float, margin: float, alpha: float = 0.05, power: float = POWER_GOAL, diff: float = 0.0
+) -> int | None:
     """Smallest n whose one-sample TOST power (:func:`power_tost_one_sample`) is >= ``power``
     when the true mean is ``diff`` from the target; None if |diff| >= margin (never) or above
     MAX_SAMPLE_SIZE."""
@@ -193,10 +246,17 @@ def power_welch(n1: int, sd1: float, n2: int, sd2: float, diff: float, alpha: fl
     return float(stats.nct.sf(tc, df, nc) + stats.nct.cdf(-tc, df, nc))
 
 
-def equivalence_statistics(sim: Sequence[float], lab: Sequence[float], target: float, *,
-                           margin_percent: float = DEFAULT_MARGIN_PERCENT, alpha: float = 0.05,
-                           noise_sd: float | None = None, noise_source: str = "",
-                           confidence: float = 0.95) -> dict:
+def equivalence_statistics(
+    sim: Sequence[float],
+    lab: Sequence[float],
+    target: float,
+    *,
+    margin_percent: float = DEFAULT_MARGIN_PERCENT,
+    alpha: float = 0.05,
+    noise_sd: float | None = None,
+    noise_source: str = "",
+    confidence: float = 0.95,
+) -> dict:
     """Mean with its CI, signed relative error with its CI, the TOSTs, the t-tests' power to detect
     a difference of ``margin_percent`` and the runs the TOST would need (docs/stages-calib.md).
 
@@ -208,21 +268,47 @@ def equivalence_statistics(sim: Sequence[float], lab: Sequence[float], target: f
     n, n_lab = int(x.size), int(labx.size)
     margin = abs(target) * margin_percent / 100.0
     out: dict[str, Any] = {c: math.nan for c in EQUIV_COLUMNS}
-    out.update({"target_repose_angle": float(target), "margin_percent": float(margin_percent),
-                "margin_deg": margin, "power_sd_source": "", "tost_verdict": "not shown", "tost_note": ""})
+    out.update(
+        {
+            "target_repose_angle": float(target),
+            "margin_percent": float(margin_percent),
+            "margin_deg": margin,
+            "power_sd_source": "",
+            "tost_verdict": "not shown",
+            "tost_note": "",
+        }
+    )
     if n >= 2:
         m = float(x.mean())
         half = float(stats.t.ppf(0.5 + confidence / 2, n - 1) * x.std(ddof=1) / math.sqrt(n))
-        out.update({"mean_ci_low": m - half, "mean_ci_high": m + half,
-                    "relative_error_signed_percent": 100 * (m - target) / target,
-                    "relative_error_ci_low_percent": 100 * (m - half - target) / target,
-                    "relative_error_ci_high_percent": 100 * (m + half - target) / target})
+        out.update(
+            {
+                "mean_ci_low": m - half,
+                "mean_ci_high": m + half,
+                "relative_error_signed_percent": 100 * (m - target) / target,
+                "relative_error_ci_low_percent": 100 * (m - half - target) / target,
+                "relative_error_ci_high_percent": 100 * (m + half - target) / target,
+            }
+        )
     one = tost_one_sample(x, target, margin, alpha)
-    out.update({"tost_p_lower": one["p_lower"], "tost_p_upper": one["p_upper"], "tost_p": one["p"],
-                "tost_ci_low": one["ci"][0], "tost_ci_high": one["ci"][1]})
+    out.update(
+        {
+            "tost_p_lower": one["p_lower"],
+            "tost_p_upper": one["p_upper"],
+            "tost_p": one["p"],
+            "tost_ci_low": one["ci"][0],
+            "tost_ci_high": one["ci"][1],
+        }
+    )
     two = tost_welch(x, labx, margin)
-    out.update({"tost_welch_p_lower": two["p_lower"], "tost_welch_p_upper": two["p_upper"],
-                "tost_welch_p": two["p"], "tost_welch_df": two["df"]})
+    out.update(
+        {
+            "tost_welch_p_lower": two["p_lower"],
+            "tost_welch_p_upper": two["p_upper"],
+            "tost_welch_p": two["p"],
+            "tost_welch_df": two["df"],
+        }
+    )
     if noise_sd is not None and noise_sd > 0:
         sd, src = float(noise_sd), noise_source or "the measured noise"
     elif n >= 2 and x.std(ddof=1) > 0:
@@ -241,8 +327,10 @@ def equivalence_statistics(sim: Sequence[float], lab: Sequence[float], target: f
     pct = f"{margin_percent:g} %"
     if shown:
         out["tost_verdict"] = f"equivalent within ±{pct}"
-        out["tost_note"] = (f"the {100 * (1 - 2 * alpha):g} % CI of the mean {out['tost_ci_low']:.3f}.."
-                            f"{out['tost_ci_high']:.3f} lies inside {target:g} ± {margin:.3g} deg")
+        out["tost_note"] = (
+            f"the {100 * (1 - 2 * alpha):g} % CI of the mean {out['tost_ci_low']:.3f}.."
+            f"{out['tost_ci_high']:.3f} lies inside {target:g} ± {margin:.3g} deg"
+        )
     else:
         out["tost_verdict"] = "not shown"
         need = out["tost_n_needed"]
@@ -250,12 +338,16 @@ def equivalence_statistics(sim: Sequence[float], lab: Sequence[float], target: f
             out["tost_note"] = "too few runs to decide: the TOST needs at least 2 valid runs"
         elif math.isfinite(out["tost_power"]) and out["tost_power"] < POWER_GOAL:
             runs = f"{int(need)}" if math.isfinite(need) else f"more than {MAX_SAMPLE_SIZE}"
-            out["tost_note"] = (f"too few runs to decide: {n} runs have TOST power {out['tost_power']:.2f} at sd "
-                                f"{sd:.3g} deg ({src}); power {POWER_GOAL:g} needs {runs} runs (if the mean is "
-                                f"on target)")
+            out["tost_note"] = (
+                f"too few runs to decide: {n} runs have TOST power {out['tost_power']:.2f} at sd "
+                f"{sd:.3g} deg ({src}); power {POWER_GOAL:g} needs {runs} runs (if the mean is "
+                f"on target)"
+            )
         else:
-            out["tost_note"] = (f"the {100 * (1 - 2 * alpha):g} % CI of the mean {out['tost_ci_low']:.3f}.."
-                                f"{out['tost_ci_high']:.3f} reaches outside {target:g} ± {margin:.3g} deg")
+            out["tost_note"] = (
+                f"the {100 * (1 - 2 * alpha):g} % CI of the mean {out['tost_ci_low']:.3f}.."
+                f"{out['tost_ci_high']:.3f} reaches outside {target:g} ± {margin:.3g} deg"
+            )
     if n_lab >= 2:
         lab_half = float(stats.t.ppf(0.5 + confidence / 2, n_lab - 1) * labx.std(ddof=1) / math.sqrt(n_lab))
         out["lab_ci_half_width"] = lab_half
@@ -270,8 +362,9 @@ def verdict(p: float, alpha: float) -> str:
     return f"significant difference at alpha={alpha:g} (p={p:.3g})"
 
 
-def validation_statistics(sim: Sequence[float], lab: Sequence[float], measured_mean: float,
-                          alpha: float = 0.05) -> dict:
+def validation_statistics(
+    sim: Sequence[float], lab: Sequence[float], measured_mean: float, alpha: float = 0.05
+) -> dict:
     """Mean, SD, Eq. 3 relative error and the two t-tests of simulated angles against the lab.
 
     ``sim``: the valid simulated angles; ``lab``: the lab readings (may be
@@ -282,22 +375,41 @@ def validation_statistics(sim: Sequence[float], lab: Sequence[float], measured_m
     lab = np.asarray([float(v) for v in lab], dtype=float)
     n, n_lab = int(sim.size), int(lab.size)
     out: dict = {c: math.nan for c in STAT_COLUMNS}
-    out.update({"n_valid": n, "measured_mean": float(measured_mean), "n_lab": n_lab, "alpha": float(alpha),
-                "lab_sd": float(lab.std(ddof=1)) if n_lab > 1 else math.nan})
+    out.update(
+        {
+            "n_valid": n,
+            "measured_mean": float(measured_mean),
+            "n_lab": n_lab,
+            "alpha": float(alpha),
+            "lab_sd": float(lab.std(ddof=1)) if n_lab > 1 else math.nan,
+        }
+    )
     if n == 0:
-        out.update({"welch_verdict": "not run: no valid runs", "onesample_verdict": "not run: no valid runs",
-                    "verdict": "no valid runs"})
+        out.update(
+            {
+                "welch_verdict": "not run: no valid runs",
+                "onesample_verdict": "not run: no valid runs",
+                "verdict": "no valid runs",
+            }
+        )
         return out
     mean = float(sim.mean())
     re = abs(mean - measured_mean) / measured_mean
-    out.update({"mean_repose_angle": mean, "sd_repose_angle": float(sim.std(ddof=1)) if n > 1 else math.nan,
-                "relative_error": re, "relative_error_percent": 100.0 * re})
+    out.update(
+        {
+            "mean_repose_angle": mean,
+            "sd_repose_angle": float(sim.std(ddof=1)) if n > 1 else math.nan,
+            "relative_error": re,
+            "relative_error_percent": 100.0 * re,
+        }
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # zero variance: scipy returns nan/inf, we say so
         if n >= 2:
             one = stats.ttest_1samp(sim, measured_mean)
-            out.update({"onesample_t": float(one.statistic), "onesample_df": float(n - 1),
-                        "onesample_p": float(one.pvalue)})
+            out.update(
+                {"onesample_t": float(one.statistic), "onesample_df": float(n - 1), "onesample_p": float(one.pvalue)}
+            )
             out["onesample_verdict"] = verdict(out["onesample_p"], alpha)
         else:
             out["onesample_verdict"] = "not run: a t-test needs at least 2 valid runs (got 1)"
@@ -338,27 +450,33 @@ def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.
     table = read_csv(path, required=("algorithm",))
     symbols = [f.symbol for f in case.factors if f.symbol in table.columns]
     if not symbols:
-        raise InputError(f"no factor column; allowed: columns named by the case's symbols "
-                         f"({', '.join(f.symbol for f in case.factors)})", file=str(path))
+        raise InputError(
+            f"no factor column; allowed: columns named by the case's symbols "
+            f"({', '.join(f.symbol for f in case.factors)})",
+            file=str(path),
+        )
     model = workdir.joinpath(*MODEL_PATH)
     if "model_sha256" in table.columns and model.is_file():
         recorded = {str(v) for v in table["model_sha256"].dropna()}
         if recorded and model_digest(model) not in recorded:
-            raise InputError(f"stale: computed from another {model}; allowed: rerun `rkbcal optimize`",
-                             file=str(path))
+            raise InputError(f"stale: computed from another {model}; allowed: rerun `rkbcal optimize`", file=str(path))
     target_col = "target_repose_angle" if "target_repose_angle" in table.columns else "measured_repose_angle"
     if target_col in table.columns:
         used = pd.to_numeric(table[target_col], errors="coerce").dropna()
         if len(used) and not np.allclose(used.to_numpy(dtype=float), measured, rtol=0, atol=1e-9):
-            raise InputError(f"stale: optimised for a target of {float(used.iloc[0]):g} deg but this validation's "
-                             f"target is {measured:g} deg; allowed: rerun `rkbcal optimize` (with the same "
-                             f"--target), or `rkbcal validate --target {float(used.iloc[0]):g}`", file=str(path))
+            raise InputError(
+                f"stale: optimised for a target of {float(used.iloc[0]):g} deg but this validation's "
+                f"target is {measured:g} deg; allowed: rerun `rkbcal optimize` (with the same "
+                f"--target), or `rkbcal validate --target {float(used.iloc[0]):g}`",
+                file=str(path),
+            )
     wanted = ["recommended", "gwo", "fpa"] if point == "all" else [point]
     have = list(table["algorithm"].astype(str))
     missing = [w for w in wanted if w not in have]
     if point != "all" and missing:
-        raise InputError(f"no row with algorithm = {point!r}; allowed: {', '.join(have)}", file=str(path),
-                         field="algorithm")
+        raise InputError(
+            f"no row with algorithm = {point!r}; allowed: {', '.join(have)}", file=str(path), field="algorithm"
+        )
     notes = [f"{path.name} has no {m!r} row; skipped" for m in missing]
     rows = []
     for i, label in enumerate([w for w in wanted if w in have]):
@@ -373,10 +491,18 @@ def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.
     return pd.DataFrame(rows), notes
 
 
-def validate(workdir: str | Path, case: str | Path | None = None, *, runner: Runner | None = None,
-             point: str = "recommended", repeats: int | None = None, alpha: float | None = None,
-             render: bool = True, target: float | None = None,
-             margin_percent: float = DEFAULT_MARGIN_PERCENT) -> ValidateOutcome:
+def validate(
+    workdir: str | Path,
+    case: str | Path | None = None,
+    *,
+    runner: Runner | None = None,
+    point: str = "recommended",
+    repeats: int | None = None,
+    alpha: float | None = None,
+    render: bool = True,
+    target: float | None = None,
+    margin_percent: float = DEFAULT_MARGIN_PERCENT,
+) -> ValidateOutcome:
     """Run the validate stage on W (see the module docstring).
 
     ``case``: a case file for a W without one (None: W's case); ``runner``: the run context
@@ -384,8 +510,8 @@ def validate(workdir: str | Path, case: str | Path | None = None, *, runner: Run
 
     ``target``: the angle to validate against instead of the lab's (deg, as ``optimize --target``);
     ``margin_percent``: the TOST's equivalence margin, percent of the target."""
-    from .noise import noise_level
     from .. import render as render_mod
+    from .noise import noise_level
 
     if point not in POINTS:
         raise InputError(f"unknown point {point!r}; allowed: {', '.join(POINTS)}", field="--point")
@@ -400,8 +526,9 @@ def validate(workdir: str | Path, case: str | Path | None = None, *, runner: Run
     else:
         measured = measured_angle(case)
     if not (isinstance(margin_percent, (int, float)) and math.isfinite(margin_percent) and 0 < margin_percent < 100):
-        raise InputError(f"value {margin_percent!r} is out of range; allowed: a margin in (0, 100) percent",
-                         field="--margin")
+        raise InputError(
+            f"value {margin_percent!r} is out of range; allowed: a margin in (0, 100) percent", field="--margin"
+        )
     alpha = float(case.run.alpha if alpha is None else alpha)
     if not 0.0 < alpha < 1.0:
         raise InputError(f"value {alpha:g} is out of range; allowed: (0, 1)", field="--alpha")
@@ -430,26 +557,45 @@ def validate(workdir: str | Path, case: str | Path | None = None, *, runner: Run
         ok = mine[(mine["status"] == jobs.VALID) & mine["repose_angle"].notna()]
         angles = ok["repose_angle"].to_numpy(dtype=float)
         st = validation_statistics(angles, lab, measured, alpha)
-        st.update(equivalence_statistics(angles, lab, measured, margin_percent=margin_percent, alpha=alpha,
-                                         noise_sd=level.sd if level else None,
-                                         noise_source=level.describe() if level else ""))
+        st.update(
+            equivalence_statistics(
+                angles,
+                lab,
+                measured,
+                margin_percent=margin_percent,
+                alpha=alpha,
+                noise_sd=level.sd if level else None,
+                noise_source=level.describe() if level else "",
+            )
+        )
         rep = None
         if len(ok):
             rep = ok.iloc[int(np.argmin(np.abs(ok["repose_angle"].to_numpy(dtype=float) - st["mean_repose_angle"])))]
-        rows.append({"label": d["label"], **{s: d[s] for s in symbols},
-                     "predicted_repose_angle": d["predicted_repose_angle"], "n_runs": int(len(mine)),
-                     "n_failed": int(len(mine) - len(ok)), **st,
-                     "representative_job_id": rep["job_id"] if rep is not None else None,
-                     "representative_seed": int(rep["seed"]) if rep is not None else None,
-                     "representative_repose_angle": float(rep["repose_angle"]) if rep is not None else math.nan})
+        rows.append(
+            {
+                "label": d["label"],
+                **{s: d[s] for s in symbols},
+                "predicted_repose_angle": d["predicted_repose_angle"],
+                "n_runs": int(len(mine)),
+                "n_failed": int(len(mine) - len(ok)),
+                **st,
+                "representative_job_id": rep["job_id"] if rep is not None else None,
+                "representative_seed": int(rep["seed"]) if rep is not None else None,
+                "representative_repose_angle": float(rep["repose_angle"]) if rep is not None else math.nan,
+            }
+        )
         if rep is not None:
             dump = jobs.job_dir(w, rep["job_id"]) / jobs.FINAL_DUMP
             shown = ", ".join(f"{s}={d[s]:.4g}" for s in symbols)
             sd = f" ± {st['sd_repose_angle']:.2f}" if math.isfinite(st["sd_repose_angle"]) else ""
-            panels.append(render_mod.PilePanel(
-                dump, f"{d['label']} ({shown}): seed {int(rep['seed'])} {float(rep['repose_angle']):.1f}°; "
-                      f"mean of {st['n_valid']} {st['mean_repose_angle']:.1f}{sd}° vs lab {measured:g}°",
-                measured))
+            panels.append(
+                render_mod.PilePanel(
+                    dump,
+                    f"{d['label']} ({shown}): seed {int(rep['seed'])} {float(rep['repose_angle']):.1f}°; "
+                    f"mean of {st['n_valid']} {st['mean_repose_angle']:.1f}{sd}° vs lab {measured:g}°",
+                    measured,
+                )
+            )
     summary = pd.DataFrame(rows)
     for col in ("representative_seed",):
         summary[col] = summary[col].astype("Int64")
@@ -463,22 +609,46 @@ def validate(workdir: str | Path, case: str | Path | None = None, *, runner: Run
             res = render_mod.pile_figure(panels, out / "pile.png")
             paths["pile"], backend = res.path, res.backend
             notes += list(res.notes)
-    atomic_write_json(paths["report"], {
-        "stage": STAGE, "point": point, "repeats": n_rep, "alpha": alpha, "measured_repose_angle": measured,
-        "target_repose_angle": measured, "target_source": "--target" if target is not None else "lab",
-        "margin_percent": margin_percent,
-        "noise": ({"sd": level.sd, "sd_ci": list(level.ci), "n": level.n, "source": level.source}
-                  if level else None),
-        "equivalence": {
-            "test": "one-sample TOST of the simulated mean against the target, margin +- margin_percent of it "
-                    "(the verdict); Welch two-sample TOST against the lab readings beside it",
-            "power": "of the t-tests to detect a difference of the margin, and of the TOST (true mean on "
-                     "target), at the measured noise sd (else the runs' own sd)",
-            "points": {r["label"]: {k: r[k] for k in ("tost_p", "tost_welch_p", "tost_verdict", "tost_note",
-                                                      "tost_n_needed", "mean_ci_low", "mean_ci_high")}
-                       for r in rows}},
-        "lab_readings": list(lab), "render_backend": backend,
-        "representative_run": "the valid run whose angle is nearest the mean of its point's repeats",
-        "notes": notes})
+    atomic_write_json(
+        paths["report"],
+        {
+            "stage": STAGE,
+            "point": point,
+            "repeats": n_rep,
+            "alpha": alpha,
+            "measured_repose_angle": measured,
+            "target_repose_angle": measured,
+            "target_source": "--target" if target is not None else "lab",
+            "margin_percent": margin_percent,
+            "noise": (
+                {"sd": level.sd, "sd_ci": list(level.ci), "n": level.n, "source": level.source} if level else None
+            ),
+            "equivalence": {
+                "test": "one-sample TOST of the simulated mean against the target, margin +- margin_percent of it "
+                "(the verdict); Welch two-sample TOST against the lab readings beside it",
+                "power": "of the t-tests to detect a difference of the margin, and of the TOST (true mean on "
+                "target), at the measured noise sd (else the runs' own sd)",
+                "points": {
+                    r["label"]: {
+                        k: r[k]
+                        for k in (
+                            "tost_p",
+                            "tost_welch_p",
+                            "tost_verdict",
+                            "tost_note",
+                            "tost_n_needed",
+                            "mean_ci_low",
+                            "mean_ci_high",
+                        )
+                    }
+                    for r in rows
+                },
+            },
+            "lab_readings": list(lab),
+            "render_backend": backend,
+            "representative_run": "the valid run whose angle is nearest the mean of its point's repeats",
+            "notes": notes,
+        },
+    )
     atomic_write_csv(paths["summary"], summary)
     return ValidateOutcome(runs, summary, measured, backend, notes, paths)

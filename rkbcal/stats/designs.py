@@ -36,11 +36,11 @@ Natural columns come first (symbol order of ``factors``), then coded columns.
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import math
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping, Sequence
+from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -107,19 +107,21 @@ class Factor:
 
 # Paper Table 2 screening ranges in the units the paper's tables print (B in
 # MPa, whereas rkbcal.case keeps Pa); names as in rkbcal.case.FACTOR_TABLE.
-PAPER_FACTORS: Mapping[str, Factor] = MappingProxyType({
-    f.symbol: f
-    for f in (
-        Factor("A", "poisson_bean", 0.2, 0.4),
-        Factor("B", "youngs_modulus_bean", 13.0, 17.0, "MPa"),
-        Factor("C", "static_friction_pp", 0.1, 0.7),
-        Factor("D", "rolling_friction_pp", 0.02, 0.22),
-        Factor("E", "restitution_pp", 0.13, 0.37),
-        Factor("F", "static_friction_pw", 0.22, 0.59),
-        Factor("G", "rolling_friction_pw", 0.02, 0.16),
-        Factor("H", "restitution_pw", 0.19, 0.55),
-    )
-})
+PAPER_FACTORS: Mapping[str, Factor] = MappingProxyType(
+    {
+        f.symbol: f
+        for f in (
+            Factor("A", "poisson_bean", 0.2, 0.4),
+            Factor("B", "youngs_modulus_bean", 13.0, 17.0, "MPa"),
+            Factor("C", "static_friction_pp", 0.1, 0.7),
+            Factor("D", "rolling_friction_pp", 0.02, 0.22),
+            Factor("E", "restitution_pp", 0.13, 0.37),
+            Factor("F", "static_friction_pw", 0.22, 0.59),
+            Factor("G", "rolling_friction_pw", 0.02, 0.16),
+            Factor("H", "restitution_pw", 0.19, 0.55),
+        )
+    }
+)
 
 
 def as_factor(obj: Any) -> Factor:
@@ -165,7 +167,9 @@ def natural_to_coded(natural, factors) -> Any:
     fs = as_factors(factors)
     if isinstance(natural, pd.DataFrame):
         _require_columns(natural, [f.symbol for f in fs])
-        return pd.DataFrame({coded_column(f.symbol): f.to_coded(natural[f.symbol].to_numpy()) for f in fs}, index=natural.index)
+        return pd.DataFrame(
+            {coded_column(f.symbol): f.to_coded(natural[f.symbol].to_numpy()) for f in fs}, index=natural.index
+        )
     if isinstance(natural, Mapping):
         return {f.symbol: f.to_coded(natural[f.symbol]) for f in fs if f.symbol in natural}
     arr = np.asarray(natural, dtype=float)

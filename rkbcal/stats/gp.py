@@ -14,11 +14,11 @@ Pure functions of their arguments: no file is read or written here.
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import math
 import warnings
-from typing import Any, Callable
+from collections.abc import Callable
+from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -27,9 +27,27 @@ from scipy.special import log_ndtr, ndtr
 from ..errors import InputError
 from .designs import coded_column
 
-__all__ = ["GP_RESTARTS", "LENGTH_SCALE_MIN", "LOG_RATIO", "SCALES", "SIG_DIGITS", "SET_LEVEL", "SET_GRID",
-           "make_kernel", "Surrogate", "log_prob_within", "target_ei", "round_to_box", "Box", "norm_ppf",
-           "maximise", "near", "set_quantile", "set_grid", "solution_set"]
+__all__ = [
+    "GP_RESTARTS",
+    "LENGTH_SCALE_MIN",
+    "LOG_RATIO",
+    "SCALES",
+    "SIG_DIGITS",
+    "SET_LEVEL",
+    "SET_GRID",
+    "make_kernel",
+    "Surrogate",
+    "log_prob_within",
+    "target_ei",
+    "round_to_box",
+    "Box",
+    "norm_ppf",
+    "maximise",
+    "near",
+    "set_quantile",
+    "set_grid",
+    "solution_set",
+]
 
 GP_RESTARTS = 4
 LENGTH_SCALE_MIN = 0.2  # unit-box length scales below this are taken for seed scatter (see make_kernel)
@@ -58,16 +76,28 @@ def make_kernel(k: int, noise_var: float | None = None):
     from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
     matern = Matern(length_scale=np.full(k, 0.3), length_scale_bounds=(LENGTH_SCALE_MIN, 30.0), nu=2.5)
-    white = (WhiteKernel(noise_level=1e-2, noise_level_bounds=(1e-6, 1.0)) if noise_var is None
-             else WhiteKernel(noise_level=max(float(noise_var), 1e-12), noise_level_bounds="fixed"))
+    white = (
+        WhiteKernel(noise_level=1e-2, noise_level_bounds=(1e-6, 1.0))
+        if noise_var is None
+        else WhiteKernel(noise_level=max(float(noise_var), 1e-12), noise_level_bounds="fixed")
+    )
     return ConstantKernel(1.0, (1e-2, 1e2)) * matern + white
 
 
 class Surrogate:
     """A fitted GP over unit-cube inputs; predictions of the *latent* RPA (the seed scatter removed)."""
 
-    def __init__(self, U: np.ndarray, y: np.ndarray, *, seed: int = 0, kernel=None, mean: float | None = None,
-                 scale: float | None = None, noise_sd: float | None = None):
+    def __init__(
+        self,
+        U: np.ndarray,
+        y: np.ndarray,
+        *,
+        seed: int = 0,
+        kernel=None,
+        mean: float | None = None,
+        scale: float | None = None,
+        noise_sd: float | None = None,
+    ):
         """``noise_sd`` (deg): a measured per-run sd; the WhiteKernel is fixed at its variance in
         the standardised units of this fit, (noise_sd / scale)^2.  None: the level is fitted."""
         from sklearn.gaussian_process import GaussianProcessRegressor
@@ -81,9 +111,14 @@ class Surrogate:
         fixed = kernel is not None
         self.noise_fixed = noise_sd is not None
         noise_var = None if noise_sd is None else (float(noise_sd) / self.scale) ** 2
-        gp = GaussianProcessRegressor(kernel=kernel if fixed else make_kernel(self.U.shape[1], noise_var), alpha=1e-10,
-                                      normalize_y=False, optimizer=None if fixed else "fmin_l_bfgs_b",
-                                      n_restarts_optimizer=0 if fixed else GP_RESTARTS, random_state=int(seed))
+        gp = GaussianProcessRegressor(
+            kernel=kernel if fixed else make_kernel(self.U.shape[1], noise_var),
+            alpha=1e-10,
+            normalize_y=False,
+            optimizer=None if fixed else "fmin_l_bfgs_b",
+            n_restarts_optimizer=0 if fixed else GP_RESTARTS,
+            random_state=int(seed),
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # hyperparameters at a bound: ConvergenceWarning, not an error
             gp.fit(self.U, z)
@@ -111,13 +146,19 @@ class Surrogate:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "predicted variances smaller than 0": clipped below
             mu, sd = self.gp.predict(U, return_std=True)
-        var = np.maximum(sd ** 2 - self.noise_var_std, 1e-18)
+        var = np.maximum(sd**2 - self.noise_var_std, 1e-18)
         return self.mean + self.scale * mu, self.scale * np.sqrt(var)
 
-    def fantasize(self, U_new, y_new) -> "Surrogate":
+    def fantasize(self, U_new, y_new) -> Surrogate:
         """The same kernel refitted with pseudo-observations (kriging believer)."""
-        out = Surrogate(np.vstack([self.U, np.atleast_2d(U_new)]), np.concatenate([self.y, np.atleast_1d(y_new)]),
-                        seed=self.seed, kernel=self.kernel, mean=self.mean, scale=self.scale)
+        out = Surrogate(
+            np.vstack([self.U, np.atleast_2d(U_new)]),
+            np.concatenate([self.y, np.atleast_1d(y_new)]),
+            seed=self.seed,
+            kernel=self.kernel,
+            mean=self.mean,
+            scale=self.scale,
+        )
         out.noise_fixed = self.noise_fixed
         return out
 
@@ -211,8 +252,13 @@ def norm_ppf(q: float) -> float:
     return float(norm.ppf(q))
 
 
-def maximise(fun: Callable[[np.ndarray], np.ndarray], cands: np.ndarray, extra: np.ndarray, rng,
-              exclude: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+def maximise(
+    fun: Callable[[np.ndarray], np.ndarray],
+    cands: np.ndarray,
+    extra: np.ndarray,
+    rng,
+    exclude: np.ndarray | None = None,
+) -> tuple[np.ndarray, float]:
     """Best unit-cube point of ``fun`` (vectorised): candidates + ``extra``, then local sampling."""
     k = cands.shape[1]
     pool = np.vstack([cands, extra]) if len(extra) else cands
@@ -261,8 +307,17 @@ def set_grid(k: int, seed: int) -> np.ndarray:
     return qmc.Sobol(d=k, scramble=True, seed=np.random.default_rng([int(seed), 3])).random_base2(13)
 
 
-def solution_set(predict: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], symbols, fs, box: Box,
-                 target: float, delta: float, df: float | None, *, seed: int = 0) -> tuple[pd.DataFrame, dict]:
+def solution_set(
+    predict: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    symbols,
+    fs,
+    box: Box,
+    target: float,
+    delta: float,
+    df: float | None,
+    *,
+    seed: int = 0,
+) -> tuple[pd.DataFrame, dict]:
     """The set of factor settings consistent with the target within the noise (docs/calibrate.md).
 
     A grid point x of the box is in the set when the posterior cannot exclude, at 95 %, that its
@@ -300,10 +355,16 @@ def solution_set(predict: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     frame["relative_error"] = gap[inside] / target
     frame["in_band"] = band[inside]
     Xb = box.natural(U[band])
-    stats: dict[str, Any] = {"set_points": int(inside.sum()), "grid_points": int(len(U)),
-                             "set_fraction": float(inside.mean()), "band_points": int(band.sum()),
-                             "band_fraction": float(band.mean()), "set_quantile": q,
-                             "mean_min": float(mu.min()), "mean_max": float(mu.max())}
+    stats: dict[str, Any] = {
+        "set_points": int(inside.sum()),
+        "grid_points": int(len(U)),
+        "set_fraction": float(inside.mean()),
+        "band_points": int(band.sum()),
+        "band_fraction": float(band.mean()),
+        "set_quantile": q,
+        "mean_min": float(mu.min()),
+        "mean_max": float(mu.max()),
+    }
     for j, s in enumerate(symbols):
         stats[f"{s}_set_min"] = float(X[:, j].min()) if len(X) else math.nan
         stats[f"{s}_set_max"] = float(X[:, j].max()) if len(X) else math.nan

@@ -44,11 +44,10 @@ Validation
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from types import MappingProxyType
 
 import numpy as np
 
@@ -118,18 +117,14 @@ def _check_bounds(bounds) -> tuple[np.ndarray, np.ndarray]:
     except (TypeError, ValueError) as exc:
         raise ValueError(f"bounds must be a sequence of (low, high) number pairs: {exc}") from None
     if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 1:
-        raise ValueError(
-            f"bounds must be a non-empty sequence of (low, high) pairs, got shape {arr.shape}"
-        )
+        raise ValueError(f"bounds must be a non-empty sequence of (low, high) pairs, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"bounds must be finite, got {arr.tolist()}")
     low, high = arr[:, 0].copy(), arr[:, 1].copy()
     bad = np.flatnonzero(~(low < high))
     if bad.size:
         i = int(bad[0])
-        raise ValueError(
-            f"bounds[{i}] = ({low[i]}, {high[i]}): low must be strictly less than high"
-        )
+        raise ValueError(f"bounds[{i}] = ({low[i]}, {high[i]}): low must be strictly less than high")
     return low, high
 
 

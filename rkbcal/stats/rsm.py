@@ -24,17 +24,18 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import statsmodels.api as sm
 from scipy import stats
 
-from .designs import Factor, as_factors, coded_column
 from ..errors import InputError
 from ..util import clean_json
+from .designs import Factor, as_factors, coded_column
 
 __all__ = [
     "ScreeningResult",
@@ -62,8 +63,7 @@ def _response(df: pd.DataFrame, response: str) -> np.ndarray:
     y = pd.to_numeric(df[response], errors="coerce").to_numpy(dtype=float)
     bad = np.flatnonzero(~np.isfinite(y))
     if bad.size:
-        raise InputError(f"non-numeric or missing response in row(s) {[int(i) + 1 for i in bad[:10]]}",
-                         field=response)
+        raise InputError(f"non-numeric or missing response in row(s) {[int(i) + 1 for i in bad[:10]]}", field=response)
     return y
 
 
@@ -78,8 +78,11 @@ def check_varying(df: pd.DataFrame, response: str = "repose_angle") -> None:
     y = _response(df, response)
     spread = float(np.max(y) - np.min(y)) if len(y) else 0.0
     if len(y) > 1 and spread <= 1e-9 * max(1.0, float(np.max(np.abs(y)))):
-        raise ConstantResponse(f"all {len(y)} values are {float(y[0]):g}: a constant response has no effects to "
-                               f"fit; allowed: results whose {response} varies", field=response)
+        raise ConstantResponse(
+            f"all {len(y)} values are {float(y[0]):g}: a constant response has no effects to "
+            f"fit; allowed: results whose {response} varies",
+            field=response,
+        )
 
 
 def _coded_from_frame(
@@ -332,7 +335,7 @@ def significant(result: ScreeningResult, alpha: float = 0.05) -> list[str]:
 def quadratic_terms(symbols: Sequence[str]) -> list[str]:
     """Term names of the full second-order model: Intercept, A, B, A:B, A^2, B^2."""
     symbols = list(symbols)
-    inter = [f"{a}:{b}" for i, a in enumerate(symbols) for b in symbols[i + 1:]]
+    inter = [f"{a}:{b}" for i, a in enumerate(symbols) for b in symbols[i + 1 :]]
     return ["Intercept", *symbols, *inter, *[f"{s}^2" for s in symbols]]
 
 
@@ -540,37 +543,46 @@ class QuadraticModel:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN -> None); :meth:`from_dict` restores the model."""
-        return clean_json({
-            "kind": "quadratic_rsm",
-            "response": self.response,
-            "factors": [
-                {"symbol": f.symbol, "name": f.name, "low": f.low, "high": f.high, "unit": f.unit,
-                 "centre": f.centre, "half_range": f.half_range}
-                for f in self.factors
-            ],
-            "terms": list(self.terms),
-            "coefficients": {"coded": self.coefficients, "natural": self.coefficients_natural},
-            "coefficient_tables": {
-                "coded": self.coef_coded.to_dict(orient="index"),
-                "natural": self.coef_natural.to_dict(orient="index"),
-            },
-            "cov_coded": self.cov_coded.tolist(),
-            "anova": self.anova.reset_index().to_dict(orient="records"),
-            "statistics": self.statistics.__dict__,
-            "canonical": {
-                "stationary_coded": self.canonical.stationary_coded,
-                "stationary_natural": self.canonical.stationary_natural,
-                "predicted": self.canonical.predicted,
-                "distance_coded": self.canonical.distance_coded,
-                "eigenvalues": self.canonical.eigenvalues.tolist(),
-                "eigenvectors": self.canonical.eigenvectors.to_dict(orient="index"),
-                "nature": self.canonical.nature,
-            },
-            "observations": self.observations.to_dict(orient="list"),
-        })
+        return clean_json(
+            {
+                "kind": "quadratic_rsm",
+                "response": self.response,
+                "factors": [
+                    {
+                        "symbol": f.symbol,
+                        "name": f.name,
+                        "low": f.low,
+                        "high": f.high,
+                        "unit": f.unit,
+                        "centre": f.centre,
+                        "half_range": f.half_range,
+                    }
+                    for f in self.factors
+                ],
+                "terms": list(self.terms),
+                "coefficients": {"coded": self.coefficients, "natural": self.coefficients_natural},
+                "coefficient_tables": {
+                    "coded": self.coef_coded.to_dict(orient="index"),
+                    "natural": self.coef_natural.to_dict(orient="index"),
+                },
+                "cov_coded": self.cov_coded.tolist(),
+                "anova": self.anova.reset_index().to_dict(orient="records"),
+                "statistics": self.statistics.__dict__,
+                "canonical": {
+                    "stationary_coded": self.canonical.stationary_coded,
+                    "stationary_natural": self.canonical.stationary_natural,
+                    "predicted": self.canonical.predicted,
+                    "distance_coded": self.canonical.distance_coded,
+                    "eigenvalues": self.canonical.eigenvalues.tolist(),
+                    "eigenvectors": self.canonical.eigenvectors.to_dict(orient="index"),
+                    "nature": self.canonical.nature,
+                },
+                "observations": self.observations.to_dict(orient="list"),
+            }
+        )
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "QuadraticModel":
+    def from_dict(cls, d: Mapping[str, Any]) -> QuadraticModel:
         d = _unclean(d)
         factors = tuple(Factor(f["symbol"], f["name"], f["low"], f["high"], f.get("unit", "")) for f in d["factors"])
         terms = tuple(d["terms"])

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import pandas as pd
@@ -25,9 +25,22 @@ from ..errors import InputError
 from .designs import coded_column
 from .rsm import QuadraticModel
 
-__all__ = ["SOLUTION_TOL_DEG", "Surface", "Region", "relative_error_objective", "prediction_range",
-           "stationary_point", "in_box", "snap", "level_curve_2d", "level_samples", "solution_set",
-           "solution_frame", "closest_to_centre", "with_recommended"]
+__all__ = [
+    "SOLUTION_TOL_DEG",
+    "Surface",
+    "Region",
+    "relative_error_objective",
+    "prediction_range",
+    "stationary_point",
+    "in_box",
+    "snap",
+    "level_curve_2d",
+    "level_samples",
+    "solution_set",
+    "solution_frame",
+    "closest_to_centre",
+    "with_recommended",
+]
 
 SOLUTION_TOL_DEG = 0.01  # a listed solution predicts the target within this, deg
 
@@ -50,7 +63,7 @@ class Surface:
     B: np.ndarray
 
     @classmethod
-    def from_model(cls, model: QuadraticModel) -> "Surface":
+    def from_model(cls, model: QuadraticModel) -> Surface:
         symbols = tuple(model.symbols)
         idx = {s: i for i, s in enumerate(symbols)}
         k = len(symbols)
@@ -153,8 +166,9 @@ def relative_error_objective(surface: Surface, target: float):
     return objective
 
 
-def prediction_range(surface: Surface, region: Region
-                     ) -> tuple[tuple[float, np.ndarray | None], tuple[float, np.ndarray | None]]:
+def prediction_range(
+    surface: Surface, region: Region
+) -> tuple[tuple[float, np.ndarray | None], tuple[float, np.ndarray | None]]:
     """((min, coded argmin), (max, coded argmax)) of the prediction over the region (argmin/argmax
     None only when no start reached a value below inf)."""
     from scipy.optimize import minimize
@@ -173,8 +187,13 @@ def prediction_range(surface: Surface, region: Region
         best_x: np.ndarray | None = None
         best_v = math.inf
         for i in np.argsort(sign * vals)[:5]:
-            res = minimize(lambda x: sign * float(surface.coded(x)[0]), pts[i],
-                           jac=lambda x: sign * surface.grad_coded(x), bounds=list(zip(lo, hi)), method="L-BFGS-B")
+            res = minimize(
+                lambda x, sign=sign: sign * float(surface.coded(x)[0]),
+                pts[i],
+                jac=lambda x, sign=sign: sign * surface.grad_coded(x),
+                bounds=list(zip(lo, hi)),
+                method="L-BFGS-B",
+            )
             x = np.clip(res.x, lo, hi)
             v = sign * float(surface.coded(x)[0])
             if v < best_v:
@@ -229,8 +248,11 @@ def level_curve_2d(surface: Surface, region: Region, target: float, grid: int) -
     for line in lines:
         pts: list[np.ndarray] = []
         for v in np.asarray(line, dtype=float):
-            on_edge = [j for j in range(2) if min(abs(v[j] - region.coded_low[j]), abs(v[j] - region.coded_high[j]))
-                       <= 1e-9 * step[j]]
+            on_edge = [
+                j
+                for j in range(2)
+                if min(abs(v[j] - region.coded_low[j]), abs(v[j] - region.coded_high[j])) <= 1e-9 * step[j]
+            ]
             if on_edge:  # keep the boundary coordinate, solve along the other
                 axes = [1 - on_edge[0]]
             else:  # solve along the axis the surface changes fastest in
@@ -269,8 +291,9 @@ def level_samples(surface: Surface, region: Region, target: float, samples: int)
     return [np.array(pts)] if pts else []
 
 
-def solution_set(model: QuadraticModel, region: Region, target: float, *, grid: int = 401,
-                 samples: int = 2000) -> pd.DataFrame:
+def solution_set(
+    model: QuadraticModel, region: Region, target: float, *, grid: int = 401, samples: int = 2000
+) -> pd.DataFrame:
     """Points of the region where the model predicts ``target`` (RE = 0).
 
     Columns: ``branch`` (k = 2: one connected piece of the level curve, longest
@@ -281,19 +304,33 @@ def solution_set(model: QuadraticModel, region: Region, target: float, *, grid: 
     """
     surface = Surface.from_model(model)
     k = len(surface.symbols)
-    branches = (level_curve_2d(surface, region, target, grid) if k == 2
-                else level_samples(surface, region, target, samples))
+    branches = (
+        level_curve_2d(surface, region, target, grid) if k == 2 else level_samples(surface, region, target, samples)
+    )
     return solution_frame(model, surface, branches, target)
 
 
-def solution_frame(model: QuadraticModel, surface: Surface, branches: Sequence[np.ndarray], target: float,
-                   recommended: Sequence[bool] | None = None) -> pd.DataFrame:
+def solution_frame(
+    model: QuadraticModel,
+    surface: Surface,
+    branches: Sequence[np.ndarray],
+    target: float,
+    recommended: Sequence[bool] | None = None,
+) -> pd.DataFrame:
     """The solutions frame of coded ``branches`` (see :func:`solution_set`); rows off the target dropped."""
     rows = [(b, o, x) for b, pts in enumerate(branches) for o, x in enumerate(pts)]
     symbols = list(surface.symbols)
     if not rows:
-        cols = ["branch", "order", *symbols, *[coded_column(s) for s in symbols], "predicted_repose_angle",
-                "relative_error", "distance_coded", "recommended"]
+        cols = [
+            "branch",
+            "order",
+            *symbols,
+            *[coded_column(s) for s in symbols],
+            "predicted_repose_angle",
+            "relative_error",
+            "distance_coded",
+            "recommended",
+        ]
         return pd.DataFrame(columns=cols)
     coded = np.array([x for _, _, x in rows])
     natural = surface.to_natural(coded)
@@ -324,31 +361,47 @@ def closest_to_centre(model: QuadraticModel, region: Region, target: float, solu
     start = solutions.loc[solutions["distance_coded"].idxmin(), ccols].to_numpy(dtype=float)
     best = start
     try:
-        res = minimize(lambda x: float(x @ x), start, jac=lambda x: 2.0 * x, method="SLSQP",
-                       bounds=region.coded_bounds,
-                       constraints=[{"type": "eq", "fun": lambda x: float(surface.coded(x)[0]) - target,
-                                     "jac": lambda x: surface.grad_coded(x)}],
-                       options={"ftol": 1e-14, "maxiter": 200})
+        res = minimize(
+            lambda x: float(x @ x),
+            start,
+            jac=lambda x: 2.0 * x,
+            method="SLSQP",
+            bounds=region.coded_bounds,
+            constraints=[
+                {
+                    "type": "eq",
+                    "fun": lambda x: float(surface.coded(x)[0]) - target,
+                    "jac": lambda x: surface.grad_coded(x),
+                }
+            ],
+            options={"ftol": 1e-14, "maxiter": 200},
+        )
         x = np.clip(res.x, region.coded_low, region.coded_high)
         g = np.abs(surface.grad_coded(x))
         snapped = snap(surface, region, x, target, list(np.argsort(-g)))
-        if snapped is not None and np.linalg.norm(snapped) <= np.linalg.norm(start) + 1e-12 \
-                and np.all(np.abs(snapped - x) < 1e-3):
+        if (
+            snapped is not None
+            and np.linalg.norm(snapped) <= np.linalg.norm(start) + 1e-12
+            and np.all(np.abs(snapped - x) < 1e-3)
+        ):
             best = snapped
     except (ValueError, np.linalg.LinAlgError):  # pragma: no cover - scipy edge cases
         pass
     return best
 
 
-def with_recommended(model: QuadraticModel, surface: Surface, solutions: pd.DataFrame, xr: np.ndarray,
-                     target: float) -> pd.DataFrame:
+def with_recommended(
+    model: QuadraticModel, surface: Surface, solutions: pd.DataFrame, xr: np.ndarray, target: float
+) -> pd.DataFrame:
     """solutions with the recommended point inserted into its branch (recommended=True)."""
     ccols = [coded_column(s) for s in surface.symbols]
     coded = solutions[ccols].to_numpy(dtype=float)
     i = int(np.argmin(np.linalg.norm(coded - xr, axis=1)))
     b = int(solutions.loc[i, "branch"])
-    branches = [solutions.loc[solutions["branch"] == j, ccols].to_numpy(dtype=float)
-                for j in sorted(solutions["branch"].unique())]
+    branches = [
+        solutions.loc[solutions["branch"] == j, ccols].to_numpy(dtype=float)
+        for j in sorted(solutions["branch"].unique())
+    ]
     pts = branches[b]
     pos = int(solutions.loc[i, "order"])
     if np.linalg.norm(pts[pos] - xr) <= 1e-12:
