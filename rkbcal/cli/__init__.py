@@ -1,4 +1,4 @@
-"""The command line: a thin click layer. Only this module prints or exits."""
+"""The command line: a thin click layer, one module per command. Only the cli package prints or exits."""
 
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
-"""The one place that starts LIGGGHTS on this machine: an argument list (never a shell),
-its own process group, a wall-clock timeout, and the log parsed into plain data.
-(The SLURM backend starts it through this module too, on the compute node.)
+"""Where every pipeline run of LIGGGHTS starts: an argument list (never a shell), its own
+process group, a wall-clock timeout, and the log parsed into plain data. (The SLURM backend
+starts it through this module too, on the compute node; run/spindown.py's short lever
+measurement runs LIGGGHTS itself with subprocess.run and a timeout.)
 
 Nothing is left running: a run is killed (its whole process group) on timeout,
 when its run context's :class:`Stop` is set (Ctrl-C / SIGTERM), and -- through
