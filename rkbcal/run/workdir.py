@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -385,22 +385,6 @@ def retry_note(last: dict, attempt: int, first: dict | None) -> str:
         note += f" after job {first.get('job_id')} {first.get('status')}"
     own = str(last.get("message") or "")
     return f"{note}: {own}" if own else note
-
-
-def pending_jobs(
-    case: Case,
-    points_seeds: Sequence[tuple[Mapping[str, float], int]],
-    workdir: str | Path,
-    *,
-    ranks: int | None = None,
-) -> int:
-    """How many of (point, seed) have no result.json yet (cached runs need no engine)."""
-    n = 0
-    for point, seed in points_seeds:
-        spec = jobs.job_spec(case, point, seed, ranks)
-        if jobs.load_result(jobs.job_dir(workdir, spec.job_id)) is None:
-            n += 1
-    return n
 
 
 def valid_runs(runs: pd.DataFrame, where: str) -> pd.DataFrame:

@@ -612,15 +612,9 @@ def calibrate(
             if key not in point_numbers:
                 point_numbers[key] = len(point_numbers) + 1
             tasks.append((x, s, kind))
-        frame = _run(runner, case, tasks, symbols, on_result=on_result)
+        results = _run(runner, case, tasks, symbols, on_result=on_result)
         out = []
-        for i, (x, s, kind) in enumerate(tasks):
-            r = frame.iloc[i]
-            if int(r["seed"]) != s and not ("attempt" in r.index and pd.notna(r["attempt"]) and r["attempt"] > 0):
-                raise RuntimeError(
-                    f"the runner ran seed {int(r['seed'])} where seed {s} was asked for: its "
-                    f"seed-per-occurrence rule changed; rkbcal.stages.calibrate._run needs updating"
-                )
+        for (x, s, kind), r in zip(tasks, results):
             key = _key(x)
             n_here = sum(1 for o in own if o.key == key)
             row = {
@@ -628,24 +622,19 @@ def calibrate(
                 "kind": kind,
                 "point": point_numbers[key],
                 "repeat": n_here,
-                "seed": int(r["seed"]),
+                "seed": s,
             }
             full = case.point(dict(zip(symbols, x)))
             row.update({f.symbol: full[f.name] for f in case.factors})
             for col in RUN_COLUMNS[3:]:
                 v = r.get(col)
                 row[col] = None if v is None or (isinstance(v, float) and math.isnan(v)) else v
-            if "attempt" in r.index and pd.notna(r["attempt"]):
-                row["attempt"] = int(r["attempt"])
-            used_seeds[key].add(int(r["seed"]))
             angle = row.get("repose_angle")
             ok = row.get("status") == _jobs.VALID and isinstance(angle, (int, float)) and math.isfinite(angle)
             y = float(angle) if ok and isinstance(angle, (int, float)) else None  # (isinstance again: for mypy)
             if not ok:
                 failures[key] = failures.get(key, 0) + 1
-            o = _Obs(
-                np.array(x, dtype=float), y, int(r["seed"]), str(row.get("job_id")), STAGE, str(row.get("status")), row
-            )
+            o = _Obs(np.array(x, dtype=float), y, s, str(row.get("job_id")), STAGE, str(row.get("status")), row)
             own.append(o)
             out.append(o)
         return out
@@ -1275,17 +1264,13 @@ def _run(
     symbols: Sequence[str],
     *,
     on_result: Callable[[dict], None],
-) -> pd.DataFrame:
-    """Run (point, seed, kind) tasks with exactly their seeds, one row per task in order (the seed
-    and RUN_COLUMNS[3:]). No retries: a failed run is re-planned by the stage, with the next seed."""
+) -> list[dict]:
+    """Run (point, seed, kind) tasks with exactly their seeds: one result dict per task, in order.
+    No retries: a failed run is re-planned by the stage, with the next seed."""
     from ..run.runner import Task
 
     runs = [Task(case, dict(zip(symbols, (float(v) for v in x))), int(s)) for x, s, _ in tasks]
-    results = runner.run(runs, stage=STAGE, retries=0, progress=lambda done, total, r, label: on_result(r))
-    rows = []
-    for (_, s, _), r in zip(tasks, results):
-        rows.append({"seed": int(s), **{col: r.get(col) for col in RUN_COLUMNS[3:]}})
-    return pd.DataFrame(rows, columns=["seed", *RUN_COLUMNS[3:]])
+    return runner.run(runs, stage=STAGE, retries=0, progress=lambda done, total, r, label: on_result(r))
 
 
 # --------------------------------------------------------------------------- decisions
