@@ -338,3 +338,65 @@ def summarise(rows: list[dict]) -> list[dict]:
             }
         )
     return out
+
+
+# --------------------------------------------------------------------------- a fast pile for a fake engine
+
+
+def lattice_cone(angle: float, n_beans: int, seed: int) -> pd.DataFrame:
+    """A cheap pile of known angle for a stand-in engine: ``7 n_beans`` spheres of the Table 1 radius on
+    a jittered, turned hexagonal lattice of touching spheres over a disc, each raised so that its top
+    lies on a sharp cone of slope ``angle`` (degrees). The beans are 7 spheres each by ``mol``, not
+    clumps: only the envelope of the tops matters to the estimator. Milliseconds to build, unlike
+    :func:`deposit`; the 180-view estimator reads it 0.04-0.1 deg low (100-200 beans, 12-50 deg)."""
+    if not (0.0 < angle < 90.0) or n_beans < 1:
+        raise ValueError(f"lattice_cone: angle {angle!r} deg and n_beans {n_beans!r}; allowed: 0 < angle < 90, n >= 1")
+    rng = np.random.default_rng([int(seed), 41])
+    n = 7 * int(n_beans)
+    a = 2.0 * R_SPHERE  # touching neighbours
+    radius = math.sqrt(n * (math.sqrt(3.0) / 2.0) * a * a / math.pi)
+    m = int(radius / a) + 2
+    i, j = np.meshgrid(np.arange(-m, m + 1), np.arange(-m, m + 1))
+    x = ((i + 0.5 * (j % 2)) * a).ravel() + rng.uniform(-0.25, 0.25, i.size) * a
+    y = (j * a * math.sqrt(3.0) / 2.0).ravel() + rng.uniform(-0.25, 0.25, i.size) * a
+    keep = np.argsort(np.hypot(x, y), kind="stable")[:n]
+    turn = rng.uniform(0.0, 2.0 * math.pi)
+    x, y = x[keep] * math.cos(turn) - y[keep] * math.sin(turn), x[keep] * math.sin(turn) + y[keep] * math.cos(turn)
+    rho = np.hypot(x, y)
+    tan = math.tan(math.radians(angle))
+    z = np.maximum(tan * (rho.max() + R_SPHERE - rho) - R_SPHERE, R_SPHERE)
+    return pd.DataFrame(
+        {
+            "id": np.arange(1, n + 1),
+            "type": 1,
+            "mol": rng.permutation(np.repeat(np.arange(1, int(n_beans) + 1), 7)),
+            "x": x,
+            "y": y,
+            "z": z,
+            "vx": 0.0,
+            "vy": 0.0,
+            "vz": 0.0,
+            "radius": R_SPHERE,
+        }
+    )
+
+
+def dump_text(atoms: pd.DataFrame, timestep: int = 0) -> str:
+    """``atoms`` as one snapshot of a LIGGGHTS custom text dump (the columns in their order)."""
+    lo = [float(atoms[c].min()) - 0.01 for c in ("x", "y", "z")]
+    hi = [float(atoms[c].max()) + 0.01 for c in ("x", "y", "z")]
+    head = [
+        "ITEM: TIMESTEP",
+        str(int(timestep)),
+        "ITEM: NUMBER OF ATOMS",
+        str(len(atoms)),
+        "ITEM: BOX BOUNDS ff ff ff",
+        *(f"{a:.6g} {b:.6g}" for a, b in zip(lo, hi)),
+        "ITEM: ATOMS " + " ".join(atoms.columns),
+    ]
+    ints = {"id", "type", "mol"}
+    rows = [
+        " ".join(str(int(v)) if c in ints else repr(float(v)) for c, v in zip(atoms.columns, row))
+        for row in atoms.itertuples(index=False)
+    ]
+    return "\n".join(head + rows) + "\n"

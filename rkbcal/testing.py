@@ -11,9 +11,13 @@ Subclass and override :meth:`SyntheticEngine.respond`, or pass ``response(point,
 from __future__ import annotations
 
 import contextlib
+import json
+import threading
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
 
-from .run import engine, jobs
+from .run import backends, engine, jobs
 from .util import atomic_write_json
 
 Response = Callable[[dict, int], float]
@@ -85,3 +89,145 @@ def installed(fake: SyntheticEngine) -> Iterator[SyntheticEngine]:
         yield fake
     finally:
         jobs.run_job, engine.find_liggghts = saved
+
+
+# --------------------------------------------------------------------------- the backend
+
+SYNTHETIC_VERSION = "LIGGGHTS-PUBLIC 3.8.0"
+OUTCOMES = ("ok", "failed", "timeout", "not_settled", "lost_beans", "short_insertion", "bad_dump")
+
+
+@dataclass
+class Outcome:
+    """How one synthetic run turns out: ``status`` one of OUTCOMES, the pile's angle (deg) when it
+    has a pile, and the wall and CPU time (s) the run reports."""
+
+    status: str = "ok"
+    repose_angle: float | None = None
+    wall_time: float = 0.01
+    cpu_time: float | None = 0.01
+
+
+class SyntheticBackend(backends.Backend):
+    """A backend whose runs write a LIGGGHTS log and final dump of a pile at ``response(point, seed)``
+    degrees (see the module docstring). ``fail(point, seed)`` True makes that run fail as LIGGGHTS
+    does (an ERROR line, exit code 1). ``started`` counts the runs it made; ``pile_beans`` the beans in
+    the pile (default the case's bean count, at least 100, below which a pile is too small to read)."""
+
+    name = "synthetic"
+    wall_time = 0.01
+    version = SYNTHETIC_VERSION
+
+    def __init__(
+        self,
+        response: Response | None = None,
+        fail: Callable[[dict, int], bool] | None = None,
+        *,
+        pile_beans: int | None = None,
+    ):
+        self.response = response
+        self.fail = fail or (lambda point, seed: False)
+        self.pile_beans = pile_beans
+        self.started = 0
+        self._count = threading.Lock()
+
+    # ------------------------------------------------------------------ what a test overrides
+    def respond(self, point: dict, seed: int, params: dict) -> Outcome | float:
+        """The outcome of one run: an angle (deg) or an :class:`Outcome`."""
+        if self.fail(point, seed):
+            return Outcome("failed")
+        assert self.response is not None  # given, or this method overridden
+        return float(self.response(point, seed))
+
+    def before_run(self, params: dict) -> None:
+        """Called as a run starts (e.g. raise KeyboardInterrupt to emulate Ctrl-C)."""
+
+    # ------------------------------------------------------------------ the Backend interface
+    def find_engine(self, binary: str | None = None) -> str:
+        return __file__  # no LIGGGHTS needed; a real file, so the record's engine stamp is real too
+
+    def run(self, job_dir, deck, *, ranks, timeout, binary=None, stop=None):
+        job_dir = Path(job_dir)
+        if stop is not None and stop.is_set():
+            raise engine.Interrupted("stopping")
+        params = json.loads((job_dir / "params.json").read_text())
+        self.before_run(params)
+        with self._count:
+            self.started += 1
+        point, seed = dict(params["point"]), int(params["seed"])
+        out = self.respond(point, seed, params)
+        if not isinstance(out, Outcome):
+            out = Outcome("ok", float(out), wall_time=self.wall_time, cpu_time=self.wall_time)
+        if out.status not in OUTCOMES:
+            raise ValueError(f"Outcome.status {out.status!r}; allowed: {', '.join(OUTCOMES)}")
+        write_run(
+            job_dir,
+            out,
+            bean_count=int(params["bean_count"]),
+            seed=seed,
+            pile_beans=self.pile_beans,
+            version=self.version,
+            moment=params.get("measurement_moment"),
+        )
+        return engine.EngineRun(
+            returncode=1 if out.status == "failed" else None if out.status == "timeout" else 0,
+            timed_out=out.status == "timeout",
+            wall_time=float(out.wall_time),
+            peak_memory_mb=1.0,
+            peak_memory_total_mb=float(ranks),
+            argv=("synthetic", "-in", deck),
+            cpu_time=out.cpu_time,
+        )
+
+
+def write_run(
+    job_dir: Path,
+    out: Outcome,
+    *,
+    bean_count: int,
+    seed: int,
+    pile_beans: int | None = None,
+    version: str = SYNTHETIC_VERSION,
+    moment=None,
+) -> None:
+    """Write the log.liggghts and post/final.dump of a run that turned out as ``out``."""
+    from .run import jobs
+
+    beans = max(100, int(pile_beans or bean_count))
+    inserted = beans if out.status != "short_insertion" else max(1, bean_count // 2)
+    lines = [
+        f"LIGGGHTS (Version {version}, synthetic engine rkbcal.testing)",
+        "Step Atoms KinEng ts[1] ",
+        f"       0 {7 * inserted} 0 0.12 ",
+        f"    1000 {7 * inserted} 1.2e-3 0.14 ",
+        "Loop time of 0.01 on 1 procs for 1000 steps",
+        f"RKBCAL inserted_spheres {7 * inserted}",
+        "RKBCAL fill_end_time 0.5",
+        "RKBCAL lift_start_time 0.6",
+    ]
+    if out.status == "failed":
+        lines.append("ERROR: synthetic failure (rkbcal.testing)")
+    elif out.status != "timeout":
+        reason = "max_time" if out.status == "not_settled" else "fixed_moment" if moment is not None else "settled"
+        lines += [
+            f"RKBCAL stop_reason {reason}",
+            "RKBCAL sim_time 2.5",
+            f"RKBCAL ke_total {2e-3 if out.status == 'not_settled' else 5e-7}",
+            "RKBCAL ke_translational 4e-7",
+            "RKBCAL cylinder_gap 0.01",
+            f"RKBCAL final_spheres {7 * beans}",
+        ]
+    (job_dir / engine.LOG_NAME).write_text("\n".join(lines) + "\n")
+    (job_dir / engine.STDOUT_NAME).write_text("")
+    if out.status in ("failed", "timeout"):
+        return
+    from . import synthetic
+
+    atoms = synthetic.lattice_cone(float(out.repose_angle or 30.0), beans, seed)
+    if out.status == "lost_beans":
+        atoms = atoms[atoms["mol"] > beans // 4]  # a quarter of the beans gone
+    text = synthetic.dump_text(atoms, timestep=125000)
+    if out.status == "bad_dump":
+        text = text[: len(text) // 2]  # cut mid-write
+    (job_dir / jobs.FINAL_DUMP).parent.mkdir(parents=True, exist_ok=True)
+    (job_dir / jobs.FINAL_DUMP).write_text(text)

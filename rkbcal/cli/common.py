@@ -299,6 +299,8 @@ def run_options(
             timeout_s = kwargs.pop("timeout", None)
             is_quiet = bool(kwargs.pop("quiet", False))
             backend = make_backend(be_name, ranks_given=ranks is not None, **slurm)
+            if be_name == "local" and not any(v is not None for v in slurm.values()):
+                backend = injected_backend() or backend
             if jobs and jobs_n is None:
                 jobs_n = backend.default_jobs(ranks or _peek_ranks(kwargs))
             workdir = kwargs.get("workdir") or "work"
@@ -456,6 +458,14 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
             resolve_repeats(workdir, case, kwargs.get("repeats"), kwargs["target_se"])
     if check is not None:
         check(kwargs, case)
+
+
+def injected_backend():
+    """A backend object a caller put in click's context (``main(obj={"backend": b})``: tests and notebooks
+    that drive the CLI with their own backend, e.g. :class:`rkbcal.testing.SyntheticBackend`), or None."""
+    ctx = click.get_current_context(silent=True)
+    obj = ctx.find_root().obj if ctx is not None else None
+    return obj.get("backend") if isinstance(obj, dict) else None
 
 
 def make_backend(

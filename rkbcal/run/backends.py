@@ -3,6 +3,7 @@
 One narrow interface, used by :func:`rkbcal.run.jobs.run_job` (and so by the
 :class:`rkbcal.run.runner.Runner` and every stage)::
 
+    backend.find_engine(binary) -> str    # the engine's path (InputError if there is none), before any job dir
     backend.prepare(ranks=K, timeout=S)   # validate options for these runs (InputError), once
     backend.run(job_dir, deck, ranks=K, timeout=S, binary=B, stop=STOP) -> engine.EngineRun  # blocking
     backend.default_jobs(ranks) -> int    # concurrent runs when --jobs is not given
@@ -69,6 +70,10 @@ def cores() -> int:
 
 class Backend:
     name = "local"
+
+    def find_engine(self, binary: str | None = None) -> str:
+        """The engine these runs use: LIGGGHTS here (a missing engine is bad input, not a failed run)."""
+        return engine.find_liggghts(binary)
 
     def prepare(self, *, ranks: int, timeout: float) -> None:
         """Refuse options that cannot work for runs of `ranks` ranks and `timeout` s."""

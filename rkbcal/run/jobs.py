@@ -15,7 +15,7 @@ import shutil
 import socket
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -158,7 +158,7 @@ def run_job(
         fresh, _ = _reanalyse(case, spec, final, previous=cached)
         if fresh is not None:
             cached, remeasured = fresh, True
-    if cached is not None and _retry_reason(cached, retry_failed, timeout, binary) is None:
+    if cached is not None and _retry_reason(cached, retry_failed, timeout, binary, be.find_engine) is None:
         out = {**cached, "cached": True}
         hint = _cached_message(cached)
         if hint != str(cached.get("message") or ""):
@@ -168,10 +168,10 @@ def run_job(
         record(out)
         return out
     adopted = _adopt(case, spec, final)
-    if adopted is not None and _retry_reason(adopted, retry_failed, timeout, binary) is None:
+    if adopted is not None and _retry_reason(adopted, retry_failed, timeout, binary, be.find_engine) is None:
         record(adopted)
         return adopted
-    exe = engine.find_liggghts(binary)  # a missing engine is bad input, not a failed run
+    exe = be.find_engine(binary)  # a missing engine is bad input, not a failed run
     run_timeout = limits.check_float(
         timeout or case.run.timeout,
         limits.MIN_TIMEOUT,
@@ -335,7 +335,13 @@ def _recorded_limit(result: dict) -> float | None:
     return None
 
 
-def _retry_reason(result: dict, retry_failed: bool, timeout: float | None, binary: str | None) -> str | None:
+def _retry_reason(
+    result: dict,
+    retry_failed: bool,
+    timeout: float | None,
+    binary: str | None,
+    find_engine: Callable[[str | None], str] = engine.find_liggghts,
+) -> str | None:
     """Why a finished job must run again, or None if its record stands.
 
     Only "failed" and "timeout" are ever retried, and only for something that may change the
@@ -353,7 +359,7 @@ def _retry_reason(result: dict, retry_failed: bool, timeout: float | None, binar
             return "a longer timeout"
     if result.get("engine_binary"):
         try:
-            now = _engine_identity(engine.find_liggghts(binary))
+            now = _engine_identity(find_engine(binary))
         except InputError:
             return None  # no engine to rerun it with: the record is still the best answer
         if result["engine_binary"] != now["engine_binary"] or result.get("engine_stamp") not in (

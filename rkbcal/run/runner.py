@@ -169,7 +169,7 @@ class Runner:
                 is None
             ]
             if pending:
-                engine.find_liggghts()  # fail fast, before any job directory is made
+                self.backend.find_engine()  # fail fast, before any job directory is made
                 case0 = pending[0].case
                 self.backend.prepare(
                     ranks=int(self.ranks or case0.run.mpi_ranks), timeout=float(self.timeout or case0.run.timeout)
