@@ -1,11 +1,21 @@
-"""A stand-in for ``jobs.run_job`` for tests and benchmarks of the statistics stages.
+"""Stand-in engines for tests and benchmarks of everything above LIGGGHTS.
 
-It writes real job directories (the real job id, ``params.json``, ``result.json``), so
-the stage code runs unchanged: design, job hashing, reuse of finished jobs, CSVs. The
-repose angle comes from a known response instead of LIGGGHTS. Nothing that claims the
-DEM pipeline works may use it; the integration tests run the real engine.
+:class:`SyntheticBackend` (the tests' engine) is a :class:`rkbcal.run.backends.Backend`: a test
+gives it to the runner (``Runner(w, backend=SyntheticBackend(response))``, or
+``main(obj={"backend": b})`` for the CLI) instead of patching a function. ``jobs.run_job`` runs
+unchanged -- job hashing, the scratch directory, ``engine.json``, the swap into place -- and the
+backend writes what LIGGGHTS would: ``log.liggghts`` with the deck's ``RKBCAL`` markers and a
+thermo table, and ``post/final.dump``, a pile whose flanks rise at the response's angle
+(:func:`rkbcal.synthetic.lattice_cone`). ``jobs.analyse`` then reads them as it reads a real
+run: the status logic and the 180-view estimator, which reads these piles 0.04-0.1 deg low, so
+a test asserts a response to about 0.2 deg, not exactly. Subclass and override
+:meth:`SyntheticBackend.respond`, or pass ``response(point, seed)``.
 
-Subclass and override :meth:`SyntheticEngine.respond`, or pass ``response(point, seed)``.
+:class:`SyntheticEngine` with :func:`installed` is for benchmark scripts only: it stands in
+for ``jobs.run_job`` itself (no dump, no estimator, the response exact), for strategy
+benchmarks of 10^4 runs where the estimator's 0.3 s per run would be the whole cost.
+
+Nothing that claims the DEM pipeline works may use either; the integration tests run the real engine.
 """
 
 from __future__ import annotations
