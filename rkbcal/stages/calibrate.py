@@ -86,9 +86,10 @@ Design and decisions (a pure function of the case, the seed and the finished run
    deterministic).  Proposals are rounded to 5 significant digits so a repeat is
    byte-for-byte the same deck.
 4. **Seeds**: a run at a point takes the smallest seed not yet used there (by
-   any stage), so every run is its own job directory and repeats differ.  Runs
-   go through :meth:`rkbcal.run.runner.Runner.run` (job directories, the W lock,
-   the backend, stop handling), see :func:`_run`.
+   any stage), so every run is its own job directory and repeats differ
+   (:class:`_Batches` keeps the seeds, point numbers, failures and the progress
+   count).  Runs go through :meth:`rkbcal.run.runner.Runner.run` (job directories,
+   the W lock, the backend, stop handling), see :func:`_run`.
 5. **Budget**: the stage's own runs (design, search, refine, confirmation,
    failed runs too) never exceed ``budget``; when it is spent the status is
    ``not_converged`` and the best point so far is reported (not an error).
@@ -132,7 +133,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import pandas as pd
@@ -143,10 +144,13 @@ from ..limits import MAX_BUDGET, check_int, check_seed
 from ..run import jobs as _jobs
 from ..run.runner import Runner, runner_for
 from ..run.workdir import RUN_COLUMNS, measured_angle, read_csv, read_results, relative_error, stage_dir
-from ..stats.designs import coded_column
+from ..stats.designs import Factor, coded_column
 from ..stats.gp import Box, Surrogate, log_prob_within, maximise, norm_ppf, set_grid, solution_set, target_ei
 from ..util import atomic_write_csv, atomic_write_json, clean_json
 from . import parse_factors, stage_case
+
+if TYPE_CHECKING:
+    from .noise import NoiseLevel
 
 __all__ = [
     "STAGE",
@@ -483,6 +487,141 @@ def _design_size(reused: list[_Obs], box: Box, k: int, initial: int | None, budg
     return n_design
 
 
+@dataclass(frozen=True)
+class _Setup:
+    """What one calibration is, fixed before its first run: the case, the target, the noise level,
+    the factor box, the settings a resume replays (settings.json) and the data already in W."""
+
+    w: Path
+    case: Case
+    notes: list[str]  # for the user: appended to until calibrate.json is written
+    target: float  # the angle to match, deg
+    target_source: str  # "lab" (the case's measured angle) or "--target"
+    tolerance: float  # relative error to reach
+    delta: float  # tolerance * target, deg
+    budget: int  # the stage's own runs, at most
+    seed: int
+    level: NoiseLevel | None  # the noise level the GP uses; None: fitted
+    noise_df: float | str | None  # Student's t df in P: "repeats" (the exact repeats'), n - 1, None (normal)
+    symbols: list[str]
+    fs: list[Factor]
+    box: Box
+    held: dict[str, float]  # the other factors, at the case defaults
+    out_dir: Path  # W/calibrate
+    jobs: int  # runs at once
+    batch: int  # runs per round
+    reused: list[_Obs]  # the other stages' runs and results= used as data
+    seeds_taken: dict[tuple, set[int]]  # by point: the seeds already run there (by any stage)
+    n_design: int  # points of the first design
+    results: str | Path | None  # results=, for calibrate.json
+
+
+def _noise_notes(level: NoiseLevel | None, notes: list[str]) -> float | str | None:
+    """The df of Student's t in P for the noise level (see :func:`_assess`), with a note on where it came from."""
+    if level is None:
+        notes.append(
+            "noise: fitted by the GP, not measured; `rkbcal noise CASE --workdir W --seeds 8` measures "
+            "it (or give --noise-sd, or run.noise_sd in the case)"
+        )
+        return "repeats"  # the exact repeats' (noise fitted)
+    notes.append(
+        f"noise: {level.describe()}; the GP's white-noise level is fixed at it"
+        + (
+            f" and P uses Student's t with {level.n - 1} df"
+            if level.n >= 2
+            else " (taken as known: P uses the normal distribution)"
+        )
+    )
+    return float(level.n - 1) if level.n >= 2 else None
+
+
+def _factor_box(case: Case, symbols: Sequence[str], scale: str) -> tuple[list[Factor], Box]:
+    """The calibrated factors and their box; InputError when the box is empty or not physical."""
+    fs = [case.factor(s) for s in symbols]
+    lo = np.array([f.low for f in fs], dtype=float)
+    hi = np.array([f.high for f in fs], dtype=float)
+    bad = [f.symbol for f in fs if not f.high > f.low]
+    if bad:
+        raise InputError(
+            f"factor {bad[0]} has low >= high; allowed: a box with low < high", file=case.path, field=bad[0]
+        )
+    for corner in (lo, hi):  # the box must be physical (negative friction, ...)
+        case.point(dict(zip(symbols, corner)))
+    return fs, Box(lo, hi, scale)
+
+
+def _setup(
+    w: Path,
+    case_path: str | Path | None,
+    runner: Runner,
+    *,
+    factors: str | Sequence[str] | None,
+    budget: int,
+    tolerance: float,
+    batch: int | None,
+    initial: int | None,
+    seed: int,
+    results: str | Path | None,
+    results_convention: str | None,
+    scale: str,
+    target: float | None,
+    noise_sd: Any,
+) -> _Setup:
+    """The case, target, noise, factor box and batch of the calibration; settings.json is written
+    here, before the first run, so that a resume replays the same batch."""
+    case, notes = stage_case(w, case_path)
+    if target is None:
+        target_source, target = "lab", float(measured_angle(case))
+    else:
+        target_source, target = "--target", float(target)
+    level = _noise_setting(case, w, noise_sd)
+    noise_df = _noise_notes(level, notes)
+    symbols = _choose_symbols(w, case, factors, notes)
+    fs, box = _factor_box(case, symbols, scale)
+    out_dir = stage_dir(w, STAGE)
+    jobs = runner.workers(case)
+    q = _batch_size(out_dir, batch, jobs, notes)
+    atomic_write_json(
+        out_dir / SETTINGS_NAME,
+        {
+            "batch": q,
+            "seed": int(seed),
+            "factors": symbols,
+            "scale": scale,
+            "initial": initial,
+            "budget": int(budget),
+            "tolerance": float(tolerance),
+            "target": target,
+            "noise_sd": level.sd if level is not None else None,
+        },
+    )
+    reused, seeds_taken = _reused_data(w, case, symbols, notes, runner.ranks, results, results_convention)
+    return _Setup(
+        w=w,
+        case=case,
+        notes=notes,
+        target=target,
+        target_source=target_source,
+        tolerance=tolerance,
+        delta=float(tolerance) * target,
+        budget=budget,
+        seed=seed,
+        level=level,
+        noise_df=noise_df,
+        symbols=symbols,
+        fs=fs,
+        box=box,
+        held={f.symbol: cast(float, f.default) for f in case.factors if f.symbol not in symbols},
+        out_dir=out_dir,
+        jobs=jobs,
+        batch=q,
+        reused=reused,
+        seeds_taken=seeds_taken,
+        n_design=_design_size(reused, box, len(symbols), initial, budget, notes),
+        results=results,
+    )
+
+
 def calibrate(
     workdir: str | Path,
     case: str | Path | None = None,
@@ -521,242 +660,281 @@ def calibrate(
     GP's WhiteKernel is fixed at it; without one it is fitted (and the output says so).
     """
     w = Path(workdir)
-    case_path = case
     budget, batch, initial, seed = _check_settings(
-        w, case_path, budget=budget, batch=batch, initial=initial, seed=seed, tolerance=tolerance, target=target
+        w, case, budget=budget, batch=batch, initial=initial, seed=seed, tolerance=tolerance, target=target
     )
     runner = runner_for(w, runner)
-    ranks = runner.ranks
-    case, notes = stage_case(w, case_path)
-    if target is None:
-        target_source, target = "lab", float(measured_angle(case))
-    else:
-        target_source, target = "--target", float(target)
-    level = _noise_setting(case, w, noise_sd)
-    noise_df_t: float | None | str = "repeats"  # Student's t df in P: the exact repeats' (noise fitted)
-    if level is not None:
-        noise_df_t = float(level.n - 1) if level.n >= 2 else None
-        notes.append(
-            f"noise: {level.describe()}; the GP's white-noise level is fixed at it"
-            + (
-                f" and P uses Student's t with {level.n - 1} df"
-                if level.n >= 2
-                else " (taken as known: P uses the normal distribution)"
-            )
-        )
-    else:
-        notes.append(
-            "noise: fitted by the GP, not measured; `rkbcal noise CASE --workdir W --seeds 8` measures "
-            "it (or give --noise-sd, or run.noise_sd in the case)"
-        )
-    symbols = _choose_symbols(w, case, factors, notes)
-    k = len(symbols)
-    fs = [case.factor(s) for s in symbols]
-    lo = np.array([f.low for f in fs], dtype=float)
-    hi = np.array([f.high for f in fs], dtype=float)
-    bad = [f.symbol for f in fs if not f.high > f.low]
-    if bad:
-        raise InputError(
-            f"factor {bad[0]} has low >= high; allowed: a box with low < high", file=case.path, field=bad[0]
-        )
-    for corner in (lo, hi):  # the box must be physical (negative friction, ...)
-        case.point(dict(zip(symbols, corner)))
-    box = Box(lo, hi, scale)
-    unit = box.unit
-    held = {f.symbol: f.default for f in case.factors if f.symbol not in symbols}
-    delta = float(tolerance) * target
-    out_dir = stage_dir(w, STAGE)
-    jobs = runner.workers(case)
-    q = _batch_size(out_dir, batch, jobs, notes)
-    atomic_write_json(
-        out_dir / SETTINGS_NAME,
-        {
-            "batch": q,
-            "seed": int(seed),
-            "factors": symbols,
-            "scale": scale,
-            "initial": initial,
-            "budget": int(budget),
-            "tolerance": float(tolerance),
-            "target": target,
-            "noise_sd": level.sd if level is not None else None,
-        },
+    setup = _setup(
+        w,
+        case,
+        runner,
+        factors=factors,
+        budget=budget,
+        tolerance=tolerance,
+        batch=batch,
+        initial=initial,
+        seed=seed,
+        results=results,
+        results_convention=results_convention,
+        scale=scale,
+        target=target,
+        noise_sd=noise_sd,
     )
+    runs = _Batches(runner, setup)
+    found = _search(setup, runs, on_step)
+    return _outputs(setup, runs, found, plots)
 
-    # ------------------------------------------------------------------ data already in W
-    reused, used_seeds = _reused_data(w, case, symbols, notes, ranks, results, results_convention)
-    n_design = _design_size(reused, box, k, initial, budget, notes)
 
-    # ------------------------------------------------------------------ the loop
+# --------------------------------------------------------------------------- the runs
+
+
+class _Batches:
+    """The stage's own runs, batch after batch: the seed of each run, the point numbers, the failures
+    per point, and the count of finished runs that the progress callback shows against the budget."""
+
+    def __init__(self, runner: Runner, setup: _Setup):
+        self.runner = runner
+        self.case, self.symbols, self.budget = setup.case, setup.symbols, setup.budget
+        self.used_seeds = {key: set(seeds) for key, seeds in setup.seeds_taken.items()}
+        self.own: list[_Obs] = []  # every run of this stage, in order (failed runs too)
+        self.point_numbers: dict[tuple, int] = {}  # runs.csv "point": 1, 2, ... in order of first run
+        self.failures: dict[tuple, int] = {}  # failed runs by point (two exclude it from the search)
+        self.new_count = 0  # runs simulated by this call (not found in their job directory)
+        self.reported = 0  # runs finished in this call, for the progress callback
+
+    def run(self, xs: Sequence[np.ndarray], kinds: Sequence[str], iteration: int) -> None:
+        """Run one batch (a point and its kind each) and record the runs in :attr:`own`."""
+        tasks = [(x, self._next_seed(x), kind) for x, kind in zip(xs, kinds)]
+        results = _run(self.runner, self.case, tasks, self.symbols, on_result=self._on_result)
+        for (x, seed, kind), r in zip(tasks, results):
+            self.own.append(self._record(x, seed, kind, r, iteration))
+
+    def _next_seed(self, x: np.ndarray) -> int:
+        """The smallest seed not run at this point yet (every run is a new job), now taken."""
+        key = _key(x)
+        used = self.used_seeds.setdefault(key, set())
+        seed = 0
+        while seed in used:
+            seed += 1
+        used.add(seed)
+        if key not in self.point_numbers:
+            self.point_numbers[key] = len(self.point_numbers) + 1
+        return seed
+
+    def _record(self, x: np.ndarray, seed: int, kind: str, r: dict, iteration: int) -> _Obs:
+        """The observation of one finished run, with its runs.csv row; a failure is counted at its point."""
+        key = _key(x)
+        row = {
+            "iteration": iteration,
+            "kind": kind,
+            "point": self.point_numbers[key],
+            "repeat": sum(1 for o in self.own if o.key == key),
+            "seed": seed,
+        }
+        full = self.case.point(dict(zip(self.symbols, x)))
+        row.update({f.symbol: full[f.name] for f in self.case.factors})
+        for col in RUN_COLUMNS[3:]:
+            v = r.get(col)
+            row[col] = None if v is None or (isinstance(v, float) and math.isnan(v)) else v
+        angle = row.get("repose_angle")
+        ok = row.get("status") == _jobs.VALID and isinstance(angle, (int, float)) and math.isfinite(angle)
+        y = float(angle) if ok and isinstance(angle, (int, float)) else None  # (isinstance again: for mypy)
+        if not ok:
+            self.failures[key] = self.failures.get(key, 0) + 1
+        return _Obs(np.array(x, dtype=float), y, seed, str(row.get("job_id")), STAGE, str(row.get("status")), row)
+
+    def _on_result(self, result: dict) -> None:
+        self.reported += 1
+        if not result.get("cached"):
+            self.new_count += 1
+        if self.runner.progress:
+            self.runner.progress(self.reported, self.budget, result, "")
+
+
+def _run(
+    runner: Runner,
+    case: Case,
+    tasks: Sequence[tuple[np.ndarray, int, str]],
+    symbols: Sequence[str],
+    *,
+    on_result: Callable[[dict], None],
+) -> list[dict]:
+    """Run (point, seed, kind) tasks with exactly their seeds: one result dict per task, in order.
+    No retries: a failed run is re-planned by the stage, with the next seed."""
+    from ..run.runner import Task
+
+    runs = [Task(case, dict(zip(symbols, (float(v) for v in x))), int(s)) for x, s, _ in tasks]
+    return runner.run(runs, stage=STAGE, retries=0, progress=lambda done, total, r, label: on_result(r))
+
+
+# --------------------------------------------------------------------------- the search
+
+
+@dataclass(frozen=True)
+class _Found:
+    """How the search ended: the status and why, the last state and surrogate, the trace."""
+
+    status: str  # converged | not_converged
+    reason: str
+    state: dict  # the incumbent (see _assess); {} when no surrogate was fitted
+    sur: Surrogate | None  # the last fit; None when fewer than 2 points had a valid run
+    trace_rows: list[dict]
+    iteration: int  # rounds of the loop: surrogate fits, and design points added after failed runs
+
+
+def _search(s: _Setup, runs: _Batches, on_step: StepCallback | None) -> _Found:
+    """The first design, then fit, assess and run batch after batch until converged, out of reach or
+    out of budget (module docstring, items 2-6)."""
     from scipy.stats import qmc
 
-    rng_cand = np.random.default_rng([int(seed), 7])
+    k = len(s.symbols)
+    rng_cand = np.random.default_rng([int(s.seed), 7])
     m = int(math.ceil(math.log2(min(N_CANDIDATES * k, 8192))))
-    cands = qmc.Sobol(d=k, scramble=True, seed=np.random.default_rng([int(seed), 1])).random_base2(m)
-    own: list[_Obs] = []
+    cands = qmc.Sobol(d=k, scramble=True, seed=np.random.default_rng([int(s.seed), 1])).random_base2(m)
     trace_rows: list[dict] = []
-    new_count = 0
-    point_numbers: dict[tuple, int] = {}
-    failures: dict[tuple, int] = {}
-    reported = 0
 
-    def run_batch(xs: list[np.ndarray], kinds: list[str], iteration: int) -> list[_Obs]:
-        tasks = []
-        for x, kind in zip(xs, kinds):
-            key = _key(x)
-            used = used_seeds.setdefault(key, set())
-            s = 0
-            while s in used:  # the smallest seed not run at this point yet: every run is a new job
-                s += 1
-            used.add(s)
-            if key not in point_numbers:
-                point_numbers[key] = len(point_numbers) + 1
-            tasks.append((x, s, kind))
-        results = _run(runner, case, tasks, symbols, on_result=on_result)
-        out = []
-        for (x, s, kind), r in zip(tasks, results):
-            key = _key(x)
-            n_here = sum(1 for o in own if o.key == key)
-            row = {
-                "iteration": iteration,
-                "kind": kind,
-                "point": point_numbers[key],
-                "repeat": n_here,
-                "seed": s,
-            }
-            full = case.point(dict(zip(symbols, x)))
-            row.update({f.symbol: full[f.name] for f in case.factors})
-            for col in RUN_COLUMNS[3:]:
-                v = r.get(col)
-                row[col] = None if v is None or (isinstance(v, float) and math.isnan(v)) else v
-            angle = row.get("repose_angle")
-            ok = row.get("status") == _jobs.VALID and isinstance(angle, (int, float)) and math.isfinite(angle)
-            y = float(angle) if ok and isinstance(angle, (int, float)) else None  # (isinstance again: for mypy)
-            if not ok:
-                failures[key] = failures.get(key, 0) + 1
-            o = _Obs(np.array(x, dtype=float), y, s, str(row.get("job_id")), STAGE, str(row.get("status")), row)
-            own.append(o)
-            out.append(o)
-        return out
-
-    def on_result(result: dict) -> None:
-        nonlocal new_count, reported
-        reported += 1
-        if not result.get("cached"):
-            new_count += 1
-        if runner.progress:
-            runner.progress(reported, budget, result, "")
-
-    iteration = 0
-    if n_design:
-        lhs = qmc.LatinHypercube(d=k, scramble=True, seed=np.random.default_rng([int(seed), 0])).random(n_design)
-        xs = [box.proposal(u) for u in lhs]
-        run_batch(xs, ["design"] * len(xs), iteration)
-
-    status, reason = "not_converged", ""
-    confirming: dict | None = None
-    sur: Surrogate | None = None
-    state: dict = {}
-    while True:
-        iteration += 1
-        data = [o for o in reused + own if o.y is not None]
-        if len({o.key for o in data}) < 2:
-            if len(own) >= budget:
-                reason = f"budget of {budget} runs spent before the surrogate could be fitted (too many failed runs)"
-                break
-            # too little valid data to fit (failed runs): one more design point
-            extra = qmc.LatinHypercube(
-                d=k, scramble=True, seed=np.random.default_rng([int(seed), 100 + iteration])
-            ).random(1)
-            run_batch([box.proposal(extra[0])], ["design"], iteration)
-            continue
-        X = np.array([o.x for o in data])
-        yv = np.array([o.y for o in data])
-        sur = Surrogate(unit(X), yv, seed=seed, noise_sd=level.sd if level is not None else None)
-        state = _assess(sur, data, box, target, delta, failures, df=noise_df_t)
-        row = _trace_row(iteration, own, state, sur, symbols, target)
-        if confirming is not None:
-            agree, msg = _agreement(confirming, own, state, box, sur, target, delta)
-            row["confirmation"] = msg
-            confirming_key = confirming["key"]
-            confirming = None
-            if agree:
-                status, reason = "converged", msg
-                state = _assess(sur, data, box, target, delta, failures, force_key=confirming_key, df=noise_df_t)
-                row.update(_trace_row(iteration, own, state, sur, symbols, target))
-                row["confirmation"] = msg
-                row["action"] = "stop"
-                trace_rows.append(row)
-                if on_step:
-                    on_step(dict(row))
-                break
-            notes.append(f"iteration {iteration}: {msg}; search continues")
-        reach = _out_of_reach(sur, state, data, symbols, fs, box, target, delta, seed) if sur is not None else None
-        if reach:
-            row["action"] = "stop"
-            reason = reach
-            trace_rows.append(row)
-            if on_step:
-                on_step(dict(row))
-            break
-        remaining = budget - len(own)
-        if remaining <= 0:
-            row["action"] = "stop"
-            reason = f"budget of {budget} runs spent; best P = {state['probability']:.3f}"
-            nsd_now, ndf_now = _pure_error(data)
-            if state["probability"] >= CONFIDENCE and ndf_now < MIN_REPEAT_DF and level is None:
-                reason += (
-                    f" but the seed scatter is not measured yet ({ndf_now} df of repeats, needs "
-                    f"{MIN_REPEAT_DF}) and no confirmation ran"
-                )
-            elif state["probability"] >= CONFIDENCE:
-                reason += " but no confirmation ran"
-            else:
-                reason += f" (needs {CONFIDENCE:g})"
-            trace_rows.append(row)
-            if on_step:
-                on_step(dict(row))
-            break
-        n = min(q, remaining)
-        nsd_now, ndf_now = _pure_error(data)
-        if state["probability"] >= CONFIDENCE and ndf_now < MIN_REPEAT_DF and level is None:
-            # the seed scatter is not measured yet: the GP's noise level (and so P) may be too small
-            # by chance; repeats at the incumbent measure it (not needed when the noise was measured)
-            xs, kinds = [state["x"]] * n, ["repeat"] * n
-        elif state["probability"] >= CONFIDENCE:
-            xs, kinds = [state["x"]] * n, ["confirm"] * n
-            if level is not None:
-                noise = level.sd  # the measured per-run sd
-            else:
-                noise = max(sur.noise_sd, nsd_now) if math.isfinite(nsd_now) else sur.noise_sd
-            confirming = {
-                "key": _key(state["x"]),
-                "x": state["x"],
-                "mu": state["mu"],
-                "sd": state["sd"],
-                "noise": noise,
-                "start": len(own),
-                "n": n,
-                "df": state["df"],
-            }
-        else:
-            xs, kinds = _propose(sur, state, data, n, cands, rng_cand, box, target, delta, failures)
-        row["action"] = kinds[0] if len(set(kinds)) == 1 else "+".join(kinds)
-        row["proposed"] = "; ".join(", ".join(f"{s}={v:.6g}" for s, v in zip(symbols, x)) for x in xs)
+    def traced(row: dict) -> None:
         trace_rows.append(row)
         if on_step:
             on_step(dict(row))
-        run_batch(xs, kinds, iteration)
 
-    # ------------------------------------------------------------------ outputs
-    data = [o for o in reused + own if o.y is not None]
-    if sur is None:  # the budget ended before 2 points had a valid run
-        state = _closest_run(data, own, target, out_dir, notes)
+    iteration = 0
+    if s.n_design:
+        lhs = qmc.LatinHypercube(d=k, scramble=True, seed=np.random.default_rng([int(s.seed), 0])).random(s.n_design)
+        xs = [s.box.proposal(u) for u in lhs]
+        runs.run(xs, ["design"] * len(xs), iteration)
+    confirming: dict | None = None
+    while True:
+        iteration += 1
+        data = [o for o in s.reused + runs.own if o.y is not None]
+        if len({o.key for o in data}) < 2:
+            if len(runs.own) >= s.budget:
+                reason = f"budget of {s.budget} runs spent before the surrogate could be fitted (too many failed runs)"
+                return _Found("not_converged", reason, {}, None, trace_rows, iteration)
+            # too little valid data to fit (failed runs): one more design point
+            seed_extra = np.random.default_rng([int(s.seed), 100 + iteration])
+            extra = qmc.LatinHypercube(d=k, scramble=True, seed=seed_extra).random(1)
+            runs.run([s.box.proposal(extra[0])], ["design"], iteration)
+            continue
+        X = np.array([o.x for o in data])
+        yv = np.array([o.y for o in data])
+        sur = Surrogate(s.box.unit(X), yv, seed=s.seed, noise_sd=s.level.sd if s.level is not None else None)
+        state = _assess(sur, data, s.box, s.target, s.delta, runs.failures, df=s.noise_df)
+        row = _trace_row(iteration, runs.own, state, sur, s.symbols, s.target)
+        if confirming is not None:
+            agree, msg = _agreement(confirming, runs.own, state, s.box, sur, s.target, s.delta)
+            row["confirmation"] = msg
+            if agree:  # report the confirmed point, even if another has a larger P now
+                key = confirming["key"]
+                state = _assess(sur, data, s.box, s.target, s.delta, runs.failures, force_key=key, df=s.noise_df)
+                row.update(_trace_row(iteration, runs.own, state, sur, s.symbols, s.target))
+                row["confirmation"] = msg
+                row["action"] = "stop"
+                traced(row)
+                return _Found("converged", msg, state, sur, trace_rows, iteration)
+            confirming = None
+            s.notes.append(f"iteration {iteration}: {msg}; search continues")
+        reach = _out_of_reach(sur, state, data, s.symbols, s.fs, s.box, s.target, s.delta, s.seed)
+        remaining = s.budget - len(runs.own)
+        if reach or remaining <= 0:
+            row["action"] = "stop"
+            traced(row)
+            reason = reach or _budget_reason(s, state, data)
+            return _Found("not_converged", reason, state, sur, trace_rows, iteration)
+        xs, kinds, confirming = _next_runs(s, sur, state, data, min(s.batch, remaining), runs, cands, rng_cand)
+        row["action"] = kinds[0] if len(set(kinds)) == 1 else "+".join(kinds)
+        row["proposed"] = "; ".join(", ".join(f"{sym}={v:.6g}" for sym, v in zip(s.symbols, x)) for x in xs)
+        traced(row)
+        runs.run(xs, kinds, iteration)
+
+
+def _next_runs(
+    s: _Setup,
+    sur: Surrogate,
+    state: dict,
+    data: list[_Obs],
+    n: int,
+    runs: _Batches,
+    cands: np.ndarray,
+    rng: np.random.Generator,
+) -> tuple[list[np.ndarray], list[str], dict | None]:
+    """The next ``n`` runs (points, kinds) and, for a confirmation, what it must agree with.
+
+    P >= 95 % with the seed scatter not measured yet: repeats at the incumbent; P >= 95 %: a
+    confirmation there; else search / refine (:func:`_propose`)."""
     nsd, ndf = _pure_error(data)
-    reason = _closing_notes(status, reason, state, sur, level, nsd, ndf, budget, delta, box, notes)
-    solutions, set_frame, set_stats = _solution_outputs(sur, symbols, fs, box, target, delta, state, seed, notes)
-    best_x = state["x"]
-    at_best = [o.y for o in data if o.key == _key(best_x)]
+    if state["probability"] >= CONFIDENCE and ndf < MIN_REPEAT_DF and s.level is None:
+        # the GP's noise level (and so P) may be too small by chance; repeats at the incumbent
+        # measure the scatter (not needed when the noise was measured)
+        return [state["x"]] * n, ["repeat"] * n, None
+    if state["probability"] >= CONFIDENCE:
+        if s.level is not None:
+            noise = s.level.sd  # the measured per-run sd
+        else:
+            noise = max(sur.noise_sd, nsd) if math.isfinite(nsd) else sur.noise_sd
+        confirming = {
+            "key": _key(state["x"]),
+            "x": state["x"],
+            "mu": state["mu"],
+            "sd": state["sd"],
+            "noise": noise,
+            "start": len(runs.own),
+            "n": n,
+            "df": state["df"],
+        }
+        return [state["x"]] * n, ["confirm"] * n, confirming
+    xs, kinds = _propose(sur, state, data, n, cands, rng, s.box, s.target, s.delta, runs.failures)
+    return xs, kinds, None
+
+
+def _budget_reason(s: _Setup, state: dict, data: list[_Obs]) -> str:
+    """Why the search stopped when the budget is spent, with what it lacked."""
+    reason = f"budget of {s.budget} runs spent; best P = {state['probability']:.3f}"
+    _, ndf = _pure_error(data)
+    if state["probability"] >= CONFIDENCE and ndf < MIN_REPEAT_DF and s.level is None:
+        return reason + (
+            f" but the seed scatter is not measured yet ({ndf} df of repeats, needs "
+            f"{MIN_REPEAT_DF}) and no confirmation ran"
+        )
+    if state["probability"] >= CONFIDENCE:
+        return reason + " but no confirmation ran"
+    return reason + f" (needs {CONFIDENCE:g})"
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+@dataclass(frozen=True)
+class _Answer:
+    """What the outputs report: the final status and reason, the best point and the runs there, the
+    noise estimates, the failed runs and the solution set."""
+
+    status: str
+    reason: str
+    state: dict  # the best point (see _assess; without a surrogate, the run closest to the target)
+    sur: Surrogate | None
+    iteration: int
+    best: dict[str, float]  # natural, by symbol
+    at_best: list[float]  # the valid runs at the best point, deg
+    nsd: float  # pooled sd of exact repeats, deg
+    ndf: int
+    failed: list[dict]
+    solutions: pd.DataFrame
+    set_frame: pd.DataFrame
+    set_stats: dict
+
+
+def _answer(s: _Setup, runs: _Batches, found: _Found) -> _Answer:
+    """The search's result with the closing notes (in this order: no surrogate, noise, solution set)."""
+    data = [o for o in s.reused + runs.own if o.y is not None]
+    state = found.state if found.sur is not None else _closest_run(data, runs.own, s.target, s.out_dir, s.notes)
+    nsd, ndf = _pure_error(data)
+    reason = _closing_notes(
+        found.status, found.reason, state, found.sur, s.level, nsd, ndf, s.budget, s.delta, s.box, s.notes
+    )
+    solutions, set_frame, set_stats = _solution_outputs(
+        found.sur, s.symbols, s.fs, s.box, s.target, s.delta, state, s.seed, s.notes
+    )
     failed = [
         {
             "point": int(o.row["point"]),
@@ -765,114 +943,58 @@ def calibrate(
             "job_id": o.job_id,
             "message": str(o.row.get("message") or ""),
         }
-        for o in own
+        for o in runs.own
         if o.y is None
     ]
-    best = {s: float(v) for s, v in zip(symbols, best_x)}
-    summary = _summary_frame(
-        status=status,
+    return _Answer(
+        status=found.status,
         reason=reason,
-        best=best,
-        fs=fs,
         state=state,
-        at_best=at_best,
-        target=target,
-        tolerance=tolerance,
-        own=own,
-        new_count=new_count,
+        sur=found.sur,
+        iteration=found.iteration,
+        best={sym: float(v) for sym, v in zip(s.symbols, state["x"])},
+        at_best=[cast(float, o.y) for o in data if o.key == _key(state["x"])],  # data: valid runs, y set
+        nsd=nsd,
+        ndf=ndf,
         failed=failed,
-        reused=reused,
-        budget=budget,
-        sur=sur,
-        nsd=nsd,
-        ndf=ndf,
-        level=level,
-        target_source=target_source,
-        set_stats=set_stats,
-        box=box,
-        q=q,
-        n_design=n_design,
-        seed=seed,
-        iteration=iteration,
-    )
-    runs_frame, reused_frame = _runs_frame(case, own, symbols), _reused_frame(case, reused)
-    trace = pd.DataFrame(trace_rows)
-    files = _write_outputs(
-        out_dir, runs=runs_frame, reused=reused_frame, trace=trace, solutions=solutions, set_frame=set_frame
-    )
-    if plots and sur is not None:
-        from ..plots import calibrate_surface_plot
-
-        files["surface"] = calibrate_surface_plot(
-            sur, symbols, fs, box, target, delta, best_x, reused, own, status, out_dir / "surface.png", df=state["df"]
-        )
-    atomic_write_json(
-        files["report"],
-        clean_json(
-            _report(
-                case=case,
-                status=status,
-                reason=reason,
-                symbols=symbols,
-                box=box,
-                held=held,
-                target=target,
-                target_source=target_source,
-                tolerance=tolerance,
-                budget=budget,
-                q=q,
-                jobs=jobs,
-                n_design=n_design,
-                seed=seed,
-                sur=sur,
-                nsd=nsd,
-                ndf=ndf,
-                best=best,
-                level=level,
-                set_stats=set_stats,
-                results=results,
-                notes=notes,
-            )
-        ),
-    )
-    atomic_write_csv(files["summary"], summary)  # last
-    return _output(
-        case=case,
-        w=w,
-        symbols=symbols,
-        fs=fs,
-        box=box,
-        held=held,
-        target=target,
-        tolerance=tolerance,
-        budget=budget,
-        status=status,
-        reason=reason,
-        best=best,
-        state=state,
-        at_best=at_best,
-        own=own,
-        new_count=new_count,
-        reused=reused,
-        sur=sur,
-        nsd=nsd,
-        ndf=ndf,
-        files=files,
-        notes=notes,
-        runs=runs_frame,
-        reused_frame=reused_frame,
-        trace=trace,
-        summary=summary,
         solutions=solutions,
         set_frame=set_frame,
         set_stats=set_stats,
-        failed=failed,
-        target_source=target_source,
-        level=level,
     )
 
 
-# --------------------------------------------------------------------------- outputs
+def _outputs(s: _Setup, runs: _Batches, found: _Found, plots: bool) -> CalibrateOutput:
+    """Write W/calibrate/ (summary.csv last: it is there only when the rest is) and build what
+    :func:`calibrate` returns."""
+    a = _answer(s, runs, found)
+    summary = _summary_frame(s, runs, a)
+    runs_frame, reused_frame = _runs_frame(s.case, runs.own, s.symbols), _reused_frame(s.case, s.reused)
+    trace = pd.DataFrame(found.trace_rows)
+    files = _write_outputs(
+        s.out_dir, runs=runs_frame, reused=reused_frame, trace=trace, solutions=a.solutions, set_frame=a.set_frame
+    )
+    if plots and a.sur is not None:
+        from ..plots import calibrate_surface_plot
+
+        files["surface"] = calibrate_surface_plot(
+            a.sur,
+            s.symbols,
+            s.fs,
+            s.box,
+            s.target,
+            s.delta,
+            a.state["x"],
+            s.reused,
+            runs.own,
+            a.status,
+            s.out_dir / "surface.png",
+            df=a.state["df"],
+        )
+    atomic_write_json(files["report"], clean_json(_report(s, a)))
+    atomic_write_csv(files["summary"], summary)  # last
+    return _output(
+        s, runs, a, files=files, runs_frame=runs_frame, reused_frame=reused_frame, trace=trace, summary=summary
+    )
 
 
 def _closest_run(data: list[_Obs], own: list[_Obs], target: float, out_dir: Path, notes: list[str]) -> dict:
@@ -976,88 +1098,63 @@ def _at_best_stats(at_best: list[float]) -> tuple[float, float]:
     return sim_mean, sim_sd
 
 
-def _summary_frame(
-    *,
-    status,
-    reason,
-    best,
-    fs,
-    state,
-    at_best,
-    target,
-    tolerance,
-    own,
-    new_count,
-    failed,
-    reused,
-    budget,
-    sur,
-    nsd,
-    ndf,
-    level,
-    target_source,
-    set_stats,
-    box,
-    q,
-    n_design,
-    seed,
-    iteration,
-) -> pd.DataFrame:
+def _summary_frame(s: _Setup, runs: _Batches, a: _Answer) -> pd.DataFrame:
     """summary.csv: one row."""
+    best, at_best, state, set_stats = a.best, a.at_best, a.state, a.set_stats
     symbols = list(best)
     sim_mean, sim_sd = _at_best_stats(at_best)
     return pd.DataFrame(
         [
             {
-                "status": status,
-                "reason": reason,
+                "status": a.status,
+                "reason": a.reason,
                 **best,
-                **{coded_column(s): float((v - f.centre) / f.half_range) for (s, v), f in zip(best.items(), fs)},
+                **{coded_column(sym): float((v - f.centre) / f.half_range) for (sym, v), f in zip(best.items(), s.fs)},
                 "predicted_repose_angle": state["mu"],
                 "predicted_sd": state["sd"],
                 "probability": state["probability"],
                 "simulated_repose_angle": sim_mean,
                 "simulated_sd": sim_sd,
                 "n_at_best": len(at_best),
-                "relative_error": relative_error(sim_mean, target) if at_best else math.nan,
-                "relative_error_predicted": relative_error(state["mu"], target),
-                "measured_repose_angle": target,
-                "tolerance": float(tolerance),
+                "relative_error": relative_error(sim_mean, s.target) if at_best else math.nan,
+                "relative_error_predicted": relative_error(state["mu"], s.target),
+                "measured_repose_angle": s.target,
+                "tolerance": float(s.tolerance),
                 "confidence": CONFIDENCE,
-                "runs_used": len(own),
-                "runs_new": new_count,
-                "runs_failed": len(failed),
-                "runs_reused": len(reused),
-                "budget": int(budget),
-                "noise_sd": sur.noise_sd if sur is not None else math.nan,
-                "noise_sd_repeats": nsd,
-                "noise_df": ndf,
-                "noise_source": level.source if level is not None else "fitted",
-                "noise_sd_measured": level.sd if level is not None else math.nan,
-                "noise_sd_ci_low": level.ci[0] if level is not None else math.nan,
-                "noise_sd_ci_high": level.ci[1] if level is not None else math.nan,
-                "noise_n": level.n if level is not None else 0,
-                "target_source": target_source,
+                "runs_used": len(runs.own),
+                "runs_new": runs.new_count,
+                "runs_failed": len(a.failed),
+                "runs_reused": len(s.reused),
+                "budget": int(s.budget),
+                "noise_sd": a.sur.noise_sd if a.sur is not None else math.nan,
+                "noise_sd_repeats": a.nsd,
+                "noise_df": a.ndf,
+                "noise_source": s.level.source if s.level is not None else "fitted",
+                "noise_sd_measured": s.level.sd if s.level is not None else math.nan,
+                "noise_sd_ci_low": s.level.ci[0] if s.level is not None else math.nan,
+                "noise_sd_ci_high": s.level.ci[1] if s.level is not None else math.nan,
+                "noise_n": s.level.n if s.level is not None else 0,
+                "target_source": s.target_source,
                 **{
                     key: set_stats.get(key, math.nan)
                     for key in (
                         "set_points",
                         "set_fraction",
-                        *[f"{s}_set_{e}" for s in symbols for e in ("min", "max")],
+                        *[f"{sym}_set_{e}" for sym in symbols for e in ("min", "max")],
                         "band_points",
                         "band_fraction",
-                        *[f"{s}_band_{e}" for s in symbols for e in ("min", "max")],
+                        *[f"{sym}_band_{e}" for sym in symbols for e in ("min", "max")],
                         "mean_min",
                         "mean_max",
                     )
                 },
                 "factors": ",".join(symbols),
-                "scale": ",".join(f"{s}:{'log' if g else 'linear'}" for s, g in zip(symbols, box.log)),
-                "batch": q,
-                "initial_points": n_design,
-                "seed": int(seed),
-                "iterations": iteration,
-                "kernel": str(sur.kernel) if sur is not None else "not fitted",
+                "scale": ",".join(f"{sym}:{'log' if g else 'linear'}" for sym, g in zip(symbols, s.box.log)),
+                "batch": s.batch,
+                "initial_points": s.n_design,
+                "seed": int(s.seed),
+                "iterations": a.iteration,
+                "kernel": str(a.sur.kernel) if a.sur is not None else "not fitted",
             }
         ]
     )
@@ -1090,71 +1187,47 @@ def _write_outputs(
     return files
 
 
-def _report(
-    *,
-    case,
-    status,
-    reason,
-    symbols,
-    box,
-    held,
-    target,
-    target_source,
-    tolerance,
-    budget,
-    q,
-    jobs,
-    n_design,
-    seed,
-    sur,
-    nsd,
-    ndf,
-    best,
-    level,
-    set_stats,
-    results,
-    notes,
-) -> dict:
+def _report(s: _Setup, a: _Answer) -> dict:
     """calibrate.json: settings, kernel, noise, the solution set's summary, the rules, notes."""
     return {
         "stage": STAGE,
-        "case": case.name,
-        "status": status,
-        "reason": reason,
-        "factors": symbols,
-        "box": {s: [float(a), float(b)] for s, a, b in zip(symbols, box.lo, box.hi)},
-        "held": held,
-        "scale": {s: "log" if g else "linear" for s, g in zip(symbols, box.log)},
-        "measured_repose_angle": target,
-        "tolerance": tolerance,
+        "case": s.case.name,
+        "status": a.status,
+        "reason": a.reason,
+        "factors": s.symbols,
+        "box": {sym: [float(lo), float(hi)] for sym, lo, hi in zip(s.symbols, s.box.lo, s.box.hi)},
+        "held": s.held,
+        "scale": {sym: "log" if g else "linear" for sym, g in zip(s.symbols, s.box.log)},
+        "measured_repose_angle": s.target,
+        "tolerance": s.tolerance,
         "confidence": CONFIDENCE,
-        "budget": budget,
-        "batch": q,
-        "jobs": jobs,
-        "initial": n_design,
-        "seed": seed,
-        "kernel": str(sur.kernel) if sur is not None else "not fitted",
-        "length_scales_unit_box": sur.length_scales.tolist() if sur is not None else None,
-        "noise_sd": sur.noise_sd if sur is not None else math.nan,
-        "noise_sd_repeats": nsd,
-        "noise_df": ndf,
-        "best": best,
+        "budget": s.budget,
+        "batch": s.batch,
+        "jobs": s.jobs,
+        "initial": s.n_design,
+        "seed": s.seed,
+        "kernel": str(a.sur.kernel) if a.sur is not None else "not fitted",
+        "length_scales_unit_box": a.sur.length_scales.tolist() if a.sur is not None else None,
+        "noise_sd": a.sur.noise_sd if a.sur is not None else math.nan,
+        "noise_sd_repeats": a.nsd,
+        "noise_df": a.ndf,
+        "best": a.best,
         "repeat_margin": REPEAT_MARGIN,
-        "target": target,
-        "target_source": target_source,
+        "target": s.target,
+        "target_source": s.target_source,
         "noise": {
-            "source": level.source if level is not None else "fitted",
-            "sd": level.sd if level is not None else None,
-            "sd_ci": list(level.ci) if level is not None else None,
-            "n": level.n if level is not None else 0,
-            "white_kernel": "fixed at (sd / scale)^2" if level is not None else "fitted (1e-6..1)",
+            "source": s.level.source if s.level is not None else "fitted",
+            "sd": s.level.sd if s.level is not None else None,
+            "sd_ci": list(s.level.ci) if s.level is not None else None,
+            "n": s.level.n if s.level is not None else 0,
+            "white_kernel": "fixed at (sd / scale)^2" if s.level is not None else "fitted (1e-6..1)",
         },
         "solution_set": {
             "definition": "grid points x with |mu(x) - T| <= tol*T + q * s(x) (mu, s: posterior mean "
             "and sd of the seed-free RPA; q: 97.5 % quantile, normal or Student's t with "
             "the noise's df): a pointwise 95 % confidence set for {x : |f(x) - T| <= "
             "tol*T}; in_band: |mu - T| <= tol*T",
-            **set_stats,
+            **a.set_stats,
         },
         "rules": {
             "incumbent": "simulated point with the largest P(|f - T| < tol*T)",
@@ -1164,113 +1237,74 @@ def _report(
             f"interval and P still >= {CONFIDENCE}",
             "batch": "kriging believer",
         },
-        "external_results": str(results) if results is not None else None,
-        "notes": notes,
+        "external_results": str(s.results) if s.results is not None else None,
+        "notes": s.notes,
     }
 
 
 def _output(
+    s: _Setup,
+    runs: _Batches,
+    a: _Answer,
     *,
-    case,
-    w,
-    symbols,
-    fs,
-    box,
-    held,
-    target,
-    tolerance,
-    budget,
-    status,
-    reason,
-    best,
-    state,
-    at_best,
-    own,
-    new_count,
-    reused,
-    sur,
-    nsd,
-    ndf,
-    files,
-    notes,
-    runs,
-    reused_frame,
-    trace,
-    summary,
-    solutions,
-    set_frame,
-    set_stats,
-    failed,
-    target_source,
-    level,
+    files: dict[str, Path],
+    runs_frame: pd.DataFrame,
+    reused_frame: pd.DataFrame,
+    trace: pd.DataFrame,
+    summary: pd.DataFrame,
 ) -> CalibrateOutput:
     """What :func:`calibrate` returns."""
+    symbols, box, target, at_best = s.symbols, s.box, s.target, a.at_best
     sim_mean, sim_sd = _at_best_stats(at_best)
     box_frame = pd.DataFrame(
         {
             "symbol": symbols,
-            "name": [f.name for f in fs],
+            "name": [f.name for f in s.fs],
             "low": box.lo,
             "high": box.hi,
             "scale": ["log" if g else "linear" for g in box.log],
         }
     )
     return CalibrateOutput(
-        case_name=case.name,
-        workdir=w,
+        case_name=s.case.name,
+        workdir=s.w,
         symbols=symbols,
         box=box_frame,
-        held=held,
+        held=s.held,
         target=target,
-        tolerance=float(tolerance),
-        budget=int(budget),
-        status=status,
-        reason=reason,
-        best=best,
-        predicted=float(state["mu"]),
-        predicted_sd=float(state["sd"]),
-        probability=float(state["probability"]),
+        tolerance=float(s.tolerance),
+        budget=int(s.budget),
+        status=a.status,
+        reason=a.reason,
+        best=a.best,
+        predicted=float(a.state["mu"]),
+        predicted_sd=float(a.state["sd"]),
+        probability=float(a.state["probability"]),
         simulated=sim_mean,
         simulated_sd=sim_sd,
         n_at_best=len(at_best),
         relative_error=relative_error(sim_mean, target) if at_best else math.nan,
-        relative_error_predicted=relative_error(state["mu"], target),
-        runs_used=len(own),
-        runs_new=new_count,
-        runs_reused=len(reused),
-        noise_sd=sur.noise_sd if sur is not None else math.nan,
-        noise_sd_repeats=nsd,
-        noise_df=ndf,
-        runs=runs,
+        relative_error_predicted=relative_error(a.state["mu"], target),
+        runs_used=len(runs.own),
+        runs_new=runs.new_count,
+        runs_reused=len(s.reused),
+        noise_sd=a.sur.noise_sd if a.sur is not None else math.nan,
+        noise_sd_repeats=a.nsd,
+        noise_df=a.ndf,
+        runs=runs_frame,
         reused=reused_frame,
         trace=trace,
-        solutions=solutions,
+        solutions=a.solutions,
         summary=summary,
-        failed=failed,
+        failed=a.failed,
         files=files,
-        notes=notes,
-        solution_set=set_frame,
-        solution_set_stats=set_stats,
-        target_source=target_source,
-        noise_source=level.source if level is not None else "fitted",
-        noise=level,
+        notes=s.notes,
+        solution_set=a.set_frame,
+        solution_set_stats=a.set_stats,
+        target_source=s.target_source,
+        noise_source=s.level.source if s.level is not None else "fitted",
+        noise=s.level,
     )
-
-
-def _run(
-    runner: Runner,
-    case: Case,
-    tasks: Sequence[tuple[np.ndarray, int, str]],
-    symbols: Sequence[str],
-    *,
-    on_result: Callable[[dict], None],
-) -> list[dict]:
-    """Run (point, seed, kind) tasks with exactly their seeds: one result dict per task, in order.
-    No retries: a failed run is re-planned by the stage, with the next seed."""
-    from ..run.runner import Task
-
-    runs = [Task(case, dict(zip(symbols, (float(v) for v in x))), int(s)) for x, s, _ in tasks]
-    return runner.run(runs, stage=STAGE, retries=0, progress=lambda done, total, r, label: on_result(r))
 
 
 # --------------------------------------------------------------------------- decisions
