@@ -15,10 +15,11 @@ from scipy import stats
 from statsmodels.stats.power import TTestIndPower, TTestPower
 from statsmodels.stats.weightstats import DescrStatsW, ttost_ind
 
-from rkbcal import testing
+from rkbcal import synthetic, testing
 from rkbcal.case import load_case
 from rkbcal.errors import InputError
 from rkbcal.limits import MAX_REPEATS
+from rkbcal.run import jobs
 from rkbcal.stages import noise as nz
 from rkbcal.stages import validate as val
 
@@ -216,34 +217,80 @@ def test_equivalence_verdicts():
 
 
 # --------------------------------------------------------------------------- the stages with a synthetic engine
-class FlankEngine(testing.SyntheticEngine):
-    """Angles 22 + known offsets per seed; each pile has four flanks at +-1 deg of its angle."""
+FLANK_DELTA = 1.0  # deg: FlankEngine's flanks are this much gentler (x < 0) and steeper (x > 0)
+# deg: the estimator reads FlankEngine's unequal-flank piles 0.19-0.38 deg below the response (more than
+# the 0.04-0.12 of a symmetric lattice cone: the mean over views of an unequal-flank cone is not the mean
+# of its slopes, synthetic.true_flank_angles)
+FLANK_EST = 0.5
+
+
+def unequal_cone(angle: float, n_beans: int, seed: int, delta: float = FLANK_DELTA):
+    """synthetic.lattice_cone re-shaped to a cone with one apex whose flank is ``angle - delta``
+    for x < 0 (the 0 deg view's left) and ``angle + delta`` for x > 0 (its right); the gentle side
+    reaches the floor at the lattice's edge, the steep side's toe is a floor layer."""
+    atoms = synthetic.lattice_cone(angle, n_beans, seed)
+    r = synthetic.R_SPHERE
+    x, y = atoms["x"].to_numpy(), atoms["y"].to_numpy()
+    rho = np.hypot(x, y)
+    tan = np.where(x < 0, math.tan(math.radians(angle - delta)), math.tan(math.radians(angle + delta)))
+    top = math.tan(math.radians(angle - delta)) * (rho.max() + r)
+    atoms["z"] = np.maximum(top - tan * rho - r, r)
+    return atoms
+
+
+class FlankEngine(testing.SyntheticBackend):
+    """Angles 22 + known offsets per seed, each pile's flanks FLANK_DELTA gentler on its left half and
+    steeper on its right (the backend's run, then its final dump replaced by :func:`unequal_cone`), so
+    the per-view flank angles spread by about FLANK_DELTA: flank sd ~1 deg over the 180 views x 2
+    sides. Every run reports 10 s of CPU time."""
 
     OFFSETS = [0.0, 1.0, -1.0, 2.0, -2.0, 0.5, -0.5, 0.0]
 
-    def respond(self, case, spec, seed, job_dir):
-        a = 22.0 + self.OFFSETS[seed % len(self.OFFSETS)]
-        flanks = [
-            {"angle": a + d, "side": s, "view": 0.0}
-            for d, s in ((-1, "left"), (1, "right"), (-1, "left"), (1, "right"))
-        ]
-        return {"repose_angle": a, "cpu_time": 10.0, "sim_time": 3.0, "pile": {"flanks": flanks}}
+    def respond(self, point, seed, params):
+        return testing.Outcome("ok", 22.0 + self.OFFSETS[seed % len(self.OFFSETS)], wall_time=0.5, cpu_time=10.0)
+
+    def run(self, job_dir, deck, **kwargs):
+        er = super().run(job_dir, deck, **kwargs)
+        params = json.loads((Path(job_dir) / jobs.PARAMS_NAME).read_text())
+        seed = int(params["seed"])
+        atoms = unequal_cone(22.0 + self.OFFSETS[seed % len(self.OFFSETS)], max(100, int(params["bean_count"])), seed)
+        (Path(job_dir) / jobs.FINAL_DUMP).write_text(synthetic.dump_text(atoms, timestep=125000))
+        return er
 
 
-def test_noise_command_with_a_synthetic_engine(tmp_path, monkeypatch):
-    testing.install(monkeypatch, FlankEngine())
+def test_noise_command_with_a_synthetic_engine(tmp_path):
+    fake = FlankEngine()
     w = tmp_path / "W"
-    res = invoke("noise", SMOKE, "--seeds", 8, "--workdir", w, "--jobs", 1, "--set", "C=0.2")
+    res = invoke("noise", SMOKE, "--seeds", 8, "--workdir", w, "--jobs", 1, "--set", "C=0.2", backend=fake)
     assert res.exit_code == 0, res.output
+    assert fake.started == 8
     rep = json.loads((w / "noise" / "noise.json").read_text())
-    x = 22.0 + np.array(FlankEngine.OFFSETS)
+    runs = pd.read_csv(w / "noise" / "runs.csv")
+    assert list(runs["seed"]) == list(range(8)) and (runs["status"] == "ok").all()
+    # the measured angles: the responses as the estimator reads the unequal-flank piles
+    x = runs["repose_angle"].to_numpy(dtype=float)
+    assert x == pytest.approx(22.0 + np.array(FlankEngine.OFFSETS), abs=FLANK_EST)
     assert rep["n"] == 8 and rep["point"]["C"] == 0.2
+    assert rep["angles"] == pytest.approx(list(x))
     assert rep["sd"] == pytest.approx(np.std(x, ddof=1))
     assert rep["sd_ci"] == pytest.approx(list(nz.sd_ci(np.std(x, ddof=1), 8)))
-    se = math.sqrt(4 / 3) / 2  # flanks at -1, +1, -1, +1: sd sqrt(4/3), 4 flanks
-    assert rep["estimator"]["rms_flank_se"] == pytest.approx(se)
-    assert rep["cost"]["cpu_time_s"]["mean"] == 10.0
-    assert (w / "noise" / "noise.png").stat().st_size > 1000 and (w / "noise" / "runs.csv").is_file()
+    # per run: the sd of the 360 flank fits of result.json over their square root; then the rms over runs
+    se = []
+    for job_id in runs["job_id"]:
+        result = jobs.load_result(jobs.job_dir(w, job_id))
+        table = result["pile"]["flanks"]
+        flanks = np.array([v for v in table["left"] + table["right"] if v is not None], dtype=float)
+        assert len(flanks) > 300
+        se.append(np.std(flanks, ddof=1) / math.sqrt(len(flanks)))
+        # the unequal flanks are seen: the 0 deg view's left flank gentler than its right (by 2 delta
+        # on the cone, 1.09-2.39 deg read)
+        assert result["repose_angle_right"] - result["repose_angle_left"] > FLANK_DELTA
+    assert rep["estimator"]["runs_with_flanks"] == 8
+    assert rep["estimator"]["rms_flank_se"] == pytest.approx(math.sqrt(np.mean(np.square(se))))
+    # half the flanks at -delta, half at +delta: flank sd ~delta (0.9-1.02 read), se ~delta / sqrt(360)
+    assert rep["estimator"]["rms_flank_se"] == pytest.approx(FLANK_DELTA / math.sqrt(360), rel=0.15)
+    assert rep["cost"]["cpu_time_s"]["mean"] == 10.0 and rep["cost"]["wall_time_s"]["mean"] == 0.5
+    assert (w / "noise" / "noise.png").stat().st_size > 1000
     assert "per-run sd" in res.output and "95 % CI" in res.output and "cost per run" in res.output
     # the stages read it: W holds the same case, at another point
     shutil.copy(SMOKE, w / "case.toml")

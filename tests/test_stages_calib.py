@@ -28,6 +28,8 @@ RKB = ROOT / "cases" / "rkb.toml"
 SMOKE = ROOT / "cases" / "smoke.toml"
 CD = [Factor("C", "static_friction_pp", 0.1, 0.16), Factor("D", "rolling_friction_pp", 0.02, 0.04)]
 TARGET = 22.1
+LAB = [21.6, 22.5, 21.8, 22.6, 21.7, 22.4]  # cases/rkb.toml [lab] repose_angles
+EST = 0.2  # deg: the estimator reads SyntheticBackend's lattice cones 0.04-0.12 deg low
 
 
 def eq4(c, d):
@@ -49,8 +51,10 @@ def make_workdir(
     return w
 
 
-def invoke(*args):
-    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+def invoke(*args, backend=None):
+    """The CLI; with ``backend``, runs of --backend local go to it (cli.common.injected_backend)."""
+    obj = {"backend": backend} if backend is not None else None
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False, obj=obj)
 
 
 def one_error_line(result) -> str:
@@ -517,40 +521,63 @@ def test_unreachable_target_names_the_range_and_the_stationary_value(tmp_path):
     assert "nothing written" in line and not (w / "optimize").exists()
 
 
-def test_validate_reports_ci_tost_and_power_with_a_synthetic_engine(optimized, tmp_path, monkeypatch):
+def test_validate_reports_ci_tost_and_power_with_a_synthetic_engine(optimized, tmp_path):
     from rkbcal import testing
 
     w0, _ = optimized
     w = tmp_path / "W"
     shutil.copytree(w0, w)
     offsets = [0.0, 0.1, -0.1, 0.05, -0.05, 0.02, -0.02, 0.0]
-    testing.install(monkeypatch, testing.SyntheticEngine(lambda point, seed: 22.1 + offsets[seed % 8]))
-    res = invoke("validate", "--workdir", w, "--repeats", 8, "--no-render", "--jobs", 1)
+    fake = testing.SyntheticBackend(lambda point, seed: 22.1 + offsets[seed % 8])
+    res = invoke("validate", "--workdir", w, "--repeats", 8, "--no-render", "--jobs", 1, backend=fake)
     assert res.exit_code == 0, res.output
+    assert fake.started == 8
     s = pd.read_csv(w / "validate" / "summary.csv").iloc[0]
-    x = 22.1 + np.array(offsets)
+    runs = pd.read_csv(w / "validate" / "runs.csv")
+    assert list(runs["seed"]) == list(range(8)) and (runs["status"] == "ok").all()
+    # the angles are what the estimator measured on the backend's piles: the responses, read a little low
+    x = runs["repose_angle"].to_numpy(dtype=float)
+    assert x == pytest.approx(22.1 + np.array(offsets), abs=EST)
+    # the stage's statistics on those angles, recomputed with scipy
     half = stats.t.ppf(0.975, 7) * np.std(x, ddof=1) / math.sqrt(8)
+    assert s["n_valid"] == 8 and s["mean_repose_angle"] == pytest.approx(np.mean(x))
     assert s["mean_ci_low"] == pytest.approx(np.mean(x) - half) and s["mean_ci_high"] == pytest.approx(
         np.mean(x) + half
     )
-    assert s["tost_verdict"] == "equivalent within ±1 %" and s["tost_p"] < 0.05
+    assert s["relative_error"] == pytest.approx(abs(np.mean(x) - TARGET) / TARGET)
+    one = stats.ttest_1samp(x, TARGET)
+    assert s["onesample_t"] == pytest.approx(one.statistic) and s["onesample_p"] == pytest.approx(one.pvalue)
+    welch = stats.ttest_ind(x, LAB, equal_var=False)
+    assert s["welch_t"] == pytest.approx(welch.statistic) and s["welch_p"] == pytest.approx(welch.pvalue)
+    margin = 0.01 * TARGET
+    lower = stats.ttest_1samp(x, TARGET - margin, alternative="greater").pvalue
+    upper = stats.ttest_1samp(x, TARGET + margin, alternative="less").pvalue
+    assert s["tost_p_lower"] == pytest.approx(lower) and s["tost_p_upper"] == pytest.approx(upper)
+    assert s["tost_p"] == pytest.approx(max(lower, upper)) and s["tost_p"] < 0.05
+    wl = stats.ttest_ind(x, np.asarray(LAB) - margin, equal_var=False, alternative="greater").pvalue
+    wu = stats.ttest_ind(x, np.asarray(LAB) + margin, equal_var=False, alternative="less").pvalue
+    assert s["tost_welch_p"] == pytest.approx(max(wl, wu))
+    assert s["tost_verdict"] == "equivalent within ±1 %"
     assert math.isfinite(s["tost_welch_p"]) and math.isfinite(s["welch_power_margin"])
     assert "equivalence: equivalent within ±1 %" in res.output and "95 % CI" in res.output
     info = json.loads((w / "validate" / "validate.json").read_text())
     assert info["margin_percent"] == 1.0 and info["equivalence"]["points"]["recommended"]["tost_verdict"]
     # 3 noisy runs at a stated run.noise_sd of 1.2 deg: too few to decide, and how many it needs
     (w / "case.toml").write_text((w / "case.toml").read_text().replace("[run]\n", "[run]\nnoise_sd = 1.2\n", 1))
-    testing.install(monkeypatch, testing.SyntheticEngine(lambda point, seed: 22.1 + [1.0, -1.3, 0.4][seed % 3]))
+    fake = testing.SyntheticBackend(lambda point, seed: 22.1 + [1.0, -1.3, 0.4][seed % 3])
     w2 = tmp_path / "W2"
     shutil.copytree(w, w2)
     shutil.rmtree(w2 / "jobs")
-    res = invoke("validate", "--workdir", w2, "--repeats", 3, "--no-render", "--jobs", 1)
+    res = invoke("validate", "--workdir", w2, "--repeats", 3, "--no-render", "--jobs", 1, backend=fake)
     assert res.exit_code == 0, res.output
     assert (
         "not shown: too few runs to decide" in res.output and f"{val.tost_sample_size(1.2, 0.221)} runs" in res.output
     )
     # --target-se picks the repeats from run.noise_sd and says so; --margin widens the TOST
-    res = invoke("validate", "--workdir", w2, "--target-se", "0.6", "--margin", "5", "--no-render", "--jobs", 1)
+    res = invoke(
+        "validate", "--workdir", w2, "--target-se", "0.6", "--margin", "5", "--no-render", "--jobs", 1, backend=fake
+    )
     assert res.exit_code == 0, res.output
     assert "validate: repeats 4 per point = ceil((sd 1.2 / target SE 0.6)^2), floor 2" in res.output
     assert "case run.noise_sd" in res.output and "TOST ±5 %" in res.output
+    assert fake.started == 4  # the first 3 seeds' jobs were reused

@@ -2,9 +2,11 @@
 
 * Paper data through ``--results``: Table 3 (corrected, B in Pa: tests/data/stages/),
   Table 5 and Table 6 reproduce the paper's significance, CCD region and Eq. 4.
-* A synthetic engine (``fake_engine``): ``jobs.run_job`` replaced by a function that
-  writes real job directories with a known response, so the simulated branches,
-  resume, failed runs and the CSV consistency are tested in seconds.
+* A synthetic engine (``fake_engine``): a ``testing.SyntheticBackend`` injected through the
+  runner (``Runner(w, backend=...)``) or the CLI (``main(obj={"backend": ...})``); it writes a
+  LIGGGHTS log and a lattice-cone dump at a known response, which ``jobs.analyse`` measures with
+  the real estimator, so the simulated branches, resume, failed runs and the CSV consistency
+  are tested in about a second per run.
 * ``@pytest.mark.liggghts``: the real smoke chain on cases/smoke.toml.
 """
 
@@ -26,7 +28,7 @@ from rkbcal import testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
-from rkbcal.run import engine, jobs
+from rkbcal.run import jobs
 from rkbcal.run.runner import Runner
 from rkbcal.stages.ascent import ascent
 from rkbcal.stages.ccd import ccd
@@ -47,8 +49,9 @@ EQ4 = {"Intercept": 21.88, "C": 1.36, "D": 0.5015, "C:D": -0.1125, "C^2": 0.1396
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def cli(*args, env=None):
-    return CliRunner().invoke(main, [str(a) for a in args], env=env)
+def cli(*args, env=None, backend=None):
+    """The CLI; with ``backend``, runs of --backend local go to it (cli.common.injected_backend)."""
+    return CliRunner().invoke(main, [str(a) for a in args], env=env, obj={"backend": backend} if backend else None)
 
 
 def assert_bad_input(res, *words):
@@ -71,11 +74,23 @@ def synthetic_angle(point: dict, seed: int) -> float:
 
 
 @pytest.fixture
-def fake_engine(monkeypatch):
-    real_run_job = jobs.run_job
-    fake = testing.install(monkeypatch, testing.SyntheticEngine(synthetic_angle))
-    fake.real_run_job = real_run_job
-    return fake
+def fake_engine():
+    return testing.SyntheticBackend(synthetic_angle)
+
+
+def fake_runner(fake, w: Path, **kw) -> Runner:
+    """A runner whose runs go to the synthetic backend (a stage without runner= would start LIGGGHTS)."""
+    return Runner(w, backend=fake, **kw)
+
+
+class NoEngine(testing.SyntheticBackend):
+    """A backend that has no engine: looking it up is bad input, and a run is a test failure."""
+
+    def find_engine(self, binary=None):
+        raise InputError("LIGGGHTS engine not found (test)")
+
+    def run(self, *args, **kwargs):
+        raise AssertionError("a run was started")
 
 
 def assert_runs_consistent(w: Path, stage: str):
@@ -244,7 +259,7 @@ def test_ccd_design_equals_table6(fake_engine, tmp_path):
         "symbol,name,low,high,centre,half_range\nC,static_friction_pp,0.1,0.16,0.13,0.03\n"
         "D,rolling_friction_pp,0.02,0.04,0.03,0.01\n"
     )
-    out = ccd(tmp_path, case=RKB, repeats=1)
+    out = ccd(tmp_path, case=RKB, repeats=1, runner=fake_runner(fake_engine, tmp_path))
     t6 = pd.read_csv(TABLE6)
     design = pd.read_csv(tmp_path / "ccd" / "design.csv")
     assert len(design) == 13
@@ -264,17 +279,21 @@ def test_ccd_design_equals_table6(fake_engine, tmp_path):
 # --------------------------------------------------------------------------- simulated chain (synthetic engine)
 
 
-@pytest.fixture
-def fake_chain(fake_engine, tmp_path):
-    w = tmp_path / "w"
-    s = screen(w, SMOKE, runner=Runner(w, jobs=2), repeats=2)
-    a = ascent(w, steps=5, repeats=1)
-    c = ccd(w, center_points=3, repeats=1)
-    return w, s, a, c
+@pytest.fixture(scope="module")
+def fake_chain(tmp_path_factory):
+    """screen -> ascent -> ccd on the synthetic backend, once for the tests that only read it (42 runs);
+    its backend is the last item (``started`` counts the runs it made)."""
+    fake = testing.SyntheticBackend(synthetic_angle)
+    w = tmp_path_factory.mktemp("chain") / "w"
+    runner = fake_runner(fake, w, jobs=2)
+    s = screen(w, SMOKE, runner=runner, repeats=2)
+    a = ascent(w, steps=5, repeats=1, runner=runner)
+    c = ccd(w, center_points=3, repeats=1, runner=runner)
+    return w, s, a, c, fake
 
 
-def test_fake_chain_end_to_end(fake_chain, fake_engine):
-    w, s, a, c = fake_chain
+def test_fake_chain_end_to_end(fake_chain):
+    w, s, a, c, fake = fake_chain
     assert s.significant[:2] == ["C", "D"] and s.n_runs == 26
     runs = assert_runs_consistent(w, "screen")
     assert list(runs.groupby("point")["seed"].apply(list).iloc[0]) == [0, 1]  # each repeat its own seed
@@ -297,7 +316,7 @@ def test_fake_chain_end_to_end(fake_chain, fake_engine):
 
 
 def test_ascent_direction_follows_coefficients(fake_chain):
-    w, s, a, _ = fake_chain
+    w, s, a, _, _ = fake_chain
     eff = pd.read_csv(w / "screen" / "effects.csv").set_index("symbol")
     path = pd.read_csv(w / "ascent" / "path.csv")
     sym = a.symbols
@@ -315,8 +334,9 @@ def test_ascent_direction_follows_coefficients(fake_chain):
 
 def test_ascent_forced_factors_and_up_direction(fake_engine, tmp_path):
     w = tmp_path / "w"
-    screen(w, SMOKE, repeats=1)
-    a = ascent(w, factors="C", direction="up", steps=3, repeats=1)
+    runner = fake_runner(fake_engine, w)
+    screen(w, SMOKE, repeats=1, runner=runner)
+    a = ascent(w, factors="C", direction="up", steps=3, repeats=1, runner=runner)
     assert a.symbols == ["C"] and a.sign == 1
     assert list(pd.read_csv(w / "ascent" / "path.csv")["C"]) == pytest.approx([0.4, 0.55, 0.7])
     # best is the first step (angles rise away from 22.1): bracket with what exists, and say so
@@ -326,73 +346,69 @@ def test_ascent_forced_factors_and_up_direction(fake_engine, tmp_path):
 
 def test_ascent_stops_at_physical_range(fake_engine, tmp_path):
     w = tmp_path / "w"
-    screen(w, SMOKE, repeats=1)
-    a = ascent(w, factors="C,D", steps=8, step=0.5, repeats=1)  # C: 0.4, 0.25, 0.1, -0.05 ...
+    runner = fake_runner(fake_engine, w)
+    screen(w, SMOKE, repeats=1, runner=runner)
+    a = ascent(w, factors="C,D", steps=8, step=0.5, repeats=1, runner=runner)  # C: 0.4, 0.25, 0.1, -0.05 ...
     assert len(a.path) == 3 and any("physical" in n for n in a.notes)
     assert (a.path["C"] > 0).all()
 
 
-def test_resume_does_not_start_the_engine(fake_chain, fake_engine, monkeypatch):
-    w, s, a, c = fake_chain
+def test_resume_does_not_start_the_engine(fake_chain):
+    w, s, a, c, fake = fake_chain
     before = {p: p.stat().st_mtime_ns for p in (w / "jobs").glob("*/result.json")}
-    started = fake_engine.started
-
-    def no_engine(binary=None):
-        raise InputError("LIGGGHTS engine not found (test)")
-
-    monkeypatch.setattr(engine, "find_liggghts", no_engine)
-    s2 = screen(w, SMOKE, repeats=2)
-    a2 = ascent(w, steps=5, repeats=1)
-    c2 = ccd(w, center_points=3, repeats=1)
-    assert fake_engine.started == started
+    started = fake.started
+    made = set().union(*(pd.read_csv(w / st / "runs.csv")["job_id"] for st in ("screen", "ascent", "ccd")))
+    assert started == len(made)  # one run per job: the ascent's first point reused the PB centre's
+    none = NoEngine(synthetic_angle)
+    runner = fake_runner(none, w)
+    s2 = screen(w, SMOKE, repeats=2, runner=runner)
+    a2 = ascent(w, steps=5, repeats=1, runner=runner)
+    c2 = ccd(w, center_points=3, repeats=1, runner=runner)
+    assert fake.started == started and none.started == 0
     assert {p: p.stat().st_mtime_ns for p in (w / "jobs").glob("*/result.json")} == before
     assert s2.significant == s.significant and a2.best_point == a.best_point
     assert c2.model.coefficients == pytest.approx(c.model.coefficients)
 
 
 def test_resume_with_real_run_job_needs_no_engine(fake_engine, tmp_path, monkeypatch):
-    """The real jobs.run_job on a W whose jobs all have results: no engine lookup at all."""
+    """The library's own local backend (no runner=) on a W whose jobs all have results: no engine
+    lookup at all ($RKBCAL_LIGGGHTS names no file, so a lookup would be an InputError)."""
     w = tmp_path / "w"
-    screen(w, SMOKE, repeats=1)
-    monkeypatch.setattr(jobs, "run_job", fake_engine.real_run_job)
+    screen(w, SMOKE, repeats=1, runner=fake_runner(fake_engine, w))
     monkeypatch.setenv("RKBCAL_LIGGGHTS", str(tmp_path / "no-such-liggghts"))
-
-    def no_engine(binary=None):
-        raise InputError("LIGGGHTS engine not found (test)")
-
-    monkeypatch.setattr(engine, "find_liggghts", no_engine)
     out = screen(w, SMOKE, repeats=1)
-    assert out.n_valid == 13
+    assert out.n_valid == 13 and fake_engine.started == 13
 
 
 def test_failed_runs_are_skipped_and_listed(fake_engine, tmp_path):
     fake_engine.fail = lambda point, seed: seed == 1 and point["static_friction_pp"] > 0.6
     # the library's default is the CLI's: one retry with seed + 1000, and here every retry passes
-    retried = screen(tmp_path / "default", SMOKE, repeats=2)
+    retried = screen(tmp_path / "default", SMOKE, repeats=2, runner=fake_runner(fake_engine, tmp_path / "default"))
     assert retried.n_valid == 26 and not retried.failed
     assert sorted(pd.read_csv(tmp_path / "default" / "screen" / "runs.csv")["seed"])[-6:] == [1001] * 6
-    out = screen(tmp_path, SMOKE, runner=Runner(tmp_path, retries=0), repeats=2)
+    out = screen(tmp_path, SMOKE, runner=fake_runner(fake_engine, tmp_path, retries=0), repeats=2)
     assert out.n_runs == 26 and out.n_valid == 20 and len(out.failed) == 6
     assert all(f["status"] == "failed" for f in out.failed)
+    assert all("synthetic failure (rkbcal.testing)" in f["message"] for f in out.failed)
     runs = pd.read_csv(tmp_path / "screen" / "runs.csv")
     assert (runs["status"] == "failed").sum() == 6
-    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 2, "--quiet", "--retries", "0")
+    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 2, "--quiet", "--retries", "0", backend=fake_engine)
     assert res.exit_code == 0 and res.output.count("failed: point") == 6
     # the CLI's default retries each failed run once with seed + 1000: here they all pass
-    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 2, "--quiet")
+    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 2, "--quiet", backend=fake_engine)
     assert res.exit_code == 0 and res.output.count("failed: point") == 0
     assert "(26 valid, 0 failed)" in res.output
 
 
 def test_all_failed_runs_exit_2(fake_engine, tmp_path):
     fake_engine.fail = lambda point, seed: True
-    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 1, "--quiet")
+    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 1, "--quiet", backend=fake_engine)
     assert_bad_input(res, "all 13 runs failed")
     assert (tmp_path / "screen" / "runs.csv").is_file()  # the record of what failed is kept
 
 
 def test_cli_progress_lines(fake_engine, tmp_path):
-    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 1, "--jobs", 2)
+    res = cli("screen", SMOKE, "--workdir", tmp_path, "--repeats", 1, "--jobs", 2, backend=fake_engine)
     assert res.exit_code == 0, res.output
     lines = [x for x in res.stderr.splitlines() if x.startswith("[")]
     assert len(lines) == 13 and lines[-1].startswith("[13/13] ok ")
