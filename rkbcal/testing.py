@@ -27,6 +27,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from .run import backends, engine, jobs
 from .util import atomic_write_json
 
@@ -121,8 +123,10 @@ class Outcome:
 class SyntheticBackend(backends.Backend):
     """A backend whose runs write a LIGGGHTS log and final dump of a pile at ``response(point, seed)``
     degrees (see the module docstring). ``fail(point, seed)`` True makes that run fail as LIGGGHTS
-    does (an ERROR line, exit code 1). ``started`` counts the runs it made; ``pile_beans`` the beans in
-    the pile (default the case's bean count, at least 100, below which a pile is too small to read)."""
+    does (an ERROR line, exit code 1). ``started`` counts the runs it made. ``pile_beans``: the size of the
+    lattice pile in beans of 7 spheres (default the case's bean count, between 100, below which a pile is
+    too small to read, and 200, above which it only costs more to read); its spheres carry the case's
+    bean count of ``mol`` ids, so every run inserts and keeps exactly the beans the case asks for."""
 
     name = "synthetic"
     wall_time = 0.01
@@ -203,8 +207,9 @@ def write_run(
     """Write the log.liggghts and post/final.dump of a run that turned out as ``out``."""
     from .run import jobs
 
-    beans = max(100, int(pile_beans or bean_count))
-    inserted = beans if out.status != "short_insertion" else max(1, bean_count // 2)
+    beans = max(1, int(bean_count))  # the run's beans: the log's count and the dump's mol ids
+    size = max(100, -(-beans // 7), int(pile_beans or min(beans, 200)))  # the lattice, in beans of 7 spheres
+    inserted = beans if out.status != "short_insertion" else max(1, beans // 2)
     lines = [
         f"LIGGGHTS (Version {version}, synthetic engine rkbcal.testing)",
         "Step Atoms KinEng ts[1] ",
@@ -225,7 +230,7 @@ def write_run(
             f"RKBCAL ke_total {2e-3 if out.status == 'not_settled' else 5e-7}",
             "RKBCAL ke_translational 4e-7",
             "RKBCAL cylinder_gap 0.01",
-            f"RKBCAL final_spheres {7 * beans}",
+            f"RKBCAL final_spheres {7 * size}",
         ]
     (job_dir / engine.LOG_NAME).write_text("\n".join(lines) + "\n")
     (job_dir / engine.STDOUT_NAME).write_text("")
@@ -233,7 +238,9 @@ def write_run(
         return
     from . import synthetic
 
-    atoms = synthetic.lattice_cone(float(out.repose_angle or 30.0), beans, seed)
+    atoms = synthetic.lattice_cone(float(out.repose_angle or 30.0), size, seed)
+    if size != beans:  # the case's beans over the lattice's spheres (each bean at least one sphere)
+        atoms["mol"] = np.random.default_rng([int(seed), 43]).permutation(np.arange(len(atoms)) % beans) + 1
     if out.status == "lost_beans":
         atoms = atoms[atoms["mol"] > beans // 4]  # a quarter of the beans gone
     text = synthetic.dump_text(atoms, timestep=125000)

@@ -137,3 +137,14 @@ def test_the_cli_takes_a_backend_from_its_context_object(tmp_path):
     assert res.exit_code == 0, res.output
     rec = json.loads(res.stdout)
     assert rec["status"] == "ok" and 33.0 - EST < rec["repose_angle"] < 33.0 and fake.started == 1
+
+
+def test_a_large_case_keeps_its_bean_count_on_a_smaller_pile(tmp_path):
+    # 500 beans would cost 2.5x the estimator time of the 200-bean lattice that stands in for them
+    rkb = load_case(ROOT / "cases" / "rkb.toml")
+    fake = testing.SyntheticBackend(lambda point, seed: 26.0)
+    [r] = Runner(tmp_path, backend=fake, jobs=1).run([Task(rkb, rkb.defaults(), 0)], stage="test")
+    assert r["status"] == "ok" and r["bean_count"] == r["beans_inserted"] == 500 and r["beans_lost"] == 0
+    assert 26.0 - EST < r["repose_angle"] < 26.0
+    atoms = pile.read_dump(jobs.job_dir(tmp_path, r["job_id"]) / "post" / "final.dump").atoms
+    assert len(atoms) == 7 * 200
