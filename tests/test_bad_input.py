@@ -38,7 +38,7 @@ from rkbcal import limits, pile
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
-from rkbcal.run import deck, engine, jobs, lock
+from rkbcal.run import backends, deck, jobs, lock
 from rkbcal.run.workdir import RUN_COLUMNS, read_results, result_columns
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -75,18 +75,36 @@ def no_tmp(*folders):
     return [p for f in folders if Path(f).exists() for p in Path(f).rglob("*.tmp")]
 
 
-@pytest.fixture
-def no_engine(monkeypatch):
-    """jobs.run_job that fails the test if anything is simulated."""
-    calls = []
+class Untouchable(backends.Backend):
+    """A backend that fails the test if anything is simulated (or an engine is looked up for a run).
+    Falsy while untouched: ``assert not no_engine``."""
 
-    def run_job(*a, **k):
-        calls.append(a)
+    name = "untouchable"
+
+    def __init__(self):
+        self.calls: list[str] = []
+
+    def find_engine(self, binary=None):
+        self.calls.append("find_engine")
+        raise AssertionError("an engine was looked up for a simulation")
+
+    def run(self, job_dir, deck, **kw):
+        self.calls.append(str(job_dir))
         raise AssertionError("a simulation was started")
 
-    monkeypatch.setattr(jobs, "run_job", run_job)
-    monkeypatch.setattr(engine, "find_liggghts", lambda binary=None: "/bin/true")
-    return calls
+    def __len__(self):
+        return len(self.calls)
+
+    def cli(self, *args):
+        """The CLI with this backend in place of the local one."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            return CliRunner().invoke(main, [str(a) for a in args], obj={"backend": self})
+
+
+@pytest.fixture
+def no_engine():
+    return Untouchable()
 
 
 def results_file(tmp_path, name, fn, base=TABLE3):
@@ -106,7 +124,7 @@ def test_workdir_that_cannot_be_one(tmp_path, no_engine, where):
     (tmp_path / "afile").write_text("x")
     w = {"file": tmp_path / "afile", "under-file": tmp_path / "afile" / "w"}.get(where, where)
     for args in (["screen", RKB, "--workdir", w, "--results", TABLE3], ["run", SMOKE, "--workdir", w]):
-        line = assert_one_line(cli(*args), "workdir" if where != "file" or args[0] == "run" else "--workdir")
+        line = assert_one_line(no_engine.cli(*args), "workdir" if where != "file" or args[0] == "run" else "--workdir")
         assert "allowed:" in line or "is a file" in line
     assert not no_engine
     assert (tmp_path / "afile").read_text() == "x"
@@ -124,9 +142,9 @@ def test_workdir_entries_of_the_wrong_kind(tmp_path, no_engine, entry, make, wor
     w = tmp_path / "w"
     w.mkdir()
     (w / entry).mkdir() if make == "dir" else (w / entry).write_text("x")
-    assert_one_line(cli("screen", SMOKE, "--workdir", w, "--quiet"), *words)  # would simulate
-    assert_one_line(cli("ccd", "--case", RKB, "--workdir", w, "--results", TABLE6), *words)
-    assert_one_line(cli("run", SMOKE, "--workdir", w), *words)
+    assert_one_line(no_engine.cli("screen", SMOKE, "--workdir", w, "--quiet"), *words)  # would simulate
+    assert_one_line(no_engine.cli("ccd", "--case", RKB, "--workdir", w, "--results", TABLE6), *words)
+    assert_one_line(no_engine.cli("run", SMOKE, "--workdir", w), *words)
     assert not no_engine
     with pytest.raises(InputError, match=words[1]):
         lock.check_workdir(w)
@@ -312,16 +330,19 @@ def test_seed_bound_in_one_place():
 
 
 def test_seed_options_are_bounded(tmp_path, no_engine):
-    assert_one_line(cli("run", SMOKE, "--workdir", tmp_path / "w", "--seed", 10**11), "--seed", "0<=x<=100000")
-    assert_one_line(cli("calibrate", SMOKE, "--workdir", tmp_path / "w", "--seed", 2**40), "--seed", "100000")
+    assert_one_line(
+        no_engine.cli("run", SMOKE, "--workdir", tmp_path / "w", "--seed", 10**11), "--seed", "0<=x<=100000"
+    )
+    assert_one_line(no_engine.cli("calibrate", SMOKE, "--workdir", tmp_path / "w", "--seed", 2**40), "--seed", "100000")
     assert not no_engine and not (tmp_path / "w").exists()
 
 
 def test_calibrate_library_checks_the_seed(tmp_path, no_engine):
+    from rkbcal.run.runner import Runner
     from rkbcal.stages.calibrate import calibrate
 
     with pytest.raises(InputError, match="--seed"):
-        calibrate(tmp_path / "w", SMOKE, seed=2**40)
+        calibrate(tmp_path / "w", SMOKE, runner=Runner(tmp_path / "w", backend=no_engine), seed=2**40)
     assert not no_engine
 
 
@@ -375,15 +396,17 @@ def test_optimize_library_checks_its_sizes(ccd_workdir):
 
 
 def test_repeats_and_retries_are_bounded(tmp_path, no_engine):
-    assert_one_line(cli("screen", SMOKE, "--workdir", tmp_path / "w", "--repeats", 10**9), "--repeats", "1000")
-    assert_one_line(cli("screen", SMOKE, "--workdir", tmp_path / "w", "--retries", 10**6), "--retries")
+    assert_one_line(
+        no_engine.cli("screen", SMOKE, "--workdir", tmp_path / "w", "--repeats", 10**9), "--repeats", "1000"
+    )
+    assert_one_line(no_engine.cli("screen", SMOKE, "--workdir", tmp_path / "w", "--retries", 10**6), "--retries")
     from rkbcal.run.runner import Runner
     from rkbcal.stats.designs import as_factors, plackett_burman
 
     case = load_case(SMOKE)
     design = plackett_burman(as_factors(case.factors))
     with pytest.raises(InputError, match="--repeats"):
-        Runner(tmp_path / "w2").run_points(case, design, repeats=10**9, stage="test")
+        Runner(tmp_path / "w2", backend=no_engine).run_points(case, design, repeats=10**9, stage="test")
     assert not no_engine
 
 
@@ -393,28 +416,37 @@ def test_repeats_and_retries_are_bounded(tmp_path, no_engine):
 def test_full_run_refuses_unknown_factors_before_simulating(tmp_path, no_engine):
     w = tmp_path / "w"
     assert_one_line(
-        cli("full-run", SMOKE, "--workdir", w, "--factors", "Z", "--quiet"),
+        no_engine.cli("full-run", SMOKE, "--workdir", w, "--factors", "Z", "--quiet"),
         "--factors",
         "'Z'",
         "allowed: A (poisson_bean)",
     )
-    assert_one_line(cli("full-run", SMOKE, "--workdir", w, "--factors", "C", "--quiet"), "--factors", "2 or more")
+    assert_one_line(
+        no_engine.cli("full-run", SMOKE, "--workdir", w, "--factors", "C", "--quiet"), "--factors", "2 or more"
+    )
     assert not no_engine and not w.exists()  # refused before the lock: no W at all
     from rkbcal.pipeline import full_run
+    from rkbcal.run.runner import Runner
 
     with pytest.raises(InputError, match="--factors"):
-        full_run(tmp_path / "w2", SMOKE, stage_options={"factors": "C,Z"})
+        full_run(
+            tmp_path / "w2", SMOKE, runner=Runner(tmp_path / "w2", backend=no_engine), stage_options={"factors": "C,Z"}
+        )
     assert not no_engine and not (tmp_path / "w2").exists()
 
 
 def test_stage_factor_lists_name_the_option(tmp_path, no_engine):
     assert_one_line(
-        cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", TABLE6, "--factors", "C,Q"),
+        no_engine.cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", TABLE6, "--factors", "C,Q"),
         "--factors",
         "'Q'",
     )
-    assert_one_line(cli("ascent", "--case", SMOKE, "--workdir", tmp_path / "w", "--factors", "Z"), "--factors")
-    assert_one_line(cli("study", SMOKE, "--workdir", tmp_path / "w", "--speeds", "0.01,fast"), "--speeds", "'fast'")
+    assert_one_line(
+        no_engine.cli("ascent", "--case", SMOKE, "--workdir", tmp_path / "w", "--factors", "Z"), "--factors"
+    )
+    assert_one_line(
+        no_engine.cli("study", SMOKE, "--workdir", tmp_path / "w", "--speeds", "0.01,fast"), "--speeds", "'fast'"
+    )
     assert not (tmp_path / "w").exists() and not no_engine
 
 
@@ -479,15 +511,15 @@ def test_bad_case_creates_no_workdir(tmp_path, no_engine, command):
     bad = tmp_path / "bad.toml"
     bad.write_text(SMOKE.read_text().replace("bean_count = 100", "bean_count = -1"))
     w = tmp_path / "w"
-    assert_one_line(cli(command, bad, "--workdir", w), "process.bean_count")
+    assert_one_line(no_engine.cli(command, bad, "--workdir", w), "process.bean_count")
     assert not w.exists()  # no W/.rkbcal.lock, no W/<stage>/stage.log
     assert not no_engine
 
 
 def test_bad_override_creates_no_workdir(tmp_path, no_engine):
     w = tmp_path / "w"
-    assert_one_line(cli("run", SMOKE, "--workdir", w, "--set", "A=2"), "poisson_bean", "(0, 0.5)")
-    assert_one_line(cli("run", SMOKE, "--workdir", w, "--set", "nosuch.field=1"), "--set", "allowed:")
+    assert_one_line(no_engine.cli("run", SMOKE, "--workdir", w, "--set", "A=2"), "poisson_bean", "(0, 0.5)")
+    assert_one_line(no_engine.cli("run", SMOKE, "--workdir", w, "--set", "nosuch.field=1"), "--set", "allowed:")
     assert not w.exists() and not no_engine
 
 
@@ -750,7 +782,7 @@ def test_options_have_upper_bounds(tmp_path, no_engine):
         (["study", SMOKE, "--workdir", w, "--tolerance", "91"], ("--tolerance", "90")),
         (["study", SMOKE, "--workdir", w, "--fixed-moment", "1e308"], ("--fixed-moment",)),
     ]:
-        assert_one_line(cli(*args), *words)
+        assert_one_line(no_engine.cli(*args), *words)
     assert not no_engine and not w.exists()
     # and the library functions behind them
     from rkbcal.lab import analyse_lab
@@ -775,11 +807,13 @@ def test_options_have_upper_bounds(tmp_path, no_engine):
 def test_a_factor_twice_in_factors(tmp_path, no_engine):
     w = tmp_path / "w"
     assert_one_line(
-        cli("ascent", "--workdir", w, "--case", RKB, "--results", PAPER / "table5.csv", "--factors", "C,C"),
+        no_engine.cli("ascent", "--workdir", w, "--case", RKB, "--results", PAPER / "table5.csv", "--factors", "C,C"),
         "--factors",
         "factor C is given twice",
     )
-    assert_one_line(cli("calibrate", SMOKE, "--workdir", w, "--factors", "C,static_friction_pp"), "--factors", "twice")
+    assert_one_line(
+        no_engine.cli("calibrate", SMOKE, "--workdir", w, "--factors", "C,static_friction_pp"), "--factors", "twice"
+    )
     assert not no_engine
 
 
@@ -809,7 +843,7 @@ def test_a_name_too_long_for_the_system(tmp_path, no_engine):
         ["screen", RKB, "--workdir", long_dir, "--results", TABLE3],
         ["report", "--workdir", long_dir],
     ):
-        line = assert_one_line(cli(*args), "File name too long", "allowed: a shorter path")
+        line = assert_one_line(no_engine.cli(*args), "File name too long", "allowed: a shorter path")
         assert "characters)" in line and len(line) < 400  # the path shortened in the message
     assert not no_engine
 

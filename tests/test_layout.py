@@ -1,5 +1,6 @@
 """The layering stays as issue 15 left it: no module-level mutable state, no frame or signature
-introspection, no upward imports (a lower layer never imports a higher one)."""
+introspection, no upward imports (a lower layer never imports a higher one); tests inject the stand-in
+engine as a backend instead of patching a function."""
 
 from __future__ import annotations
 
@@ -104,3 +105,19 @@ def test_no_upward_imports():
                     if _layer(t) > _layer(me):
                         bad.append(f"{me} imports {t}")
     assert bad == [], bad
+
+
+def test_tests_inject_the_engine_instead_of_patching_it():
+    # the stand-in engine is a Backend given to the runner; a test that replaced jobs.run_job (or
+    # engine.find_liggghts) would skip analyse and the status logic and test less than it says
+    found = []
+    for path in sorted(Path(__file__).resolve().parent.glob("test_*.py")):
+        if path.name == Path(__file__).name:
+            continue  # this check names them
+        tree = ast.parse(path.read_text())
+        for n in ast.walk(tree):
+            if isinstance(n, ast.Attribute) and n.attr in ("SyntheticEngine", "install", "installed"):
+                found.append(f"{path.name}:{n.lineno} {n.attr}")
+            if isinstance(n, ast.Constant) and n.value in ("run_job", "find_liggghts"):
+                found.append(f"{path.name}:{n.lineno} patches {n.value}")
+    assert found == []
