@@ -9,9 +9,11 @@ total distinct simulations, engine wall time, CPU-hours and the chain's wall tim
 
 ``paper`` estimates ``make full-run CASE=cases/rkb.toml`` (preset paper: 3 repeats, 8 ascent steps, 5 CCD
 centre points, 3 validation runs). The distinct simulations are counted by running the real pipeline
-code on cases/rkb.toml with a synthetic engine (a first-order response with the paper's Table 4
-coefficients, so the screening picks C and D and the shared runs -- the ascent's start is the screening
-centre, the CCD centre is the ascent's best step -- are counted once), and multiplied by a measured
+code on cases/rkb.toml with a synthetic backend (``rkbcal.testing.SyntheticBackend`` in the runner: each
+run writes a log and a final dump of a cone that the real job code and estimator measure, about a second
+per run; a first-order response with the paper's Table 4 coefficients, so the screening picks C and D and
+the shared runs -- the ascent's start is the screening centre, the CCD centre is the ascent's best step --
+are counted once), and multiplied by a measured
 single-run wall time (bench/bench_chain.py's rule: ``--single-run S``, or the median of finished rkb runs
 under ``--from DIR``, default work-bench/, or ``--measure`` one now).
 """
@@ -37,6 +39,7 @@ import bench_chain
 from rkbcal import pipeline, report, testing
 from rkbcal.case import load_case
 from rkbcal.run import engine
+from rkbcal.run.runner import Runner
 
 SMOKE = ROOT / "cases" / "smoke.toml"
 RKB = ROOT / "cases" / "rkb.toml"
@@ -99,32 +102,33 @@ def smoke(jobs_n: int, keep: str | None) -> None:
     print(f"\nwork directory: {w}")
 
 
-class _PaperLikeEngine(testing.SyntheticEngine):
-    """jobs.run_job stand-in: the paper's first-order screening model (Table 4, coded), no LIGGGHTS."""
+class _PaperLikeBackend(testing.SyntheticBackend):
+    """A backend without LIGGGHTS: the paper's first-order screening model (Table 4, coded)."""
 
     COEF = {"C": 8.76, "D": 4.29}  # Table 4's significant ones; the rest is noise of the size of Table 4's MSE
     wall_time = 0.0
 
     def __init__(self, case):
-        super().__init__()
+        super().__init__()  # a pile of the case's 500 beans (fewer: every run a short insertion)
         self.factors = {f.name: f for f in case.factors}
 
-    def respond(self, case, spec, seed, job_dir):
+    def respond(self, point, seed, params):
         coded = {
-            self.factors[n].symbol: (v - self.factors[n].centre) / self.factors[n].half_range
-            for n, v in spec.params["point"].items()
+            self.factors[n].symbol: (v - self.factors[n].centre) / self.factors[n].half_range for n, v in point.items()
         }
         y = 29.74 + 1.5 * math.sin(1.7 * seed + 3.0 * sum(coded.values()))
         y += sum(c * coded[s] for s, c in self.COEF.items())
-        return {"repose_angle": y, "mpi_ranks": 1}
+        return y
 
 
-def paper_counts() -> tuple[list[dict], int, dict]:
-    """Distinct simulations per stage of the paper preset on cases/rkb.toml (synthetic engine)."""
+def paper_counts(jobs_n: int = 2) -> tuple[list[dict], int, dict]:
+    """Distinct simulations per stage of the paper preset on cases/rkb.toml (synthetic backend, ``jobs_n``
+    runs at once: the estimator's second per run)."""
     case = load_case(RKB)
-    with testing.installed(_PaperLikeEngine(case)), tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp:
+        runner = Runner(tmp, backend=_PaperLikeBackend(case), jobs=jobs_n)
         out = pipeline.full_run(
-            tmp, RKB, preset="paper", stage_options={"optimize_seeds": 1, "optimize_iterations": 100}
+            tmp, RKB, runner=runner, preset="paper", stage_options={"optimize_seeds": 1, "optimize_iterations": 100}
         )
         rows = [
             {"stage": s.stage, "simulations": s.simulations, "new": s.new_jobs}
@@ -136,7 +140,7 @@ def paper_counts() -> tuple[list[dict], int, dict]:
 
 def paper(single: float | None, source: str | None, measure: bool, jobs_n: int) -> None:
     case = load_case(RKB)
-    rows, total, decisions = paper_counts()
+    rows, total, decisions = paper_counts(jobs_n)
     t1, how = bench_chain._measured_single_run(case, Path(source) if source else ROOT / "work-bench", measure, single)
     print(f"\n### make full-run CASE=cases/rkb.toml ({case.process.bean_count} beans, preset paper), estimated\n")
     print(

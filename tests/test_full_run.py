@@ -1,8 +1,10 @@
 """`rkbcal full-run` (rkbcal.pipeline): the chain lab -> screen -> ascent -> ccd -> optimize -> validate.
 
-* A synthetic engine (``FakeEngine``, also used by tests/test_report.py): ``jobs.run_job`` replaced by a
-  function writing real job directories with a known response, so the chain, its rules, resume and the
-  record are tested in seconds.
+* A synthetic backend (``FakeEngine``, a :class:`rkbcal.testing.SyntheticBackend`, also used by
+  tests/test_report.py) injected through the runner (``Runner(w, backend=fake)``) or the CLI
+  (``main(obj={"backend": fake})``): each run writes a LIGGGHTS log and a final dump of a cone at a known
+  response, which the real job code and estimator measure, so the chain, its rules, resume and the record
+  are tested without LIGGGHTS (about a second per run: the estimator).
 * ``@pytest.mark.liggghts``: the smoke full run on the real engine, then its report.
 """
 
@@ -53,31 +55,33 @@ def c_only_response(point: dict, seed: int) -> float:
     return 12.0 + 30.0 * c + 20.0 * point["rolling_friction_pp"] + noise
 
 
-class FakeEngine(testing.SyntheticEngine):
-    """A synthetic response, with the wall time and ranks the report's cost table reads."""
+# the engine version the fake's logs print; engine.version_of keeps "LIGGGHTS (Version X, ...)"'s X up to the
+# first ")" or ",", so the old fake's "3.8.0 (fake)" cannot come back from a log
+FAKE_VERSION = "3.8.0-fake"
 
-    def __init__(self, response=linear_response, ranks: int = 1, wall: float = 36.0):
+
+class FakeEngine(testing.SyntheticBackend):
+    """A synthetic response, with the wall time and version the report's cost table reads (the MPI ranks
+    are the runner's, ``Runner(w, backend=fake, ranks=k)``, as for LIGGGHTS)."""
+
+    version = FAKE_VERSION
+
+    def __init__(self, response=linear_response, wall: float = 36.0):
         super().__init__(response)
-        self.ranks, self.wall_time = ranks, wall
-
-    def respond(self, case, spec, seed, job_dir):
-        return {
-            **super().respond(case, spec, seed, job_dir),
-            "mpi_ranks": self.ranks,
-            "liggghts_version": "3.8.0 (fake)",
-        }
+        self.wall_time = wall
 
 
-def install_fake(monkeypatch, **kw) -> FakeEngine:
-    return testing.install(monkeypatch, FakeEngine(**kw))
+def fake_runner(w, fake: FakeEngine, **kw) -> Runner:
+    """The runner of a library call on the fake backend (a stage without one would run LIGGGHTS)."""
+    return Runner(w, backend=fake, **kw)
 
 
 FAST = {"optimize_seeds": 2, "optimize_iterations": 200}
 
 
 @pytest.fixture
-def fake_engine(monkeypatch):
-    return install_fake(monkeypatch)
+def fake_engine():
+    return FakeEngine()
 
 
 def test_presets_and_overrides():
@@ -108,7 +112,13 @@ def test_fake_full_run_end_to_end_and_resume(fake_engine, tmp_path):
     w = tmp_path / "w"
     lines = []
     out = pipeline.full_run(
-        w, SMOKE, runner=Runner(w, jobs=2), lab=LAB, preset="smoke", stage_options=FAST, echo=lines.append
+        w,
+        SMOKE,
+        runner=fake_runner(w, fake_engine, jobs=2),
+        lab=LAB,
+        preset="smoke",
+        stage_options=FAST,
+        echo=lines.append,
     )
     assert [s.stage for s in out.stages] == ["lab", "screen", "ascent", "ccd", "optimize", "validate"]
     assert all(s.status == "done" for s in out.stages), out.stages
@@ -140,15 +150,18 @@ def test_fake_full_run_end_to_end_and_resume(fake_engine, tmp_path):
 
     # resume: nothing is simulated again, the same answer comes out
     started = fake_engine.started
-    again = pipeline.full_run(w, SMOKE, runner=Runner(w, jobs=2), lab=LAB, preset="smoke", stage_options=FAST)
+    again = pipeline.full_run(
+        w, SMOKE, runner=fake_runner(w, fake_engine, jobs=2), lab=LAB, preset="smoke", stage_options=FAST
+    )
     assert fake_engine.started == started
     assert again.new_jobs == 0
     assert again.decisions["recommended"] == pytest.approx(out.decisions["recommended"])
 
 
-def test_one_significant_factor_is_topped_up_by_t(monkeypatch, tmp_path):
-    install_fake(monkeypatch, response=c_only_response)
-    out = pipeline.full_run(tmp_path / "w", SMOKE, preset="smoke", stage_options=FAST)
+def test_one_significant_factor_is_topped_up_by_t(tmp_path):
+    w = tmp_path / "w"
+    fake = FakeEngine(response=c_only_response)
+    out = pipeline.full_run(w, SMOKE, runner=fake_runner(w, fake, jobs=2), preset="smoke", stage_options=FAST)
     sig = out.decisions["screen_significant"]
     chosen = out.decisions["ascent_factors"]
     assert len(chosen) >= 2 and chosen[: len(sig)] == sig[: len(chosen)]
@@ -161,7 +174,10 @@ def test_one_significant_factor_is_topped_up_by_t(monkeypatch, tmp_path):
 
 
 def test_forced_factors(fake_engine, tmp_path):
-    out = pipeline.full_run(tmp_path / "w", SMOKE, preset="smoke", stage_options={**FAST, "factors": "C,E"})
+    w = tmp_path / "w"
+    out = pipeline.full_run(
+        w, SMOKE, runner=fake_runner(w, fake_engine, jobs=2), preset="smoke", stage_options={**FAST, "factors": "C,E"}
+    )
     assert out.decisions["ascent_factors"] == "C,E"
     region = pd.read_csv(tmp_path / "w" / "ascent" / "region.csv")
     assert list(region["symbol"]) == ["C", "E"]
@@ -172,16 +188,20 @@ def test_different_case_in_workdir_is_refused(fake_engine, tmp_path):
     w.mkdir()
     (w / "case.toml").write_text(RKB.read_text())
     with pytest.raises(InputError, match="different case.toml"):
-        pipeline.full_run(w, SMOKE, preset="smoke")
+        pipeline.full_run(w, SMOKE, runner=fake_runner(w, fake_engine), preset="smoke")
     assert fake_engine.started == 0
 
 
-def test_stage_failure_is_recorded_and_cli_exits_2(monkeypatch, tmp_path):
+def test_stage_failure_is_recorded_and_cli_exits_2(tmp_path):
     """A stage's InputError stops the chain with one line; the record and a partial report say where."""
-    fake = install_fake(monkeypatch)
-    fake.response = lambda point, seed: 45.0  # flat: no direction for the ascent
+    # flat at 45 deg, far above the lab's 22.1: a stage finds no way to the target. The estimator's
+    # seed-dependent 0.04-0.12 deg gives the ascent a direction, so it is optimize that fails now (the
+    # model predicts 44.85..44.91 deg), where the old exactly flat fake stopped the ascent
+    fake = FakeEngine(response=lambda point, seed: 45.0)
     res = CliRunner().invoke(
-        main, ["full-run", str(SMOKE), "--workdir", str(tmp_path / "w"), "--preset", "smoke", "--quiet"]
+        main,
+        ["full-run", str(SMOKE), "--workdir", str(tmp_path / "w"), "--preset", "smoke", "--quiet"],
+        obj={"backend": fake},
     )
     assert res.exit_code == 2, res.output
     err = [ln for ln in res.stderr.splitlines() if ln.strip()]
@@ -218,11 +238,14 @@ def test_cli_full_run_prints_the_chain_and_the_report(fake_engine, tmp_path):
             "--backend",
             "local",
         ],
+        obj={"backend": fake_engine},
     )
     assert res.exit_code == 0, res.output + res.stderr
-    # the stage commands' run options (backend, retries) reach the chain's runs
+    # the stage commands' run options (backend, retries) reach the chain's runs; --backend local takes the
+    # backend injected through click's obj, which names itself in the log
     start = (w / "pipeline" / "stage.log").read_text().splitlines()[0]
-    assert "backend local jobs 2" in start and "retries 0" in start, start
+    assert "backend synthetic jobs 2" in start and "retries 0" in start, start
+    assert fake_engine.started == pipeline.count_jobs(w) > 0
     out = res.stdout
     for stage in ("screen", "ascent", "ccd", "optimize", "validate"):
         assert f"== {stage}" in out

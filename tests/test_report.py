@@ -1,7 +1,7 @@
 """`rkbcal report`: one self-contained HTML file of a work directory (issue 5).
 
 Fast: W built from the paper's tables through ``--results`` (no engine), and a whole synthetic chain (the
-fake engine of tests/test_full_run.py).  The rendering is checked with a headless Chromium screenshot
+fake backend of tests/test_full_run.py).  The rendering is checked with a headless Chromium screenshot
 (scripts/install-chromium.sh installs it; ``make system-deps`` runs that script).
 """
 
@@ -18,11 +18,10 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-from test_full_run import FAST, LAB, SMOKE, install_fake
+from test_full_run import FAKE_VERSION, FAST, LAB, SMOKE, FakeEngine, fake_runner
 
 from rkbcal import pipeline, report
 from rkbcal.cli import main
-from rkbcal.run.runner import Runner
 from rkbcal.stages.ascent import ascent
 from rkbcal.stages.ccd import ccd
 from rkbcal.stages.optimize import optimize
@@ -62,14 +61,12 @@ def paper_w(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fake_w(tmp_path_factory):
-    """A whole synthetic full run (lab included) on the smoke case."""
-    mp = pytest.MonkeyPatch()
-    try:
-        fake = install_fake(mp, ranks=2, wall=90.0)
-        w = tmp_path_factory.mktemp("fake") / "W"
-        pipeline.full_run(w, SMOKE, runner=Runner(w, jobs=2), lab=LAB, preset="smoke", stage_options=FAST)
-    finally:
-        mp.undo()
+    """A whole synthetic full run (lab included) on the smoke case, 2 MPI ranks per run."""
+    fake = FakeEngine(wall=90.0)
+    w = tmp_path_factory.mktemp("fake") / "W"
+    pipeline.full_run(
+        w, SMOKE, runner=fake_runner(w, fake, jobs=2, ranks=2), lab=LAB, preset="smoke", stage_options=FAST
+    )
     return w, fake
 
 
@@ -134,7 +131,7 @@ def test_fake_full_run_report(fake_w):
     assert per["screen"]["distinct_jobs"] == 13
     assert per["ascent"]["simulations"] == 3 and per["ascent"]["not_in_earlier_stage"] == 2
     assert sum(r["not_in_earlier_stage"] for r in c["per_stage"]) == c["distinct_jobs"]
-    assert "3.8.0 (fake)" in html
+    assert FAKE_VERSION in html and c["liggghts_versions"] == [FAKE_VERSION]
     val = pd.read_csv(w / "validate" / "summary.csv").iloc[0]
     assert report.validation_text(val) in html and "Welch p" in html
     lab = pd.read_csv(w / "lab" / "summary.csv")
@@ -144,8 +141,9 @@ def test_fake_full_run_report(fake_w):
     # the full run's record: rule and decisions
     assert "significant in the screening: C, D" in html and "Stages of the last full run" in html
     assert "preset</th><td>smoke" in html
-    # no pile dump from the fake engine: said, not an error
-    assert "pile.png not drawn" in html
+    # the fake backend writes a final dump per run: the validation's pile is drawn and embedded
+    assert (w / "validate" / "pile.png").is_file() and "pile.png not drawn" not in html
+    assert "Simulated pile at the optimum" in html
 
 
 def test_missing_case_is_one_line(tmp_path):

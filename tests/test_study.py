@@ -1,14 +1,18 @@
 """`rkbcal study`: lift-speed sweep, ANOVA, recommendation and measurement moment.
 
 * Hand-made data for the statistics and the moment logic (no engine).
-* A synthetic engine (``jobs.run_job`` replaced) that writes real job directories, a
-  KE series and intermediate dumps of synthetic cones: the whole stage in seconds.
+* A synthetic backend (a :class:`rkbcal.testing.SyntheticBackend` injected through the runner or
+  click's obj) whose runs write a LIGGGHTS log and a final dump of a cone at a speed-dependent angle,
+  measured by the real job code and estimator; the moment run also writes a KE series and the
+  intermediate dumps of synthetic cones its deck asks for: the whole stage without LIGGGHTS.
 * ``@pytest.mark.liggghts``: the real study on cases/smoke.toml, 2 speeds x 1 repeat.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +24,7 @@ from rkbcal import testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
-from rkbcal.run import jobs
+from rkbcal.run import engine, jobs
 from rkbcal.run.geometry import layout
 from rkbcal.run.runner import Runner
 from rkbcal.stages import study as st
@@ -30,10 +34,11 @@ ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "cases" / "smoke.toml"
 PNG = b"\x89PNG\r\n\x1a\n"
 R = 2.825e-3
+EST = 0.2  # deg: the estimator reads SyntheticBackend's lattice cones 0.04-0.12 deg low
 
 
-def cli(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
+def cli(*args, backend=None):
+    return CliRunner().invoke(main, [str(a) for a in args], obj={"backend": backend} if backend else None)
 
 
 def runs_frame(data: dict[float, list], status: dict | None = None) -> pd.DataFrame:
@@ -285,52 +290,78 @@ def fake_ke(t):
 FAKE_ANGLES = [(1.0, 40.0), (2.0, 38.0), (3.0, 32.0), (4.0, 30.0)]  # from time -> angle of the dumped cone
 
 
-class FakeEngine(testing.SyntheticEngine):
-    """jobs.run_job without LIGGGHTS: real job dirs; the moment run gets ke.dat and dumps."""
+LIFT_START = 0.7  # s: the fake runs' lift start (RKBCAL lift_start_time)
+
+
+def adaptive_stop(speed: float) -> float:
+    """The fake adaptive runs' stop (RKBCAL sim_time): the lift, 0.03 m of travel, 0.2 s to rest."""
+    return LIFT_START + 0.03 / speed + 0.2
+
+
+class FakeEngine(testing.SyntheticBackend):
+    """A backend without LIGGGHTS: a run's pile angle depends on its lift speed (params.json's lift_speed);
+    the moment run (params.json's measurement_moment set) also gets the ke.dat and the intermediate dumps
+    its deck asks for (``dump ... custom N post/dump.*.txt``), and its final dump comes just after them."""
 
     @staticmethod
     def angle(speed, seed):
         return 30.0 - 40.0 * speed + 0.2 * math.sin(7.0 * seed + 100 * speed)
 
-    def respond(self, case, spec, seed, d):
-        v = case.process.lift_speed
-        (d / "post").mkdir(exist_ok=True)
-        fixed = case.process.measurement_moment
-        result = {"wall_time": 1.0 / v, "peak_memory_mb": 40.0, "lift_start_time": 0.7}
-        if fixed is None:
-            result.update(
-                {"repose_angle": self.angle(v, seed), "sim_time": 0.7 + 0.03 / v + 0.2, "stop_reason": "settled"}
-            )
-        else:
-            dt = spec.params["timestep"]
+    def respond(self, point, seed, params):
+        v = params["lift_speed"]
+        angle = self.angle(v, seed) if params["measurement_moment"] is None else 30.0
+        return testing.Outcome("ok", angle, wall_time=1.0 / v, cpu_time=1.0 / v)
+
+    def run(self, job_dir, deck, **kw):
+        er = super().run(job_dir, deck, **kw)  # log.liggghts and post/final.dump of a cone at respond()'s angle
+        d = Path(job_dir)
+        params = json.loads((d / jobs.PARAMS_NAME).read_text())
+        v, fixed = params["lift_speed"], params["measurement_moment"]
+        sim_time = adaptive_stop(v)
+        if fixed is not None:
+            dt = params["timestep"]
             t = np.round(np.arange(0.0, fixed + 1e-9, 0.01), 6)
             steps = np.round(t / dt).astype(int)
-            cyl = np.where(t < 0.7, 0.0, v * (t - 0.7))
+            cyl = np.where(t < LIFT_START, 0.0, v * (t - LIFT_START))
             top = np.where(t < 2.0, 0.03, 0.02)
             lines = ["# fake", "# TimeStep v_tsim c_ke c_erot v_ztop v_zcyl"]
             lines += [f"{s} {a:.6g} {k:.6g} 0 {z:.6g} {c:.6g}" for s, a, k, z, c in zip(steps, t, fake_ke(t), top, cyl)]
             atomic_write_text(d / "ke.dat", "\n".join(lines) + "\n")
-            interval = case.numerics.dump_interval
-            for k in range(int(round(fixed / interval)) + 1):
-                tk = k * interval
+            every = int(re.search(r"^dump\s+\S+\s+all\s+custom\s+(\d+)\s+post/dump", (d / deck).read_text(), re.M)[1])
+            # a dump every `every` steps up to the fixed moment (the nearest multiple: the deck's steps round)
+            dump_steps = [k * every for k in range(int(round(fixed / (every * dt))) + 1)]
+            for step in dump_steps:
+                tk = step * dt
                 ang = next((a for t0, a in reversed(FAKE_ANGLES) if tk >= t0 - 1e-9), 45.0)
                 atoms = cone(ang) if tk >= 1.0 - 1e-9 else cone(45.0).head(50)
-                step = int(round(tk / dt))
                 (d / "post" / f"dump.{step}.txt").write_text(dump_text(atoms, step))
-            (d / jobs.FINAL_DUMP).write_text(dump_text(cone(30.0), int(steps[-1]) + 7))
-            result.update({"repose_angle": 30.0, "sim_time": float(t[-1]), "stop_reason": "fixed_moment"})
-        return result
+            final = (d / jobs.FINAL_DUMP).read_text().split("\n")
+            assert final[0] == "ITEM: TIMESTEP"
+            final[1] = str(max(dump_steps[-1], int(steps[-1])) + 7)  # after the intermediate dumps
+            (d / jobs.FINAL_DUMP).write_text("\n".join(final))
+            sim_time = float(t[-1])
+        log = d / engine.LOG_NAME
+        text = re.sub(r"^RKBCAL sim_time \S+$", f"RKBCAL sim_time {sim_time!r}", log.read_text(), flags=re.M)
+        text = re.sub(r"^RKBCAL lift_start_time \S+$", f"RKBCAL lift_start_time {LIFT_START!r}", text, flags=re.M)
+        log.write_text(text)
+        return er
 
 
 @pytest.fixture
-def fake_engine(monkeypatch):
-    return testing.install(monkeypatch, FakeEngine())
+def fake_engine():
+    return FakeEngine()
 
 
 def test_fake_study_end_to_end(fake_engine, tmp_path):
     w = tmp_path / "w"
     out = st.study(
-        w, SMOKE, runner=Runner(w, jobs=2), speeds="0.004,0.014,0.054", repeats=2, dump_interval=1.0, fixed_moment=5.0
+        w,
+        SMOKE,
+        runner=Runner(w, backend=fake_engine, jobs=2),
+        speeds="0.004,0.014,0.054",
+        repeats=2,
+        dump_interval=1.0,
+        fixed_moment=5.0,
     )
     assert fake_engine.started == 3 * 2 + 1  # 0.014 is the case's speed: its seed 0 is the adaptive reference
     folder = w / "study"
@@ -351,7 +382,7 @@ def test_fake_study_end_to_end(fake_engine, tmp_path):
     for r in runs.itertuples():  # the CSV is what the job directories say
         res = jobs.load_result(jobs.job_dir(w, r.job_id))
         assert res["repose_angle"] == pytest.approx(r.repose_angle) and res["seed"] == r.seed
-        assert r.repose_angle == pytest.approx(FakeEngine.angle(r.speed, r.seed))
+        assert r.repose_angle == pytest.approx(FakeEngine.angle(r.speed, r.seed), abs=EST)
     assert runs.loc[runs["speed"] == 0.004, "max_time"].iloc[0] > runs.loc[runs["speed"] == 0.014, "max_time"].iloc[0]
     summary = pd.read_csv(folder / "lift_speed_summary.csv")
     assert summary["n_valid"].tolist() == [2, 2, 2]
@@ -369,7 +400,7 @@ def test_fake_study_end_to_end(fake_engine, tmp_path):
     assert series["repose_angle"].iloc[3] == pytest.approx(32.0, abs=1.0)
     assert series["repose_angle"].iloc[4:].tolist() == pytest.approx([30.0] * 3, abs=0.5)
     assert m["t_rpa"] == pytest.approx(4.0, abs=1e-3) and m["t_star"] == pytest.approx(4.0, abs=1e-3)
-    assert m["adaptive_stop"] == pytest.approx(0.7 + 0.03 / 0.014 + 0.2)
+    assert m["adaptive_stop"] == pytest.approx(adaptive_stop(0.014))
     rec = pd.read_csv(folder / "recommendation.csv").set_index("item")
     assert list(rec.index) == ["lift_speed", "measurement_moment", "fixed_moment", "adaptive_stop"]
     assert rec.loc["measurement_moment", "value"] == pytest.approx(4.0, abs=1e-3)
@@ -378,13 +409,30 @@ def test_fake_study_end_to_end(fake_engine, tmp_path):
     assert rec.loc["lift_speed", "value"] == 0.014 and "within 0.5 deg" in rec.loc["lift_speed", "rule"]
 
     # resume: nothing reruns, same answers
-    again = st.study(w, SMOKE, speeds="0.004,0.014,0.054", repeats=2, dump_interval=1.0, fixed_moment=5.0)
+    again = st.study(
+        w,
+        SMOKE,
+        runner=Runner(w, backend=fake_engine, jobs=2),
+        speeds="0.004,0.014,0.054",
+        repeats=2,
+        dump_interval=1.0,
+        fixed_moment=5.0,
+    )
     assert fake_engine.started == 7
     assert again.moment["t_star"] == m["t_star"]
 
 
 def test_fake_study_reference_run_when_case_speed_not_swept(fake_engine, tmp_path):
-    out = st.study(tmp_path / "w", SMOKE, speeds="0.034,0.054", repeats=1, dump_interval=1.0, fixed_moment=5.0)
+    w = tmp_path / "w"
+    out = st.study(
+        w,
+        SMOKE,
+        runner=Runner(w, backend=fake_engine, jobs=2),
+        speeds="0.034,0.054",
+        repeats=1,
+        dump_interval=1.0,
+        fixed_moment=5.0,
+    )
     assert fake_engine.started == 2 + 1 + 1  # sweep, adaptive reference at 0.014, moment run
     assert math.isnan(out.anova["p"]) and any("ANOVA" in n for n in out.notes)
     assert len(out.runs) == 2 and out.moment["speed"] == 0.014
@@ -395,7 +443,16 @@ def test_study_refuses_a_different_case_in_the_workdir(fake_engine, tmp_path):
     w.mkdir()
     (w / "case.toml").write_text((ROOT / "cases" / "rkb.toml").read_text())
     with pytest.raises(InputError, match="different case.toml"):
-        st.study(w, SMOKE, speeds="0.014", repeats=1, dump_interval=1.0, fixed_moment=5.0)
+        st.study(
+            w,
+            SMOKE,
+            runner=Runner(w, backend=fake_engine),
+            speeds="0.014",
+            repeats=1,
+            dump_interval=1.0,
+            fixed_moment=5.0,
+        )
+    assert fake_engine.started == 0
 
 
 def test_cli_study_fake(fake_engine, tmp_path):
@@ -413,6 +470,7 @@ def test_cli_study_fake(fake_engine, tmp_path):
         "--fixed-moment",
         "5",
         "--quiet",
+        backend=fake_engine,
     )
     assert res.exit_code == 0, res.output + res.stderr
     assert "one-way ANOVA: F" in res.output and "t* 4 s" in res.output
@@ -427,7 +485,7 @@ def test_cli_study_fake(fake_engine, tmp_path):
     ],
 )
 def test_cli_study_bad_input_exit_2(fake_engine, tmp_path, args, words):
-    res = cli("study", SMOKE, "--workdir", tmp_path / "w", *args)
+    res = cli("study", SMOKE, "--workdir", tmp_path / "w", *args, backend=fake_engine)
     assert res.exit_code == 2
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("rkbcal: error: ") and words in lines[0], res.stderr
