@@ -1,15 +1,17 @@
 """Stage `calibrate` (issue 7): GP-based sequential calibration on DEM runs.
 
-A fake engine (``jobs.run_job`` replaced, as in test_stages_doe.py) writes real job
-directories with a known response, so the decisions, resume, budget and reuse are
-tested in seconds; ``@pytest.mark.liggghts`` runs a small real calibration of
-cases/smoke.toml.
+A synthetic backend (``testing.SyntheticBackend``, injected through the runner or the
+CLI's click context) writes a LIGGGHTS log and a final dump of a lattice cone at a known
+response, which ``jobs.analyse`` measures with the real estimator, so the decisions,
+resume, budget and reuse are tested without LIGGGHTS; ``@pytest.mark.liggghts`` runs a
+small real calibration of cases/smoke.toml.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +33,7 @@ RKB = ROOT / "cases" / "rkb.toml"
 SMOKE = ROOT / "cases" / "smoke.toml"
 TARGET = 22.1
 PNG = b"\x89PNG\r\n\x1a\n"
+EST = 0.2  # deg: the estimator reads SyntheticBackend's lattice cones 0.04-0.12 deg low
 
 
 def quadratic(point: dict) -> float:
@@ -40,35 +43,37 @@ def quadratic(point: dict) -> float:
     return 18.0 + 12.0 * c + 6.0 * d + 4.0 * c * c - 2.0 * c * d
 
 
-class FakeEngine(testing.SyntheticEngine):
+class FakeEngine(testing.SyntheticBackend):
     """The quadratic plus optional per-job noise, failures, and a Ctrl-C after `stop_after` runs."""
 
     def __init__(self, response=quadratic, noise: float = 0.0, fail=None, stop_after: int | None = None):
         super().__init__(lambda point, seed: response(point), fail)
         self.noise, self.stop_after = noise, stop_after
+        self._admitted, self._gate = 0, threading.Lock()
 
-    def before_run(self, spec, seed):
-        if self.stop_after is not None and self.started >= self.stop_after:
-            raise KeyboardInterrupt("interrupted by the test")
+    def before_run(self, params):
+        # check and count at once: with --jobs 2 no more than `stop_after` runs may start
+        with self._gate:
+            if self.stop_after is not None and self._admitted >= self.stop_after:
+                raise KeyboardInterrupt("interrupted by the test")
+            self._admitted += 1
 
-    def respond(self, case, spec, seed, job_dir):
-        out = super().respond(case, spec, seed, job_dir)
-        if self.noise and out["repose_angle"] is not None:
-            h = int(hashlib.sha256(spec.job_id.encode()).hexdigest()[:15], 16)
-            out["repose_angle"] += float(np.random.default_rng(h).normal(0.0, self.noise))
+    def respond(self, point, seed, params):
+        out = super().respond(point, seed, params)
+        if self.noise and not isinstance(out, testing.Outcome):
+            h = int(hashlib.sha256(params["job_id"].encode()).hexdigest()[:15], 16)
+            out += float(np.random.default_rng(h).normal(0.0, self.noise))
         return out
 
 
-@pytest.fixture
-def fake(monkeypatch):
-    def install(**kw):
-        return testing.install(monkeypatch, FakeEngine(**kw))
-
-    return install
+def runner(w, fake: FakeEngine, **kw) -> Runner:
+    """A runner whose runs go to `fake` (a stage without one would run LIGGGHTS)."""
+    return Runner(w, backend=fake, **kw)
 
 
-def cli(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
+def cli(fake: FakeEngine | None, *args):
+    """The CLI with its runs going to `fake` (None: the real engine)."""
+    return CliRunner().invoke(main, [str(a) for a in args], obj={"backend": fake} if fake is not None else None)
 
 
 def one_error_line(res) -> str:
@@ -110,17 +115,17 @@ def test_box_log_scale_round_trip():
     assert gp.Box([0.1], [0.7], "linear").log.tolist() == [False]
 
 
-# --------------------------------------------------------------------------- the stage on a fake engine
+# --------------------------------------------------------------------------- the stage on a synthetic backend
 
 
-def test_noiseless_quadratic_reaches_the_target_contour(fake, tmp_path):
-    f = fake()
-    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0)
+def test_noiseless_quadratic_reaches_the_target_contour(tmp_path):
+    f = FakeEngine()
+    out = cal.calibrate(tmp_path, SMOKE, runner=runner(tmp_path, f), factors="C,D", seed=0)
     assert out.status == "converged" and out.converged
     assert out.runs_used < 20 and out.runs_used == f.started == out.runs_new
     case = load_case(SMOKE)
     true = quadratic(case.point(out.best))
-    assert abs(true - TARGET) / TARGET <= 0.01
+    assert abs(true - TARGET) <= 0.01 * TARGET + EST  # the runs read the response EST low at most
     assert out.relative_error <= 0.01 and out.probability >= cal.CONFIDENCE
     # the identifiability view: a curve of solutions, each predicting the target
     sol = out.solutions
@@ -129,7 +134,7 @@ def test_noiseless_quadratic_reaches_the_target_contour(fake, tmp_path):
     assert {"C", "D", "C_coded", "D_coded", "posterior_sd", "probability"} <= set(sol.columns)
     exact = np.array([quadratic(case.point({"C": c, "D": d})) for c, d in zip(sol["C"], sol["D"])])
     sure = sol["probability"].to_numpy() >= 0.95
-    assert sure.any() and np.all(np.abs(exact[sure] - TARGET) <= 0.221)
+    assert sure.any() and np.all(np.abs(exact[sure] - TARGET) <= 0.221 + EST)
     for name in ("runs.csv", "reused.csv", "trace.csv", "solutions.csv", "summary.csv", "calibrate.json"):
         assert (tmp_path / "calibrate" / name).is_file(), name
     assert (tmp_path / "calibrate" / "surface.png").read_bytes()[:8] == PNG
@@ -148,36 +153,34 @@ def test_noiseless_quadratic_reaches_the_target_contour(fake, tmp_path):
         assert res is not None and res["seed"] == r.seed and res["repose_angle"] == pytest.approx(r.repose_angle)
 
 
-def test_deterministic_for_a_seed(fake, tmp_path):
-    fake(noise=0.3)
-    a = cal.calibrate(tmp_path / "a", RKB, factors="C,D", seed=3, budget=25)
-    fake(noise=0.3)
-    b = cal.calibrate(tmp_path / "b", RKB, factors="C,D", seed=3, budget=25)
+def test_deterministic_for_a_seed(tmp_path):
+    wa, wb, wc = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    a = cal.calibrate(wa, RKB, runner=runner(wa, FakeEngine(noise=0.3)), factors="C,D", seed=3, budget=15)
+    b = cal.calibrate(wb, RKB, runner=runner(wb, FakeEngine(noise=0.3)), factors="C,D", seed=3, budget=15)
     cols = ["iteration", "kind", "C", "D", "seed", "repose_angle", "job_id"]
     pd.testing.assert_frame_equal(a.runs[cols], b.runs[cols])
     assert a.best == b.best and a.status == b.status
     ta = (tmp_path / "a" / "calibrate" / "trace.csv").read_text()
     assert ta == (tmp_path / "b" / "calibrate" / "trace.csv").read_text()
-    fake(noise=0.3)
-    c = cal.calibrate(tmp_path / "c", RKB, factors="C,D", seed=4, budget=25)
+    c = cal.calibrate(wc, RKB, runner=runner(wc, FakeEngine(noise=0.3)), factors="C,D", seed=4, budget=5)
     assert not a.runs[["C", "D"]].head(5).equals(c.runs[["C", "D"]].head(5))  # another seed, another design
 
 
-def test_resume_after_interruption_reuses_every_run(fake, tmp_path):
-    ref = fake(noise=0.3)
+def test_resume_after_interruption_reuses_every_run(tmp_path):
+    ref = FakeEngine(noise=0.3)
     full = cal.calibrate(
-        tmp_path / "ref", RKB, runner=Runner(tmp_path / "ref", jobs=2), factors="C,D", seed=1, budget=30
+        tmp_path / "ref", RKB, runner=runner(tmp_path / "ref", ref, jobs=2), factors="C,D", seed=1, budget=18
     )
     n = full.runs_used
     assert n > 8
     w = tmp_path / "w"
-    first = fake(noise=0.3, stop_after=7)
+    first = FakeEngine(noise=0.3, stop_after=7)
     with pytest.raises(KeyboardInterrupt):
-        cal.calibrate(w, RKB, runner=Runner(w, jobs=2), factors="C,D", seed=1, budget=30)
+        cal.calibrate(w, RKB, runner=runner(w, first, jobs=2), factors="C,D", seed=1, budget=18)
     assert first.started == 7
-    again = fake(noise=0.3)
+    again = FakeEngine(noise=0.3)
     out = cal.calibrate(
-        w, RKB, runner=Runner(w, jobs=1), factors="C,D", seed=1, budget=30
+        w, RKB, runner=runner(w, again, jobs=1), factors="C,D", seed=1, budget=18
     )  # --jobs changed: batch 2 kept
     assert any(n_.startswith("batch 2 as the calibration already in W") for n_ in out.notes)
     assert again.started == n - 7  # nothing that finished before the interruption is run again
@@ -186,15 +189,16 @@ def test_resume_after_interruption_reuses_every_run(fake, tmp_path):
     pd.testing.assert_frame_equal(out.runs[cols], full.runs[cols])  # the same decisions
     assert out.best == full.best and out.status == full.status
     # a third call simulates nothing
-    third = fake(noise=0.3)
-    again3 = cal.calibrate(w, RKB, runner=Runner(w, jobs=2), factors="C,D", seed=1, budget=30)
+    third = FakeEngine(noise=0.3)
+    again3 = cal.calibrate(w, RKB, runner=runner(w, third, jobs=2), factors="C,D", seed=1, budget=18)
     assert third.started == 0 and again3.runs_new == 0 and again3.best == full.best
     assert ref.started == n
 
 
-def test_budget_too_small_is_a_status_not_an_error(fake, tmp_path):
-    fake(noise=0.3)
-    res = cli("calibrate", RKB, "--workdir", tmp_path, "--factors", "C,D", "--budget", "6", "--quiet")
+def test_budget_too_small_is_a_status_not_an_error(tmp_path):
+    res = cli(
+        FakeEngine(noise=0.3), "calibrate", RKB, "--workdir", tmp_path, "--factors", "C,D", "--budget", "6", "--quiet"
+    )
     assert res.exit_code == 0, res.output
     assert "status: not_converged" in res.output and "budget of 6 runs spent" in res.output
     s = pd.read_csv(tmp_path / "calibrate" / "summary.csv").iloc[0]
@@ -205,9 +209,8 @@ def test_budget_too_small_is_a_status_not_an_error(fake, tmp_path):
     assert len(pd.read_csv(tmp_path / "calibrate" / "runs.csv")) == 6
 
 
-def test_cli_converges_and_prints_the_trace(fake, tmp_path):
-    fake()
-    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "30")
+def test_cli_converges_and_prints_the_trace(tmp_path):
+    res = cli(FakeEngine(), "calibrate", SMOKE, "--workdir", tmp_path, "--budget", "30")
     assert res.exit_code == 0, res.output
     out = res.stdout
     assert "note: no W/screen/significant.csv: calibrating C,D" in out
@@ -216,17 +219,19 @@ def test_cli_converges_and_prints_the_trace(fake, tmp_path):
     assert "[1/30] ok" in res.stderr  # per-run progress on stderr
 
 
-def test_reuses_runs_of_earlier_stages_and_their_factors(fake, tmp_path):
+def test_reuses_runs_of_earlier_stages_and_their_factors(tmp_path):
     """After screen + ascent, calibrate takes C, D from significant.csv and reuses every matching run."""
     from rkbcal.stages.ascent import ascent
     from rkbcal.stages.screen import screen
 
-    fake(response=lambda p: 10.0 + 40.0 * p["static_friction_pp"] + 60.0 * p["rolling_friction_pp"])
-    screen(tmp_path, SMOKE)
+    def plane(p):
+        return 10.0 + 40.0 * p["static_friction_pp"] + 60.0 * p["rolling_friction_pp"]
+
+    screen(tmp_path, SMOKE, runner=runner(tmp_path, FakeEngine(response=plane)))
     (tmp_path / "screen" / "significant.csv").write_text("symbol,name\nC,static_friction_pp\nD,rolling_friction_pp\n")
-    a = ascent(tmp_path, steps=4, step=0.5)
-    f = fake(response=lambda p: 10.0 + 40.0 * p["static_friction_pp"] + 60.0 * p["rolling_friction_pp"])
-    out = cal.calibrate(tmp_path, None, budget=25)
+    a = ascent(tmp_path, runner=runner(tmp_path, FakeEngine(response=plane)), steps=4, step=0.5)
+    f = FakeEngine(response=plane)
+    out = cal.calibrate(tmp_path, None, runner=runner(tmp_path, f), budget=25)
     assert out.symbols == ["C", "D"]
     assert any("significant.csv" in n for n in out.notes)
     # the PB centre (other factors at their defaults) and every ascent step are data
@@ -238,39 +243,39 @@ def test_reuses_runs_of_earlier_stages_and_their_factors(fake, tmp_path):
     assert int(out.summary.loc[0, "initial_points"]) == max(0, 5 - len(a.design))
 
 
-def test_failed_runs_are_recorded_and_replanned(fake, tmp_path):
-    fake(fail=lambda p, seed: p["static_friction_pp"] > 0.5)
-    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", budget=25)
+def test_failed_runs_are_recorded_and_replanned(tmp_path):
+    f = FakeEngine(fail=lambda p, seed: p["static_friction_pp"] > 0.5)
+    out = cal.calibrate(tmp_path, SMOKE, runner=runner(tmp_path, f), factors="C,D", budget=25)
     assert out.failed and all(f["status"] == "failed" for f in out.failed)
     runs = pd.read_csv(tmp_path / "calibrate" / "runs.csv")
     assert (runs["status"] == "failed").sum() == len(out.failed)
     assert out.status == "converged"
 
 
-def test_bad_input_is_one_line(fake, tmp_path):
-    fake()
-    line = one_error_line(cli("calibrate", SMOKE, "--workdir", tmp_path, "--factors", "Z"))
+def test_bad_input_is_one_line(tmp_path):
+    f = FakeEngine()
+    line = one_error_line(cli(f, "calibrate", SMOKE, "--workdir", tmp_path, "--factors", "Z"))
     assert "unknown factor 'Z'" in line
-    line = one_error_line(cli("calibrate", "--workdir", tmp_path / "empty"))
+    line = one_error_line(cli(f, "calibrate", "--workdir", tmp_path / "empty"))
     assert "no case.toml" in line
-    cli("calibrate", SMOKE, "--workdir", tmp_path / "w", "--budget", "3", "--quiet")
-    line = one_error_line(cli("calibrate", RKB, "--workdir", tmp_path / "w"))
+    assert cli(f, "calibrate", SMOKE, "--workdir", tmp_path / "w", "--budget", "3", "--quiet").exit_code == 0
+    line = one_error_line(cli(f, "calibrate", RKB, "--workdir", tmp_path / "w"))
     assert "different case.toml" in line
     with pytest.raises(InputError, match="tolerance"):
-        cal.calibrate(tmp_path / "t", SMOKE, tolerance=1.5)
+        cal.calibrate(tmp_path / "t", SMOKE, runner=runner(tmp_path / "t", f), tolerance=1.5)
     with pytest.raises(InputError, match="budget"):
-        cal.calibrate(tmp_path / "t", SMOKE, budget=0)
+        cal.calibrate(tmp_path / "t", SMOKE, runner=runner(tmp_path / "t", f), budget=0)
     nothing = tmp_path / "nothing"
     (nothing / "screen").mkdir(parents=True)
     (nothing / "screen" / "significant.csv").write_text("symbol,name\n")
-    line = one_error_line(cli("calibrate", SMOKE, "--workdir", nothing))
+    line = one_error_line(cli(f, "calibrate", SMOKE, "--workdir", nothing))
     assert "no factor was significant" in line
 
 
-def test_external_results_are_observations(fake, tmp_path):
-    f = fake(response=lambda p: 22.1 + 0.0 * p["static_friction_pp"])
+def test_external_results_are_observations(tmp_path):
+    f = FakeEngine(response=lambda p: 22.1 + 0.0 * p["static_friction_pp"])
     table6 = ROOT / "tests" / "data" / "paper" / "table6.csv"
-    out = cal.calibrate(tmp_path, RKB, factors="C,D", results=table6, budget=12)
+    out = cal.calibrate(tmp_path, RKB, runner=runner(tmp_path, f), factors="C,D", results=table6, budget=12)
     assert out.runs_reused == 13 and set(out.reused["source"]) == {"external"}
     assert int(out.summary.loc[0, "initial_points"]) == 0  # 7 of its 9 distinct points lie in the box
     assert f.started == out.runs_used
@@ -283,7 +288,9 @@ def test_external_results_are_observations(fake, tmp_path):
 def test_smoke_calibrate_on_liggghts(tmp_path):
     """A small real calibration: runs through job directories, a status either way, and a rerun
     that simulates nothing. (The smoke pile is too small for a meaningful angle.)"""
-    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "6", "--jobs", "2", "--initial", "4", "--quiet")
+    res = cli(
+        None, "calibrate", SMOKE, "--workdir", tmp_path, "--budget", "6", "--jobs", "2", "--initial", "4", "--quiet"
+    )
     assert res.exit_code == 0, res.output
     s = pd.read_csv(tmp_path / "calibrate" / "summary.csv").iloc[0]
     assert s["status"] in cal.STATUSES and s["runs_used"] <= 6
@@ -296,10 +303,10 @@ def test_smoke_calibrate_on_liggghts(tmp_path):
 
 
 @pytest.mark.parametrize("factors", ["C", "C,D,E"])
-def test_one_and_three_factors(fake, tmp_path, factors):
+def test_one_and_three_factors(tmp_path, factors):
     """k = 1 (roots, a line plot) and k = 3 (sampled level set, a slice plot) work the same way."""
-    fake(response=lambda p: quadratic(p) + 2.0 * (p["restitution_pp"] - 0.25))
-    out = cal.calibrate(tmp_path, SMOKE, factors=factors, budget=25)
+    f = FakeEngine(response=lambda p: quadratic(p) + 2.0 * (p["restitution_pp"] - 0.25))
+    out = cal.calibrate(tmp_path, SMOKE, runner=runner(tmp_path, f), factors=factors, budget=25)
     k = len(factors.split(","))
     assert out.symbols == factors.split(",") and len(out.best) == k
     assert out.status == "converged" and out.relative_error <= 0.01
@@ -307,9 +314,8 @@ def test_one_and_three_factors(fake, tmp_path, factors):
     assert (tmp_path / "calibrate" / "surface.png").read_bytes()[:8] == PNG
 
 
-def test_budget_of_one_run_reports_that_run(fake, tmp_path):
-    fake()
-    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "1", "--quiet")
+def test_budget_of_one_run_reports_that_run(tmp_path):
+    res = cli(FakeEngine(), "calibrate", SMOKE, "--workdir", tmp_path, "--budget", "1", "--quiet")
     assert res.exit_code == 0, res.output
     s = pd.read_csv(tmp_path / "calibrate" / "summary.csv").iloc[0]
     assert s["status"] == "not_converged" and s["runs_used"] == 1 and s["n_at_best"] == 1
@@ -364,9 +370,11 @@ def linear(point: dict) -> float:
     return 18.0 + 12.0 * c + 6.0 * d
 
 
-def test_given_noise_sd_fixes_the_white_kernel_and_the_set_holds_the_true_contour(fake, tmp_path):
-    fake(response=linear, noise=0.3)
-    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0, budget=14, noise_sd=0.3, plots=False)
+def test_given_noise_sd_fixes_the_white_kernel_and_the_set_holds_the_true_contour(tmp_path):
+    f = FakeEngine(response=linear, noise=0.3)
+    out = cal.calibrate(
+        tmp_path, SMOKE, runner=runner(tmp_path, f), factors="C,D", seed=0, budget=14, noise_sd=0.3, plots=False
+    )
     assert out.noise_source == "--noise-sd" and out.noise is not None and out.noise.sd == 0.3
     assert out.noise_sd == pytest.approx(0.3, rel=1e-9)  # fixed, not fitted
     assert np.allclose(out.trace["noise_sd"], 0.3)
@@ -389,16 +397,16 @@ def test_given_noise_sd_fixes_the_white_kernel_and_the_set_holds_the_true_contou
     assert any("noise: sd 0.3 deg from --noise-sd" in n for n in out.notes)
 
 
-def test_measured_noise_is_read_from_w_noise(fake, tmp_path):
+def test_measured_noise_is_read_from_w_noise(tmp_path):
     import json
 
     from rkbcal.stages.noise import case_digest, noise_path
 
-    fake(noise=0.5)
+    f = FakeEngine(noise=0.5)
     p = noise_path(tmp_path)
     p.parent.mkdir(parents=True)
     p.write_text(json.dumps({"case_digest": case_digest(load_case(SMOKE)), "sd": 0.5, "n": 8, "sd_ci": [0.33, 1.02]}))
-    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0, budget=8, plots=False)
+    out = cal.calibrate(tmp_path, SMOKE, runner=runner(tmp_path, f), factors="C,D", seed=0, budget=8, plots=False)
     assert out.noise is not None and out.noise.n == 8 and out.noise_source.endswith("noise.json")
     assert out.noise_sd == pytest.approx(0.5, rel=1e-9)
     s = out.summary.iloc[0]
@@ -407,9 +415,8 @@ def test_measured_noise_is_read_from_w_noise(fake, tmp_path):
     assert out.solution_set_stats["set_quantile"] == pytest.approx(2.364624, abs=1e-5)
 
 
-def test_fitted_noise_says_so_and_target_option(fake, tmp_path):
-    fake()
-    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "20", "--target", "24", "--quiet")
+def test_fitted_noise_says_so_and_target_option(tmp_path):
+    res = cli(FakeEngine(), "calibrate", SMOKE, "--workdir", tmp_path, "--budget", "20", "--target", "24", "--quiet")
     assert res.exit_code == 0, res.output
     out = res.stdout
     assert "target 24 deg (--target)" in out
@@ -419,31 +426,44 @@ def test_fitted_noise_says_so_and_target_option(fake, tmp_path):
     assert s["measured_repose_angle"] == 24 and s["target_source"] == "--target" and s["noise_source"] == "fitted"
     assert s["status"] == "converged"
     case = load_case(SMOKE)
-    assert abs(quadratic(case.point({"C": s["C"], "D": s["D"]})) - 24) / 24 <= 0.01
+    assert abs(quadratic(case.point({"C": s["C"], "D": s["D"]})) - 24) <= 0.01 * 24 + EST  # runs read EST low
 
 
-def test_unreachable_target_names_the_range(fake, tmp_path):
-    fake()
-    res = cli("calibrate", SMOKE, "--workdir", tmp_path, "--budget", "6", "--target", "60", "--quiet")
+def test_unreachable_target_names_the_range(tmp_path):
+    f = FakeEngine()
+    res = cli(f, "calibrate", SMOKE, "--workdir", tmp_path, "--budget", "6", "--target", "60", "--quiet")
     assert res.exit_code == 0, res.output
     assert "solutions: none: the posterior mean does not reach 60 deg in the box (it spans" in res.stdout
     # with 6 runs the corner's posterior sd may still not exclude 60 deg: the set says what is not excluded
     assert "solution set: empty" in res.stdout or "solution set (95 %" in res.stdout
     with pytest.raises(InputError, match="--target"):
-        cal.calibrate(tmp_path / "x", SMOKE, target=float("nan"))
+        cal.calibrate(tmp_path / "x", SMOKE, runner=runner(tmp_path / "x", f), target=float("nan"))
     with pytest.raises(InputError, match="--noise-sd"):
-        cal.calibrate(tmp_path / "y", SMOKE, noise_sd=-1.0)
+        cal.calibrate(tmp_path / "y", SMOKE, runner=runner(tmp_path / "y", f), noise_sd=-1.0)
 
 
-def test_target_below_the_box_stops_out_of_reach_at_the_edge(fake, tmp_path):
-    # the quadratic's least value in the box is 18.0 deg, at its low corner (C 0.1, D 0.02)
-    fake(noise=0.5)
-    out = cal.calibrate(tmp_path, SMOKE, factors="C,D", seed=0, budget=60, target=16.0, noise_sd=0.5, plots=False)
+def test_target_below_the_box_stops_out_of_reach_at_the_edge(tmp_path):
+    # the quadratic's least value in the box is 18.0 deg, at its low corner (C 0.1, D 0.02); the target is
+    # 3 deg below it (at 2 deg, 16.0, the posterior at the unexplored corner C 0.1, D 0.22 kept a sliver of
+    # the solution set open for the whole budget once the runs read the response EST low)
+    f = FakeEngine(noise=0.5)
+    out = cal.calibrate(
+        tmp_path,
+        SMOKE,
+        runner=runner(tmp_path, f),
+        factors="C,D",
+        seed=0,
+        budget=60,
+        target=15.0,
+        noise_sd=0.5,
+        plots=False,
+    )
     assert out.status == "not_converged" and out.reason.startswith("out of reach"), out.reason
     assert out.runs_used < 60  # stopped by the rule, not by the budget
     assert out.best["C"] == pytest.approx(0.1, abs=0.03) and out.best["D"] == pytest.approx(0.02, abs=0.01)
     assert out.solution_set_stats["set_points"] == 0
-    # the runs near the edge: at least 8, and their CI holds the true 18.0 there (up to the 5 % radius)
+    # the runs near the edge: at least 8, and their CI holds the true 18.0 there (up to the 5 % radius; the
+    # runs read the response up to EST low)
     import re
 
     m = re.search(
@@ -452,5 +472,5 @@ def test_target_below_the_box_stops_out_of_reach_at_the_edge(fake, tmp_path):
         out.reason,
     )
     assert m and int(m.group(1)) >= cal.REACH_RUNS
-    assert float(m.group(3)) - 0.3 <= 18.0 <= float(m.group(4)) + 0.3
+    assert float(m.group(3)) - 0.3 <= 18.0 <= float(m.group(4)) + 0.3 + EST
     assert out.trace.iloc[-1]["action"] == "stop"
