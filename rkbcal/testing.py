@@ -85,13 +85,6 @@ def _no_engine_needed(binary=None) -> str:
     return "/bin/true"
 
 
-def install(monkeypatch, fake: SyntheticEngine) -> SyntheticEngine:
-    """Put `fake` in place of jobs.run_job for one pytest test (undone by monkeypatch)."""
-    monkeypatch.setattr(jobs, "run_job", fake)
-    monkeypatch.setattr(engine, "find_liggghts", _no_engine_needed)
-    return fake
-
-
 @contextlib.contextmanager
 def installed(fake: SyntheticEngine) -> Iterator[SyntheticEngine]:
     """Put `fake` in place of jobs.run_job inside a with block (benchmark scripts)."""
@@ -130,7 +123,7 @@ class SyntheticBackend(backends.Backend):
 
     name = "synthetic"
     wall_time = 0.01
-    version = SYNTHETIC_VERSION
+    version = SYNTHETIC_VERSION  # the log's "LIGGGHTS (Version ...)": no ")" or "," (they end it)
 
     def __init__(
         self,
@@ -154,7 +147,8 @@ class SyntheticBackend(backends.Backend):
         return float(self.response(point, seed))
 
     def before_run(self, params: dict) -> None:
-        """Called as a run starts (e.g. raise KeyboardInterrupt to emulate Ctrl-C)."""
+        """Called as a run starts, before ``started`` counts it, under the backend's lock (e.g. raise
+        KeyboardInterrupt after N runs to emulate Ctrl-C)."""
 
     # ------------------------------------------------------------------ the Backend interface
     def find_engine(self, binary: str | None = None) -> str:
@@ -165,8 +159,8 @@ class SyntheticBackend(backends.Backend):
         if stop is not None and stop.is_set():
             raise engine.Interrupted("stopping")
         params = json.loads((job_dir / "params.json").read_text())
-        self.before_run(params)
-        with self._count:
+        with self._count:  # one at a time, so a hook that stops after N runs starts no more than N
+            self.before_run(params)
             self.started += 1
         point, seed = dict(params["point"]), int(params["seed"])
         out = self.respond(point, seed, params)
