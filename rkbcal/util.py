@@ -6,6 +6,7 @@ import errno
 import json
 import math
 import os
+import shutil
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -238,3 +239,25 @@ def _json_default(obj: Any):
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def swap_dir(new: Path, dest: Path, aside: Path) -> None:
+    """Put the folder ``new`` at ``dest``, replacing what is there, so that whatever fails ``dest``
+    holds the old folder or the new one, whole: the old one is renamed to ``aside``, the new one
+    into place, then the aside deleted; if the second rename fails the aside is renamed back.
+    (Deleting the old folder first lost it whenever the rename then failed.) Raises the OSError;
+    after one, ``aside`` exists only if putting the old folder back failed too."""
+    moved = False
+    if dest.exists():
+        if aside.exists():  # left by an earlier process of this pid that died mid-swap
+            shutil.rmtree(aside)
+        os.replace(dest, aside)
+        moved = True
+    try:
+        os.replace(new, dest)
+    except BaseException:
+        if moved:
+            os.replace(aside, dest)
+        raise
+    if moved:
+        shutil.rmtree(aside, ignore_errors=True)  # the new folder is in place: the old one is garbage

@@ -23,7 +23,7 @@ from typing import Any
 from .. import __version__, limits
 from ..case import Case
 from ..errors import InputError
-from ..util import atomic_write_json
+from ..util import atomic_write_json, swap_dir
 from . import deck, engine, geometry
 from .engine import ENGINE_RECORD
 
@@ -278,36 +278,21 @@ def _estimator_version() -> str:
 
 
 def _swap_into_place(scratch: Path, final: Path, job_id: str) -> None:
-    """Rename `scratch` to `final`, replacing an older job dir there, so that whatever fails, `final`
-    is the old job or the new one, whole: the old dir is renamed aside, the new one into place,
-    then the aside deleted; if the second rename fails the aside is renamed back. (Deleting the old
-    dir first lost its dump whenever the rename then failed.) An OSError is an InputError naming
-    what is where; the new run stays in `scratch`, where _adopt finds it on the next retry."""
+    """Rename `scratch` to `final`, replacing an older job dir there (a retried run, or an earlier
+    half-written or unreadable directory), so that whatever fails `final` is the old job or the new
+    one, whole (:func:`rkbcal.util.swap_dir`). An OSError is an InputError naming what is where; the
+    new run stays in `scratch`, where _adopt finds it on the next retry."""
     aside = final.parent / ASIDE.format(job_id=job_id, pid=os.getpid())
-    moved = False
     try:
-        if final.exists():  # a retried run, or an earlier half-written or unreadable directory
-            if aside.exists():  # left by an earlier process of this pid that died mid-swap
-                shutil.rmtree(aside)
-            os.replace(final, aside)
-            moved = True
-        try:
-            os.replace(scratch, final)
-        except BaseException:
-            if moved:
-                os.replace(aside, final)
-                moved = False
-            raise
+        swap_dir(scratch, final, aside)
     except OSError as exc:
-        old = f"the previous job dir is at {aside}" if moved else "the previous job dir (if any) is kept"
+        old = f"the previous job dir is at {aside}" if aside.exists() else "the previous job dir (if any) is kept"
         raise InputError(
             f"job {job_id}: cannot move the new run {scratch.name} into place ({exc.strerror or exc}); "
             f"{old}, the new run is kept in {scratch}; allowed: fix the file system "
             f"(space, permissions) and run again",
             file=str(final),
         ) from None
-    if moved:
-        shutil.rmtree(aside, ignore_errors=True)  # the new job is in place: the old one is garbage
 
 
 def _engine_identity(exe: str) -> dict:

@@ -22,6 +22,7 @@ import shutil
 from pathlib import Path
 
 from ..errors import InputError
+from ..util import swap_dir
 from .jobs import PARAMS_NAME, RESULT_NAME, stale_estimate
 from .workdir import CASE_NAME
 
@@ -64,16 +65,7 @@ def save_records(workdir: str | os.PathLike, dest: str | os.PathLike) -> dict:
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(f, target)
                 counts["stage_files"] += 1
-    aside = dest.parent / f".{dest.name}.old.{os.getpid()}"
-    if dest.exists():
-        os.replace(dest, aside)
-    try:
-        os.replace(tmp, dest)
-    except OSError:
-        if aside.exists():
-            os.replace(aside, dest)
-        raise
-    shutil.rmtree(aside, ignore_errors=True)
+    swap_dir(tmp, dest, dest.parent / f".{dest.name}.old.{os.getpid()}")
     return counts
 
 
