@@ -10,6 +10,7 @@ small real calibration of cases/smoke.toml.
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import threading
 from pathlib import Path
@@ -474,3 +475,33 @@ def test_target_below_the_box_stops_out_of_reach_at_the_edge(tmp_path):
     assert m and int(m.group(1)) >= cal.REACH_RUNS
     assert float(m.group(3)) - 0.3 <= 18.0 <= float(m.group(4)) + 0.3 + EST
     assert out.trace.iloc[-1]["action"] == "stop"
+
+
+def test_validate_at_calibrates_point_with_fresh_seeds(tmp_path):
+    w = tmp_path / "w"
+    res = cli(FakeEngine(noise=0.3), "calibrate", SMOKE, "--workdir", w, "--budget", "6", "--quiet")
+    assert res.exit_code == 0, res.output
+    best = pd.read_csv(w / "calibrate" / "summary.csv").iloc[0]
+    fake = FakeEngine()  # noiseless: the runs read quadratic(best) through the estimator
+    res = cli(fake, "validate", "--workdir", w, "--point", "calibrate", "--first-seed", 100, "--repeats", 8,
+              "--no-render", "--quiet")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    runs = pd.read_csv(w / "validate" / "runs.csv")
+    cal_runs = pd.read_csv(w / "calibrate" / "runs.csv")
+    assert runs["seed"].tolist() == list(range(100, 108)) and fake.started == 8
+    assert not set(runs["job_id"]) & set(cal_runs["job_id"])  # fresh runs, none of calibrate's
+    assert (runs["C"] == best["C"]).all() and (runs["D"] == best["D"]).all()
+    s = pd.read_csv(w / "validate" / "summary.csv").iloc[0]
+    truth = quadratic({"static_friction_pp": best["C"], "rolling_friction_pp": best["D"]})
+    assert s["label"] == "calibrate" and truth - EST < s["mean_repose_angle"] < truth
+    assert s["predicted_repose_angle"] == pytest.approx(best["predicted_repose_angle"])
+    report = json.loads((w / "validate" / "validate.json").read_text())
+    assert report["point"] == "calibrate" and report["first_seed"] == 100
+    # a validation against another target than calibrate's is refused, in one line
+    line = one_error_line(cli(fake, "validate", "--workdir", w, "--point", "calibrate", "--target", 25))
+    assert "stale: calibrated for a target of 22.1 deg" in line and fake.started == 8
+
+
+def test_validate_at_calibrate_needs_a_calibration(tmp_path):
+    line = one_error_line(cli(FakeEngine(), "validate", "--case", SMOKE, "--workdir", tmp_path, "--point", "calibrate"))
+    assert "calibrate" in line

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from ..limits import MAX_REPEATS
+from ..limits import MAX_REPEATS, MAX_SEED
 from ..stages.validate import DEFAULT_MARGIN_PERCENT, POINTS
 from .common import (
     Finite,
@@ -27,13 +27,21 @@ from .common import (
     default="recommended",
     show_default=True,
     type=click.Choice(POINTS),
-    help="Which row of optimize/summary.csv to simulate.",
+    help="Which row of optimize/summary.csv to simulate, or (calibrate) the point of calibrate/summary.csv.",
 )
 @click.option(
     "--repeats",
     default=None,
     type=click.IntRange(1, MAX_REPEATS),
-    help="Simulations per point, seeds 0..N-1 (default: the case's run.repeats).",
+    help="Simulations per point, seeds FIRST..FIRST+N-1 (default: the case's run.repeats).",
+)
+@click.option(
+    "--first-seed",
+    default=0,
+    show_default=True,
+    type=click.IntRange(0, MAX_SEED),
+    metavar="FIRST",
+    help="The first seed: fresh seeds at a point another stage ran from seed 0 (calibrate's runs).",
 )
 @click.option(
     "--alpha",
@@ -53,7 +61,7 @@ from .common import (
 )
 @click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
 @run_options("validate")
-def validate_cmd(runner, workdir, case_path, point, repeats, target_se, target, margin, alpha, no_render):
+def validate_cmd(runner, workdir, case_path, point, repeats, first_seed, target_se, target, margin, alpha, no_render):
     """Simulate the optimum and compare it with the lab angle: mean with its 95 % CI, relative error, the
     paper's t-tests with their power, an equivalence test (TOST) within +-MARGIN %; draw the pile."""
     from ..stages.validate import validate
@@ -69,6 +77,7 @@ def validate_cmd(runner, workdir, case_path, point, repeats, target_se, target, 
         render=not no_render,
         target=target,
         margin_percent=margin,
+        first_seed=first_seed,
     )
     symbols = [c for c in out.summary.columns if len(c) == 1 and c.isupper()]
     what = "target (--target)" if target is not None else "measured"

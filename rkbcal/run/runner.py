@@ -230,10 +230,18 @@ class Runner:
         return [r for r in results if r is not None]
 
     def run_points(
-        self, case: Case, design: pd.DataFrame, *, stage: str, repeats: int | None = None, retries: int | None = None
+        self,
+        case: Case,
+        design: pd.DataFrame,
+        *,
+        stage: str,
+        repeats: int | None = None,
+        retries: int | None = None,
+        first_seed: int = 0,
     ) -> pd.DataFrame:
         """Run every design point (natural columns by symbol, a ``point`` column) ``repeats`` times
-        (None: the case's run.repeats), seeds 0..repeats-1. A setting that occurs several times in
+        (None: the case's run.repeats), seeds first_seed..first_seed+repeats-1 (fresh seeds at a point
+        another stage already ran with seeds from 0). A setting that occurs several times in
         the design (centre points) gets fresh seeds for each occurrence (repeats..2*repeats-1 for
         the second, ...), so replicates differ. The progress result also holds ``design_point``
         and ``repeat``.
@@ -243,6 +251,7 @@ class Runner:
         import pandas as pd
 
         repeats = check_int(repeats or case.run.repeats, 1, MAX_REPEATS, field="--repeats")
+        first_seed = check_seed(first_seed, field="--first-seed")
         n_retries = self.retries if retries is None else retries
         symbols = [f.symbol for f in case.factors if f.symbol in design.columns]
         tasks: list[Task] = []
@@ -257,7 +266,8 @@ class Runner:
             seen[pkey] = occurrence + 1
             for rep in range(repeats):
                 pnum = int(drow["point"])
-                tasks.append(Task(case, point, occurrence * repeats + rep, {"design_point": pnum, "repeat": rep}))
+                seed = first_seed + occurrence * repeats + rep
+                tasks.append(Task(case, point, seed, {"design_point": pnum, "repeat": rep}))
                 meta.append((pnum, rep, point))
         results = self.run(tasks, stage=stage, retries=n_retries)
         rows = []

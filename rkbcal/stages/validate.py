@@ -1,8 +1,9 @@
 """Stage ``validate``: DEM runs at the optimum against the lab angle (paper 3.3.2, Eq. 3, Figure 13).
 
 Reads ``W/optimize/summary.csv`` (the ``recommended`` row by default, or the
-``gwo`` / ``fpa`` rows, or all three), runs each point ``repeats`` times
-(seeds 0..n-1, other factors at the case defaults) through
+``gwo`` / ``fpa`` rows, or all three) or, with ``point="calibrate"``, the point
+``rkbcal calibrate`` chose (``W/calibrate/summary.csv``), runs each point ``repeats`` times
+(seeds first_seed..first_seed+n-1, default from 0, other factors at the case defaults) through
 :meth:`rkbcal.run.runner.Runner.run_points`, and compares the simulated angles with the
 lab:
 
@@ -73,7 +74,7 @@ __all__ = [
 ]
 
 STAGE = "validate"
-POINTS = ("recommended", "gwo", "fpa", "all")
+POINTS = ("recommended", "gwo", "fpa", "all", "calibrate")
 STAT_COLUMNS = (
     "n_valid",
     "mean_repose_angle",
@@ -491,6 +492,37 @@ def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.
     return pd.DataFrame(rows), notes
 
 
+def _calibrate_row(workdir: Path, case, measured: float) -> tuple[pd.DataFrame, list[str]]:
+    """The point ``rkbcal calibrate`` chose (its ``best``, whatever its status), as a one-row design."""
+    path = require(workdir / "calibrate" / "summary.csv", "calibrate")
+    table = read_csv(path, required=("status", "factors"))
+    r = table.iloc[0]
+    symbols = [s for s in str(r["factors"]).split(",") if s]
+    known = {f.symbol for f in case.factors}
+    bad = [s for s in symbols if s not in known or s not in table.columns]
+    if not symbols or bad:
+        raise InputError(
+            f"factors {str(r['factors'])!r}; allowed: the case's symbols, each with its column",
+            file=str(path),
+            field="factors",
+        )
+    used = pd.to_numeric(pd.Series([r.get("measured_repose_angle")]), errors="coerce").dropna()
+    if len(used) and not math.isclose(float(used.iloc[0]), measured, rel_tol=0, abs_tol=1e-9):
+        raise InputError(
+            f"stale: calibrated for a target of {float(used.iloc[0]):g} deg but this validation's target is "
+            f"{measured:g} deg; allowed: `rkbcal validate --target {float(used.iloc[0]):g}`, or rerun calibrate",
+            file=str(path),
+        )
+    values = {s: float(r[s]) for s in symbols}
+    bad = [s for s, v in values.items() if not math.isfinite(v)]
+    if bad:
+        raise InputError("no value", file=str(path), field=bad[0])
+    case.point(values)  # physical check: InputError names the factor
+    pred = float(r["predicted_repose_angle"]) if "predicted_repose_angle" in table.columns else math.nan
+    notes = [] if str(r["status"]) == "converged" else [f"calibrate's status is {r['status']}: {r.get('reason', '')}"]
+    return pd.DataFrame([{"point": 1, "label": "calibrate", **values, "predicted_repose_angle": pred}]), notes
+
+
 def validate(
     workdir: str | Path,
     case: str | Path | None = None,
@@ -502,6 +534,7 @@ def validate(
     render: bool = True,
     target: float | None = None,
     margin_percent: float = DEFAULT_MARGIN_PERCENT,
+    first_seed: int = 0,
 ) -> ValidateOutcome:
     """Run the validate stage on W (see the module docstring).
 
@@ -509,7 +542,8 @@ def validate(
     (None: :class:`rkbcal.run.runner.Runner` with the library's defaults).
 
     ``target``: the angle to validate against instead of the lab's (deg, as ``optimize --target``);
-    ``margin_percent``: the TOST's equivalence margin, percent of the target."""
+    ``margin_percent``: the TOST's equivalence margin, percent of the target; ``first_seed``: the
+    runs' seeds start here (fresh seeds at a point that calibrate, say, already ran from seed 0)."""
     from .. import render as render_mod
     from .noise import noise_level
 
@@ -532,14 +566,19 @@ def validate(
     alpha = float(case.run.alpha if alpha is None else alpha)
     if not 0.0 < alpha < 1.0:
         raise InputError(f"value {alpha:g} is out of range; allowed: (0, 1)", field="--alpha")
-    design, more = _optimum_rows(w, point, case, measured)
+    if point == "calibrate":
+        design, more = _calibrate_row(w, case, measured)
+    else:
+        design, more = _optimum_rows(w, point, case, measured)
     notes += more
     symbols = [c for c in design.columns if c not in ("point", "label", "predicted_repose_angle")]
     n_rep = int(repeats or case.run.repeats)
     if n_rep < 2:
         notes.append(f"{n_rep} repeat per point: the t-tests need at least 2 valid runs")
 
-    runs = runner_for(w, runner).run_points(case, design[["point", *symbols]], stage=STAGE, repeats=n_rep)
+    runs = runner_for(w, runner).run_points(
+        case, design[["point", *symbols]], stage=STAGE, repeats=n_rep, first_seed=first_seed
+    )
     labels = dict(zip(design["point"], design["label"]))
     runs.insert(0, "label", runs["point"].map(labels))
     out = stage_dir(w, STAGE)
@@ -615,6 +654,7 @@ def validate(
             "stage": STAGE,
             "point": point,
             "repeats": n_rep,
+            "first_seed": int(first_seed),
             "alpha": alpha,
             "measured_repose_angle": measured,
             "target_repose_angle": measured,
