@@ -150,6 +150,17 @@ def processes_of(exe: Path, under: Path | None = None) -> list[int]:
     return pids
 
 
+def _sigint_default() -> None:
+    # a suite started as a background job (`make test &`) hands its children SIGINT ignored, which
+    # Python then keeps ignored: the driver under test must get Ctrl-C as a terminal would send it
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def interruptible(argv, **kw) -> subprocess.Popen:
+    """Popen of a driver that the test will stop with SIGINT."""
+    return subprocess.Popen(argv, preexec_fn=_sigint_default, **kw)
+
+
 def wait_until(cond, timeout=30.0, every=0.05):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -477,7 +488,7 @@ def test_kill_mid_stage_then_resume(how, fake_liggghts, reference_screen, tmp_pa
     if how.endswith("no-pdeathsig"):
         env[engine.ENV_NO_PDEATHSIG] = "1"
     argv = [RKBCAL, "screen", str(SMOKE), "--workdir", str(w), "--repeats", "1", "--jobs", "2"]
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = interruptible(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert wait_until(lambda: list((w / "jobs").glob("*/result.json")) if (w / "jobs").is_dir() else [], 60)
         assert wait_until(lambda: processes_of(fake_liggghts), 10)  # killed while runs are in flight
@@ -696,7 +707,7 @@ def test_slurm_backend_matches_local_on_the_fake_engine(slurm_cluster, fake_ligg
 def test_slurm_ctrl_c_cancels_and_a_cancelled_job_is_a_status(slurm_cluster, fake_liggghts, tmp_path):
     env = {**os.environ, "RKBCAL_SLURM_POLL": "0.3", "FAKE_SLEEP": "30"}
     w = tmp_path / "w"
-    proc = subprocess.Popen(
+    proc = interruptible(
         [RKBCAL, "screen", str(SMOKE), "--workdir", str(w), "--repeats", "1", "--backend", "slurm"],
         env=env,
         stdout=subprocess.PIPE,
