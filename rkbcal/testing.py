@@ -158,7 +158,7 @@ class SyntheticBackend(backends.Backend):
         job_dir = Path(job_dir)
         if stop is not None and stop.is_set():
             raise engine.Interrupted("stopping")
-        params = json.loads((job_dir / "params.json").read_text())
+        params = json.loads((job_dir / jobs.PARAMS_NAME).read_text())
         with self._count:  # one at a time, so a hook that stops after N runs starts no more than N
             self.before_run(params)
             self.started += 1
@@ -199,8 +199,6 @@ def write_run(
     moment=None,
 ) -> None:
     """Write the log.liggghts and post/final.dump of a run that turned out as ``out``."""
-    from .run import jobs
-
     beans = max(1, int(bean_count))  # the run's beans: the log's count and the dump's mol ids
     size = max(100, -(-beans // 7), int(pile_beans or min(beans, 200)))  # the lattice, in beans of 7 spheres
     inserted = beans if out.status != "short_insertion" else max(1, beans // 2)

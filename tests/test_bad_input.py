@@ -52,10 +52,13 @@ TABLE6 = PAPER / "table6.csv"
 LAB_EXAMPLE = ROOT / "cases" / "lab-example"
 
 
-def cli(*args):
+def cli(*args, backend=None):
+    """The CLI (with `backend` in place of the local one, if given)."""
     with warnings.catch_warnings():
         warnings.simplefilter("default")  # a warning printed on stderr is a second line
-        return CliRunner().invoke(main, [str(a) for a in args])
+        return CliRunner().invoke(
+            main, [str(a) for a in args], obj={"backend": backend} if backend is not None else None
+        )
 
 
 def assert_one_line(res, *words):
@@ -97,9 +100,7 @@ class Untouchable(backends.Backend):
 
     def cli(self, *args):
         """The CLI with this backend in place of the local one."""
-        with warnings.catch_warnings():
-            warnings.simplefilter("default")
-            return CliRunner().invoke(main, [str(a) for a in args], obj={"backend": self})
+        return cli(*args, backend=self)
 
 
 @pytest.fixture

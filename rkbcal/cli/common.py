@@ -299,7 +299,7 @@ def run_options(
             timeout_s = kwargs.pop("timeout", None)
             is_quiet = bool(kwargs.pop("quiet", False))
             backend = make_backend(be_name, ranks_given=ranks is not None, **slurm)
-            if be_name == "local" and not any(v is not None for v in slurm.values()):
+            if be_name == "local":  # (SLURM options without --backend slurm were refused above)
                 backend = injected_backend() or backend
             if jobs and jobs_n is None:
                 jobs_n = backend.default_jobs(ranks or _peek_ranks(kwargs))

@@ -462,15 +462,7 @@ def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.
         if recorded and model_digest(model) not in recorded:
             raise InputError(f"stale: computed from another {model}; allowed: rerun `rkbcal optimize`", file=str(path))
     target_col = "target_repose_angle" if "target_repose_angle" in table.columns else "measured_repose_angle"
-    if target_col in table.columns:
-        used = pd.to_numeric(table[target_col], errors="coerce").dropna()
-        if len(used) and not np.allclose(used.to_numpy(dtype=float), measured, rtol=0, atol=1e-9):
-            raise InputError(
-                f"stale: optimised for a target of {float(used.iloc[0]):g} deg but this validation's "
-                f"target is {measured:g} deg; allowed: rerun `rkbcal optimize` (with the same "
-                f"--target), or `rkbcal validate --target {float(used.iloc[0]):g}`",
-                file=str(path),
-            )
+    _check_target(table, target_col, measured, path, "optimised", "rerun `rkbcal optimize` (with the same --target)")
     wanted = ["recommended", "gwo", "fpa"] if point == "all" else [point]
     have = list(table["algorithm"].astype(str))
     missing = [w for w in wanted if w not in have]
@@ -482,14 +474,33 @@ def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.
     rows = []
     for i, label in enumerate([w for w in wanted if w in have]):
         r = table[table["algorithm"].astype(str) == label].iloc[0]
-        values = {s: float(r[s]) for s in symbols}
-        bad = [s for s, v in values.items() if not math.isfinite(v)]
-        if bad:
-            raise InputError(f"row {label!r}: no value", file=str(path), field=bad[0])
-        case.point(values)  # physical check: InputError names the factor
-        pred = float(r["predicted_repose_angle"]) if "predicted_repose_angle" in table.columns else math.nan
-        rows.append({"point": i + 1, "label": label, **values, "predicted_repose_angle": pred})
+        rows.append(_design_row(case, r, symbols, i + 1, label, path))
     return pd.DataFrame(rows), notes
+
+
+def _check_target(table: pd.DataFrame, column: str, measured: float, path: Path, what: str, rerun: str) -> None:
+    """Refuse a summary made for another target angle than this validation's (``what``: "optimised"...)."""
+    if column not in table.columns:
+        return
+    used = pd.to_numeric(table[column], errors="coerce").dropna()
+    if len(used) and not np.allclose(used.to_numpy(dtype=float), measured, rtol=0, atol=1e-9):
+        raise InputError(
+            f"stale: {what} for a target of {float(used.iloc[0]):g} deg but this validation's "
+            f"target is {measured:g} deg; allowed: {rerun}, or `rkbcal validate --target {float(used.iloc[0]):g}`",
+            file=str(path),
+        )
+
+
+def _design_row(case, r: pd.Series, symbols: Sequence[str], number: int, label: str, path: Path) -> dict:
+    """One point of the validation design from a summary row: its factors (finite, physical) and the
+    angle predicted there."""
+    values = {s: float(r[s]) for s in symbols}
+    bad = [s for s, v in values.items() if not math.isfinite(v)]
+    if bad:
+        raise InputError(f"row {label!r}: no value", file=str(path), field=bad[0])
+    case.point(values)  # physical check: InputError names the factor
+    pred = float(r["predicted_repose_angle"]) if "predicted_repose_angle" in r.index else math.nan
+    return {"point": number, "label": label, **values, "predicted_repose_angle": pred}
 
 
 def _calibrate_row(workdir: Path, case, measured: float) -> tuple[pd.DataFrame, list[str]]:
@@ -506,21 +517,9 @@ def _calibrate_row(workdir: Path, case, measured: float) -> tuple[pd.DataFrame, 
             file=str(path),
             field="factors",
         )
-    used = pd.to_numeric(pd.Series([r.get("measured_repose_angle")]), errors="coerce").dropna()
-    if len(used) and not math.isclose(float(used.iloc[0]), measured, rel_tol=0, abs_tol=1e-9):
-        raise InputError(
-            f"stale: calibrated for a target of {float(used.iloc[0]):g} deg but this validation's target is "
-            f"{measured:g} deg; allowed: `rkbcal validate --target {float(used.iloc[0]):g}`, or rerun calibrate",
-            file=str(path),
-        )
-    values = {s: float(r[s]) for s in symbols}
-    bad = [s for s, v in values.items() if not math.isfinite(v)]
-    if bad:
-        raise InputError("no value", file=str(path), field=bad[0])
-    case.point(values)  # physical check: InputError names the factor
-    pred = float(r["predicted_repose_angle"]) if "predicted_repose_angle" in table.columns else math.nan
+    _check_target(table.iloc[:1], "measured_repose_angle", measured, path, "calibrated", "rerun `rkbcal calibrate`")
     notes = [] if str(r["status"]) == "converged" else [f"calibrate's status is {r['status']}: {r.get('reason', '')}"]
-    return pd.DataFrame([{"point": 1, "label": "calibrate", **values, "predicted_repose_angle": pred}]), notes
+    return pd.DataFrame([_design_row(case, r, symbols, 1, "calibrate", path)]), notes
 
 
 def validate(
