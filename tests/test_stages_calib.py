@@ -581,3 +581,53 @@ def test_validate_reports_ci_tost_and_power_with_a_synthetic_engine(optimized, t
     assert "validate: repeats 4 per point = ceil((sd 1.2 / target SE 0.6)^2), floor 2" in res.output
     assert "case run.noise_sd" in res.output and "TOST ±5 %" in res.output
     assert fake.started == 4  # the first 3 seeds' jobs were reused
+
+
+def test_validate_a_given_set_at_fresh_seeds(tmp_path):
+    """--set: a published set (the paper's C, D) through the deck, the other factors at the case defaults."""
+    from rkbcal import testing
+
+    w = tmp_path / "W"
+
+    def response(point, seed):  # 20 deg + 10 per unit C + 50 per unit D, + a seed offset
+        return 20.0 + 10.0 * point["static_friction_pp"] + 50.0 * point["rolling_friction_pp"] + 0.1 * (seed % 2)
+
+    fake = testing.SyntheticBackend(response)
+    args = ["--set", "C=0.1338", "--set", "rolling_friction_pp=0.0308", "--repeats", 4, "--first-seed", 10]
+    res = invoke("validate", "--case", SMOKE, "--workdir", w, *args, "--no-render", "--jobs", 1, backend=fake)
+    assert res.exit_code == 0, res.output
+    assert fake.started == 4
+    runs = pd.read_csv(w / "validate" / "runs.csv")
+    assert runs["seed"].tolist() == [10, 11, 12, 13] and (runs["label"] == "set").all()
+    assert (runs["C"] == 0.1338).all() and (runs["D"] == 0.0308).all()
+    for job in runs["job_id"]:  # the others stay at the case defaults (smoke.toml: A 0.3, F 0.405)
+        point = json.loads((w / "jobs" / job / "params.json").read_text())["point"]
+        assert point["poisson_bean"] == 0.3 and point["static_friction_pw"] == 0.405
+        assert point["static_friction_pp"] == 0.1338 and point["rolling_friction_pp"] == 0.0308
+    truth = 20.0 + 1.338 + 1.54 + 0.05  # mean of the 4 seeds' responses
+    s = pd.read_csv(w / "validate" / "summary.csv").iloc[0]
+    assert s["label"] == "set" and truth - EST < s["mean_repose_angle"] < truth
+    assert math.isnan(s["predicted_repose_angle"])
+    assert json.loads((w / "validate" / "validate.json").read_text())["point"] == "set"
+    assert "set (C=0.1338, D=0.0308): RSM - deg" in res.output
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--set", "Z=0.2"], ["unknown factor 'Z'", "static_friction_pp"]),
+        (["--set", "C=-0.1"], ["static_friction_pp", "-0.1"]),
+        (["--set", "C=abc"], ["'abc'", "not a finite number"]),
+        (["--set", "C=0.2", "--set", "static_friction_pp=0.3"], ["given twice"]),
+        (["--set", "C=0.2", "--set", "C=0.3"], ["given twice"]),
+        (["--set", "C=0.2", "--point", "gwo"], ["--point gwo", "one of them"]),
+    ],
+)
+def test_validate_set_refuses_bad_points_in_one_line(tmp_path, args, words):
+    from rkbcal import testing
+
+    fake = testing.SyntheticBackend(lambda point, seed: 22.0)
+    line = one_error_line(invoke("validate", "--case", SMOKE, "--workdir", tmp_path / "W", *args, backend=fake))
+    assert all(w in line for w in words), line
+    assert "--set" in line or "static_friction_pp" in line
+    assert fake.started == 0 and not (tmp_path / "W" / "validate").exists()

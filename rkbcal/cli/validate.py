@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from ..errors import InputError
 from ..limits import MAX_REPEATS, MAX_SEED
 from ..stages.validate import DEFAULT_MARGIN_PERCENT, POINTS
 from .common import (
@@ -19,6 +20,27 @@ from .common import (
 )
 
 
+def _at(at_sets) -> dict | None:
+    """--set NAME=VALUE ... as a mapping (None without --set); a name given twice is refused."""
+    from ..case import parse_override
+
+    if not at_sets:
+        return None
+    pairs = [parse_override(s) for s in at_sets]
+    if len({k for k, _ in pairs}) < len(pairs):
+        raise InputError("a factor is given twice; allowed: each factor once", field="--set")
+    return dict(pairs)
+
+
+def _check_at(kwargs: dict, case) -> None:
+    """--set checked against the case before W is locked (nothing written for a bad point)."""
+    from ..stages.validate import given_point
+
+    at = _at(kwargs.get("at_sets"))
+    if at is not None and case is not None:
+        given_point(case, at, kwargs.get("point") or "recommended")
+
+
 @click.command("validate")
 @model_workdir_option
 @case_option
@@ -28,6 +50,14 @@ from .common import (
     show_default=True,
     type=click.Choice(POINTS),
     help="Which row of optimize/summary.csv to simulate, or (calibrate) the point of calibrate/summary.csv.",
+)
+@click.option(
+    "--set",
+    "at_sets",
+    multiple=True,
+    metavar="NAME=VALUE",
+    help="Validate this point instead (e.g. --set C=0.1338 --set D=0.0308, a published set), the other "
+    "factors at the case defaults; not with --point.",
 )
 @click.option(
     "--repeats",
@@ -60,8 +90,10 @@ from .common import (
     help="Equivalence margin of the TOST, percent of the target angle.",
 )
 @click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
-@run_options("validate")
-def validate_cmd(runner, workdir, case_path, point, repeats, first_seed, target_se, target, margin, alpha, no_render):
+@run_options("validate", check=lambda kwargs, case: _check_at(kwargs, case))
+def validate_cmd(
+    runner, workdir, case_path, point, at_sets, repeats, first_seed, target_se, target, margin, alpha, no_render
+):
     """Simulate the optimum and compare it with the lab angle: mean with its 95 % CI, relative error, the
     paper's t-tests with their power, an equivalence test (TOST) within +-MARGIN %; draw the pile."""
     from ..stages.validate import validate
@@ -78,6 +110,7 @@ def validate_cmd(runner, workdir, case_path, point, repeats, first_seed, target_
         target=target,
         margin_percent=margin,
         first_seed=first_seed,
+        at=_at(at_sets),
     )
     symbols = [c for c in out.summary.columns if len(c) == 1 and c.isupper()]
     what = "target (--target)" if target is not None else "measured"

@@ -2,7 +2,9 @@
 
 Reads ``W/optimize/summary.csv`` (the ``recommended`` row by default, or the
 ``gwo`` / ``fpa`` rows, or all three) or, with ``point="calibrate"``, the point
-``rkbcal calibrate`` chose (``W/calibrate/summary.csv``), runs each point ``repeats`` times
+``rkbcal calibrate`` chose (``W/calibrate/summary.csv``), or a point given as factor values
+(``at``, ``rkbcal validate --set C=0.1338 --set D=0.0308``: a published set through this deck),
+runs each point ``repeats`` times
 (seeds first_seed..first_seed+n-1, default from 0, other factors at the case defaults) through
 :meth:`rkbcal.run.runner.Runner.run_points`, and compares the simulated angles with the
 lab:
@@ -39,7 +41,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -522,6 +524,31 @@ def _calibrate_row(workdir: Path, case, measured: float) -> tuple[pd.DataFrame, 
     return pd.DataFrame([_design_row(case, r, symbols, 1, "calibrate", path)]), notes
 
 
+def given_point(case, at: Mapping[str, Any], point: str = "recommended") -> pd.DataFrame:
+    """The one-row design of a point given as factor values (``--set C=0.1338``): the case's
+    defaults with these factors, label ``set``, no predicted angle. InputError for an unknown or
+    repeated factor, a value that is not a finite number or not physical, or a ``point`` besides."""
+    if point != "recommended":
+        raise InputError(f"--set gives the point, and so does --point {point}; allowed: one of them", field="--set")
+    if not at:
+        raise InputError("no factor given; allowed: --set NAME=VALUE with a factor's symbol or name", field="--set")
+    values: dict[str, float] = {}
+    known = ", ".join(f"{f.symbol} ({f.name})" for f in case.factors)
+    for key, v in at.items():
+        f = next((f for f in case.factors if key in (f.symbol, f.name)), None)
+        if f is None:
+            raise InputError(f"unknown factor {key!r}; allowed: {known}", field="--set")
+        if f.symbol in values:
+            raise InputError(f"factor {f.symbol} given twice; allowed: each factor once", field="--set")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"value {v!r} of {key} is not a finite number; allowed: a number", field="--set")
+        values[f.symbol] = float(v)
+    case.point(values)  # physical check: InputError names the factor
+    symbols = [f.symbol for f in case.factors if f.symbol in values]
+    row = {"point": 1, "label": "set", **{s: values[s] for s in symbols}, "predicted_repose_angle": math.nan}
+    return pd.DataFrame([row])
+
+
 def validate(
     workdir: str | Path,
     case: str | Path | None = None,
@@ -534,6 +561,7 @@ def validate(
     target: float | None = None,
     margin_percent: float = DEFAULT_MARGIN_PERCENT,
     first_seed: int = 0,
+    at: Mapping[str, Any] | None = None,
 ) -> ValidateOutcome:
     """Run the validate stage on W (see the module docstring).
 
@@ -542,7 +570,9 @@ def validate(
 
     ``target``: the angle to validate against instead of the lab's (deg, as ``optimize --target``);
     ``margin_percent``: the TOST's equivalence margin, percent of the target; ``first_seed``: the
-    runs' seeds start here (fresh seeds at a point that calibrate, say, already ran from seed 0)."""
+    runs' seeds start here (fresh seeds at a point that calibrate, say, already ran from seed 0);
+    ``at``: factor values (symbol or name -> value) to validate instead of a stage's point, the other
+    factors at the case defaults (``point`` must then be left at its default)."""
     from .. import render as render_mod
     from .noise import noise_level
 
@@ -565,7 +595,10 @@ def validate(
     alpha = float(case.run.alpha if alpha is None else alpha)
     if not 0.0 < alpha < 1.0:
         raise InputError(f"value {alpha:g} is out of range; allowed: (0, 1)", field="--alpha")
-    if point == "calibrate":
+    if at is not None:
+        design, more = given_point(case, at, point), list[str]()
+        point = "set"
+    elif point == "calibrate":
         design, more = _calibrate_row(w, case, measured)
     else:
         design, more = _optimum_rows(w, point, case, measured)
