@@ -5,7 +5,8 @@
 
 Prints one row per finished job (C, D, seed, the repose angle, its quality, CPU-s and wall s), grouped by
 point, with each point's mean and 95 % t interval when it has two or more runs, and the CPU-hours of all
-of them. The records are each job's params.json and result.json (`rkbcal records save`), so the same
+of them, and per stage (the job ids in each `W/<stage>/runs.csv`; a job two stages share counts in both
+rows but once in the total). The records are each job's params.json and result.json (`rkbcal records save`), so the same
 command reads a live work directory and the committed records alike.
 """
 
@@ -75,7 +76,30 @@ def main(argv=None) -> None:
         ci = f"{low:.2f}–{high:.2f}" if len(ys) > 1 else "–"
         print(f"| {c:.5g} | {d:.5g} | {len(ys)} | {mean:.2f} | {ci} |" if ys else f"| {c:.5g} | {d:.5g} | 0 | – | – |")
     cpu = sum(r["cpu"] for r in rows if math.isfinite(r["cpu"]))
+    stages = by_stage(Path(a.directory), {r["job_id"]: r for r in rows})
+    if stages:
+        print("\n| stage | runs | CPU-hours |")
+        print("|---|---:|---:|")
+        for name, (n, h) in stages.items():
+            print(f"| {name} | {n} | {h:.2f} |")
     print(f"\n{len(rows)} runs, {cpu / 3600:.2f} CPU-hours")
+
+
+def by_stage(directory: Path, rows: dict[str, dict]) -> dict[str, tuple[int, float]]:
+    """Stage name -> (runs, CPU-hours) of the jobs its runs.csv names (in pipeline order)."""
+    import csv
+
+    order = ["screen", "ascent", "ccd", "optimize", "validate", "calibrate", "noise", "study"]
+    out = {}
+    for d in sorted(
+        (p for p in directory.iterdir() if (p / "runs.csv").is_file()),
+        key=lambda p: (order.index(p.name) if p.name in order else len(order), p.name),
+    ):
+        with open(d / "runs.csv", newline="") as f:
+            ids = {r["job_id"] for r in csv.DictReader(f) if r.get("job_id")}
+        known = [rows[i] for i in ids if i in rows]
+        out[d.name] = (len(known), sum(r["cpu"] for r in known if math.isfinite(r["cpu"])) / 3600)
+    return out
 
 
 if __name__ == "__main__":
