@@ -13,6 +13,7 @@ command reads a live work directory and the committed records alike.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import sys
@@ -87,8 +88,6 @@ def main(argv=None) -> None:
 
 def by_stage(directory: Path, rows: dict[str, dict]) -> dict[str, tuple[int, float]]:
     """Stage name -> (runs, CPU-hours) of the jobs its runs.csv names (in pipeline order)."""
-    import csv
-
     order = ["screen", "ascent", "ccd", "optimize", "validate", "calibrate", "noise", "study"]
     out = {}
     for d in sorted(

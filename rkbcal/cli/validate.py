@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import click
 
-from ..errors import InputError
 from ..limits import MAX_REPEATS, MAX_SEED
 from ..stages.validate import DEFAULT_MARGIN_PERCENT, POINTS
 from .common import (
@@ -20,16 +19,12 @@ from .common import (
 )
 
 
-def _at(at_sets) -> dict | None:
-    """--set NAME=VALUE ... as a mapping (None without --set); a name given twice is refused."""
+def _at(at_sets) -> list[tuple[str, object]] | None:
+    """--set NAME=VALUE ... as (name, value) pairs, in order (None without --set): pairs, not a dict,
+    so that a name given twice reaches given_point's check instead of vanishing."""
     from ..case import parse_override
 
-    if not at_sets:
-        return None
-    pairs = [parse_override(s) for s in at_sets]
-    if len({k for k, _ in pairs}) < len(pairs):
-        raise InputError("a factor is given twice; allowed: each factor once", field="--set")
-    return dict(pairs)
+    return [parse_override(s) for s in at_sets] if at_sets else None
 
 
 def _check_at(kwargs: dict, case) -> None:
@@ -90,7 +85,7 @@ def _check_at(kwargs: dict, case) -> None:
     help="Equivalence margin of the TOST, percent of the target angle.",
 )
 @click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
-@run_options("validate", check=lambda kwargs, case: _check_at(kwargs, case))
+@run_options("validate", check=_check_at)
 def validate_cmd(
     runner, workdir, case_path, point, at_sets, repeats, first_seed, target_se, target, margin, alpha, no_render
 ):

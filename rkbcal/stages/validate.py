@@ -524,17 +524,18 @@ def _calibrate_row(workdir: Path, case, measured: float) -> tuple[pd.DataFrame, 
     return pd.DataFrame([_design_row(case, r, symbols, 1, "calibrate", path)]), notes
 
 
-def given_point(case, at: Mapping[str, Any], point: str = "recommended") -> pd.DataFrame:
+def given_point(case, at: Mapping[str, Any] | Sequence[tuple[str, Any]], point: str = "recommended") -> pd.DataFrame:
     """The one-row design of a point given as factor values (``--set C=0.1338``): the case's
     defaults with these factors, label ``set``, no predicted angle. InputError for an unknown or
-    repeated factor, a value that is not a finite number or not physical, or a ``point`` besides."""
+    repeated factor (by name or symbol, in a mapping or a sequence of pairs), a value that is not a
+    finite number or not physical, or a ``point`` besides."""
     if point != "recommended":
         raise InputError(f"--set gives the point, and so does --point {point}; allowed: one of them", field="--set")
     if not at:
         raise InputError("no factor given; allowed: --set NAME=VALUE with a factor's symbol or name", field="--set")
     values: dict[str, float] = {}
     known = ", ".join(f"{f.symbol} ({f.name})" for f in case.factors)
-    for key, v in at.items():
+    for key, v in at.items() if isinstance(at, Mapping) else at:
         f = next((f for f in case.factors if key in (f.symbol, f.name)), None)
         if f is None:
             raise InputError(f"unknown factor {key!r}; allowed: {known}", field="--set")
@@ -561,7 +562,7 @@ def validate(
     target: float | None = None,
     margin_percent: float = DEFAULT_MARGIN_PERCENT,
     first_seed: int = 0,
-    at: Mapping[str, Any] | None = None,
+    at: Mapping[str, Any] | Sequence[tuple[str, Any]] | None = None,
 ) -> ValidateOutcome:
     """Run the validate stage on W (see the module docstring).
 
@@ -571,7 +572,7 @@ def validate(
     ``target``: the angle to validate against instead of the lab's (deg, as ``optimize --target``);
     ``margin_percent``: the TOST's equivalence margin, percent of the target; ``first_seed``: the
     runs' seeds start here (fresh seeds at a point that calibrate, say, already ran from seed 0);
-    ``at``: factor values (symbol or name -> value) to validate instead of a stage's point, the other
+    ``at``: factor values (symbol or name -> value, or such pairs) to validate instead of a stage's point, the other
     factors at the case defaults (``point`` must then be left at its default)."""
     from .. import render as render_mod
     from .noise import noise_level
@@ -595,8 +596,9 @@ def validate(
     alpha = float(case.run.alpha if alpha is None else alpha)
     if not 0.0 < alpha < 1.0:
         raise InputError(f"value {alpha:g} is out of range; allowed: (0, 1)", field="--alpha")
+    more: list[str] = []
     if at is not None:
-        design, more = given_point(case, at, point), list[str]()
+        design = given_point(case, at, point)
         point = "set"
     elif point == "calibrate":
         design, more = _calibrate_row(w, case, measured)

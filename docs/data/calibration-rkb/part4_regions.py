@@ -13,7 +13,6 @@ W: a work directory or the committed records (default docs/data/calibration-rkb/
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -23,6 +22,7 @@ from scipy import stats
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
+from rkbcal.stages.optimize import load_model  # noqa: E402
 from rkbcal.stats import rsm  # noqa: E402
 
 
@@ -46,11 +46,11 @@ def main(argv=None) -> None:
     ap.add_argument("--out", default=str(HERE / "chain-surface.png"))
     a = ap.parse_args(argv)
     w = Path(a.workdir)
-    model = rsm.QuadraticModel.from_dict(json.loads((w / "ccd" / "model.json").read_text()))
+    loaded = load_model(w)  # the model and its axial distance, as `rkbcal optimize` reads them
+    model, alpha = loaded.model, loaded.alpha
     fc, fd = model.factors
     df = model.statistics.df_resid
     t = stats.t.ppf(0.975, df)
-    alpha = float(np.sqrt(np.sqrt(2.0**2)))  # rotatable CCD, k = 2
     g = np.linspace(-alpha, alpha, 401)
     cc, dd = np.meshgrid(g, g)
     C, D = fc.to_natural(cc), fd.to_natural(dd)
