@@ -1,7 +1,7 @@
 """One self-contained HTML report of a work directory (``rkbcal report``).
 
 Reads what the stages wrote under W (case.toml, lab/, screen/, ascent/, ccd/,
-optimize/, validate/, study/, pipeline/full_run.json and every
+optimize/, calibrate/, validate/, study/, pipeline/full_run.json and every
 jobs/<id>/result.json) and renders ``templates/report.html.j2`` (Jinja2,
 StrictUndefined, autoescape) with the figures embedded as base64 data URIs, so
 the one file can be mailed or archived.  It never runs anything.
@@ -43,7 +43,7 @@ TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "templates"
 if not (TEMPLATE_DIR / TEMPLATE).is_file():  # installed without the source tree
     TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
 REPORT_NAME = "report.html"
-RUN_STAGES = ("screen", "ascent", "ccd", "validate", "study")
+RUN_STAGES = ("screen", "ascent", "ccd", "calibrate", "validate", "study")
 NOT_RUN = "not run"
 EXTERNAL = "external"
 KEY_LABELS = MappingProxyType(
@@ -53,6 +53,7 @@ KEY_LABELS = MappingProxyType(
         "ascent": "Steepest ascent",
         "ccd": "Response surface (CCD)",
         "optimize": "Optimisation",
+        "calibrate": "Direct calibration",
         "validate": "Validation",
         "study": "Process study",
     }
@@ -521,6 +522,96 @@ def _optimize(s: Section, w: Path) -> None:
     _figure(s, "Response surface with the solution set", d / "surface.png")
 
 
+def _calibrate(s: Section, w: Path) -> None:
+    d = w / "calibrate"
+    summary = _read_csv(d / "summary.csv")
+    info = _read_json(d / "calibrate.json") if (d / "calibrate.json").is_file() else {}
+    r = summary.iloc[0]
+    syms = [f for f in str(r["factors"]).split(",") if f]
+    best = {f: float(r[f]) for f in syms}
+    box = info.get("box") or {}
+    scale = info.get("scale") or {}
+    band = f"{num(r['measured_repose_angle'])} ± {num(100 * float(r['tolerance']), '.3g')} %"
+
+    def span(kind: str) -> str:
+        return ", ".join(f"{f} {num(r[f'{f}_{kind}_min'])}..{num(r[f'{f}_{kind}_max'])}" for f in syms)
+
+    s.facts = kv_table(
+        [
+            ("status", f"{r['status']}: {r['reason']}"),
+            ("target", f"{band} ({r['target_source']})"),
+            (
+                "box",
+                ", ".join(f"{f} {num(a)}..{num(b)} ({scale.get(f, '–')})" for f, (a, b) in box.items()) or "–",
+            ),
+            ("best point", point_text(best)),
+            (
+                "predicted there",
+                f"{num(r['predicted_repose_angle'])}° ± {num(r['predicted_sd'], '.2g')} (posterior sd), "
+                f"P(within the tolerance) {num(r['probability'], '.3f')}",
+            ),
+            (
+                "simulated there",
+                f"mean {num(r['simulated_repose_angle'])}°, sd {num(r['simulated_sd'], '.2g')}, "
+                f"n {num(r['n_at_best'])}",
+            ),
+            (
+                "runs",
+                f"{num(r['runs_used'])} of a budget of {num(r['budget'])} ({num(r['runs_new'])} new, "
+                f"{num(r['runs_failed'])} failed), {num(r['runs_reused'])} reused from other stages",
+            ),
+            (
+                "seed scatter",
+                f"{num(r['noise_sd'], '.3g')}° ({r['noise_source']}); exact repeats "
+                f"{num(r['noise_sd_repeats'], '.3g')}° (df {num(r['noise_df'])})",
+            ),
+            (
+                "95 % solution set",
+                f"{num(r['set_points'])} grid points, {num(100 * float(r['set_fraction']), '.3g')} % of the box: "
+                + span("set"),
+            ),
+            ("posterior mean within the tolerance", span("band")),
+            ("kernel", str(r["kernel"])),
+        ]
+    )
+    if (d / "trace.csv").is_file():
+        trace = _read_csv(d / "trace.csv")
+        s.tables.append(
+            table(
+                trace,
+                [
+                    "iteration",
+                    "runs_used",
+                    *syms,
+                    "predicted_repose_angle",
+                    "predicted_sd",
+                    "probability",
+                    "n_at_best",
+                    "action",
+                    "confirmation",
+                ],
+                headers={"predicted_repose_angle": "GP RPA °", "predicted_sd": "sd", "n_at_best": "n there"},
+                formats={"probability": lambda v: num(v, ".3f")},
+                caption="Iterations: the incumbent (largest P) after each batch and the next action",
+            )
+        )
+    if (d / "runs.csv").is_file():
+        runs = _read_csv(d / "runs.csv")
+        s.tables.append(
+            table(
+                runs,
+                ["iteration", "kind", *syms, "seed", "status", "repose_angle", "repose_angle_quality", "job_id"],
+                caption="The stage's own runs",
+            )
+        )
+    s.notes.extend(info.get("notes") or [])
+    s.key_figure = (
+        f"{r['status']}: {point_text(best)}, predicted {num(r['predicted_repose_angle'])}° "
+        f"± {num(r['predicted_sd'], '.2g')} (P {num(r['probability'], '.3f')}); {num(r['runs_used'])} runs"
+    )
+    _figure(s, "GP surface, target contour and 95 % solution set", d / "surface.png")
+
+
 def _validate(s: Section, w: Path) -> None:
     d = w / "validate"
     summary = _read_csv(d / "summary.csv")
@@ -701,6 +792,7 @@ def stage_job_ids(w: Path) -> dict[str, list[str]]:
         "screen": w / "screen" / "runs.csv",
         "ascent": w / "ascent" / "runs.csv",
         "ccd": w / "ccd" / "runs.csv",
+        "calibrate": w / "calibrate" / "runs.csv",  # its own runs; the reused ones stay with their stages
         "validate": w / "validate" / "runs.csv",
         "study": w / "study" / "lift_speed.csv",
     }
@@ -823,6 +915,12 @@ def build_context(workdir: str | Path) -> dict[str, Any]:
             w / "optimize" / "summary.csv",
         ),
         _section(
+            "calibrate",
+            "Direct calibration: Gaussian-process search for the target",
+            lambda s: _calibrate(s, w),
+            w / "calibrate" / "summary.csv",
+        ),
+        _section(
             "validate", "Validation (Eq. 3, Figure 13)", lambda s: _validate(s, w), w / "validate" / "summary.csv"
         ),
         _section(
@@ -833,7 +931,10 @@ def build_context(workdir: str | Path) -> dict[str, Any]:
         ),
     ]
     c = cost(w)
-    key = [(KEY_LABELS[s.key], s.key_figure if s.done else s.status) for s in sections if s.key != "study" or s.done]
+    optional = ("calibrate", "study")  # routes beside the chain: a key figure only when run
+    key = [
+        (KEY_LABELS[s.key], s.key_figure if s.done else s.status) for s in sections if s.key not in optional or s.done
+    ]
     key.append(("Cost", cost_text(c)))
     record = _pipeline_record(w)
     per_stage = table(

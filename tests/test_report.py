@@ -109,10 +109,10 @@ def test_report_of_a_ccd_only_workdir(tmp_path):
     assert res.exit_code == 0, res.output + res.stderr
     assert (
         "sections: case done, lab not run, screen not run, ascent not run, ccd done, optimize done, "
-        "validate not run, study not run" in res.stdout
+        "calibrate not run, validate not run, study not run" in res.stdout
     )
     html = (w / "report" / "report.html").read_text()
-    assert html.count("Not run: no output of this stage") == 5
+    assert html.count("Not run: no output of this stage") == 6  # lab, screen, ascent, calibrate, validate, study
     assert "Screening</th><td>not run" in html
 
 
@@ -144,6 +144,56 @@ def test_fake_full_run_report(fake_w):
     # the fake backend writes a final dump per run: the validation's pile is drawn and embedded
     assert (w / "validate" / "pile.png").is_file() and "pile.png not drawn" not in html
     assert "Simulated pile at the optimum" in html
+
+
+CAL_RECORDS = ROOT / "docs" / "data" / "calibration-rkb"
+
+
+def records_w(tmp_path: Path, folder: str, stages: tuple[str, ...]) -> Path:
+    """A W with the named stages of committed real-run records (docs/calibration-rkb.md) and their jobs only."""
+    src, w = CAL_RECORDS / folder, tmp_path / folder
+    (w / "jobs").mkdir(parents=True)
+    shutil.copy(src / "case.toml", w / "case.toml")
+    for stage in stages:
+        shutil.copytree(src / stage, w / stage)
+        for job in pd.read_csv(src / stage / "runs.csv")["job_id"]:
+            if not (w / "jobs" / job).exists():
+                shutil.copytree(src / "jobs" / job, w / "jobs" / job)
+    return w
+
+
+def test_calibrate_section_of_a_real_converged_run(tmp_path):
+    """Part 5 of docs/calibration-rkb.md: 16 own runs, converged at C 0.08497, D 0.026985, then 8 validation runs."""
+    w = records_w(tmp_path, "work-cal-wide-rkb", ("calibrate", "validate"))
+    out = report.write_report(w)
+    assert out.sections["calibrate"] == "done" and out.sections["validate"] == "done"
+    assert out.sections["ccd"] == "not run" and out.sections["optimize"] == "not run"
+    keys = dict(out.key_figures)
+    assert keys["Direct calibration"].startswith("converged: C = 0.08497, D = 0.02698, predicted 22.15°")
+    assert "(P 0.966); 16 runs" in keys["Direct calibration"]
+    html = out.path.read_text()
+    assert "C 0.05556..0.09673, D 0.02..0.1" in html  # the 95 % solution set the doc quotes
+    assert "16 of a budget of 60 (10 new, 0 failed), 74 reused" in html
+    assert "C 0.03..0.14 (log), D 0.02..0.1 (log)" in html and "mean 22.07°, sd 1.7, n 13" in html
+    assert html.count(">confirm<") == 3  # iteration 8's action in the trace, then its two runs
+    # cost: calibrate's own 16 runs and the validation's 8 fresh seeds, no job shared; nothing else in W
+    per = {r["stage"]: r for r in report.cost(w)["per_stage"]}
+    assert set(per) == {"calibrate", "validate"}
+    assert per["calibrate"]["distinct_jobs"] == 16 and per["validate"]["not_in_earlier_stage"] == 8
+    assert report.cost(w)["distinct_jobs"] == 24
+
+
+def test_calibrate_section_out_of_reach_and_unreadable(tmp_path):
+    """Parts 1-3: calibrate stopped out of reach at the paper's box corner C 0.1, D 0.02."""
+    w = records_w(tmp_path, "work-cal-rkb", ("calibrate",))
+    out = report.write_report(w)
+    assert out.sections["calibrate"] == "done" and out.sections["validate"] == "not run"
+    assert dict(out.key_figures)["Direct calibration"].startswith("not_converged: C = 0.1, D = 0.02")
+    assert "out of reach" in out.path.read_text()
+    summary = pd.read_csv(w / "calibrate" / "summary.csv").drop(columns=["probability"])
+    summary.to_csv(w / "calibrate" / "summary.csv", index=False)
+    out = report.write_report(w)
+    assert out.sections["calibrate"].startswith("unreadable: KeyError")
 
 
 def test_missing_case_is_one_line(tmp_path):
