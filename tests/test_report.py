@@ -163,7 +163,7 @@ def records_w(tmp_path: Path, folder: str, stages: tuple[str, ...]) -> Path:
 
 
 def test_calibrate_section_of_a_real_converged_run(tmp_path):
-    """Part 5 of docs/calibration-rkb.md: 16 own runs, converged at C 0.08497, D 0.026985, then 8 validation runs."""
+    """Part 5 of docs/calibration-rkb.md: 16 own runs, converged at C 0.08497, D 0.026985, then 32 validation runs."""
     w = records_w(tmp_path, "work-cal-wide-rkb", ("calibrate", "validate"))
     out = report.write_report(w)
     assert out.sections["calibrate"] == "done" and out.sections["validate"] == "done"
@@ -176,11 +176,12 @@ def test_calibrate_section_of_a_real_converged_run(tmp_path):
     assert "16 of a budget of 60 (10 new, 0 failed), 74 reused" in html
     assert "C 0.03..0.14 (log), D 0.02..0.1 (log)" in html and "mean 22.07°, sd 1.7, n 13" in html
     assert html.count(">confirm<") == 3  # iteration 8's action in the trace, then its two runs
-    # cost: calibrate's own 16 runs and the validation's 8 fresh seeds, no job shared; nothing else in W
+    # cost: calibrate's own 16 runs and the validation's 32 fresh seeds, no job shared; nothing else in W
     per = {r["stage"]: r for r in report.cost(w)["per_stage"]}
     assert set(per) == {"calibrate", "validate"}
-    assert per["calibrate"]["distinct_jobs"] == 16 and per["validate"]["not_in_earlier_stage"] == 8
-    assert report.cost(w)["distinct_jobs"] == 24
+    assert per["calibrate"]["distinct_jobs"] == 16 and per["validate"]["not_in_earlier_stage"] == 32
+    assert report.cost(w)["distinct_jobs"] == 48
+    assert keys["Validation"].startswith("mean 22.22° ± 1.23 (n 32), RE 0.55 %")  # the doc's part 5d
 
 
 def test_calibrate_section_out_of_reach_and_unreadable(tmp_path):
