@@ -527,7 +527,7 @@ def _calibrate(s: Section, w: Path) -> None:
     summary = _read_csv(d / "summary.csv")
     info = _read_json(d / "calibrate.json") if (d / "calibrate.json").is_file() else {}
     r = summary.iloc[0]
-    syms = [f for f in str(r["factors"]).split(",") if f]
+    syms = _symbols(summary)
     best = {f: float(r[f]) for f in syms}
     box = info.get("box") or {}
     scale = info.get("scale") or {}

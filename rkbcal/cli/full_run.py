@@ -8,14 +8,7 @@ from ..errors import InputError
 from ..limits import MAX_ASCENT_STEP, MAX_CENTER_POINTS, MAX_REPEATS, MAX_STEPS
 from ..pipeline import PRESETS
 from .common import Finite, run_options
-
-
-def _print_report(res) -> None:
-    for name, text in res.key_figures:
-        click.echo(f"{name}: {text}")
-    shown = ", ".join(f"{k} {v}" for k, v in res.sections.items())
-    click.echo(f"sections: {shown}")
-    click.echo(f"report: {res.path}")
+from .report import print_report
 
 
 def _check_full_run(kwargs, case) -> None:
@@ -114,7 +107,7 @@ def full_run_cmd(
                 pass
         raise
     click.echo("== report")
-    _print_report(write_report(workdir))
+    print_report(write_report(workdir))
 
 
 def register(main) -> None:

@@ -24,10 +24,11 @@ def report_cmd(workdir, out):
     from ..report import write_report
 
     res = write_report(workdir, out)
-    _print_report(res)
+    print_report(res)
 
 
-def _print_report(res) -> None:
+def print_report(res) -> None:
+    """The key figures, the sections' statuses and the path (rkbcal report and rkbcal full-run)."""
     for name, text in res.key_figures:
         click.echo(f"{name}: {text}")
     shown = ", ".join(f"{k} {v}" for k, v in res.sections.items())
