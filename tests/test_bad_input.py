@@ -313,7 +313,8 @@ def test_constant_response_is_refused(tmp_path, stage):
         f = results_file(tmp_path, "flat.csv", lambda t: t.assign(repose_angle=22.0), base=TABLE6)
         res = cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", f)
     line = assert_one_line(res, str(f), "constant response", "repose_angle")
-    assert "-0" not in line and "sum" not in line
+    said = line.replace(str(f), "<file>")  # the message, not the path: pytest's first tmp root is .../pytest-0/
+    assert "-0" not in said and "sum" not in said
     assert not (tmp_path / "w" / stage / "effects.csv").exists()
     assert not (tmp_path / "w" / stage / "model.json").exists()
 
