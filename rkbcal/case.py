@@ -25,6 +25,7 @@ from . import rolling, usermesh
 from .errors import InputError
 from .limits import MAX_DUMPS, MAX_ENGINE_STEPS, MAX_MPI_RANKS, MAX_REPEATS, MAX_TIMEOUT, MIN_TIMEOUT
 from .stats.designs import Factor
+from .util import shown
 
 # Hertz in LIGGGHTS refuses softer materials (see liggghts-notes.md).
 YOUNGS_MODULUS_FLOOR = 5e6
@@ -188,13 +189,43 @@ class Run:
     noise_sd: float | None = None  # per-run sd of the repose angle, deg (docs/noise.md); None: not stated
 
 
+# The two angles read from one pile (pile.PileAngle: mean, whole). lab.measurand names the one the lab
+# measured; every stage then targets it. "whole" is the paper's (section 2.2.1: one line through the
+# traced boundary of each side, lab photograph and simulated pile alike); "band" fits 15-85 % of the apex
+# height, rkbcal's own, the default of a case that does not say (the earlier records' measurand).
+MEASURANDS = {
+    "band": "band fit, 15-85 % of the apex height",
+    "whole": "whole-boundary fit, the paper's",
+}
+DEFAULT_MEASURAND = "band"
+
+# Where a case's lab readings come from: a Welch test against "illustrative" readings is labelled so,
+# and with "published-mean" (a mean without its readings) none is run, only the one-sample tests.
+READINGS_SOURCES = {
+    "measured": "measured lab readings",
+    "illustrative": "ILLUSTRATIVE readings (invented, not measured)",
+    "published-mean": "a published mean, no readings",
+}
+
+
 @dataclass(frozen=True)
 class Lab:
     repose_angles: tuple[float, ...]  # degrees
     repose_angle_mean: float  # degrees
+    measurand: str = "band"  # which angle the lab measured and the stages target (pile.MEASURANDS)
+    readings_source: str = "measured"  # READINGS_SOURCES
     tube_stated: bool = False  # [lab] gives the lab's tube (inner diameter and height)
     fill_stated: bool = False  # [lab] gives the lab's fill (bean count or fill mass)
     fill_mass: float | None = None  # kg, as measured (bean_count derives from it)
+
+    @property
+    def measurand_label(self) -> str:
+        """The measurand in words, for every line that shows an angle or a target."""
+        return MEASURANDS[self.measurand]
+
+    @property
+    def readings_label(self) -> str:
+        return READINGS_SOURCES[self.readings_source]
 
     @property
     def setup_stated(self) -> bool:
@@ -313,6 +344,8 @@ SCHEMA: Mapping[str, dict[str, tuple[type, bool]]] = MappingProxyType(
         "lab": {
             "repose_angles": (list, False),
             "repose_angle_mean": (float, False),
+            "measurand": (str, False),  # pile.MEASURANDS
+            "readings_source": (str, False),  # READINGS_SOURCES
             # the lab's own raising-cylinder set-up, which the simulation reproduces
             "tube_diameter": (float, False),
             "tube_height": (float, False),
@@ -858,9 +891,39 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         mean = sum(angles) / len(angles) if angles else float("nan")
     else:
         _range(path, "lab.repose_angle_mean", mean, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
+    measurand = _get(raw, "lab", "measurand", path, DEFAULT_MEASURAND)
+    if measurand not in MEASURANDS:
+        raise InputError(
+            f"value {shown(measurand)} is not allowed; allowed: "
+            + ", ".join(f"{k!r} ({v})" for k, v in MEASURANDS.items()),
+            file=path,
+            field="lab.measurand",
+        )
+    source = _get(raw, "lab", "readings_source", path, "measured")
+    if source not in READINGS_SOURCES:
+        raise InputError(
+            f"value {shown(source)} is not allowed; allowed: {', '.join(map(repr, READINGS_SOURCES))}",
+            file=path,
+            field="lab.readings_source",
+        )
+    if source == "published-mean" and angles:
+        raise InputError(
+            f"{len(angles)} readings given with readings_source 'published-mean'; allowed: no lab.repose_angles "
+            f"(only lab.repose_angle_mean), or readings_source 'measured' or 'illustrative'",
+            file=path,
+            field="lab.repose_angles",
+        )
+    if source == "published-mean" and math.isnan(mean):
+        raise InputError(
+            "readings_source 'published-mean' without a mean; allowed: lab.repose_angle_mean in (0, 90) deg",
+            file=path,
+            field="lab.repose_angle_mean",
+        )
     lab = Lab(
         repose_angles=tuple(angles),
         repose_angle_mean=mean,
+        measurand=measurand,
+        readings_source=source,
         tube_stated=lab_d is not None and lab_h is not None,
         fill_stated=lab_n is not None,
         fill_mass=lab_mass,
@@ -1046,12 +1109,22 @@ def case_summary(case: Case) -> dict[str, Any]:
         "timestep_s": case.timestep(point),
         "timestep_fraction": case.numerics.timestep_fraction,
         "lab_setup": lab_setup_line(case),
+        "target": target_line(case),
         "rolling_model": case.rolling_model,
         "rolling_convention": case.rolling_convention,
         "rolling_lever": case.rolling_lever,
         "rolling_scale": case.rolling_scale.to_dict(),
         "factors": {f.symbol: {key: getattr(f, key) for key in SUMMARY_FACTOR_FIELDS} for f in case.factors},
     }
+
+
+def target_line(case: Case) -> str:
+    """The angle every stage targets, by which measurand, from what: `check` and the stages' headers."""
+    lab = case.lab
+    n = len(lab.repose_angles)
+    source = f"{n} {lab.readings_label}" if n else lab.readings_label
+    mean = f"{lab.repose_angle_mean:g} deg" if not math.isnan(lab.repose_angle_mean) else "none (no lab angle)"
+    return f"{mean}, {lab.measurand_label} (lab.measurand {lab.measurand!r}); from {source}"
 
 
 def lab_setup_line(case: Case) -> str:

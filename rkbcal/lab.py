@@ -50,6 +50,7 @@ import numpy as np
 import pandas as pd
 
 from . import pile
+from .case import DEFAULT_MEASURAND, MEASURANDS
 from .errors import InputError
 from .limits import MAX_SPREAD, check_float
 from .util import atomic_write_csv, atomic_write_text, check_columns_once, ensure_dir
@@ -500,10 +501,19 @@ QUANTITY_ORDER = (
 
 
 def analyse_lab(
-    inputs: Sequence[str | Path], out_dir: str | Path = "lab-out", *, spread: float = DEFAULT_SPREAD
+    inputs: Sequence[str | Path],
+    out_dir: str | Path = "lab-out",
+    *,
+    spread: float = DEFAULT_SPREAD,
+    measurand: str = DEFAULT_MEASURAND,
 ) -> LabOutput:
-    """Read every lab file, derive the readings, write the summary, fragment and histogram."""
+    """Read every lab file, derive the readings, write the summary, fragment and histogram.
+
+    ``measurand`` (case.MEASURANDS): which fit of each traced flank is the repose reading; the
+    fragment states it, so that the stages read the simulated piles the same way."""
     spread = check_float(spread, 0.0, MAX_SPREAD, lo_open=True, field="--spread", what="a spread in sd")
+    if measurand not in MEASURANDS:
+        raise InputError(f"value {measurand!r} is not allowed; allowed: {', '.join(MEASURANDS)}", field="--measurand")
     files = collect_files(inputs)
     classified = [(f, *classify(f)) for f in files]  # every name checked before anything is read
     readings: list[dict] = []
@@ -549,8 +559,9 @@ def analyse_lab(
                         f"{side} flank angle {a:g} deg out of range; allowed: (0, 90) deg", file=str(path), field=side
                     )
             photos.append({"photo": len(photos) + 1, "file": str(path), **b.to_dict()})
-            add("repose_angle", "bean", [(b.left, None)], path, "left flank")
-            add("repose_angle", "bean", [(b.right, None)], path, "right flank")
+            left, right = (b.whole_left, b.whole_right) if measurand == "whole" else (b.left, b.right)
+            add("repose_angle", "bean", [(left, None)], path, f"left flank, {MEASURANDS[measurand]}")
+            add("repose_angle", "bean", [(right, None)], path, f"right flank, {MEASURANDS[measurand]}")
 
     rd = pd.DataFrame(readings, columns=READING_COLUMNS)
     rd["line"] = rd["line"].astype("Int64")  # blank for the repose flanks (a fit over the file)
@@ -585,7 +596,9 @@ def analyse_lab(
     for r in one.itertuples():
         notes.append(f"{r.quantity} {r.pair}: a single reading, no sd or confidence interval")
 
-    fragment = case_fragment(summary, repose, spread=spread, sources=[str(f) for f in files], setup=setup)
+    fragment = case_fragment(
+        summary, repose, spread=spread, sources=[str(f) for f in files], setup=setup, measurand=measurand
+    )
     out = ensure_dir(out_dir, field="--out", hint="an output folder in a writable place")  # before any file
     paths = {"summary": out / "summary.csv", "readings": out / "readings.csv", "fragment": out / "case-fragment.toml"}
     atomic_write_csv(paths["summary"], summary)
@@ -615,6 +628,7 @@ def case_fragment(
     spread: float = DEFAULT_SPREAD,
     sources: Sequence[str] = (),
     setup: Setup | None = None,
+    measurand: str = DEFAULT_MEASURAND,
 ) -> str:
     """TOML to paste into a case: ``[lab]`` and one ``[factors.<name>]`` per measured pair."""
     get = {(r.quantity, r.pair): r for r in summary.itertuples()}
@@ -643,9 +657,12 @@ def case_fragment(
     if not repose.empty or setup is not None:
         lines += ["", "[lab]"]
     if not repose.empty:
-        angles = [a for p in repose.itertuples() for a in (p.left, p.right)]
+        sides = ("whole_left", "whole_right") if measurand == "whole" else ("left", "right")
+        angles = [float(getattr(p, side)) for p in repose.itertuples() for side in sides]
         lines += [
-            f"# {len(repose)} photograph(s) x 2 flanks (left, right per photograph)",
+            f"# {len(repose)} photograph(s) x 2 flanks (left, right per photograph), {MEASURANDS[measurand]}",
+            f'measurand = "{measurand}"',
+            'readings_source = "measured"',
             "repose_angles = [" + ", ".join(f"{a:.2f}" for a in angles) + "]",
             f"repose_angle_mean = {float(np.mean(angles)):.3f}",
         ]

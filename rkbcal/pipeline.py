@@ -309,7 +309,7 @@ def full_run(
         def do_lab():
             from .lab import analyse_lab
 
-            out = analyse_lab([str(lab)], w / "lab")
+            out = analyse_lab([str(lab)], w / "lab", measurand=the_case.lab.measurand)
             notes = list(out.notes)
             rep = out.summary[out.summary["quantity"] == "repose_angle"]
             line = f"{len(out.readings)} readings from {len(out.inputs)} file(s) into {w / 'lab'}"

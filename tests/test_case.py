@@ -37,7 +37,9 @@ def test_rkb_case_matches_paper_tables():
     }
     assert case.wall.youngs_modulus == pytest.approx(2 * 82e6 * 1.33)
     assert case.process.lift_speed == 0.014 and case.process.ke_threshold == 1e-6
-    assert case.lab.repose_angle_mean == 22.1 and len(case.lab.repose_angles) == 6
+    # the paper gives its lab mean only (section 3.2.1: 22.1 deg, the whole-boundary fit), no readings
+    assert case.lab.repose_angle_mean == 22.1 and case.lab.repose_angles == ()
+    assert case.lab.measurand == "whole" and case.lab.readings_source == "published-mean"
     # the geometry chosen by measurement (docs/instrument.md): 500 beans, 60 x 220 mm
     assert case.process.bean_count == 500 and case.geometry.cylinder_diameter == 0.060
 

@@ -28,7 +28,13 @@ RKB = ROOT / "cases" / "rkb.toml"
 SMOKE = ROOT / "cases" / "smoke.toml"
 CD = [Factor("C", "static_friction_pp", 0.1, 0.16), Factor("D", "rolling_friction_pp", 0.02, 0.04)]
 TARGET = 22.1
-LAB = [21.6, 22.5, 21.8, 22.6, 21.7, 22.4]  # cases/rkb.toml [lab] repose_angles
+LAB = [21.6, 22.5, 21.8, 22.6, 21.7, 22.4]  # the lab readings of RKB_BAND
+# cases/rkb.toml with the band measurand and six lab readings (the earlier [lab] of cases/rkb.toml), so that
+# these tests reach the Welch tests, and read SyntheticBackend's lattice cones by the band fit (within EST)
+RKB_BAND = RKB.read_text().split("\n[lab]\n")[0] + (
+    '\n[lab]\nmeasurand = "band"\nreadings_source = "measured"\nrepose_angle_mean = 22.1\n'
+    f"repose_angles = {LAB}\n"
+)
 EST = 0.2  # deg: the estimator reads SyntheticBackend's lattice cones 0.04-0.12 deg low
 
 
@@ -47,7 +53,8 @@ def make_workdir(
     w = tmp_path / "W"
     (w / "ccd").mkdir(parents=True)
     (w / "ccd" / "model.json").write_text(json.dumps((model or table6_model()).to_dict()))
-    (w / "case.toml").write_text(case_text if case_text is not None else case.read_text())
+    default = RKB_BAND if case == RKB else case.read_text()
+    (w / "case.toml").write_text(case_text if case_text is not None else default)
     return w
 
 
@@ -250,7 +257,7 @@ def test_axial_region_reaches_past_the_factorial_box(tmp_path):
 
 
 def test_no_solution_in_region_is_one_line_and_writes_nothing(tmp_path):
-    text = RKB.read_text().replace("repose_angle_mean = 22.1", "repose_angle_mean = 40.0")
+    text = RKB_BAND.replace("repose_angle_mean = 22.1", "repose_angle_mean = 40.0")
     text = text.replace("repose_angles = [21.6, 22.5, 21.8, 22.6, 21.7, 22.4]", "repose_angles = []")
     w = make_workdir(tmp_path, case_text=text)
     line = one_error_line(invoke("optimize", "--workdir", w))
@@ -274,7 +281,7 @@ def test_broken_model_is_one_line(tmp_path):
 
 
 def test_missing_measured_angle_is_one_line(tmp_path):
-    text = RKB.read_text()
+    text = RKB_BAND
     text = text.replace("repose_angle_mean = 22.1", "").replace(
         "repose_angles = [21.6, 22.5, 21.8, 22.6, 21.7, 22.4]", ""
     )

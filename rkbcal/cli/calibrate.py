@@ -161,7 +161,8 @@ def calibrate_cmd(
     where = "the lab angle" if out.target_source == "lab" else "--target"
     click.echo(
         f"calibrate: case {out.case_name}, {box}; target {dash(out.target)} deg ({where}) "
-        f"+- {100 * out.tolerance:g} % ({dash(out.tolerance * out.target, '.3g')} deg)"
+        f"+- {100 * out.tolerance:g} % ({dash(out.tolerance * out.target, '.3g')} deg), "
+        f"measured by the {out.measurand_label}"
     )
     if out.noise is not None:
         click.echo(f"noise: measured, {out.noise.describe()}; the GP's white noise is fixed at it")
@@ -173,6 +174,11 @@ def calibrate_cmd(
         )
     s = out.summary.iloc[0]
     click.echo(f"status: {out.status} ({out.reason})")
+    if out.converged:
+        click.echo(
+            "  converged means the surrogate's P >= 0.95 at the best point; it is not an equivalence test. "
+            f"Validate the point: rkbcal validate --workdir {workdir} --point calibrate --first-seed 100 --repeats 32"
+        )
     best = ", ".join(f"{k}={dash(v, '.5g')}" for k, v in out.best.items())
     click.echo(
         f"best: {best}: predicted {dash(out.predicted)} +- {dash(out.predicted_sd, '.2g')} deg "

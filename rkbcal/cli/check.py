@@ -51,6 +51,7 @@ def check(case_path, sets):
             f"simulated angle depends on them",
             err=True,
         )
+    click.echo(f"target: {s['target']}")
     click.echo(f"lab set-up: {s['lab_setup']}")
     g = case.geometry
     for what, mesh in (("tube", g.cylinder_mesh), ("floor", g.floor_mesh)):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from ..case import DEFAULT_MEASURAND, MEASURANDS
 from ..lab import DEFAULT_SPREAD
 from ..limits import MAX_SPREAD
 from ..util import fmt_num
@@ -27,11 +28,19 @@ from .common import Finite, echo_footer
     type=Finite(min=0, max=MAX_SPREAD, min_open=True),
     help="Suggested factor levels: mean -/+ SPREAD sd of the readings.",
 )
-def lab_cmd(inputs, out_dir, spread):
+@click.option(
+    "--measurand",
+    type=click.Choice(list(MEASURANDS)),
+    default=DEFAULT_MEASURAND,
+    show_default=True,
+    help="Which fit of each traced flank is the repose reading: 'whole', the paper's line through the whole "
+    "boundary; 'band', 15-85 %% of the apex height. The fragment states it as lab.measurand.",
+)
+def lab_cmd(inputs, out_dir, spread, measurand):
     """Lab readings (one CSV per test, see docs/lab.md) -> summary table and a case fragment."""
     from ..lab import analyse_lab
 
-    out = analyse_lab(list(inputs), out_dir, spread=spread)
+    out = analyse_lab(list(inputs), out_dir, spread=spread, measurand=measurand)
     click.echo(f"lab: {len(out.inputs)} file(s), {len(out.readings)} readings")
     click.echo(f"{'quantity':<24} {'pair':<13} {'mean':>10} {'sd':>9} {'n':>4} {'95% CI':>21} unit")
     for r in out.summary.itertuples():

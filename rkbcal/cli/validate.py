@@ -108,8 +108,12 @@ def validate_cmd(
         at=_at(at_sets),
     )
     symbols = [c for c in out.summary.columns if len(c) == 1 and c.isupper()]
-    what = "target (--target)" if target is not None else "measured"
-    click.echo(f"validate: {what} {out.measured:g} deg; {len(out.runs)} simulation(s)")
+    lab = out.case.lab
+    what = "target (--target)" if target is not None else f"measured ({lab.readings_label})"
+    click.echo(
+        f"validate: {what} {out.measured:g} deg, {lab.measurand_label} (lab.measurand {lab.measurand!r}); "
+        f"{len(out.runs)} simulation(s)"
+    )
     for _, r in out.summary.iterrows():
         shown = ", ".join(f"{s}={dash(r[s], '.5g')}" for s in symbols)
         click.echo(

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import socket
@@ -113,6 +114,50 @@ def _read_result(path: Path) -> tuple[dict | None, str]:
     return data, ""
 
 
+ANGLE_FIELDS = ("repose_angle", "repose_angle_left", "repose_angle_right", "repose_angle_std")
+
+
+def as_measured(result: dict, measurand: str) -> dict:
+    """The record with its angle fields read by ``measurand`` (case.MEASURANDS), as every stage sees it.
+
+    result.json keeps what the estimator read, whatever a case targets: the band fit in ``repose_angle*``
+    (its meaning since the first records) and the paper's whole-boundary fit in ``pile.whole*``, with
+    each flank's in ``pile.flanks``. So one job serves cases of either measurand, and the records made
+    before the measurand was a case field serve the paper's too. The copy also holds both angles by
+    name (``repose_angle_band``, ``repose_angle_whole``) and ``measurand``."""
+    found = result.get("pile")
+    pile_d: dict = found if isinstance(found, dict) else {}
+    band = {k: result.get(k) for k in ANGLE_FIELDS}
+    whole = {
+        "repose_angle": pile_d.get("whole"),
+        "repose_angle_left": pile_d.get("whole_left"),
+        "repose_angle_right": pile_d.get("whole_right"),
+        "repose_angle_std": _flank_sd(pile_d.get("flanks"), "whole"),
+    }
+    if result.get("repose_angle") is None:  # no angle at all (a failed run): nothing to read either way
+        whole = dict.fromkeys(ANGLE_FIELDS)
+    out = {**result, **(whole if measurand == "whole" else band)}
+    out["measurand"] = measurand
+    out["repose_angle_band"] = band["repose_angle"]
+    out["repose_angle_whole"] = whole["repose_angle"]
+    return out
+
+
+def _flank_sd(flanks, kind: str) -> float | None:
+    """The sd over every flank of every view of one reading (pile.PileAngle.to_dict's flank table)."""
+    import statistics
+
+    if not isinstance(flanks, dict):
+        return None
+    values = [
+        float(v)
+        for side in ("left", "right")
+        for v in flanks.get(f"{side}_{kind}") or ()
+        if isinstance(v, (int, float)) and math.isfinite(v)
+    ]
+    return statistics.stdev(values) if len(values) > 1 else None
+
+
 def run_job(
     case: Case,
     point: Mapping[str, float],
@@ -139,6 +184,7 @@ def run_job(
     be = backends.resolve(backend)
 
     def record(out: dict) -> None:
+        out.update(as_measured(out, case.lab.measurand))  # the stage, its log and runs.csv see the case's angle
         if log is not None:
             log.record(out)
 

@@ -33,6 +33,9 @@ RUN_COLUMNS = (
     "repose_angle_std",
     "fit_r2",
     "repose_angle_quality",
+    "measurand",  # which reading repose_angle* is (case.MEASURANDS); both follow by name
+    "repose_angle_band",
+    "repose_angle_whole",
     "bean_count",
     "beans_lost",
     "sim_time",
@@ -154,6 +157,8 @@ UNUSED_NUMBERS = (
     "repose_angle_left",
     "repose_angle_right",
     "repose_angle_std",
+    "repose_angle_band",
+    "repose_angle_whole",
     "fit_r2",
     "bean_count",
     "beans_lost",
@@ -206,6 +211,7 @@ def read_results(
     if raw.empty:
         raise InputError("no data rows below the header; allowed: one row per run", file=str(path))
     _check_convention(raw, path, case, convention)
+    _check_measurand(raw, path, case)
     for col in raw.columns:
         if str(col) in UNUSED_NUMBERS or str(col).endswith("_coded"):
             _number_or_empty_column(raw, col, path)
@@ -251,6 +257,23 @@ def read_results(
     out[ROLLING_COLUMN] = case.rolling_convention  # what D and G mean now (a file's own was checked to be it)
     out.attrs["given"] = given
     return out
+
+
+def _check_measurand(raw: pd.DataFrame, path: Path, case: Case) -> None:
+    """A file that says which angle it holds (a stage's runs.csv does) must hold the case's: a band-fit
+    angle is about 4 deg above the whole-boundary one on the rkb piles. A file that does not say (the
+    paper's tables, an EDEM export) is taken as the case's measurand."""
+    if "measurand" not in raw.columns:
+        return
+    values = {str(v).strip() for v in raw["measurand"] if isinstance(v, str) and v.strip()}
+    other = sorted(values - {case.lab.measurand})
+    if other:
+        raise InputError(
+            f"value {other[0]!r} is not the case's measurand; allowed: {case.lab.measurand!r} (lab.measurand), "
+            f"or analyse these runs with a case of lab.measurand = {other[0]!r}",
+            file=str(path),
+            field="measurand",
+        )
 
 
 def _check_convention(raw: pd.DataFrame, path: Path, case: Case, stated: str | None) -> str:

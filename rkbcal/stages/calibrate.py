@@ -251,6 +251,7 @@ def _stage_runs(
             result = _jobs.load_result(_jobs.job_dir(w, job_id))
             if result is None:
                 continue
+            result = _jobs.as_measured(result, case.lab.measurand)
             try:
                 seed = int(rec["seed"])
                 spec = _jobs.job_spec(case, {s: values[s] for s in symbols}, seed, ranks=result.get("mpi_ranks"))
@@ -352,6 +353,13 @@ class CalibrateOutput:
     target_source: str = "lab"  # "lab" (the case's measured angle) or "--target"
     noise_source: str = "fitted"  # "fitted", or where the noise level came from
     noise: Any = None  # the NoiseLevel the GP used, None when fitted
+    measurand: str = "band"  # which angle the target and the runs are (case.MEASURANDS)
+
+    @property
+    def measurand_label(self) -> str:
+        from ..case import MEASURANDS
+
+        return MEASURANDS[self.measurand]
 
     @property
     def converged(self) -> bool:
@@ -1119,6 +1127,7 @@ def _summary_frame(s: _Setup, runs: _Batches, a: _Answer) -> pd.DataFrame:
                 "relative_error": relative_error(sim_mean, s.target) if at_best else math.nan,
                 "relative_error_predicted": relative_error(state["mu"], s.target),
                 "measured_repose_angle": s.target,
+                "measurand": s.case.lab.measurand,
                 "tolerance": float(s.tolerance),
                 "confidence": CONFIDENCE,
                 "runs_used": len(runs.own),
@@ -1199,6 +1208,7 @@ def _report(s: _Setup, a: _Answer) -> dict:
         "held": s.held,
         "scale": {sym: "log" if g else "linear" for sym, g in zip(s.symbols, s.box.log)},
         "measured_repose_angle": s.target,
+        "measurand": s.case.lab.measurand,
         "tolerance": s.tolerance,
         "confidence": CONFIDENCE,
         "budget": s.budget,
@@ -1304,6 +1314,7 @@ def _output(
         target_source=s.target_source,
         noise_source=s.level.source if s.level is not None else "fitted",
         noise=s.level,
+        measurand=s.case.lab.measurand,
     )
 
 
@@ -1417,7 +1428,10 @@ def _agreement(
             f"confirmation {shown} deg agreed with {conf['mu']:.4g} +- {half:.3g} deg, but P fell to "
             f"{p_new:.3f} with it"
         )
-    return True, f"confirmation {shown} deg within {conf['mu']:.4g} +- {half:.3g} deg; P = {p_new:.3f}"
+    return True, (
+        f"surrogate P = {p_new:.3f} >= {CONFIDENCE:g}; check run(s) {shown} deg within its predictive "
+        f"{conf['mu']:.4g} +- {half:.3g} deg (not an equivalence test: validate with fresh seeds)"
+    )
 
 
 def _propose(

@@ -186,14 +186,16 @@ class NoiseOutcome:
     paths: dict
 
 
-def flank_spread(pile: Mapping | None) -> dict:
+def flank_spread(pile: Mapping | None, measurand: str = "band") -> dict:
     """Per-run estimator spread from result.json ``pile.flanks``: the number of flank fits,
-    their sample sd, and sd/sqrt(n) (the standard error of their mean, the run's angle)."""
+    their sample sd, and sd/sqrt(n) (the standard error of their mean, the run's angle), for the
+    measurand's reading of each flank (case.MEASURANDS)."""
     flanks = (pile or {}).get("flanks") if isinstance(pile, Mapping) else None
+    suffix = "_whole" if measurand == "whole" else ""
     if isinstance(flanks, Mapping):  # the per-view table (columns as lists; None: a flank too sparse to fit)
-        raw = [*(flanks.get("left") or ()), *(flanks.get("right") or ())]
+        raw = [*(flanks.get("left" + suffix) or ()), *(flanks.get("right" + suffix) or ())]
     else:  # records before the per-view table: one dict per flank
-        raw = [f.get("angle") for f in flanks or () if isinstance(f, Mapping)]
+        raw = [f.get("whole" if suffix else "angle") for f in flanks or () if isinstance(f, Mapping)]
     angles = [float(a) for a in raw if isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a)]
     n = len(angles)
     if n < 2:
@@ -278,7 +280,7 @@ def noise(
     for r in runs.itertuples():
         res = jobs.load_result(jobs.job_dir(w, r.job_id)) if isinstance(r.job_id, str) else None
         res = res or {}
-        spread = flank_spread(res.get("pile"))
+        spread = flank_spread(res.get("pile"), case.lab.measurand)
         per_run.append({"cpu_time": res.get("cpu_time"), "wall_time_result": res.get("wall_time"), **spread})
     extra = pd.DataFrame(per_run, index=runs.index)
     runs = pd.concat([runs, extra], axis=1)

@@ -51,6 +51,7 @@ import pandas as pd
 from numpy.typing import ArrayLike
 from scipy import stats
 
+from ..case import Case
 from ..errors import InputError
 from ..run import jobs
 from ..run.runner import Runner, runner_for
@@ -366,12 +367,17 @@ def verdict(p: float, alpha: float) -> str:
 
 
 def validation_statistics(
-    sim: Sequence[float], lab: Sequence[float], measured_mean: float, alpha: float = 0.05
+    sim: Sequence[float],
+    lab: Sequence[float],
+    measured_mean: float,
+    alpha: float = 0.05,
+    readings_source: str = "measured",
 ) -> dict:
     """Mean, SD, Eq. 3 relative error and the two t-tests of simulated angles against the lab.
 
     ``sim``: the valid simulated angles; ``lab``: the lab readings (may be
-    empty); ``measured_mean``: the measured angle (the case's mean).
+    empty); ``measured_mean``: the measured angle (the case's mean); ``readings_source``:
+    case.READINGS_SOURCES: a Welch test against illustrative readings says so, and is never the verdict.
     Tests that cannot be run give NaN and say why in their verdict.
     """
     sim = np.asarray([float(v) for v in sim], dtype=float)
@@ -424,11 +430,16 @@ def validation_statistics(
                 df = (va + vb) ** 2 / (va * va / (n - 1) + vb * vb / (n_lab - 1))
             out.update({"welch_t": float(w.statistic), "welch_df": float(df), "welch_p": float(w.pvalue)})
             out["welch_verdict"] = verdict(out["welch_p"], alpha)
+            if readings_source == "illustrative":
+                out["welch_verdict"] = f"against ILLUSTRATIVE lab readings, not measured: {out['welch_verdict']}"
+        elif readings_source == "published-mean":
+            out["welch_verdict"] = "not run: the lab gives a published mean, no readings (lab.readings_source)"
         elif n_lab < 2:
             out["welch_verdict"] = f"not run: the case has {n_lab} lab reading(s) (lab.repose_angles); needs 2"
         else:
             out["welch_verdict"] = "not run: a t-test needs at least 2 valid runs (got 1)"
-    if math.isfinite(out["welch_t"]) or out["welch_verdict"].startswith("undetermined"):
+    welch_ran = math.isfinite(out["welch_t"]) or out["welch_verdict"].startswith("undetermined")
+    if welch_ran and readings_source == "measured":
         out["verdict"] = f"Welch vs lab readings: {out['welch_verdict']}"
     elif n >= 2:
         out["verdict"] = f"one-sample vs measured mean: {out['onesample_verdict']}"
@@ -442,6 +453,7 @@ class ValidateOutcome:
     runs: pd.DataFrame
     summary: pd.DataFrame
     measured: float
+    case: Case
     render_backend: str | None
     notes: list[str]
     paths: dict[str, Path] = field(default_factory=dict)
@@ -623,13 +635,18 @@ def validate(
     valid_runs(runs, str(paths["runs"]))  # all failed: InputError naming the first failures
 
     lab = case.lab.repose_angles if target is None else ()  # --target: no lab readings to compare
+    if lab and case.lab.readings_source == "illustrative":
+        notes.append(
+            f"the case's {len(lab)} lab readings are ILLUSTRATIVE, not measured (lab.readings_source): the Welch "
+            f"tests against them are labelled so and are not the verdict"
+        )
     level = noise_level(case, w)
     rows, panels = [], []
     for _, d in design.iterrows():
         mine = runs[runs["point"] == d["point"]]
         ok = mine[(mine["status"] == jobs.VALID) & mine["repose_angle"].notna()]
         angles = ok["repose_angle"].to_numpy(dtype=float)
-        st = validation_statistics(angles, lab, measured, alpha)
+        st = validation_statistics(angles, lab, measured, alpha, case.lab.readings_source)
         st.update(
             equivalence_statistics(
                 angles,
@@ -647,6 +664,7 @@ def validate(
         rows.append(
             {
                 "label": d["label"],
+                "measurand": case.lab.measurand,
                 **{s: d[s] for s in symbols},
                 "predicted_repose_angle": d["predicted_repose_angle"],
                 "n_runs": int(len(mine)),
@@ -718,11 +736,14 @@ def validate(
                     for r in rows
                 },
             },
+            "measurand": case.lab.measurand,
+            "measurand_label": case.lab.measurand_label,
             "lab_readings": list(lab),
+            "lab_readings_source": case.lab.readings_source if target is None else "--target",
             "render_backend": backend,
             "representative_run": "the valid run whose angle is nearest the mean of its point's repeats",
             "notes": notes,
         },
     )
     atomic_write_csv(paths["summary"], summary)
-    return ValidateOutcome(runs, summary, measured, backend, notes, paths)
+    return ValidateOutcome(runs, summary, measured, case, backend, notes, paths)
