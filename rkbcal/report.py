@@ -36,12 +36,10 @@ from . import __version__
 from .errors import InputError
 from .run import jobs, lock
 from .run.workdir import CASE_NAME
-from .util import atomic_write_text, fmt_num
+from .util import atomic_write_text, fmt_num, template_dir
 
 TEMPLATE = "report.html.j2"
-TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "templates"
-if not (TEMPLATE_DIR / TEMPLATE).is_file():  # installed without the source tree
-    TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
+TEMPLATE_DIR = template_dir()
 REPORT_NAME = "report.html"
 RUN_STAGES = ("screen", "ascent", "ccd", "calibrate", "validate", "study")
 NOT_RUN = "not run"

@@ -261,3 +261,13 @@ def swap_dir(new: Path, dest: Path, aside: Path) -> None:
         raise
     if moved:
         shutil.rmtree(aside, ignore_errors=True)  # the new folder is in place: the old one is garbage
+
+
+def template_dir() -> Path:
+    """The folder of the Jinja2 templates: ``rkbcal/templates`` in an installed wheel (pyproject.toml maps the
+    source tree's top-level ``templates/`` there), else that ``templates/`` beside the package."""
+    here = Path(__file__).resolve().parent
+    for folder in (here / "templates", here.parent / "templates"):
+        if (folder / "rcm.in.j2").is_file():
+            return folder
+    raise FileNotFoundError(f"no templates/rcm.in.j2 in {here} or {here.parent}: a broken install of rkbcal")

@@ -130,7 +130,10 @@ def test_illustrative_readings_are_labelled_and_never_the_verdict():
     ],
 )
 def test_bad_lab_fields_are_one_line(lab, field, words):
-    import tomllib
+    try:  # Python 3.11+
+        import tomllib
+    except ModuleNotFoundError:  # pragma: no cover
+        import tomli as tomllib
 
     raw = tomllib.loads(RKB.read_text())
     raw["lab"] = lab

@@ -32,8 +32,7 @@ LAB = [21.6, 22.5, 21.8, 22.6, 21.7, 22.4]  # the lab readings of RKB_BAND
 # cases/rkb.toml with the band measurand and six lab readings (the earlier [lab] of cases/rkb.toml), so that
 # these tests reach the Welch tests, and read SyntheticBackend's lattice cones by the band fit (within EST)
 RKB_BAND = RKB.read_text().split("\n[lab]\n")[0] + (
-    '\n[lab]\nmeasurand = "band"\nreadings_source = "measured"\nrepose_angle_mean = 22.1\n'
-    f"repose_angles = {LAB}\n"
+    f'\n[lab]\nmeasurand = "band"\nreadings_source = "measured"\nrepose_angle_mean = 22.1\nrepose_angles = {LAB}\n'
 )
 EST = 0.2  # deg: the estimator reads SyntheticBackend's lattice cones 0.04-0.12 deg low
 

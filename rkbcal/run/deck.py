@@ -11,7 +11,6 @@ import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 
 import jinja2
 import numpy as np
@@ -20,11 +19,10 @@ from .. import rolling
 from ..case import Case
 from ..errors import InputError
 from ..limits import MAX_ENGINE_STEPS, check_seed
+from ..util import template_dir
 from .geometry import Box, layout
 
-TEMPLATE_DIR = Path(__file__).resolve().parents[2] / "templates"
-if not TEMPLATE_DIR.is_dir():  # installed without the source tree
-    TEMPLATE_DIR = Path(__file__).resolve().parents[1] / "templates"
+TEMPLATE_DIR = template_dir()
 DECK_TEMPLATE = "rcm.in.j2"
 CYLINDER_FILE = "cylinder.stl"
 FLOOR_FILE = "floor.stl"
