@@ -405,12 +405,12 @@ def full_run(
     # -- validate
     def do_validate():
         out = validate(w, runner=runner, repeats=settings.validate_repeats)
+        from .report import validation_text
+
         r = out.summary.iloc[0]
         return (
-            f"simulated mean {fmt_num(r['mean_repose_angle'])} deg (sd {fmt_num(r['sd_repose_angle'])}, n "
-            f"{int(r['n_valid'])}/{int(r['n_runs'])}) vs measured {out.measured:g} deg, RE "
-            f"{fmt_num(r['relative_error_percent'], '.2f')} %, Welch p {fmt_num(r['welch_p'])}; "
-            f"{r['verdict']}"
+            f"vs measured {out.measured:g} deg ({out.case.lab.measurand_label}; {out.case.lab.readings_label}): "
+            f"{validation_text(r)}; {int(r['n_valid'])}/{int(r['n_runs'])} runs valid"
         ), out.notes
 
     stage("validate", do_validate, w / "validate" / "runs.csv")

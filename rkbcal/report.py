@@ -33,6 +33,7 @@ from typing import Any
 import pandas as pd
 
 from . import __version__
+from .case import Case, target_line
 from .errors import InputError
 from .run import jobs, lock
 from .run.workdir import CASE_NAME
@@ -239,7 +240,7 @@ def _case_section(w: Path, case) -> Section:
     return s
 
 
-def _lab(s: Section, w: Path) -> None:
+def _lab(s: Section, w: Path, case: Case) -> None:
     d = w / "lab"
     summ = _read_csv(d / "summary.csv")
     s.tables.append(
@@ -260,7 +261,14 @@ def _lab(s: Section, w: Path) -> None:
     rep = summ[summ["quantity"] == "repose_angle"]
     s.key_figure = f"{len(summ)} quantities, no repose angle photographs"
     if len(rep):
-        s.key_figure = f"lab repose angle {num(rep['mean'].iloc[0])}° (n {int(rep['n'].iloc[0])})"
+        lab_mean, target = float(rep["mean"].iloc[0]), case.lab.repose_angle_mean
+        s.key_figure = f"lab repose angle {num(lab_mean)}° (n {int(rep['n'].iloc[0])})"
+        if not math.isclose(lab_mean, target, abs_tol=0.005):
+            s.key_figure += f": not the target; the stages target the case's {num(target)}° (lab.repose_angle_mean)"
+            s.notes.append(
+                f"the lab readings give {num(lab_mean)}° but the case's lab.repose_angle_mean is {num(target)}°, "
+                f"which every stage targets; paste {w / 'lab'}/case-fragment.toml into the case to target the readings"
+            )
     _figure(s, "Bean dimensions (Figure 7)", d / "dimensions.png")
 
 
@@ -706,7 +714,12 @@ def _validate(s: Section, w: Path) -> None:
             (
                 "measured",
                 f"{num(info.get('measured_repose_angle', r.get('measured_mean')))}° "
-                f"(lab readings {', '.join(num(v) for v in info.get('lab_readings') or []) or 'none'})",
+                f"(lab readings {', '.join(num(v) for v in info.get('lab_readings') or []) or 'none'}; "
+                f"{READINGS_SHOWN.get(str(info.get('lab_readings_source')), 'source not recorded')})",
+            ),
+            (
+                "measurand",
+                str(info.get("measurand_label") or "band fit (a record made before lab.measurand, which was the band)"),
             ),
             ("simulated mean", validation_text(r)),
             ("verdict", str(r.get("verdict", "–"))),
@@ -718,12 +731,39 @@ def _validate(s: Section, w: Path) -> None:
     _figure(s, "Simulated pile at the optimum (Figure 13)", d / "pile.png")
 
 
+READINGS_SHOWN = {
+    "measured": "measured",
+    "illustrative": "ILLUSTRATIVE readings, not measured: the Welch tests against them show nothing",
+    "published-mean": "a published mean, no readings: no Welch test",
+    "--target": "validated against --target",
+}
+
+
 def validation_text(r: Mapping[str, Any]) -> str:
-    return (
-        f"mean {num(r.get('mean_repose_angle'))}° ± {num(r.get('sd_repose_angle'), '.3g')} "
-        f"(n {num(r.get('n_valid'))}), RE {num(r.get('relative_error_percent'), '.2f')} %, "
-        f"Welch p {pvalue(r.get('welch_p'))}, one-sample p {pvalue(r.get('onesample_p'))}"
+    """A validation in one line, led by what a calibration is judged by: the relative error with its 95 % CI
+    and the equivalence verdict; then the mean and the paper's t-tests (which cannot show a match)."""
+
+    def finite(v) -> bool:
+        try:
+            return math.isfinite(float(v))
+        except (TypeError, ValueError):
+            return False
+
+    keys = ("relative_error_signed_percent", "relative_error_ci_low_percent", "relative_error_ci_high_percent")
+    if all(finite(r.get(k)) for k in keys):
+        signed, lo, hi = (float(r[k]) for k in keys)
+        re = f"RE {signed:+.2f} % (95 % CI {lo:+.2f} … {hi:+.2f} %)"
+    else:
+        re = f"RE {num(r.get('relative_error_percent'), '.2f')} % (no CI)"
+    parts = [re]
+    if r.get("tost_verdict"):
+        margin = f" ±{num(r.get('margin_percent'))} %" if finite(r.get("margin_percent")) else ""
+        parts.append(f"TOST{margin}: {r.get('tost_verdict')} (p {pvalue(r.get('tost_p'))})")
+    parts.append(
+        f"mean {num(r.get('mean_repose_angle'))}° ± {num(r.get('sd_repose_angle'), '.3g')} (n {num(r.get('n_valid'))})"
     )
+    parts.append(f"Welch p {pvalue(r.get('welch_p'))}, one-sample p {pvalue(r.get('onesample_p'))}")
+    return "; ".join(parts)
 
 
 def _study(s: Section, w: Path) -> None:
@@ -892,7 +932,7 @@ def build_context(workdir: str | Path) -> dict[str, Any]:
     case = load_case(w / CASE_NAME)
     case_s = _case_section(w, case)
     sections = [
-        _section("lab", "Lab properties", lambda s: _lab(s, w), w / "lab" / "summary.csv"),
+        _section("lab", "Lab properties", lambda s: _lab(s, w, case), w / "lab" / "summary.csv"),
         _section(
             "screen",
             "Screening: Plackett-Burman (Tables 3-4, Figure 11)",
@@ -930,7 +970,8 @@ def build_context(workdir: str | Path) -> dict[str, Any]:
     ]
     c = cost(w)
     optional = ("calibrate", "study")  # routes beside the chain: a key figure only when run
-    key = [
+    key = [("Target", target_line(case))]  # the one target every stage used, with its measurand and source
+    key += [
         (KEY_LABELS[s.key], s.key_figure if s.done else s.status) for s in sections if s.key not in optional or s.done
     ]
     key.append(("Cost", cost_text(c)))

@@ -138,6 +138,17 @@ def test_fake_full_run_report(fake_w):
     # the example photos read 21.92 deg by the band rule (22.1 by the paper's whole-side line, test_lab.py)
     assert "lab repose angle 21.92° (n 6)" in html and "thousand_kernel_weight" in html
     assert len(lab) > 5
+    # one target, named with its measurand and source; the lab's other figure is said not to be it (issue 25 item 6)
+    keys = dict(out.key_figures)
+    assert keys["Target"] == (
+        "22.1 deg, band fit, 15-85 % of the apex height (lab.measurand 'band'); "
+        "from 6 ILLUSTRATIVE readings (invented, not measured)"
+    )
+    assert keys["Lab"].startswith("lab repose angle 21.92° (n 6): not the target; the stages target the case's 22.1°")
+    # the validation headline leads with the RE and its CI, then the equivalence verdict; the t-tests after
+    assert re.match(r"RE [+-]\d+\.\d\d % \(95 % CI [+-]\d+\.\d\d … [+-]\d+\.\d\d %\); TOST ±1 %: ", keys["Validation"])
+    assert keys["Validation"].index("TOST") < keys["Validation"].index("Welch p")
+    assert "ILLUSTRATIVE readings, not measured" in html and "<th>measurand</th><td>band fit" in html
     # the full run's record: rule and decisions
     assert "significant in the screening: C, D" in html and "Stages of the last full run" in html
     assert "preset</th><td>smoke" in html
@@ -181,7 +192,9 @@ def test_calibrate_section_of_a_real_converged_run(tmp_path):
     assert set(per) == {"calibrate", "validate"}
     assert per["calibrate"]["distinct_jobs"] == 16 and per["validate"]["not_in_earlier_stage"] == 32
     assert report.cost(w)["distinct_jobs"] == 48
-    assert keys["Validation"].startswith("mean 22.22° ± 1.23 (n 32), RE 0.55 %")  # the doc's part 5d
+    # the doc's part 5d, led by the RE with its CI and the equivalence verdict
+    assert keys["Validation"].startswith("RE +0.55 % (95 % CI -1.46 … +2.56 %); TOST ±1 %: not shown (p 0.326)")
+    assert "mean 22.22° ± 1.23 (n 32)" in keys["Validation"]
 
 
 def test_calibrate_section_out_of_reach_and_unreadable(tmp_path):
