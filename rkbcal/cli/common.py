@@ -664,10 +664,12 @@ def stage_footer(out) -> None:
 
 
 def runs_line(stage: str, out) -> str:
+    from ..case import MEASURANDS
+
     src = "external results" if out.external else "simulations"
     return (
         f"{stage}: case {out.case_name}, {len(out.design)} points, {out.n_runs} {src} "
-        f"({out.n_valid} valid, {len(out.failed)} failed)"
+        f"({out.n_valid} valid, {len(out.failed)} failed); RPA by the {MEASURANDS[out.measurand]}"
     )
 
 

@@ -44,7 +44,10 @@ def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot):
     r = out.report
     point = ", ".join(f"{s}={v:.5g}" for s, v in r["point"].items())
     click.echo(f"noise: case {r['case']}, {r['n']} valid of {r['n_runs']} runs (seeds 0..{seeds - 1}) at {point}")
-    click.echo("angles: " + ", ".join(f"{a:.2f}" for a in r["angles"]) + " deg")
+    from ..case import MEASURANDS
+
+    label = MEASURANDS[r.get("measurand", "band")]
+    click.echo(f"angles ({label}): " + ", ".join(f"{a:.2f}" for a in r["angles"]) + " deg")
     click.echo(
         f"mean {dash(r['mean'], '.4g')} deg, 95 % CI {dash(r['mean_ci'][0], '.4g')}.."
         f"{dash(r['mean_ci'][1], '.4g')} (SE {dash(r['se_of_mean'], '.3g')})"

@@ -74,6 +74,7 @@ class AscentOutput:
     external: bool
     files: dict[str, Path]
     notes: list[str] = field(default_factory=list)
+    measurand: str = "band"  # which angle RPA is (case.MEASURANDS)
 
 
 def _screen_factors(w: Path, case, factors, alpha):
@@ -345,6 +346,7 @@ def ascent(
     )
     return AscentOutput(
         case_name=case.name,
+        measurand=case.lab.measurand,
         workdir=w,
         symbols=symbols,
         coefficients=coefs,

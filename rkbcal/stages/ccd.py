@@ -67,6 +67,7 @@ class CcdOutput:
     external: bool
     files: dict[str, Path]
     notes: list[str] = field(default_factory=list)
+    measurand: str = "band"  # which angle RPA is (case.MEASURANDS)
 
     @property
     def statistics(self) -> rsm.FitStatistics:
@@ -296,6 +297,7 @@ def ccd(
     plots.surface_contour(model, measured, files["surface"], points=design[[*symbols]])
     return CcdOutput(
         case_name=case.name,
+        measurand=case.lab.measurand,
         workdir=w,
         symbols=symbols,
         region=pd.DataFrame(data["region"]),

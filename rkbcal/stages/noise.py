@@ -319,6 +319,7 @@ def noise(
     report = {
         "stage": STAGE,
         "case": case.name,
+        "measurand": case.lab.measurand,
         "case_file": str(case_path),
         "case_digest": case_digest(case),
         "point": point,

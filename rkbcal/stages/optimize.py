@@ -258,6 +258,7 @@ class OptimizeOutcome:
     runs: dict[str, list[OptimizeResult]]
     notes: list[str]
     paths: dict[str, Path] = field(default_factory=dict)
+    measurand: str = "band"  # which angle the target is (case.MEASURANDS)
 
 
 def _fmt_point(symbols, x) -> str:
@@ -487,7 +488,9 @@ def optimize(
     atomic_write_csv(paths["solutions"], solutions)
     atomic_write_json(paths["report"], report)
     atomic_write_csv(paths["summary"], summary)  # last: validate reads it
-    return OptimizeOutcome(summary, history, solutions, recommended, target, reg, span, n_branches, runs, notes, paths)
+    return OptimizeOutcome(
+        summary, history, solutions, recommended, target, reg, span, n_branches, runs, notes, paths, case.lab.measurand
+    )
 
 
 # --------------------------------------------------------------------------- figures

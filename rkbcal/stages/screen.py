@@ -59,6 +59,7 @@ class ScreenOutput:
     external: bool
     files: dict[str, Path]
     notes: list[str] = field(default_factory=list)
+    measurand: str = "band"  # which angle RPA is (case.MEASURANDS)
 
     @property
     def pareto_order(self) -> list[str]:
@@ -209,6 +210,7 @@ def screen(
     plots.pareto_chart(result, alpha, files["pareto"], names=names)
     return ScreenOutput(
         case_name=case.name,
+        measurand=case.lab.measurand,
         workdir=w,
         alpha=alpha,
         symbols=symbols,
