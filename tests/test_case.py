@@ -194,12 +194,17 @@ def test_lab_setup_conflicts_are_one_line(tmp_path, lab, field, words):
 
 def test_check_says_when_the_setup_is_a_default(tmp_path):
     r = subprocess.run([sys.executable, "-m", "rkbcal.cli", "check", str(SMOKE)], capture_output=True, text=True)
-    assert r.returncode == 0 and "tube and fill are not both stated" in r.stderr
+    assert r.returncode == 0 and "tube and fill not stated" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "not stated" not in r.stdout  # said once
     assert "passed through" in r.stdout  # the smoke case keeps LIGGGHTS's meaning
+    assert "from 6 ILLUSTRATIVE readings" in r.stdout and "band fit" in r.stdout
     r = subprocess.run(
         [sys.executable, "-m", "rkbcal.cli", "check", str(SMOKE.parent / "rkb.toml")], capture_output=True, text=True
     )
     assert r.returncode == 0 and "D x 3.604, G x 1.802" in r.stdout  # EDEM's coefficients, converted
+    # 500 beans of 402.9 mm3 at packing 0.55 in a 60 mm tube: 0.2015 L / (0.55 * 2.827e-3 m2) = 130 mm
+    assert "fill: 500 beans, about 130 mm high (2.2 tube diameters" in r.stdout
+    assert "target: 22.1 deg, whole-boundary fit, the paper's" in r.stdout and "a published mean" in r.stdout
     r = subprocess.run(
         [sys.executable, "-m", "rkbcal.cli", "check", str(_with_lab(tmp_path))], capture_output=True, text=True
     )

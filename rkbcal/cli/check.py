@@ -45,14 +45,22 @@ def check(case_path, sets):
         else "D and G are LIGGGHTS's coefficients, passed through"
     )
     click.echo(f"rolling model: {s['rolling_model']}; {conv}")
-    if not case.lab.setup_stated:
-        click.echo(
-            f"rkbcal: warning: {case_path}: lab: the lab's tube and fill are not both stated; the "
-            f"simulated angle depends on them",
-            err=True,
-        )
     click.echo(f"target: {s['target']}")
-    click.echo(f"lab set-up: {s['lab_setup']}")
+    if case.lab.setup_stated:
+        click.echo(f"lab set-up: {s['lab_setup']}")
+    else:  # said once, on stderr: the facts are on the lines below
+        click.echo(f"rkbcal: warning: {case_path}: lab: {s['lab_setup']}", err=True)
+    g, p = case.geometry, case.process
+    click.echo(
+        f"tube: {g.cylinder_diameter * 1e3:.4g} x {g.cylinder_height * 1e3:.4g} mm (inner diameter x height); "
+        f"fill: {p.bean_count} beans, about {s['fill_height_m'] * 1e3:.0f} mm high "
+        f"({s['fill_height_m'] / g.cylinder_diameter:.2g} tube diameters; packing {s['fill_packing']:g} assumed)"
+    )
+    moment = f"; measured at {p.measurement_moment:g} s" if p.measurement_moment is not None else ""
+    click.echo(
+        f"lift: {p.lift_speed:g} m/s, at most {s['lift_travel_m'] * 1e3:.0f} mm; measured at rest (KE < "
+        f"{p.ke_threshold:g} J for {p.hold_time:g} s, tube {p.clearance * 1e3:g} mm above the top bean){moment}"
+    )
     g = case.geometry
     for what, mesh in (("tube", g.cylinder_mesh), ("floor", g.floor_mesh)):
         if mesh is not None:
