@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 from pathlib import Path
 
@@ -569,7 +570,8 @@ def test_validate_reports_ci_tost_and_power_with_a_synthetic_engine(optimized, t
     info = json.loads((w / "validate" / "validate.json").read_text())
     assert info["margin_percent"] == 1.0 and info["equivalence"]["points"]["recommended"]["tost_verdict"]
     # 3 noisy runs at a stated run.noise_sd of 1.2 deg: too few to decide, and how many it needs
-    (w / "case.toml").write_text((w / "case.toml").read_text().replace("[run]\n", "[run]\nnoise_sd = 1.2\n", 1))
+    text = re.sub(r"\nnoise_sd = [0-9.]+\n", "\n", (w / "case.toml").read_text())  # cases/rkb.toml's own 1.01
+    (w / "case.toml").write_text(text.replace("[run]\n", "[run]\nnoise_sd = 1.2\n", 1))
     fake = testing.SyntheticBackend(lambda point, seed: 22.1 + [1.0, -1.3, 0.4][seed % 3])
     w2 = tmp_path / "W2"
     shutil.copytree(w, w2)

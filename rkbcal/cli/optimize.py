@@ -61,8 +61,8 @@ def optimize_cmd(workdir, case_path, seeds, iterations, population, region, spac
 
     symbols = list(out.region.symbols)
     click.echo(
-        f"optimize: target {out.target:g} deg ({'--target' if target is not None else 'lab'}, "
-        f"{MEASURANDS[out.measurand]}), "
+        f"optimize: target {out.target:g} deg ({'--target' if target is not None else 'lab'}), "
+        f"{MEASURANDS[out.measurand]}; "
         f"{out.region.describe()}; "
         f"{seeds} seed(s) x {iterations} iterations x population {population}, {space} units"
     )
