@@ -655,7 +655,13 @@ def validate(
                 margin_percent=margin_percent,
                 alpha=alpha,
                 noise_sd=level.sd if level else None,
-                noise_source=level.describe() if level else "",
+                noise_source=(
+                    f"{level.source} ({level.n} runs, 95 % CI {level.ci[0]:.3g}..{level.ci[1]:.3g} deg)"
+                    if level and level.n
+                    else level.source
+                    if level
+                    else ""
+                ),
             )
         )
         rep = None
