@@ -615,7 +615,9 @@ def results_kinds(rng: random.Random, runs_csv: bytes) -> list[Kind]:
     kinds = []
     for label, data, argv, template in seeds:
         for mut, blob, expect, col in csv_mutations(
-            data, rng, text_cols=("status", "job_id", "message", "rolling_convention", "repose_angle_quality")
+            data,
+            rng,
+            text_cols=("status", "job_id", "message", "rolling_convention", "repose_angle_quality", "measurand"),
         ):
             if mut == "empty-cell" and col not in RESULTS_USED:
                 expect = "either"  # the README's --results columns are the factors, repose_angle, seed, point
