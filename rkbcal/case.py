@@ -193,19 +193,23 @@ class Run:
 # measured; every stage then targets it. "whole" is the paper's (section 2.2.1: one line through the
 # traced boundary of each side, lab photograph and simulated pile alike); "band" fits 15-85 % of the apex
 # height, rkbcal's own, the default of a case that does not say (the earlier records' measurand).
-MEASURANDS = {
-    "band": "band fit, 15-85 % of the apex height",
-    "whole": "whole-boundary fit, the paper's",
-}
+MEASURANDS = MappingProxyType(
+    {
+        "band": "band fit, 15-85 % of the apex height",
+        "whole": "whole-boundary fit, the paper's",
+    }
+)
 DEFAULT_MEASURAND = "band"
 
 # Where a case's lab readings come from: a Welch test against "illustrative" readings is labelled so,
 # and with "published-mean" (a mean without its readings) none is run, only the one-sample tests.
-READINGS_SOURCES = {
-    "measured": "measured lab readings",
-    "illustrative": "ILLUSTRATIVE readings (invented, not measured)",
-    "published-mean": "a published mean, no readings",
-}
+READINGS_SOURCES = MappingProxyType(
+    {
+        "measured": "measured lab readings",
+        "illustrative": "ILLUSTRATIVE readings (invented, not measured)",
+        "published-mean": "a published mean, no readings",
+    }
+)
 
 
 @dataclass(frozen=True)

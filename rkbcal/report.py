@@ -731,12 +731,14 @@ def _validate(s: Section, w: Path) -> None:
     _figure(s, "Simulated pile at the optimum (Figure 13)", d / "pile.png")
 
 
-READINGS_SHOWN = {
-    "measured": "measured",
-    "illustrative": "ILLUSTRATIVE readings, not measured: the Welch tests against them show nothing",
-    "published-mean": "a published mean, no readings: no Welch test",
-    "--target": "validated against --target",
-}
+READINGS_SHOWN = MappingProxyType(
+    {
+        "measured": "measured",
+        "illustrative": "ILLUSTRATIVE readings, not measured: the Welch tests against them show nothing",
+        "published-mean": "a published mean, no readings: no Welch test",
+        "--target": "validated against --target",
+    }
+)
 
 
 def validation_text(r: Mapping[str, Any]) -> str:

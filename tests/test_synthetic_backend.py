@@ -145,6 +145,8 @@ def test_a_large_case_keeps_its_bean_count_on_a_smaller_pile(tmp_path):
     fake = testing.SyntheticBackend(lambda point, seed: 26.0)
     [r] = Runner(tmp_path, backend=fake, jobs=1).run([Task(rkb, rkb.defaults(), 0)], stage="test")
     assert r["status"] == "ok" and r["bean_count"] == r["beans_inserted"] == 500 and r["beans_lost"] == 0
-    assert 26.0 - EST < r["repose_angle"] < 26.0
+    # the lattice cone's flanks by the band fit (rkb.toml targets the whole-boundary fit, which takes in the
+    # lattice's flat top: lower, as docs/estimator.md derives)
+    assert 26.0 - EST < r["repose_angle_band"] < 26.0 and r["repose_angle"] == r["repose_angle_whole"] < 26.0
     atoms = pile.read_dump(jobs.job_dir(tmp_path, r["job_id"]) / "post" / "final.dump").atoms
     assert len(atoms) == 7 * 200
