@@ -1102,9 +1102,6 @@ def _check_timing(path: str, bean: Bean, factors, process: Process, numerics: Nu
 
 def case_summary(case: Case) -> dict[str, Any]:
     """Plain data for `rkbcal check`."""
-    from .run.geometry import layout as deck_layout
-
-    layout = deck_layout(case)
     point = case.defaults()
     return {
         "name": case.name,
@@ -1117,9 +1114,6 @@ def case_summary(case: Case) -> dict[str, Any]:
         "timestep_fraction": case.numerics.timestep_fraction,
         "lab_setup": lab_setup_line(case),
         "target": target_line(case),
-        "fill_height_m": layout.fill_height,
-        "fill_packing": FILL_PACKING,
-        "lift_travel_m": layout.lift_travel,
         "rolling_model": case.rolling_model,
         "rolling_convention": case.rolling_convention,
         "rolling_lever": case.rolling_lever,

@@ -50,15 +50,18 @@ def check(case_path, sets):
         click.echo(f"lab set-up: {s['lab_setup']}")
     else:  # said once, on stderr: the facts are on the lines below
         click.echo(f"rkbcal: warning: {case_path}: lab: {s['lab_setup']}", err=True)
-    g, p = case.geometry, case.process
+    from ..case import FILL_PACKING
+    from ..run.geometry import layout
+
+    g, p, lay = case.geometry, case.process, layout(case)
     click.echo(
         f"tube: {g.cylinder_diameter * 1e3:.4g} x {g.cylinder_height * 1e3:.4g} mm (inner diameter x height); "
-        f"fill: {p.bean_count} beans, about {s['fill_height_m'] * 1e3:.0f} mm high "
-        f"({s['fill_height_m'] / g.cylinder_diameter:.2g} tube diameters; packing {s['fill_packing']:g} assumed)"
+        f"fill: {p.bean_count} beans, about {lay.fill_height * 1e3:.0f} mm high "
+        f"({lay.fill_height / g.cylinder_diameter:.2g} tube diameters; packing {FILL_PACKING:g} assumed)"
     )
     moment = f"; measured at {p.measurement_moment:g} s" if p.measurement_moment is not None else ""
     click.echo(
-        f"lift: {p.lift_speed:g} m/s, at most {s['lift_travel_m'] * 1e3:.0f} mm; measured at rest (KE < "
+        f"lift: {p.lift_speed:g} m/s, at most {lay.lift_travel * 1e3:.0f} mm; measured at rest (KE < "
         f"{p.ke_threshold:g} J for {p.hold_time:g} s, tube {p.clearance * 1e3:g} mm above the top bean){moment}"
     )
     g = case.geometry
