@@ -29,13 +29,18 @@ SOURCES = {  # record folder -> (prefix, stages)
 def main(argv: list[str]) -> None:
     if len(argv) != 1:
         sys.exit(__doc__)
-    w = Path(argv[0]).resolve()
+    build_workdir(Path(argv[0]).resolve(), SOURCES)
+
+
+def build_workdir(w: Path, sources: dict, case: Path | None = None) -> None:
+    """W from the record folders ``sources`` (folder -> (prefix, stages)), with ``case`` as its case.toml
+    when given (else the first folder's); built aside and renamed into place (part 6 uses it too)."""
     if w.exists():
         sys.exit(f"{w}: exists; allowed: a new path")
     with tempfile.TemporaryDirectory(dir=w.parent) as tmp:
         build = Path(tmp) / "W"
         (build / "jobs").mkdir(parents=True)
-        for folder, (prefix, stages) in SOURCES.items():
+        for folder, (prefix, stages) in sources.items():
             scratch = Path(tmp) / folder
             cmd = [sys.executable, "-m", "rkbcal.cli", "records", "restore", str(HERE / folder), str(scratch)]
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
@@ -45,10 +50,11 @@ def main(argv: list[str]) -> None:
             for stage in stages:
                 (build / f"{prefix}-{stage}").mkdir()
                 shutil.copy2(scratch / stage / "runs.csv", build / f"{prefix}-{stage}" / "runs.csv")
+        if case is not None:
+            shutil.copy2(case, build / "case.toml")
         build.rename(w)
     n = len(list((w / "jobs").iterdir()))
     print(f"{w}: {n} job records; runs.csv of " + ", ".join(sorted(p.parent.name for p in w.glob("*/runs.csv"))))
-
 
 if __name__ == "__main__":
     main(sys.argv[1:])

@@ -17,10 +17,7 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
-import subprocess
 import sys
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 
@@ -61,27 +58,10 @@ def main(argv: list[str]) -> None:
         return
     if len(argv) != 1:
         sys.exit(__doc__)
-    w = Path(argv[0]).resolve()
-    if w.exists():
-        sys.exit(f"{w}: exists; allowed: a new path")
-    with tempfile.TemporaryDirectory(dir=w.parent) as tmp:
-        build = Path(tmp) / "W"
-        (build / "jobs").mkdir(parents=True)
-        for folder, (prefix, stages) in SOURCES.items():
-            scratch = Path(tmp) / folder
-            cmd = [sys.executable, "-m", "rkbcal.cli", "records", "restore", str(HERE / folder), str(scratch)]
-            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-            for job in sorted((scratch / "jobs").iterdir()):
-                if not (build / "jobs" / job.name).exists():
-                    shutil.copytree(job, build / "jobs" / job.name)
-            for stage in stages:
-                (build / f"{prefix}-{stage}").mkdir()
-                shutil.copy2(scratch / stage / "runs.csv", build / f"{prefix}-{stage}" / "runs.csv")
-        shutil.copy2(ROOT / "cases" / "rkb.toml", build / "case.toml")
-        build.rename(w)
-    n = len(list((w / "jobs").iterdir()))
-    print(f"{w}: {n} job records; runs.csv of " + ", ".join(sorted(p.parent.name for p in w.glob("*/runs.csv"))))
+    sys.path.insert(0, str(HERE))
+    from part5_setup import build_workdir
 
+    build_workdir(Path(argv[0]).resolve(), SOURCES, ROOT / "cases" / "rkb.toml")
 
 if __name__ == "__main__":
     main(sys.argv[1:])
