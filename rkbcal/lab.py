@@ -559,7 +559,7 @@ def analyse_lab(
                         f"{side} flank angle {a:g} deg out of range; allowed: (0, 90) deg", file=str(path), field=side
                     )
             photos.append({"photo": len(photos) + 1, "file": str(path), **b.to_dict()})
-            left, right = (b.whole_left, b.whole_right) if measurand == "whole" else (b.left, b.right)
+            left, right = (getattr(b, side) for side in _flank_fields(measurand))
             add("repose_angle", "bean", [(left, None)], path, f"left flank, {MEASURANDS[measurand]}")
             add("repose_angle", "bean", [(right, None)], path, f"right flank, {MEASURANDS[measurand]}")
 
@@ -616,6 +616,11 @@ def analyse_lab(
     return LabOutput(summary, rd, repose, fragment, paths, files, spread, notes, setup)
 
 
+def _flank_fields(measurand: str) -> tuple[str, str]:
+    """The left and right readings of a traced photograph (pile.BoundaryAngle, repose.csv) by measurand."""
+    return ("whole_left", "whole_right") if measurand == "whole" else ("left", "right")
+
+
 def _toml_float(v: float) -> str:
     s = f"{v:.6g}"
     return s if any(ch in s for ch in ".en") else s + ".0"
@@ -657,8 +662,7 @@ def case_fragment(
     if not repose.empty or setup is not None:
         lines += ["", "[lab]"]
     if not repose.empty:
-        sides = ("whole_left", "whole_right") if measurand == "whole" else ("left", "right")
-        angles = [float(getattr(p, side)) for p in repose.itertuples() for side in sides]
+        angles = [float(getattr(p, side)) for p in repose.itertuples() for side in _flank_fields(measurand)]
         lines += [
             f"# {len(repose)} photograph(s) x 2 flanks (left, right per photograph), {MEASURANDS[measurand]}",
             f'measurand = "{measurand}"',

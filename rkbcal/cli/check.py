@@ -64,7 +64,6 @@ def check(case_path, sets):
         f"lift: {p.lift_speed:g} m/s, at most {lay.lift_travel * 1e3:.0f} mm; measured at rest (KE < "
         f"{p.ke_threshold:g} J for {p.hold_time:g} s, tube {p.clearance * 1e3:g} mm above the top bean){moment}"
     )
-    g = case.geometry
     for what, mesh in (("tube", g.cylinder_mesh), ("floor", g.floor_mesh)):
         if mesh is not None:
             lo, hi = mesh.bounds
