@@ -16,8 +16,16 @@ from .common import case_with_overrides
     metavar="NAME=VALUE",
     help="Override a factor (name or symbol, e.g. C=0.3) or a field (process.lift_speed=0.02).",
 )
-def check(case_path, sets):
-    """Validate CASE and print the derived time step and bean count."""
+@click.option(
+    "--workdir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="A work directory whose finished runs of this case give the cost per run "
+    "(default: scaled from the reference runs of cases/rkb.toml).",
+)
+def check(case_path, sets, workdir):
+    """Validate CASE and print what a run of it will be: beans, time step, target, tube and
+    fill, lift, and the expected CPU-seconds per run."""
     from ..case import case_summary
 
     case = case_with_overrides(case_path, sets)
@@ -77,6 +85,9 @@ def check(case_path, sets):
                 f"{what} mesh: {mesh.given} ({len(mesh.triangles)} triangles, scale {mesh.scale:g} m per unit, "
                 f"{size}, sha256 {mesh.sha256[:12]})"
             )
+    from ..run.cost import case_cost
+
+    click.echo(case_cost(case, workdir).text())
     for sym, f in s["factors"].items():
         click.echo(f"  {sym} {f['name']:<22} default {f['default']:<10g} levels {f['low']:g} .. {f['high']:g}")
 
