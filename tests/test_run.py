@@ -108,8 +108,8 @@ def test_cli_run_prints_the_result(smoke_run):
         text=True,
     )
     assert out.returncode == 0, out.stderr
-    assert f"repose_angle: {r['repose_angle']:.6g}" in out.stdout
-    assert "cached: True" in out.stdout
+    assert f"repose angle: {r['repose_angle']:.2f} deg, " in out.stdout
+    assert "cost: none now: a finished run's record, reused (it cost " in out.stdout
 
 
 def test_angle_command_on_the_final_dump(smoke_run):

@@ -75,5 +75,5 @@ def test_a_wheel_install_runs_the_smoke_case(tmp_path):
         timeout=900,
     )
     assert run.returncode == 0, run.stderr[-2000:]
-    assert "status: ok" in run.stdout and "repose_angle: " in run.stdout, run.stdout
+    assert "run: ok (" in run.stdout and "repose angle: " in run.stdout, run.stdout
     assert list((elsewhere / "W" / "jobs").glob("*/post/final.dump"))

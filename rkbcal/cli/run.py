@@ -3,33 +3,117 @@
 from __future__ import annotations
 
 import json
+import math
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from ..errors import InputError
 from ..limits import MAX_SEED
 from ..util import fmt_num
-from .common import case_with_overrides, run_options
+from .common import _clock, case_with_overrides, run_options
 
-RESULT_KEYS = (
-    "status",
-    "repose_angle",
-    "repose_angle_left",
-    "repose_angle_right",
-    "repose_angle_std",
-    "repose_angle_radial",
-    "fit_r2",
-    "bean_count",
-    "beans_lost",
-    "sim_time",
-    "stop_reason",
-    "ke_final",
-    "wall_time",
-    "peak_memory_mb",
-    "liggghts_version",
-    "job_id",
-    "cached",
-)
+if TYPE_CHECKING:
+    from ..run.progress import RunWatcher
+
+
+def _n(v, fmt: str) -> str:
+    return fmt_num(v, fmt) if isinstance(v, (int, float)) and not isinstance(v, bool) else "?"
+
+
+def summary_lines(result: dict, measurand_label: str) -> list[str]:
+    """What one run measured and cost, with units; the flanks named for what they are."""
+    found = result.get("pile")
+    p: dict = found if isinstance(found, dict) else {}
+    lines = [
+        f"repose angle: {_n(result.get('repose_angle'), '.2f')} deg, {measurand_label} "
+        f"(quality {result.get('repose_angle_quality') or '?'})",
+        f"  band fit {_n(result.get('repose_angle_band'), '.2f')} deg, whole-boundary fit "
+        f"{_n(result.get('repose_angle_whole'), '.2f')} deg: each the mean over {p.get('n_views', '?')} views "
+        f"x 2 flanks; this angle's sd over the flanks {_n(result.get('repose_angle_std'), '.2f')} deg",
+    ]
+    if p.get("steep") is not None:
+        lines.append(
+            f"  band fit by side: steep {_n(p.get('steep'), '.2f')} deg (azimuth {_n(p.get('steep_azimuth'), '.0f')} "
+            f"deg), gentle {_n(p.get('gentle'), '.2f')} deg (azimuth {_n(p.get('gentle_azimuth'), '.0f')} deg)"
+        )
+    if p:
+        lines.append(
+            f"pile: apex {_n(p.get('apex_height', math.nan) * 1e3, '.1f')} mm above the floor, "
+            f"{p.get('n_spheres', '?')} spheres ({p.get('n_strays', '?')} strays left out), "
+            f"band-fit R2 {_n(p.get('r2'), '.3f')}"
+        )
+    lines.append(
+        f"run: {result.get('status')} ({result.get('stop_reason') or 'no stop reason'}) at "
+        f"{_n(result.get('sim_time'), '.3g')} s simulated, KE {_n(result.get('ke_final'), '.2g')} J at the end; "
+        f"{result.get('beans_inserted', '?')} of {result.get('beans_requested', result.get('bean_count', '?'))} "
+        f"beans inserted, {result.get('beans_lost', '?')} lost"
+    )
+    cost = (
+        f"{_n(result.get('wall_time'), '.0f')} s wall, {_n(result.get('cpu_time'), '.0f')} CPU-s, "
+        f"{_n(result.get('peak_memory_mb'), '.0f')} MB peak memory"
+    )
+    if result.get("cached"):
+        when = result.get("finished_at")
+        stamp = time.strftime(" on %Y-%m-%d %H:%M UTC", time.gmtime(when)) if isinstance(when, (int, float)) else ""
+        lines.append(f"cost: none now: a finished run's record, reused (it cost {cost} when it ran{stamp})")
+    else:
+        lines.append(f"cost: {cost}")
+    lines.append(f"engine: {result.get('liggghts_version') or '?'}; job {result.get('job_id')}")
+    return lines
+
+
+class _Watch:
+    """The run's phase, simulated time and kinetic energy on one status line at the bottom of a
+    terminal, read from the files of the run under way (run.progress); nothing off a terminal."""
+
+    def __init__(self, workdir, stream=None, refresh: float = 1.0):
+        import os
+        import socket
+        import sys
+
+        self.stream = stream or sys.stderr
+        self.pattern = f".*.{socket.gethostname()}.{os.getpid()}.tmp"  # this process's run (jobs.run_job)
+        self.root = Path(workdir) / "jobs"
+        self.started = time.monotonic()
+        self.watcher: RunWatcher | None = None
+        self._live: Any = None
+        if self.stream.isatty():
+            from rich.console import Console
+            from rich.live import Live
+
+            console = Console(file=self.stream, force_terminal=True, color_system=None, markup=False, highlight=False)
+            self._live = Live(
+                get_renderable=self._render,
+                console=console,
+                transient=True,
+                refresh_per_second=1.0 / refresh,
+                redirect_stdout=False,
+                redirect_stderr=False,
+            )
+            self._live.start()
+
+    def line(self) -> str:
+        from ..run.progress import RunWatcher
+
+        if self.watcher is None and self.root.is_dir():
+            found = sorted(self.root.glob(self.pattern))
+            if found:
+                self.watcher = RunWatcher(found[0])
+        state = self.watcher.state().text() if self.watcher is not None else "preparing"
+        return f"run: {state} | elapsed {_clock(time.monotonic() - self.started)}"
+
+    def _render(self):
+        from rich.text import Text
+
+        return Text(self.line(), no_wrap=True, overflow="ellipsis")
+
+    def close(self) -> None:
+        if self._live is not None:
+            self._live.stop()
+            self._live = None
 
 
 @click.command()
@@ -45,30 +129,39 @@ RESULT_KEYS = (
 @click.option("--workdir", default="work", show_default=True, type=click.Path(), help="Work directory.")
 @click.option("--retry-failed", is_flag=True, help="Rerun a job whose record says failed or timeout.")
 @click.option("--json", "as_json", is_flag=True, help="Print result.json instead of a summary.")
+@click.option("--quiet", "no_status", is_flag=True, help="No status line on the terminal while the run goes.")
 @run_options("run", jobs=False, quiet=False, retries=False)
-def run(runner, case_path, sets, seed, workdir, retry_failed, as_json):
-    """Run one raising-cylinder simulation of CASE and print its repose angle."""
+def run(runner, case_path, sets, seed, workdir, retry_failed, as_json, no_status):
+    """Run one raising-cylinder simulation of CASE and print its repose angle.
+
+    On a terminal a status line shows the phase (insert, settle, lift), the simulated time and
+    the kinetic energy while the run goes."""
     from ..run.jobs import VALID, job_dir, run_job
 
     case = case_with_overrides(case_path, sets)
-    result = run_job(
-        case,
-        case.defaults(),
-        seed,
-        workdir,
-        ranks=runner.ranks,
-        timeout=runner.timeout,
-        retry_failed=retry_failed,
-        backend=runner.backend,
-        stop=runner.stop,
-        log=runner.log,
-    )
+    watch = None if no_status or as_json else _Watch(workdir)
+    try:
+        result = run_job(
+            case,
+            case.defaults(),
+            seed,
+            workdir,
+            ranks=runner.ranks,
+            timeout=runner.timeout,
+            retry_failed=retry_failed,
+            backend=runner.backend,
+            stop=runner.stop,
+            log=runner.log,
+        )
+    finally:
+        if watch is not None:
+            watch.close()
     path = job_dir(workdir, result["job_id"])
     if as_json:
         click.echo(json.dumps(result, indent=2, sort_keys=True))
     else:
-        for key in RESULT_KEYS:
-            click.echo(f"{key}: {fmt_num(result.get(key), '.6g', floats_only=True)}")
+        for line in summary_lines(result, case.lab.measurand_label):
+            click.echo(line)
         click.echo(f"job: {path}")
     if result["status"] != VALID:
         last = (result.get("log_tail") or "").strip().splitlines()[-1:] or [""]
