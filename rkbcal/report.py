@@ -80,6 +80,63 @@ class Table:
     text: list[bool] | None = None  # per column: text (left-aligned) rather than numbers
 
 
+# column names of the stages' CSV files, as a reader wants them in a table's header; a column not
+# named here is shown with its underscores as spaces, "X_coded" as "X coded"
+HEADERS = MappingProxyType(
+    {
+        "sum_sq": "sum of squares",
+        "mean_sq": "mean square",
+        "half_range": "half range",
+        "coded_se": "SE coded",
+        "coded_p": "p coded",
+        "natural_se": "SE natural",
+        "n_valid": "valid runs",
+        "n_runs": "runs",
+        "welch_t": "Welch t",
+        "welch_df": "Welch df",
+        "welch_p": "Welch p",
+        "welch_verdict": "Welch verdict",
+        "onesample_t": "one-sample t",
+        "onesample_df": "one-sample df",
+        "onesample_p": "one-sample p",
+        "onesample_verdict": "one-sample verdict",
+        "mean_ci_low": "mean CI low °",
+        "mean_ci_high": "mean CI high °",
+        "relative_error_ci_low_percent": "RE CI low %",
+        "relative_error_ci_high_percent": "RE CI high %",
+        "tost_p": "TOST p",
+        "tost_welch_p": "TOST p (Welch)",
+        "onesample_power_margin": "power, one-sample",
+        "welch_power_margin": "power, Welch",
+        "tost_n_needed": "runs for TOST power 0.8",
+        "tost_verdict": "TOST verdict",
+        "tost_note": "TOST note",
+        "repose_angle": "RPA °",
+        "repose_angle_left": "left °",
+        "repose_angle_right": "right °",
+        "repose_angle_band": "band fit °",
+        "repose_angle_whole": "whole fit °",
+        "sim_time": "simulated s",
+        "wall_time": "wall s",
+        "cpu_time": "CPU-s",
+        "job_id": "job",
+        "external_rows": "rows from --results",
+        "distinct_jobs": "distinct jobs",
+        "not_in_earlier_stage": "new in this stage",
+        "cpu_hours": "CPU-hours",
+    }
+)
+
+
+def header(column: str) -> str:
+    """A CSV column's name as a table header (:data:`HEADERS`)."""
+    if column in HEADERS:
+        return HEADERS[column]
+    if column.endswith("_coded"):
+        return f"{column[: -len('_coded')]} coded"
+    return column.replace("_", " ")
+
+
 def table(
     frame: pd.DataFrame,
     columns: Sequence[str] | None = None,
@@ -95,7 +152,7 @@ def table(
     rows = [[formats.get(c, num)(r[c]) for c in cols] for _, r in frame.iterrows()]
     marked = [bool(m) for m in mark] if mark is not None else [False] * len(rows)
     text = [not (pd.api.types.is_numeric_dtype(frame[c]) and not pd.api.types.is_bool_dtype(frame[c])) for c in cols]
-    return Table([headers.get(c, c) for c in cols], rows, marked, caption, text)
+    return Table([headers.get(c, header(c)) for c in cols], rows, marked, caption, text)
 
 
 def kv_table(items: Iterable[tuple[str, Any]], caption: str = "") -> Table:

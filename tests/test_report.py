@@ -112,7 +112,14 @@ def test_report_of_a_ccd_only_workdir(tmp_path):
         "calibrate not run, validate not run, study not run" in res.stdout
     )
     html = (w / "report" / "report.html").read_text()
-    assert html.count("Not run: no output of this stage") == 6  # lab, screen, ascent, calibrate, validate, study
+    # the six stages that did not run are folded into one line, not given a heading each
+    folded = html.split('<details class="notrun-stages"><summary>Not run (6): ', 1)[1].split("</summary>")[0]
+    assert folded.split(", ")[0].startswith("Lab") and "Screening" in folded and "Validation" in folded
+    assert html.count("No output of these stages") == 1 and '<h2 id="screen">' not in html
+    assert '<a href="#screen">' not in html and '<a href="#ccd">' in html
+    # headers read as words, not CSV column names
+    heads = re.findall(r"<thead><tr>(.*?)</tr></thead>", html)
+    assert heads and not [h for h in heads if "_" in h] and "sum of squares</th>" in "".join(heads)
     assert "Screening</th><td>not run" in html
 
 
