@@ -286,23 +286,15 @@ def test_makefile_full_run_target():
 
 
 @pytest.mark.liggghts
-def test_smoke_full_run_on_liggghts(tmp_path):
+def test_smoke_full_run_on_liggghts(smoke_full_run):
     """make full-run's chain on cases/smoke.toml with LIGGGHTS (~27 runs, a few minutes on 2 cores), then the
     report names every stage's key figure."""
     from rkbcal import report
 
-    w = tmp_path / "w"
+    w, p, elapsed = smoke_full_run
     rk = str(Path(sys.executable).with_name("rkbcal"))
-    t0 = time.time()
-    p = subprocess.run(
-        [rk, "full-run", str(SMOKE), "--workdir", str(w), "--preset", "smoke", "--jobs", "2", "--lab", str(LAB)],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
     print(p.stdout)
     assert p.returncode == 0, p.stderr[-3000:]
-    elapsed = time.time() - t0
     rec = json.loads((w / "pipeline" / "full_run.json").read_text())
     assert rec["status"] == "done"
     n = pipeline.count_jobs(w)
@@ -320,6 +312,9 @@ def test_smoke_full_run_on_liggghts(tmp_path):
     assert "recommended point " + report.point_text(rec_point) in html
     val = pd.read_csv(w / "validate" / "summary.csv").iloc[0]
     assert report.validation_text(val) in html
+    # one target with its measurand and its source, and the validation headline led by the RE and its CI
+    assert "<th>Target</th><td>22.1 deg, band fit, 15-85 % of the apex height (lab.measurand &#39;band&#39;)" in html
+    assert "<th>Validation</th><td>RE " in html and "(95 % CI " in html
     assert f"mean {report.num(val['mean_repose_angle'])}°" in html and "Welch p " in html
     c = report.cost(w)
     assert c["distinct_jobs"] == n and c["cpu_hours"] > 0
