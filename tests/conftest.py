@@ -34,3 +34,20 @@ def smoke_run(tmp_path_factory, smoke_case):
     workdir = tmp_path_factory.mktemp("smoke")
     result = run_job(smoke_case, smoke_case.defaults(), 0, workdir)
     return workdir, result
+
+
+@pytest.fixture(scope="session")
+def smoke_full_run(tmp_path_factory):
+    """`rkbcal full-run` of cases/smoke.toml on LIGGGHTS (the smoke preset, the example lab photos), once
+    per session: (W, the finished process, its wall time in s). Its real runs also serve the smoke chain
+    of test_stages_doe, whose points are the same design (issue 24: one engine chain, not two)."""
+    import subprocess
+    import sys
+    import time
+
+    w = tmp_path_factory.mktemp("smoke-full-run") / "w"
+    rk = str(Path(sys.executable).with_name("rkbcal"))
+    argv = [rk, "full-run", str(CASES / "smoke.toml"), "--workdir", str(w), "--preset", "smoke", "--jobs", "2"]
+    t0 = time.time()
+    p = subprocess.run([*argv, "--lab", str(CASES / "lab-example")], capture_output=True, text=True, cwd=ROOT)
+    return w, p, time.time() - t0

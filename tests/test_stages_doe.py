@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
 import sys
 import time
@@ -524,9 +525,12 @@ def test_ccd_needs_two_factors(tmp_path):
 
 
 @pytest.mark.liggghts
-def test_smoke_chain_on_liggghts(tmp_path):
-    """screen -> ascent -> ccd on cases/smoke.toml with LIGGGHTS: ~27 runs, a few minutes on 2 cores."""
+def test_smoke_chain_on_liggghts(tmp_path, smoke_full_run):
+    """screen -> ascent -> ccd on cases/smoke.toml with LIGGGHTS, the stages one by one from the command
+    line. The session's smoke full run (the same presets) made the real runs of the points they share, so
+    only the points it did not run are simulated here."""
     w = tmp_path / "w"
+    shutil.copytree(smoke_full_run[0] / "jobs", w / "jobs", ignore=shutil.ignore_patterns(".*"))
     rk = [str(Path(sys.executable).with_name("rkbcal"))]
     t0 = time.time()
 
