@@ -16,7 +16,7 @@ script calling the stages directly gets the same one-line refusal as the CLI.
 * ``MAX_ENGINE_STEPS`` / ``MAX_DUMPS``: time steps of one run, dump files of one run.
 * ``MAX_ASCENT_STEP``: ``--step``, the ascent's coded move per step.
 * ``MAX_SPREAD``: ``rkbcal lab --spread``, in standard deviations; ``MAX_TOLERANCE_DEG``:
-  ``rkbcal study --tolerance`` (an angle).
+  ``rkbcal study --tolerance-deg`` (an angle).
 * ``MAX_VIEWS``: side views of ``rkbcal angle --views`` (one every 0.05 deg at most).
 * ``MAX_POPULATION`` / ``MAX_ITERATIONS`` / ``MAX_OPT_SEEDS``: ``rkbcal optimize``.
 """

@@ -7,7 +7,7 @@ no traceback, no half-written file, and nothing simulated.
 2. ``--results`` CSVs (``workdir.read_results``): seed/point cells, non-finite and absurd
    factor values, unknown columns, the case's physical ranges (B in MPa), a constant response.
 3. Unbounded numbers (``rkbcal.limits``): seeds, ``angle --views``, ``optimize --population``
-   / ``--iterations`` / ``--seeds``, ``--repeats``: bounded where the option is declared and
+   / ``--iterations`` / ``--optimizer-seeds``, ``--repeats``: bounded where the option is declared and
    in the library function.
 4. Late checks: ``full-run --factors`` before any simulation; ``run.timeout`` >= 1 s as
    ``--timeout``.
@@ -17,8 +17,8 @@ no traceback, no half-written file, and nothing simulated.
    describe no run (``case._check_timing``); ``--set`` values blamed on the case file; unused
    numeric ``--results`` columns and a stage's own runs.csv fed back; a column twice, a row too
    long or a NUL byte in lab and boundary CSVs; a dump snapshot cut mid-line, a cut .gz; options
-   without an upper bound (--jobs, --timeout, --step, --spread, --tolerance, --fixed-moment); a
-   factor twice in --factors; a FIFO as --case (hung), a name too long for the system (traceback),
+   without an upper bound (--jobs, --timeout, --step, --spread, --tolerance-deg, --fixed-moment); a
+   factor twice in --factors; a FIFO as CASE (hung), a name too long for the system (traceback),
    a report of a W whose jobs is a file.
 """
 
@@ -144,7 +144,7 @@ def test_workdir_entries_of_the_wrong_kind(tmp_path, no_engine, entry, make, wor
     w.mkdir()
     (w / entry).mkdir() if make == "dir" else (w / entry).write_text("x")
     assert_one_line(no_engine.cli("screen", SMOKE, "--workdir", w, "--quiet"), *words)  # would simulate
-    assert_one_line(no_engine.cli("ccd", "--case", RKB, "--workdir", w, "--results", TABLE6), *words)
+    assert_one_line(no_engine.cli("ccd", RKB, "--workdir", w, "--results", TABLE6), *words)
     assert_one_line(no_engine.cli("run", SMOKE, "--workdir", w), *words)
     assert not no_engine
     with pytest.raises(InputError, match=words[1]):
@@ -265,7 +265,7 @@ def test_rows_longer_than_the_header(tmp_path):
     """pandas would take each row's first field as an index and shift the others under the header."""
     f = tmp_path / "shifted.csv"
     f.write_text("C,D,repose_angle,rolling_convention\n" + "".join(f"{i},0.1,0.02,20.9,edem\n" for i in range(9)))
-    assert_one_line(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", f), "more fields than")
+    assert_one_line(cli("ccd", RKB, "--workdir", tmp_path / "w", "--results", f), "more fields than")
     b = tmp_path / "trace.csv"
     b.write_text("side,x,y\n" + "".join(f"L,left,{i},{i}\n" for i in range(5)))
     assert_one_line(cli("angle", "--boundary", b), "more fields than")
@@ -311,7 +311,7 @@ def test_constant_response_is_refused(tmp_path, stage):
         res = cli("screen", RKB, "--workdir", tmp_path / "w", "--results", f)
     else:
         f = results_file(tmp_path, "flat.csv", lambda t: t.assign(repose_angle=22.0), base=TABLE6)
-        res = cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", f)
+        res = cli("ccd", RKB, "--workdir", tmp_path / "w", "--results", f)
     line = assert_one_line(res, str(f), "constant response", "repose_angle")
     said = line.replace(str(f), "<file>")  # the message, not the path: pytest's first tmp root is .../pytest-0/
     assert "-0" not in said and "sum" not in said
@@ -335,7 +335,11 @@ def test_seed_options_are_bounded(tmp_path, no_engine):
     assert_one_line(
         no_engine.cli("run", SMOKE, "--workdir", tmp_path / "w", "--seed", 10**11), "--seed", "0<=x<=100000"
     )
-    assert_one_line(no_engine.cli("calibrate", SMOKE, "--workdir", tmp_path / "w", "--seed", 2**40), "--seed", "100000")
+    assert_one_line(
+        no_engine.cli("calibrate", SMOKE, "--workdir", tmp_path / "w", "--design-seed", 2**40),
+        "--design-seed",
+        "100000",
+    )
     assert not no_engine and not (tmp_path / "w").exists()
 
 
@@ -343,7 +347,7 @@ def test_calibrate_library_checks_the_seed(tmp_path, no_engine):
     from rkbcal.run.runner import Runner
     from rkbcal.stages.calibrate import calibrate
 
-    with pytest.raises(InputError, match="--seed"):
+    with pytest.raises(InputError, match="--design-seed"):
         calibrate(tmp_path / "w", SMOKE, runner=Runner(tmp_path / "w", backend=no_engine), seed=2**40)
     assert not no_engine
 
@@ -366,7 +370,7 @@ def test_views_are_bounded():
 @pytest.fixture
 def ccd_workdir(tmp_path):
     w = tmp_path / "w"
-    assert cli("ccd", "--case", RKB, "--workdir", w, "--results", TABLE6).exit_code == 0
+    assert cli("ccd", RKB, "--workdir", w, "--results", TABLE6).exit_code == 0
     return w
 
 
@@ -376,7 +380,7 @@ def ccd_workdir(tmp_path):
         ("--population", 10**9, ("--population", "4<=x<=1000")),
         ("--population", 3, ("--population",)),
         ("--iterations", 10**9, ("--iterations", "1<=x<=100000")),
-        ("--seeds", 10**9, ("--seeds", "1<=x<=100")),
+        ("--optimizer-seeds", 10**9, ("--optimizer-seeds", "1<=x<=100")),
     ],
 )
 def test_optimize_sizes_are_bounded(ccd_workdir, option, value, words):
@@ -390,7 +394,7 @@ def test_optimize_library_checks_its_sizes(ccd_workdir):
     for kw, field in (
         ({"population": 10**9}, "--population"),
         ({"iterations": 10**9}, "--iterations"),
-        ({"seeds": 10**6}, "--seeds"),
+        ({"seeds": 10**6}, "--optimizer-seeds"),
         ({"population": 2}, "--population"),
     ):
         with pytest.raises(InputError, match=field):
@@ -439,13 +443,11 @@ def test_full_run_refuses_unknown_factors_before_simulating(tmp_path, no_engine)
 
 def test_stage_factor_lists_name_the_option(tmp_path, no_engine):
     assert_one_line(
-        no_engine.cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", TABLE6, "--factors", "C,Q"),
+        no_engine.cli("ccd", RKB, "--workdir", tmp_path / "w", "--results", TABLE6, "--factors", "C,Q"),
         "--factors",
         "'Q'",
     )
-    assert_one_line(
-        no_engine.cli("ascent", "--case", SMOKE, "--workdir", tmp_path / "w", "--factors", "Z"), "--factors"
-    )
+    assert_one_line(no_engine.cli("ascent", SMOKE, "--workdir", tmp_path / "w", "--factors", "Z"), "--factors")
     assert_one_line(
         no_engine.cli("study", SMOKE, "--workdir", tmp_path / "w", "--speeds", "0.01,fast"), "--speeds", "'fast'"
     )
@@ -498,14 +500,12 @@ def test_usage_error_subprocess_exit_code():
 
 
 def test_hints_fit_the_command(tmp_path):
-    line = assert_one_line(cli("optimize", "--workdir", tmp_path / "w", "--case", SMOKE), "run `rkbcal ccd` first")
+    line = assert_one_line(cli("optimize", "--workdir", tmp_path / "w", SMOKE), "run `rkbcal ccd` first")
     assert "--results" not in line
-    line = assert_one_line(
-        cli("validate", "--workdir", tmp_path / "w2", "--case", SMOKE), "run `rkbcal optimize` first"
-    )
+    line = assert_one_line(cli("validate", "--workdir", tmp_path / "w2", SMOKE), "run `rkbcal optimize` first")
     assert "--results" not in line
     # ascent has --results, so it may say so
-    assert_one_line(cli("ascent", "--workdir", tmp_path / "w3", "--case", SMOKE), "rkbcal screen", "--results")
+    assert_one_line(cli("ascent", "--workdir", tmp_path / "w3", SMOKE), "rkbcal screen", "--results")
 
 
 @pytest.mark.parametrize("command", ["run", "screen", "study", "calibrate", "full-run"])
@@ -709,7 +709,7 @@ def test_unused_numeric_results_columns_hold_numbers(tmp_path):
     for col, cell in [("C_coded", "abc"), ("D_coded", "inf"), ("relative_error_percent", "x")]:
         base = TABLE6 if col.endswith("_coded") else PAPER / "table5.csv"
         f = results_file(tmp_path, f"{col}.csv", _set_first(col, cell), base=base)
-        line = assert_one_line(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", f), col, "row 2")
+        line = assert_one_line(cli("ccd", RKB, "--workdir", tmp_path / "w", "--results", f), col, "row 2")
         assert "a finite number or an empty cell" in line
     f = results_file(tmp_path, "blank.csv", _set_first("C_coded", None), base=TABLE6)
     assert len(read_results(f, load_case(RKB))) == len(pd.read_csv(TABLE6))  # an empty cell there is fine
@@ -781,7 +781,7 @@ def test_options_have_upper_bounds(tmp_path, no_engine):
         (["ascent", "--workdir", w, "--step", "1e308"], ("--step", "10")),
         (["full-run", SMOKE, "--workdir", w, "--step", "11"], ("--step",)),
         (["lab", LAB_EXAMPLE, "--out", tmp_path / "o", "--spread", "1e308"], ("--spread",)),
-        (["study", SMOKE, "--workdir", w, "--tolerance", "91"], ("--tolerance", "90")),
+        (["study", SMOKE, "--workdir", w, "--tolerance-deg", "91"], ("--tolerance-deg", "90")),
         (["study", SMOKE, "--workdir", w, "--fixed-moment", "1e308"], ("--fixed-moment",)),
     ]:
         assert_one_line(no_engine.cli(*args), *words)
@@ -809,7 +809,7 @@ def test_options_have_upper_bounds(tmp_path, no_engine):
 def test_a_factor_twice_in_factors(tmp_path, no_engine):
     w = tmp_path / "w"
     assert_one_line(
-        no_engine.cli("ascent", "--workdir", w, "--case", RKB, "--results", PAPER / "table5.csv", "--factors", "C,C"),
+        no_engine.cli("ascent", "--workdir", w, RKB, "--results", PAPER / "table5.csv", "--factors", "C,C"),
         "--factors",
         "factor C is given twice",
     )
@@ -827,7 +827,7 @@ def test_a_fifo_as_the_case_does_not_hang(tmp_path):
     os.mkfifo(fifo)
     exe = Path(sys.executable).with_name("rkbcal")
     res = subprocess.run(
-        [str(exe), "ccd", "--case", str(fifo), "--workdir", str(tmp_path / "w"), "--results", str(TABLE6)],
+        [str(exe), "ccd", str(fifo), "--workdir", str(tmp_path / "w"), "--results", str(TABLE6)],
         capture_output=True,
         text=True,
         timeout=120,

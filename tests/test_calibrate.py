@@ -503,5 +503,5 @@ def test_validate_at_calibrates_point_with_fresh_seeds(tmp_path):
 
 
 def test_validate_at_calibrate_needs_a_calibration(tmp_path):
-    line = one_error_line(cli(FakeEngine(), "validate", "--case", SMOKE, "--workdir", tmp_path, "--point", "calibrate"))
+    line = one_error_line(cli(FakeEngine(), "validate", SMOKE, "--workdir", tmp_path, "--point", "calibrate"))
     assert "calibrate" in line

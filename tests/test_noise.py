@@ -261,7 +261,7 @@ class FlankEngine(testing.SyntheticBackend):
 def test_noise_command_with_a_synthetic_engine(tmp_path):
     fake = FlankEngine()
     w = tmp_path / "W"
-    res = invoke("noise", SMOKE, "--seeds", 8, "--workdir", w, "--jobs", 1, "--set", "C=0.2", backend=fake)
+    res = invoke("noise", SMOKE, "--repeats", 8, "--workdir", w, "--jobs", 1, "--set", "C=0.2", backend=fake)
     assert res.exit_code == 0, res.output
     assert fake.started == 8
     rep = json.loads((w / "noise" / "noise.json").read_text())
@@ -302,15 +302,15 @@ def test_noise_command_with_a_synthetic_engine(tmp_path):
 
 
 def test_noise_needs_two_seeds(tmp_path):
-    res = invoke("noise", SMOKE, "--seeds", 1, "--workdir", tmp_path / "W")
-    assert res.exit_code == 2 and "--seeds" in res.stderr
+    res = invoke("noise", SMOKE, "--repeats", 1, "--workdir", tmp_path / "W")
+    assert res.exit_code == 2 and "--repeats" in res.stderr
 
 
 # --------------------------------------------------------------------------- real engine
 @pytest.mark.liggghts
 def test_noise_on_liggghts_smoke(tmp_path):
     w = tmp_path / "W"
-    res = invoke("noise", SMOKE, "--seeds", 3, "--workdir", w, "--jobs", 1)
+    res = invoke("noise", SMOKE, "--repeats", 3, "--workdir", w, "--jobs", 1)
     assert res.exit_code == 0, res.output + res.stderr
     print(res.output)
     rep = json.loads((w / "noise" / "noise.json").read_text())
@@ -325,6 +325,6 @@ def test_noise_on_liggghts_smoke(tmp_path):
     runs = pd.read_csv(w / "noise" / "runs.csv")
     assert list(runs["seed"]) == [0, 1, 2]
     # finished jobs are reused: a second call runs nothing
-    again = invoke("noise", SMOKE, "--seeds", 3, "--workdir", w, "--jobs", 1)
+    again = invoke("noise", SMOKE, "--repeats", 3, "--workdir", w, "--jobs", 1)
     assert again.exit_code == 0 and again.stderr.count("(cached)") == 3
     assert nz.noise_level(load_case(SMOKE), w).n == 3

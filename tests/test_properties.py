@@ -316,7 +316,7 @@ def test_results_files(stage_and_frame):
     args = (
         ["screen", RKB, "--workdir", w, "--results", f]
         if stage == "screen"
-        else ["ccd", "--case", RKB, "--workdir", w, "--results", f]
+        else ["ccd", RKB, "--workdir", w, "--results", f]
     )
     res = check_clean(args, w)
     if res.exit_code == 2:  # a refused file writes none of the stage's results
@@ -348,7 +348,7 @@ def test_results_text(data):
     d = scratch()
     f = d / "results.csv"
     f.write_bytes(data)
-    check_clean(["ccd", "--case", RKB, "--workdir", d / "w", "--results", f], d / "w")
+    check_clean(["ccd", RKB, "--workdir", d / "w", "--results", f], d / "w")
 
 
 # --------------------------------------------------------------------------- lab files

@@ -101,10 +101,10 @@ def test_paper_report_tables_and_key_figures(paper_w, tmp_path):
 
 
 def test_report_of_a_ccd_only_workdir(tmp_path):
-    """`rkbcal ccd --case cases/rkb.toml --workdir W --results table6.csv`, optimize, report."""
+    """`rkbcal ccd cases/rkb.toml --workdir W --results table6.csv`, optimize, report."""
     w = tmp_path / "W"
-    assert cli("ccd", "--case", RKB, "--workdir", w, "--results", TABLE6).exit_code == 0
-    assert cli("optimize", "--workdir", w, "--seeds", 2, "--iterations", 200).exit_code == 0
+    assert cli("ccd", RKB, "--workdir", w, "--results", TABLE6).exit_code == 0
+    assert cli("optimize", "--workdir", w, "--optimizer-seeds", 2, "--iterations", 200).exit_code == 0
     res = cli("report", "--workdir", w)
     assert res.exit_code == 0, res.output + res.stderr
     assert (

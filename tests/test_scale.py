@@ -795,7 +795,7 @@ def test_real_kill_mid_validate_then_resume(tmp_path):
     ref, w = tmp_path / "ref", tmp_path / "w"
     for d in (ref, w):
         _optimum(d)
-    base = [RKBCAL, "validate", "--case", str(SMOKE), "--repeats", "3", "--no-render"]
+    base = [RKBCAL, "validate", str(SMOKE), "--repeats", "3", "--no-render"]
     p = subprocess.run(
         base + ["--workdir", str(ref), "--jobs", "2", "--quiet"], capture_output=True, text=True, timeout=900
     )

@@ -428,7 +428,7 @@ def test_pile_figure_pyvista(tmp_path):
 
 def test_ccd_results_then_optimize_end_to_end(tmp_path):
     w = tmp_path / "W"
-    r = invoke("ccd", "--workdir", w, "--case", RKB, "--results", TABLE6)
+    r = invoke("ccd", "--workdir", w, RKB, "--results", TABLE6)
     assert r.exit_code == 0, r.output
     r = invoke("optimize", "--workdir", w)
     assert r.exit_code == 0, r.output
@@ -444,7 +444,7 @@ def test_ccd_results_then_optimize_end_to_end(tmp_path):
 def test_validate_smoke_on_liggghts(tmp_path):
     """Optimize on the Table 6 model inside a smoke-case W, then 2 real runs at the recommended point."""
     w = make_workdir(tmp_path, case=SMOKE)
-    r = invoke("optimize", "--workdir", w, "--seeds", 2, "--iterations", 200)
+    r = invoke("optimize", "--workdir", w, "--optimizer-seeds", 2, "--iterations", 200)
     assert r.exit_code == 0, r.output
     r = invoke("validate", "--workdir", w, "--repeats", 2, "--jobs", 2, "--quiet")
     assert r.exit_code == 0, r.output
@@ -499,7 +499,7 @@ def test_coded_search_space_reports_natural_units(tmp_path):
 # ---------------------------------------------------------------- --target, unreachable targets, TOST (issue 12)
 def test_optimize_target_option_replaces_the_lab_angle(tmp_path):
     w = make_workdir(tmp_path)
-    res = invoke("optimize", "--workdir", w, "--target", "22.5", "--seeds", 2, "--iterations", 100)
+    res = invoke("optimize", "--workdir", w, "--target", "22.5", "--optimizer-seeds", 2, "--iterations", 100)
     assert res.exit_code == 0, res.output
     assert "target 22.5 deg (--target)" in res.output
     summary = pd.read_csv(w / "optimize" / "summary.csv")
@@ -602,7 +602,7 @@ def test_validate_a_given_set_at_fresh_seeds(tmp_path):
 
     fake = testing.SyntheticBackend(response)
     args = ["--set", "C=0.1338", "--set", "rolling_friction_pp=0.0308", "--repeats", 4, "--first-seed", 10]
-    res = invoke("validate", "--case", SMOKE, "--workdir", w, *args, "--no-render", "--jobs", 1, backend=fake)
+    res = invoke("validate", SMOKE, "--workdir", w, *args, "--no-render", "--jobs", 1, backend=fake)
     assert res.exit_code == 0, res.output
     assert fake.started == 4
     runs = pd.read_csv(w / "validate" / "runs.csv")
@@ -635,7 +635,7 @@ def test_validate_set_refuses_bad_points_in_one_line(tmp_path, args, words):
     from rkbcal import testing
 
     fake = testing.SyntheticBackend(lambda point, seed: 22.0)
-    line = one_error_line(invoke("validate", "--case", SMOKE, "--workdir", tmp_path / "W", *args, backend=fake))
+    line = one_error_line(invoke("validate", SMOKE, "--workdir", tmp_path / "W", *args, backend=fake))
     assert all(w in line for w in words), line
     assert "--set" in line or "static_friction_pp" in line
     assert fake.started == 0 and not (tmp_path / "W" / "validate").exists()

@@ -194,8 +194,8 @@ def test_ccd_table6_reproduces_eq4(paper_chain):
 
 
 def test_ccd_results_on_fresh_workdir_reads_region_off_the_table(tmp_path):
-    """`rkbcal ccd --case cases/rkb.toml --workdir W --results table6.csv` on an empty W."""
-    res = cli("ccd", "--case", RKB, "--workdir", tmp_path, "--results", TABLE6)
+    """`rkbcal ccd cases/rkb.toml --workdir W --results table6.csv` on an empty W."""
+    res = cli("ccd", RKB, "--workdir", tmp_path, "--results", TABLE6)
     assert res.exit_code == 0, res.output
     model = json.loads((tmp_path / "ccd" / "model.json").read_text())
     assert {r["symbol"]: (r["low"], r["high"]) for r in model["region"]} == {
@@ -420,10 +420,10 @@ def test_cli_progress_lines(fake_engine, tmp_path):
 
 def test_stage_before_its_predecessor(tmp_path):
     assert_bad_input(cli("screen", "--workdir", tmp_path), "case.toml", "rkbcal screen CASE")
-    assert_bad_input(cli("ccd", "--workdir", tmp_path), "case.toml", "--case")
-    assert_bad_input(cli("ascent", "--workdir", tmp_path), "case.toml", "--case")
-    assert_bad_input(cli("ascent", "--workdir", tmp_path, "--case", RKB), "screen/effects.csv", "rkbcal screen")
-    assert_bad_input(cli("ccd", "--workdir", tmp_path, "--case", RKB), "ascent/region.csv", "rkbcal ascent")
+    assert_bad_input(cli("ccd", "--workdir", tmp_path), "case.toml", "as CASE")
+    assert_bad_input(cli("ascent", "--workdir", tmp_path), "case.toml", "as CASE")
+    assert_bad_input(cli("ascent", "--workdir", tmp_path, RKB), "screen/effects.csv", "rkbcal screen")
+    assert_bad_input(cli("ccd", "--workdir", tmp_path, RKB), "ascent/region.csv", "rkbcal ascent")
 
 
 def test_malformed_upstream_csv(tmp_path):
@@ -455,20 +455,17 @@ def test_results_must_state_their_rolling_convention_and_never_mix(tmp_path):
     bare = tmp_path / "bare.csv"
     t6.drop(columns=["rolling_convention"]).to_csv(bare, index=False)
     assert_bad_input(
-        cli("ccd", "--case", RKB, "--workdir", tmp_path / "w1", "--results", bare),
+        cli("ccd", RKB, "--workdir", tmp_path / "w1", "--results", bare),
         "rolling_convention",
         "--results-convention",
     )
     # the option states it for a file without the column
     assert (
-        cli(
-            "ccd", "--case", RKB, "--workdir", tmp_path / "w2", "--results", bare, "--results-convention", "edem"
-        ).exit_code
-        == 0
+        cli("ccd", RKB, "--workdir", tmp_path / "w2", "--results", bare, "--results-convention", "edem").exit_code == 0
     )
     # a file in the other convention than the case's is refused, by column or by option
     assert_bad_input(
-        cli("ccd", "--case", RKB, "--workdir", tmp_path / "w3", "--results", bare, "--results-convention", "liggghts"),
+        cli("ccd", RKB, "--workdir", tmp_path / "w3", "--results", bare, "--results-convention", "liggghts"),
         "would mix",
         "edem",
     )
@@ -476,23 +473,21 @@ def test_results_must_state_their_rolling_convention_and_never_mix(tmp_path):
     mixed.loc[0, "rolling_convention"] = "liggghts"
     f = tmp_path / "mixed.csv"
     mixed.to_csv(f, index=False)
-    assert_bad_input(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w4", "--results", f), "mix")
+    assert_bad_input(cli("ccd", RKB, "--workdir", tmp_path / "w4", "--results", f), "mix")
     assert_bad_input(
-        cli(
-            "ccd", "--case", RKB, "--workdir", tmp_path / "w5", "--results", TABLE6, "--results-convention", "liggghts"
-        ),
+        cli("ccd", RKB, "--workdir", tmp_path / "w5", "--results", TABLE6, "--results-convention", "liggghts"),
         "says",
     )
     # no rolling column, nothing to mix
     g = tmp_path / "c_only.csv"
     t6[["C", "repose_angle"]].to_csv(g, index=False)
-    assert "rolling" not in cli("ccd", "--case", RKB, "--workdir", tmp_path / "w6", "--results", g).output
+    assert "rolling" not in cli("ccd", RKB, "--workdir", tmp_path / "w6", "--results", g).output
 
 
 def test_too_few_points_to_fit(tmp_path):
     f = tmp_path / "r.csv"
     pd.read_csv(TABLE6).head(4).to_csv(f, index=False)  # the 4 factorial runs only
-    assert_bad_input(cli("ccd", "--case", RKB, "--workdir", tmp_path / "w", "--results", f), "too few")
+    assert_bad_input(cli("ccd", RKB, "--workdir", tmp_path / "w", "--results", f), "too few")
     g = tmp_path / "s.csv"
     pd.read_csv(TABLE3).head(6).to_csv(g, index=False)
     assert_bad_input(cli("screen", RKB, "--workdir", tmp_path / "w2", "--results", g), "too few")
@@ -511,7 +506,7 @@ def test_nothing_significant(tmp_path):
 
 def test_different_case_refused(tmp_path):
     screen(tmp_path, RKB, results=TABLE3)
-    assert_bad_input(cli("ascent", "--workdir", tmp_path, "--case", SMOKE), "different case.toml")
+    assert_bad_input(cli("ascent", "--workdir", tmp_path, SMOKE), "different case.toml")
 
 
 def test_ccd_needs_two_factors(tmp_path):

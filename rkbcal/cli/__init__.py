@@ -9,6 +9,7 @@ import click
 
 from .. import __version__
 from ..errors import InputError
+from .grammar import Command, ExamplesLast
 
 EXIT_BAD_INPUT = 2
 
@@ -32,6 +33,7 @@ LAZY_COMMANDS = MappingProxyType(
         "full-run": "full_run",
         "calibrate": "calibrate",
         "noise": "noise",
+        "completion": "completion",
     }
 )
 
@@ -59,9 +61,15 @@ def _one_line(exc: click.UsageError) -> click.UsageError:
     return OneLineUsageError(exc)
 
 
-class _Group(click.Group):
+class _Group(ExamplesLast, click.Group):
     """Map rkbcal's InputError, and click's usage errors, to one line on stderr and exit code 2;
     load stage commands lazily."""
+
+    command_class = Command
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._examples_last()
 
     def make_context(self, info_name, args, parent=None, **extra):
         try:
@@ -112,10 +120,20 @@ class _Group(click.Group):
             raise _one_line(exc) from None
 
 
-@click.group(cls=_Group)
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="rkbcal")
 def main():
-    """Calibrate DEM parameters of crop seeds against a measured angle of repose (LIGGGHTS, RCM)."""
+    """Calibrate DEM parameters of crop seeds against a measured angle of repose (LIGGGHTS, RCM).
+
+    The case is the argument CASE of every command that takes one; the stages that find it in the work
+    directory (W/case.toml) take it optionally. `rkbcal COMMAND -h` shows a command's options.
+    `rkbcal completion bash` prints the shell completion script (README: Shell completion).
+
+    \b
+    Examples:
+      rkbcal check cases/smoke.toml
+      rkbcal screen cases/rkb.toml --workdir W && rkbcal ascent --workdir W
+    """
 
 
 class SubGroup(_Group):

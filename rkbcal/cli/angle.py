@@ -2,19 +2,18 @@
 
 from __future__ import annotations
 
-import json
-
 import click
 
 from ..errors import InputError
 from ..limits import MAX_VIEWS
 from ..util import fmt_num
 from .common import Finite
+from .grammar import Command, echo_json, json_option
 
 
-@click.command()
+@click.command("angle", cls=Command)
 @click.argument("dump", required=False, type=click.Path())
-@click.option("--boundary", type=click.Path(), help="CSV of traced boundary points (side,x,y).")
+@click.option("--boundary", type=click.Path(), help="CSV of traced boundary points (side,x,y), instead of a DUMP.")
 @click.option("--floor", "floor_z", default=0.0, show_default=True, type=Finite(-1000, 1000), help="Floor height, m.")
 @click.option(
     "--views",
@@ -28,9 +27,16 @@ from .common import Finite
     help="Section views through the apex (the pile surface's own slope) instead of the silhouette a "
     "photograph sees (docs/estimator.md); dumps only.",
 )
-@click.option("--json", "as_json", is_flag=True)
+@json_option
 def angle(dump, boundary, floor_z, views, section, as_json):
-    """Repose angle of a pile from a LIGGGHTS DUMP, or from a --boundary CSV (the lab method)."""
+    """Repose angle of a pile from a LIGGGHTS DUMP, or from a --boundary CSV (the lab method).
+    --json: every value of the measurement, the flanks' fits included.
+
+    \b
+    Examples:
+      rkbcal angle W/jobs/<job>/post/final.dump --views 36
+      rkbcal angle --boundary cases/lab-example/repose_1.csv --json
+    """
     from .. import pile
 
     if bool(dump) == bool(boundary):
@@ -54,7 +60,7 @@ def angle(dump, boundary, floor_z, views, section, as_json):
             raise (InputError(str(exc), file=dump) if exc.file is None else exc) from None
     data = res.to_dict()
     if as_json:
-        click.echo(json.dumps(data, indent=2, sort_keys=True, default=float))
+        echo_json(data)
         return
     # one "key: value" per line: the band rule's angles (same rule for a trace and a dump), the
     # paper's whole-boundary fit, the quality, then the rest

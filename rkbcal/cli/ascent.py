@@ -9,19 +9,19 @@ from ..stages.ascent import DEFAULT_STEP, DEFAULT_STEPS
 from ..util import fmt_num
 from .common import (
     Finite,
-    case_option,
     doe_options,
     run_options,
     runs_line,
     stage_footer,
     stage_repeats,
 )
+from .grammar import CASE, Command, case_argument, echo_json_file, json_option
 
 
-@click.command("ascent")
+@click.command("ascent", cls=Command, renamed={"--case": CASE})
+@case_argument()
 @doe_options
 @run_options("ascent")
-@case_option
 @click.option(
     "--step",
     default=DEFAULT_STEP,
@@ -46,7 +46,7 @@ from .common import (
     "--alpha",
     default=None,
     type=Finite(0, 1, min_open=True, max_open=True),
-    help="Move the factors with screening p < ALPHA instead of W/screen/significant.csv.",
+    help="Significance level of the screening: move the factors with p < ALPHA instead of W/screen/significant.csv.",
 )
 @click.option(
     "--direction",
@@ -55,13 +55,33 @@ from .common import (
     type=click.Choice(["auto", "up", "down"]),
     help="auto: toward the measured RPA from the first-order model's prediction at the start.",
 )
+@json_option
 def ascent_cmd(
-    runner, workdir, repeats, results, results_convention, target_se, case_path, step, steps, factors, alpha, direction
+    runner,
+    case_path,
+    workdir,
+    repeats,
+    results,
+    results_convention,
+    target_se,
+    step,
+    steps,
+    factors,
+    alpha,
+    direction,
+    as_json,
 ):
-    """Steepest ascent along the significant factors; writes the CCD region."""
+    """Steepest ascent along the significant factors; writes the CCD region. CASE: the case, when W
+    holds none (W/case.toml). --json: W/ascent/summary.json.
+
+    \b
+    Examples:
+      rkbcal ascent --workdir W
+      rkbcal ascent cases/rkb.toml --workdir W --results tests/data/paper/table5.csv --factors C,D
+    """
     from ..stages.ascent import ascent
 
-    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ascent", results=results)
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ascent", results=results, as_json=as_json)
     out = ascent(
         workdir,
         case_path,
@@ -75,6 +95,9 @@ def ascent_cmd(
         alpha=alpha,
         direction=direction,
     )
+    if as_json:
+        echo_json_file(out.files["summary"], out.notes, out.files)
+        return
     click.echo(runs_line("ascent", out))
     if not out.external:
         word = "ascent" if out.sign > 0 else "descent"

@@ -5,11 +5,27 @@ from __future__ import annotations
 import click
 
 from ..limits import MAX_BUDGET, MAX_SEED
-from .common import RESULTS_CONVENTION, Finite, dash, echo_footer, run_options
+from .common import Finite, dash, echo_footer, results_convention_option, run_options
+from .grammar import (
+    CASE,
+    Command,
+    case_argument,
+    echo_json_file,
+    fraction_to_percent,
+    json_option,
+    percent_to_fraction,
+)
+
+RENAMED = {
+    "--case": CASE,
+    "--seed": "--design-seed",
+    "--tolerance": ("--tolerance-percent", fraction_to_percent),  # was a fraction: 0.01 = 1 %
+    "--results": "--extra-results",
+}
 
 
-@click.command("calibrate")
-@click.argument("case_path", metavar="CASE", required=False, type=click.Path(dir_okay=False))
+@click.command("calibrate", cls=Command, renamed=RENAMED)
+@case_argument()
 @click.option(
     "--workdir",
     default="work",
@@ -25,11 +41,13 @@ from .common import RESULTS_CONVENTION, Finite, dash, echo_footer, run_options
     help="Most DEM runs this stage may make (design, search, repeats, confirmation).",
 )
 @click.option(
-    "--tolerance",
-    default=0.01,
+    "--tolerance-percent",
+    "tolerance",
+    default=1.0,
     show_default=True,
-    type=Finite(0, 1, min_open=True, max_open=True),
-    help="Relative error |RPA - RPA_measured| / RPA_measured to reach (0.01 = 1 %).",
+    type=Finite(0, 100, min_open=True, max_open=True),
+    metavar="PERCENT",
+    help="Relative error |RPA - RPA_measured| / RPA_measured to reach, percent of the target (1 = 1 %).",
 )
 @run_options("calibrate", retries=False)
 @click.option(
@@ -52,19 +70,22 @@ from .common import RESULTS_CONVENTION, Finite, dash, echo_footer, run_options
     help="Size of the first space-filling design (default 2k+1, less the reused points in the box).",
 )
 @click.option(
-    "--seed",
+    "--design-seed",
+    "seed",
     default=0,
     show_default=True,
     type=click.IntRange(0, MAX_SEED),
-    help="Seed of the first design, the candidate points and the GP restarts.",
+    help="Seed of the first design, the candidate points and the GP restarts (not of the simulations).",
 )
 @click.option(
-    "--results",
+    "--extra-results",
+    "results",
     default=None,
     type=click.Path(dir_okay=False),
-    help="Extra observations (CSV: factor columns by symbol or name, repose_angle) used as data.",
+    help="Observations used as data in addition to the stage's own runs (CSV: factor columns by symbol or name, "
+    "repose_angle in deg).",
 )
-@RESULTS_CONVENTION
+@results_convention_option("--extra-results")
 @click.option(
     "--scale",
     default="auto",
@@ -89,7 +110,7 @@ from .common import RESULTS_CONVENTION, Finite, dash, echo_footer, run_options
     help="Per-run sd of the angle, deg; the GP's noise is fixed at it (default: "
     "W/noise/noise.json of this case, else the case's run.noise_sd, else fitted).",
 )
-@click.option("--case", "case_opt", default=None, type=click.Path(dir_okay=False), help="Same as CASE.")
+@json_option
 def calibrate_cmd(
     runner,
     case_path,
@@ -105,7 +126,7 @@ def calibrate_cmd(
     scale,
     target,
     noise_sd,
-    case_opt,
+    as_json,
 ):
     """Calibrate the significant factors directly on DEM runs with a Gaussian-process surrogate.
 
@@ -113,12 +134,15 @@ def calibrate_cmd(
     confirmation run agrees (status converged), or when the budget is spent or the target is out of the
     box's reach: an empty 95 % solution set, and 8 runs near the closest approach whose own t-interval
     excludes the band (status not_converged, exit code 0; the best point so far is in
-    W/calibrate/summary.csv)."""
-    from ..errors import InputError
+    W/calibrate/summary.csv). --json: W/calibrate/calibrate.json (the iteration lines go to stderr).
+
+    \b
+    Examples:
+      rkbcal calibrate cases/rkb.toml --workdir W --factors C,D --budget 40
+      rkbcal calibrate cases/rkb.toml --workdir W --noise-sd 1.39 --tolerance-percent 2 --design-seed 1 --json
+    """
     from ..stages.calibrate import calibrate
 
-    if case_path and case_opt and case_path != case_opt:
-        raise InputError("CASE and --case differ; give one", field="case")
     header_done = []
 
     def on_step(row):
@@ -126,7 +150,8 @@ def calibrate_cmd(
             click.echo(
                 f"{'iter':>4} {'runs':>4} "
                 + " ".join(f"{s:>9}" for s in symbols_of(row))
-                + f" {'pred':>7} {'sd':>6} {'RE %':>6} {'P':>6} {'noise':>6}  next"
+                + f" {'pred':>7} {'sd':>6} {'RE %':>6} {'P':>6} {'noise':>6}  next",
+                err=as_json,
             )
             header_done.append(True)
         click.echo(
@@ -134,7 +159,8 @@ def calibrate_cmd(
             + " ".join(f"{dash(row[s], '.5g'):>9}" for s in symbols_of(row))
             + f" {dash(row['predicted_repose_angle'], '.4g'):>7} {dash(row['predicted_sd'], '.2g'):>6}"
             f" {dash(100 * row['relative_error_predicted'], '.2f'):>6} {dash(row['probability'], '.3f'):>6}"
-            f" {dash(row['noise_sd'], '.2g'):>6}  {row.get('action') or ''}"
+            f" {dash(row['noise_sd'], '.2g'):>6}  {row.get('action') or ''}",
+            err=as_json,
         )
 
     def symbols_of(row):
@@ -142,11 +168,11 @@ def calibrate_cmd(
 
     out = calibrate(
         workdir,
-        case_path or case_opt,
+        case_path,
         runner=runner,
         factors=factors,
         budget=budget,
-        tolerance=tolerance,
+        tolerance=percent_to_fraction(tolerance),
         batch=batch,
         initial=initial,
         seed=seed,
@@ -157,6 +183,9 @@ def calibrate_cmd(
         target=target,
         noise_sd=noise_sd,
     )
+    if as_json:
+        echo_json_file(out.files["report"], out.notes, out.files)
+        return
     box = ", ".join(f"{r.symbol} {dash(r.low)}..{dash(r.high)} ({r.scale})" for r in out.box.itertuples())
     where = "the lab angle" if out.target_source == "lab" else "--target"
     click.echo(
@@ -169,7 +198,7 @@ def calibrate_cmd(
     else:
         click.echo(
             f"noise: fitted by the GP ({dash(out.noise_sd, '.2g')} deg), NOT measured; run `rkbcal noise "
-            f"CASE --workdir {workdir} --seeds 8` (or give --noise-sd) for a noise level the "
+            f"CASE --workdir {workdir} --repeats 8` (or give --noise-sd) for a noise level the "
             f"confirmation can trust"
         )
     s = out.summary.iloc[0]

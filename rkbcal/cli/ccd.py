@@ -9,19 +9,19 @@ from ..stages.ccd import DEFAULT_CENTER_POINTS
 from ..util import fmt_num
 from .common import (
     Finite,
-    case_option,
     doe_options,
     run_options,
     runs_line,
     stage_footer,
     stage_repeats,
 )
+from .grammar import CASE, Command, case_argument, echo_json_file, json_option
 
 
-@click.command("ccd")
+@click.command("ccd", cls=Command, renamed={"--case": CASE})
+@case_argument()
 @doe_options
 @run_options("ccd")
-@case_option
 @click.option(
     "--center-points",
     default=DEFAULT_CENTER_POINTS,
@@ -41,11 +41,21 @@ from .common import (
     type=Finite(0, 1, min_open=True, max_open=True),
     help="Significance level for marking model terms (default: the case's run.alpha).",
 )
-def ccd_cmd(runner, workdir, repeats, results, results_convention, target_se, case_path, center_points, factors, alpha):
-    """Rotatable central composite design over the ascent's region; fits the quadratic model."""
+@json_option
+def ccd_cmd(
+    runner, case_path, workdir, repeats, results, results_convention, target_se, center_points, factors, alpha, as_json
+):
+    """Rotatable central composite design over the ascent's region; fits the quadratic model. CASE: the
+    case, when W holds none (W/case.toml). --json: W/ccd/model.json.
+
+    \b
+    Examples:
+      rkbcal ccd --workdir W
+      rkbcal ccd cases/rkb.toml --workdir W --results tests/data/paper/table6.csv
+    """
     from ..stages.ccd import ccd
 
-    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ccd", results=results)
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ccd", results=results, as_json=as_json)
     out = ccd(
         workdir,
         case_path,
@@ -57,6 +67,9 @@ def ccd_cmd(runner, workdir, repeats, results, results_convention, target_se, ca
         factors=factors,
         alpha=alpha,
     )
+    if as_json:
+        echo_json_file(out.files["model"], out.notes, out.files)
+        return
     m, st, can = out.model, out.model.statistics, out.model.canonical
     click.echo(runs_line("ccd", out) + f", alpha {out.alpha:.5g}")
     click.echo(

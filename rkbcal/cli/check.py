@@ -4,20 +4,23 @@ from __future__ import annotations
 
 import click
 
-from .common import case_with_overrides
+from .common import case_with_overrides, set_option
+from .grammar import Command, case_argument, echo_json, json_option
 
 
-@click.command()
-@click.argument("case_path", metavar="CASE", type=click.Path())
-@click.option(
-    "--set",
-    "sets",
-    multiple=True,
-    metavar="NAME=VALUE",
-    help="Override a factor (name or symbol, e.g. C=0.3) or a field (process.lift_speed=0.02).",
-)
-def check(case_path, sets):
-    """Validate CASE and print the derived time step and bean count."""
+@click.command("check", cls=Command)
+@case_argument(required=True)
+@set_option
+@json_option
+def check(case_path, sets, as_json):
+    """Validate CASE and print what it derives: time step, bean count, rolling model, target, tube, fill
+    and lift. --json: the case summary (case_summary) with the case file's path.
+
+    \b
+    Examples:
+      rkbcal check cases/smoke.toml
+      rkbcal check cases/rkb.toml --set C=0.3 --set numerics.timestep_fraction=0.15
+    """
     from ..case import case_summary
 
     case = case_with_overrides(case_path, sets)
@@ -28,6 +31,11 @@ def check(case_path, sets):
             f"is above 0.2 of the Rayleigh time; contacts may be under-resolved",
             err=True,
         )
+    if not case.lab.setup_stated:
+        click.echo(f"rkbcal: warning: {case_path}: lab: {s['lab_setup']}", err=True)
+    if as_json:
+        echo_json({**s, "file": str(case_path), "valid": True})
+        return
     click.echo(f"case: {s['name']} ({case_path}) is valid")
     click.echo(
         f"beans: {s['bean_count']} x {s['spheres_per_bean']} spheres "
@@ -46,10 +54,8 @@ def check(case_path, sets):
     )
     click.echo(f"rolling model: {s['rolling_model']}; {conv}")
     click.echo(f"target: {s['target']}")
-    if case.lab.setup_stated:
+    if case.lab.setup_stated:  # else said once, on stderr (above): the facts are on the lines below
         click.echo(f"lab set-up: {s['lab_setup']}")
-    else:  # said once, on stderr: the facts are on the lines below
-        click.echo(f"rkbcal: warning: {case_path}: lab: {s['lab_setup']}", err=True)
     from ..case import FILL_PACKING
     from ..run.geometry import layout
 

@@ -61,15 +61,6 @@ class Finite(click.FloatRange):
 dash = functools.partial(fmt_num, nan="-")
 
 
-case_option = click.option(
-    "--case",
-    "case_path",
-    default=None,
-    type=click.Path(dir_okay=False),
-    help="Case file, when the work directory holds none.",
-)
-
-
 def echo_footer(notes, files, failed=()) -> None:
     """The end of a stage's printout: its failed runs, its notes, and the folder of its files."""
     for f in failed:
@@ -426,7 +417,7 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
 
     workdir = kwargs.get("workdir") or "work"
     lock.check_workdir(workdir)
-    case_path = kwargs.get("case_path") or kwargs.get("case_opt")
+    case_path = kwargs.get("case_path")
     case = None
     if case_path:
         overrides = dict(parse_override(t) for t in kwargs.get("sets") or ())
@@ -581,13 +572,14 @@ def _terminate(signum, frame):
     raise Terminated()
 
 
-RESULTS_CONVENTION = click.option(
-    "--results-convention",
-    default=None,
-    type=click.Choice(["edem", "liggghts"]),
-    help="What the rolling-friction columns (D, G) of --results mean, if the file has no rolling_convention "
-    "column: EDEM's coefficients or LIGGGHTS's (docs/rolling-friction.md). It must be the case's.",
-)
+def results_convention_option(option: str = "--results"):
+    return click.option(
+        "--results-convention",
+        default=None,
+        type=click.Choice(["edem", "liggghts"]),
+        help=f"What the rolling-friction columns (D, G) of {option} mean, if the file has no rolling_convention "
+        "column: EDEM's coefficients or LIGGGHTS's (docs/rolling-friction.md). It must be the case's.",
+    )
 
 
 # --------------------------------------------------------------------------- options the stage commands share
@@ -603,8 +595,11 @@ target_se_option = click.option(
 )
 
 
-def stage_repeats(workdir, case_path, repeats, target_se, *, floor: int = 1, stage: str = "", results=None):
-    """--repeats / --target-se of a stage command: the repeats to pass on, and the printed line."""
+def stage_repeats(
+    workdir, case_path, repeats, target_se, *, floor: int = 1, stage: str = "", results=None, as_json: bool = False
+):
+    """--repeats / --target-se of a stage command: the repeats to pass on, and the printed line (on
+    stderr with --json)."""
     if target_se is None:
         return repeats
     from pathlib import Path
@@ -623,9 +618,9 @@ def stage_repeats(workdir, case_path, repeats, target_se, *, floor: int = 1, sta
     path = Path(workdir) / "case.toml"
     src = case_path if case_path is not None else path if path.is_file() else None
     if src is None:
-        raise InputError("--target-se needs the case; allowed: pass CASE (or --case)", field="--target-se")
+        raise InputError("--target-se needs the case; allowed: pass CASE", field="--target-se")
     n, line = resolve_repeats(workdir, load_case(src), repeats, target_se, floor=floor, stage=stage)
-    click.echo(line)
+    click.echo(line, err=as_json)
     return n
 
 
@@ -642,7 +637,7 @@ def doe_options(func):
             "--repeats",
             default=None,
             type=click.IntRange(1, MAX_REPEATS),
-            help="Repeats per design point, each with its own seed (default: the case's run.repeats).",
+            help="Simulations per design point, each with its own seed (default: the case's run.repeats).",
         ),
         click.option(
             "--results",
@@ -651,7 +646,7 @@ def doe_options(func):
             help="Analyse this CSV instead of simulating (factor columns by symbol or name in natural "
             "units, repose_angle in deg, optional seed/point).",
         ),
-        RESULTS_CONVENTION,
+        results_convention_option(),
         target_se_option,
     ]
     for opt in reversed(opts):
@@ -687,6 +682,15 @@ model_workdir_option = click.option(
     show_default=True,
     type=click.Path(file_okay=False),
     help="Work directory (holds case.toml, ccd/model.json, ...).",
+)
+
+
+set_option = click.option(
+    "--set",
+    "sets",
+    multiple=True,
+    metavar="NAME=VALUE",
+    help="Override a factor (name or symbol, e.g. C=0.3) or a field (process.lift_speed=0.02) of the case; repeatable.",
 )
 
 

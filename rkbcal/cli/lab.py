@@ -9,9 +9,10 @@ from ..lab import DEFAULT_SPREAD
 from ..limits import MAX_SPREAD
 from ..util import fmt_num
 from .common import Finite, echo_footer
+from .grammar import Command, echo_json, json_option
 
 
-@click.command("lab")
+@click.command("lab", cls=Command)
 @click.argument("inputs", metavar="LAB_DIR_OR_CSVS", nargs=-1, required=True, type=click.Path())
 @click.option(
     "--out",
@@ -36,11 +37,38 @@ from .common import Finite, echo_footer
     help="Which fit of each traced flank is the repose reading: 'whole', the paper's line through the whole "
     "boundary; 'band', 15-85 %% of the apex height. The fragment states it as lab.measurand.",
 )
-def lab_cmd(inputs, out_dir, spread, measurand):
-    """Lab readings (one CSV per test, see docs/lab.md) -> summary table and a case fragment."""
+@json_option
+def lab_cmd(inputs, out_dir, spread, measurand, as_json):
+    """Lab readings (one CSV per test, see docs/lab.md) -> summary table and a case fragment.
+    --json: the summary table (summary.csv's rows), the photographs' repose readings, the set-up, the
+    case fragment, the notes and the files.
+
+    \b
+    Examples:
+      rkbcal lab cases/lab-example --out lab-out
+      rkbcal lab cases/lab-example/repose_1.csv cases/lab-example/repose_2.csv --measurand band
+    """
     from ..lab import analyse_lab
 
     out = analyse_lab(list(inputs), out_dir, spread=spread, measurand=measurand)
+    if as_json:
+        from dataclasses import asdict
+
+        echo_json(
+            {
+                "inputs": [str(p) for p in out.inputs],
+                "n_readings": len(out.readings),
+                "summary": out.summary,
+                "repose": out.repose,
+                "setup": asdict(out.setup) if out.setup is not None else None,
+                "spread": out.spread,
+                "measurand": measurand,
+                "fragment": out.fragment,
+                "notes": out.notes,
+                "files": out.files,
+            }
+        )
+        return
     click.echo(f"lab: {len(out.inputs)} file(s), {len(out.readings)} readings")
     click.echo(f"{'quantity':<24} {'pair':<13} {'mean':>10} {'sd':>9} {'n':>4} {'95% CI':>21} unit")
     for r in out.summary.itertuples():

@@ -6,22 +6,26 @@ import click
 
 from ..limits import MAX_REPEATS
 from .common import dash, echo_footer, run_options
+from .grammar import Command, case_argument, echo_json_file, json_option
 
 
-@click.command("noise")
-@click.argument("case_path", metavar="CASE", required=False, type=click.Path(dir_okay=False))
+@click.command("noise", cls=Command, renamed={"--seeds": "--repeats"})
+@case_argument()
 @click.option(
     "--set",
     "sets",
     multiple=True,
     metavar="NAME=VALUE",
-    help="Override a factor (the point measured, e.g. C=0.13) or a field, as `rkbcal run --set`.",
+    help="Override a factor (the point measured, e.g. C=0.13) or a field of the case, as `rkbcal run --set`; "
+    "repeatable.",
 )
 @click.option(
-    "--seeds",
+    "--repeats",
+    "seeds",
     required=True,
     type=click.IntRange(2, MAX_REPEATS),
-    help="Runs at the point, seeds 0..N-1 (8 or more for an sd worth quoting).",
+    metavar="N",
+    help="Simulations at the point, seeds 0..N-1 (8 or more for an sd worth quoting).",
 )
 @click.option(
     "--workdir",
@@ -31,16 +35,27 @@ from .common import dash, echo_footer, run_options
     help="Work directory (jobs/ are shared with the stages; writes noise/).",
 )
 @click.option("--no-plot", is_flag=True, help="Do not draw noise/noise.png.")
+@json_option
 @run_options("noise")
-def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot):
+def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot, as_json):
     """Run N seeds at one point: per-run sd of the angle with its 95 % CI, the mean with its CI, the
-    estimator's share of the variance and the cost per run (CASE may be left out when W holds one)."""
+    estimator's share of the variance and the cost per run (CASE may be left out when W holds one).
+    --json: W/noise/noise.json.
+
+    \b
+    Examples:
+      rkbcal noise cases/rkb.toml --repeats 8 --workdir W
+      rkbcal noise cases/rkb.toml --repeats 12 --set C=0.13 --set D=0.03 --workdir W --jobs 2
+    """
     from ..case import parse_override
     from ..stages.noise import noise
 
     out = noise(
         workdir, case_path, runner=runner, seeds=seeds, sets=dict(parse_override(s) for s in sets), plot=not no_plot
     )
+    if as_json:
+        echo_json_file(out.paths["report"], out.notes, out.paths)
+        return
     r = out.report
     point = ", ".join(f"{s}={v:.5g}" for s, v in r["point"].items())
     click.echo(f"noise: case {r['case']}, {r['n']} valid of {r['n_runs']} runs (seeds 0..{seeds - 1}) at {point}")

@@ -8,32 +8,46 @@ import pandas as pd
 from ..limits import MAX_ITERATIONS, MAX_OPT_SEEDS, MAX_POPULATION, MIN_POPULATION
 from ..stages.optimize import REGIONS, SPACES, THRESHOLD_COLUMN
 from .common import (
-    case_option,
     dash,
     echo_footer,
     model_workdir_option,
     target_option,
 )
+from .grammar import CASE, Command, case_argument, echo_json_file, json_option
 
 
-@click.command("optimize")
+@click.command("optimize", cls=Command, renamed={"--case": CASE, "--seeds": "--optimizer-seeds"})
+@case_argument()
 @model_workdir_option
-@case_option
 @click.option(
-    "--seeds",
+    "--optimizer-seeds",
+    "seeds",
     default=5,
     show_default=True,
     type=click.IntRange(1, MAX_OPT_SEEDS),
-    help="Runs per algorithm, seeds 0..N-1.",
+    metavar="N",
+    help="Independent runs of each optimiser (GWO, FPA) on the model, optimiser seeds 0..N-1 (no simulation).",
 )
-@click.option("--iterations", default=1000, show_default=True, type=click.IntRange(1, MAX_ITERATIONS))
-@click.option("--population", default=30, show_default=True, type=click.IntRange(MIN_POPULATION, MAX_POPULATION))
+@click.option(
+    "--iterations",
+    default=1000,
+    show_default=True,
+    type=click.IntRange(1, MAX_ITERATIONS),
+    help="Iterations of each optimiser run.",
+)
+@click.option(
+    "--population",
+    default=30,
+    show_default=True,
+    type=click.IntRange(MIN_POPULATION, MAX_POPULATION),
+    help="Wolves (GWO) or flowers (FPA) per optimiser run.",
+)
 @click.option(
     "--region",
     default="factorial",
     show_default=True,
     type=click.Choice(REGIONS),
-    help="factorial: the CCD's coded [-1, 1] box (as the paper); axial: [-alpha, alpha].",
+    help="factorial: the CCD's coded [-1, 1] box (as the paper); axial: [-a, a], a the CCD's axial distance.",
 )
 @click.option(
     "--space",
@@ -43,8 +57,16 @@ from .common import (
     help="Coordinates the swarms move in (GWO is faster in coded units; FPA does not care).",
 )
 @target_option
-def optimize_cmd(workdir, case_path, seeds, iterations, population, region, space, target):
-    """GWO and FPA on the CCD model (Table 7), the set of all optima, and the recommended point."""
+@json_option
+def optimize_cmd(case_path, workdir, seeds, iterations, population, region, space, target, as_json):
+    """GWO and FPA on the CCD model (Table 7), the set of all optima, and the recommended point. CASE: the
+    case, when W holds none (W/case.toml). --json: W/optimize/optimize.json.
+
+    \b
+    Examples:
+      rkbcal optimize --workdir W
+      rkbcal optimize --workdir W --optimizer-seeds 10 --iterations 500 --target 22.5
+    """
     from ..stages.optimize import RULE, optimize
 
     out = optimize(
@@ -57,6 +79,9 @@ def optimize_cmd(workdir, case_path, seeds, iterations, population, region, spac
         space=space,
         target=target,
     )
+    if as_json:
+        echo_json_file(out.paths["report"], out.notes, out.paths)
+        return
     from ..case import MEASURANDS
 
     symbols = list(out.region.symbols)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import click
 
+from .grammar import Command, echo_json, json_option
 
-@click.command("report")
+
+@click.command("report", cls=Command)
 @click.option(
     "--workdir",
     default="work",
@@ -19,12 +21,33 @@ import click
     type=click.Path(),
     help="Output folder (report.html inside) or a .html path [default: W/report].",
 )
-def report_cmd(workdir, out):
-    """One self-contained HTML report of W: case, lab, every stage's tables and figures, cost, versions."""
+@json_option
+def report_cmd(workdir, out, as_json):
+    """One self-contained HTML report of W: case, lab, every stage's tables and figures, cost, versions.
+    --json: the report's path, its key figures, the sections' statuses and the cost.
+
+    \b
+    Examples:
+      rkbcal report --workdir W
+      rkbcal report --workdir W --out W-report.html
+    """
     from ..report import write_report
 
     res = write_report(workdir, out)
-    print_report(res)
+    if as_json:
+        echo_json(report_json(res))
+    else:
+        print_report(res)
+
+
+def report_json(res) -> dict:
+    """The printed figures of a report as plain data (rkbcal report --json and rkbcal full-run --json)."""
+    return {
+        "path": str(res.path),
+        "key_figures": dict(res.key_figures),
+        "sections": dict(res.sections),
+        "cost": res.cost,
+    }
 
 
 def print_report(res) -> None:

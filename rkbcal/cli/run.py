@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
-
 import click
 
 from ..errors import InputError
 from ..limits import MAX_SEED
 from ..util import fmt_num
-from .common import case_with_overrides, run_options
+from .common import case_with_overrides, run_options, set_option
+from .grammar import Command, case_argument, echo_json, json_option
 
 RESULT_KEYS = (
     "status",
@@ -32,22 +31,39 @@ RESULT_KEYS = (
 )
 
 
-@click.command()
-@click.argument("case_path", metavar="CASE", type=click.Path())
+@click.command("run", cls=Command)
+@case_argument(required=True)
+@set_option
 @click.option(
-    "--set",
-    "sets",
-    multiple=True,
-    metavar="NAME=VALUE",
-    help="Override a factor (name or symbol, e.g. C=0.3) or a field (process.lift_speed=0.02).",
+    "--seed",
+    default=0,
+    show_default=True,
+    type=click.IntRange(0, MAX_SEED),
+    help="Seed of the simulation (the repeat: bean insertion and contact noise).",
 )
-@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, MAX_SEED), help="Repeat seed.")
-@click.option("--workdir", default="work", show_default=True, type=click.Path(), help="Work directory.")
-@click.option("--retry-failed", is_flag=True, help="Rerun a job whose record says failed or timeout.")
-@click.option("--json", "as_json", is_flag=True, help="Print result.json instead of a summary.")
+@click.option(
+    "--workdir",
+    default="work",
+    show_default=True,
+    type=click.Path(),
+    help="Work directory (the run goes to W/jobs/, shared with the stages).",
+)
+@click.option(
+    "--retry-failed",
+    is_flag=True,
+    help="Rerun a job whose cached record says failed or timeout (at its own seed), instead of reusing that record.",
+)
+@json_option
 @run_options("run", jobs=False, quiet=False, retries=False)
 def run(runner, case_path, sets, seed, workdir, retry_failed, as_json):
-    """Run one raising-cylinder simulation of CASE and print its repose angle."""
+    """Run one raising-cylinder simulation of CASE and print its repose angle and run record. A run already
+    in W/jobs/ with the same case, point and seed is reused. --json: the run's result.json.
+
+    \b
+    Examples:
+      rkbcal run cases/smoke.toml --workdir W
+      rkbcal run cases/rkb.toml --set C=0.13 --set D=0.03 --seed 3 --mpi 2 --json
+    """
     from ..run.jobs import VALID, job_dir, run_job
 
     case = case_with_overrides(case_path, sets)
@@ -65,7 +81,7 @@ def run(runner, case_path, sets, seed, workdir, retry_failed, as_json):
     )
     path = job_dir(workdir, result["job_id"])
     if as_json:
-        click.echo(json.dumps(result, indent=2, sort_keys=True))
+        echo_json(result)
     else:
         for key in RESULT_KEYS:
             click.echo(f"{key}: {fmt_num(result.get(key), '.6g', floats_only=True)}")

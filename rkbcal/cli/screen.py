@@ -14,10 +14,11 @@ from .common import (
     stage_footer,
     stage_repeats,
 )
+from .grammar import Command, case_argument, echo_json_file, json_option
 
 
-@click.command("screen")
-@click.argument("case_path", metavar="CASE", required=False, type=click.Path(dir_okay=False))
+@click.command("screen", cls=Command)
+@case_argument()
 @doe_options
 @run_options("screen")
 @click.option(
@@ -33,12 +34,21 @@ from .common import (
     type=click.IntRange(0, MAX_CENTER_POINTS),
     help="Centre points added to the Plackett-Burman design.",
 )
-def screen_cmd(runner, case_path, workdir, repeats, results, results_convention, target_se, alpha, center_points):
+@json_option
+def screen_cmd(
+    runner, case_path, workdir, repeats, results, results_convention, target_se, alpha, center_points, as_json
+):
     """Plackett-Burman screening of the case's factors (copies CASE into the work directory;
-    CASE may be left out when W already holds one)."""
+    CASE may be left out when W already holds one). --json: W/screen/summary.json.
+
+    \b
+    Examples:
+      rkbcal screen cases/rkb.toml --workdir W --repeats 2
+      rkbcal screen cases/rkb.toml --workdir W --results tests/data/stages/table3_corrected_pa.csv
+    """
     from ..stages.screen import screen
 
-    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="screen", results=results)
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="screen", results=results, as_json=as_json)
     out = screen(
         workdir,
         case_path,
@@ -49,6 +59,9 @@ def screen_cmd(runner, case_path, workdir, repeats, results, results_convention,
         alpha=alpha,
         center_points=center_points,
     )
+    if as_json:
+        echo_json_file(out.files["summary"], out.notes, out.files)
+        return
     click.echo(runs_line("screen", out))
     click.echo(
         f"first-order model: intercept {fmt_num(out.result.intercept)}, R2 {fmt_num(out.result.r2)}, "

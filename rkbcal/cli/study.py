@@ -15,10 +15,11 @@ from ..stages.study import (
 )
 from ..util import fmt_num
 from .common import Finite, echo_footer, run_options
+from .grammar import Command, case_argument, echo_json, json_option
 
 
-@click.command("study")
-@click.argument("case_path", metavar="CASE", type=click.Path(dir_okay=False))
+@click.command("study", cls=Command, renamed={"--tolerance": "--tolerance-deg"})
+@case_argument(required=True)
 @click.option(
     "--workdir",
     default="work",
@@ -37,7 +38,7 @@ from .common import Finite, echo_footer, run_options
     "--repeats",
     default=None,
     type=click.IntRange(1, MAX_REPEATS),
-    help="Seeds per speed (default: the case's run.repeats; the ANOVA needs 2 or more).",
+    help="Simulations per lift speed, seeds 0..N-1 (default: the case's run.repeats; the ANOVA needs 2 or more).",
 )
 @click.option(
     "--moment-dump-interval",
@@ -55,10 +56,12 @@ from .common import Finite, echo_footer, run_options
     help="End of the moment run, s (the paper's 12 s).",
 )
 @click.option(
-    "--tolerance",
+    "--tolerance-deg",
+    "tolerance",
     default=DEFAULT_TOLERANCE,
     show_default=True,
     type=Finite(min=0, max=MAX_TOLERANCE_DEG, min_open=True),
+    metavar="DEG",
     help="RPA tolerance, deg: for a stable RPA and for a speed to match the slowest.",
 )
 @click.option(
@@ -66,7 +69,7 @@ from .common import Finite, echo_footer, run_options
     default="tolerance",
     show_default=True,
     type=click.Choice(SPEED_RULES),
-    help="tolerance: fastest speed within --tolerance of the slowest; ttest: fastest speed not "
+    help="tolerance: fastest speed within --tolerance-deg of the slowest; ttest: fastest speed not "
     "significantly different from the slowest (Welch, needs 2+ repeats).",
 )
 @click.option(
@@ -75,9 +78,20 @@ from .common import Finite, echo_footer, run_options
     type=Finite(0, 1, min_open=True, max_open=True),
     help="Significance level (default: the case's run.alpha).",
 )
+@json_option
 @run_options("study")
-def study_cmd(runner, case_path, workdir, speeds, repeats, dump_interval, fixed_moment, tolerance, speed_rule, alpha):
-    """Lift-speed sweep (Figure 8) and measurement-moment run (Figure 10); writes W/study/."""
+def study_cmd(
+    runner, case_path, workdir, speeds, repeats, dump_interval, fixed_moment, tolerance, speed_rule, alpha, as_json
+):
+    """Lift-speed sweep (Figure 8) and measurement-moment run (Figure 10); writes W/study/. --json: the
+    sweep's summary rows, its ANOVA, the chosen speed, the moment, the recommendation rows, the failed
+    runs, the notes and the files.
+
+    \b
+    Examples:
+      rkbcal study cases/smoke.toml --workdir W --repeats 2
+      rkbcal study cases/rkb.toml --workdir W --speeds 0.005,0.01,0.02 --tolerance-deg 0.5 --speed-rule ttest
+    """
     from ..stages.study import study
 
     out = study(
@@ -93,6 +107,28 @@ def study_cmd(runner, case_path, workdir, speeds, repeats, dump_interval, fixed_
         alpha=alpha,
     )
     n_ok = int((out.runs["status"] == "ok").sum())
+    if as_json:
+        echo_json(
+            {
+                "stage": "study",
+                "case": out.case_name,
+                "speeds": out.speeds,
+                "repeats": out.repeats,
+                "tolerance_deg": out.tolerance,
+                "alpha": out.alpha,
+                "n_runs": len(out.runs),
+                "n_valid": n_ok,
+                "summary": out.summary,
+                "anova": out.anova,
+                "speed": out.speed,
+                "moment": out.moment,
+                "recommendation": out.recommendation,
+                "failed": out.failed,
+                "notes": out.notes,
+                "files": out.files,
+            }
+        )
+        return
     click.echo(
         f"study: case {out.case_name}, {len(out.speeds)} speeds x {out.repeats} repeats "
         f"({n_ok} valid, {len(out.failed)} failed)"

@@ -8,7 +8,6 @@ from ..limits import MAX_REPEATS, MAX_SEED
 from ..stages.validate import DEFAULT_MARGIN_PERCENT, POINTS
 from .common import (
     Finite,
-    case_option,
     dash,
     echo_footer,
     model_workdir_option,
@@ -17,6 +16,7 @@ from .common import (
     target_option,
     target_se_option,
 )
+from .grammar import CASE, Command, case_argument, echo_json_file, json_option
 
 
 def _at(at_sets) -> list[tuple[str, object]] | None:
@@ -36,9 +36,9 @@ def _check_at(kwargs: dict, case) -> None:
         given_point(case, at, kwargs.get("point") or "recommended")
 
 
-@click.command("validate")
+@click.command("validate", cls=Command, renamed={"--case": CASE})
+@case_argument()
 @model_workdir_option
-@case_option
 @click.option(
     "--point",
     default="recommended",
@@ -51,8 +51,8 @@ def _check_at(kwargs: dict, case) -> None:
     "at_sets",
     multiple=True,
     metavar="NAME=VALUE",
-    help="Validate this point instead (e.g. --set C=0.1338 --set D=0.0308, a published set), the other "
-    "factors at the case defaults; not with --point.",
+    help="Set a factor of the point validated instead (e.g. --set C=0.1338 --set D=0.0308, a published set), "
+    "the other factors at the case defaults; repeatable; not with --point.",
 )
 @click.option(
     "--repeats",
@@ -85,15 +85,35 @@ def _check_at(kwargs: dict, case) -> None:
     help="Equivalence margin of the TOST, percent of the target angle.",
 )
 @click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
+@json_option
 @run_options("validate", check=_check_at)
 def validate_cmd(
-    runner, workdir, case_path, point, at_sets, repeats, first_seed, target_se, target, margin, alpha, no_render
+    runner,
+    case_path,
+    workdir,
+    point,
+    at_sets,
+    repeats,
+    first_seed,
+    target_se,
+    target,
+    margin,
+    alpha,
+    no_render,
+    as_json,
 ):
     """Simulate the optimum and compare it with the lab angle: mean with its 95 % CI, relative error, the
-    paper's t-tests with their power, an equivalence test (TOST) within +-MARGIN %; draw the pile."""
+    paper's t-tests with their power, an equivalence test (TOST) within +-MARGIN %; draw the pile. CASE:
+    the case, when W holds none (W/case.toml). --json: W/validate/validate.json.
+
+    \b
+    Examples:
+      rkbcal validate --workdir W --repeats 8
+      rkbcal validate cases/rkb.toml --workdir W --set C=0.1338 --set D=0.0308 --first-seed 100
+    """
     from ..stages.validate import validate
 
-    repeats = stage_repeats(workdir, case_path, repeats, target_se, floor=2, stage="validate")
+    repeats = stage_repeats(workdir, case_path, repeats, target_se, floor=2, stage="validate", as_json=as_json)
     out = validate(
         workdir,
         case_path,
@@ -107,6 +127,9 @@ def validate_cmd(
         first_seed=first_seed,
         at=_at(at_sets),
     )
+    if as_json:
+        echo_json_file(out.paths["report"], out.notes, out.paths)
+        return
     symbols = [c for c in out.summary.columns if len(c) == 1 and c.isupper()]
     lab = out.case.lab
     what = "target (--target)" if target is not None else f"measured ({lab.readings_label})"

@@ -74,13 +74,13 @@ def init_workdir(workdir: str | Path, case_path: str | Path) -> Case:
 
 
 def workdir_case(workdir: str | Path, case_path: str | Path | None = None) -> Case:
-    """The case of W; a W with no case takes --case CASE (and keeps a copy)."""
+    """The case of W; a W with no case takes the command's CASE (and keeps a copy)."""
     target = Path(lock.check_workdir(workdir)) / CASE_NAME
     if target.is_file():
         return load_case(target)
     if case_path is None:
         raise InputError(
-            f"no {CASE_NAME} in the work directory; allowed: run the previous stage first, or pass --case CASE",
+            f"no {CASE_NAME} in the work directory; allowed: run the previous stage first, or pass the case as CASE",
             file=str(workdir),
             field="case",
         )

@@ -443,10 +443,12 @@ def _check_settings(w: Path, case_path, *, budget, batch, initial, seed, toleran
         batch = check_int(batch, 1, MAX_BUDGET, field="--batch")
     if initial is not None:
         initial = check_int(initial, 0, MAX_BUDGET, field="--initial")
-    seed = check_seed(seed, field="--seed")  # also the GP's random_state, which must fit in 32 bits
+    seed = check_seed(seed, field="--design-seed")  # also the GP's random_state, which must fit in 32 bits
     if not (isinstance(tolerance, (int, float)) and 0 < tolerance < 1):
         raise InputError(
-            f"value {tolerance!r} is out of range; allowed: a relative error in (0, 1), e.g. 0.01", field="--tolerance"
+            f"value {tolerance!r} is out of range; allowed: a relative error in (0, 1), e.g. 0.01 "
+            f"(`--tolerance-percent 1`)",
+            field="tolerance",
         )
     if target is not None and not (
         isinstance(target, (int, float)) and not isinstance(target, bool) and math.isfinite(target) and 0 < target < 90
@@ -528,7 +530,7 @@ def _noise_notes(level: NoiseLevel | None, notes: list[str]) -> float | str | No
     """The df of Student's t in P for the noise level (see :func:`_assess`), with a note on where it came from."""
     if level is None:
         notes.append(
-            "noise: fitted by the GP, not measured; `rkbcal noise CASE --workdir W --seeds 8` measures "
+            "noise: fitted by the GP, not measured; `rkbcal noise CASE --workdir W --repeats 8` measures "
             "it (or give --noise-sd, or run.noise_sd in the case)"
         )
         return "repeats"  # the exact repeats' (noise fitted)

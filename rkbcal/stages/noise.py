@@ -1,6 +1,6 @@
 """Noise model: the run-to-run spread of the repose angle at one point (docs/noise.md).
 
-``rkbcal noise CASE --seeds N`` runs seeds 0..N-1 at one point and writes
+``rkbcal noise CASE --repeats N`` runs seeds 0..N-1 at one point and writes
 ``W/noise/noise.json`` and ``W/noise/noise.png``. Every stage then reads the per-run
 sd through :func:`noise_level` (the measured one of this case first, else the case
 field ``run.noise_sd``), and with ``--target-se`` picks its repeats per design point
@@ -139,7 +139,7 @@ def choose_repeats(
         where = f" in {noise_path(workdir)}" if workdir is not None else ""
         raise InputError(
             f"value {target_se:g} deg needs the per-run sd of the angle, and none is known{where}; "
-            f"allowed: run `rkbcal noise CASE --seeds 8 --workdir W` first, or set run.noise_sd "
+            f"allowed: run `rkbcal noise CASE --repeats 8 --workdir W` first, or set run.noise_sd "
             f"in the case",
             field="--target-se",
         )
@@ -213,7 +213,7 @@ def noise_statistics(angles, flank_se=(), confidence: float = CONFIDENCE) -> dic
     x = np.asarray(angles, dtype=float)
     n = int(x.size)
     if n < 2:
-        raise InputError(f"{n} valid run(s); allowed: at least 2 valid runs for an sd", field="--seeds")
+        raise InputError(f"{n} valid run(s); allowed: at least 2 valid runs for an sd", field="--repeats")
     sd = float(x.std(ddof=1))
     mean, lo, hi = mean_ci(x, confidence)
     se = np.asarray([v for v in flank_se if v is not None and math.isfinite(v)], dtype=float)
@@ -260,7 +260,7 @@ def noise(
     from ..util import atomic_write_csv, atomic_write_json
     from . import failed_runs
 
-    seeds = check_int(seeds, 2, MAX_REPEATS, field="--seeds", what="a number of seeds")
+    seeds = check_int(seeds, 2, MAX_REPEATS, field="--repeats", what="a number of seeds")
     w = Path(workdir)
     case_path = case
     if case_path is None:
@@ -292,7 +292,7 @@ def noise(
         raise InputError(
             f"{len(ok)} of {len(runs)} runs valid; allowed: at least 2 valid runs for an sd (see {paths['runs']})",
             file=str(case_path),
-            field="--seeds",
+            field="--repeats",
         )
     st = noise_statistics(ok["repose_angle"].to_numpy(dtype=float), ok["flank_se"].to_numpy(dtype=float))
     share = st["estimator"]["variance_share"]

@@ -290,7 +290,7 @@ def optimize(
     """
     if space not in SPACES:
         raise InputError(f"unknown space {space!r}; allowed: {', '.join(SPACES)}", field="--space")
-    seeds = check_int(seeds, 1, MAX_OPT_SEEDS, field="--seeds")
+    seeds = check_int(seeds, 1, MAX_OPT_SEEDS, field="--optimizer-seeds")
     iterations = check_int(iterations, 1, MAX_ITERATIONS, field="--iterations")
     population = check_int(population, MIN_POPULATION, MAX_POPULATION, field="--population")
     unknown = [a for a in algorithms if a not in OPTIMIZERS]

@@ -518,7 +518,7 @@ def study(
     if repeats < 1:
         raise InputError(f"value {repeats} out of range; allowed: >= 1", field="--repeats")
     tolerance = check_float(
-        tolerance, 0.0, MAX_TOLERANCE_DEG, lo_open=True, field="--tolerance", what="an angle tolerance", unit=" deg"
+        tolerance, 0.0, MAX_TOLERANCE_DEG, lo_open=True, field="--tolerance-deg", what="an angle tolerance", unit=" deg"
     )
     if speed_rule not in SPEED_RULES:
         raise InputError(
