@@ -46,7 +46,6 @@ RENAMED = {
     default=1.0,
     show_default=True,
     type=Finite(0, 100, min_open=True, max_open=True),
-    metavar="PERCENT",
     help="Relative error |RPA - RPA_measured| / RPA_measured to reach, percent of the target (1 = 1 %).",
 )
 @run_options("calibrate", retries=False)

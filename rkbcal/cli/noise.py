@@ -24,7 +24,6 @@ from .grammar import Command, case_argument, echo_json_file, json_option
     "seeds",
     required=True,
     type=click.IntRange(2, MAX_REPEATS),
-    metavar="N",
     help="Simulations at the point, seeds 0..N-1 (8 or more for an sd worth quoting).",
 )
 @click.option(

@@ -25,7 +25,6 @@ from .grammar import CASE, Command, case_argument, echo_json_file, json_option
     default=5,
     show_default=True,
     type=click.IntRange(1, MAX_OPT_SEEDS),
-    metavar="N",
     help="Independent runs of each optimiser (GWO, FPA) on the model, optimiser seeds 0..N-1 (no simulation).",
 )
 @click.option(

@@ -61,7 +61,6 @@ from .grammar import Command, case_argument, echo_json, json_option
     default=DEFAULT_TOLERANCE,
     show_default=True,
     type=Finite(min=0, max=MAX_TOLERANCE_DEG, min_open=True),
-    metavar="DEG",
     help="RPA tolerance, deg: for a stable RPA and for a speed to match the slowest.",
 )
 @click.option(
