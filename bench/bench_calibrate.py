@@ -57,7 +57,7 @@ Protocol (per benchmark seed; the same emulator and noise model for all)
   1000 iterations, population 30), ``validate`` (3 repeats).  Runs =
   distinct simulations.  Confirmed when validate's mean is within 1 %.
 * **calibrate** (noise measured): on a fresh W, first the real ``noise`` stage
-  (``rkbcal noise --seeds 8`` at the box centre on the log scale, C 0.2646, D 0.0663 --
+  (``rkbcal noise --repeats 8`` at the box centre on the log scale, C 0.2646, D 0.0663 --
   not at the case defaults, which are the paper's answer and would hand calibrate 8 runs
   on the target), then ``calibrate(factors="C,D", budget=--budget)``, seed = benchmark
   seed, which reads W/noise/noise.json.  Runs = every distinct job in W (the 8 noise
@@ -106,7 +106,7 @@ PAPER = ROOT / "tests" / "data" / "paper"
 TARGET = 22.1
 TOL = 0.01
 CHAIN_STEP = 0.2  # coded ascent step (see the docstring)
-NOISE_SEEDS = 8  # `rkbcal noise --seeds 8`, as docs/instrument.md measured cases/rkb.toml
+NOISE_SEEDS = 8  # `rkbcal noise --repeats 8`, as docs/instrument.md measured cases/rkb.toml
 NOISE_POINT = {"C": 0.26458, "D": 0.066332}  # the box centre on the log scale (not the paper's answer)
 MEASURED_SD = (
     1.39  # per-run sd of cases/rkb.toml, 12 seeds, 95 % CI 0.99-2.37 (docs/noise.md); 0.62 with 8 seeds before

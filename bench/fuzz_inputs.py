@@ -859,7 +859,7 @@ OPTION_VALUES = {
     "inf": "inf",
     "text": "abc",
 }
-ZERO_OK = {"--floor", "--initial", "--retries", "--seed", "--center-points"}
+ZERO_OK = {"--floor", "--initial", "--retries", "--seed", "--design-seed", "--center-points"}
 NEG_OK = {"--floor"}
 
 
@@ -875,7 +875,7 @@ def command_bases() -> dict[str, tuple[list[str], str | None]]:
         "screen": (["screen", str(RKB), "--workdir", "{T}/W", "--results", str(TABLE3), "--quiet"], None),
         "ascent": (["ascent", "--workdir", "{T}/W", "--results", str(TABLE5), "--quiet"], "screen"),
         "ccd": (["ccd", "--workdir", "{T}/W", "--results", str(TABLE6), "--quiet"], "ascent"),
-        "optimize": (["optimize", "--workdir", "{T}/W", "--seeds", "1", "--iterations", "200"], "ccd"),
+        "optimize": (["optimize", "--workdir", "{T}/W", "--optimizer-seeds", "1", "--iterations", "200"], "ccd"),
         "validate": (["validate", "--workdir", "{T}/W", "--quiet", "--no-render"], "optimize"),
         "calibrate": (["calibrate", str(SMOKE), "--workdir", "{T}/W", "--quiet"], None),
         "full-run": (["full-run", str(SMOKE), "--workdir", "{T}/W", "--quiet", "--preset", "smoke"], None),
@@ -1031,8 +1031,8 @@ def path_kinds() -> list[Kind]:
         TABLE3.read_bytes(),
     )
     file_kinds(
-        "ccd --case",
-        lambda p: ["ccd", "--workdir", "{T}/W", "--case", p, "--results", str(TABLE6), "--quiet"],
+        "ccd CASE",
+        lambda p: ["ccd", p, "--workdir", "{T}/W", "--results", str(TABLE6), "--quiet"],
         "c.toml",
         RKB.read_bytes(),
     )
@@ -1134,7 +1134,7 @@ def path_kinds() -> list[Kind]:
     add(
         "ascent",
         "no-screen",
-        ["ascent", "--workdir", "{T}/W", "--case", str(RKB)],
+        ["ascent", str(RKB), "--workdir", "{T}/W"],
         "refuse",
         [],
         None,
@@ -1149,7 +1149,7 @@ def wfile_kinds(templates: dict[str, Path], rng: random.Random) -> list[Kind]:
     consumers = {
         "screen": ["ascent", "--workdir", "{T}/W", "--results", str(TABLE5), "--quiet"],
         "ascent": ["ccd", "--workdir", "{T}/W", "--quiet", "--results", str(TABLE6)],
-        "ccd": ["optimize", "--workdir", "{T}/W", "--seeds", "1", "--iterations", "100"],
+        "ccd": ["optimize", "--workdir", "{T}/W", "--optimizer-seeds", "1", "--iterations", "100"],
         "optimize": ["validate", "--workdir", "{T}/W", "--quiet", "--no-render"],
     }
     kinds = []
@@ -1226,7 +1226,7 @@ def build_templates(root: Path) -> dict[str, Path]:
         ("screen", ["screen", str(RKB), "--results", str(TABLE3), "--quiet"]),
         ("ascent", ["ascent", "--results", str(TABLE5), "--quiet"]),
         ("ccd", ["ccd", "--results", str(TABLE6), "--quiet"]),
-        ("optimize", ["optimize", "--seeds", "1", "--iterations", "200"]),
+        ("optimize", ["optimize", "--optimizer-seeds", "1", "--iterations", "200"]),
     ]
     w = root / "templates" / "W"
     out = {}

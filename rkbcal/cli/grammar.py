@@ -1,4 +1,4 @@
-"""The one grammar of rkbcal's commands (docs: README "Command-line conventions").
+"""The one grammar of rkbcal's commands (checked by tests/test_cli_grammar.py).
 
 * The case is the argument ``CASE`` wherever a command takes one (the stages that read W/case.toml
   take it as an optional argument).
