@@ -17,6 +17,7 @@ from click.testing import CliRunner
 
 from rkbcal.cli import main
 from rkbcal.cli.grammar import fraction_to_percent, percent_to_fraction
+from rkbcal.testing import SyntheticBackend
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "cases" / "smoke.toml"
@@ -321,6 +322,12 @@ def test_json_prints_the_result_alone_on_stdout(tmp_path):
     assert res.exit_code == 0, res.stderr
     assert json.loads(res.stdout)["stage"] == "optimize"
 
+    fake = SyntheticBackend(lambda point, seed: 23.0 + 0.2 * seed)
+    res = invoke("validate", "--workdir", w, "--repeats", 2, "--no-render", "--quiet", "--json", obj={"backend": fake})
+    assert res.exit_code == 0, res.stderr
+    data = json.loads(res.stdout)
+    assert data["files"]["report"] == str(w / "validate" / "validate.json") and fake.started == 2
+
     res = invoke("report", "--workdir", w, "--json")
     assert res.exit_code == 0, res.stderr
     assert json.loads(res.stdout)["sections"]["ccd"] == "done"
@@ -333,6 +340,20 @@ def test_json_prints_the_result_alone_on_stdout(tmp_path):
     res = invoke("records", "save", w, tmp_path / "saved", "--json")
     assert res.exit_code == 0, res.stderr
     assert json.loads(res.stdout)["stage_files"] > 0
+
+
+def test_json_of_the_simulating_stages(tmp_path):
+    fake = SyntheticBackend(lambda point, seed: 25.0 + 0.3 * seed)
+    w = tmp_path / "W"
+    args = ("--workdir", w, "--jobs", 1, "--quiet", "--json")
+    res = invoke("noise", SMOKE, "--repeats", 2, "--no-plot", *args, obj={"backend": fake})
+    assert res.exit_code == 0, res.stderr
+    assert json.loads(res.stdout)["n"] == 2
+    res = invoke("calibrate", SMOKE, "--budget", 3, *args, obj={"backend": fake})
+    assert res.exit_code == 0, res.stderr
+    data = json.loads(res.stdout)  # the iteration lines went to stderr
+    assert data == {**json.loads((w / "calibrate" / "calibrate.json").read_text()), "files": data["files"]}
+    assert "iter" in res.stderr
 
 
 # --------------------------------------------------------------------------- shell completion
