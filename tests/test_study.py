@@ -477,6 +477,21 @@ def test_cli_study_fake(fake_engine, tmp_path):
     assert "recommended lift_speed" in res.output and "--set process.measurement_moment=4" in res.output
 
 
+def test_cli_study_json(fake_engine, tmp_path):
+    import json
+
+    w = tmp_path / "w"
+    args = ["--speeds", "0.014,0.054", "--repeats", "2", "--moment-dump-interval", "1", "--fixed-moment", "5"]
+    res = cli("study", SMOKE, "--workdir", w, *args, "--quiet", "--json", backend=fake_engine)
+    assert res.exit_code == 0, res.output + res.stderr
+    data = json.loads(res.stdout)  # the result alone on stdout
+    assert data["stage"] == "study" and data["speeds"] == [0.014, 0.054] and data["n_valid"] == 4
+    assert [r["speed"] for r in data["summary"]] == [0.014, 0.054]
+    assert data["moment"]["t_star"] == pytest.approx(4, abs=1e-3)
+    assert {"lift_speed", "measurement_moment"} <= {r["item"] for r in data["recommendation"]}
+    assert data["files"]["recommendation"] == str(w / "study" / "recommendation.csv")
+
+
 @pytest.mark.parametrize(
     "args,words",
     [
