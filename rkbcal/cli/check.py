@@ -4,18 +4,13 @@ from __future__ import annotations
 
 import click
 
-from .common import case_with_overrides
+from .common import case_with_overrides, set_option
+from .grammar import Command, case_argument, echo_json, json_option
 
 
-@click.command()
-@click.argument("case_path", metavar="CASE", type=click.Path())
-@click.option(
-    "--set",
-    "sets",
-    multiple=True,
-    metavar="NAME=VALUE",
-    help="Override a factor (name or symbol, e.g. C=0.3) or a field (process.lift_speed=0.02).",
-)
+@click.command("check", cls=Command)
+@case_argument(required=True)
+@set_option
 @click.option(
     "--workdir",
     type=click.Path(file_okay=False),
@@ -23,9 +18,17 @@ from .common import case_with_overrides
     help="A work directory whose finished runs of this case give the cost per run "
     "(default: scaled from the reference runs of cases/rkb.toml).",
 )
-def check(case_path, sets, workdir):
-    """Validate CASE and print what a run of it will be: beans, time step, target, tube and
-    fill, lift, and the expected CPU-seconds per run."""
+@json_option
+def check(case_path, sets, workdir, as_json):
+    """Validate CASE and print what a run of it will be: time step, bean count, rolling model, target,
+    tube, fill, lift and the expected CPU-seconds per run. --json: the case summary (case_summary) with
+    the case file's path and the cost.
+
+    \b
+    Examples:
+      rkbcal check cases/smoke.toml --set numerics.timestep_fraction=0.15
+      rkbcal check cases/rkb.toml --workdir work/rkb
+    """
     from ..case import case_summary
 
     case = case_with_overrides(case_path, sets)
@@ -36,6 +39,14 @@ def check(case_path, sets, workdir):
             f"is above 0.2 of the Rayleigh time; contacts may be under-resolved",
             err=True,
         )
+    if not case.lab.setup_stated:
+        click.echo(f"rkbcal: warning: {case_path}: lab: {s['lab_setup']}", err=True)
+    from ..run.cost import case_cost
+
+    cost = case_cost(case, workdir)
+    if as_json:
+        echo_json({**s, "file": str(case_path), "valid": True, "cost_per_run": cost.to_dict()})
+        return
     click.echo(f"case: {s['name']} ({case_path}) is valid")
     click.echo(
         f"beans: {s['bean_count']} x {s['spheres_per_bean']} spheres "
@@ -54,10 +65,8 @@ def check(case_path, sets, workdir):
     )
     click.echo(f"rolling model: {s['rolling_model']}; {conv}")
     click.echo(f"target: {s['target']}")
-    if case.lab.setup_stated:
+    if case.lab.setup_stated:  # else said once, on stderr (above): the facts are on the lines below
         click.echo(f"lab set-up: {s['lab_setup']}")
-    else:  # said once, on stderr: the facts are on the lines below
-        click.echo(f"rkbcal: warning: {case_path}: lab: {s['lab_setup']}", err=True)
     from ..case import FILL_PACKING
     from ..run.geometry import layout
 
@@ -85,9 +94,7 @@ def check(case_path, sets, workdir):
                 f"{what} mesh: {mesh.given} ({len(mesh.triangles)} triangles, scale {mesh.scale:g} m per unit, "
                 f"{size}, sha256 {mesh.sha256[:12]})"
             )
-    from ..run.cost import case_cost
-
-    click.echo(case_cost(case, workdir).text())
+    click.echo(cost.text())
     for sym, f in s["factors"].items():
         click.echo(f"  {sym} {f['name']:<22} default {f['default']:<10g} levels {f['low']:g} .. {f['high']:g}")
 
