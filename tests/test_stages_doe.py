@@ -541,8 +541,10 @@ def test_smoke_chain_on_liggghts(tmp_path, smoke_full_run):
     screen_runs = pd.read_csv(w / "screen" / "runs.csv")
     retried = int(screen_runs["attempt"].gt(0).sum()) if "attempt" in screen_runs else 0
     assert len(screen_runs) == 13 and len(progress) == 13 + retried
-    sig = pd.read_csv(w / "screen" / "significant.csv")
-    force = [] if len(sig) >= 2 else ["--factors", "C,D"]  # a 100-bean pile is noisy
+    # the full run's factors (a 100-bean pile is noisy: its screen may find one, and full-run tops it up),
+    # so that ascent and ccd ask for the runs it made
+    chosen = pd.read_csv(smoke_full_run[0] / "ascent" / "region.csv")["symbol"]
+    force = ["--factors", ",".join(chosen)]
     p = run("ascent", "--workdir", w, "--repeats", 1, "--jobs", 2, "--steps", 3, *force)
     assert p.returncode == 0, p.stderr
     p = run("ccd", "--workdir", w, "--repeats", 1, "--jobs", 2, "--center-points", 2)
