@@ -54,7 +54,12 @@ How ``repose_angle`` works (and why):
    the slope). The band is ``band`` times the apex height (the highest sphere top
    above the floor), but never below 1.5 sphere diameters: the toe is a single
    layer of beans on the floor with tops about one diameter up whatever the slope.
-   A least-squares line over the stretch gives ``angle = atan(|slope|)`` and R².
+   A least-squares line over the stretch gives ``angle = atan(|slope|)`` and R²;
+   the line stops higher, 2 diameters up (``TOE_FIT_DIAMETERS``), one particle
+   thickness above the toe layer's tops, so that on a shallow pile its end does not
+   fall inside the one-sphere step where that layer ends (it keeps at least
+   ``TOE_FIT_MIN_POINTS`` points). The stretch's start, its point count (the
+   sparsity checks, the bin width) and the hinge use the 1.5-diameter bottom.
 """
 
 from __future__ import annotations
@@ -105,7 +110,7 @@ DEFAULT_BIN_DIAMETERS = 1.0
 DEFAULT_BAND = (0.15, 0.85)
 # Bumped whenever a change moves the angle read from a given dump: a cached result.json of another
 # version is measured again from its dump (jobs.stale_estimate), so a stage never mixes estimators.
-ESTIMATOR_VERSION = "2026-12-15.180views.shoulder"
+ESTIMATOR_VERSION = "2026-12-20.180views.shoulder.toe"
 # Side views, evenly spaced over 180°. Turning a real pile about its axis within one view
 # spacing moves the reading by sd 0.54° with 4 views; DEFAULT_VIEWS is the smallest count
 # tested that brings it to 0.05° or less on the worst of 10 real piles (docs/estimator.md,
@@ -122,6 +127,17 @@ MIN_FIT_POINTS = 4  # envelope points needed for one flank line
 AXIS_TOP_FRACTION = 0.3  # spheres in the upper 30 % of the pile locate the axis
 RADIAL_CELL_DIAMETERS = 2.0  # radial-envelope cells at least this long along the ring
 TOE_LAYER_DIAMETERS = 1.5  # band bottom at least this many sphere diameters up
+# The band lines stop this many sphere diameters up (issue 25 item 8, docs/estimator.md "Shallow piles"):
+# one particle thickness above the tops of the toe's last layer (one diameter up), so that the end of a
+# shallow pile's line does not fall inside the one-sphere step where that layer ends (the next layer's
+# tops are 1.6-2 diameters up; 1.5 is inside it). Only the line's end moves: the hinge, the stretch's
+# start and its point count (the sparsity checks, the bin width, the flanks kept, quality) still use
+# TOE_LAYER_DIAMETERS, so ``whole`` and the set of flanks do not move.
+TOE_FIT_DIAMETERS = 2.0
+# ... but the line keeps at least this many points of its stretch (those nearest the axis): with 4-5
+# points left between 2 diameters and the band top, a sharp 15° lattice cone 3.8 diameters high read
+# 0.3° flat (tests/test_synthetic_backend.py); the count the bin width asks of a flank.
+TOE_FIT_MIN_POINTS = AUTO_MIN_POINTS
 _HINGE_TRIALS = 200  # plateau-edge positions tried per flank
 _ROUND_TRIALS = 11  # shoulder roundings tried per plateau edge (0, 0.1, ..., 1 times d_p)
 # Section views (``repose_angle(view_slab=...)``, default off): a side view sees only the spheres
@@ -450,7 +466,9 @@ class PileAngle:
     """Angle of repose of one pile; angles in degrees, lengths in metres.
 
     ``left``/``right`` are the two flanks of the 0° view (the image's horizontal axis
-    along the dump's x, the camera looking along y), as one photograph would read them;
+    along the dump's x, the camera looking along y), as one photograph would read them
+    (a flank of that view too sparse to fit is replaced by the fitted flank pointing
+    nearest to it, :func:`_nearest_flank`; ``whole_left``/``whole_right`` likewise);
     ``mean`` is over every flank of every view. ``steep``/``gentle`` are the largest and
     smallest flank angle after averaging each flank with its neighbours within
     ``SIDE_ARC`` degrees of outward azimuth (one flank fit scatters by 2-4° on a real
@@ -699,6 +717,7 @@ def _repose_angle(
         raise InputError(f"no sphere top above the floor z = {floor_z} m; wrong floor_z?")
     xa, ya = _pile_axis(x, y, top, apex)
     lo = max(lo_frac * apex, TOE_LAYER_DIAMETERS * diameter)  # never into the toe layer
+    stop = max(lo, TOE_FIT_DIAMETERS * diameter)  # the band lines stop above the toe's last layer
     hi = hi_frac * apex
     if lo >= hi:
         raise InputError(
@@ -714,9 +733,9 @@ def _repose_angle(
 
     arc = max(bin_width, RADIAL_CELL_DIAMETERS * diameter)
     env_r, env_h = _radial_envelope(dx, dy, top, bin_width, arc)
-    radial, radial_r2, n_radial, plateau, _ = _fit_flank(
-        env_r, env_h, lo, hi, bin_width, "pooled radial envelope", rounded=True
-    )
+    radial, radial_r2, n_radial, plateau = _fit_flank(
+        env_r, env_h, lo, hi, bin_width, "pooled radial envelope", rounded=True, stop=stop
+    )[:4]
 
     sections = []  # (view, side, d, h) of every flank
     for k in range(n_views):
@@ -742,7 +761,7 @@ def _repose_angle(
     for view, side, d, h in sections:
         where = f"{side} flank of the {view:g}° view"
         try:
-            f_angle, f_r2, f_n, f_plateau = _fit_flank(d, h, lo, hi, bin_width, where, shoulder=shoulder)[:4]
+            f_angle, f_r2, f_n, f_plateau = _fit_flank(d, h, lo, hi, bin_width, where, shoulder=shoulder, stop=stop)[:4]
         except SparseFlank as exc:
             sparse.append(exc)  # one thin flank among many views is left out, counted in quality
             continue
@@ -759,9 +778,9 @@ def _repose_angle(
                 f"{bin_width * 1e3:.2f} mm"
             )
         )  # too many thin flanks at this width: try a finer one
-    view0 = {f.side: f for f in flanks if f.view == 0.0}
-    if len(view0) < 2:
-        raise next((e for e in sparse if "of the 0° view" in str(e)), sparse[0] if sparse else SparseFlank("0° view"))
+    # A 0° flank too sparse to fit is replaced by the fitted flank pointing nearest to it (raising sent
+    # the whole pile to finer bins, so that turning a small pile made its reading jump by about 1°)
+    view0 = {side: _nearest_flank(flanks, 0.0, side) for side in ("left", "right")}
 
     angles = np.array([f.angle for f in flanks])
     steep, steep_az, gentle, gentle_az = _sides(flanks)
@@ -784,7 +803,7 @@ def _repose_angle(
         plateau_radius=plateau,
         bin_width=float(bin_width),
         band=(lo_frac, hi_frac),
-        fit_heights=(lo, hi),
+        fit_heights=(stop, hi),
         n_views=int(n_views),
         steep=steep,
         steep_azimuth=steep_az,
@@ -796,6 +815,23 @@ def _repose_angle(
         whole_right=float(view0["right"].whole),
         quality=quality(ppf, mean_r2, spread, len(sparse) / n_flanks),
     )
+
+
+def _nearest_flank(flanks, view: float, side: str) -> FlankFit:
+    """The flank of ``view``'s ``side`` if it was fitted, else the fitted flank whose outward
+    azimuth (``view``, plus 180° on the left) is nearest to it; ties go to the same side, then
+    to the lower view. ``flanks`` is not empty (``_repose_angle`` raises before)."""
+
+    def outward(v, s):
+        return (v + (180.0 if s == "left" else 0.0)) % 360.0
+
+    want = outward(view, side)
+
+    def key(f):
+        gap = abs((outward(f.view, f.side) - want + 180.0) % 360.0 - 180.0)
+        return (gap, f.side != side, f.view)
+
+    return min(flanks, key=key)
 
 
 def pile_arrays(atoms: pd.DataFrame):
@@ -978,7 +1014,7 @@ def _shoulder(sections, lo, width) -> float:
     return float(np.median(ends)) if ends else 0.0
 
 
-def _fit_flank(d, h, lo, hi, width, where, *, rounded=False, shoulder=0.0):
+def _fit_flank(d, h, lo, hi, width, where, *, rounded=False, shoulder=0.0, stop=None):
     """Fit the sloped part of one flank: height ``h`` (m) against distance ``d`` from the axis.
 
     The band is turned into a range of distance through the hinge fit, so points
@@ -987,9 +1023,34 @@ def _fit_flank(d, h, lo, hi, width, where, *, rounded=False, shoulder=0.0):
     rounded shoulder (:func:`_round_hinge`; done on the pooled radial envelope, whose
     points are medians over many cells: on one view's flank the rounding is too noisy
     to fit). ``shoulder`` (m from the axis): the flank starts no nearer than this
-    (the pooled envelope's shoulder end, for the side views).
-    Returns (angle in degrees, R², number of points, plateau radius, shoulder end).
+    (the pooled envelope's shoulder end, for the side views). ``stop`` (m above the
+    floor; default ``lo``): where the fitted line ends (:func:`_flank_stretch`).
+    Returns (angle in degrees, R², number of points down to ``lo``, plateau radius,
+    shoulder end, number of points fitted).
     """
+    sel, fit, d_p, delta = _flank_stretch(d, h, lo, hi, width, rounded=rounded, shoulder=shoulder, stop=stop)
+    n = int(sel.sum())
+    if n < MIN_FIT_POINTS:
+        raise SparseFlank(
+            f"too few envelope points to fit the {where}: {n} in the height band "
+            f"{lo * 1e3:.1f}-{hi * 1e3:.1f} mm (need {MIN_FIT_POINTS}); pile too small "
+            f"for bin width {width * 1e3:.2f} mm?"
+        )
+    slope, r2 = fit_line(d[fit], h[fit])
+    return math.degrees(math.atan(abs(slope))), r2, n, d_p, max(d_p + width, d_p + delta), int(fit.sum())
+
+
+def _flank_stretch(d, h, lo, hi, width, *, rounded=False, shoulder=0.0, stop=None):
+    """The points of one flank between the band's top and its bottom ``lo`` (m above the floor),
+    and those of them the line is fitted to, which stop where the hinge line reaches ``stop``
+    (``TOE_FIT_DIAMETERS`` up; ``None`` or ``<= lo``: at ``lo``). Returns (stretch mask, fitted
+    mask, plateau edge d_p, rounding δ).
+
+    The hinge, the stretch's start and the stretch's count (the sparsity checks, hence the bin
+    width and the flanks kept) use ``lo``; only the line's end moves up, so that it leaves out
+    the one-sphere step at the end of the toe's last layer without changing anything else. The
+    line has at least ``TOE_FIT_MIN_POINTS`` points (all of a shorter stretch): the stretch's
+    nearest the axis when ``stop`` leaves fewer."""
     above_toe = h >= lo
     if rounded:
         d_p, h0, t, delta = _round_hinge(d[above_toe], h[above_toe])
@@ -1003,20 +1064,17 @@ def _fit_flank(d, h, lo, hi, width, where, *, rounded=False, shoulder=0.0):
     start = max(own, d_p + delta, shoulder)
     end = d_p + (h0 - lo) / t if t > 0 else -math.inf
     sel = (d >= start) & (d <= end)
-    n = int(sel.sum())
-    if n < AUTO_MIN_POINTS and start > own:
+    if int(sel.sum()) < AUTO_MIN_POINTS and start > own:
         # the shoulder leaves fewer points beyond it on this flank than a good fit needs
         # (it would count as thin and switch the bin width): the flank's own start
         sel = (d >= own) & (d <= end)
-        n = int(sel.sum())
-    if n < MIN_FIT_POINTS:
-        raise SparseFlank(
-            f"too few envelope points to fit the {where}: {n} in the height band "
-            f"{lo * 1e3:.1f}-{hi * 1e3:.1f} mm (need {MIN_FIT_POINTS}); pile too small "
-            f"for bin width {width * 1e3:.2f} mm?"
-        )
-    slope, r2 = fit_line(d[sel], h[sel])
-    return math.degrees(math.atan(abs(slope))), r2, n, d_p, max(d_p + width, d_p + delta)
+    fit = sel
+    if stop is not None and stop > lo and int(sel.sum()) >= MIN_FIT_POINTS:
+        fit = sel & (d <= d_p + (h0 - stop) / t)
+        least = min(TOE_FIT_MIN_POINTS, int(sel.sum()))
+        if int(fit.sum()) < least:
+            fit = sel & (d <= np.sort(d[sel])[least - 1])
+    return sel, fit, d_p, delta
 
 
 def fit_hinge(d: np.ndarray, h: np.ndarray) -> tuple:

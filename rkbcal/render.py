@@ -72,7 +72,7 @@ class SideProfile:
     top: np.ndarray  # its top above the floor
     env_s: np.ndarray
     env_h: np.ndarray
-    band: tuple[float, float]  # fitted height range, m
+    band: tuple[float, float]  # fitted height range, m (repose_angle's fit_heights)
     apex: float
     axis: tuple[float, float]
     flanks: tuple[FlankLine, ...]
@@ -110,28 +110,22 @@ def side_profile(atoms: pd.DataFrame, floor_z: float = 0.0, band: tuple = pile.D
     official = pile.repose_angle(atoms, floor_z=floor_z, band=band)
     width = float(official.bin_width)
     x, y, z, rad, mol = pile.pile_arrays(atoms)
+    diameter = 2.0 * float(np.median(rad))  # as repose_angle: over every sphere, strays too
     keep = pile.main_pile(x, y, z, rad, mol)
     x, y, z, rad = x[keep], y[keep], z[keep], rad[keep]
     top = z + rad - floor_z
     apex = float(top.max())
     xa, ya = official.axis
-    heights = getattr(official, "fit_heights", None)
-    if heights is None:
-        heights = (max(band[0] * apex, pile.TOE_LAYER_DIAMETERS * 2.0 * float(np.median(rad))), band[1] * apex)
-    lo, hi = (float(v) for v in heights)
+    # the band's bottom edge (the hinge and the stretch) and where the fitted line stops (fit_heights)
+    lo = max(band[0] * apex, pile.TOE_LAYER_DIAMETERS * diameter)
+    stop, hi = (float(v) for v in official.fit_heights)
     angle_of = {f.side: f for f in official.flanks if float(f.view) == 0.0}
     s = x - xa
     env_s, env_h = pile.surface_envelope(s, top, width)
     flanks = []
     for side, sign, on_side in (("left", -1.0, env_s < 0), ("right", 1.0, env_s > 0)):
         d, h = np.abs(env_s[on_side]), env_h[on_side]
-        above = h >= lo
-        d_p, h0, t = pile.fit_hinge(d[above], h[above])
-        if not t > 0:
-            continue
-        start = max(d_p + width, d_p + (h0 - hi) / t)
-        end = d_p + (h0 - lo) / t
-        sel = (d >= start) & (d <= end)
+        _, sel, _, _ = pile._flank_stretch(d, h, lo, hi, width, stop=stop)
         if sel.sum() < 2:
             continue
         slope, r2 = pile.fit_line(d[sel], h[sel])
@@ -153,7 +147,7 @@ def side_profile(atoms: pd.DataFrame, floor_z: float = 0.0, band: tuple = pile.D
         top,
         env_s,
         env_h,
-        (lo, hi),
+        (stop, hi),
         apex,
         (float(xa), float(ya)),
         tuple(flanks),
