@@ -124,13 +124,13 @@ def readings():
 
 
 def test_shallow_piles_read_their_slope(readings):
-    # The bound is |bias| <= 0.3 deg. One pile 4 diameters high is a noisy reading (sd 0.3-0.6 deg
-    # from pile to pile, 8-15 envelope points per flank), so per configuration the mean over its piles
-    # must lie within 0.3 deg plus two standard errors of that mean (a bias beyond 0.3 deg would show
-    # as a mean outside it), and over all shallow piles together (24, standard error about 0.07 deg)
-    # within 0.3 deg outright. Part of the bias is the silhouette's own flat offset, which a photograph
-    # shares (docs/estimator.md: -0.2 to -0.36 deg on cones, more on smaller piles); the section views
-    # of bench/bench_shallow_piles.py read the same piles within 0.35 deg per configuration, 0.02 pooled.
+    # The bound is |bias| <= 0.3 deg. One pile 4 diameters high is a noisy reading (sd 0.3-0.8 deg from
+    # pile to pile: 7-9 envelope points per flank band), so per configuration the mean over its piles
+    # must lie within 0.3 deg plus two standard errors of that mean (a bias well beyond 0.3 deg would
+    # show as a mean outside it), and over all shallow piles together (24, standard error about 0.07 deg)
+    # within 0.3 deg outright. Most of the bias is the silhouette's own flat offset, which a photograph
+    # shares (docs/estimator.md: -0.2 to -0.36 deg on cones, more on smaller piles); section views read
+    # the same kind of piles within 0.1 deg per shallow configuration (bench/bench_shallow_piles.py).
     for (angle, height), errs in readings.items():
         m, se = float(np.mean(errs)), float(np.std(errs, ddof=1)) / math.sqrt(len(errs))
         assert abs(m) <= 0.3 + 2.0 * se, (angle, height, np.round(errs, 2))
