@@ -5,7 +5,8 @@
 Prints a Markdown table: per pile configuration (true angle, height in sphere diameters, footprint
 radius), over N seeds (default 6), the band reading (``PileAngle.mean``, the default silhouette) with
 the line stopping at the old 1.5 diameters above the floor (``pile.TOE_FIT_DIAMETERS`` set to
-``pile.TOE_LAYER_DIAMETERS``) and at the new 2 diameters, their bias (mean error ± 95 % t interval),
+``pile.TOE_LAYER_DIAMETERS``, the rule kept) and at the 2 diameters that were tried, their bias (mean
+error ± 95 % t interval),
 per-pile sd, the new section-view reading (``view_slab=6``, which removes the silhouette's own flat
 offset) and whether ``whole`` is bit-identical between old and new on every pile. The piles are
 tests/test_shallow_piles.py's (spheres poured under a cone profile, a one-sphere step at the toe, a
@@ -90,11 +91,11 @@ def bias_table(seeds: int, with_layered: bool) -> None:
     if with_layered:
         rows += [("layered", a, n, b) for a, n, b in [(15, 5, 0.1), (18, 6, 0.1), (20, 7, 0.11), (25, 7, 0.095)]]
     print(
-        "| pile | true ° | height (diameters) | footprint m | piles | old (1.5 d): bias ± 95 % CI ° | sd ° "
-        "| new (2 d): bias ± 95 % CI ° | sd ° | new, section views: bias ± CI ° | `whole` old = new |"
+        "| pile | true ° | height (diameters) | footprint m | piles | kept (1.5 d): bias ± 95 % CI ° | sd ° "
+        "| tried (2 d): bias ± 95 % CI ° | sd ° | section views (1.5 d): bias ± CI ° | `whole` kept = tried |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
-    keep = pile.TOE_FIT_DIAMETERS
+    keep = 2.0  # the stop that was tried (the adopted one is pile.TOE_LAYER_DIAMETERS)
     for kind, angle, h, base in rows:
         old, new, sec, same = [], [], [], True
         for seed in range(seeds):
@@ -104,7 +105,11 @@ def bias_table(seeds: int, with_layered: bool) -> None:
                 r_old = pile.repose_angle(atoms)
             finally:
                 pile.TOE_FIT_DIAMETERS = keep
-            r_new = pile.repose_angle(atoms)
+            pile.TOE_FIT_DIAMETERS = keep
+            try:
+                r_new = pile.repose_angle(atoms)
+            finally:
+                pile.TOE_FIT_DIAMETERS = pile.TOE_LAYER_DIAMETERS
             old.append(r_old.mean - angle)
             new.append(r_new.mean - angle)
             sec.append(pile.repose_angle(atoms, view_slab=pile.SECTION_VIEW_DIAMETERS).mean - angle)

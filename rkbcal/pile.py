@@ -54,12 +54,10 @@ How ``repose_angle`` works (and why):
    the slope). The band is ``band`` times the apex height (the highest sphere top
    above the floor), but never below 1.5 sphere diameters: the toe is a single
    layer of beans on the floor with tops about one diameter up whatever the slope.
-   A least-squares line over the stretch gives ``angle = atan(|slope|)`` and R²;
-   the line stops higher, 2 diameters up (``TOE_FIT_DIAMETERS``), one particle
-   thickness above the toe layer's tops, so that on a shallow pile its end does not
-   fall inside the one-sphere step where that layer ends (it keeps at least
-   ``TOE_FIT_MIN_POINTS`` points). The stretch's start, its point count (the
-   sparsity checks, the bin width) and the hinge use the 1.5-diameter bottom.
+   A least-squares line over the stretch gives ``angle = atan(|slope|)`` and R²
+   (``TOE_FIT_DIAMETERS``: where the line ends; measured and left at the toe layer's
+   bound, docs/estimator.md "Shallow piles"). A 0° flank too sparse to fit is
+   replaced by the fitted flank pointing nearest to it.
 """
 
 from __future__ import annotations
@@ -110,7 +108,7 @@ DEFAULT_BIN_DIAMETERS = 1.0
 DEFAULT_BAND = (0.15, 0.85)
 # Bumped whenever a change moves the angle read from a given dump: a cached result.json of another
 # version is measured again from its dump (jobs.stale_estimate), so a stage never mixes estimators.
-ESTIMATOR_VERSION = "2026-12-20.180views.shoulder.toe"
+ESTIMATOR_VERSION = "2026-12-21.180views.shoulder.flank0"
 # Side views, evenly spaced over 180°. Turning a real pile about its axis within one view
 # spacing moves the reading by sd 0.54° with 4 views; DEFAULT_VIEWS is the smallest count
 # tested that brings it to 0.05° or less on the worst of 10 real piles (docs/estimator.md,
@@ -127,16 +125,12 @@ MIN_FIT_POINTS = 4  # envelope points needed for one flank line
 AXIS_TOP_FRACTION = 0.3  # spheres in the upper 30 % of the pile locate the axis
 RADIAL_CELL_DIAMETERS = 2.0  # radial-envelope cells at least this long along the ring
 TOE_LAYER_DIAMETERS = 1.5  # band bottom at least this many sphere diameters up
-# The band lines stop this many sphere diameters up (issue 25 item 8, docs/estimator.md "Shallow piles"):
-# one particle thickness above the tops of the toe's last layer (one diameter up), so that the end of a
-# shallow pile's line does not fall inside the one-sphere step where that layer ends (the next layer's
-# tops are 1.6-2 diameters up; 1.5 is inside it). Only the line's end moves: the hinge, the stretch's
-# start and its point count (the sparsity checks, the bin width, the flanks kept, quality) still use
-# TOE_LAYER_DIAMETERS, so ``whole`` and the set of flanks do not move.
-TOE_FIT_DIAMETERS = 2.0
-# ... but the line keeps at least this many points of its stretch (those nearest the axis): with 4-5
-# points left between 2 diameters and the band top, a sharp 15° lattice cone 3.8 diameters high read
-# 0.3° flat (tests/test_synthetic_backend.py); the count the bin width asks of a flank.
+# Where the band lines stop, in sphere diameters up. Measured (issue 25 item 8, docs/estimator.md
+# "Shallow piles"): stopping at 2 diameters, above the toe layer's one-sphere step, did not reduce the
+# bias of poured shallow piles (both within 0.35 deg) and read terraced ones 0.7-1.9 deg steep, so the line
+# ends at the toe layer's bound, as before; the knob stays for bench/bench_shallow_piles.py to compare.
+TOE_FIT_DIAMETERS = TOE_LAYER_DIAMETERS
+# ... and, if it is set higher, the line keeps at least this many points of its stretch (those nearest the axis)
 TOE_FIT_MIN_POINTS = AUTO_MIN_POINTS
 _HINGE_TRIALS = 200  # plateau-edge positions tried per flank
 _ROUND_TRIALS = 11  # shoulder roundings tried per plateau edge (0, 0.1, ..., 1 times d_p)
