@@ -19,7 +19,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import click
 
@@ -97,6 +97,37 @@ def _clock(seconds: float | None) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
+def status_line(stream: IO[str], render: Callable[[], Any], refresh: float = 1.0):
+    """A line kept at the bottom of a terminal and redrawn from ``render()`` every ``refresh`` s (0: only
+    on ``live.refresh()``), erased on ``live.stop()``: rich's Live display, started. Returns (console,
+    live); ``console.print`` prints above the line."""
+    from rich.console import Console
+    from rich.live import Live
+
+    # plain text: no markup ("[1/4]" is not a tag), no highlighting, no colour; a printed line is never
+    # wrapped or cropped by rich (the terminal wraps it)
+    console = Console(
+        file=stream,
+        force_terminal=True,
+        color_system=None,
+        markup=False,
+        highlight=False,
+        emoji=False,
+        soft_wrap=True,
+    )
+    live = Live(
+        get_renderable=render,
+        console=console,
+        transient=True,
+        auto_refresh=refresh > 0,
+        refresh_per_second=1.0 / refresh if refresh > 0 else 1.0,
+        redirect_stdout=False,
+        redirect_stderr=False,
+    )  # stdout must stay stdout
+    live.start()
+    return console, live
+
+
 class ProgressDisplay:
     """Runs done / total, running (and queued), failed, elapsed and ETA.
 
@@ -128,30 +159,7 @@ class ProgressDisplay:
         self._mutex = threading.Lock()
         self._console = self._live = None
         if self.tty:
-            from rich.console import Console
-            from rich.live import Live
-
-            # plain text: no markup ("[1/4]" is not a tag), no highlighting, no colour; a run line is never
-            # wrapped or cropped by rich (the terminal wraps it)
-            self._console = Console(
-                file=self.stream,
-                force_terminal=True,
-                color_system=None,
-                markup=False,
-                highlight=False,
-                emoji=False,
-                soft_wrap=True,
-            )
-            self._live = Live(
-                get_renderable=self._render,
-                console=self._console,
-                transient=True,
-                auto_refresh=refresh > 0,
-                refresh_per_second=1.0 / refresh if refresh > 0 else 1.0,
-                redirect_stdout=False,
-                redirect_stderr=False,
-            )  # stdout must stay stdout
-            self._live.start()
+            self._console, self._live = status_line(self.stream, self._render, refresh)
 
     def __call__(self, done: int, total: int, result: dict, label: str = "") -> None:
         with self._mutex:

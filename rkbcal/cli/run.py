@@ -12,7 +12,7 @@ import click
 from ..errors import InputError
 from ..limits import MAX_SEED
 from ..util import fmt_num
-from .common import _clock, case_with_overrides, run_options, set_option
+from .common import _clock, case_with_overrides, run_options, set_option, status_line
 from .grammar import Command, case_argument, echo_json, json_option
 
 if TYPE_CHECKING:
@@ -70,30 +70,18 @@ class _Watch:
     terminal, read from the files of the run under way (run.progress); nothing off a terminal."""
 
     def __init__(self, workdir, stream=None, refresh: float = 1.0):
-        import os
-        import socket
         import sys
 
+        from ..run.jobs import scratch_dir
+
         self.stream = stream or sys.stderr
-        self.pattern = f".*.{socket.gethostname()}.{os.getpid()}.tmp"  # this process's run (jobs.run_job)
         self.root = Path(workdir) / "jobs"
+        self.pattern = scratch_dir(self.root).name  # this process's run
         self.started = time.monotonic()
         self.watcher: RunWatcher | None = None
         self._live: Any = None
         if self.stream.isatty():
-            from rich.console import Console
-            from rich.live import Live
-
-            console = Console(file=self.stream, force_terminal=True, color_system=None, markup=False, highlight=False)
-            self._live = Live(
-                get_renderable=self._render,
-                console=console,
-                transient=True,
-                refresh_per_second=1.0 / refresh,
-                redirect_stdout=False,
-                redirect_stderr=False,
-            )
-            self._live.start()
+            self._live = status_line(self.stream, self._render, refresh)[1]
 
     def line(self) -> str:
         from ..run.progress import RunWatcher

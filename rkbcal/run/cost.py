@@ -86,7 +86,7 @@ def case_cost(case, workdir: str | Path | None = None) -> RunCost:
             if r is None or r.get("status") != "ok" or r.get("bean_count") != case.process.bean_count:
                 continue
             try:
-                name = json.loads((d / "params.json").read_text()).get("case")
+                name = json.loads((d / jobs.PARAMS_NAME).read_text()).get("case")
             except (OSError, ValueError):
                 continue
             if name == case.name and isinstance(r.get("cpu_time"), (int, float)):

@@ -158,6 +158,12 @@ def _flank_sd(flanks, kind: str) -> float | None:
     return statistics.stdev(values) if len(values) > 1 else None
 
 
+def scratch_dir(jobs_root: Path, job_id: str = "*") -> Path:
+    """The private directory in ``jobs_root`` where this process runs ``job_id`` (``"*"``: a glob
+    pattern of this process's runs, for a watcher); :func:`run_job` renames it into place."""
+    return jobs_root / f".{job_id}.{socket.gethostname()}.{os.getpid()}.tmp"
+
+
 def run_job(
     case: Case,
     point: Mapping[str, float],
@@ -230,7 +236,7 @@ def run_job(
 
     # run in a private scratch dir and rename it into place: a job dir that exists
     # with a result.json is always complete
-    scratch = final.parent / f".{spec.job_id}.{socket.gethostname()}.{os.getpid()}.tmp"
+    scratch = scratch_dir(final.parent, spec.job_id)
     if scratch.exists():
         shutil.rmtree(scratch)
     try:

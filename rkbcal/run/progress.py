@@ -91,10 +91,3 @@ def parse_ke_line(line: str) -> tuple[float, ...] | None:
     except ValueError:
         return None
     return row if all(math.isfinite(x) for x in row) else None
-
-
-def scratch_dirs(workdir: str | Path, job_id: str) -> list[Path]:
-    """The private directories a run of ``job_id`` is under way in (``run_job`` renames one into
-    place when it finishes)."""
-    root = Path(workdir) / "jobs"
-    return sorted(root.glob(f".{job_id}.*.tmp")) if root.is_dir() else []
