@@ -5,7 +5,8 @@ measurands, from the committed job records (no LIGGGHTS):
     python docs/data/rolling-lever/lever_table.py
 
 Each row: the finished runs at seeds 100..107 (fresh seeds: no earlier stage ran them), mean with its 95 %
-t-interval, per-run sd, and the relative error against the paper's 22.1 deg with its 95 % CI.
+t-interval, per-run sd, and the relative error against the paper's 22.1 deg with its 95 % CI; then each
+reading against the default of the same tube (Welch's difference with its 95 % CI).
 """
 
 from __future__ import annotations
@@ -79,7 +80,33 @@ def main() -> int:
         w = summary([r["whole"] for r in rs]).split(" | ") if len(rs) > 1 else ["–"] * 3
         b = summary([r["band"] for r in rs]).split(" | ") if len(rs) > 1 else ["–"] * 3
         print(f"| {tube} | {reading} | {deck} | {len(rs)} | {' | '.join(w)} | {' | '.join(b)} |")
+    print()
+    print("Against the default reading of the same tube (Welch: difference, its 95 % CI, p):")
+    print()
+    print("| tube | lever reading | whole fit: difference ° (95 % CI), p | band fit: difference ° (95 % CI), p |")
+    print("|---|---|---|---|")
+    base: dict[str, list[dict]] = {}
+    for tube, reading, folder in ROWS:
+        rs = runs(folder) if folder.is_dir() else []
+        if reading.startswith("centre_of_mass"):
+            base[tube] = rs
+            continue
+        cells = [welch([r[k] for r in rs], [r[k] for r in base.get(tube, [])]) for k in ("whole", "band")]
+        print(f"| {tube} | {reading} | {cells[0]} | {cells[1]} |")
     return 0
+
+
+def welch(x: list[float], y: list[float]) -> str:
+    """x - y with the Welch 95 % CI and p."""
+    if len(x) < 2 or len(y) < 2:
+        return "–"
+    mx, my = sum(x) / len(x), sum(y) / len(y)
+    vx = sum((v - mx) ** 2 for v in x) / (len(x) - 1) / len(x)
+    vy = sum((v - my) ** 2 for v in y) / (len(y) - 1) / len(y)
+    df = (vx + vy) ** 2 / (vx**2 / (len(x) - 1) + vy**2 / (len(y) - 1))
+    h = stats.t.ppf(0.975, df) * math.sqrt(vx + vy)
+    p = stats.ttest_ind(x, y, equal_var=False).pvalue
+    return f"{mx - my:+.2f} ({mx - my - h:+.2f} … {mx - my + h:+.2f}), p {p:.2g}"
 
 
 if __name__ == "__main__":
