@@ -6,6 +6,8 @@ CASE    ?= cases/smoke.toml
 WORKDIR ?= work
 SEED    ?= 0
 PYTEST_ARGS ?=
+# two pytest-xdist workers: the real engine's tests on one, the others beside them (tests/conftest.py)
+PYTEST_WORKERS ?= -n 2 --dist loadgroup
 
 .PHONY: install liggghts system-deps test lint run full-run bench clean
 
@@ -25,7 +27,7 @@ $(BIN)/rkbcal: pyproject.toml
 install: system-deps $(BIN)/rkbcal
 
 test: install
-	$(BIN)/pytest -q $(PYTEST_ARGS)
+	$(BIN)/pytest -q $(PYTEST_WORKERS) $(PYTEST_ARGS)
 
 # lint, format and type checks (the same as .pre-commit-config.yaml; .ci/run runs them)
 lint: install

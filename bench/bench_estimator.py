@@ -2,6 +2,7 @@
 
     python bench/bench_estimator.py rotation [--piles N] [--turns K] [--module PATH]
     python bench/bench_estimator.py bias [--seeds N] [--radius M] [--kinds K,..] [--angles A,..] [--module PATH]
+    python bench/bench_estimator.py speed --module PATH [--dumps GLOB] [--rounds R]
 
 ``rotation``: real LIGGGHTS piles (the final dumps of ``work-instrument/jobs``, see
 docs/instrument.md). Each pile is turned about the vertical through its axis by K angles
@@ -18,6 +19,9 @@ off-axis apex and unequal flanks. Per pile type and angle, N seeds (N piles): th
 error with its 95 % confidence interval, the per-pile sd and the largest single-pile error.
 ``mean`` is compared with the mean of the true flank angles of the same views (computed
 from the generating surface), ``left``/``right`` of unequal piles with the true slopes.
+``speed``: the cost of one analysis by this estimator against ``--module`` (an older pile.py), side by
+side in one process, alternating rounds, on the final dumps matching ``--dumps`` (real LIGGGHTS piles),
+and whether every reading (``PileAngle.to_dict()``) is identical.
 """
 
 from __future__ import annotations
@@ -130,9 +134,40 @@ def bias(seeds: int, radius: float, kinds, angles, module: str | None, rows_out:
     print(f"\nlargest |mean error| + CI: {worst:.3f}° over {len(rows)} readings")
 
 
+def speed(module: str | None, pattern: str, rounds: int) -> None:
+    import glob
+    import json
+
+    if not module:
+        sys.exit("speed needs --module PATH: the estimator to compare with")
+    old = load_estimator(module)
+    dumps = sorted(glob.glob(pattern))
+    if not dumps:
+        sys.exit(f"no dumps match {pattern!r}")
+    atoms = [pile.read_dump(d).atoms for d in dumps]
+    cost = {"this": 0.0, "other": 0.0}
+    same = True
+    for _ in range(rounds):
+        for name, mod in (("other", old), ("this", pile)):
+            t0 = time.perf_counter()
+            out = [json.dumps(mod.repose_angle(a).to_dict(), sort_keys=True, default=str) for a in atoms]
+            cost[name] += time.perf_counter() - t0
+            if name == "other":
+                ref = out
+        same = same and out == ref
+    n = rounds * len(atoms)
+    print(
+        f"{len(atoms)} piles x {rounds} rounds: this {1e3 * cost['this'] / n:.0f} ms per analysis, "
+        f"other {1e3 * cost['other'] / n:.0f} ms; ratio {cost['other'] / cost['this']:.2f}; "
+        f"readings identical: {same}"
+    )
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=("rotation", "bias"))
+    ap.add_argument("what", choices=("rotation", "bias", "speed"))
+    ap.add_argument("--dumps", default="work-*/jobs/*/post/final.dump", help="speed: final dumps (a glob)")
+    ap.add_argument("--rounds", type=int, default=3, help="speed: rounds over the dumps")
     ap.add_argument("--piles", type=int, default=10, help="real piles (every k-th of the 52)")
     ap.add_argument("--turns", type=int, default=8, help="turns per view spacing")
     ap.add_argument("--views", type=str, default=",".join(map(str, VIEWS)))
@@ -151,7 +186,9 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     if a.view_slab is not None:
         load_estimator(a.module).VIEW_SLAB_DIAMETERS = a.view_slab
-    if a.what == "rotation":
+    if a.what == "speed":
+        speed(a.module, a.dumps, a.rounds)
+    elif a.what == "rotation":
         rotation(a.piles, a.turns, a.module, tuple(int(v) for v in a.views.split(",")))
     else:
         from rkbcal import synthetic

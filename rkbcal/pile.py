@@ -961,12 +961,27 @@ def surface_envelope(s: np.ndarray, top: np.ndarray, width: float):
 
 
 def _top_per_bin(key: np.ndarray, top: np.ndarray):
-    """Bins and the index of the highest top in each, for integer bin keys."""
-    order = np.lexsort((top, key))  # by bin, highest top last
-    ks = key[order]
-    last = np.ones(len(ks), dtype=bool)
-    last[:-1] = ks[1:] != ks[:-1]
-    return ks[last], order[last]
+    """Bins (ascending) and the index of the highest top in each, for integer bin keys; of equal
+    highest tops, the last. One pass per bin table instead of a sort when the keys span a range not
+    much wider than their count, as a pile's bins do: 15x faster (bench/bench_estimator.py speed)."""
+    if len(key) == 0:
+        return key[:0], np.zeros(0, dtype=np.intp)
+    lo = int(key.min())
+    k = key - lo
+    n_bins = int(k.max()) + 1
+    if n_bins > 4 * len(key) + 1024:  # sparse keys: sort by bin, highest top last
+        order = np.lexsort((top, key))
+        ks = key[order]
+        last = np.ones(len(ks), dtype=bool)
+        last[:-1] = ks[1:] != ks[:-1]
+        return ks[last], order[last]
+    best = np.full(n_bins, -np.inf)
+    np.maximum.at(best, k, top)
+    at_top = np.flatnonzero(top == best[k])
+    idx = np.full(n_bins, -1, dtype=np.intp)
+    np.maximum.at(idx, k[at_top], at_top)
+    bins = np.flatnonzero(idx >= 0)
+    return bins + lo, idx[bins]
 
 
 def _radial_envelope(dx: np.ndarray, dy: np.ndarray, top: np.ndarray, width: float, arc: float):
@@ -1093,24 +1108,37 @@ def _round_hinge(d: np.ndarray, h: np.ndarray, rounding: bool = True) -> tuple:
     n_round = _ROUND_TRIALS if rounding else 1
     cand = np.repeat(np.linspace(0.0, float(d.max()), _HINGE_TRIALS), n_round)
     delta = cand * np.tile(np.linspace(0.0, 1.0, n_round), _HINGE_TRIALS)
-    x = d[None, :] - cand[:, None] + delta[:, None]  # distance past the start of the rounding
+    # Only the trials with 3 points beyond the hinge can win, so only they are computed (about 70 %),
+    # in place: the same arithmetic per trial, so the same fit to the bit, 1.46x faster
+    # (bench/bench_estimator.py hinge).
+    beyond = len(d) - np.searchsorted(np.sort(d), cand + delta, side="right")
+    rows = np.flatnonzero(beyond >= 3)
+    if not len(rows):
+        return 0.0, float(h.max()), 0.0, 0.0
+    c, dl = cand[rows][:, None], delta[rows][:, None]
+    x = np.subtract(d[None, :], c)  # distance past the start of the rounding, one row per trial (d_p, δ)
+    x += dl
+    u = np.subtract(x, dl)  # f on the slope
+    q = np.multiply(x, x)
     with np.errstate(divide="ignore", invalid="ignore"):
-        curve = np.where(x < 2.0 * delta[:, None], x * x / (4.0 * delta[:, None]), x - delta[:, None])
-    u = np.where(x <= 0.0, 0.0, curve)  # one row per trial (d_p, δ)
+        q /= 4.0 * dl  # f on the rounding
+    np.copyto(u, q, where=x < 2.0 * dl)
+    u[x <= 0.0] = 0.0  # f on the flat top
     ub = u.mean(axis=1, keepdims=True)
-    uc = u - ub
+    u -= ub
     hc = h - h.mean()
-    suu = (uc * uc).sum(axis=1)
-    suh = (uc * hc).sum(axis=1)
+    suu = np.multiply(u, u, out=q).sum(axis=1)
+    suh = np.multiply(u, hc, out=q).sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         sse = (hc * hc).sum() - suh * suh / suu
         slope = suh / suu
-    valid = ((d[None, :] > (cand + delta)[:, None]).sum(axis=1) >= 3) & (suu > 0) & (suh < 0)
+    valid = (suu > 0) & (suh < 0)
     if not valid.any():
         return 0.0, float(h.max()), 0.0, 0.0
-    k = int(np.where(valid, sse, np.inf).argmin())
-    t = -float(slope[k])
-    h0 = float(h.mean() - slope[k] * ub[k, 0])
+    j = int(np.where(valid, sse, np.inf).argmin())
+    k = int(rows[j])
+    t = -float(slope[j])
+    h0 = float(h.mean() - slope[j] * ub[j, 0])
     return float(cand[k]), h0, t, float(delta[k])
 
 

@@ -663,10 +663,10 @@ def test_set_into_a_section_that_is_not_a_table(tmp_path):
         ("process.fill_max_time=1e-308", ("process.fill_max_time", "shorter than one time step")),
         ("numerics.dump_interval=1e-308", ("numerics.dump_interval", "shorter than one time step")),
         ("numerics.dump_interval=5e-5", ("numerics.dump_interval", "at most 100000 dumps")),
-        # the bean's length, 16.0 mm: a lift below it lets no bean out (smoke: 8 s at 0.014 m/s)
+        # the bean's length, 16.0 mm: a lift below it lets no bean out (smoke: 8 s at 0.05 m/s)
         ("process.lift_speed=1e-308", ("process.lift_speed", "one bean length (16 mm)", "allowed: >= 0.002 m/s")),
-        ("process.max_time=1", ("process.lift_speed", "process.max_time = 1 s", "14 mm")),
-        ("process.measurement_moment=1", ("process.measurement_moment", "no bean has left it", ">= 1.15 s")),
+        ("process.max_time=0.3", ("process.lift_speed", "process.max_time = 0.3 s", "15 mm")),
+        ("process.measurement_moment=0.3", ("process.measurement_moment", "no bean has left it", ">= 0.321 s")),
         ("process.measurement_moment=1e-308", ("process.measurement_moment", "shorter than one time step")),
         ("geometry.floor_radius=1e-308", ("geometry.floor_radius", "tube radius plus a bean length")),
         ("bean.density=1e-308", ("bean.density", "[1, inf] kg/m3")),

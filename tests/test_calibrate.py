@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import shutil
 import threading
 from pathlib import Path
 
@@ -286,21 +287,42 @@ def test_external_results_are_observations(tmp_path):
 
 
 @pytest.mark.liggghts
-def test_smoke_calibrate_on_liggghts(tmp_path):
-    """A small real calibration: runs through job directories, a status either way, and a rerun
-    that simulates nothing. (The smoke pile is too small for a meaningful angle.)"""
+def test_smoke_calibrate_on_liggghts(tmp_path, smoke_full_run):
+    """A small real calibration in a copy of the session's smoke full run: in the chain's factors (a
+    100-bean screening may find fewer than two significant), with those of the chain's real runs that
+    hold the other factors at the defaults as data, and at most 2
+    runs of its own, through job directories; a status either way, and a rerun that simulates nothing.
+    (The smoke pile is too small for a meaningful angle.)"""
+    w = tmp_path / "w"
+    shutil.copytree(smoke_full_run[0], w, ignore=shutil.ignore_patterns(".*"))
+    chain = list(pd.read_csv(w / "ascent" / "region.csv")["symbol"])
     res = cli(
-        None, "calibrate", SMOKE, "--workdir", tmp_path, "--budget", "6", "--jobs", "2", "--initial", "4", "--quiet"
+        None,
+        "calibrate",
+        SMOKE,
+        "--workdir",
+        w,
+        "--factors",
+        ",".join(chain),
+        "--budget",
+        "2",
+        "--jobs",
+        "2",
+        "--quiet",
     )
     assert res.exit_code == 0, res.output
-    s = pd.read_csv(tmp_path / "calibrate" / "summary.csv").iloc[0]
-    assert s["status"] in cal.STATUSES and s["runs_used"] <= 6
-    runs = pd.read_csv(tmp_path / "calibrate" / "runs.csv")
-    assert len(runs) == s["runs_used"]
+    s = pd.read_csv(w / "calibrate" / "summary.csv").iloc[0]
+    assert s["status"] in cal.STATUSES and s["runs_used"] <= 2
+    reused = pd.read_csv(w / "calibrate" / "reused.csv")
+    # the chain's runs whose held factors are the case defaults (most hold them at the screening's centre)
+    assert s["runs_reused"] == len(reused) >= 1 and set(reused["source"]) <= {"ascent", "ccd", "validate"}
+    runs = pd.read_csv(w / "calibrate" / "runs.csv")
+    assert len(runs) == s["runs_used"] and set(chain) <= set(runs.columns)
     for r in runs.itertuples():
-        assert jobs.load_result(jobs.job_dir(tmp_path, r.job_id)) is not None
-    again = cal.calibrate(tmp_path, None, runner=Runner(tmp_path, jobs=2), budget=6, initial=4)
+        assert jobs.load_result(jobs.job_dir(w, r.job_id)) is not None
+    again = cal.calibrate(w, None, runner=Runner(w, jobs=2), factors=",".join(chain), budget=2)
     assert again.runs_new == 0 and again.best == {k: float(s[k]) for k in again.symbols}
+    assert list(again.symbols) == chain
 
 
 @pytest.mark.parametrize("factors", ["C", "C,D,E"])

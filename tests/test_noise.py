@@ -28,6 +28,7 @@ SMOKE = ROOT / "cases" / "smoke.toml"
 RKB = ROOT / "cases" / "rkb.toml"
 
 
+from conftest import copy_jobs  # the session's finished smoke runs into a W
 from test_stages_calib import invoke, one_error_line  # the CLI helpers of the calib stages' tests
 
 
@@ -308,9 +309,11 @@ def test_noise_needs_two_seeds(tmp_path):
 
 # --------------------------------------------------------------------------- real engine
 @pytest.mark.liggghts
-def test_noise_on_liggghts_smoke(tmp_path):
+def test_noise_on_liggghts_smoke(tmp_path, smoke_seeds):
+    """noise on real runs: the session's smoke runs at the defaults, seeds 0-2, are the runs it asks for."""
     w = tmp_path / "W"
-    res = invoke("noise", SMOKE, "--repeats", 3, "--workdir", w, "--jobs", 1)
+    copy_jobs(smoke_seeds, w)
+    res = invoke("noise", SMOKE, "--repeats", 3, "--workdir", w, "--jobs", 2)
     assert res.exit_code == 0, res.output + res.stderr
     print(res.output)
     rep = json.loads((w / "noise" / "noise.json").read_text())
@@ -325,6 +328,6 @@ def test_noise_on_liggghts_smoke(tmp_path):
     runs = pd.read_csv(w / "noise" / "runs.csv")
     assert list(runs["seed"]) == [0, 1, 2]
     # finished jobs are reused: a second call runs nothing
-    again = invoke("noise", SMOKE, "--repeats", 3, "--workdir", w, "--jobs", 1)
+    again = invoke("noise", SMOKE, "--repeats", 3, "--workdir", w, "--jobs", 2)
     assert again.exit_code == 0 and again.stderr.count("(cached)") == 3
     assert nz.noise_level(load_case(SMOKE), w).n == 3

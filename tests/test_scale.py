@@ -30,6 +30,7 @@ import pandas as pd
 import psutil
 import pytest
 from click.testing import CliRunner
+from conftest import copy_jobs  # the session's finished smoke runs into a W
 from slurm_cluster import slurm_cluster  # noqa: F401 -- the session fixture
 
 from rkbcal.case import load_case
@@ -758,8 +759,11 @@ def _run_two_seeds(w: Path, backend) -> pd.DataFrame:
 
 
 @pytest.mark.liggghts
-def test_slurm_equals_local_on_liggghts(slurm_cluster, tmp_path, monkeypatch):
+def test_slurm_equals_local_on_liggghts(slurm_cluster, tmp_path, monkeypatch, smoke_seeds):
+    """Two seeds through SLURM against the same two run locally (the session's smoke runs at the defaults,
+    seeds 0 and 1)."""
     monkeypatch.setenv("RKBCAL_SLURM_POLL", "0.5")
+    copy_jobs(smoke_seeds, tmp_path / "local")
     local = _run_two_seeds(tmp_path / "local", backends.LOCAL)
     slurm = _run_two_seeds(tmp_path / "slurm", backends.SlurmBackend())
     assert list(local["job_id"]) == list(slurm["job_id"])
@@ -791,10 +795,13 @@ def _liggghts_running(under: Path) -> list[int]:
 
 
 @pytest.mark.liggghts
-def test_real_kill_mid_validate_then_resume(tmp_path):
+def test_real_kill_mid_validate_then_resume(tmp_path, smoke_seeds):
+    """validate killed mid-run and resumed gives the CSVs of an uninterrupted validate: the reference is
+    the session's smoke runs at the defaults (seeds 0-2, the runs it asks for); the killed one runs."""
     ref, w = tmp_path / "ref", tmp_path / "w"
     for d in (ref, w):
         _optimum(d)
+    copy_jobs(smoke_seeds, ref)
     base = [RKBCAL, "validate", str(SMOKE), "--repeats", "3", "--no-render"]
     p = subprocess.run(
         base + ["--workdir", str(ref), "--jobs", "2", "--quiet"], capture_output=True, text=True, timeout=900
