@@ -78,3 +78,18 @@ def test_the_reference_is_what_the_committed_records_hold():
     import statistics
 
     assert statistics.median(runs.values()) == pytest.approx(cost.REFERENCE_CPU_S, rel=0.1)
+
+
+def test_check_workdir_that_is_not_a_folder_is_one_line(tmp_path):
+    """Bad input: --workdir naming a file gets one error line, exit 2; a W not made yet is read as empty
+    and left unmade (check writes nothing)."""
+    f = tmp_path / "afile"
+    f.write_text("x")
+    out = CliRunner().invoke(main, ["check", str(ROOT / "cases" / "smoke.toml"), "--workdir", str(f)])
+    assert out.exit_code == 2
+    lines = [s for s in out.output.splitlines() if s.strip()]
+    assert len(lines) == 1 and "--workdir" in lines[0] and str(f) in lines[0] and "is a file" in lines[0]
+    w = tmp_path / "not-yet"
+    out = CliRunner().invoke(main, ["check", str(ROOT / "cases" / "smoke.toml"), "--workdir", str(w)])
+    assert out.exit_code == 0, out.output
+    assert "no run of this case measured yet" in out.output and not w.exists()
