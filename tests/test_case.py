@@ -79,8 +79,8 @@ def _write(tmp_path, old, new, count=1):
 
 
 BAD = [
-    ("missing field", "lift_speed = 0.014", "", "process.lift_speed", "missing required field"),
-    ("unknown field", "lift_speed = 0.014", "lift_speed = 0.014\nlift_sped = 1", "process.lift_sped", "unknown field"),
+    ("missing field", "lift_speed = 0.05", "", "process.lift_speed", "missing required field"),
+    ("unknown field", "lift_speed = 0.05", "lift_speed = 0.05\nlift_sped = 1", "process.lift_sped", "unknown field"),
     ("wrong type", "bean_count = 100", 'bean_count = "many"', "process.bean_count", "wrong type"),
     ("friction < 0", "default = 0.1338", "default = -0.1", "factors.static_friction_pp.default", "[0, inf]"),
     ("restitution 0", "default = 0.25", "default = 0.0", "factors.restitution_pp.default", "(0, 1]"),

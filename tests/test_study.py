@@ -217,7 +217,7 @@ def test_speed_case_extends_max_time():
     assert fast.process.lift_speed == 0.054 and fast.process.max_time == case.process.max_time
     slow = st.speed_case(case, 0.004)
     travel = layout(case).lift_travel
-    expected = math.ceil((case.process.max_time + travel * (1 / 0.004 - 1 / 0.014)) * 10) / 10
+    expected = math.ceil((case.process.max_time + travel * (1 / 0.004 - 1 / case.process.lift_speed)) * 10) / 10
     assert slow.process.max_time == expected and slow.process.max_time > case.process.max_time
 
 
@@ -352,11 +352,20 @@ def fake_engine():
     return FakeEngine()
 
 
+def smoke_at_paper_speed(tmp_path: Path) -> Path:
+    """cases/smoke.toml lifted at the paper's 0.014 m/s (the file lifts faster, for CI), the case speed
+    these tests sweep around."""
+    text = re.sub(r"(?m)^lift_speed = [0-9.]+", "lift_speed = 0.014", SMOKE.read_text(), count=1)
+    out = tmp_path / "smoke014.toml"
+    out.write_text(text)
+    return out
+
+
 def test_fake_study_end_to_end(fake_engine, tmp_path):
     w = tmp_path / "w"
     out = st.study(
         w,
-        SMOKE,
+        smoke_at_paper_speed(tmp_path),
         runner=Runner(w, backend=fake_engine, jobs=2),
         speeds="0.004,0.014,0.054",
         repeats=2,
@@ -411,7 +420,7 @@ def test_fake_study_end_to_end(fake_engine, tmp_path):
     # resume: nothing reruns, same answers
     again = st.study(
         w,
-        SMOKE,
+        tmp_path / "smoke014.toml",
         runner=Runner(w, backend=fake_engine, jobs=2),
         speeds="0.004,0.014,0.054",
         repeats=2,
@@ -426,7 +435,7 @@ def test_fake_study_reference_run_when_case_speed_not_swept(fake_engine, tmp_pat
     w = tmp_path / "w"
     out = st.study(
         w,
-        SMOKE,
+        smoke_at_paper_speed(tmp_path),
         runner=Runner(w, backend=fake_engine, jobs=2),
         speeds="0.034,0.054",
         repeats=1,

@@ -47,13 +47,15 @@ def test_a_wheel_install_runs_the_smoke_case(tmp_path):
         capture_output=True,
         text=True,
     ).stdout.strip()
-    # the dependencies, from the running environment (after the fresh one's own site-packages)
-    Path(site, "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    # the wheel first: with the running environment on its path, pip would find this checkout's editable
+    # install there and call the wheel "already satisfied"
     subprocess.run(
         [sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", str(wheel)],
         check=True,
         timeout=600,
     )
+    # the dependencies, from the running environment (after the fresh one's own site-packages)
+    Path(site, "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
