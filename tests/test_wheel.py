@@ -47,18 +47,19 @@ def test_a_wheel_install_runs_the_smoke_case(tmp_path):
         capture_output=True,
         text=True,
     ).stdout.strip()
-    # the wheel first: with the running environment on its path, pip would find this checkout's editable
-    # install there and call the wheel "already satisfied"
+    # the wheel first, and without PYTHONPATH: with this checkout (whose build just wrote rkbcal.egg-info)
+    # or the running environment on the path, pip calls the wheel "already satisfied" and installs nothing
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     subprocess.run(
         [sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", str(wheel)],
         check=True,
         timeout=600,
+        env=env,
     )
     # the dependencies, from the running environment (after the fresh one's own site-packages)
     Path(site, "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     where = subprocess.run(
         [str(py), "-c", "import rkbcal, rkbcal.util as u; print(rkbcal.__file__); print(u.template_dir())"],
         check=True,
