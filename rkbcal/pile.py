@@ -1110,7 +1110,7 @@ def _round_hinge(d: np.ndarray, h: np.ndarray, rounding: bool = True) -> tuple:
     delta = cand * np.tile(np.linspace(0.0, 1.0, n_round), _HINGE_TRIALS)
     # Only the trials with 3 points beyond the hinge can win, so only they are computed (about 70 %),
     # in place: the same arithmetic per trial, so the same fit to the bit, 1.46x faster
-    # (bench/bench_estimator.py hinge).
+    # (bench/bench_estimator.py speed; docs/estimator.md).
     beyond = len(d) - np.searchsorted(np.sort(d), cand + delta, side="right")
     rows = np.flatnonzero(beyond >= 3)
     if not len(rows):

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import subprocess
 import sys
 import time
@@ -24,6 +23,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from conftest import copy_jobs  # the session's finished smoke runs into a W
 
 from rkbcal import testing
 from rkbcal.case import load_case
@@ -525,7 +525,7 @@ def test_smoke_chain_on_liggghts(tmp_path, smoke_full_run):
     line. The session's smoke full run (the same presets) made the real runs of the points they share, so
     only the points it did not run are simulated here."""
     w = tmp_path / "w"
-    shutil.copytree(smoke_full_run[0] / "jobs", w / "jobs", ignore=shutil.ignore_patterns(".*"))
+    copy_jobs(smoke_full_run[0], w)
     rk = [str(Path(sys.executable).with_name("rkbcal"))]
     t0 = time.time()
 

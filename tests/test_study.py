@@ -363,9 +363,10 @@ def smoke_at_paper_speed(tmp_path: Path) -> Path:
 
 def test_fake_study_end_to_end(fake_engine, tmp_path):
     w = tmp_path / "w"
+    case = smoke_at_paper_speed(tmp_path)
     out = st.study(
         w,
-        smoke_at_paper_speed(tmp_path),
+        case,
         runner=Runner(w, backend=fake_engine, jobs=2),
         speeds="0.004,0.014,0.054",
         repeats=2,
@@ -420,7 +421,7 @@ def test_fake_study_end_to_end(fake_engine, tmp_path):
     # resume: nothing reruns, same answers
     again = st.study(
         w,
-        tmp_path / "smoke014.toml",
+        case,
         runner=Runner(w, backend=fake_engine, jobs=2),
         speeds="0.004,0.014,0.054",
         repeats=2,
