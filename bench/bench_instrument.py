@@ -40,6 +40,7 @@ from rkbcal import (
     rolling,
 )
 from rkbcal.case import load_case
+from rkbcal.experiments import rcm
 from rkbcal.run import jobs, spindown
 from rkbcal.util import atomic_write_text
 
@@ -146,7 +147,7 @@ def analyse(workdir: Path, views: int) -> list[dict]:
                 "beans": res.get("bean_count"),
                 "beans_lost": res.get("beans_lost"),
             }
-            dump = jd / jobs.FINAL_DUMP
+            dump = jd / rcm.FINAL_DUMP
             if dump.is_file():
                 atoms = pile.read_dump(dump).atoms
                 a = pile.repose_angle(atoms, floor_z=0.0, n_views=views)

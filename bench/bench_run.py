@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from rkbcal.case import load_case
+from rkbcal.experiments import rcm
 from rkbcal.run import engine, jobs
 
 RKBCAL = str(Path(sys.executable).with_name("rkbcal"))
@@ -46,7 +47,7 @@ def overhead(repeats: int = 3, case_path: str = "cases/smoke.toml"):
             (d / "post").mkdir(parents=True)
             for name, text in spec.files.items():
                 (d / name).write_text(text)
-            bare.append(_timed([exe, "-in", jobs.DECK_NAME, "-log", "log.liggghts", "-echo", "none"], d))
+            bare.append(_timed([exe, "-in", rcm.DECK_NAME, "-log", "log.liggghts", "-echo", "none"], d))
             # the whole rkbcal CLI: load, render, run, analyse, write result.json
             w = Path(tmp, f"work{i}")
             full.append(_timed([RKBCAL, "run", str(ROOT / case_path), "--workdir", str(w)], ROOT))

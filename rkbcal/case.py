@@ -216,11 +216,21 @@ READINGS_SOURCES = MappingProxyType(
 class Lab:
     repose_angles: tuple[float, ...]  # degrees
     repose_angle_mean: float  # degrees
+    bulk_densities: tuple[float, ...] = ()  # kg/m3, the fill in a container of known volume
+    bulk_density_mean: float = math.nan  # kg/m3
     measurand: str = "band"  # which angle the lab measured and the stages target (pile.MEASURANDS)
     readings_source: str = "measured"  # READINGS_SOURCES
     tube_stated: bool = False  # [lab] gives the lab's tube (inner diameter and height)
     fill_stated: bool = False  # [lab] gives the lab's fill (bean count or fill mass)
     fill_mass: float | None = None  # kg, as measured (bean_count derives from it)
+
+    def readings(self, response: str) -> tuple[float, ...]:
+        """The lab's readings of a response by its name (rkbcal.experiments), () if it has none."""
+        return {"repose_angle": self.repose_angles, "bulk_density": self.bulk_densities}.get(response, ())
+
+    def mean(self, response: str) -> float:
+        """The lab's mean of a response by its name, NaN if it has none (the stages' default target)."""
+        return {"repose_angle": self.repose_angle_mean, "bulk_density": self.bulk_density_mean}.get(response, math.nan)
 
     @property
     def measurand_label(self) -> str:
@@ -253,6 +263,8 @@ class Case:
     numerics: Numerics
     run: Run
     lab: Lab
+    experiment: str = "rcm"  # rkbcal.experiments kind
+    experiment_options: Mapping[str, Any] = field(default_factory=dict)  # its [experiment] fields, parsed
     raw: Mapping[str, Any] = field(repr=False, compare=False, default_factory=dict)
 
     @property
@@ -305,6 +317,8 @@ SCHEMA: Mapping[str, dict[str, tuple[type, bool]]] = MappingProxyType(
     {
         # section -> field -> (type, required)
         "case": {"name": (str, True), "description": (str, False)},
+        # the experiment the case simulates (rkbcal.experiments); its own fields are its parser's
+        "experiment": {"kind": (str, False)},
         "bean": {"spheres_mm": (list, True), "density": (float, True)},
         "wall": {"poisson": (float, True), "shear_modulus": (float, True), "density": (float, True)},
         "contact": {"rolling_model": (str, False), "rolling_convention": (str, False), "rolling_lever": (str, False)},
@@ -348,6 +362,9 @@ SCHEMA: Mapping[str, dict[str, tuple[type, bool]]] = MappingProxyType(
         "lab": {
             "repose_angles": (list, False),
             "repose_angle_mean": (float, False),
+            # the fill's bulk density, kg/m3: the mass that fills a container of known volume (rkbcal lab)
+            "bulk_densities": (list, False),
+            "bulk_density_mean": (float, False),
             "measurand": (str, False),  # pile.MEASURANDS
             "readings_source": (str, False),  # READINGS_SOURCES
             # the lab's own raising-cylinder set-up, which the simulation reproduces
@@ -362,7 +379,7 @@ SCHEMA: Mapping[str, dict[str, tuple[type, bool]]] = MappingProxyType(
 FACTOR_FIELDS = MappingProxyType(
     {"symbol": (str, False), "default": (float, True), "low": (float, True), "high": (float, True)}
 )
-OPTIONAL_SECTIONS = frozenset({"contact", "numerics", "run", "lab"})
+OPTIONAL_SECTIONS = frozenset({"experiment", "contact", "numerics", "run", "lab"})
 
 
 def load_case(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Case:
@@ -592,6 +609,8 @@ def _check_unknown(raw: Mapping, path: str) -> None:
                             field=f"factors.{fname}.{key}",
                         )
             continue
+        if section == "experiment":
+            continue  # the experiment's own parser checks its fields (_experiment)
         for key in body:
             if key not in SCHEMA[section]:
                 raise InputError(
@@ -923,9 +942,28 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             file=path,
             field="lab.repose_angle_mean",
         )
+    densities = []
+    for i, v in enumerate(_get(raw, "lab", "bulk_densities", path, [])):
+        densities.append(
+            _bulk_density(path, f"lab.bulk_densities[{i}]", _typed(v, float, path, "lab.bulk_densities"), bean)
+        )
+    bulk_mean = _get(raw, "lab", "bulk_density_mean", path, None)
+    if bulk_mean is None:
+        bulk_mean = sum(densities) / len(densities) if densities else float("nan")
+    else:
+        _bulk_density(path, "lab.bulk_density_mean", bulk_mean, bean)
+    if source == "published-mean" and densities:
+        raise InputError(
+            f"{len(densities)} readings given with readings_source 'published-mean'; allowed: no "
+            f"lab.bulk_densities (only lab.bulk_density_mean), or readings_source 'measured' or 'illustrative'",
+            file=path,
+            field="lab.bulk_densities",
+        )
     lab = Lab(
         repose_angles=tuple(angles),
         repose_angle_mean=mean,
+        bulk_densities=tuple(densities),
+        bulk_density_mean=bulk_mean,
         measurand=measurand,
         readings_source=source,
         tube_stated=lab_d is not None and lab_h is not None,
@@ -942,6 +980,7 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             file=path,
             field="case.name",
         )
+    kind, options = _experiment(raw, path)
     case = Case(
         name=name,
         description=_get(raw, "case", "description", path, ""),
@@ -957,9 +996,34 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         numerics=numerics,
         run=run,
         lab=lab,
+        experiment=kind,
+        experiment_options=options,
         raw=copy.deepcopy(dict(raw)),
     )
     return case
+
+
+def _experiment(raw: Mapping, path: str) -> tuple[str, Mapping[str, Any]]:
+    """[experiment]: its kind (default the raising cylinder) and the fields its own parser accepts."""
+    from . import experiments
+
+    section = raw.get("experiment") or {}
+    kind = _get(raw, "experiment", "kind", path, experiments.DEFAULT_KIND)
+    exp = experiments.get(kind, file=path, field="experiment.kind")
+    options = {k: v for k, v in section.items() if k != "kind"}
+    return kind, MappingProxyType(dict(exp.parse_options(options, path)))
+
+
+def _bulk_density(path: str, where: str, value: float, bean: Bean) -> float:
+    """A lab bulk density, kg/m3: positive and below the beans' own density (a fill has voids)."""
+    if not (math.isfinite(value) and 0.0 < value < bean.density):
+        raise InputError(
+            f"value {shown(value)} out of range; allowed: (0, {bean.density:g}) kg/m3, below the beans' density "
+            f"bean.density (the fill's voids)",
+            file=path,
+            field=where,
+        )
+    return value
 
 
 def _user_meshes(raw: Mapping, path: str, bean: Bean):

@@ -13,6 +13,9 @@ file name                   columns                       derived value (per dat
 ``rolling_bean*.csv``       ``d_i,d_h,theta_deg`` (or     rolling friction, Eq. 2:
 ``rolling_acrylic*.csv``    ``d_i_mm,d_h_mm``, ...)       d_i sin(theta) / (d_i cos(theta) + d_h)
 ``density*.csv``            ``mass_g,volume_ml``          particle density, kg/m3
+``bulk_density*.csv``       ``mass_g,volume_ml``          bulk density, kg/m3: the mass of
+                            (or ``volume_l``) of the      beans that fills a container of
+                            container                     known volume, poured and struck off
 ``tkw*.csv``                ``mass_g``                    thousand-kernel weight, g
 ``dimensions*.csv``         ``L_mm,W_mm,T_mm``            length, width, thickness, mm
 ``repose*.csv``             ``side,x,y`` (one photograph) left and right flank angles, deg
@@ -60,6 +63,7 @@ __all__ = [
     "static_friction",
     "rolling_friction",
     "particle_density",
+    "container_bulk_density",
     "describe",
     "suggest_levels",
     "classify",
@@ -95,6 +99,7 @@ UNITS = MappingProxyType(
         "static_friction": "-",
         "rolling_friction": "-",
         "density": "kg/m3",
+        "bulk_density": "kg/m3",
         "thousand_kernel_weight": "g",
         "length": "mm",
         "width": "mm",
@@ -144,6 +149,12 @@ def rolling_friction(d_i: float, d_h: float, theta_deg: float) -> float:
 
 def particle_density(mass_g: float, volume_ml: float) -> float:
     """Particle density in kg/m3 from a mass in g and the displaced water volume in ml (cm3)."""
+    return 1000.0 * mass_g / volume_ml
+
+
+def container_bulk_density(mass_g: float, volume_ml: float) -> float:
+    """Bulk density in kg/m3: the mass in g of the beans that fill a container of ``volume_ml`` ml,
+    poured and struck off level (the standard method)."""
     return 1000.0 * mass_g / volume_ml
 
 
@@ -238,6 +249,11 @@ KINDS = (
         ),
     ),
     Kind("density", re.compile(r"^density(_.*)?$"), ((("mass_g",),), (("volume_ml",), ("volume_cm3",)))),
+    Kind(
+        "bulk_density",
+        re.compile(r"^bulk_density(_.*)?$"),
+        ((("mass_g",),), (("volume_ml",), ("volume_cm3",), ("volume_l",))),
+    ),
     Kind("tkw", re.compile(r"^tkw(_.*)?$"), ((("mass_g",), ("tkw_g",)),)),
     Kind("dimensions", re.compile(r"^dimensions(_.*)?$"), ((("L_mm", "W_mm", "T_mm"), ("L", "W", "T")),)),
     Kind("repose", re.compile(r"^repose(_.*)?$")),
@@ -249,7 +265,7 @@ KINDS = (
 )
 ALLOWED_NAMES = (
     "restitution_bean, restitution_acrylic, slip_bean, slip_acrylic, rolling_bean, "
-    "rolling_acrylic, density, tkw, dimensions, repose_<photo>, setup (each .csv, optional _suffix)"
+    "rolling_acrylic, density, bulk_density, tkw, dimensions, repose_<photo>, setup (each .csv, optional _suffix)"
 )
 
 
@@ -426,6 +442,13 @@ def _read_density(path, kind) -> list[tuple[float, int]]:
     return [(particle_density(_positive(path, r, c_m), _positive(path, r, c_v)), r.line) for r in rows]
 
 
+def _read_bulk_density(path, kind) -> list[tuple[float, int]]:
+    """Mass over the container's volume, kg/m3 (a volume in litres is 1000 ml)."""
+    (c_m, c_v), rows = read_readings(path, kind.columns)
+    per_ml = 1000.0 if c_v == "volume_l" else 1.0
+    return [(container_bulk_density(_positive(path, r, c_m), per_ml * _positive(path, r, c_v)), r.line) for r in rows]
+
+
 def _read_tkw(path, kind) -> list[tuple[float, int]]:
     (c_m,), rows = read_readings(path, kind.columns)
     return [(_positive(path, r, c_m), r.line) for r in rows]
@@ -492,6 +515,7 @@ QUANTITY_ORDER = (
     "static_friction",
     "rolling_friction",
     "density",
+    "bulk_density",
     "thousand_kernel_weight",
     "length",
     "width",
@@ -544,6 +568,8 @@ def analyse_lab(
             add("rolling_friction", pair, _read_rolling(path, kind), path)
         elif kind.name == "density":
             add("density", "bean", _read_density(path, kind), path)
+        elif kind.name == "bulk_density":
+            add("bulk_density", "bean", _read_bulk_density(path, kind), path)
         elif kind.name == "tkw":
             add("thousand_kernel_weight", "bean", _read_tkw(path, kind), path)
         elif kind.name == "dimensions":
@@ -597,7 +623,13 @@ def analyse_lab(
         notes.append(f"{r.quantity} {r.pair}: a single reading, no sd or confidence interval")
 
     fragment = case_fragment(
-        summary, repose, spread=spread, sources=[str(f) for f in files], setup=setup, measurand=measurand
+        summary,
+        repose,
+        spread=spread,
+        sources=[str(f) for f in files],
+        setup=setup,
+        measurand=measurand,
+        bulk_readings=rd.loc[rd["quantity"] == "bulk_density", "value"].tolist(),
     )
     out = ensure_dir(out_dir, field="--out", hint="an output folder in a writable place")  # before any file
     paths = {"summary": out / "summary.csv", "readings": out / "readings.csv", "fragment": out / "case-fragment.toml"}
@@ -634,8 +666,10 @@ def case_fragment(
     sources: Sequence[str] = (),
     setup: Setup | None = None,
     measurand: str = DEFAULT_MEASURAND,
+    bulk_readings: Sequence[float] = (),
 ) -> str:
-    """TOML to paste into a case: ``[lab]`` and one ``[factors.<name>]`` per measured pair."""
+    """TOML to paste into a case: ``[lab]`` and one ``[factors.<name>]`` per measured pair.
+    ``bulk_readings``: the bulk densities (kg/m3), one per container fill."""
     get = {(r.quantity, r.pair): r for r in summary.itertuples()}
     lines = [
         "# Generated by `rkbcal lab`" + (f" from {len(sources)} file(s)" if sources else "") + ".",
@@ -659,7 +693,8 @@ def case_fragment(
             sd = "" if math.isnan(r.sd) else f", sd {r.sd:.4g}"
             hint = " (set [bean] density to this)" if q == "density" else ""
             lines.append(f"# measured {label}: {r.mean:.5g} {r.unit}{sd}, n {r.n}{hint}")
-    if not repose.empty or setup is not None:
+    bulk = get.get(("bulk_density", "bean"))
+    if not repose.empty or setup is not None or bulk is not None:
         lines += ["", "[lab]"]
     if not repose.empty:
         angles = [float(getattr(p, side)) for p in repose.itertuples() for side in _flank_fields(measurand)]
@@ -669,6 +704,12 @@ def case_fragment(
             'readings_source = "measured"',
             "repose_angles = [" + ", ".join(f"{a:.2f}" for a in angles) + "]",
             f"repose_angle_mean = {float(np.mean(angles)):.3f}",
+        ]
+    if bulk is not None and bulk_readings:
+        values = [float(v) for v in bulk_readings]
+        lines += [
+            f"# bulk density: {len(values)} container fill(s), mass over the container's volume",
+            "bulk_densities = [" + ", ".join(f"{v:.1f}" for v in values) + "]",
         ]
     if setup is not None:
         fill_mass = cast(float, setup.fill_mass)  # when bean_count is None (_read_setup sets exactly one)

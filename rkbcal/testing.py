@@ -4,9 +4,10 @@
 gives it to the runner (``Runner(w, backend=SyntheticBackend(response))``, or
 ``main(obj={"backend": b})`` for the CLI) instead of patching a function. ``jobs.run_job`` runs
 unchanged -- job hashing, the scratch directory, ``engine.json``, the swap into place -- and the
-backend writes what LIGGGHTS would: ``log.liggghts`` with the deck's ``RKBCAL`` markers and a
-thermo table, and ``post/final.dump``, a pile whose flanks rise at the response's angle
-(:func:`rkbcal.synthetic.lattice_cone`). ``jobs.analyse`` then reads them as it reads a real
+backend writes what LIGGGHTS would, by the case's experiment's stand-in
+(:meth:`rkbcal.experiments.Experiment.stand_in`; the raising cylinder's: ``log.liggghts`` with the
+deck's ``RKBCAL`` markers and a thermo table, and ``post/final.dump``, a pile whose flanks rise at the
+response's angle, :func:`rkbcal.synthetic.lattice_cone`). ``jobs.analyse`` then reads them as it reads a real
 run: the status logic and the 180-view estimator, which reads these piles 0.04-0.1 deg low, so
 a test asserts a response to about 0.2 deg, not exactly. Subclass and override
 :meth:`SyntheticBackend.respond`, or pass ``response(point, seed)``.
@@ -27,8 +28,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
+from . import experiments
 from .run import backends, engine, jobs
 from .util import atomic_write_json
 
@@ -168,14 +168,8 @@ class SyntheticBackend(backends.Backend):
             out = Outcome("ok", float(out), wall_time=self.wall_time, cpu_time=self.wall_time)
         if out.status not in OUTCOMES:
             raise ValueError(f"Outcome.status {out.status!r}; allowed: {', '.join(OUTCOMES)}")
-        write_run(
-            job_dir,
-            out,
-            bean_count=int(params["bean_count"]),
-            seed=seed,
-            pile_beans=self.pile_beans,
-            version=self.version,
-            moment=params.get("measurement_moment"),
+        experiments.get(str(params.get("experiment") or experiments.DEFAULT_KIND)).stand_in(
+            job_dir, out, params, version=self.version, pile_beans=self.pile_beans
         )
         return engine.EngineRun(
             returncode=1 if out.status == "failed" else None if out.status == "timeout" else 0,
@@ -186,57 +180,3 @@ class SyntheticBackend(backends.Backend):
             argv=("synthetic", "-in", deck),
             cpu_time=out.cpu_time,
         )
-
-
-def write_run(
-    job_dir: Path,
-    out: Outcome,
-    *,
-    bean_count: int,
-    seed: int,
-    pile_beans: int | None = None,
-    version: str = SYNTHETIC_VERSION,
-    moment=None,
-) -> None:
-    """Write the log.liggghts and post/final.dump of a run that turned out as ``out``."""
-    beans = max(1, int(bean_count))  # the run's beans: the log's count and the dump's mol ids
-    size = max(100, -(-beans // 7), int(pile_beans or min(beans, 200)))  # the lattice, in beans of 7 spheres
-    inserted = beans if out.status != "short_insertion" else max(1, beans // 2)
-    lines = [
-        f"LIGGGHTS (Version {version}, synthetic engine rkbcal.testing)",
-        "Step Atoms KinEng ts[1] ",
-        f"       0 {7 * inserted} 0 0.12 ",
-        f"    1000 {7 * inserted} 1.2e-3 0.14 ",
-        "Loop time of 0.01 on 1 procs for 1000 steps",
-        f"RKBCAL inserted_spheres {7 * inserted}",
-        "RKBCAL fill_end_time 0.5",
-        "RKBCAL lift_start_time 0.6",
-    ]
-    if out.status == "failed":
-        lines.append("ERROR: synthetic failure (rkbcal.testing)")
-    elif out.status != "timeout":
-        reason = "max_time" if out.status == "not_settled" else "fixed_moment" if moment is not None else "settled"
-        lines += [
-            f"RKBCAL stop_reason {reason}",
-            "RKBCAL sim_time 2.5",
-            f"RKBCAL ke_total {2e-3 if out.status == 'not_settled' else 5e-7}",
-            "RKBCAL ke_translational 4e-7",
-            "RKBCAL cylinder_gap 0.01",
-            f"RKBCAL final_spheres {7 * size}",
-        ]
-    (job_dir / engine.LOG_NAME).write_text("\n".join(lines) + "\n")
-    (job_dir / engine.STDOUT_NAME).write_text("")
-    if out.status in ("failed", "timeout"):
-        return
-    from . import synthetic
-
-    atoms = synthetic.lattice_cone(float(out.repose_angle or 30.0), size, seed)
-    if size != beans:  # the case's beans over the lattice's spheres (each bean at least one sphere)
-        atoms["mol"] = np.random.default_rng([int(seed), 43]).permutation(np.arange(len(atoms)) % beans) + 1
-    if out.status == "lost_beans":
-        atoms = atoms[atoms["mol"] > beans // 4]  # a quarter of the beans gone
-    text = synthetic.dump_text(atoms, timestep=125000)
-    if out.status == "bad_dump":
-        text = text[: len(text) // 2]  # cut mid-write
-    (job_dir / jobs.FINAL_DUMP).parent.mkdir(parents=True, exist_ok=True)
-    (job_dir / jobs.FINAL_DUMP).write_text(text)

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from rkbcal.errors import InputError
+from rkbcal.experiments import rcm
 from rkbcal.run import backends, engine, jobs
 
 KEEP = ("result.json", "engine.json", "log.liggghts", "post/final.dump", "post/final.vtk")
@@ -155,7 +156,7 @@ def test_retried_job_whose_swap_fails_keeps_the_old_dump(smoke_run, smoke_case, 
     monkeypatch.undo()
     r = jobs.run_job(smoke_case, smoke_case.defaults(), 0, w, retry_failed=True, binary="/nonexistent/liggghts")
     assert r["adopted"] is True and r["status"] == "ok"
-    assert (final / jobs.FINAL_DUMP).read_bytes() == (src / jobs.FINAL_DUMP).read_bytes()
+    assert (final / rcm.FINAL_DUMP).read_bytes() == (src / rcm.FINAL_DUMP).read_bytes()
     assert jobs.load_result(final)["status"] == "ok" and leftovers(w) == []
 
 
@@ -169,7 +170,7 @@ def test_truncated_result_is_analysed_again_not_rerun(smoke_run, smoke_case, tmp
     good = json.loads((final / jobs.RESULT_NAME).read_text())
     text = (final / jobs.RESULT_NAME).read_text()
     (final / jobs.RESULT_NAME).write_text(text[: len(text) // 2])
-    dump = (final / jobs.FINAL_DUMP).read_bytes()
+    dump = (final / rcm.FINAL_DUMP).read_bytes()
 
     t0 = time.monotonic()
     # no engine at all: a rerun would be an InputError
@@ -180,7 +181,7 @@ def test_truncated_result_is_analysed_again_not_rerun(smoke_run, smoke_case, tmp
     assert r["wall_time"] == good["wall_time"]  # from engine.json: the original run's
     stored = jobs.load_result(final)
     assert stored is not None and stored["repose_angle"] == good["repose_angle"] and "reanalysed_at" in stored
-    assert (final / jobs.FINAL_DUMP).read_bytes() == dump
+    assert (final / rcm.FINAL_DUMP).read_bytes() == dump
     again = jobs.run_job(smoke_case, smoke_case.defaults(), 0, w, binary="/nonexistent/liggghts")
     assert again["cached"] is True and "reanalysed" not in again
     assert leftovers(w) == []
@@ -207,7 +208,7 @@ def test_result_of_another_estimator_is_measured_again_from_its_dump(smoke_run, 
     assert jobs.load_result(final)["estimator_version"] == pile.ESTIMATOR_VERSION
 
     (final / jobs.RESULT_NAME).write_text(json.dumps(old))
-    (final / jobs.FINAL_DUMP).unlink()  # records restored without their dumps
+    (final / rcm.FINAL_DUMP).unlink()  # records restored without their dumps
     r = jobs.run_job(smoke_case, smoke_case.defaults(), 0, w, binary="/nonexistent/liggghts")
     assert r["cached"] is True and r["repose_angle"] == 45.0 and "reanalysed" not in r
     assert leftovers(w) == []
@@ -219,14 +220,14 @@ def test_unreadable_result_without_a_dump_is_rerun_with_a_warning(smoke_run, smo
     src, final = copy_job(smoke_run, w, smoke_case)
     job_id = final.name
     (final / jobs.RESULT_NAME).write_text('{"status": "o')
-    (final / jobs.FINAL_DUMP).unlink()
+    (final / rcm.FINAL_DUMP).unlink()
     replay = Replay(src)
     with pytest.warns(UserWarning, match=job_id):
         r = jobs.run_job(smoke_case, smoke_case.defaults(), 0, w, binary="/bin/true", backend=replay)
     assert replay.runs == 1 and r["cached"] is False and r["status"] == "ok"
     assert job_id in r["note"] and "running it again" in r["note"]
     assert jobs.load_result(final)["repose_angle"] == pytest.approx(smoke_run[1]["repose_angle"])
-    assert (final / jobs.FINAL_DUMP).is_file() and leftovers(w) == []
+    assert (final / rcm.FINAL_DUMP).is_file() and leftovers(w) == []
 
 
 # --------------------------------------------------------------------------- 3. failed and timeout records
@@ -253,7 +254,7 @@ def test_timeout_is_recorded_as_killed_and_a_longer_limit_reruns_it(tmp_path, sm
     assert longer["cached"] is False and longer["status"] == "ok", longer.get("message")
     assert longer["returncode"] == 0 and longer["timed_out"] is False and longer["run_timeout"] == 600.0
     d = jobs.job_dir(tmp_path, r["job_id"])
-    assert jobs.load_result(d)["status"] == "ok" and (d / jobs.FINAL_DUMP).is_file()
+    assert jobs.load_result(d)["status"] == "ok" and (d / rcm.FINAL_DUMP).is_file()
     assert leftovers(tmp_path) == []
 
 

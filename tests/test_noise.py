@@ -31,6 +31,8 @@ RKB = ROOT / "cases" / "rkb.toml"
 from conftest import copy_jobs  # the session's finished smoke runs into a W
 from test_stages_calib import invoke, one_error_line  # the CLI helpers of the calib stages' tests
 
+from rkbcal.experiments import rcm
+
 
 def case_with(tmp_path: Path, text_from: Path = SMOKE, **run_fields) -> Path:
     text = text_from.read_text()
@@ -255,7 +257,7 @@ class FlankEngine(testing.SyntheticBackend):
         params = json.loads((Path(job_dir) / jobs.PARAMS_NAME).read_text())
         seed = int(params["seed"])
         atoms = unequal_cone(22.0 + self.OFFSETS[seed % len(self.OFFSETS)], max(100, int(params["bean_count"])), seed)
-        (Path(job_dir) / jobs.FINAL_DUMP).write_text(synthetic.dump_text(atoms, timestep=125000))
+        (Path(job_dir) / rcm.FINAL_DUMP).write_text(synthetic.dump_text(atoms, timestep=125000))
         return er
 
 

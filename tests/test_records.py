@@ -10,6 +10,7 @@ from click.testing import CliRunner
 
 from rkbcal.cli import main
 from rkbcal.errors import InputError
+from rkbcal.experiments import rcm
 from rkbcal.run import jobs
 from rkbcal.run.records import restore_records, save_records
 
@@ -49,7 +50,7 @@ def test_saved_records_resume_without_running(smoke_run, smoke_case, tmp_path):
     assert counts == {"jobs": 1, "kept": 0, "stage_files": 1, "stale": 0}
     out = jobs.run_job(smoke_case, smoke_case.defaults(), 0, fresh)  # would start LIGGGHTS if not cached
     assert out["cached"] is True and out["repose_angle"] == r["repose_angle"]
-    assert not (jobs.job_dir(fresh, r["job_id"]) / jobs.FINAL_DUMP).exists()  # it did not run
+    assert not (jobs.job_dir(fresh, r["job_id"]) / rcm.FINAL_DUMP).exists()  # it did not run
     assert restore_records(dest, fresh) == {"jobs": 0, "kept": 1, "stage_files": 0, "stale": 0}
 
 

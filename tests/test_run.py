@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from rkbcal.errors import InputError
+from rkbcal.experiments import rcm
 from rkbcal.run import deck as deck_mod
 from rkbcal.run import engine, jobs
 
@@ -184,7 +185,7 @@ def test_beans_enter_at_random_orientations(smoke_run):
     from rkbcal import pile
 
     workdir, r = smoke_run
-    s, n = pile.alignment(pile.read_dump(jobs.job_dir(workdir, r["job_id"]) / jobs.FINAL_DUMP).atoms)
+    s, n = pile.alignment(pile.read_dump(jobs.job_dir(workdir, r["job_id"]) / rcm.FINAL_DUMP).atoms)
     assert n >= 80
     assert s < 0.25
 

@@ -37,6 +37,7 @@ from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.cli.common import ProgressDisplay, run_line
 from rkbcal.errors import InputError
+from rkbcal.experiments import rcm
 from rkbcal.run import backends, engine, jobs, lock, workdir
 from rkbcal.run.runner import Runner
 from rkbcal.stats import designs
@@ -125,7 +126,7 @@ def fake_liggghts(tmp_path, monkeypatch):
 
 def deck_key(case, point, seed) -> str:
     spec = jobs.job_spec(case, point, seed)
-    return hashlib.sha256(spec.files[jobs.DECK_NAME].encode()).hexdigest()[:12]
+    return hashlib.sha256(spec.files[rcm.DECK_NAME].encode()).hexdigest()[:12]
 
 
 def processes_of(exe: Path, under: Path | None = None) -> list[int]:
@@ -520,7 +521,7 @@ def test_kill_mid_stage_then_resume(how, fake_liggghts, reference_screen, tmp_pa
         p.parent.name: p.stat().st_mtime_ns for p in (w / "jobs").glob("*/result.json") if p.parent.name in finished
     } == finished  # no finished simulation was redone
     new = {p.name.split(".")[0] for p in (tmp_path / "starts").iterdir()} - {s.split(".")[0] for s in starts}
-    keys_done = {hashlib.sha256((w / "jobs" / j / jobs.DECK_NAME).read_bytes()).hexdigest()[:12] for j in finished}
+    keys_done = {hashlib.sha256((w / "jobs" / j / rcm.DECK_NAME).read_bytes()).hexdigest()[:12] for j in finished}
     assert not (new & keys_done)
     assert_same_csvs(w, reference_screen, "screen")
     assert not list((w / "jobs").glob(".*.tmp"))

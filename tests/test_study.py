@@ -24,6 +24,7 @@ from rkbcal import testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
+from rkbcal.experiments import rcm
 from rkbcal.run import engine, jobs
 from rkbcal.run.geometry import layout
 from rkbcal.run.runner import Runner
@@ -335,10 +336,10 @@ class FakeEngine(testing.SyntheticBackend):
                 ang = next((a for t0, a in reversed(FAKE_ANGLES) if tk >= t0 - 1e-9), 45.0)
                 atoms = cone(ang) if tk >= 1.0 - 1e-9 else cone(45.0).head(50)
                 (d / "post" / f"dump.{step}.txt").write_text(dump_text(atoms, step))
-            final = (d / jobs.FINAL_DUMP).read_text().split("\n")
+            final = (d / rcm.FINAL_DUMP).read_text().split("\n")
             assert final[0] == "ITEM: TIMESTEP"
             final[1] = str(max(dump_steps[-1], int(steps[-1])) + 7)  # after the intermediate dumps
-            (d / jobs.FINAL_DUMP).write_text("\n".join(final))
+            (d / rcm.FINAL_DUMP).write_text("\n".join(final))
             sim_time = float(t[-1])
         log = d / engine.LOG_NAME
         text = re.sub(r"^RKBCAL sim_time \S+$", f"RKBCAL sim_time {sim_time!r}", log.read_text(), flags=re.M)

@@ -16,6 +16,7 @@ from click.testing import CliRunner
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.errors import InputError
+from rkbcal.experiments import rcm
 from rkbcal.run import deck, geometry, jobs
 from rkbcal.run.workdir import init_workdir
 
@@ -85,7 +86,7 @@ def test_obj_tube_and_stl_floor_reach_the_job(tmp_path):
     floor = stl_triangles(spec.files[deck.FLOOR_FILE])
     assert floor.shape == (2, 3, 3) and np.abs(floor[..., 2]).max() == 0.0
     assert np.abs(floor[..., :2]).max() == pytest.approx(0.150)
-    text = spec.files[jobs.DECK_NAME]
+    text = spec.files[rcm.DECK_NAME]
     assert "fix             floormesh all mesh/surface file floor.stl type 2" in text
     box = geometry.layout(case).box
     assert box.xhi >= 0.150 and box.zhi > 0.085

@@ -80,6 +80,17 @@ def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot, as_json):
         )
     else:
         click.echo("estimator: no pile.flanks in the runs' result.json; share unknown")
+    for rec in (r.get("responses") or {}).values():
+        poor = f"; {rec['n_poor']} of them poor quality" if rec.get("n_poor") else ""
+        if rec.get("n", 0) >= 2:
+            click.echo(
+                f"{rec['title']}: mean {dash(rec['mean'], '.5g')} {rec['unit']}, 95 % CI "
+                f"{dash(rec['mean_ci'][0], '.5g')}..{dash(rec['mean_ci'][1], '.5g')}; "
+                f"per-run sd {dash(rec['sd'], '.3g')} {rec['unit']}, 95 % CI "
+                f"{dash(rec['sd_ci'][0], '.3g')}..{dash(rec['sd_ci'][1], '.3g')} ({rec['n']} runs{poor})"
+            )
+        else:
+            click.echo(f"{rec['title']}: read in {rec.get('n', 0)} run(s), too few for an sd{poor}")
     c = r["cost"]
     cpu, wall = c["cpu_time_s"], c["wall_time_s"]
     click.echo(

@@ -45,6 +45,12 @@ def summary_lines(result: dict, measurand_label: str) -> list[str]:
             f"{p.get('n_spheres', '?')} spheres ({p.get('n_strays', '?')} strays left out), "
             f"band-fit R2 {_n(p.get('r2'), '.3f')}"
         )
+    bd = (result.get("responses") or {}).get("bulk_density")
+    if isinstance(bd, dict):
+        lines.append(
+            f"bulk density: {_n(bd.get('value'), '.1f')} kg/m^3 of the settled fill before the lift, up to its "
+            f"surface {_n((bd.get('surface_height') or math.nan) * 1e3, '.1f')} mm (quality {bd.get('quality') or '?'})"
+        )
     lines.append(
         f"run: {result.get('status')} ({result.get('stop_reason') or 'no stop reason'}) at "
         f"{_n(result.get('sim_time'), '.3g')} s simulated, KE {_n(result.get('ke_final'), '.2g')} J at the end; "

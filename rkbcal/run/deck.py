@@ -28,6 +28,16 @@ CYLINDER_FILE = "cylinder.stl"
 FLOOR_FILE = "floor.stl"
 CLUMP_FILE = "bean.clump"
 _SAFE_WORD = re.compile(r"^[A-Za-z0-9_.\-]+$")
+FILL_DUMP = "post/fill.dump"  # the settled fill before the lift (the bulk density's dump)
+# Deck lines that only write a snapshot, added after runs were on record: a snapshot changes nothing in
+# the trajectory, so a job's identity leaves them out and the jobs run before them keep their ids (they
+# have no fill dump: their bulk density reads "not measured").
+_SNAPSHOT_ONLY = re.compile(r"^write_dump +all custom post/fill\.dump [^\n]*\n", re.MULTILINE)
+
+
+def identity_text(deck_text: str) -> str:
+    """The deck as its job's identity sees it: without the snapshot-only lines (``_SNAPSHOT_ONLY``)."""
+    return _SNAPSHOT_ONLY.sub("", deck_text)
 
 
 @dataclass(frozen=True)

@@ -21,21 +21,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .. import __version__, limits
+from .. import experiments, limits
 from ..case import Case
 from ..errors import InputError
 from ..util import atomic_write_json, swap_dir
-from . import deck, engine, geometry
+from . import engine
 from .engine import ENGINE_RECORD
 
-DECK_NAME = "in.rcm"
 RESULT_NAME = "result.json"
 PARAMS_NAME = "params.json"
-FINAL_DUMP = "post/final.dump"
 # statuses whose result stands; "failed" and "timeout" are kept as records too,
 # and rerun only on request (a deterministic crash would only crash again)
 VALID = "ok"
-LOST_TOLERANCE = 0.01  # fraction of the beans that may leave the box (deleted: thermo lost ignore)
 RETRYABLE = ("failed", "timeout")
 ASIDE = ".{job_id}.old.{pid}"  # an old job dir renamed aside while its replacement moves in (_swap_into_place)
 
@@ -45,49 +42,38 @@ class JobSpec:
     job_id: str
     files: dict  # name -> text
     params: dict  # everything the job stands for, as plain JSON data
+    deck_name: str = "in.rcm"  # the file among ``files`` the engine reads
 
 
 def job_spec(case: Case, point: Mapping[str, float], seed: int, ranks: int | None = None) -> JobSpec:
+    """The job of one run: the experiment's input files, their hash (the job id) and params.json."""
     ranks = int(ranks or case.run.mpi_ranks)
+    exp = experiments.of(case)
     full = case.point(point)
-    dp = deck.deck_params(case, full, seed)
-    files = {
-        DECK_NAME: deck.render_deck(dp),
-        deck.CYLINDER_FILE: geometry.cylinder_stl(case),
-        deck.CLUMP_FILE: geometry.clump_text(case),
-    }
-    if case.geometry.floor == "mesh":
-        files[deck.FLOOR_FILE] = geometry.floor_stl(case)
+    run_input = exp.write_input(case, full, seed)
+    files = run_input.files
     digest = hashlib.sha256()
     for name in sorted(files):
-        digest.update(name.encode() + b"\0" + files[name].encode() + b"\0")
+        digest.update(name.encode() + b"\0" + exp.identity_text(name, files[name]).encode() + b"\0")
     digest.update(f"ranks={ranks}".encode())  # the domain decomposition changes the trajectory
     job_id = digest.hexdigest()[:16]
     params = {
         "job_id": job_id,
         "case": case.name,
+        "experiment": exp.kind,
         "seed": int(seed),
-        "seed_primes": [dp.seed_template, dp.seed_distribution, dp.seed_insert],
         "mpi_ranks": ranks,
         "point": full,
         "symbols": {f.name: f.symbol for f in case.factors},
-        "timestep": dp.timestep,
-        "rayleigh_time": case.rayleigh_time(full),
-        "bean_count": case.process.bean_count,
-        "lift_speed": case.process.lift_speed,
-        "ke_threshold": case.process.ke_threshold,
-        "measurement_moment": case.process.measurement_moment,
-        "rolling_model": case.rolling_model,
-        "rolling_convention": case.rolling_convention,
-        "rolling_lever": case.rolling_lever,
-        "rolling_friction_engine": {"pp": dp.rolling_friction_pp, "pw": dp.rolling_friction_pw},
-        "rkbcal_version": __version__,
+        **run_input.params,
     }
-    # the user's meshes: the STL text above is in the hash; the file it came from is on record
-    for key in ("cylinder_mesh", "floor_mesh"):
-        if getattr(case.geometry, key) is not None:
-            params[key] = getattr(case.geometry, key).record()
-    return JobSpec(job_id, files, params)
+    return JobSpec(job_id, files, params, exp.deck_name)
+
+
+def _same_deck(text: str, spec: JobSpec) -> bool:
+    """A job dir's deck is this job's (a run from before a snapshot-only line was added is too)."""
+    exp = experiments.get(str(spec.params.get("experiment") or experiments.DEFAULT_KIND))
+    return exp.identity_text(spec.deck_name, text) == exp.identity_text(spec.deck_name, spec.files[spec.deck_name])
 
 
 def job_dir(workdir: str | Path, job_id: str) -> Path:
@@ -136,7 +122,8 @@ def as_measured(result: dict, measurand: str) -> dict:
     }
     if result.get("repose_angle") is None:  # no angle at all (a failed run): nothing to read either way
         whole = dict.fromkeys(ANGLE_FIELDS)
-    out = {**result, **(whole if measurand == "whole" else band)}
+    out = {**result, **experiments.response_row(result, {"repose_angle": measurand})}
+    out.update(whole if measurand == "whole" else band)
     out["measurand"] = measurand
     out["repose_angle_band"] = band["repose_angle"]
     out["repose_angle_whole"] = whole["repose_angle"]
@@ -246,7 +233,7 @@ def run_job(
         atomic_write_json(scratch / PARAMS_NAME, spec.params)
         started = time.time()
         _prefetch_analysis()
-        er = be.run(scratch, DECK_NAME, ranks=spec.params["mpi_ranks"], timeout=run_timeout, binary=exe, stop=stop)
+        er = be.run(scratch, spec.deck_name, ranks=spec.params["mpi_ranks"], timeout=run_timeout, binary=exe, stop=stop)
         # the limit and the engine go into the record: a timeout or failure is final only for them
         run_info = {
             **er.to_dict(),
@@ -267,16 +254,16 @@ def run_job(
 
 
 def _prefetch_analysis() -> None:
-    """Import the pile analysis (numpy, scipy, pandas: ~0.5 s) while the engine runs, not after."""
+    """Import the experiments' estimators (numpy, scipy, pandas: ~0.5 s) while the engine runs, not after."""
     import sys
     import threading
 
-    if "rkbcal.pile" in sys.modules:
+    if "rkbcal.experiments.rcm" in sys.modules:
         return
 
     def load():
         try:
-            from .. import pile  # noqa: F401
+            experiments.kinds()
         except Exception:  # noqa: BLE001 -- analyse() imports it again and reports any error there
             pass
 
@@ -305,6 +292,7 @@ def _result_record(
     result.update(
         {
             "job_id": spec.job_id,
+            "experiment": spec.params["experiment"],
             "seed": int(spec.params["seed"]),
             "mpi_ranks": spec.params["mpi_ranks"],
             "point": spec.params["point"],
@@ -317,16 +305,12 @@ def _result_record(
             "run_timeout": run_info.get("run_timeout"),
             "engine_binary": run_info.get("engine_binary"),
             "engine_stamp": run_info.get("engine_stamp"),
-            "estimator_version": _estimator_version(),
+            # the first response's (the records' field since before there were several), then every one's
+            "estimator_version": experiments.of(case).first_response.estimator_version,
+            "estimator_versions": experiments.of(case).estimator_versions(),
         }
     )
     return result
-
-
-def _estimator_version() -> str:
-    from .. import pile
-
-    return pile.ESTIMATOR_VERSION
 
 
 def _swap_into_place(scratch: Path, final: Path, job_id: str) -> None:
@@ -429,13 +413,15 @@ def _warn(log, text: str) -> None:
 
 
 def stale_estimate(cached: dict) -> bool:
-    """A record whose angle (or failure to find one) came from another version of the estimator
-    (pile.ESTIMATOR_VERSION); records of runs that never produced a dump are not stale."""
-    from .. import pile
-
+    """A record whose responses (or failure to find them) came from another version of an estimator of
+    its experiment; records of runs that never produced a dump are not stale."""
     if cached.get("status") in ("failed", "timeout"):
         return False
-    return cached.get("estimator_version") != pile.ESTIMATOR_VERSION
+    exp = experiments.get(str(cached.get("experiment") or experiments.DEFAULT_KIND))
+    if cached.get("estimator_version") != exp.first_response.estimator_version:
+        return True
+    recorded = cached.get("estimator_versions")
+    return isinstance(recorded, dict) and recorded != exp.estimator_versions()
 
 
 def _reanalyse(case: Case, spec: JobSpec, final: Path, previous: dict | None = None) -> tuple[dict | None, str]:
@@ -444,18 +430,16 @@ def _reanalyse(case: Case, spec: JobSpec, final: Path, previous: dict | None = N
     and rewrite result.json (atomically).
 
     Returns (result, "") or (None, why it cannot be analysed again)."""
-    from .. import pile
-
     rec = final / ENGINE_RECORD
     try:
         run_info = json.loads(rec.read_text())
         if not isinstance(run_info, dict):
             return None, f"{ENGINE_RECORD} holds no engine record"
-        if (final / DECK_NAME).read_text() != spec.files[DECK_NAME]:
-            return None, f"its {DECK_NAME} is not this job's deck"
+        if not _same_deck((final / spec.deck_name).read_text(), spec):
+            return None, f"its {spec.deck_name} is not this job's deck"
         if not (final / engine.LOG_NAME).is_file():
             return None, f"it has no {engine.LOG_NAME}"
-        pile.read_dump(final / FINAL_DUMP)
+        experiments.get(str(spec.params.get("experiment") or experiments.DEFAULT_KIND)).check_outputs(final)
         finished = rec.stat().st_mtime  # engine.json is written as the engine ends
     except (OSError, ValueError) as exc:
         return None, f"no usable run to analyse again ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
@@ -483,7 +467,7 @@ def _adopt(case: Case, spec: JobSpec, final: Path) -> dict | None:
         rec = scratch / ENGINE_RECORD
         try:
             data = json.loads(rec.read_text())
-            same = (scratch / DECK_NAME).read_text() == spec.files[DECK_NAME]
+            same = _same_deck((scratch / spec.deck_name).read_text(), spec)
         except (OSError, ValueError):
             continue
         if not same:
@@ -497,14 +481,12 @@ def _adopt(case: Case, spec: JobSpec, final: Path) -> dict | None:
 
 
 def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
-    """Turn a finished engine run into result.json data (never raises)."""
-    from .. import pile
-
+    """Turn a finished engine run into result.json data (never raises): the engine's outcome here, the
+    responses and the experiment's own statuses by the case's experiment (rkbcal.experiments)."""
+    exp = experiments.of(case)
     log_path = path / engine.LOG_NAME
     log_text = log_path.read_text(errors="replace") if log_path.exists() else ""
     info = engine.parse_log(log_text)
-    m = info.markers
-    per_bean = len(case.bean.spheres)
     res: dict[str, Any] = {
         "status": "ok",
         "message": "",
@@ -516,86 +498,26 @@ def analyse(path: Path, case: Case, er: engine.EngineRun) -> dict[str, Any]:
         # a run killed at its limit has no exit code of its own (an engine that traps SIGTERM exits 0)
         "returncode": None if er.timed_out else er.returncode,
         "timed_out": bool(er.timed_out),
-        "beans_requested": case.process.bean_count,
-        "beans_inserted": int(m["inserted_spheres"] // per_bean) if "inserted_spheres" in m else None,
-        "bean_count": None,
-        "beans_lost": None,
-        "sim_time": m.get("sim_time"),
-        "lift_start_time": m.get("lift_start_time"),
-        "stop_reason": m.get("stop_reason"),
-        "ke_final": m.get("ke_total"),
-        "cylinder_gap": m.get("cylinder_gap"),
         "rayleigh_fraction": info.rayleigh_fraction_max,
         "warnings": info.warnings,
-        "repose_angle": None,
-        "repose_angle_left": None,
-        "repose_angle_right": None,
-        "repose_angle_std": None,
-        "repose_angle_radial": None,
-        "fit_r2": None,
-        "repose_angle_quality": None,  # "good" or "poor: <why>" (pile.quality)
-        "pile": None,
+        **exp.blank_record(case),
         "log_tail": "",
     }
     stdout = path / engine.STDOUT_NAME
-
     note = f" ({er.note})" if er.note else ""
 
-    def fail(status: str, message: str) -> dict:
-        res["status"] = status
-        res["message"] = message
+    def tail() -> str:
         src = log_path if log_text else stdout if stdout.is_file() and stdout.stat().st_size else path / "slurm.out"
-        res["log_tail"] = engine.tail(src)
-        return res
+        return engine.tail(src)
 
     if er.timed_out:
-        return fail("timeout", f"wall-clock timeout after {er.wall_time:.0f} s{note}")
-    if er.returncode != 0 or info.errors or "stop_reason" not in m:
-        why = info.errors[0] if info.errors else f"exit code {er.returncode}, no stop marker in the log"
-        return fail("failed", f"LIGGGHTS failed: {why}{note}")
-    try:
-        dump = pile.read_dump(path / FINAL_DUMP)
-    except InputError as exc:
-        return fail("bad_dump", str(exc))
-    atoms = dump.atoms
-    beans = int(atoms["mol"].nunique()) if "mol" in atoms else int(len(atoms) // per_bean)
-    res["bean_count"] = beans
-    if res["beans_inserted"] is not None:
-        res["beans_lost"] = res["beans_inserted"] - beans
-    try:
-        angle = pile.repose_angle(atoms, floor_z=0.0)
-        res.update(
-            {
-                "repose_angle": angle.mean,
-                "repose_angle_left": angle.left,
-                "repose_angle_right": angle.right,
-                "repose_angle_std": angle.std,
-                "repose_angle_radial": angle.radial,
-                "fit_r2": angle.r2,
-                "repose_angle_quality": angle.quality,
-                "pile": angle.to_dict(),
-            }
-        )
-    except InputError as exc:
-        return fail("bad_dump", f"no repose angle: {exc}")
-    if (res["beans_inserted"] or 0) < case.process.bean_count:
-        return fail("short_insertion", f"only {res['beans_inserted']} of {case.process.bean_count} beans inserted")
-    if (res["beans_lost"] or 0) > LOST_TOLERANCE * case.process.bean_count:
-        return fail(
-            "lost_beans",
-            f"{res['beans_lost']} of {res['beans_inserted']} beans left the simulation box "
-            f"(more than {100 * LOST_TOLERANCE:g} %): the pile is incomplete",
-        )
-    if res["cylinder_gap"] is not None and res["cylinder_gap"] < 0 and case.process.measurement_moment is not None:
-        return fail(
-            "not_settled",
-            f"the cylinder had not cleared the pile at the measurement moment "
-            f"{case.process.measurement_moment} s (gap {res['cylinder_gap']:.4f} m)",
-        )
-    if m.get("stop_reason") == "max_time":
-        return fail(
-            "not_settled",
-            f"kinetic energy {m.get('ke_total')} J not below "
-            f"{case.process.ke_threshold} J by max_time {case.process.max_time} s",
-        )
+        res.update(status="timeout", message=f"wall-clock timeout after {er.wall_time:.0f} s{note}", log_tail=tail())
+        return res
+    if er.returncode != 0 or info.errors or (exp.end_marker and exp.end_marker not in info.markers):
+        why = info.errors[0] if info.errors else f"exit code {er.returncode}, no {exp.end_marker} marker in the log"
+        res.update(status="failed", message=f"LIGGGHTS failed: {why}{note}", log_tail=tail())
+        return res
+    exp.read_results(path, case, info, res)
+    if res["status"] != "ok":
+        res["log_tail"] = tail()
     return res

@@ -33,7 +33,7 @@ from ..case import Case
 from ..errors import InputError
 from ..limits import MAX_REPEATS, MAX_RETRIES, check_int, check_seed
 from . import backends, engine, jobs, lock
-from .workdir import RETRY_SEED_STEP, ROLLING_COLUMN, RUN_COLUMNS, clean_workdir, retry_note, retry_seed
+from .workdir import RETRY_SEED_STEP, ROLLING_COLUMN, clean_workdir, retry_note, retry_seed, run_columns
 
 if TYPE_CHECKING:  # pandas costs 0.3 s to import; `rkbcal run` never needs it
     import pandas as pd
@@ -246,7 +246,7 @@ class Runner:
         the second, ...), so replicates differ. The progress result also holds ``design_point``
         and ``repeat``.
 
-        Returns one row per simulation, in design order (RUN_COLUMNS, the symbols, the rolling
+        Returns one row per simulation, in design order (workdir.run_columns, the symbols, the rolling
         convention, and ``attempt`` when retries are on)."""
         import pandas as pd
 
@@ -270,18 +270,19 @@ class Runner:
                 tasks.append(Task(case, point, seed, {"design_point": pnum, "repeat": rep}))
                 meta.append((pnum, rep, point))
         results = self.run(tasks, stage=stage, retries=n_retries)
+        run_cols = run_columns(case)
         rows = []
         for task, (pnum, rep, point), r in zip(tasks, meta, results):
             a = int(r.get("attempt") or 0)
             row: dict[str, Any] = {"point": pnum, "repeat": rep, "seed": retry_seed(task.seed, a)}
             row.update({s: point[s] for s in symbols})
-            for key in RUN_COLUMNS:
+            for key in run_cols:
                 if key not in row:
                     row[key] = r.get(key)
             row["attempt"] = a
             row[ROLLING_COLUMN] = case.rolling_convention  # what D and G mean, for a later --results
             rows.append(row)
-        columns = ["point", "repeat", "seed", *symbols, *RUN_COLUMNS[3:], ROLLING_COLUMN]
+        columns = ["point", "repeat", "seed", *symbols, *run_cols[3:], ROLLING_COLUMN]
         if n_retries:
             columns.append("attempt")
         return pd.DataFrame(rows, columns=columns)

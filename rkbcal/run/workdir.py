@@ -46,6 +46,17 @@ RUN_COLUMNS = (
 )
 
 
+def run_columns(case: Case) -> tuple[str, ...]:
+    """RUN_COLUMNS with a column per response of the case's experiment (and its quality), after the angle's."""
+    from .. import experiments
+
+    extra = []
+    for r in experiments.of(case).responses:
+        extra += [c for c in (r.name, f"{r.name}_quality") if c not in RUN_COLUMNS]
+    at = RUN_COLUMNS.index("bean_count")
+    return (*RUN_COLUMNS[:at], *extra, *RUN_COLUMNS[at:])
+
+
 def stage_dir(workdir: str | Path, stage: str) -> Path:
     lock.prepare_workdir(workdir)
     return ensure_dir(

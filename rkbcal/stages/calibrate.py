@@ -143,7 +143,7 @@ from ..errors import InputError
 from ..limits import MAX_BUDGET, check_int, check_seed
 from ..run import jobs as _jobs
 from ..run.runner import Runner, runner_for
-from ..run.workdir import RUN_COLUMNS, measured_angle, read_csv, read_results, relative_error, stage_dir
+from ..run.workdir import measured_angle, read_csv, read_results, relative_error, run_columns, stage_dir
 from ..stats.designs import Factor, coded_column
 from ..stats.gp import Box, Surrogate, log_prob_within, maximise, norm_ppf, set_grid, solution_set, target_ei
 from ..util import atomic_write_csv, atomic_write_json, clean_json
@@ -743,7 +743,7 @@ class _Batches:
         }
         full = self.case.point(dict(zip(self.symbols, x)))
         row.update({f.symbol: full[f.name] for f in self.case.factors})
-        for col in RUN_COLUMNS[3:]:
+        for col in run_columns(self.case)[3:]:
             v = r.get(col)
             row[col] = None if v is None or (isinstance(v, float) and math.isnan(v)) else v
         angle = row.get("repose_angle")
@@ -1532,7 +1532,8 @@ def _t_df(data: list[_Obs]) -> float:
 
 
 def _runs_frame(case: Case, own: list[_Obs], symbols) -> pd.DataFrame:
-    cols = ["iteration", "kind", "point", "repeat", "seed", *[f.symbol for f in case.factors], *RUN_COLUMNS[3:]]
+    symbols = [f.symbol for f in case.factors]
+    cols = ["iteration", "kind", "point", "repeat", "seed", *symbols, *run_columns(case)[3:]]
     return pd.DataFrame([o.row for o in own], columns=cols)
 
 

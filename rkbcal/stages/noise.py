@@ -312,6 +312,7 @@ def noise(
         }
 
     cost = {"cpu_time_s": _stat("cpu_time"), "wall_time_s": _stat("wall_time_result"), "sim_time_s": _stat("sim_time")}
+    others = response_noise(ok, case)
     examples = {}
     for se in (0.5, 0.3, 0.22, 0.1):
         n_se = math.ceil((st["sd"] / se) ** 2 - 1e-9)
@@ -331,6 +332,7 @@ def noise(
         "angle_seeds": [int(s) for s in ok["seed"]],
         **st,
         "cost": cost,
+        "responses": others,
         "repeats_for_target_se": examples,
         "method": {
             "sd": "sample sd (ddof 1) of the valid runs' repose angles",
@@ -347,6 +349,27 @@ def noise(
     atomic_write_json(paths["report"], report)
     level = NoiseLevel(st["sd"], tuple(st["sd_ci"]), st["n"], str(paths["report"]))
     return NoiseOutcome(runs, report, level, notes, paths)
+
+
+def response_noise(ok, case: Case) -> dict[str, dict]:
+    """The same statistics (mean with its t CI, per-run sd with its chi-square CI) for each response of the
+    case's experiment after the first, from the valid runs that read it (None where too few did)."""
+    from .. import experiments
+
+    out: dict[str, dict] = {}
+    for r in experiments.of(case).responses[1:]:
+        col = ok[r.name] if r.name in ok.columns else None
+        values = [float(v) for v in col if isinstance(v, (int, float)) and math.isfinite(v)] if col is not None else []
+        quality = ok[f"{r.name}_quality"].astype("string").fillna("") if f"{r.name}_quality" in ok.columns else None
+        poor = int(quality.str.startswith("poor").sum()) if quality is not None else 0
+        rec: dict = {"unit": r.unit, "title": r.title, "values": values, "n_poor": poor}
+        if len(values) >= 2:
+            st = noise_statistics(values)
+            rec.update({k: st[k] for k in ("n", "mean", "mean_ci", "sd", "sd_ci", "se_of_mean")})
+        else:
+            rec["n"] = len(values)
+        out[r.name] = rec
+    return out
 
 
 def noise_plot(report: Mapping, path: str | Path) -> Path:

@@ -48,6 +48,7 @@ import pandas as pd
 
 from ..case import MAX_SIM_TIME, Case, load_case_dict
 from ..errors import InputError
+from ..experiments import rcm
 from ..limits import MAX_TOLERANCE_DEG, check_float
 from ..run import jobs
 from ..run.runner import Runner, Task, runner_for
@@ -438,7 +439,7 @@ def dump_series(job_path: str | Path, case: Case, ke: pd.DataFrame) -> pd.DataFr
         if m:
             steps.append((int(m.group(1)), p))
     steps.sort()
-    final = job_path / jobs.FINAL_DUMP
+    final = job_path / rcm.FINAL_DUMP
     items = [(s, p) for s, p in steps]
     if final.is_file():
         try:

@@ -53,6 +53,7 @@ from scipy import stats
 
 from ..case import Case
 from ..errors import InputError
+from ..experiments import rcm
 from ..run import jobs
 from ..run.runner import Runner, runner_for
 from ..run.workdir import measured_angle, read_csv, require, stage_dir, valid_runs
@@ -682,7 +683,7 @@ def validate(
             }
         )
         if rep is not None:
-            dump = jobs.job_dir(w, rep["job_id"]) / jobs.FINAL_DUMP
+            dump = jobs.job_dir(w, rep["job_id"]) / rcm.FINAL_DUMP
             shown = ", ".join(f"{s}={d[s]:.4g}" for s in symbols)
             sd = f" ± {st['sd_repose_angle']:.2f}" if math.isfinite(st["sd_repose_angle"]) else ""
             panels.append(

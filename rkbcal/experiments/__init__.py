@@ -1,0 +1,202 @@
+"""Experiments: the lab tests rkbcal simulates, each a plug-in behind one narrow interface.
+
+ASE's ``FileIOCalculator`` is the model. An experiment writes the input of one run for a design point
+and seed (its deck and the files the deck reads), the backend executes the engine, and the experiment
+reads the run's results back: a status and its named responses, each with its value, unit, quality and
+the version of the estimator that read it. Everything around that (job directories and their hashes,
+the runner, the backends, the stages and the statistics) is the same for every experiment.
+
+An experiment declares:
+
+* ``kind``: the name a case gives in ``[experiment] kind`` (a case without it is ``rcm``);
+* ``deck_name``: the file the engine reads;
+* ``responses``: what it measures (:class:`Response`), the first one the stages' default;
+* ``statuses``: the run statuses of its own, beside the engine's ``ok``, ``failed`` and ``timeout``;
+* :meth:`Experiment.write_input`, :meth:`Experiment.read_results`;
+* :meth:`Experiment.stand_in`: what the synthetic test backend (``rkbcal.testing``) writes for a run
+  whose outcome a test prescribes, so the stages can be tested without the engine.
+
+A new experiment is one module, its template and its tests: subclass :class:`Experiment` and call
+:func:`register` (docs/experiments.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from ..errors import InputError
+
+if TYPE_CHECKING:
+    from ..case import Case
+    from ..run import engine
+
+DEFAULT_KIND = "rcm"
+# the engine's own statuses, the same for every experiment
+ENGINE_STATUSES: Mapping[str, str] = {
+    "ok": "the run finished and its responses were read",
+    "failed": "the engine failed (an ERROR line, a non-zero exit code or no end marker)",
+    "timeout": "the run hit its wall-clock limit",
+}
+
+
+@dataclass(frozen=True)
+class Response:
+    """One measured quantity of an experiment.
+
+    ``readings``: the names of the ways one run's value can be read, when there are several (the repose
+    angle's measurands); the case chooses one. Empty: a response with one value."""
+
+    name: str  # a column name: lower case, digits and underscores
+    unit: str  # SI, as printed ("deg", "kg/m^3")
+    title: str  # in words, for the report
+    estimator_version: str
+    readings: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class RunInput:
+    """What an experiment writes for one run: the files (name -> text, the deck among them) and what
+    the job stands for beyond the generic fields, as plain JSON data (params.json)."""
+
+    files: dict[str, str]
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+class Experiment:
+    """The interface; see the module docstring. Subclasses set the class attributes and the methods."""
+
+    kind: ClassVar[str]
+    title: ClassVar[str]
+    deck_name: ClassVar[str]
+    responses: ClassVar[tuple[Response, ...]]
+    statuses: ClassVar[Mapping[str, str]] = {}
+    end_marker: ClassVar[str] = ""  # the log marker (engine.parse_log) a finished deck prints last
+
+    # ------------------------------------------------------------------ the case
+    def parse_options(self, options: Mapping[str, Any], path: str) -> Mapping[str, Any]:
+        """Check the fields of the case's [experiment] section beside ``kind`` (one line per error, as
+        rkbcal.case does) and return them parsed. By default an experiment has none."""
+        for key in options:
+            raise InputError("unknown field; allowed: kind", file=path, field=f"experiment.{key}")
+        return {}
+
+    # ------------------------------------------------------------------ write the input
+    def write_input(self, case: Case, point: Mapping[str, float], seed: int) -> RunInput:
+        raise NotImplementedError
+
+    def identity_text(self, name: str, text: str) -> str:
+        """A file as its job's identity (the hash) sees it: by default all of it."""
+        return text
+
+    # ------------------------------------------------------------------ read the results
+    def blank_record(self, case: Case) -> dict[str, Any]:
+        """The experiment's fields of result.json before anything is read (a failed run keeps these)."""
+        return {"responses": {}}
+
+    def read_results(self, path: Path, case: Case, info: engine.LogInfo, record: dict[str, Any]) -> None:
+        """Fill ``record`` (from :meth:`blank_record`, plus the engine's fields) from the finished run in
+        ``path``: its responses and detail; set ``status`` and ``message`` when the run is not usable.
+        Never raises for a bad run: a status says what went wrong."""
+        raise NotImplementedError
+
+    def check_outputs(self, path: Path) -> None:
+        """Raise (OSError, ValueError or InputError) if the run in ``path`` cannot be read again."""
+
+    def estimator_versions(self) -> dict[str, str]:
+        return {r.name: r.estimator_version for r in self.responses}
+
+    # ------------------------------------------------------------------ the synthetic stand-in
+    def stand_in(
+        self, job_dir: Path, outcome: Any, params: Mapping[str, Any], *, version: str, pile_beans: int | None
+    ) -> None:
+        """Write what a run of ``outcome`` (rkbcal.testing.Outcome) leaves in ``job_dir``: the log (with
+        ``version`` as the engine's) and the outputs :meth:`read_results` reads. ``pile_beans``: the synthetic
+        backend's size hint for an experiment whose outputs are particles (None: the case's)."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ lookups
+    @property
+    def first_response(self) -> Response:
+        return self.responses[0]
+
+    def response(self, name: str | None, *, file: str | None = None, field: str = "--response") -> Response:
+        """The response called ``name`` (None: the first), or one line naming the allowed ones."""
+        if name is None:
+            return self.first_response
+        for r in self.responses:
+            if r.name == name:
+                return r
+        raise InputError(
+            f"value {name!r} is not a response of the {self.kind} experiment; allowed: "
+            + ", ".join(r.name for r in self.responses),
+            file=file,
+            field=field,
+        )
+
+    def all_statuses(self) -> dict[str, str]:
+        return {**ENGINE_STATUSES, **self.statuses}
+
+
+_REGISTRY: dict[str, Experiment] = {}
+
+
+def register(experiment: Experiment) -> Experiment:
+    """Make ``experiment`` available to cases by its kind (a later one of the same kind replaces it)."""
+    kind = getattr(experiment, "kind", "")
+    if not isinstance(kind, str) or not kind.isidentifier():
+        raise ValueError(f"experiment kind {kind!r} is not an identifier")
+    _REGISTRY[kind] = experiment
+    return experiment
+
+
+def unregister(kind: str) -> None:
+    _REGISTRY.pop(kind, None)
+
+
+def kinds() -> tuple[str, ...]:
+    _load_builtin()
+    return tuple(sorted(_REGISTRY))
+
+
+def get(kind: str, *, file: str | None = None, field: str = "experiment.kind") -> Experiment:
+    """The registered experiment ``kind``, or one line naming the allowed kinds."""
+    _load_builtin()
+    try:
+        return _REGISTRY[kind]
+    except (KeyError, TypeError):
+        raise InputError(
+            f"value {kind!r} is not a known experiment; allowed: {', '.join(sorted(_REGISTRY))}",
+            file=file,
+            field=field,
+        ) from None
+
+
+def of(case: Case) -> Experiment:
+    """The experiment a case simulates."""
+    return get(case.experiment, file=case.path)
+
+
+def response_row(result: Mapping[str, Any], measurands: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The flat columns of a record's responses (``<name>`` and ``<name>_quality``), as runs.csv holds them.
+
+    ``measurands``: for a response with several readings, which one the case reads (name -> reading)."""
+    out: dict[str, Any] = {}
+    found = result.get("responses")
+    for name, rec in (found if isinstance(found, dict) else {}).items():
+        if not isinstance(rec, dict):
+            continue
+        value = rec.get("value")
+        if "readings" in rec and measurands and name in measurands:
+            value = (rec.get("readings") or {}).get(measurands[name])
+        out[name] = value if isinstance(value, (int, float)) and math.isfinite(value) else None
+        out[f"{name}_quality"] = rec.get("quality")
+    return out
+
+
+def _load_builtin() -> None:
+    if DEFAULT_KIND not in _REGISTRY:
+        from . import rcm  # noqa: F401 -- registers itself
