@@ -190,16 +190,17 @@ def _symbols(frame: pd.DataFrame) -> list[str]:
     return [c for c in frame.columns if len(c) == 1 and c.isupper()]
 
 
-def _point_means(runs: pd.DataFrame) -> pd.DataFrame:
-    ok = runs[(runs["status"] == jobs.VALID) & runs["repose_angle"].notna()]
-    g = ok.groupby("point")["repose_angle"]
+def _point_means(runs: pd.DataFrame, response: str = "repose_angle") -> pd.DataFrame:
+    """Per design point: the response's mean (column ``RPA``, the angle's name in the paper), sd and count."""
+    ok = runs[(runs["status"] == jobs.VALID) & runs[response].notna()]
+    g = ok.groupby("point")[response]
     return pd.DataFrame({"RPA": g.mean(), "RPA_sd": g.std(), "n": g.count()})
 
 
-def _with_rpa(design: pd.DataFrame, runs: pd.DataFrame | None) -> pd.DataFrame:
+def _with_rpa(design: pd.DataFrame, runs: pd.DataFrame | None, response: str = "repose_angle") -> pd.DataFrame:
     out = design.copy()
-    if runs is not None and "point" in runs.columns:
-        m = _point_means(runs)
+    if runs is not None and "point" in runs.columns and response in runs.columns:
+        m = _point_means(runs, response)
         out["RPA"] = out["point"].map(m["RPA"])
         out["RPA_sd"] = out["point"].map(m["RPA_sd"])
         out["n"] = out["point"].map(m["n"]).fillna(0).astype(int)
@@ -335,12 +336,14 @@ def _screen(s: Section, w: Path) -> None:
     design = _read_csv(d / "design.csv")
     runs = _read_csv(d / "runs.csv") if (d / "runs.csv").is_file() else None
     syms = [c for c in _symbols(design)]
-    t3 = _with_rpa(design, runs)
+    response = str(summary.get("response") or "repose_angle")  # summaries before there were several: the angle
+    t3 = _with_rpa(design, runs, response)
+    head = "RPA °" if response == "repose_angle" else f"{response} ({summary.get('unit') or '?'})"
     s.tables.append(
         table(
             t3,
             ["point", "kind", *syms, "RPA", "RPA_sd", "n"],
-            headers={"RPA": "RPA °", "RPA_sd": "sd"},
+            headers={"RPA": head, "RPA_sd": "sd"},
             caption="Plackett-Burman design and response (Table 3; natural units, B in Pa)",
         )
     )

@@ -25,7 +25,7 @@ import contextlib
 import json
 import threading
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import experiments
@@ -104,13 +104,16 @@ OUTCOMES = ("ok", "failed", "timeout", "not_settled", "lost_beans", "short_inser
 
 @dataclass
 class Outcome:
-    """How one synthetic run turns out: ``status`` one of OUTCOMES, the pile's angle (deg) when it
-    has a pile, and the wall and CPU time (s) the run reports."""
+    """How one synthetic run turns out: ``status`` one of OUTCOMES, the value of the experiment's first
+    response when the run has one (the raising cylinder's: the pile's angle, deg), the other responses by
+    name (the raising cylinder's ``bulk_density``, kg/m3: without it no fill is written, "not measured"),
+    and the wall and CPU time (s) the run reports."""
 
     status: str = "ok"
-    repose_angle: float | None = None
+    value: float | None = None
     wall_time: float = 0.01
     cpu_time: float | None = 0.01
+    responses: dict[str, float] = field(default_factory=dict)
 
 
 class SyntheticBackend(backends.Backend):

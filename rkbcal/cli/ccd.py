@@ -10,6 +10,7 @@ from ..util import fmt_num
 from .common import (
     Finite,
     doe_options,
+    response_option,
     run_options,
     runs_line,
     stage_footer,
@@ -41,9 +42,21 @@ from .grammar import CASE, Command, case_argument, echo_json_file, json_option
     type=Finite(0, 1, min_open=True, max_open=True),
     help="Significance level for marking model terms (default: the case's run.alpha).",
 )
+@response_option
 @json_option
 def ccd_cmd(
-    runner, case_path, workdir, repeats, results, results_convention, target_se, center_points, factors, alpha, as_json
+    runner,
+    case_path,
+    workdir,
+    repeats,
+    results,
+    results_convention,
+    target_se,
+    center_points,
+    factors,
+    alpha,
+    response,
+    as_json,
 ):
     """Rotatable central composite design over the ascent's region; fits the quadratic model. CASE: the
     case, when W holds none (W/case.toml). --json: W/ccd/model.json.
@@ -52,6 +65,7 @@ def ccd_cmd(
     Examples:
       rkbcal ccd --workdir W
       rkbcal ccd cases/rkb.toml --workdir W --results tests/data/paper/table6.csv
+      rkbcal ccd --workdir W --response bulk_density
     """
     from ..stages.ccd import ccd
 
@@ -66,6 +80,7 @@ def ccd_cmd(
         center_points=center_points,
         factors=factors,
         alpha=alpha,
+        response=response,
     )
     if as_json:
         echo_json_file(out.files["model"], out.notes, out.files)
@@ -78,12 +93,13 @@ def ccd_cmd(
     coded = " ".join(
         f"{'+' if v >= 0 else '-'} {abs(v):.4g}{'' if t == 'Intercept' else '*' + t}" for t, v in m.coefficients.items()
     )
-    click.echo(f"RPA (coded) = {coded.lstrip('+ ')}")
+    y = "RPA" if out.response == "repose_angle" else f"{out.response} ({out.unit})"
+    click.echo(f"{y} (coded) = {coded.lstrip('+ ')}")
     natural = " ".join(
         f"{'+' if v >= 0 else '-'} {abs(v):.6g}{'' if t == 'Intercept' else '*' + t}"
         for t, v in m.coefficients_natural.items()
     )
-    click.echo(f"RPA (natural) = {natural.lstrip('+ ')}")
+    click.echo(f"{y} (natural) = {natural.lstrip('+ ')}")
     click.echo(f"{'source':<12} {'SS':>10} {'df':>3} {'F':>9} {'p':>8}")
     for source, r in m.anova.iterrows():
         click.echo(

@@ -632,6 +632,16 @@ def stage_repeats(
     return n
 
 
+response_option = click.option(
+    "--response",
+    default=None,
+    metavar="NAME",
+    help="The response to analyse, by name (default: the experiment's first, repose_angle); another response "
+    "of the same runs goes to its own folder, W/<stage>-<NAME> (the raising cylinder's: repose_angle, "
+    "bulk_density).",
+)
+
+
 def doe_options(func):
     opts = [
         click.option(

@@ -9,6 +9,7 @@ from ..util import fmt_num
 from .common import (
     Finite,
     doe_options,
+    response_option,
     run_options,
     runs_line,
     stage_footer,
@@ -34,9 +35,10 @@ from .grammar import Command, case_argument, echo_json_file, json_option
     type=click.IntRange(0, MAX_CENTER_POINTS),
     help="Centre points added to the Plackett-Burman design.",
 )
+@response_option
 @json_option
 def screen_cmd(
-    runner, case_path, workdir, repeats, results, results_convention, target_se, alpha, center_points, as_json
+    runner, case_path, workdir, repeats, results, results_convention, target_se, alpha, center_points, response, as_json
 ):
     """Plackett-Burman screening of the case's factors (copies CASE into the work directory;
     CASE may be left out when W already holds one). --json: W/screen/summary.json.
@@ -45,6 +47,7 @@ def screen_cmd(
     Examples:
       rkbcal screen cases/rkb.toml --workdir W --repeats 2
       rkbcal screen cases/rkb.toml --workdir W --results tests/data/stages/table3_corrected_pa.csv
+      rkbcal screen --workdir W --response bulk_density
     """
     from ..stages.screen import screen
 
@@ -58,13 +61,15 @@ def screen_cmd(
         repeats=repeats,
         alpha=alpha,
         center_points=center_points,
+        response=response,
     )
     if as_json:
         echo_json_file(out.files["summary"], out.notes, out.files)
         return
     click.echo(runs_line("screen", out))
     click.echo(
-        f"first-order model: intercept {fmt_num(out.result.intercept)}, R2 {fmt_num(out.result.r2)}, "
+        f"first-order model of {out.response} ({out.unit}): intercept {fmt_num(out.result.intercept)}, "
+        f"R2 {fmt_num(out.result.r2)}, "
         f"adj R2 {fmt_num(out.result.adj_r2)}, residual df {out.result.df_resid}"
     )
     click.echo(f"{'rank':>4} {'factor':<24} {'coef':>9} {'effect':>9} {'t':>8} {'F':>9} {'p':>8}")

@@ -64,6 +64,8 @@ class RaisingCylinder(Experiment):
             "timestep": dp.timestep,
             "rayleigh_time": case.rayleigh_time(case.point(point)),
             "bean_count": case.process.bean_count,
+            "bean_density": case.bean.density,
+            "tube_diameter": case.geometry.cylinder_diameter,
             "lift_speed": case.process.lift_speed,
             "ke_threshold": case.process.ke_threshold,
             "measurement_moment": case.process.measurement_moment,
@@ -217,6 +219,7 @@ class RaisingCylinder(Experiment):
         (rkbcal.testing.Outcome): a lattice pile at its angle (rkbcal.synthetic.lattice_cone)."""
         from .. import synthetic
         from ..run import engine
+        from ..run.deck import FILL_DUMP
 
         bean_count, seed, moment = int(params["bean_count"]), int(params["seed"]), params.get("measurement_moment")
         beans = max(1, bean_count)  # the run's beans: the log's count and the dump's mol ids
@@ -250,16 +253,60 @@ class RaisingCylinder(Experiment):
         (job_dir / engine.STDOUT_NAME).write_text("")
         if outcome.status in ("failed", "timeout"):
             return
-        atoms = synthetic.lattice_cone(float(outcome.repose_angle or 30.0), size, seed)
+        atoms = synthetic.lattice_cone(float(outcome.value or 30.0), size, seed)
         if size != beans:  # the case's beans over the lattice's spheres (each bean at least one sphere)
             atoms["mol"] = np.random.default_rng([seed, 43]).permutation(np.arange(len(atoms)) % beans) + 1
         if outcome.status == "lost_beans":
             atoms = atoms[atoms["mol"] > beans // 4]  # a quarter of the beans gone
+        bulk = outcome.responses.get("bulk_density")
+        if bulk is not None:
+            fill = _stand_in_fill(job_dir, params, float(bulk), seed)
+            (job_dir / "post").mkdir(exist_ok=True)
+            (job_dir / FILL_DUMP).write_text(synthetic.dump_text(fill, timestep=50000))
         text = synthetic.dump_text(atoms, timestep=125000)
         if outcome.status == "bad_dump":
             text = text[: len(text) // 2]  # cut mid-write
         (job_dir / FINAL_DUMP).parent.mkdir(parents=True, exist_ok=True)
         (job_dir / FINAL_DUMP).write_text(text)
+
+
+def _stand_in_fill(job_dir: Path, params: Mapping[str, Any], bulk: float, seed: int):
+    """A fill of the job's beans (its clump file) at uniformly random places in the tube, as many to a
+    height as make ``bulk`` kg/m^3 (every sphere centre inside the tube, so every bean counts): a stand-in
+    whose bulk density reads about ``bulk``."""
+    import math
+
+    import pandas as pd
+
+    from ..case import clump_union
+    from ..run.deck import CLUMP_FILE
+
+    spheres = tuple(tuple(float(v) for v in line.split()) for line in (job_dir / CLUMP_FILE).read_text().splitlines())
+    volume = clump_union(spheres)[0]
+    beans = max(1, int(params["bean_count"]))
+    radius = 0.5 * float(params["tube_diameter"])
+    height = beans * float(params["bean_density"]) * volume / (bulk * math.pi * radius * radius)
+    sph = np.asarray(spheres)
+    reach = float(np.hypot(sph[:, 0], sph[:, 1]).max())  # every sphere centre stays in the tube, so all count
+    rng = np.random.default_rng([seed, 45])
+    rho, phi = max(radius - reach, 0.0) * np.sqrt(rng.random(beans)), 2 * math.pi * rng.random(beans)
+    centres = np.column_stack([rho * np.cos(phi), rho * np.sin(phi), height * rng.random(beans)])
+    xyz = (centres[:, None, :] + sph[None, :, :3]).reshape(-1, 3)
+    n = len(xyz)
+    return pd.DataFrame(
+        {
+            "id": np.arange(1, n + 1),
+            "type": 1,
+            "mol": np.repeat(np.arange(1, beans + 1), len(sph)),
+            "x": xyz[:, 0],
+            "y": xyz[:, 1],
+            "z": xyz[:, 2],
+            "vx": 0.0,
+            "vy": 0.0,
+            "vz": 0.0,
+            "radius": np.tile(sph[:, 3], beans),
+        }
+    )
 
 
 register(RaisingCylinder())

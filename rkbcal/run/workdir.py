@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # pandas costs 0.3 s to import; `rkbcal run` never needs it
     import pandas as pd
 
+    from ..experiments import Response
+
 from ..case import Case, load_case
 from ..errors import InputError
 from ..limits import check_int, check_seed
@@ -421,8 +423,19 @@ def retry_note(last: dict, attempt: int, first: dict | None) -> str:
     return f"{note}: {own}" if own else note
 
 
-def valid_runs(runs: pd.DataFrame, where: str) -> pd.DataFrame:
-    ok = runs[(runs["status"] == jobs.VALID) & runs["repose_angle"].notna()]
+def valid_runs(runs: pd.DataFrame, where: str, response: str = "repose_angle") -> pd.DataFrame:
+    """The runs that finished ok and read ``response``; InputError naming the failures if none did."""
+    import pandas as pd
+
+    col = runs[response] if response in runs.columns else pd.Series(math.nan, index=runs.index)
+    ok = runs[(runs["status"] == jobs.VALID) & pd.to_numeric(col, errors="coerce").notna()]
+    if ok.empty and (runs["status"] == jobs.VALID).any():
+        raise InputError(
+            f"no run read {response} (runs before its estimator existed have no value); allowed: runs that read "
+            f"it, or another --response",
+            file=where,
+            field="--response",
+        )
     if ok.empty:
         failed = runs[runs["status"] != jobs.VALID]
         detail = "; ".join(f"{r.job_id}: {r.status} {r.message}" for r in failed.head(3).itertuples())
@@ -445,6 +458,17 @@ def point_means(runs: pd.DataFrame, symbols: Sequence[str]) -> pd.DataFrame:
 
 def relative_error(angle: float, measured: float) -> float:
     return abs(angle - measured) / measured if measured and not math.isnan(measured) else float("nan")
+
+
+def stage_response(case: Case, response: str | None, stage: str) -> tuple[Response, str]:
+    """The response a stage fits (None: the experiment's first) and the stage's folder: ``stage`` for the
+    first response, ``<stage>-<response>`` for another, so that each response's analysis of the same runs
+    stands beside the other's."""
+    from .. import experiments
+
+    resp = experiments.of(case).response(response, file=case.path)
+    first = resp.name == experiments.of(case).first_response.name
+    return resp, stage if first else f"{stage}-{resp.name}"
 
 
 def measured_angle(case: Case) -> float:

@@ -130,8 +130,10 @@ def tidy_natural(design: pd.DataFrame, symbols: Sequence[str], digits: int = 12)
     return out
 
 
-def failed_runs(runs: pd.DataFrame) -> list[dict]:
-    bad = runs[(runs["status"] != jobs.VALID) | runs["repose_angle"].isna()]
+def failed_runs(runs: pd.DataFrame, response: str = "repose_angle") -> list[dict]:
+    """The runs that did not finish ok or did not read ``response``."""
+    col = runs[response] if response in runs.columns else pd.Series(float("nan"), index=runs.index)
+    bad = runs[(runs["status"] != jobs.VALID) | pd.to_numeric(col, errors="coerce").isna()]
     return [
         {
             "point": int(r.point),
@@ -159,14 +161,14 @@ def physical_check(case: Case, design: pd.DataFrame, symbols: Sequence[str], whe
             ) from None
 
 
-def check_varying(runs: pd.DataFrame, where) -> None:
-    """Refuse external results whose repose angles are all the same: nothing to fit (the ANOVA
+def check_varying(runs: pd.DataFrame, where, response: str = "repose_angle") -> None:
+    """Refuse external results whose response values are all the same: nothing to fit (the ANOVA
     would be rounding noise)."""
     from ..stats.rsm import ConstantResponse
     from ..stats.rsm import check_varying as varying
 
     try:
-        varying(runs)
+        varying(runs, response)
     except ConstantResponse as exc:
         raise InputError(f"{len(runs)} valid runs: {exc}", file=str(where)) from None
 

@@ -28,7 +28,7 @@ import pandas as pd
 from .. import plots
 from ..errors import InputError
 from ..run.runner import Runner, runner_for
-from ..run.workdir import measured_angle, read_csv, read_results, stage_dir, valid_runs
+from ..run.workdir import measured_angle, read_csv, read_results, stage_dir, stage_response, valid_runs
 from ..stats import designs, rsm
 from ..util import atomic_write_csv, atomic_write_json, clean_json, shown
 from . import (
@@ -68,6 +68,8 @@ class CcdOutput:
     files: dict[str, Path]
     notes: list[str] = field(default_factory=list)
     measurand: str = "band"  # which angle RPA is (case.MEASURANDS)
+    response: str = "repose_angle"
+    unit: str = "deg"
 
     @property
     def statistics(self) -> rsm.FitStatistics:
@@ -140,6 +142,7 @@ def ccd(
     center_points: int = DEFAULT_CENTER_POINTS,
     factors: str | list[str] | None = None,
     alpha: float | None = None,
+    response: str | None = None,
 ) -> CcdOutput:
     """Run (or read) the rotatable CCD over the ascent's region and fit the quadratic model.
 
@@ -147,12 +150,16 @@ def ccd(
     (None: :class:`rkbcal.run.runner.Runner` with the library's defaults).
 
     ``alpha`` is the significance level for marking model terms (default: the case's).
+    ``response``: the response fitted (None: the experiment's first, into W/ccd; another into
+    W/ccd-<response>, from the same runs over the same region).
     """
     w = Path(workdir)
     case, notes = stage_case(w, case)
-    measured = measured_angle(case)
+    resp, folder = stage_response(case, response, STAGE)
+    first = folder == STAGE
+    measured = measured_angle(case) if first else case.lab.mean(resp.name)  # NaN: no lab reading, no target line
     sig_level = float(case.run.alpha if alpha is None else alpha)
-    out_dir = stage_dir(w, STAGE)
+    out_dir = stage_dir(w, folder)
     all_symbols = [f.symbol for f in case.factors]
     region_path = w / "ascent" / "region.csv"
     forced = parse_factors(case, factors)
@@ -206,7 +213,7 @@ def ccd(
         notes.extend(filter(None, [poor_angle_note(runs)]))
         atomic_write_csv(runs_path, runs)
         coded = design[["point", *[designs.coded_column(s) for s in symbols]]]
-        analysed = valid_runs(runs, str(runs_path)).merge(coded, on="point", how="left")
+        analysed = valid_runs(runs, str(runs_path), resp.name).merge(coded, on="point", how="left")
         external = False
     else:
         if ext is None:
@@ -223,17 +230,17 @@ def ccd(
         design = design.reset_index(drop=True)
         design.insert(1, "kind", [_kind(r, a) for r in design[coded_cols].to_numpy()])
         external_rows = runs.drop(columns=coded_cols)  # written with the analysis: a refused file leaves W as it was
-        analysed = valid_runs(runs, str(results))
-        check_varying(analysed, results)
+        analysed = valid_runs(runs, str(results), resp.name)
+        check_varying(analysed, results, resp.name)
         external = True
 
     try:
-        model = rsm.fit_quadratic(analysed, fs)
+        model = rsm.fit_quadratic(analysed, fs, response=resp.name)
     except InputError as exc:
         raise InputError(
             f"too few valid runs to fit ({len(analysed)} of {len(runs)}): {exc}", file=str(results or runs_path)
         ) from None
-    failed = failed_runs(runs)
+    failed = failed_runs(runs, resp.name)
     if not math.isfinite(model.statistics.lack_of_fit_p):
         notes.append("lack of fit not testable (needs replicated points and spare degrees of freedom)")
 
@@ -269,7 +276,9 @@ def ccd(
             {
                 "stage": STAGE,
                 "case": case.name,
-                "measured_repose_angle": measured,
+                "response": resp.name,
+                "unit": resp.unit,
+                f"measured_{resp.name}": measured,
                 "alpha": a,
                 "rotatable": True,
                 "center_points": int((design["kind"] == "center").sum()),
@@ -294,8 +303,11 @@ def ccd(
         )
     )
     atomic_write_json(files["model"], data)
-    plots.surface_contour(model, measured, files["surface"], points=design[[*symbols]])
+    target = measured if math.isfinite(measured) else None
+    plots.surface_contour(model, target, files["surface"], points=design[[*symbols]])
     return CcdOutput(
+        response=resp.name,
+        unit=resp.unit,
         case_name=case.name,
         measurand=case.lab.measurand,
         workdir=w,

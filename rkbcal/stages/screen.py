@@ -17,7 +17,7 @@ import pandas as pd
 from .. import plots
 from ..errors import InputError
 from ..run.runner import Runner, runner_for
-from ..run.workdir import read_results, stage_dir, valid_runs
+from ..run.workdir import read_results, stage_dir, stage_response, valid_runs
 from ..stats import designs, rsm
 from ..util import atomic_write_csv, atomic_write_json, clean_json
 from . import check_varying as _check_varying
@@ -60,6 +60,8 @@ class ScreenOutput:
     files: dict[str, Path]
     notes: list[str] = field(default_factory=list)
     measurand: str = "band"  # which angle RPA is (case.MEASURANDS)
+    response: str = "repose_angle"
+    unit: str = "deg"
 
     @property
     def pareto_order(self) -> list[str]:
@@ -76,6 +78,7 @@ def screen(
     repeats: int | None = None,
     alpha: float | None = None,
     center_points: int = 1,
+    response: str | None = None,
 ) -> ScreenOutput:
     """Screen the case's factors; ``case`` (a case file) is copied into W (None: use W's case).
     ``runner``: the run context (None: :class:`rkbcal.run.runner.Runner` with the library's defaults).
@@ -83,6 +86,9 @@ def screen(
     With ``results`` (CSV: factor columns by name or symbol in natural units,
     ``repose_angle``, optional ``seed``/``point``) nothing is simulated and the
     factors given in the file that take more than one value are analysed.
+
+    ``response``: the response screened (None: the experiment's first, into W/screen; another into
+    W/screen-<response>, from the same runs).
     """
     w = Path(workdir)
     case_path = case
@@ -94,7 +100,8 @@ def screen(
     alpha = float(case.run.alpha if alpha is None else alpha)
     if not 0 < alpha < 1:
         raise InputError(f"value {alpha:g} is out of range; allowed: (0, 1)", field="alpha")
-    out_dir = stage_dir(w, STAGE)
+    resp, folder = stage_response(case, response, STAGE)
+    out_dir = stage_dir(w, folder)
     fs = designs.as_factors(case.factors)
     all_symbols = [f.symbol for f in fs]
     runs_path = out_dir / "runs.csv"
@@ -107,7 +114,7 @@ def screen(
         symbols = all_symbols
         coded = design[["point", *[designs.coded_column(s) for s in symbols]]]
         atomic_write_csv(runs_path, runs)
-        analysed = valid_runs(runs, str(runs_path)).merge(coded, on="point", how="left")
+        analysed = valid_runs(runs, str(runs_path), resp.name).merge(coded, on="point", how="left")
         external = False
     else:
         ext = read_results(results, case, convention=results_convention)
@@ -146,12 +153,14 @@ def screen(
             notes.append(f"{results}: {exc} (effects are still least-squares estimates, but not independent)")
         coded_cols = [designs.coded_column(s) for s in symbols]
         external_rows = runs.drop(columns=coded_cols)  # written with the analysis: a refused file leaves W as it was
-        analysed = valid_runs(runs, str(results))
-        _check_varying(analysed, results)
+        analysed = valid_runs(runs, str(results), resp.name)
+        _check_varying(analysed, results, resp.name)
         external = True
 
     try:
-        result = rsm.main_effects_anova(analysed, symbols, factors=[f for f in fs if f.symbol in symbols], snap=0.0)
+        result = rsm.main_effects_anova(
+            analysed, symbols, response=resp.name, factors=[f for f in fs if f.symbol in symbols], snap=0.0
+        )
     except InputError as exc:
         raise InputError(
             f"too few valid runs to fit ({len(analysed)} of {len(runs)}): {exc}", file=str(results or runs_path)
@@ -181,7 +190,7 @@ def screen(
     atomic_write_csv(files["effects"], eff)
     atomic_write_csv(files["anova"], result.anova.reset_index())
     atomic_write_csv(files["significant"], sig_frame)
-    failed = failed_runs(runs)
+    failed = failed_runs(runs, resp.name)
     atomic_write_json(
         files["summary"],
         clean_json(
@@ -203,12 +212,16 @@ def screen(
                 "n_center_runs": result.n_center,
                 "failed": failed,
                 "external_results": str(results) if results is not None else None,
-                "measured_repose_angle": case.lab.repose_angle_mean,
+                "response": resp.name,
+                "unit": resp.unit,
+                f"measured_{resp.name}": case.lab.mean(resp.name),
             }
         ),
     )
     plots.pareto_chart(result, alpha, files["pareto"], names=names)
     return ScreenOutput(
+        response=resp.name,
+        unit=resp.unit,
         case_name=case.name,
         measurand=case.lab.measurand,
         workdir=w,

@@ -1,0 +1,102 @@
+"""Responses, plural (issue 26): every run yields named responses, and a stage analyses any of them.
+
+The synthetic backend (rkbcal.testing) writes, through the raising cylinder's stand-in, a lattice pile at a
+prescribed angle and a fill of the case's beans at a prescribed bulk density; the real estimators read both.
+The prescribed responses are linear in C and D with known coefficients, so the screen of each response must
+find its own effects, from the same runs (no run is made twice)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from rkbcal import testing
+from rkbcal.cli import main
+from rkbcal.errors import InputError
+from rkbcal.run.runner import Runner
+from rkbcal.stages.screen import screen
+
+ROOT = Path(__file__).resolve().parent.parent
+SMOKE = ROOT / "cases" / "smoke.toml"
+
+# the prescribed responses: angle in deg and bulk density in kg/m3, each linear in C and D (natural units)
+ANGLE = {"Intercept": 18.0, "C": 30.0, "D": 20.0}
+BULK = {"Intercept": 800.0, "C": -300.0, "D": 0.0}
+
+
+class TwoResponses(testing.SyntheticBackend):
+    def respond(self, point, seed, params):
+        c, d = point["static_friction_pp"], point["rolling_friction_pp"]
+        return testing.Outcome(
+            "ok",
+            ANGLE["Intercept"] + ANGLE["C"] * c + ANGLE["D"] * d,
+            responses={"bulk_density": BULK["Intercept"] + BULK["C"] * c + BULK["D"] * d},
+            wall_time=0.01,
+            cpu_time=0.01,
+        )
+
+
+@pytest.fixture(scope="module")
+def screened(tmp_path_factory):
+    w = tmp_path_factory.mktemp("responses") / "w"
+    backend = TwoResponses()
+    angle = screen(w, SMOKE, runner=Runner(w, backend=backend), repeats=1)
+    started = backend.started
+    bulk = screen(w, runner=Runner(w, backend=backend), repeats=1, response="bulk_density")
+    return w, angle, bulk, started, backend.started
+
+
+def test_a_run_holds_both_responses(screened):
+    w, angle, *_ = screened
+    job = angle.runs["job_id"].iloc[0]
+    rec = json.loads((w / "jobs" / job / "result.json").read_text())
+    assert set(rec["responses"]) == {"repose_angle", "bulk_density"}
+    bd = rec["responses"]["bulk_density"]
+    assert bd["unit"] == "kg/m^3" and bd["estimator_version"] == rec["estimator_versions"]["bulk_density"]
+    assert set(rec["responses"]["repose_angle"]["readings"]) == {"band", "whole"}
+    runs = pd.read_csv(w / "screen" / "runs.csv")
+    assert {"repose_angle", "bulk_density", "bulk_density_quality"} <= set(runs.columns)
+    # the stand-in fill reads its prescribed density to within 3 % (beans at the wall are cut)
+    c, d = runs["C"], runs["D"]
+    want = BULK["Intercept"] + BULK["C"] * c + BULK["D"] * d
+    assert ((runs["bulk_density"] / want - 1).abs() < 0.03).all()
+
+
+def test_each_response_screened_from_the_same_runs(screened):
+    w, angle, bulk, started, after = screened
+    assert after == started  # the second screen ran nothing
+    assert (w / "screen" / "summary.json").is_file() and (w / "screen-bulk_density" / "summary.json").is_file()
+    s = json.loads((w / "screen-bulk_density" / "summary.json").read_text())
+    assert s["response"] == "bulk_density" and s["unit"] == "kg/m^3"
+    assert json.loads((w / "screen" / "summary.json").read_text())["response"] == "repose_angle"
+    # effects in coded units: coefficient = slope x half-range; C dominates the bulk density, D does not
+    eff = bulk.effects.set_index("symbol")["coefficient"]
+    half = {f.symbol: 0.5 * (f.high - f.low) for f in load_factors()}
+    # (the stand-in fill reads within 3 % of its prescribed density, not equally at both levels: 10 %)
+    assert eff["C"] == pytest.approx(BULK["C"] * half["C"], rel=0.1)
+    assert abs(eff["D"]) < 0.05 * abs(eff["C"])
+    assert "C" in bulk.significant and "D" not in bulk.significant
+    a_eff = angle.effects.set_index("symbol")["coefficient"]
+    assert a_eff["D"] == pytest.approx(ANGLE["D"] * half["D"], rel=0.1)
+
+
+def load_factors():
+    from rkbcal.case import load_case
+
+    return load_case(SMOKE).factors
+
+
+def test_an_unknown_response_is_one_line(screened, tmp_path):
+    w, *_ = screened
+    with pytest.raises(
+        InputError,
+        match=r"'density' is not a response of the rcm experiment; allowed: "
+        r"repose_angle, bulk_density",
+    ):
+        screen(w, runner=Runner(w, backend=TwoResponses()), repeats=1, response="density")
+    res = CliRunner().invoke(main, ["screen", "--workdir", str(w), "--repeats", "1", "--response", "density"])
+    assert res.exit_code == 2 and res.output.count("\n") == 1 and "--response" in res.output
