@@ -1,5 +1,7 @@
 """The proof of the experiment seam (issue 26): a toy experiment defined here, in the test, runs through
-the runner, a stage and the report, and no module of rkbcal knows its name.
+the runner, a stage and the report, and no module of rkbcal knows its name. It is installed the way a
+user's plug-in is: a distribution on the path whose entry point in the group ``rkbcal.experiments`` names
+the class (here a dist-info folder in a temporary site directory, pointing at this test module).
 
 The toy is the paper's restitution drop test (Eq. 1, e = sqrt(h / H)): a bean dropped from a height H
 rebounds to h. Its one response, ``rebound_ratio`` = h / H = e^2, is what its stand-in "measures"; the
@@ -86,13 +88,23 @@ def rebound(point, seed):
 
 
 @pytest.fixture
-def toy(tmp_path):
-    experiments.register(Drop())
+def toy(tmp_path, monkeypatch):
+    """The toy installed as a plug-in, and a smoke case that names it."""
+    site = tmp_path / "site"
+    info = site / "rkbcal_toy_drop-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: rkbcal-toy-drop\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(f"[{experiments.ENTRY_POINT_GROUP}]\ntoy_drop = {__name__}:Drop\n")
+    monkeypatch.syspath_prepend(str(site))
     text = SMOKE.read_text().replace("[case]", '[experiment]\nkind = "toy_drop"\ndrop_height = 0.4\n\n[case]', 1)
     path = tmp_path / "toy.toml"
     path.write_text(text)
-    yield path
-    experiments.unregister("toy_drop")
+    return path
+
+
+def test_plugins_are_found_and_named(toy):
+    assert experiments.kinds() == ("rcm", "toy_drop")
+    assert isinstance(experiments.get("toy_drop"), Drop)
 
 
 def test_the_toy_case_parses_through_its_experiment(toy):

@@ -29,8 +29,10 @@ MUTABLE_CALLS = {
 LAYERS = [
     {"errors", "util", "limits"},
     {"stats"},
-    {"case", "rolling", "usermesh"},
-    {"run", "pile", "synthetic"},
+    # the experiment interface and registry sit with the case, which names its experiment; each experiment
+    # (experiments.rcm) sits with the run layer it uses, loaded by the registry by name, as a plug-in is
+    {"case", "rolling", "usermesh", "experiments"},
+    {"run", "pile", "bulk_density", "synthetic", "experiments.rcm"},
     {"plots", "render"},
     {"lab", "stages"},
     {"pipeline", "report", "testing"},
@@ -78,10 +80,11 @@ def test_no_frame_or_signature_introspection():
 
 
 def _layer(module: str) -> int:
-    top = module.split(".")[1] if module.startswith("rkbcal.") else module
-    for i, names in enumerate(LAYERS):
-        if top in names:
-            return i
+    parts = module.split(".")[1:] if module.startswith("rkbcal.") else module.split(".")
+    for name in (".".join(parts[:2]), parts[0]):  # a subpackage's module may have a layer of its own
+        for i, names in enumerate(LAYERS):
+            if name in names:
+                return i
     raise AssertionError(f"{module} is in no layer")
 
 

@@ -16,8 +16,9 @@ An experiment declares:
 * :meth:`Experiment.stand_in`: what the synthetic test backend (``rkbcal.testing``) writes for a run
   whose outcome a test prescribes, so the stages can be tested without the engine.
 
-A new experiment is one module, its template and its tests: subclass :class:`Experiment` and call
-:func:`register` (docs/experiments.md).
+A new experiment is one module, its template and its tests: subclass :class:`Experiment`, and either
+add it to :data:`BUILTIN` or ship it as a plug-in, an installed package with an entry point in the group
+``rkbcal.experiments`` (docs/experiments.md).
 """
 
 from __future__ import annotations
@@ -26,21 +27,23 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from ..errors import InputError
 
 if TYPE_CHECKING:
     from ..case import Case
-    from ..run import engine
 
 DEFAULT_KIND = "rcm"
 # the engine's own statuses, the same for every experiment
-ENGINE_STATUSES: Mapping[str, str] = {
-    "ok": "the run finished and its responses were read",
-    "failed": "the engine failed (an ERROR line, a non-zero exit code or no end marker)",
-    "timeout": "the run hit its wall-clock limit",
-}
+ENGINE_STATUSES: Mapping[str, str] = MappingProxyType(
+    {
+        "ok": "the run finished and its responses were read",
+        "failed": "the engine failed (an ERROR line, a non-zero exit code or no end marker)",
+        "timeout": "the run hit its wall-clock limit",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -73,7 +76,7 @@ class Experiment:
     title: ClassVar[str]
     deck_name: ClassVar[str]
     responses: ClassVar[tuple[Response, ...]]
-    statuses: ClassVar[Mapping[str, str]] = {}
+    statuses: ClassVar[Mapping[str, str]] = MappingProxyType({})
     end_marker: ClassVar[str] = ""  # the log marker (engine.parse_log) a finished deck prints last
 
     # ------------------------------------------------------------------ the case
@@ -97,9 +100,10 @@ class Experiment:
         """The experiment's fields of result.json before anything is read (a failed run keeps these)."""
         return {"responses": {}}
 
-    def read_results(self, path: Path, case: Case, info: engine.LogInfo, record: dict[str, Any]) -> None:
+    def read_results(self, path: Path, case: Case, info: Any, record: dict[str, Any]) -> None:
         """Fill ``record`` (from :meth:`blank_record`, plus the engine's fields) from the finished run in
-        ``path``: its responses and detail; set ``status`` and ``message`` when the run is not usable.
+        ``path``, whose parsed log is ``info`` (run.engine.LogInfo: markers, errors, version): its responses
+        and detail; set ``status`` and ``message`` when the run is not usable.
         Never raises for a bad run: a status says what went wrong."""
         raise NotImplementedError
 
@@ -141,38 +145,53 @@ class Experiment:
         return {**ENGINE_STATUSES, **self.statuses}
 
 
-_REGISTRY: dict[str, Experiment] = {}
+# The experiments rkbcal ships, kind -> "module:class". Another is a plug-in: an installed package that
+# declares an entry point in this group, ``<kind> = "package.module:Class"`` (docs/experiments.md). A case
+# only names a kind; it can never make rkbcal import a module that is not installed as one of these.
+BUILTIN: Mapping[str, str] = MappingProxyType({"rcm": "rkbcal.experiments.rcm:RaisingCylinder"})
+ENTRY_POINT_GROUP = "rkbcal.experiments"
 
 
-def register(experiment: Experiment) -> Experiment:
-    """Make ``experiment`` available to cases by its kind (a later one of the same kind replaces it)."""
-    kind = getattr(experiment, "kind", "")
-    if not isinstance(kind, str) or not kind.isidentifier():
-        raise ValueError(f"experiment kind {kind!r} is not an identifier")
-    _REGISTRY[kind] = experiment
-    return experiment
+def _load(target: str) -> Experiment:
+    import importlib
+
+    module, _, attr = target.partition(":")
+    cls = getattr(importlib.import_module(module), attr)
+    exp = cls()
+    if not isinstance(exp, Experiment) or getattr(exp, "kind", None) is None:
+        raise TypeError(f"{target} is not an rkbcal.experiments.Experiment")
+    return exp
 
 
-def unregister(kind: str) -> None:
-    _REGISTRY.pop(kind, None)
+def _plugins() -> dict[str, Any]:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name not in BUILTIN}
 
 
 def kinds() -> tuple[str, ...]:
-    _load_builtin()
-    return tuple(sorted(_REGISTRY))
+    """Every experiment a case can name: the built-in ones, then the installed plug-ins."""
+    return (*BUILTIN, *sorted(_plugins()))
 
 
 def get(kind: str, *, file: str | None = None, field: str = "experiment.kind") -> Experiment:
-    """The registered experiment ``kind``, or one line naming the allowed kinds."""
-    _load_builtin()
-    try:
-        return _REGISTRY[kind]
-    except (KeyError, TypeError):
+    """The experiment ``kind`` (built in or an installed plug-in), or one line naming the allowed kinds."""
+    if isinstance(kind, str) and kind in BUILTIN:
+        return _load(BUILTIN[kind])
+    plugin = _plugins().get(kind) if isinstance(kind, str) else None
+    if plugin is None:
         raise InputError(
-            f"value {kind!r} is not a known experiment; allowed: {', '.join(sorted(_REGISTRY))}",
+            f"value {kind!r} is not a known experiment; allowed: {', '.join(kinds())}", file=file, field=field
+        )
+    exp = plugin.load()()
+    if not isinstance(exp, Experiment) or exp.kind != kind:
+        raise InputError(
+            f"the plug-in {plugin.value} is not an rkbcal experiment of kind {kind!r}; allowed: a subclass of "
+            f"rkbcal.experiments.Experiment whose kind is its entry point's name",
             file=file,
             field=field,
-        ) from None
+        )
+    return exp
 
 
 def of(case: Case) -> Experiment:
@@ -195,8 +214,3 @@ def response_row(result: Mapping[str, Any], measurands: Mapping[str, str] | None
         out[name] = value if isinstance(value, (int, float)) and math.isfinite(value) else None
         out[f"{name}_quality"] = rec.get("quality")
     return out
-
-
-def _load_builtin() -> None:
-    if DEFAULT_KIND not in _REGISTRY:
-        from . import rcm  # noqa: F401 -- registers itself

@@ -13,13 +13,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .. import __version__, bulk_density, pile
 from ..errors import InputError
-from . import Experiment, Response, RunInput, register
+from . import Experiment, Response, RunInput
 
 if TYPE_CHECKING:
     from ..case import Case
@@ -35,12 +36,14 @@ class RaisingCylinder(Experiment):
     title = "raising-cylinder method"
     deck_name = DECK_NAME
     end_marker = "stop_reason"
-    statuses = {
-        "not_settled": "the pile was still moving at the end, or the tube had not cleared it at the moment",
-        "lost_beans": "more than 1 % of the beans left the simulation box",
-        "short_insertion": "not every bean was inserted in the fill time",
-        "bad_dump": "the final dump is unreadable or holds no pile to measure",
-    }
+    statuses = MappingProxyType(
+        {
+            "not_settled": "the pile was still moving at the end, or the tube had not cleared it at the moment",
+            "lost_beans": "more than 1 % of the beans left the simulation box",
+            "short_insertion": "not every bean was inserted in the fill time",
+            "bad_dump": "the final dump is unreadable or holds no pile to measure",
+        }
+    )
 
     responses = (
         Response("repose_angle", "deg", "angle of repose", pile.ESTIMATOR_VERSION, readings=("band", "whole")),
@@ -307,6 +310,3 @@ def _stand_in_fill(job_dir: Path, params: Mapping[str, Any], bulk: float, seed: 
             "radius": np.tile(sph[:, 3], beans),
         }
     )
-
-
-register(RaisingCylinder())

@@ -263,7 +263,7 @@ def _prefetch_analysis() -> None:
 
     def load():
         try:
-            experiments.kinds()
+            experiments.get(experiments.DEFAULT_KIND)
         except Exception:  # noqa: BLE001 -- analyse() imports it again and reports any error there
             pass
 
