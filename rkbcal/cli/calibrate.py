@@ -146,7 +146,7 @@ def calibrate_cmd(
     """
     from ..stages.calibrate import calibrate
 
-    header_done = []
+    header_done: list[bool] = []
 
     def on_step(row):
         if not header_done:

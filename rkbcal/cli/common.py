@@ -11,6 +11,7 @@ finished runs kept, exit code 143) as Ctrl-C is (exit code 130).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import signal
@@ -511,7 +512,7 @@ class run_context:
         self.stage, self.runner, self.quiet, self.detail = stage, runner, quiet, detail
         self.display = display and not quiet
         self.label = label
-        self._stack = None
+        self._stack: contextlib.ExitStack | None = None
         self._display: ProgressDisplay | None = None
 
     def __enter__(self):
@@ -552,7 +553,8 @@ class run_context:
                 "" if exc is None else " (interrupted)" if isinstance(exc, KeyboardInterrupt) else " (stopped)"
             )
         session = getattr(self, "session", None)
-        self._stack.__exit__(etype, exc, tb)  # signal handlers, the end line of stage.log, the lock
+        if self._stack is not None:  # set by __enter__
+            self._stack.__exit__(etype, exc, tb)  # signal handlers, the end line of stage.log, the lock
         if (
             isinstance(exc, InputError)
             and session is not None

@@ -76,7 +76,7 @@ def lab_cmd(inputs, out_dir, spread, measurand, as_json):
         click.echo(f"{r.quantity:<24} {r.pair:<13} {fmt_num(r.mean):>10} {fmt_num(r.sd):>9} {r.n:>4} {ci:>21} {r.unit}")
     if out.setup is not None:
         st = out.setup
-        fill = f"{st.bean_count} beans" if st.bean_count is not None else f"{st.fill_mass * 1e3:g} g of beans"
+        fill = f"{st.bean_count} beans" if st.bean_count is not None else f"{(st.fill_mass or 0.0) * 1e3:g} g of beans"
         click.echo(f"set-up: tube {st.tube_diameter * 1e3:g} x {st.tube_height * 1e3:g} mm (inner), {fill}")
     echo_footer(out.notes, out.files)
 

@@ -19,7 +19,7 @@ import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .. import experiments, limits
 from ..case import Case
@@ -27,6 +27,9 @@ from ..errors import InputError
 from ..util import atomic_write_json, swap_dir
 from . import engine
 from .engine import ENGINE_RECORD
+
+if TYPE_CHECKING:
+    from . import backends, lock
 
 RESULT_NAME = "result.json"
 PARAMS_NAME = "params.json"
@@ -161,15 +164,17 @@ def run_job(
     timeout: float | None = None,
     binary: str | None = None,
     retry_failed: bool = False,
-    backend=None,
+    backend: backends.Backend | str | None = None,
     stop: engine.Stop | None = None,
-    log=None,
+    log: lock.Session | None = None,
+    spec: JobSpec | None = None,
 ) -> dict:
     """Run one RCM simulation unless its job directory already holds a result.
 
     ``backend``: a :class:`rkbcal.run.backends.Backend`, "local" or "slurm" (None: local).
     ``ranks`` None: the case's run.mpi_ranks; ``timeout`` None: its run.timeout. ``stop``: the run
     context's :class:`engine.Stop`; ``log``: its open :class:`lock.Session` (a line per run), if any.
+    ``spec``: this job's :func:`job_spec` when the caller has it already (the deck is rendered once).
     A finished run whose driver died before recording it (a scratch dir holding engine.json)
     is analysed and kept, not rerun. Raises engine.Interrupted if the driver is stopping."""
     from . import backends
@@ -181,7 +186,8 @@ def run_job(
         if log is not None:
             log.record(out)
 
-    spec = job_spec(case, point, seed, ranks)
+    if spec is None or spec.params["seed"] != int(seed):
+        spec = job_spec(case, point, seed, ranks)
     final = job_dir(workdir, spec.job_id)
     cached, unreadable = _read_result(final)
     rerun_note, remeasured = "", False

@@ -160,13 +160,10 @@ class Runner:
                 field="--repeats",
             ) from None
         with self.session(stage) as log:
+            # each job's spec once: it says whether the job is pending, and the first attempt runs it
+            specs = [jobs.job_spec(t.case, t.point, t.seed, self.ranks) for t in tasks]
             pending = [
-                t
-                for t in tasks
-                if jobs.load_result(
-                    jobs.job_dir(self.workdir, jobs.job_spec(t.case, t.point, t.seed, self.ranks).job_id)
-                )
-                is None
+                t for t, sp in zip(tasks, specs) if jobs.load_result(jobs.job_dir(self.workdir, sp.job_id)) is None
             ]
             if pending:
                 self.backend.find_engine()  # fail fast, before any job directory is made
@@ -190,6 +187,7 @@ class Runner:
                     retry_failed=self.retry_failed,
                     stop=self.stop,
                     log=log,
+                    spec=specs[i] if attempt == 0 else None,
                 )
 
             results: list[dict | None] = [None] * len(tasks)
