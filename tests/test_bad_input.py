@@ -855,3 +855,13 @@ def test_report_of_a_workdir_whose_jobs_is_a_file(tmp_path):
     assert cli("screen", RKB, "--workdir", w, "--results", TABLE3).exit_code == 0
     (w / "jobs").write_text("x")  # would have read as "no simulations, 0 CPU-hours"
     assert_one_line(cli("report", "--workdir", w), "jobs", "is a file, not a directory")
+
+
+@pytest.mark.parametrize("value", [True, float("nan"), 0.0, 90.0, "22.1"])
+def test_one_target_check_for_validate_optimize_and_calibrate(value):
+    """The three stages that take a target angle refuse the same values with the same line (issue 26)."""
+    from rkbcal.run.workdir import check_target
+
+    with pytest.raises(InputError, match=r"--target: value .* is out of range; allowed: an angle in \(0, 90\) deg"):
+        check_target(value)
+    assert check_target(22.1) == 22.1 and check_target(22) == 22.0

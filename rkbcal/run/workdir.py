@@ -471,6 +471,17 @@ def stage_response(case: Case, response: str | None, stage: str) -> tuple[Respon
     return resp, stage if first else f"{stage}-{resp.name}"
 
 
+def check_target(target: object, field: str = "--target") -> float:
+    """A target angle given on the command line or by a caller: a finite number in (0, 90) deg, not a bool."""
+    if (
+        isinstance(target, bool)
+        or not isinstance(target, (int, float))
+        or not (math.isfinite(target) and 0 < target < 90)
+    ):
+        raise InputError(f"value {target!r} is out of range; allowed: an angle in (0, 90) deg", field=field)
+    return float(target)
+
+
 def measured_angle(case: Case) -> float:
     if math.isnan(case.lab.repose_angle_mean):
         raise InputError(

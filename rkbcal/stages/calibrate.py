@@ -143,7 +143,7 @@ from ..errors import InputError
 from ..limits import MAX_BUDGET, check_int, check_seed
 from ..run import jobs as _jobs
 from ..run.runner import Runner, runner_for
-from ..run.workdir import measured_angle, read_csv, read_results, relative_error, run_columns, stage_dir
+from ..run.workdir import check_target, measured_angle, read_csv, read_results, relative_error, run_columns, stage_dir
 from ..stats.designs import Factor, coded_column
 from ..stats.gp import Box, Surrogate, log_prob_within, maximise, norm_ppf, set_grid, solution_set, target_ei
 from ..util import atomic_write_csv, atomic_write_json, clean_json
@@ -450,10 +450,8 @@ def _check_settings(w: Path, case_path, *, budget, batch, initial, seed, toleran
             f"(`--tolerance-percent 1`)",
             field="tolerance",
         )
-    if target is not None and not (
-        isinstance(target, (int, float)) and not isinstance(target, bool) and math.isfinite(target) and 0 < target < 90
-    ):
-        raise InputError(f"value {target!r} is out of range; allowed: a repose angle in (0, 90) deg", field="--target")
+    if target is not None:
+        check_target(target)
     return budget, batch, initial, seed
 
 

@@ -71,7 +71,7 @@ import pandas as pd
 from ..case import FRICTION_CEILING, YOUNGS_MODULUS_CEILING, YOUNGS_MODULUS_FLOOR, Case
 from ..errors import InputError
 from ..limits import MAX_ITERATIONS, MAX_OPT_SEEDS, MAX_POPULATION, MIN_POPULATION, check_int
-from ..run.workdir import measured_angle, require, stage_dir
+from ..run.workdir import check_target, measured_angle, require, stage_dir
 from ..stats.designs import coded_column, rotatable_alpha
 from ..stats.optimizers import OPTIMIZERS, OptimizeResult
 from ..stats.rsm import QuadraticModel
@@ -299,13 +299,7 @@ def optimize(
     lm = load_model(workdir)
     case, notes = stage_case(workdir, case)
     if target is not None:
-        if (
-            isinstance(target, bool)
-            or not isinstance(target, (int, float))
-            or not (math.isfinite(target) and 0 < target < 90)
-        ):
-            raise InputError(f"value {target!r} is out of range; allowed: an angle in (0, 90) deg", field="--target")
-        target = float(target)
+        target = check_target(target)
         target_source = "--target"
     else:
         target = measured_angle(case)

@@ -56,7 +56,7 @@ from ..errors import InputError
 from ..experiments import rcm
 from ..run import jobs
 from ..run.runner import Runner, runner_for
-from ..run.workdir import measured_angle, read_csv, require, stage_dir, valid_runs
+from ..run.workdir import check_target, measured_angle, read_csv, require, stage_dir, valid_runs
 from ..util import atomic_write_csv, atomic_write_json
 from . import failed_runs, stage_case
 from .optimize import MODEL_PATH, model_digest
@@ -596,12 +596,7 @@ def validate(
         raise InputError(f"value {repeats} is out of range; allowed: >= 1", field="--repeats")
     w = Path(workdir)
     case, notes = stage_case(w, case)
-    if target is not None:
-        if not (isinstance(target, (int, float)) and math.isfinite(target) and 0 < target < 90):
-            raise InputError(f"value {target!r} is out of range; allowed: an angle in (0, 90) deg", field="--target")
-        measured = float(target)
-    else:
-        measured = measured_angle(case)
+    measured = check_target(target) if target is not None else measured_angle(case)
     if not (isinstance(margin_percent, (int, float)) and math.isfinite(margin_percent) and 0 < margin_percent < 100):
         raise InputError(
             f"value {margin_percent!r} is out of range; allowed: a margin in (0, 100) percent", field="--margin"
