@@ -22,6 +22,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from . import rolling, usermesh
+from .clump import clump_union
 from .errors import InputError
 from .limits import MAX_DUMPS, MAX_ENGINE_STEPS, MAX_MPI_RANKS, MAX_REPEATS, MAX_TIMEOUT, MIN_TIMEOUT
 from .stats.designs import Factor
@@ -98,34 +99,7 @@ class Bean:
     @property
     def volume_estimate(self) -> float:
         """Clump volume by a fixed midpoint grid (deterministic), m3."""
-        return _clump_volume(self.spheres)
-
-
-def clump_grid(spheres, n: int = 60):
-    """A fixed midpoint grid over a clump's bounding box (deterministic): (points, inside, box volume)."""
-    import numpy as np
-
-    sph = np.asarray(spheres, dtype=float)
-    lo = (sph[:, :3] - sph[:, 3:]).min(axis=0)
-    hi = (sph[:, :3] + sph[:, 3:]).max(axis=0)
-    axes = [lo[i] + (np.arange(n) + 0.5) * (hi[i] - lo[i]) / n for i in range(3)]
-    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    inside = np.zeros(len(g), bool)
-    for x, y, z, r in sph:
-        inside |= ((g - (x, y, z)) ** 2).sum(axis=1) <= r * r
-    return g, inside, float(np.prod(hi - lo))
-
-
-@functools.lru_cache(maxsize=64)  # a 216k-point grid: once per clump, not once per job
-def clump_union(spheres: tuple) -> tuple[float, tuple[float, float, float]]:
-    """Volume (m3) and centre of mass (uniform density) of the union of a clump's spheres."""
-    g, inside, box = clump_grid(spheres)
-    cx, cy, cz = (float(v) for v in g[inside].mean(axis=0))
-    return float(inside.mean() * box), (cx, cy, cz)
-
-
-def _clump_volume(spheres: tuple) -> float:
-    return clump_union(spheres)[0]
+        return clump_union(self.spheres)[0]
 
 
 @functools.lru_cache(maxsize=64)

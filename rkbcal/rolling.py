@@ -88,7 +88,7 @@ def surface_lever(spheres: Sequence[Sequence[float]], points_per_sphere: int = 2
 def _union_centroid(sph) -> np.ndarray:
     import numpy as np
 
-    from .case import clump_union  # case imports this module at load time; the grid is cached there
+    from .clump import clump_union
 
     return np.asarray(clump_union(tuple(tuple(float(v) for v in row) for row in sph))[1])
 

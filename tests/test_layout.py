@@ -31,7 +31,7 @@ LAYERS = [
     {"stats"},
     # the experiment interface and registry sit with the case, which names its experiment; each experiment
     # (experiments.rcm) sits with the run layer it uses, loaded by the registry by name, as a plug-in is
-    {"case", "rolling", "usermesh", "experiments"},
+    {"case", "rolling", "usermesh", "clump", "experiments"},
     {"run", "pile", "bulk_density", "synthetic", "experiments.rcm"},
     {"plots", "render"},
     {"lab", "stages"},

@@ -281,7 +281,7 @@ def _stand_in_fill(job_dir: Path, params: Mapping[str, Any], bulk: float, seed: 
 
     import pandas as pd
 
-    from ..case import clump_union
+    from ..clump import clump_union
     from ..run.deck import CLUMP_FILE
 
     spheres = tuple(tuple(float(v) for v in line.split()) for line in (job_dir / CLUMP_FILE).read_text().splitlines())
