@@ -100,3 +100,21 @@ def test_an_unknown_response_is_one_line(screened, tmp_path):
         screen(w, runner=Runner(w, backend=TwoResponses()), repeats=1, response="density")
     res = CliRunner().invoke(main, ["screen", "--workdir", str(w), "--repeats", "1", "--response", "density"])
     assert res.exit_code == 2 and res.output.count("\n") == 1 and "--response" in res.output
+
+
+def test_measure_prints_every_response_the_dump_allows(screened):
+    """`rkbcal measure` on a job's final dump: the angle, and the bulk density of its fill beside it, both as
+    the run recorded them; on a fill dump outside a job directory: the bulk density with --case, else one line."""
+    w, angle, *_ = screened
+    job = w / "jobs" / angle.runs["job_id"].iloc[0]
+    rec = json.loads((job / "result.json").read_text())
+    res = CliRunner().invoke(main, ["measure", str(job / "post" / "final.dump"), "--json"])
+    assert res.exit_code == 0, res.output
+    got = json.loads(res.output)
+    assert got["repose_angle"]["mean"] == pytest.approx(rec["repose_angle"], abs=1e-9)
+    assert got["bulk_density"]["value"] == pytest.approx(rec["responses"]["bulk_density"]["value"], rel=1e-9)
+    fill = ROOT / "tests" / "data" / "fill" / "smoke-seed0-fill.dump"
+    res = CliRunner().invoke(main, ["measure", str(fill), "--case", str(SMOKE)])
+    assert res.exit_code == 0 and "bulk_density: 693.34 kg/m^3" in res.output and "repose_angle" not in res.output
+    res = CliRunner().invoke(main, ["measure", str(fill)])
+    assert res.exit_code == 2 and "allowed: --case CASE" in res.output

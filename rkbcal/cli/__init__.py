@@ -21,6 +21,7 @@ LAZY_COMMANDS = MappingProxyType(
         "check": "check",
         "run": "run",
         "angle": "angle",
+        "measure": "angle",
         "records": "records",
         "screen": "screen",
         "ascent": "ascent",

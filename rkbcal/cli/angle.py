@@ -74,5 +74,100 @@ def angle(dump, boundary, floor_z, views, section, as_json):
         click.echo(f"{key}: {fmt_num(value, '.6g', floats_only=True)}")
 
 
+@click.command("measure", cls=Command)
+@click.argument("dump", type=click.Path())
+@click.option(
+    "--case",
+    "case_path",
+    type=click.Path(dir_okay=False),
+    help="The case the dump is of (tube, bean shape and density), for the bulk density of a fill dump outside a "
+    "job directory (default: read off the dump's job directory).",
+)
+@click.option("--floor", "floor_z", default=0.0, show_default=True, type=Finite(-1000, 1000), help="Floor height, m.")
+@json_option
+def measure(dump, case_path, floor_z, as_json):
+    """Every response a LIGGGHTS DUMP allows: the repose angle of a pile (a final dump), the bulk density of
+    a settled fill in the tube (a fill dump, post/fill.dump; a final dump's job directory gives its fill's too).
+    --json: each response's values.
+
+    \b
+    Examples:
+      rkbcal measure W/jobs/<job>/post/final.dump
+      rkbcal measure fill.dump --case cases/rkb.toml --json
+    """
+    from pathlib import Path
+
+    from .. import bulk_density, pile
+
+    path = Path(dump)
+    atoms = pile.read_dump(path).atoms
+    job = path.parent.parent if path.parent.name == "post" else None
+    is_fill = path.name.endswith("fill.dump")
+    out: dict = {}
+    if not is_fill:
+        try:
+            out["repose_angle"] = pile.repose_angle(atoms, floor_z=floor_z).to_dict()
+        except InputError as exc:
+            raise (InputError(str(exc), file=dump) if exc.file is None else exc) from None
+    fill = path if is_fill else (job / "post" / "fill.dump" if job is not None else None)
+    inputs = _fill_inputs(case_path, job)
+    if fill is not None and fill.is_file() and inputs is not None:
+        fill_atoms = atoms if fill == path else pile.read_dump(fill).atoms
+        bd = bulk_density.bulk_density(fill_atoms, floor_z=floor_z, **inputs)
+        out["bulk_density"] = {"file": str(fill), **bd.to_dict()}
+    elif is_fill:
+        raise InputError(
+            "a fill dump outside a job directory needs its case; allowed: --case CASE", file=dump, field="--case"
+        )
+    if as_json:
+        echo_json(out)
+        return
+    if "repose_angle" in out:
+        a = out["repose_angle"]
+        click.echo(
+            f"repose_angle: {fmt_num(a['mean'], '.4g')} deg by the band fit, {fmt_num(a['whole'], '.4g')} deg by "
+            f"the whole-boundary fit (quality {a['quality']})"
+        )
+    if "bulk_density" in out:
+        b = out["bulk_density"]
+        click.echo(
+            f"bulk_density: {fmt_num(b['value'], '.5g')} kg/m^3 below the fill's surface at "
+            f"{fmt_num(b['surface_height'] * 1e3, '.4g')} mm, solid fraction {fmt_num(b['solid_fraction'], '.4g')} "
+            f"(quality {b['quality']}; {b['file']})"
+        )
+    else:
+        click.echo("bulk_density: not measured (no fill dump beside it, or no case: --case)")
+
+
+def _fill_inputs(case_path, job) -> dict | None:
+    """The tube and the beans of a fill: from --case, else from the dump's job directory (its params.json and
+    bean.clump), else None."""
+    import json
+
+    from ..case import load_case
+    from ..clump import clump_union
+
+    if case_path:
+        case = load_case(case_path)
+        return {
+            "tube_radius": 0.5 * case.geometry.cylinder_diameter,
+            "bean_volume": case.bean.volume_estimate,
+            "bean_density": case.bean.density,
+            "bean_length": case.bean.length,
+        }
+    try:
+        params = json.loads((job / "params.json").read_text())
+        rows = (job / "bean.clump").read_text().split("\n")
+        spheres = tuple(tuple(float(v) for v in row.split()) for row in rows if row.strip())
+        return {
+            "tube_radius": 0.5 * float(params["tube_diameter"]),
+            "bean_volume": clump_union(spheres)[0],
+            "bean_density": float(params["bean_density"]),
+        }
+    except (TypeError, OSError, ValueError, KeyError):  # no job directory, or one from before params held these
+        return None
+
+
 def register(main) -> None:
     main.add_command(angle)
+    main.add_command(measure)
