@@ -139,6 +139,7 @@ MEANINGS: dict[str, tuple[str, str]] = {
     "--margin": ("equivalence margin, percent of the target", r"percent"),
     "--noise-sd": ("per-run sd of the angle, deg", r"sd of the angle, deg"),
     "--alpha": ("a significance level", r"[Ss]ignificance level"),
+    "--response": ("a response of the case's experiment, by name", r"response to analyse, by name"),
     "--center-points": ("centre points of the stage's design", r"Centre (points|runs)"),
     "--factors": ("factors (symbols or names) the stage works on", r"[Ff]actors"),
     "--results": ("a results CSV analysed instead of simulating", r"instead of simulating"),
@@ -211,7 +212,7 @@ def test_the_seed_is_the_simulations_only_on_run():
 
 
 # commands that find the case in the work directory (W/case.toml) take it optionally
-CASE_OPTIONAL = {"screen", "ascent", "ccd", "optimize", "validate", "calibrate", "noise"}
+CASE_OPTIONAL = {"screen", "ascent", "ccd", "optimize", "validate", "calibrate", "noise", "measure"}
 CASE_REQUIRED = {"check", "run", "study", "full-run"}
 
 

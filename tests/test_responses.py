@@ -104,7 +104,7 @@ def test_an_unknown_response_is_one_line(screened, tmp_path):
 
 def test_measure_prints_every_response_the_dump_allows(screened):
     """`rkbcal measure` on a job's final dump: the angle, and the bulk density of its fill beside it, both as
-    the run recorded them; on a fill dump outside a job directory: the bulk density with --case, else one line."""
+    the run recorded them; on a fill dump outside a job directory: the bulk density with its CASE, else one line."""
     w, angle, *_ = screened
     job = w / "jobs" / angle.runs["job_id"].iloc[0]
     rec = json.loads((job / "result.json").read_text())
@@ -114,7 +114,7 @@ def test_measure_prints_every_response_the_dump_allows(screened):
     assert got["repose_angle"]["mean"] == pytest.approx(rec["repose_angle"], abs=1e-9)
     assert got["bulk_density"]["value"] == pytest.approx(rec["responses"]["bulk_density"]["value"], rel=1e-9)
     fill = ROOT / "tests" / "data" / "fill" / "smoke-seed0-fill.dump"
-    res = CliRunner().invoke(main, ["measure", str(fill), "--case", str(SMOKE)])
+    res = CliRunner().invoke(main, ["measure", str(fill), str(SMOKE)])
     assert res.exit_code == 0 and "bulk_density: 693.34 kg/m^3" in res.output and "repose_angle" not in res.output
     res = CliRunner().invoke(main, ["measure", str(fill)])
-    assert res.exit_code == 2 and "allowed: --case CASE" in res.output
+    assert res.exit_code == 2 and "allowed: rkbcal measure DUMP CASE" in res.output

@@ -8,7 +8,7 @@ from ..errors import InputError
 from ..limits import MAX_VIEWS
 from ..util import fmt_num
 from .common import Finite
-from .grammar import Command, echo_json, json_option
+from .grammar import Command, case_argument, echo_json, json_option
 
 
 @click.command("angle", cls=Command)
@@ -76,24 +76,19 @@ def angle(dump, boundary, floor_z, views, section, as_json):
 
 @click.command("measure", cls=Command)
 @click.argument("dump", type=click.Path())
-@click.option(
-    "--case",
-    "case_path",
-    type=click.Path(dir_okay=False),
-    help="The case the dump is of (tube, bean shape and density), for the bulk density of a fill dump outside a "
-    "job directory (default: read off the dump's job directory).",
-)
+@case_argument()
 @click.option("--floor", "floor_z", default=0.0, show_default=True, type=Finite(-1000, 1000), help="Floor height, m.")
 @json_option
 def measure(dump, case_path, floor_z, as_json):
     """Every response a LIGGGHTS DUMP allows: the repose angle of a pile (a final dump), the bulk density of
     a settled fill in the tube (a fill dump, post/fill.dump; a final dump's job directory gives its fill's too).
-    --json: each response's values.
+    CASE: the case the dump is of (its tube and beans), for a fill dump outside a job directory. --json: each
+    response's values.
 
     \b
     Examples:
       rkbcal measure W/jobs/<job>/post/final.dump
-      rkbcal measure fill.dump --case cases/rkb.toml --json
+      rkbcal measure fill.dump cases/rkb.toml --json
     """
     from pathlib import Path
 
@@ -117,7 +112,9 @@ def measure(dump, case_path, floor_z, as_json):
         out["bulk_density"] = {"file": str(fill), **bd.to_dict()}
     elif is_fill:
         raise InputError(
-            "a fill dump outside a job directory needs its case; allowed: --case CASE", file=dump, field="--case"
+            "a fill dump outside a job directory needs its case; allowed: rkbcal measure DUMP CASE",
+            file=dump,
+            field="CASE",
         )
     if as_json:
         echo_json(out)
@@ -136,11 +133,11 @@ def measure(dump, case_path, floor_z, as_json):
             f"(quality {b['quality']}; {b['file']})"
         )
     else:
-        click.echo("bulk_density: not measured (no fill dump beside it, or no case: --case)")
+        click.echo("bulk_density: not measured (no fill dump beside it, or no CASE given)")
 
 
 def _fill_inputs(case_path, job) -> dict | None:
-    """The tube and the beans of a fill: from --case, else from the dump's job directory (its params.json and
+    """The tube and the beans of a fill: from CASE, else from the dump's job directory (its params.json and
     bean.clump), else None."""
     import json
 

@@ -65,7 +65,6 @@ def ccd_cmd(
     Examples:
       rkbcal ccd --workdir W
       rkbcal ccd cases/rkb.toml --workdir W --results tests/data/paper/table6.csv
-      rkbcal ccd --workdir W --response bulk_density
     """
     from ..stages.ccd import ccd
 

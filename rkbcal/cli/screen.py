@@ -47,7 +47,6 @@ def screen_cmd(
     Examples:
       rkbcal screen cases/rkb.toml --workdir W --repeats 2
       rkbcal screen cases/rkb.toml --workdir W --results tests/data/stages/table3_corrected_pa.csv
-      rkbcal screen --workdir W --response bulk_density
     """
     from ..stages.screen import screen
 
