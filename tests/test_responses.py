@@ -118,3 +118,20 @@ def test_measure_prints_every_response_the_dump_allows(screened):
     assert res.exit_code == 0 and "bulk_density: 693.34 kg/m^3" in res.output and "repose_angle" not in res.output
     res = CliRunner().invoke(main, ["measure", str(fill)])
     assert res.exit_code == 2 and "allowed: rkbcal measure DUMP CASE" in res.output
+
+
+def test_results_csv_of_another_response(screened, tmp_path):
+    """--results analyses any response column: the screen's own runs.csv, fed back with --response
+    bulk_density into a new W, gives the same effects with no run."""
+    w, _, bulk, *_ = screened
+    runs = pd.read_csv(w / "screen" / "runs.csv")
+    csv = tmp_path / "bulk.csv"
+    runs[["point", "seed", *"ABCDEFGH", "bulk_density", "rolling_convention"]].to_csv(csv, index=False)
+    out = screen(tmp_path / "w2", SMOKE, results=csv, response="bulk_density")
+    got = out.effects.set_index("symbol")["coefficient"]
+    want = bulk.effects.set_index("symbol")["coefficient"]
+    assert got.to_dict() == pytest.approx(want.to_dict(), rel=1e-9)
+    assert not (tmp_path / "w2" / "jobs").exists() or not any((tmp_path / "w2" / "jobs").iterdir())
+    runs[["point", "seed", *"ABCDEFGH", "rolling_convention"]].to_csv(csv, index=False)
+    with pytest.raises(InputError, match=r"bulk_density: missing column"):
+        screen(tmp_path / "w3", SMOKE, results=csv, response="bulk_density")

@@ -182,19 +182,27 @@ UNUSED_NUMBERS = (
 
 
 def result_columns(case: Case) -> list[str]:
-    """Every column a --results file may have, in the order the message lists them."""
+    """Every column a --results file may have, in the order the message lists them: the factors, the
+    responses of the case's experiment, the stages' own columns."""
+    from .. import experiments
     from ..stats.designs import coded_column
 
     out = [f.symbol for f in case.factors] + [f.name for f in case.factors]
     out += [coded_column(f.symbol) for f in case.factors]
-    return out + [c for c in RESULT_EXTRA_COLUMNS if c not in out]
+    out += [r.name for r in experiments.of(case).responses if r.name not in out]
+    return out + [c for c in (*RESULT_EXTRA_COLUMNS, *run_columns(case)) if c not in out]
 
 
 def read_results(
-    path: str | Path, case: Case, symbols: Sequence[str] | None = None, convention: str | None = None
+    path: str | Path,
+    case: Case,
+    symbols: Sequence[str] | None = None,
+    convention: str | None = None,
+    response: str = "repose_angle",
 ) -> pd.DataFrame:
     """External results (EDEM runs, the paper's tables): one column per factor named by
-    its name or symbol (natural units), `repose_angle` in degrees, optional seed/point.
+    its name or symbol (natural units), the ``response`` (`repose_angle` in degrees, or another of the
+    case's experiment's responses by name, any finite number), optional seed/point.
     Factors not given are taken at the case default. Returns columns by symbol.
 
     Every cell is checked before anything is analysed: factor values against the case's
@@ -213,7 +221,7 @@ def read_results(
         raise InputError(
             "is a directory, not a results file" if path.is_dir() else "results file not found", file=str(path)
         )
-    raw = read_csv(path, required=("repose_angle",))
+    raw = read_csv(path, required=(response,))
     check_columns_once(csv_header(path) or [str(c) for c in raw.columns], str(path))
     allowed = result_columns(case)
     unknown = [str(c) for c in raw.columns if str(c) not in allowed]
@@ -250,8 +258,10 @@ def read_results(
                 raise InputError(f"row {int(i) + 2}: {problem}", file=str(path), field=col)
         out[f.symbol] = values
         given.append(f.symbol)
-    out["repose_angle"] = _numeric_column(raw, "repose_angle", path)
-    bad = out.index[(out["repose_angle"] <= 0) | (out["repose_angle"] >= 90)]
+    for col in {"repose_angle", response}:
+        if col in raw.columns:
+            out[col] = _numeric_column(raw, col, path)
+    bad = out.index[(out["repose_angle"] <= 0) | (out["repose_angle"] >= 90)] if "repose_angle" in out else []
     if len(bad):
         i = int(bad[0])
         raise InputError(

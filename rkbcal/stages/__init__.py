@@ -105,14 +105,14 @@ def code_frame(
     return out, snapped
 
 
-def external_runs(ext: pd.DataFrame, symbols: Sequence[str]) -> pd.DataFrame:
-    """Frame from workdir.read_results -> runs.csv layout (one row per observation)."""
+def external_runs(ext: pd.DataFrame, symbols: Sequence[str], response: str = "repose_angle") -> pd.DataFrame:
+    """Frame from workdir.read_results -> runs.csv layout (one row per observation), with ``response``."""
     out = pd.DataFrame({"point": ext["point"].astype(int)})
     out["repeat"] = out.groupby("point").cumcount()
     out["seed"] = ext["seed"].astype(int)
     for s in symbols:
         out[s] = ext[s].astype(float)
-    for col in RUN_COLUMNS[3:]:
+    for col in dict.fromkeys((*RUN_COLUMNS[3:], response)):
         out[col] = ext[col] if col in ext.columns else None
     out["message"] = ""
     if ROLLING_COLUMN in ext.columns:  # so that the runs.csv can be fed back as --results

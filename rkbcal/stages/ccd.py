@@ -175,7 +175,7 @@ def ccd(
                 field="--factors",
             )
     elif results is not None:
-        ext = read_results(results, case, symbols=forced, convention=results_convention)
+        ext = read_results(results, case, symbols=forced, convention=results_convention, response=resp.name)
         symbols = forced or [s for s in ext.attrs.get("given", []) if ext[s].nunique() > 1]
         if not symbols:
             raise InputError("no factor varies in the results", file=str(results))
@@ -217,8 +217,8 @@ def ccd(
         external = False
     else:
         if ext is None:
-            ext = read_results(results, case, symbols=symbols, convention=results_convention)
-        runs = external_runs(ext, all_symbols)
+            ext = read_results(results, case, symbols=symbols, convention=results_convention, response=resp.name)
+        runs = external_runs(ext, all_symbols, resp.name)
         runs, snapped = code_frame(runs, fs, levels=(0.0, -1.0, 1.0, -a, a), tol=SNAP)
         if snapped:
             notes.append(

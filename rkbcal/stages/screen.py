@@ -117,7 +117,7 @@ def screen(
         analysed = valid_runs(runs, str(runs_path), resp.name).merge(coded, on="point", how="left")
         external = False
     else:
-        ext = read_results(results, case, convention=results_convention)
+        ext = read_results(results, case, convention=results_convention, response=resp.name)
         symbols = [s for s in ext.attrs.get("given", []) if ext[s].nunique() > 1]
         if not symbols:
             raise InputError(
@@ -125,7 +125,7 @@ def screen(
                 "symbol or name (A..H) in natural units",
                 file=str(results),
             )
-        runs = external_runs(ext, all_symbols)
+        runs = external_runs(ext, all_symbols, resp.name)
         fsel = [f for f in fs if f.symbol in symbols]
         runs, snapped = code_frame(runs, fsel, levels=(-1.0, 0.0, 1.0), tol=SNAP)
         if snapped:
