@@ -19,6 +19,7 @@ from rkbcal.cli import main
 from rkbcal.errors import InputError
 from rkbcal.run.runner import Runner
 from rkbcal.stages.screen import screen
+from rkbcal.stages.validate import validate
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "cases" / "smoke.toml"
@@ -135,3 +136,24 @@ def test_results_csv_of_another_response(screened, tmp_path):
     runs[["point", "seed", *"ABCDEFGH", "rolling_convention"]].to_csv(csv, index=False)
     with pytest.raises(InputError, match=r"bulk_density: missing column"):
         screen(tmp_path / "w3", SMOKE, results=csv, response="bulk_density")
+
+
+def test_validate_tests_every_response(tmp_path):
+    """validate tests each response: the bulk density at a point against the lab's mean of it (its RE with a CI
+    and the TOST at the same margin), beside the angle's own statistics."""
+    case = tmp_path / "bulk.toml"
+    case.write_text(SMOKE.read_text().replace("[lab]\n", "[lab]\nbulk_densities = [760.0, 770.0, 765.0]\n", 1))
+    w = tmp_path / "w"
+    out = validate(w, case, runner=Runner(w, backend=TwoResponses()), at={"C": 0.1, "D": 0.03}, repeats=4, render=False)
+    rows = pd.read_csv(out.paths["responses"])
+    assert list(rows["response"]) == ["bulk_density"] and rows["n_valid"].iloc[0] == 4
+    r = rows.iloc[0]
+    want = BULK["Intercept"] + BULK["C"] * 0.1 + BULK["D"] * 0.03  # 770: the stand-in reads it within 3 %
+    assert r["target"] == pytest.approx(765.0) and abs(r["mean"] / want - 1) < 0.03
+    assert r["relative_error_signed_percent"] == pytest.approx(100 * (r["mean"] - 765.0) / 765.0)
+    assert (
+        r["relative_error_ci_low_percent"] <= r["relative_error_signed_percent"] <= r["relative_error_ci_high_percent"]
+    )
+    assert r["tost_verdict"] in ("equivalent within ±1 %", "not shown")
+    report = json.loads(out.paths["report"].read_text())
+    assert report["responses"][0]["response"] == "bulk_density"

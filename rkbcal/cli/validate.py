@@ -172,6 +172,23 @@ def validate_cmd(
         )
         click.echo(f"  equivalence: {r['tost_verdict']}: {r['tost_note']}")
         click.echo(f"  verdict (paper's t-test): {r['verdict']}")
+    if "responses" in out.paths:
+        import pandas as pd
+
+        for r in pd.read_csv(out.paths["responses"]).to_dict("records"):
+            line = (
+                f"{r['label']}: {r['response']} mean {dash(r['mean'], '.5g')} {r['unit']} (95 % CI "
+                f"{dash(r['mean_ci_low'], '.5g')}..{dash(r['mean_ci_high'], '.5g')}), sd {dash(r['sd'], '.3g')}, "
+                f"n {r['n_valid']}"
+            )
+            if "relative_error_signed_percent" in r and pd.notna(r.get("relative_error_signed_percent")):
+                line += (
+                    f"; RE {dash(r['relative_error_signed_percent'], '+.2f')} % (95 % CI "
+                    f"{dash(r['relative_error_ci_low_percent'], '+.2f')}.."
+                    f"{dash(r['relative_error_ci_high_percent'], '+.2f')} %) vs {r['target']:g}; "
+                    f"TOST p {dash(r['tost_p'], '.3g')}"
+                )
+            click.echo(f"{line}: {r['tost_verdict']}")
     if out.render_backend:
         click.echo(f"pile image: {out.paths['pile']} ({out.render_backend})")
     echo_footer(out.notes, out.paths)

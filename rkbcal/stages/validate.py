@@ -449,6 +449,52 @@ def validation_statistics(
     return out
 
 
+def response_validation(runs: pd.DataFrame, design: pd.DataFrame, case, margin_percent: float, alpha: float) -> list:
+    """Each response of the case's experiment after the first (the angle has the rest of the stage), at each
+    validated point: n, mean with its t CI and sd; against the lab's mean of it (case.lab.mean), when there is
+    one, the relative error with its CI and the one-sample TOST at the same margin. A response no run read is
+    left out."""
+    from .. import experiments
+
+    rows = []
+    for r in experiments.of(case).responses[1:]:
+        if r.name not in runs.columns:
+            continue
+        target = case.lab.mean(r.name)
+        for _, d in design.iterrows():
+            mine = runs[(runs["point"] == d["point"]) & (runs["status"] == jobs.VALID)]
+            x = pd.to_numeric(mine[r.name], errors="coerce").dropna().to_numpy(dtype=float)
+            if not len(x):
+                continue
+            n, m = len(x), float(x.mean())
+            sd = float(x.std(ddof=1)) if n > 1 else math.nan
+            half = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n) if n > 1 else math.nan
+            row = {"label": d["label"], "response": r.name, "unit": r.unit, "n_valid": n, "mean": m, "sd": sd}
+            row.update({"mean_ci_low": m - half, "mean_ci_high": m + half, "target": target})
+            if math.isfinite(target):
+                tost = tost_one_sample(x, target, abs(target) * margin_percent / 100.0, alpha)
+                row.update(
+                    {
+                        "relative_error_signed_percent": 100 * (m - target) / target,
+                        "relative_error_ci_low_percent": 100 * (m - half - target) / target,
+                        "relative_error_ci_high_percent": 100 * (m + half - target) / target,
+                        "margin_percent": margin_percent,
+                        "tost_p": tost["p"],
+                        "tost_verdict": verdict_of(tost["p"], alpha, margin_percent),
+                    }
+                )
+            else:
+                row["tost_verdict"] = f"not run: the case has no lab reading of {r.name}"
+            rows.append(row)
+    return rows
+
+
+def verdict_of(p: float, alpha: float, margin_percent: float) -> str:
+    if not math.isfinite(p):
+        return "not shown (too few runs)"
+    return f"equivalent within ±{margin_percent:g} %" if p < alpha else "not shown"
+
+
 @dataclass(frozen=True, eq=False)
 class ValidateOutcome:
     runs: pd.DataFrame
@@ -689,6 +735,10 @@ def validate(
                     measured,
                 )
             )
+    others = response_validation(runs, design, case, margin_percent, alpha)
+    if others:
+        paths["responses"] = out / "responses.csv"
+        atomic_write_csv(paths["responses"], pd.DataFrame(others))
     summary = pd.DataFrame(rows)
     for col in ("representative_seed",):
         summary[col] = summary[col].astype("Int64")
@@ -744,6 +794,7 @@ def validate(
             "lab_readings_source": case.lab.readings_source if target is None else "--target",
             "render_backend": backend,
             "representative_run": "the valid run whose angle is nearest the mean of its point's repeats",
+            "responses": others,
             "notes": notes,
         },
     )
