@@ -1152,12 +1152,27 @@ def case_summary(case: Case) -> dict[str, Any]:
         "timestep_fraction": case.numerics.timestep_fraction,
         "lab_setup": lab_setup_line(case),
         "target": target_line(case),
+        "experiment": case.experiment,
+        "responses": response_lines(case),
         "rolling_model": case.rolling_model,
         "rolling_convention": case.rolling_convention,
         "rolling_lever": case.rolling_lever,
         "rolling_scale": case.rolling_scale.to_dict(),
         "factors": {f.symbol: {key: getattr(f, key) for key in SUMMARY_FACTOR_FIELDS} for f in case.factors},
     }
+
+
+def response_lines(case: Case) -> list[str]:
+    """One line per response of the case's experiment: its unit and the lab's mean of it, the stages' target."""
+    from . import experiments
+
+    out = []
+    for r in experiments.of(case).responses:
+        mean, n = case.lab.mean(r.name), len(case.lab.readings(r.name))
+        given = f"{n} readings" if n else "a mean, no readings"
+        lab = f"lab mean {mean:g} {r.unit} ({given})" if math.isfinite(mean) else "no lab reading: not a target"
+        out.append(f"{r.name} ({r.title}, {r.unit}): {lab}")
+    return out
 
 
 def target_line(case: Case) -> str:

@@ -65,6 +65,7 @@ def check(case_path, sets, workdir, as_json):
     )
     click.echo(f"rolling model: {s['rolling_model']}; {conv}")
     click.echo(f"target: {s['target']}")
+    click.echo(f"experiment: {s['experiment']}; responses: " + "; ".join(s["responses"]))
     if case.lab.setup_stated:  # else said once, on stderr (above): the facts are on the lines below
         click.echo(f"lab set-up: {s['lab_setup']}")
     from ..case import FILL_PACKING
