@@ -29,7 +29,7 @@ TOL = 0.02
 
 def values(w: Path) -> tuple[dict, dict[str, list[float]]]:
     point, out = None, {"repose_angle": [], "bulk_density": []}
-    for p in sorted((w / "jobs").glob("*/result.json")):
+    for p in sorted((w / "jobs").glob("*/result.json")) if (w / "jobs").is_dir() else ():
         r = json.loads(p.read_text())
         if r.get("status") != "ok":
             continue
@@ -64,32 +64,40 @@ def welch(a: dict, b: dict) -> tuple[float, float, float]:
 def main(paths: list[str]) -> None:
     w0, wc, wd = (Path(p) for p in paths)
     (p0, v0), (pc, vc), (pd_, vd) = values(w0), values(wc), values(wd)
+    # a step whose directory holds fewer than 2 valid runs is not read yet (a part still to run)
+    have = {s: len(v["repose_angle"]) >= 2 for s, v in (("C", vc), ("D", vd))}
     step = {
-        "C": (pc["static_friction_pp"] - p0["static_friction_pp"]) / HALF["C"],
-        "D": (pd_["rolling_friction_pp"] - p0["rolling_friction_pp"]) / HALF["D"],
+        "C": (pc["static_friction_pp"] - p0["static_friction_pp"]) / HALF["C"] if have["C"] else math.nan,
+        "D": (pd_["rolling_friction_pp"] - p0["rolling_friction_pp"]) / HALF["D"] if have["D"] else math.nan,
     }
-    print(
-        f"paper's set C {p0['static_friction_pp']:g}, D {p0['rolling_friction_pp']:g}; steps: "
-        f"C +{pc['static_friction_pp'] - p0['static_friction_pp']:g} ({step['C']:.3g} coded), "
-        f"D +{pd_['rolling_friction_pp'] - p0['rolling_friction_pp']:g} ({step['D']:.3g} coded)"
-    )
-    grads, sds, means = {}, {}, {}
+    print(f"paper's set C {p0['static_friction_pp']:g}, D {p0['rolling_friction_pp']:g}; steps (coded): {step}")
+    grads, means = {}, {}
     for name, unit in (("repose_angle", "deg"), ("bulk_density", "kg/m^3")):
-        d0, dc, dd = describe(v0[name]), describe(vc[name]), describe(vd[name])
+        d0 = describe(v0[name])
         print(f"\n{name} ({unit}):")
-        for label, d in (("paper's set", d0), ("C step", dc), ("D step", dd)):
+        g, sds = {}, [d0["sd"] ** 2]
+        for label, s, v in (("paper's set", None, v0), ("C step", "C", vc), ("D step", "D", vd)):
+            if s is not None and not have[s]:
+                print(f"  {label:<12} not run yet ({len(v[name])} runs)")
+                g[s] = math.nan
+                continue
+            d = describe(v[name])
             ci = f"95 % CI {d['lo']:.4g}..{d['hi']:.4g}"
             print(f"  {label:<12} mean {d['mean']:.4g} ({ci}), sd {d['sd']:.3g}, n {d['n']}")
-        g = {}
-        for s, d in (("C", dc), ("D", dd)):
+            if s is None:
+                continue
+            sds.append(d["sd"] ** 2)
             diff, lo, hi = welch(d0, d)
             g[s] = diff / step[s]
             print(f"  d/d{s} per coded unit: {g[s]:.4g} (95 % CI {lo / step[s]:.4g}..{hi / step[s]:.4g})")
-        pooled = math.sqrt(np.mean([d0["sd"] ** 2, dc["sd"] ** 2, dd["sd"] ** 2]))
-        grads[name], sds[name], means[name] = np.array([g["C"], g["D"]]), pooled, d0["mean"]
+        pooled = math.sqrt(float(np.mean(sds)))
+        grads[name], means[name] = np.array([g["C"], g["D"]]), d0["mean"]
         length = np.linalg.norm(grads[name]) / pooled
         print(f"  pooled per-run sd {pooled:.3g} {unit}; gradient length {length:.3g} sd per coded unit")
     ga, gb = grads["repose_angle"], grads["bulk_density"]
+    if not (np.isfinite(ga).all() and np.isfinite(gb).all()):
+        print("\nthe angle between the gradients and the joint set need both steps")
+        return
     cos = abs(ga @ gb) / (np.linalg.norm(ga) * np.linalg.norm(gb))
     theta = math.degrees(math.acos(min(1.0, cos)))
     print(f"\nangle between the gradients (coded units): {theta:.1f} deg (90: independent directions, 0: the same)")
