@@ -231,12 +231,12 @@ def stationary_note(surface: Surface, region: Region) -> str:
     """``; the surface is concave with its maximum 23.1 deg at C=.., D=.. (outside the box): no
     target above it is reachable anywhere`` for a concave/convex model, else ""."""
     nature, xs, value = stationary_point(surface)
-    if nature not in ("concave", "convex") or xs is None:
+    if nature not in ("maximum", "minimum") or xs is None:
         return ""
-    word, side = ("maximum", "above") if nature == "concave" else ("minimum", "below")
+    shape, side = ("concave", "above") if nature == "maximum" else ("convex", "below")
     where = "inside" if in_box(xs, region) else "outside"
     return (
-        f"; the surface is {nature} with its {word} {value:.4g} deg at "
+        f"; the surface is {shape} with its {nature} {value:.4g} deg at "
         f"{_fmt_point(surface.symbols, surface.to_natural(xs))} ({where} the box): no target {side} "
         f"{value:.4g} deg is reachable anywhere"
     )

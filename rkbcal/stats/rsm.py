@@ -629,19 +629,26 @@ def _unclean(obj):
     return math.nan if obj is None else obj
 
 
+def stationary(b: np.ndarray, B: np.ndarray) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
+    """The canonical analysis of y = b0 + b'x + x'Bx (coded units), the one rule for every stage:
+    (nature, stationary point, eigenvalues in decreasing order, their eigenvectors as columns).
+
+    ``nature``: "minimum" (every eigenvalue positive), "maximum" (every one negative), "saddle", or "ridge"
+    when an eigenvalue is zero within 1e-10 of the largest one's size: no unique stationary point (NaNs)."""
+    lam, vec = np.linalg.eigh(B) if B.size else (np.empty(0), np.empty((0, 0)))
+    order = np.argsort(-lam)  # decreasing, as rsm prints them
+    lam, vec = lam[order], vec[:, order]
+    scale = max(float(np.max(np.abs(lam))) if lam.size else 0.0, 1e-300)
+    if not lam.size or np.any(np.abs(lam) <= 1e-10 * scale) or np.all(lam == 0):
+        return "ridge", np.full(len(b), math.nan), lam, vec
+    xs = -0.5 * np.linalg.solve(B, b)
+    return ("minimum" if np.all(lam > 0) else "maximum" if np.all(lam < 0) else "saddle"), xs, lam, vec
+
+
 def _canonical(beta: Mapping[str, float], factors: Sequence[Factor]) -> Canonical:
     symbols = [f.symbol for f in factors]
     b, B = _b_matrix(beta, symbols)
-    lam, vec = np.linalg.eigh(B)
-    order = np.argsort(-lam)  # decreasing, as rsm prints them
-    lam, vec = lam[order], vec[:, order]
-    scale = max(np.max(np.abs(lam)), 1e-300)
-    if np.any(np.abs(lam) <= 1e-10 * scale) or np.all(lam == 0):
-        xs = np.full(len(symbols), math.nan)
-        nature = "ridge"
-    else:
-        xs = -0.5 * np.linalg.solve(B, b)
-        nature = "minimum" if np.all(lam > 0) else "maximum" if np.all(lam < 0) else "saddle"
+    nature, xs, lam, vec = stationary(b, B)
     pred = float(beta["Intercept"] + b @ xs + xs @ B @ xs)
     vectors = pd.DataFrame(vec, index=symbols, columns=[f"v{i + 1}" for i in range(len(symbols))])
     vectors.index.name = "symbol"

@@ -23,7 +23,7 @@ import pandas as pd
 
 from ..errors import InputError
 from .designs import coded_column
-from .rsm import QuadraticModel
+from .rsm import QuadraticModel, stationary
 
 __all__ = [
     "SOLUTION_TOL_DEG",
@@ -203,17 +203,13 @@ def prediction_range(
 
 
 def stationary_point(surface: Surface) -> tuple[str, np.ndarray | None, float]:
-    """(nature, coded stationary point, predicted value) of the quadratic: "concave" (B negative
-    definite: a maximum), "convex" (positive definite: a minimum), "saddle", or "degenerate"
-    (singular B: no unique stationary point; point None, value nan)."""
-    ev = np.linalg.eigvalsh(surface.B) if surface.B.size else np.empty(0)
-    scale = max(1e-300, float(np.max(np.abs(ev))) if ev.size else 0.0, float(np.max(np.abs(surface.b))))
-    if ev.size == 0 or np.min(np.abs(ev)) <= 1e-12 * scale:
-        return "degenerate", None, math.nan
-    xs = -0.5 * np.linalg.solve(surface.B, surface.b)
-    value = float(surface.coded(xs)[0])
-    nature = "concave" if np.all(ev < 0) else "convex" if np.all(ev > 0) else "saddle"
-    return nature, xs, value
+    """(nature, coded stationary point, predicted value) of the quadratic, by :func:`rsm.stationary`
+    (the CCD's canonical analysis): "minimum", "maximum", "saddle", or "ridge" (no unique stationary
+    point: point None, value nan)."""
+    nature, xs, _, _ = stationary(surface.b, surface.B)
+    if nature == "ridge":
+        return nature, None, math.nan
+    return nature, xs, float(surface.coded(xs)[0])
 
 
 def in_box(xc: np.ndarray, region: Region, tol: float = 1e-12) -> bool:
