@@ -33,13 +33,32 @@ from ..case import Case
 from ..errors import InputError
 from ..limits import MAX_REPEATS, MAX_RETRIES, check_int, check_seed
 from . import backends, engine, jobs, lock
-from .workdir import RETRY_SEED_STEP, ROLLING_COLUMN, clean_workdir, retry_note, retry_seed, run_columns
+from .workdir import ROLLING_COLUMN, clean_workdir, run_columns
 
 if TYPE_CHECKING:  # pandas costs 0.3 s to import; `rkbcal run` never needs it
     import pandas as pd
 
 DEFAULT_RETRIES = 1  # the CLI's --retries: a failed run is tried once more, with seed + 1000
 Progress = Callable[[int, int, dict, str], None]  # (done, total, result, label)
+
+
+# a failed run is retried at a new, recorded seed: the rule is the runner's, where retries are made
+RETRY_SEED_STEP = 1000  # attempt k of a run uses seed + 1000 k
+
+
+def retry_seed(seed: int, attempt: int) -> int:
+    """The seed of retry `attempt` (0 = the first try) of a run: deterministic, so an interrupted
+    stage resumed later asks for exactly the jobs an uninterrupted one ran."""
+    return int(seed) + RETRY_SEED_STEP * int(attempt)
+
+
+def retry_note(last: dict, attempt: int, first: dict | None) -> str:
+    """The message of a retried run: which attempt, what the first one was, then its own message."""
+    note = f"retry {attempt} (seed +{RETRY_SEED_STEP * attempt})"
+    if first is not None:
+        note += f" after job {first.get('job_id')} {first.get('status')}"
+    own = str(last.get("message") or "")
+    return f"{note}: {own}" if own else note
 
 
 @dataclass

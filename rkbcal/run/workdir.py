@@ -415,24 +415,6 @@ def _integer_column(
     return pd.Series(out, index=raw.index, dtype="int64")
 
 
-RETRY_SEED_STEP = 1000  # attempt k of a run uses seed + 1000 k
-
-
-def retry_seed(seed: int, attempt: int) -> int:
-    """The seed of retry `attempt` (0 = the first try) of a run: deterministic, so an interrupted
-    stage resumed later asks for exactly the jobs an uninterrupted one ran."""
-    return int(seed) + RETRY_SEED_STEP * int(attempt)
-
-
-def retry_note(last: dict, attempt: int, first: dict | None) -> str:
-    """The message of a retried run: which attempt, what the first one was, then its own message."""
-    note = f"retry {attempt} (seed +{RETRY_SEED_STEP * attempt})"
-    if first is not None:
-        note += f" after job {first.get('job_id')} {first.get('status')}"
-    own = str(last.get("message") or "")
-    return f"{note}: {own}" if own else note
-
-
 def valid_runs(runs: pd.DataFrame, where: str, response: str = "repose_angle") -> pd.DataFrame:
     """The runs that finished ok and read ``response``; InputError naming the failures if none did."""
     import pandas as pd
