@@ -98,7 +98,7 @@ class StageRecord:
 
 
 @dataclass
-class FullRunOutcome:
+class FullRunOutput:
     workdir: Path
     case_name: str
     preset: str
@@ -200,7 +200,7 @@ def full_run(
     preset: str = "paper",
     stage_options: Mapping[str, Any] | None = None,
     echo: Echo | None = None,
-) -> FullRunOutcome:
+) -> FullRunOutput:
     """Run lab (when ``lab`` is a folder or CSVs of lab readings) -> screen -> ascent -> ccd ->
     optimize -> validate on ``workdir``, resuming whatever finished before.
 
@@ -421,7 +421,7 @@ def full_run(
         f"full-run: done in {elapsed:.0f} s; {sum(r.new_jobs for r in records)} new simulation(s), "
         f"{count_jobs(w)} distinct in {w / 'jobs'}"
     )
-    return FullRunOutcome(w, the_case.name, preset, settings, records, decisions, elapsed, record_path)
+    return FullRunOutput(w, the_case.name, preset, settings, records, decisions, elapsed, record_path)
 
 
 def pick_region(workdir: str | Path) -> tuple[str, str]:

@@ -963,7 +963,7 @@ def cost(w: Path) -> dict[str, Any]:
 
 
 @dataclass
-class ReportOutcome:
+class ReportOutput:
     path: Path
     sections: dict[str, str]  # key -> status
     key_figures: list[tuple[str, str]]
@@ -1133,13 +1133,13 @@ def render_html(context: Mapping[str, Any]) -> str:
     return env.get_template(TEMPLATE).render(**context)
 
 
-def write_report(workdir: str | Path, out: str | Path | None = None) -> ReportOutcome:
+def write_report(workdir: str | Path, out: str | Path | None = None) -> ReportOutput:
     """Render the report of W to ``out`` (a folder, default W/report, or a .html path); atomic."""
     ctx = build_context(workdir)
     text = render_html(ctx)
     path = report_path(workdir, out)
     atomic_write_text(path, text)
-    return ReportOutcome(
+    return ReportOutput(
         path, {"case": "done", **{s.key: s.status for s in ctx["sections"]}}, list(ctx["key_figures"]), ctx["cost"]
     )
 
@@ -1152,7 +1152,7 @@ __all__ = [
     "cost",
     "cpu_hours",
     "job_results",
-    "ReportOutcome",
+    "ReportOutput",
     "num",
     "validation_text",
     "region_text",

@@ -178,7 +178,7 @@ def resolve_repeats(
 
 # ----------------------------------------------------------------------------- the stage
 @dataclass(frozen=True, eq=False)
-class NoiseOutcome:
+class NoiseOutput:
     runs: Any  # pandas DataFrame, one row per run (valid or not)
     report: dict  # what noise.json holds
     level: NoiseLevel
@@ -244,7 +244,7 @@ def noise(
     seeds: int,
     sets: Mapping[str, Any] | None = None,
     plot: bool = True,
-) -> NoiseOutcome:
+) -> NoiseOutput:
     """Run seeds 0..seeds-1 at the case's point (factor defaults after ``sets``) and measure the
     run-to-run noise; writes W/noise/noise.json, runs.csv and noise.png (see docs/noise.md).
 
@@ -348,7 +348,7 @@ def noise(
         paths["plot"] = noise_plot(report, out / NOISE_PNG)
     atomic_write_json(paths["report"], report)
     level = NoiseLevel(st["sd"], tuple(st["sd_ci"]), st["n"], str(paths["report"]))
-    return NoiseOutcome(runs, report, level, notes, paths)
+    return NoiseOutput(runs, report, level, notes, paths)
 
 
 def response_noise(ok, case: Case) -> dict[str, dict]:

@@ -98,7 +98,7 @@ __all__ = [
     "SPACES",
     "RULE",
     "LoadedModel",
-    "OptimizeOutcome",
+    "OptimizeOutput",
     "load_model",
     "model_digest",
     "make_region",
@@ -246,7 +246,7 @@ def stationary_note(surface: Surface, region: Region) -> str:
 
 
 @dataclass(frozen=True, eq=False)
-class OptimizeOutcome:
+class OptimizeOutput:
     summary: pd.DataFrame
     history: pd.DataFrame
     solutions: pd.DataFrame
@@ -277,7 +277,7 @@ def optimize(
     space: str = "coded",
     plots: bool = True,
     target: float | None = None,
-) -> OptimizeOutcome:
+) -> OptimizeOutput:
     """Run the optimize stage on W (see the module docstring); returns what it wrote.
 
     ``space``: the coordinates the swarms move in, ``natural`` (default, as the
@@ -482,7 +482,7 @@ def optimize(
     atomic_write_csv(paths["solutions"], solutions)
     atomic_write_json(paths["report"], report)
     atomic_write_csv(paths["summary"], summary)  # last: validate reads it
-    return OptimizeOutcome(
+    return OptimizeOutput(
         summary, history, solutions, recommended, target, reg, span, n_branches, runs, notes, paths, case.lab.measurand
     )
 

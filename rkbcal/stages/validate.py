@@ -66,7 +66,7 @@ __all__ = [
     "POINTS",
     "validation_statistics",
     "verdict",
-    "ValidateOutcome",
+    "ValidateOutput",
     "validate",
     "equivalence_statistics",
     "tost_one_sample",
@@ -496,7 +496,7 @@ def verdict_of(p: float, alpha: float, margin_percent: float) -> str:
 
 
 @dataclass(frozen=True, eq=False)
-class ValidateOutcome:
+class ValidateOutput:
     runs: pd.DataFrame
     summary: pd.DataFrame
     measured: float
@@ -622,7 +622,7 @@ def validate(
     margin_percent: float = DEFAULT_MARGIN_PERCENT,
     first_seed: int = 0,
     at: Mapping[str, Any] | Sequence[tuple[str, Any]] | None = None,
-) -> ValidateOutcome:
+) -> ValidateOutput:
     """Run the validate stage on W (see the module docstring).
 
     ``case``: a case file for a W without one (None: W's case); ``runner``: the run context
@@ -799,4 +799,4 @@ def validate(
         },
     )
     atomic_write_csv(paths["summary"], summary)
-    return ValidateOutcome(runs, summary, measured, case, backend, notes, paths)
+    return ValidateOutput(runs, summary, measured, case, backend, notes, paths)
