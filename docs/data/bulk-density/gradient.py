@@ -61,6 +61,12 @@ def welch(a: dict, b: dict) -> tuple[float, float, float]:
     return d, d - h, d + h
 
 
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle (deg, 0-90) between two gradients' lines: the directions of their level sets differ by it."""
+    cos = abs(float(a @ b)) / (float(np.linalg.norm(a)) * float(np.linalg.norm(b)))
+    return math.degrees(math.acos(min(1.0, cos)))
+
+
 def main(paths: list[str]) -> None:
     w0, wc, wd = (Path(p) for p in paths)
     (p0, v0), (pc, vc), (pd_, vd) = values(w0), values(wc), values(wd)
@@ -71,15 +77,15 @@ def main(paths: list[str]) -> None:
         "D": (pd_["rolling_friction_pp"] - p0["rolling_friction_pp"]) / HALF["D"] if have["D"] else math.nan,
     }
     print(f"paper's set C {p0['static_friction_pp']:g}, D {p0['rolling_friction_pp']:g}; steps (coded): {step}")
-    grads, means = {}, {}
+    grads, means, ses = {}, {}, {}
     for name, unit in (("repose_angle", "deg"), ("bulk_density", "kg/m^3")):
         d0 = describe(v0[name])
         print(f"\n{name} ({unit}):")
-        g, sds = {}, [d0["sd"] ** 2]
+        g, se, sds = {}, {}, [d0["sd"] ** 2]
         for label, s, v in (("paper's set", None, v0), ("C step", "C", vc), ("D step", "D", vd)):
             if s is not None and not have[s]:
                 print(f"  {label:<12} not run yet ({len(v[name])} runs)")
-                g[s] = math.nan
+                g[s] = se[s] = math.nan
                 continue
             d = describe(v[name])
             ci = f"95 % CI {d['lo']:.4g}..{d['hi']:.4g}"
@@ -89,29 +95,38 @@ def main(paths: list[str]) -> None:
             sds.append(d["sd"] ** 2)
             diff, lo, hi = welch(d0, d)
             g[s] = diff / step[s]
+            se[s] = (hi - lo) / (2 * 1.96) / step[s]  # near enough for the draws below
             print(f"  d/d{s} per coded unit: {g[s]:.4g} (95 % CI {lo / step[s]:.4g}..{hi / step[s]:.4g})")
         pooled = math.sqrt(float(np.mean(sds)))
         grads[name], means[name] = np.array([g["C"], g["D"]]), d0["mean"]
+        ses[name] = np.array([se.get("C", math.nan), se.get("D", math.nan)])
         length = np.linalg.norm(grads[name]) / pooled
         print(f"  pooled per-run sd {pooled:.3g} {unit}; gradient length {length:.3g} sd per coded unit")
     ga, gb = grads["repose_angle"], grads["bulk_density"]
     if not (np.isfinite(ga).all() and np.isfinite(gb).all()):
         print("\nthe angle between the gradients and the joint set need both steps")
         return
-    cos = abs(ga @ gb) / (np.linalg.norm(ga) * np.linalg.norm(gb))
-    theta = math.degrees(math.acos(min(1.0, cos)))
-    print(f"\nangle between the gradients (coded units): {theta:.1f} deg (90: independent directions, 0: the same)")
+    theta = _angle(ga, gb)
+    # its uncertainty: each gradient component drawn from a normal with its Welch standard error (seeded)
+    rng = np.random.default_rng(1)
+    draws = [_angle(rng.normal(ga, ses["repose_angle"]), rng.normal(gb, ses["bulk_density"])) for _ in range(20_000)]
+    lo, hi = np.percentile(draws, [2.5, 97.5])
+    print(
+        f"\nangle between the gradients (coded units): {theta:.1f} deg (95 % interval {lo:.1f}..{hi:.1f} by "
+        f"drawing the gradients from their standard errors; 90: independent directions, 0: parallel)"
+    )
     # linearised +-2 % bands, |g . dx| <= h, in the coded box [-1, 1]^2 centred on the paper's set
-    ha, hb = TOL * means["repose_angle"], TOL * means["bulk_density"]
+    ha = TOL * means["repose_angle"]
     rng = np.random.default_rng(0)
     x = rng.uniform(-1, 1, size=(400_000, 2))
     in_a = np.abs(x @ ga) <= ha
-    in_b = np.abs(x @ gb) <= hb
-    print(
-        f"+-2 % sets in the coded box (area 4): the angle's {4 * in_a.mean():.3g}, the bulk density's "
-        f"{4 * in_b.mean():.3g}, both {4 * (in_a & in_b).mean():.3g} "
-        f"({100 * (in_a & in_b).mean() / max(in_a.mean(), 1e-12):.0f} % of the angle's)"
-    )
+    for tol_b in (TOL, 0.01, 0.005):
+        in_b = np.abs(x @ gb) <= tol_b * means["bulk_density"]
+        print(
+            f"sets in the coded box (area 4), the angle +-2 %: {4 * in_a.mean():.3g}; the bulk density "
+            f"+-{100 * tol_b:g} %: {4 * in_b.mean():.3g}; both: {4 * (in_a & in_b).mean():.3g} "
+            f"({100 * (in_a & in_b).mean() / max(in_a.mean(), 1e-12):.0f} % of the angle's)"
+        )
 
 
 if __name__ == "__main__":
