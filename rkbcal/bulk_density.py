@@ -48,7 +48,7 @@ from .errors import InputError
 if TYPE_CHECKING:
     from .case import Case
 
-__all__ = ["ESTIMATOR_VERSION", "BulkDensity", "bulk_density", "bulk_density_of_case"]
+__all__ = ["ESTIMATOR_VERSION", "BulkDensity", "bulk_density", "bulk_density_of_case", "case_inputs"]
 
 # Bumped whenever a change moves the density read from a given dump.
 ESTIMATOR_VERSION = "2026-12-22.profile"
@@ -270,13 +270,16 @@ def _bean_length(x, y, z, r, mol) -> float:
     return 2.0 * float(np.max(np.linalg.norm(np.column_stack([x[one], y[one], z[one]]) - c, axis=1) + r[one]))
 
 
+def case_inputs(case: Case) -> dict[str, float]:
+    """What :func:`bulk_density` needs of a case: its tube's inner radius, its beans' volume, density, length."""
+    return {
+        "tube_radius": case.geometry.cylinder_diameter / 2.0,
+        "bean_volume": case.bean.volume_estimate,
+        "bean_density": case.bean.density,
+        "bean_length": case.bean.length,
+    }
+
+
 def bulk_density_of_case(atoms: pd.DataFrame, case: Case) -> BulkDensity:
-    """:func:`bulk_density` of a fill in the case's tube (its inner radius, its beans' volume, density, length)."""
-    return bulk_density(
-        atoms,
-        tube_radius=case.geometry.cylinder_diameter / 2.0,
-        bean_volume=case.bean.volume_estimate,
-        bean_density=case.bean.density,
-        floor_z=0.0,
-        bean_length=case.bean.length,
-    )
+    """:func:`bulk_density` of a fill in the case's tube, on the floor z = 0 (:func:`case_inputs`)."""
+    return bulk_density(atoms, floor_z=0.0, **case_inputs(case))

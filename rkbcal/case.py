@@ -877,17 +877,10 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     if run.noise_sd is not None:
         _range(path, "run.noise_sd", run.noise_sd, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
 
-    readings = _get(raw, "lab", "repose_angles", path, [])
-    angles = []
-    for i, a in enumerate(readings):
-        a = _typed(a, float, path, f"lab.repose_angles[{i}]")
-        _range(path, f"lab.repose_angles[{i}]", a, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
-        angles.append(a)
-    mean = _get(raw, "lab", "repose_angle_mean", path, None)
-    if mean is None:
-        mean = sum(angles) / len(angles) if angles else float("nan")
-    else:
-        _range(path, "lab.repose_angle_mean", mean, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
+    def angle_ok(where: str, a: float) -> None:
+        _range(path, where, a, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
+
+    angles, mean = _lab_readings(raw, path, "repose_angles", "repose_angle_mean", angle_ok)
     measurand = _get(raw, "lab", "measurand", path, DEFAULT_MEASURAND)
     if measurand not in MEASURANDS:
         raise InputError(
@@ -903,36 +896,17 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             file=path,
             field="lab.readings_source",
         )
-    if source == "published-mean" and angles:
-        raise InputError(
-            f"{len(angles)} readings given with readings_source 'published-mean'; allowed: no lab.repose_angles "
-            f"(only lab.repose_angle_mean), or readings_source 'measured' or 'illustrative'",
-            file=path,
-            field="lab.repose_angles",
-        )
+    _no_readings_with_a_published_mean(path, source, "repose_angles", "repose_angle_mean", angles)
     if source == "published-mean" and math.isnan(mean):
         raise InputError(
             "readings_source 'published-mean' without a mean; allowed: lab.repose_angle_mean in (0, 90) deg",
             file=path,
             field="lab.repose_angle_mean",
         )
-    densities = []
-    for i, v in enumerate(_get(raw, "lab", "bulk_densities", path, [])):
-        densities.append(
-            _bulk_density(path, f"lab.bulk_densities[{i}]", _typed(v, float, path, "lab.bulk_densities"), bean)
-        )
-    bulk_mean = _get(raw, "lab", "bulk_density_mean", path, None)
-    if bulk_mean is None:
-        bulk_mean = sum(densities) / len(densities) if densities else float("nan")
-    else:
-        _bulk_density(path, "lab.bulk_density_mean", bulk_mean, bean)
-    if source == "published-mean" and densities:
-        raise InputError(
-            f"{len(densities)} readings given with readings_source 'published-mean'; allowed: no "
-            f"lab.bulk_densities (only lab.bulk_density_mean), or readings_source 'measured' or 'illustrative'",
-            file=path,
-            field="lab.bulk_densities",
-        )
+    densities, bulk_mean = _lab_readings(
+        raw, path, "bulk_densities", "bulk_density_mean", lambda where, v: _bulk_density(path, where, v, bean)
+    )
+    _no_readings_with_a_published_mean(path, source, "bulk_densities", "bulk_density_mean", densities)
     lab = Lab(
         repose_angles=tuple(angles),
         repose_angle_mean=mean,
@@ -986,6 +960,31 @@ def _experiment(raw: Mapping, path: str) -> tuple[str, Mapping[str, Any]]:
     exp = experiments.get(kind, file=path, field="experiment.kind")
     options = {k: v for k, v in section.items() if k != "kind"}
     return kind, MappingProxyType(dict(exp.parse_options(options, path)))
+
+
+def _lab_readings(raw: Mapping, path: str, field: str, mean_field: str, check) -> tuple[list[float], float]:
+    """A response's lab readings ([lab] ``field``, each checked by ``check(where, value)``) and their mean
+    ([lab] ``mean_field`` when given, checked the same way; else the readings' mean; NaN without either)."""
+    readings = []
+    for i, v in enumerate(_get(raw, "lab", field, path, [])):
+        v = _typed(v, float, path, f"lab.{field}[{i}]")
+        check(f"lab.{field}[{i}]", v)
+        readings.append(v)
+    mean = _get(raw, "lab", mean_field, path, None)
+    if mean is None:
+        return readings, sum(readings) / len(readings) if readings else float("nan")
+    check(f"lab.{mean_field}", mean)
+    return readings, mean
+
+
+def _no_readings_with_a_published_mean(path: str, source: str, field: str, mean_field: str, readings) -> None:
+    if source == "published-mean" and readings:
+        raise InputError(
+            f"{len(readings)} readings given with readings_source 'published-mean'; allowed: no lab.{field} "
+            f"(only lab.{mean_field}), or readings_source 'measured' or 'illustrative'",
+            file=path,
+            field=f"lab.{field}",
+        )
 
 
 def _bulk_density(path: str, where: str, value: float, bean: Bean) -> float:

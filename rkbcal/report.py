@@ -36,7 +36,7 @@ from . import __version__
 from .case import Case, target_line
 from .errors import InputError
 from .run import jobs, lock
-from .run.workdir import CASE_NAME
+from .run.workdir import CASE_NAME, read_ok
 from .util import atomic_write_text, fmt_num, template_dir
 
 TEMPLATE = "report.html.j2"
@@ -192,7 +192,7 @@ def _symbols(frame: pd.DataFrame) -> list[str]:
 
 def _point_means(runs: pd.DataFrame, response: str = "repose_angle") -> pd.DataFrame:
     """Per design point: the response's mean (column ``RPA``, the angle's name in the paper), sd and count."""
-    ok = runs[(runs["status"] == jobs.VALID) & runs[response].notna()]
+    ok = runs[read_ok(runs, response)]
     g = ok.groupby("point")[response]
     return pd.DataFrame({"RPA": g.mean(), "RPA_sd": g.std(), "n": g.count()})
 

@@ -171,9 +171,7 @@ class SyntheticBackend(backends.Backend):
             out = Outcome("ok", float(out), wall_time=self.wall_time, cpu_time=self.wall_time)
         if out.status not in OUTCOMES:
             raise ValueError(f"Outcome.status {out.status!r}; allowed: {', '.join(OUTCOMES)}")
-        experiments.get(str(params.get("experiment") or experiments.DEFAULT_KIND)).stand_in(
-            job_dir, out, params, version=self.version, pile_beans=self.pile_beans
-        )
+        experiments.of_record(params).stand_in(job_dir, out, params, version=self.version, pile_beans=self.pile_beans)
         return engine.EngineRun(
             returncode=1 if out.status == "failed" else None if out.status == "timeout" else 0,
             timed_out=out.status == "timeout",

@@ -141,17 +141,12 @@ def _fill_inputs(case_path, job) -> dict | None:
     bean.clump), else None."""
     import json
 
+    from .. import bulk_density
     from ..case import load_case
     from ..clump import clump_union
 
     if case_path:
-        case = load_case(case_path)
-        return {
-            "tube_radius": 0.5 * case.geometry.cylinder_diameter,
-            "bean_volume": case.bean.volume_estimate,
-            "bean_density": case.bean.density,
-            "bean_length": case.bean.length,
-        }
+        return bulk_density.case_inputs(load_case(case_path))
     try:
         params = json.loads((job / "params.json").read_text())
         rows = (job / "bean.clump").read_text().split("\n")

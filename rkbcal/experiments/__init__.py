@@ -199,6 +199,11 @@ def of(case: Case) -> Experiment:
     return get(case.experiment, file=case.path)
 
 
+def of_record(record: Mapping[str, Any]) -> Experiment:
+    """The experiment of a job's params.json or result.json (records from before the field: rcm)."""
+    return get(str(record.get("experiment") or DEFAULT_KIND))
+
+
 def response_row(result: Mapping[str, Any], measurands: Mapping[str, str] | None = None) -> dict[str, Any]:
     """The flat columns of a record's responses (``<name>`` and ``<name>_quality``), as runs.csv holds them.
 

@@ -75,7 +75,7 @@ def job_spec(case: Case, point: Mapping[str, float], seed: int, ranks: int | Non
 
 def _same_deck(text: str, spec: JobSpec) -> bool:
     """A job dir's deck is this job's (a run from before a snapshot-only line was added is too)."""
-    exp = experiments.get(str(spec.params.get("experiment") or experiments.DEFAULT_KIND))
+    exp = experiments.of_record(spec.params)
     return exp.identity_text(spec.deck_name, text) == exp.identity_text(spec.deck_name, spec.files[spec.deck_name])
 
 
@@ -295,6 +295,7 @@ def _result_record(
 ) -> dict:
     """result.json data of a finished run: analyse() plus what identifies the job and the run."""
     result = analyse(path, case, er)
+    exp = experiments.of(case)
     result.update(
         {
             "job_id": spec.job_id,
@@ -312,8 +313,8 @@ def _result_record(
             "engine_binary": run_info.get("engine_binary"),
             "engine_stamp": run_info.get("engine_stamp"),
             # the first response's (the records' field since before there were several), then every one's
-            "estimator_version": experiments.of(case).first_response.estimator_version,
-            "estimator_versions": experiments.of(case).estimator_versions(),
+            "estimator_version": exp.first_response.estimator_version,
+            "estimator_versions": exp.estimator_versions(),
         }
     )
     return result
@@ -423,7 +424,7 @@ def stale_estimate(cached: dict) -> bool:
     its experiment; records of runs that never produced a dump are not stale."""
     if cached.get("status") in ("failed", "timeout"):
         return False
-    exp = experiments.get(str(cached.get("experiment") or experiments.DEFAULT_KIND))
+    exp = experiments.of_record(cached)
     if cached.get("estimator_version") != exp.first_response.estimator_version:
         return True
     recorded = cached.get("estimator_versions")
@@ -445,7 +446,7 @@ def _reanalyse(case: Case, spec: JobSpec, final: Path, previous: dict | None = N
             return None, f"its {spec.deck_name} is not this job's deck"
         if not (final / engine.LOG_NAME).is_file():
             return None, f"it has no {engine.LOG_NAME}"
-        experiments.get(str(spec.params.get("experiment") or experiments.DEFAULT_KIND)).check_outputs(final)
+        experiments.of_record(spec.params).check_outputs(final)
         finished = rec.stat().st_mtime  # engine.json is written as the engine ends
     except (OSError, ValueError) as exc:
         return None, f"no usable run to analyse again ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"

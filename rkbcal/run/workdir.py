@@ -415,12 +415,17 @@ def _integer_column(
     return pd.Series(out, index=raw.index, dtype="int64")
 
 
-def valid_runs(runs: pd.DataFrame, where: str, response: str = "repose_angle") -> pd.DataFrame:
-    """The runs that finished ok and read ``response``; InputError naming the failures if none did."""
+def read_ok(runs: pd.DataFrame, response: str = "repose_angle") -> pd.Series:
+    """Per run: it finished ok and read ``response`` (a number in its column; no column, no reading)."""
     import pandas as pd
 
     col = runs[response] if response in runs.columns else pd.Series(math.nan, index=runs.index)
-    ok = runs[(runs["status"] == jobs.VALID) & pd.to_numeric(col, errors="coerce").notna()]
+    return (runs["status"] == jobs.VALID) & pd.to_numeric(col, errors="coerce").notna()
+
+
+def valid_runs(runs: pd.DataFrame, where: str, response: str = "repose_angle") -> pd.DataFrame:
+    """The runs that finished ok and read ``response``; InputError naming the failures if none did."""
+    ok = runs[read_ok(runs, response)]
     if ok.empty and (runs["status"] == jobs.VALID).any():
         raise InputError(
             f"no run read {response} (runs before its estimator existed have no value); allowed: runs that read "

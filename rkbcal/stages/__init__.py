@@ -18,8 +18,7 @@ import pandas as pd
 
 from ..case import Case
 from ..errors import InputError
-from ..run import jobs
-from ..run.workdir import CASE_NAME, ROLLING_COLUMN, RUN_COLUMNS, init_workdir, workdir_case
+from ..run.workdir import CASE_NAME, ROLLING_COLUMN, RUN_COLUMNS, init_workdir, read_ok, workdir_case
 from ..stats.designs import Factor, coded_column
 
 __all__ = [
@@ -132,8 +131,7 @@ def tidy_natural(design: pd.DataFrame, symbols: Sequence[str], digits: int = 12)
 
 def failed_runs(runs: pd.DataFrame, response: str = "repose_angle") -> list[dict]:
     """The runs that did not finish ok or did not read ``response``."""
-    col = runs[response] if response in runs.columns else pd.Series(float("nan"), index=runs.index)
-    bad = runs[(runs["status"] != jobs.VALID) | pd.to_numeric(col, errors="coerce").isna()]
+    bad = runs[~read_ok(runs, response)]
     return [
         {
             "point": int(r.point),

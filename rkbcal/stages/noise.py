@@ -256,7 +256,7 @@ def noise(
     from ..limits import check_int
     from ..run import jobs
     from ..run.runner import runner_for
-    from ..run.workdir import CASE_NAME, stage_dir
+    from ..run.workdir import CASE_NAME, read_ok, stage_dir
     from ..util import atomic_write_csv, atomic_write_json
     from . import failed_runs
 
@@ -284,7 +284,7 @@ def noise(
         per_run.append({"cpu_time": res.get("cpu_time"), "wall_time_result": res.get("wall_time"), **spread})
     extra = pd.DataFrame(per_run, index=runs.index)
     runs = pd.concat([runs, extra], axis=1)
-    ok = runs[(runs["status"] == jobs.VALID) & runs["repose_angle"].notna()]
+    ok = runs[read_ok(runs)]
     out = stage_dir(w, STAGE)
     paths = {"runs": out / "runs.csv", "report": out / NOISE_JSON}
     atomic_write_csv(paths["runs"], runs)

@@ -52,7 +52,7 @@ from ..experiments import rcm
 from ..limits import MAX_TOLERANCE_DEG, check_float
 from ..run import jobs
 from ..run.runner import Runner, Task, runner_for
-from ..run.workdir import stage_dir
+from ..run.workdir import read_ok, stage_dir
 from ..util import atomic_write_csv
 from . import stage_case
 
@@ -735,7 +735,7 @@ def _run_row(speed: float, rep: int, case: Case, r: dict) -> dict:
 
 
 def _valid(runs: pd.DataFrame) -> pd.DataFrame:
-    return runs[(runs["status"] == jobs.VALID) & runs["repose_angle"].notna()]
+    return runs[read_ok(runs)]
 
 
 def _num(v) -> float:

@@ -56,7 +56,7 @@ from ..errors import InputError
 from ..experiments import rcm
 from ..run import jobs
 from ..run.runner import Runner, runner_for
-from ..run.workdir import check_target, measured_angle, read_csv, require, stage_dir, valid_runs
+from ..run.workdir import check_target, measured_angle, read_csv, read_ok, require, stage_dir, valid_runs
 from ..util import atomic_write_csv, atomic_write_json
 from . import failed_runs, stage_case
 from .optimize import MODEL_PATH, model_digest
@@ -328,16 +328,13 @@ def equivalence_statistics(
         out["tost_power"] = power_tost_one_sample(n, sd, margin, alpha)
         need = tost_sample_size(sd, margin, alpha)
         out["tost_n_needed"] = float(need) if need is not None else math.nan
-    shown = math.isfinite(out["tost_p"]) and out["tost_p"] < alpha
-    pct = f"{margin_percent:g} %"
-    if shown:
-        out["tost_verdict"] = f"equivalent within ±{pct}"
+    out["tost_verdict"] = tost_verdict(out["tost_p"], alpha, margin_percent)
+    if out["tost_verdict"] != "not shown":
         out["tost_note"] = (
             f"the {100 * (1 - 2 * alpha):g} % CI of the mean {out['tost_ci_low']:.3f}.."
             f"{out['tost_ci_high']:.3f} lies inside {target:g} ± {margin:.3g} deg"
         )
     else:
-        out["tost_verdict"] = "not shown"
         need = out["tost_n_needed"]
         if n < 2:
             out["tost_note"] = "too few runs to decide: the TOST needs at least 2 valid runs"
@@ -451,10 +448,11 @@ def validation_statistics(
 
 def response_validation(runs: pd.DataFrame, design: pd.DataFrame, case, margin_percent: float, alpha: float) -> list:
     """Each response of the case's experiment after the first (the angle has the rest of the stage), at each
-    validated point: n, mean with its t CI and sd; against the lab's mean of it (case.lab.mean), when there is
-    one, the relative error with its CI and the one-sample TOST at the same margin. A response no run read is
-    left out."""
+    validated point: n, mean with its 95 % t CI (noise.mean_ci) and sd; against the lab's mean of it
+    (case.lab.mean), when there is one, the relative error with its CI and the one-sample TOST at the same
+    margin. A response no run read is left out."""
     from .. import experiments
+    from .noise import mean_ci
 
     rows = []
     for r in experiments.of(case).responses[1:]:
@@ -466,21 +464,21 @@ def response_validation(runs: pd.DataFrame, design: pd.DataFrame, case, margin_p
             x = pd.to_numeric(mine[r.name], errors="coerce").dropna().to_numpy(dtype=float)
             if not len(x):
                 continue
-            n, m = len(x), float(x.mean())
+            n = len(x)
+            m, lo, hi = mean_ci(x)
             sd = float(x.std(ddof=1)) if n > 1 else math.nan
-            half = float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n) if n > 1 else math.nan
             row = {"label": d["label"], "response": r.name, "unit": r.unit, "n_valid": n, "mean": m, "sd": sd}
-            row.update({"mean_ci_low": m - half, "mean_ci_high": m + half, "target": target})
+            row.update({"mean_ci_low": lo, "mean_ci_high": hi, "target": target})
             if math.isfinite(target):
                 tost = tost_one_sample(x, target, abs(target) * margin_percent / 100.0, alpha)
                 row.update(
                     {
                         "relative_error_signed_percent": 100 * (m - target) / target,
-                        "relative_error_ci_low_percent": 100 * (m - half - target) / target,
-                        "relative_error_ci_high_percent": 100 * (m + half - target) / target,
+                        "relative_error_ci_low_percent": 100 * (lo - target) / target,
+                        "relative_error_ci_high_percent": 100 * (hi - target) / target,
                         "margin_percent": margin_percent,
                         "tost_p": tost["p"],
-                        "tost_verdict": verdict_of(tost["p"], alpha, margin_percent),
+                        "tost_verdict": tost_verdict(tost["p"], alpha, margin_percent),
                     }
                 )
             else:
@@ -489,10 +487,9 @@ def response_validation(runs: pd.DataFrame, design: pd.DataFrame, case, margin_p
     return rows
 
 
-def verdict_of(p: float, alpha: float, margin_percent: float) -> str:
-    if not math.isfinite(p):
-        return "not shown (too few runs)"
-    return f"equivalent within ±{margin_percent:g} %" if p < alpha else "not shown"
+def tost_verdict(p: float, alpha: float, margin_percent: float) -> str:
+    """The words of a TOST's verdict: shown only when its p is finite and below alpha."""
+    return f"equivalent within ±{margin_percent:g} %" if math.isfinite(p) and p < alpha else "not shown"
 
 
 @dataclass(frozen=True, eq=False)
@@ -686,7 +683,7 @@ def validate(
     rows, panels = [], []
     for _, d in design.iterrows():
         mine = runs[runs["point"] == d["point"]]
-        ok = mine[(mine["status"] == jobs.VALID) & mine["repose_angle"].notna()]
+        ok = mine[read_ok(mine)]
         angles = ok["repose_angle"].to_numpy(dtype=float)
         st = validation_statistics(angles, lab, measured, alpha, case.lab.readings_source)
         st.update(
