@@ -22,6 +22,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from rkbcal.run.jobs import load_result
 from rkbcal.stages.noise import mean_ci
 
 DEFAULT = ROOT / "docs" / "data" / "calibration-rkb" / "work-cal-rkb"
@@ -32,7 +33,7 @@ def jobs(directory: Path) -> list[dict]:
     for job in sorted((directory / "jobs").glob("*")):
         try:
             params = json.loads((job / "params.json").read_text())
-            result = json.loads((job / "result.json").read_text())
+            result = load_result(job) or {}  # the flat view, old and new records alike
         except (OSError, ValueError):
             continue
         point = params.get("point") or {}

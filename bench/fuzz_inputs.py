@@ -3,7 +3,7 @@
 
 Not a test. Run from the repository root:
 
-    .venv/bin/python bench/fuzz_inputs.py [--quick] [--jobs 2] [--only GROUP,...] [--json OUT.json]
+    .venv/bin/python bench/fuzz_inputs.py [--quick] [--jobs 2] [--only GROUP,...] [--match REGEX] [--json OUT.json]
 
 Kinds of bad input are generated, not hand-picked, from seeds in the repository:
 
@@ -30,6 +30,20 @@ Kinds of bad input are generated, not hand-picked, from seeds in the repository:
             permission kinds cannot bite and are expected to be accepted), a path under a file.
 * wfile:    files of a work directory the chain wrote (screen .. optimize), emptied, truncated
             or replaced by binary, read back by ``rkbcal report`` and the next stage.
+* experiment: the case section ``[experiment]`` of both seeds: ``kind`` (``"rcm"``, unknown kinds,
+            module paths, case and white-space variants, wrong types), unknown fields, the section
+            as a value or twice; ``--set experiment.kind=...``. Run as ``rkbcal check CASE``.
+* bulk:     ``[lab] bulk_densities`` (every element and the list as a whole) and
+            ``bulk_density_mean`` with the case kinds' values, against ``bean.density`` and
+            ``readings_source = "published-mean"`` (cases/rkb.toml); ``--set`` of both.
+* labbulk:  cases/lab-example/bulk_density.csv through ``rkbcal lab``: its other column names
+            (volume_cm3, volume_l), units mixed up, zero and subnormal cells, name variants.
+* response: ``--response NAME`` of ``screen`` and ``ccd`` (on the paper's tables, and on the same
+            tables with a seeded bulk_density column): the two responses, unknown names, empty,
+            odd characters, a reading's name; a refused NAME must leave no W/<stage>-* behind.
+* measure:  ``rkbcal measure DUMP [CASE]``: the dump kinds' damage of a final dump, a generated
+            settled fill (post/fill.dump) with and without CASE, damaged, a job directory whose
+            fill.dump, params.json or bean.clump is damaged, path kinds of DUMP and CASE.
 
 Each kind runs in its own process with a timeout, in its own temporary directory and process
 group: by default a child forked from a process that imported rkbcal once (``rkbcal.cli.main``
@@ -46,7 +60,9 @@ HANG, TRACEBACK, EXIT (any other code), MULTILINE, UNNAMED, PYWARN, PARTIAL, WRO
 physically absurd or malformed value accepted), WRONG_REFUSE (a legitimate variant, e.g. a BOM
 or CRLF line ends, refused), ENGINE.
 
-Deterministic: every random choice comes from ``random.Random(SEED)``.
+Deterministic: every random choice comes from ``random.Random(SEED)`` (the groups from experiment on
+each from their own ``random.Random(f"{SEED}:{group}")``, so that the older groups' kinds are the
+same as before they were added, and theirs the same whichever groups --only selects).
 """
 
 from __future__ import annotations
@@ -109,6 +125,8 @@ class Kind:
     hints: tuple[str, ...] = ()  # the message must name one of these
     setup: list[tuple] = field(default_factory=list)  # ("write", rel, bytes) ("tree", template, rel) ...
     mutation: str = ""  # the kind of damage, for --quick sampling and the table
+    needs: tuple[str, ...] = ()  # a refusal must name every one of these as well (UNNAMED otherwise)
+    forbid: tuple[str, ...] = ()  # globs under {T} a refused kind must not leave behind (PARTIAL otherwise)
 
 
 class Inline(dict):
@@ -742,7 +760,8 @@ def dump_bytes(rows, timestep=1000, n=None, header=DUMP_COLUMNS, box="-0.2 0.2\n
     return text.encode()
 
 
-def dump_kinds(rng: random.Random) -> list[Kind]:
+def dump_variants(rng: random.Random) -> dict[str, tuple[bytes, str]]:
+    """mutation -> (bytes, expectation) of the generated pile's final dump (plain text)."""
     rows = pile_rows()
     good = dump_bytes(rows)
     L = len(good)
@@ -798,8 +817,14 @@ def dump_kinds(rng: random.Random) -> list[Kind]:
         "refuse",
     )
     variants["scaled-xs-ys-zs"] = (dump_bytes(rows, header=DUMP_COLUMNS.replace("x y z", "xs ys zs")), "either")
+    return variants
+
+
+def dump_kinds(rng: random.Random) -> list[Kind]:
     import gzip
 
+    variants = dump_variants(rng)
+    good = variants["valid"][0]
     kinds = []
     for mut, (blob, expect) in variants.items():
         kinds.append(
@@ -869,6 +894,7 @@ def command_bases() -> dict[str, tuple[list[str], str | None]]:
     return {
         "check": (["check", str(SMOKE)], None),
         "angle": (["angle", "{T}/pile.dump"], None),
+        "measure": (["measure", "{T}/pile.dump"], None),
         "run": (["run", str(SMOKE), "--workdir", "{T}/W"], None),
         "lab": (["lab", str(LAB), "--out", "{T}/out"], None),
         "study": (["study", str(SMOKE), "--workdir", "{T}/W", "--quiet"], None),
@@ -936,7 +962,7 @@ def option_kinds() -> list[Kind]:
     for cmd in list_commands():
         argv, template = bases.get(cmd) or (generic_base(cmd), None)
         setup = [("tree", template, "W")] if template else []
-        if cmd == "angle":
+        if cmd in ("angle", "measure"):
             setup.append(("write", "pile.dump", dump_bytes(pile_rows())))
         for opt, meta in numeric_options(cmd):
             extra = ["--backend", "slurm"] if meta in ("LIMIT", "SIZE") else []
@@ -1185,6 +1211,910 @@ def wfile_kinds(templates: dict[str, Path], rng: random.Random) -> list[Kind]:
     return kinds
 
 
+# --------------------------------------------------------------------------- newer inputs
+# [experiment], [lab] bulk_densities / bulk_density_mean, the bulk-density CSV of `rkbcal lab`,
+# --response of screen and ccd, `rkbcal measure DUMP [CASE]`.
+
+KIND_VALUES = {  # mutation -> ([experiment] kind, expectation)
+    "rcm": ("rcm", "accept"),
+    "upper-case": ("RCM", "refuse"),
+    "padded": (" rcm ", "refuse"),
+    "trailing-newline": ("rcm\n", "refuse"),
+    "unknown": ("fuzz", "refuse"),
+    "empty": ("", "refuse"),
+    "blank": ("   ", "refuse"),
+    "module-path": ("rkbcal.experiments.rcm:RaisingCylinder", "refuse"),
+    "import-target": ("os:system", "refuse"),
+    "entry-point-line": ("rcm = rkbcal.experiments.rcm:RaisingCylinder", "refuse"),
+    "dotted": ("rkbcal.experiments.rcm", "refuse"),
+    "path": ("../rcm", "refuse"),
+    "long-string": ("x" * 10000, "refuse"),
+    "unicode": ("rcm\u00e9", "refuse"),
+    "control-char": ("rcm\x01", "refuse"),
+    "bool": (True, "refuse"),
+    "integer": (1, "refuse"),
+    "float": (1.5, "refuse"),
+    "nan": (math.nan, "refuse"),
+    "inf": (math.inf, "refuse"),
+    "list": (["rcm"], "refuse"),
+    "empty-list": ([], "refuse"),
+    "table": (Inline(kind="rcm"), "refuse"),
+    "date": (None, "refuse"),  # a TOML date, set below
+}
+EXPERIMENT_SECTIONS = {  # mutation -> ([experiment] as a whole, expectation, the field a refusal names)
+    "empty-section": ({}, "accept", "experiment"),
+    "unknown-field": ({"kind": "rcm", "fuzz_extra": 1.0}, "refuse", "experiment.fuzz_extra"),
+    "unknown-field-no-kind": ({"fuzz_extra": 1.0}, "refuse", "experiment.fuzz_extra"),
+    "lab-field-here": ({"kind": "rcm", "measurand": "band"}, "refuse", "experiment.measurand"),
+    "process-field-here": ({"kind": "rcm", "lift_speed": 0.014}, "refuse", "experiment.lift_speed"),
+    "nested-table": ({"kind": "rcm", "sub": {"a": 1}}, "refuse", "experiment.sub"),
+    "upper-case-key": ({"KIND": "rcm"}, "refuse", "experiment.KIND"),
+    "unknown-kind-and-field": ({"kind": "fuzz", "fuzz_extra": 1}, "refuse", "experiment"),
+    "section-string": ("rcm", "refuse", "experiment"),
+    "section-number": (1, "refuse", "experiment"),
+    "section-array-of-tables": ([{"kind": "rcm"}], "refuse", "experiment"),
+}
+SET_EXPERIMENT = {  # --set text -> expectation
+    'experiment.kind="rcm"': "accept",
+    "experiment.kind=rcm": "accept",  # a bare word is taken as a string
+    'experiment.kind="fuzz"': "refuse",
+    "experiment.kind=fuzz": "refuse",
+    'experiment.kind=""': "refuse",
+    "experiment.kind=1": "refuse",
+    "experiment.kind=true": "refuse",
+    "experiment.kind=[1]": "refuse",
+    'experiment.kind="os:system"': "refuse",
+    "experiment.fuzz_extra=1": "refuse",
+    "experiment=1": "refuse",
+    "experiment.=1": "refuse",
+}
+
+
+def _case_kind(group, name, case_name, blob, expect, mutation, hints, needs=(), argv=None) -> Kind:
+    return Kind(
+        group,
+        name,
+        argv or ["check", "{T}/" + case_name],
+        expect,
+        hints=hints,
+        mutation=mutation,
+        setup=[("write", case_name, blob)],
+        needs=needs,
+    )
+
+
+def _plain(value) -> bool:
+    """A value a message shows as itself (no quoting or escaping to guess)."""
+    return isinstance(value, str) and bool(re.fullmatch(r"[\w:.]{1,60}", value))
+
+
+def experiment_kinds(rng: random.Random) -> list[Kind]:
+    import datetime
+
+    kinds = []
+    for case in (SMOKE, RKB):
+        base = tomllib.loads(case.read_text())
+        cname = case.name
+        for mut, (value, expect) in KIND_VALUES.items():
+            if mut == "date":
+                value = datetime.date(2026, 12, 22)
+            doc = copy.deepcopy(base)
+            doc["experiment"] = {"kind": value}
+            needs = ("experiment.kind", cname) + ((value,) if _plain(value) and expect == "refuse" else ())
+            kinds.append(
+                _case_kind(
+                    "experiment",
+                    f"{cname} experiment.kind {mut}",
+                    cname,
+                    tomli_w.dumps(doc).encode(),
+                    expect,
+                    mut,
+                    hints=("experiment.kind",),
+                    needs=needs,
+                )
+            )
+        for mut, (section, expect, where) in EXPERIMENT_SECTIONS.items():
+            doc = copy.deepcopy(base)
+            doc["experiment"] = copy.deepcopy(section)
+            kinds.append(
+                _case_kind(
+                    "experiment",
+                    f"{cname} [experiment] {mut}",
+                    cname,
+                    tomli_w.dumps(doc).encode(),
+                    expect,
+                    mut,
+                    hints=(where,),
+                    needs=(cname, where),
+                )
+            )
+        text = case.read_bytes()
+        raw = {  # the TOML text itself
+            "appended-section": (text + b'\n[experiment]\nkind = "rcm"\n', "accept"),
+            "dotted-key-top-level": (b'experiment.kind = "rcm"  # a dotted key\n' + text, "accept"),
+            "inline-table": (b'experiment = { kind = "rcm" }\n' + text, "accept"),
+            "inline-table-unknown": (b'experiment = { kind = "fuzz" }\n' + text, "refuse"),
+            "kind-twice": (text + b'\n[experiment]\nkind = "rcm"\nkind = "rcm"\n', "refuse"),
+            "section-twice": (text + b'\n[experiment]\nkind = "rcm"\n[experiment]\n', "refuse"),
+            "kind-top-level": (b'kind = "rcm"\n' + text, "refuse"),
+            "kind-unquoted": (text + b"\n[experiment]\nkind = rcm\n", "refuse"),
+            "kind-in-lab": (text.replace(b"[lab]\n", b'[lab]\nkind = "rcm"\n', 1), "refuse"),
+        }
+        for mut, (blob, expect) in raw.items():
+            hints = {"kind-top-level": ("kind",), "kind-in-lab": ("lab.kind",)}.get(mut, (cname,))
+            kinds.append(
+                _case_kind("experiment", f"{cname} file {mut}", cname, blob, expect, mut, hints=hints, needs=(cname,))
+            )
+    for text, expect in SET_EXPERIMENT.items():
+        key = text.split("=")[0]
+        kinds.append(
+            Kind(
+                "experiment",
+                f"--set {text}",
+                ["check", str(RKB), "--set", text],
+                expect,
+                hints=(key, "--set", "experiment"),
+                mutation="set",
+            )
+        )
+    return kinds
+
+
+BULK_READINGS = [784.2, 779.6, 788.9]  # kg/m3, cases/lab-example/bulk_density.csv
+BULK_VALUES = {  # mutation -> value of one reading or of the mean (None: from the seed, below)
+    "string": "fuzz",
+    "bool": True,
+    "list": [784.2],
+    "table": Inline(a=1),
+    "empty": "",
+    "nan": math.nan,
+    "inf": math.inf,
+    "-inf": -math.inf,
+    "negative": -784.2,
+    "zero": 0.0,
+    "zero-int": 0,
+    "huge": 1e308,
+    "bigint": BIG_INT,
+    "tiny": 1e-308,
+    "numeric-string": "784.2",
+    "bean-density": None,  # = bean.density: a fill without voids
+    "just-below-bean-density": None,
+    "above-bean-density": 2000.0,
+    "water": 1000.0,
+    "plausible": 716.3,
+    "integer": 716,
+    "air": 1.2,
+}
+
+
+def bulk_sane(value, bean_density: float) -> str:
+    """The fuzzer's expectation of a lab bulk density (kg/m3) given the beans' density: refuse outside
+    (0, bean density), accept a plausible fill, either in between."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        return "refuse"
+    if not 0 < value < bean_density:
+        return "refuse"
+    return "accept" if 50 <= value <= 0.8 * bean_density else "either"
+
+
+def bulk_kinds(rng: random.Random) -> list[Kind]:
+    kinds = []
+    for case in (SMOKE, RKB):
+        base = tomllib.loads(case.read_text())
+        cname = case.name
+        rho = float(base["bean"]["density"])
+        published = base.get("lab", {}).get("readings_source") == "published-mean"
+
+        def add(label, doc, expect, mutation, where, needs=(), cname=cname):
+            kinds.append(
+                _case_kind(
+                    "bulk",
+                    f"{cname} {label}",
+                    cname,
+                    tomli_w.dumps(doc).encode(),
+                    expect,
+                    mutation,
+                    hints=(where,),
+                    needs=(cname, where, *needs),
+                )
+            )
+
+        for mut, value in BULK_VALUES.items():
+            if mut == "bean-density":
+                value = rho
+            elif mut == "just-below-bean-density":
+                value = rho - 0.1
+            # one reading of the list
+            i = rng.randrange(len(BULK_READINGS))
+            doc = copy.deepcopy(base)
+            readings = list(BULK_READINGS)
+            readings[i] = value
+            doc.setdefault("lab", {})["bulk_densities"] = readings
+            expect = "refuse" if published else bulk_sane(value, rho)
+            if mut in ("list", "table", "string", "empty", "numeric-string"):
+                expect = "refuse"
+            where = "lab.bulk_densities" if published else f"lab.bulk_densities[{i}]"
+            add(f"lab.bulk_densities[{i}] {mut}", doc, expect, mut, where)
+            # the mean
+            doc = copy.deepcopy(base)
+            doc.setdefault("lab", {})["bulk_density_mean"] = value
+            expect = bulk_sane(value, rho)
+            if mut in ("list", "table", "string", "empty", "numeric-string"):
+                expect = "refuse"
+            add(f"lab.bulk_density_mean {mut}", doc, expect, mut, "lab.bulk_density_mean")
+        whole = {  # the list as a whole -> expectation
+            "string": ("fuzz", "refuse"),
+            "number": (784.2, "refuse"),
+            "bool": (True, "refuse"),
+            "table": (Inline(a=1), "refuse"),
+            "empty-list": ([], "accept"),
+            "one-reading": ([784.2], "refuse" if published else "accept"),
+            "list-of-lists": ([[784.2, 779.6]], "refuse"),
+            "mixed-types": ([784.2, "x"], "refuse"),
+            "long-list": ([700.0 + (k % 100) for k in range(5000)], "refuse" if published else "accept"),
+            "all-nan": ([math.nan] * 3, "refuse"),
+        }
+        for mut, (value, expect) in whole.items():
+            doc = copy.deepcopy(base)
+            doc.setdefault("lab", {})["bulk_densities"] = value
+            add(f"lab.bulk_densities {mut}", doc, expect, "whole-" + mut, "lab.bulk_densities")
+        # the readings against the beans' density, the mean beside the readings, the published-mean rule
+        doc = copy.deepcopy(base)
+        doc["bean"]["density"] = 700.0
+        doc.setdefault("lab", {})["bulk_densities"] = list(BULK_READINGS)
+        add(
+            "bean.density 700 below the readings",
+            doc,
+            "refuse",
+            "below-readings",
+            "lab.bulk_densities" if published else "lab.bulk_densities[0]",
+        )
+        doc = copy.deepcopy(base)
+        doc["bean"]["density"] = 700.0
+        doc.setdefault("lab", {})["bulk_density_mean"] = 716.3
+        add("bean.density 700 below the mean", doc, "refuse", "below-mean", "lab.bulk_density_mean")
+        doc = copy.deepcopy(base)
+        doc.setdefault("lab", {}).update(bulk_densities=list(BULK_READINGS), bulk_density_mean=300.0)
+        add("mean far from its readings", doc, "either", "mean-vs-readings", "lab.bulk_density")
+        if not published:
+            doc = copy.deepcopy(base)
+            doc["lab"].update(readings_source="published-mean", bulk_densities=list(BULK_READINGS))
+            doc["lab"].pop("repose_angles", None)
+            add("published-mean with bulk readings", doc, "refuse", "published-readings", "lab.bulk_densities")
+    set_values = {  # --set text -> (case, expectation, what a refusal names)
+        "lab.bulk_density_mean=716.3": (RKB, "accept", "lab.bulk_density_mean"),
+        "lab.bulk_density_mean=-1": (RKB, "refuse", "lab.bulk_density_mean"),
+        "lab.bulk_density_mean=nan": (RKB, "refuse", "lab.bulk_density_mean"),
+        "lab.bulk_density_mean=1e308": (RKB, "refuse", "lab.bulk_density_mean"),
+        'lab.bulk_density_mean="716"': (RKB, "refuse", "lab.bulk_density_mean"),
+        "lab.bulk_density_mean=abc": (RKB, "refuse", "lab.bulk_density_mean"),
+        "lab.bulk_densities=[700, 710]": (RKB, "refuse", "lab.bulk_densities"),
+        "lab.bulk_densities=[700, 710] ": (SMOKE, "accept", "lab.bulk_densities"),
+        "lab.bulk_densities=[700, 2000]": (SMOKE, "refuse", "lab.bulk_densities[1]"),
+        "lab.bulk_densities=[]": (SMOKE, "accept", "lab.bulk_densities"),
+        "lab.bulk_densities=700": (SMOKE, "refuse", "lab.bulk_densities"),
+        "lab.bulk_densities=[700,": (SMOKE, "refuse", "lab.bulk_densities"),
+        "lab.bulk_density=700": (SMOKE, "refuse", "lab.bulk_density"),
+    }
+    for text, (case, expect, where) in set_values.items():
+        kinds.append(
+            Kind(
+                "bulk",
+                f"{case.name} --set {text}",
+                ["check", str(case), "--set", text],
+                expect,
+                hints=(where,),
+                needs=("--set",),
+                mutation="set",
+            )
+        )
+    return kinds
+
+
+def labbulk_kinds(rng: random.Random) -> list[Kind]:
+    """The bulk-density CSV of `rkbcal lab`, beyond the lab group's generic CSV damage."""
+    seed = (LAB / "bulk_density.csv").read_bytes()
+    header, rows = parse_csv(seed)
+    im, iv = header.index("mass_g"), header.index("volume_ml")
+    kinds = []
+
+    def cell(i, value, row=1):
+        r2 = [r.copy() for r in rows]
+        r2[row][i] = value
+        return join_csv(header, r2)
+
+    def renamed(old, new, scale=None):
+        h2 = [new if h == old else h for h in header]
+        r2 = [r.copy() for r in rows]
+        if scale is not None:
+            for r in r2:
+                r[iv] = scale(r[iv])
+        return join_csv(h2, r2)
+
+    many = [[str(k + 1), f"{rng.uniform(770, 800):.1f}", "1000", "fuzz"] for k in range(1000)]
+    variants = {  # mutation -> (files written into lab/, files removed, expectation, what a refusal names)
+        "volume_cm3": ({"bulk_density.csv": renamed("volume_ml", "volume_cm3")}, (), "accept", ()),
+        "volume_l": ({"bulk_density.csv": renamed("volume_ml", "volume_l", lambda v: "1")}, (), "accept", ()),
+        "volume_l-given-in-ml": ({"bulk_density.csv": renamed("volume_ml", "volume_l")}, (), "either", ()),
+        "volume_l-and-volume_ml": (
+            {"bulk_density.csv": join_csv(header + ["volume_l"], [r + ["1"] for r in rows])},
+            (),
+            "accept",
+            (),
+        ),
+        "mass_kg": ({"bulk_density.csv": renamed("mass_g", "mass_kg")}, (), "refuse", ("mass_g",)),
+        "volume_m3": ({"bulk_density.csv": renamed("volume_ml", "volume_m3")}, (), "refuse", ("volume_ml",)),
+        "volume-upper-case": ({"bulk_density.csv": renamed("volume_ml", "VOLUME_ML")}, (), "refuse", ("volume_ml",)),
+        "zero-mass": ({"bulk_density.csv": cell(im, "0")}, (), "refuse", ("mass_g", "line 3")),
+        "zero-volume": ({"bulk_density.csv": cell(iv, "0")}, (), "refuse", ("volume_ml", "line 3")),
+        "negative-zero-volume": ({"bulk_density.csv": cell(iv, "-0")}, (), "refuse", ("volume_ml",)),
+        "subnormal-volume": ({"bulk_density.csv": cell(iv, "1e-320")}, (), "either", ("volume_ml",)),
+        "subnormal-mass": ({"bulk_density.csv": cell(im, "1e-320")}, (), "either", ("mass_g",)),
+        "max-reading-mass": ({"bulk_density.csv": cell(im, "1e9")}, (), "either", ("mass_g",)),
+        "above-particle-density": ({"bulk_density.csv": cell(im, "2000")}, (), "either", ("mass_g",)),
+        "hex-cell": ({"bulk_density.csv": cell(im, "0x10")}, (), "refuse", ("mass_g",)),
+        "underscore-cell": ({"bulk_density.csv": cell(im, "784_2")}, (), "either", ("mass_g",)),
+        "comma-decimal": ({"bulk_density.csv": cell(im, '"784,2"')}, (), "refuse", ("mass_g",)),
+        "one-row": ({"bulk_density.csv": join_csv(header, rows[:1])}, (), "accept", ()),
+        "thousand-rows": ({"bulk_density.csv": join_csv(header, many)}, (), "accept", ()),
+        "blank-line-then-bad": (
+            {"bulk_density.csv": join_csv(header, rows).replace(b"\n", b"\n\n", 1)[:-1] + b"\n4,abc,1000,x\n"},
+            (),
+            "refuse",
+            ("mass_g", "line 6"),
+        ),
+        "second-file": ({"bulk_density_day2.csv": seed}, (), "accept", ()),
+        "second-file-bad": ({"bulk_density_day2.csv": cell(iv, "abc")}, (), "refuse", ("bulk_density_day2.csv",)),
+        "upper-case-name": ({"BULK_DENSITY.CSV": seed}, ("bulk_density.csv",), "accept", ()),
+        "hyphen-name": ({"bulk-density.csv": seed}, ("bulk_density.csv",), "refuse", ("bulk-density.csv",)),
+        "no-underscore-name": ({"bulkdensity.csv": seed}, ("bulk_density.csv",), "refuse", ("bulkdensity.csv",)),
+        "suffix-without-underscore": ({"bulk_density2.csv": seed}, (), "refuse", ("bulk_density2.csv",)),
+        "bak-suffix": ({"bulk_density.csv.bak": b"garbage\x00"}, (), "accept", ()),
+        "density-columns-in-bulk": (
+            {"bulk_density.csv": (LAB / "density.csv").read_bytes()},
+            (),
+            "either",
+            (),
+        ),
+        "no-particle-density": ({}, ("density.csv",), "accept", ()),
+    }
+    for mut, (files, removed, expect, needs) in variants.items():
+        setup = [("tree", str(LAB), "lab")] + [("write", f"lab/{n}", b) for n, b in files.items()]
+        setup += [("remove", f"lab/{n}") for n in removed]
+        named = next(iter(files), "bulk_density.csv")
+        kinds.append(
+            Kind(
+                "labbulk",
+                f"bulk_density.csv {mut}",
+                ["lab", "{T}/lab", "--out", "{T}/out"],
+                expect,
+                hints=(named,),
+                needs=(named, *needs),
+                mutation=mut,
+                setup=setup,
+            )
+        )
+    # one file given alone, a directory of that name, --json
+    for mut, (argv, setup, expect) in {
+        "alone": (["lab", "{T}/lab/bulk_density.csv", "--out", "{T}/out"], [("tree", str(LAB), "lab")], "accept"),
+        "alone-json": (
+            ["lab", "{T}/lab/bulk_density.csv", "--out", "{T}/out", "--json"],
+            [("tree", str(LAB), "lab")],
+            "accept",
+        ),
+        "given-twice": (
+            ["lab", "{T}/lab/bulk_density.csv", "{T}/lab/bulk_density.csv", "--out", "{T}/out"],
+            [("tree", str(LAB), "lab")],
+            "accept",
+        ),
+        "directory-of-that-name": (
+            ["lab", "{T}/lab", "--out", "{T}/out"],
+            [("tree", str(LAB), "lab"), ("remove", "lab/bulk_density.csv"), ("mkdir", "lab/bulk_density.csv")],
+            "either",
+        ),
+        "directory-given-as-file": (
+            ["lab", "{T}/b/bulk_density.csv", "--out", "{T}/out"],
+            [("mkdir", "b/bulk_density.csv")],
+            "refuse",
+        ),
+    }.items():
+        kinds.append(
+            Kind(
+                "labbulk",
+                f"bulk_density.csv {mut}",
+                argv,
+                expect,
+                hints=("bulk_density.csv",),
+                mutation=mut,
+                setup=setup,
+            )
+        )
+    return kinds
+
+
+RESPONSE_NAMES = {  # mutation -> (NAME, expectation on a table without a bulk_density column)
+    "repose_angle": ("repose_angle", "accept"),
+    "bulk_density": ("bulk_density", "refuse"),  # the paper's tables have no such column
+    "empty": ("", "refuse"),
+    "unknown": ("fuzz", "refuse"),
+    "upper-case": ("REPOSE_ANGLE", "refuse"),
+    "hyphen": ("repose-angle", "refuse"),
+    "padded": (" repose_angle ", "refuse"),
+    "trailing-newline": ("repose_angle\n", "refuse"),
+    "tab": ("repose\tangle", "refuse"),
+    "two-names": ("repose_angle,bulk_density", "refuse"),
+    "a-reading": ("band", "refuse"),
+    "the-other-reading": ("whole", "refuse"),
+    "a-column": ("repose_angle_quality", "refuse"),
+    "seed-column": ("seed", "refuse"),
+    "factor-symbol": ("C", "refuse"),
+    "factor-name": ("static_friction_pp", "refuse"),
+    "unit": ("kg/m^3", "refuse"),
+    "path-up": ("../x", "refuse"),
+    "dot-dot": ("..", "refuse"),
+    "slash": ("/", "refuse"),
+    "glob": ("*", "refuse"),
+    "shell": ("$(touch pwned)", "refuse"),
+    "format": ("%s{}", "refuse"),
+    "an-option": ("--json", "refuse"),
+    "unicode": ("r\u00e9pose", "refuse"),
+    "rtl-mark": ("repose_angle\u200f", "refuse"),
+    "long": ("r" * 300, "refuse"),
+    "very-long": ("r" * 10000, "refuse"),
+}
+
+
+def _with_bulk(data: bytes, rng: random.Random) -> bytes:
+    """A results table with a seeded bulk_density column (kg/m3) beside repose_angle."""
+    header, rows = parse_csv(data)
+    return join_csv(header + ["bulk_density"], [r + [f"{rng.uniform(690, 740):.1f}"] for r in rows])
+
+
+def response_kinds(rng: random.Random) -> list[Kind]:
+    kinds = []
+    tables = {
+        "screen": (TABLE3, lambda f: ["screen", str(RKB), "--workdir", "{T}/W", "--results", f, "--quiet"], None),
+        "ccd": (TABLE6, lambda f: ["ccd", "--workdir", "{T}/W", "--results", f, "--quiet"], "ascent"),
+    }
+    for cmd, (table, argv, template) in tables.items():
+        plain = table.read_bytes()
+        bulk = _with_bulk(plain, rng)
+        tree = [("tree", template, "W")] if template else []
+        # a refused NAME leaves no W/<stage>-<NAME> folder (nor W/x, where "../x" would land, nor pwned)
+        forbid = (f"W/{cmd}-*", "W/x", "pwned", "W/pwned")
+        for mut, (name, expect) in RESPONSE_NAMES.items():
+            needs = ("--response", repr(name)) if expect == "refuse" and mut != "bulk_density" else ()
+            hints = ("--response", "res.csv", "bulk_density") if mut == "bulk_density" else ("--response",)
+            kinds.append(
+                Kind(
+                    "response",
+                    f"{cmd} --response {mut}",
+                    [*argv("{T}/res.csv"), f"--response={name}"],
+                    expect,
+                    hints=hints,
+                    needs=needs,
+                    forbid=forbid,
+                    mutation=mut,
+                    setup=tree + [("write", "res.csv", plain)],
+                )
+            )
+        # a table with the second response
+        header, rows = parse_csv(bulk)
+        j = header.index("bulk_density")
+        row = rng.randrange(len(rows))
+
+        def damaged(value, rows=rows, row=row, j=j, header=header):
+            r2 = [r.copy() for r in rows]
+            r2[row][j] = value
+            return join_csv(header, r2)
+
+        with_bulk = {  # mutation -> (res.csv, NAME, expectation, what a refusal names)
+            "bulk-table bulk_density": (bulk, "bulk_density", "accept", ()),
+            "bulk-table repose_angle": (bulk, "repose_angle", "accept", ()),
+            "bulk-table default": (bulk, None, "accept", ()),
+            "bulk-table unknown": (bulk, "fuzz", "refuse", ("--response", "'fuzz'")),
+            "bulk-table empty-cell": (damaged(""), "bulk_density", "refuse", ("res.csv",)),
+            "bulk-table text-cell": (damaged("abc"), "bulk_density", "refuse", ("res.csv", "bulk_density")),
+            "bulk-table inf-cell": (damaged("inf"), "bulk_density", "refuse", ("res.csv", "bulk_density")),
+            "bulk-table negative-cell": (damaged("-716"), "bulk_density", "either", ("res.csv",)),
+            "bulk-table zero-cell": (damaged("0"), "bulk_density", "either", ("res.csv",)),
+            "bulk-table huge-cell": (damaged("1e308"), "bulk_density", "either", ("res.csv",)),
+            "bulk-table text-cell other response": (damaged("abc"), "repose_angle", "either", ("res.csv",)),
+            "bulk-table renamed": (
+                bulk.replace(b"bulk_density", b"bulk_densities", 1),
+                "bulk_density",
+                "refuse",
+                ("res.csv",),
+            ),
+            "bulk-table twice": (
+                join_csv(header + ["bulk_density"], [r + [r[j]] for r in rows]),
+                "bulk_density",
+                "refuse",
+                ("res.csv", "bulk_density"),
+            ),
+            "bulk-only-table bulk_density": (
+                join_csv(
+                    [h for h in header if h != "repose_angle"],
+                    [[c for h, c in zip(header, r) if h != "repose_angle"] for r in rows],
+                ),
+                "bulk_density",
+                "accept",
+                (),
+            ),
+            "bulk-only-table repose_angle": (
+                join_csv(
+                    [h for h in header if h != "repose_angle"],
+                    [[c for h, c in zip(header, r) if h != "repose_angle"] for r in rows],
+                ),
+                "repose_angle",
+                "refuse",
+                ("res.csv", "repose_angle"),
+            ),
+            "bulk-table all-equal": (
+                join_csv(header, [r[:j] + ["716.0"] + r[j + 1 :] for r in rows]),
+                "bulk_density",
+                "either",
+                ("res.csv",),
+            ),
+        }
+        for mut, (blob, name, expect, needs) in with_bulk.items():
+            opt = [f"--response={name}"] if name is not None else []
+            kinds.append(
+                Kind(
+                    "response",
+                    f"{cmd} --response {mut}",
+                    [*argv("{T}/res.csv"), *opt],
+                    expect,
+                    hints=("res.csv", "--response", "bulk_density"),
+                    needs=needs,
+                    forbid=forbid if expect == "refuse" else (),
+                    mutation=mut.replace(" ", "-"),
+                    setup=tree + [("write", "res.csv", blob)],
+                )
+            )
+        # the option's own syntax
+        for mut, (extra, expect) in {
+            "no-value": (["--response"], "refuse"),
+            "twice": (["--response", "repose_angle", "--response", "fuzz"], "refuse"),
+            "separate-value": (["--response", "repose_angle"], "accept"),
+        }.items():
+            kinds.append(
+                Kind(
+                    "response",
+                    f"{cmd} --response {mut}",
+                    [*argv("{T}/res.csv"), *extra],
+                    expect,
+                    hints=("--response",),
+                    forbid=forbid,
+                    mutation=mut,
+                    setup=tree + [("write", "res.csv", plain)],
+                )
+            )
+    # simulating (no --results): the response is checked before any run; an accepted one stops at the engine
+    for mut, (name, expect) in {
+        "sim bulk_density": ("bulk_density", "either"),
+        "sim unknown": ("fuzz", "refuse"),
+    }.items():
+        kinds.append(
+            Kind(
+                "response",
+                f"screen --response {mut}",
+                ["screen", str(SMOKE), "--workdir", "{T}/W", "--quiet", f"--response={name}"],
+                expect,
+                hints=("--response", "fuzz"),
+                forbid=("W/screen-fuzz",) if expect == "refuse" else (),
+                mutation=mut.replace(" ", "-"),
+            )
+        )
+    return kinds
+
+
+def fill_rows(seed: int = SEED, beans: int = 200, tube_radius: float = 0.025, height: float = 0.09):
+    """A settled fill of the smoke case's beans in its tube (every sphere centre inside), deterministic:
+    bean centres uniform over the tube's section, their heights evenly spaced in random order."""
+    rng = random.Random(seed)
+    spheres = [[v / 1000.0 for v in s] for s in tomllib.loads(SMOKE.read_text())["bean"]["spheres_mm"]]
+    reach = max(math.hypot(s[0], s[1]) for s in spheres)
+    levels = list(range(beans))
+    rng.shuffle(levels)
+    rows, atom = [], 0
+    for mol in range(1, beans + 1):
+        rho = (tube_radius - reach - 2e-4) * math.sqrt(rng.random())
+        phi, turn = rng.uniform(0, 2 * math.pi), rng.uniform(0, 2 * math.pi)
+        cx, cy, cz = rho * math.cos(phi), rho * math.sin(phi), height * (levels[mol - 1] + 0.5) / beans
+        c, s_ = math.cos(turn), math.sin(turn)
+        for x, y, z, r in spheres:
+            atom += 1
+            px, py = cx + c * x - s_ * y, cy + s_ * x + c * y
+            rows.append(f"{atom} 1 {mol} {px:.7g} {py:.7g} {cz + z:.7g} 0 0 0 {r:g}")
+    return rows
+
+
+def measure_kinds(rng: random.Random) -> list[Kind]:
+    kinds = []
+
+    def add(name, argv, expect, setup, hints, needs=(), mutation=None):
+        kinds.append(
+            Kind(
+                "measure",
+                name,
+                argv,
+                expect,
+                hints=hints,
+                needs=needs,
+                mutation=mutation or name.split(" ")[-1],
+                setup=setup,
+            )
+        )
+
+    # a final dump outside a job directory: the repose angle only (the dump group's damage)
+    for mut, (blob, expect) in dump_variants(rng).items():
+        add(
+            f"pile.dump {mut}",
+            ["measure", "{T}/pile.dump"],
+            expect,
+            [("write", "pile.dump", blob)],
+            ("pile.dump",),
+            ("pile.dump",),
+            mutation="final-" + mut,
+        )
+    pile = dump_bytes(pile_rows())
+    rows = fill_rows()
+    fill = dump_bytes(rows, timestep=50000)
+    cols = DUMP_COLUMNS.split()
+
+    def col(c, value, every=False):
+        k = cols.index(c)
+        out = []
+        for i, r in enumerate(rows):
+            t = r.split()
+            if every or i == len(rows) // 2:
+                t[k] = value(t[k]) if callable(value) else value
+            out.append(" ".join(t))
+        return dump_bytes(out, timestep=50000)
+
+    def drop(c):
+        k = cols.index(c)
+        return dump_bytes(
+            [" ".join(t[:k] + t[k + 1 :]) for t in (r.split() for r in rows)],
+            timestep=50000,
+            header=" ".join(cols[:k] + cols[k + 1 :]),
+        )
+
+    fill_damage = {  # mutation -> (fill.dump, expectation)
+        "valid": (fill, "accept"),
+        "truncated-half": (fill[: len(fill) // 2], "refuse"),
+        "truncated-header": (fill[:60], "refuse"),
+        "empty": (b"", "refuse"),
+        "whitespace": (b" \n\n\t\n", "refuse"),
+        "binary": (bytes(rng.randrange(256) for _ in range(4096)), "refuse"),
+        "garbage-text": (b"hello world\n" * 50, "refuse"),
+        "zero-atoms": (dump_bytes([], timestep=50000), "refuse"),
+        "one-sphere": (dump_bytes(rows[:1], timestep=50000), "either"),
+        "one-bean": (dump_bytes(rows[:7], timestep=50000), "either"),
+        "no-radius-column": (drop("radius"), "refuse"),
+        "no-x-column": (drop("x"), "refuse"),
+        "no-z-column": (drop("z"), "refuse"),
+        "no-mol-column": (drop("mol"), "either"),
+        "no-id-column": (drop("id"), "either"),
+        "nan-z": (col("z", "nan"), "refuse"),
+        "inf-radius": (col("radius", "inf"), "refuse"),
+        "zero-radius": (col("radius", "0"), "refuse"),
+        "negative-radius": (col("radius", "-0.002825"), "refuse"),
+        "negative-mol": (col("mol", "-3"), "either"),
+        "fractional-mol": (col("mol", "1.5"), "either"),
+        "huge-mol": (col("mol", "1e300"), "either"),
+        "all-outside-tube": (col("x", lambda v: repr(float(v) + 0.5), every=True), "refuse"),
+        "all-below-floor": (col("z", lambda v: repr(float(v) - 1.0), every=True), "refuse"),
+        "all-at-one-height": (col("z", "0.01", every=True), "either"),
+        "flat-layer": (col("z", lambda v: repr(float(v) * 1e-6), every=True), "either"),
+        "one-bean-high-above": (col("z", "0.5"), "either"),
+        "scaled-xs-ys-zs": (
+            dump_bytes(rows, timestep=50000, header=DUMP_COLUMNS.replace("x y z", "xs ys zs")),
+            "either",
+        ),
+        "crlf": (fill.replace(b"\n", b"\r\n"), "accept"),
+    }
+    for mut, (blob, expect) in fill_damage.items():
+        add(
+            f"fill.dump smoke.toml {mut}",
+            ["measure", "{T}/fill.dump", str(SMOKE)],
+            expect,
+            [("write", "fill.dump", blob)],
+            ("fill.dump",),
+            ("fill.dump",),
+            mutation="fill-" + mut,
+        )
+    # the fill's CASE: none, another tube, damaged
+    smoke = tomllib.loads(SMOKE.read_text())
+    bad_kind = copy.deepcopy(smoke)
+    bad_kind["experiment"] = {"kind": "fuzz"}
+    bad_bulk = copy.deepcopy(smoke)
+    bad_bulk["lab"]["bulk_density_mean"] = -1.0
+    case_damage = {  # mutation -> (argv tail, setup, expectation, hints)
+        "no-case": ([], [], "refuse", ("CASE",)),
+        "rkb-tube": ([str(RKB)], [], "accept", ()),
+        "json": ([str(SMOKE), "--json"], [], "accept", ()),
+        "case-nonexistent": (["{T}/nope.toml"], [], "refuse", ("nope.toml",)),
+        "case-directory": (["{T}/adir"], [("mkdir", "adir")], "refuse", ("adir",)),
+        "case-is-the-dump": (["{T}/fill.dump"], [], "refuse", ("fill.dump",)),
+        "case-empty": (["{T}/c.toml"], [("write", "c.toml", b"")], "refuse", ("c.toml",)),
+        "case-binary": (
+            ["{T}/c.toml"],
+            [("write", "c.toml", bytes(rng.randrange(256) for _ in range(300)))],
+            "refuse",
+            ("c.toml",),
+        ),
+        "case-unknown-experiment": (
+            ["{T}/c.toml"],
+            [("write", "c.toml", tomli_w.dumps(bad_kind).encode())],
+            "refuse",
+            ("c.toml", "experiment.kind"),
+        ),
+        "case-bad-bulk-mean": (
+            ["{T}/c.toml"],
+            [("write", "c.toml", tomli_w.dumps(bad_bulk).encode())],
+            "refuse",
+            ("c.toml", "lab.bulk_density_mean"),
+        ),
+        "case-dev-null": (["/dev/null"], [], "refuse", ("/dev/null",)),
+        "case-fifo": (["{T}/fifo"], [("fifo", "fifo")], "refuse", ("fifo",)),
+        "extra-argument": ([str(SMOKE), "x"], [], "refuse", ("x",)),
+        "floor-above-fill": ([str(SMOKE), "--floor", "1"], [], "refuse", ("fill.dump", "floor")),
+        "floor-below-fill": ([str(SMOKE), "--floor", "-1"], [], "either", ("fill.dump", "floor")),
+        "floor-mid-fill": ([str(SMOKE), "--floor", "0.05"], [], "either", ("fill.dump", "floor")),
+    }
+    for mut, (tail, setup, expect, hints) in case_damage.items():
+        add(
+            f"fill.dump CASE {mut}",
+            ["measure", "{T}/fill.dump", *tail],
+            expect,
+            [("write", "fill.dump", fill), *setup],
+            hints or ("fill.dump",),
+            hints[:1] if expect == "refuse" else (),
+            mutation="case-" + mut,
+        )
+    # the names measure reads as a fill
+    for mut, (name, expect) in {
+        "myfill.dump": ("myfill.dump", "either"),
+        "fill.dump.gz": ("fill.dump.gz", "either"),
+        "FILL.DUMP": ("FILL.DUMP", "either"),
+    }.items():
+        blob = fill
+        if name.endswith(".gz"):
+            import gzip
+
+            blob = gzip.compress(fill, mtime=0)
+        add(
+            f"fill name {mut}",
+            ["measure", "{T}/" + name],
+            expect,
+            [("write", name, blob)],
+            (name, "CASE"),
+            mutation="name-" + mut,
+        )
+    # a job directory: post/final.dump, post/fill.dump, params.json, bean.clump
+    spheres = [[v / 1000.0 for v in s] for s in smoke["bean"]["spheres_mm"]]
+    clump = "".join(f"{x:.9e} {y:.9e} {z:.9e} {r:.9e}\n" for x, y, z, r in spheres).encode()
+    params = {"tube_diameter": 0.05, "bean_density": 1271.0, "bean_count": 200}
+    J = "W/jobs/j"
+
+    def job(**over):
+        files = {
+            f"{J}/post/final.dump": pile,
+            f"{J}/post/fill.dump": fill,
+            f"{J}/params.json": json.dumps(params).encode(),
+            f"{J}/bean.clump": clump,
+        }
+        for k, v in over.items():
+            files[f"{J}/" + k.replace("__", "/").replace("_DOT_", ".")] = v
+        return [("write", k, v) for k, v in files.items() if v is not None]
+
+    def pj(**kv):
+        return json.dumps({**params, **kv}).encode()
+
+    job_damage = {  # mutation -> (setup, expectation, what a refusal names)
+        "valid": (job(), "accept", ()),
+        "valid-json": (job(), "accept", ()),
+        "no-fill": (job(post__fill_DOT_dump=None), "accept", ()),
+        "fill-truncated": (job(post__fill_DOT_dump=fill[: len(fill) // 2]), "refuse", ("fill.dump",)),
+        "fill-empty": (job(post__fill_DOT_dump=b""), "refuse", ("fill.dump",)),
+        "fill-binary": (
+            job(post__fill_DOT_dump=bytes(rng.randrange(256) for _ in range(2048))),
+            "refuse",
+            ("fill.dump",),
+        ),
+        "fill-no-radius": (job(post__fill_DOT_dump=drop("radius")), "refuse", ("fill.dump",)),
+        "fill-zero-radius": (job(post__fill_DOT_dump=col("radius", "0")), "refuse", ("fill.dump",)),
+        "fill-outside-tube": (
+            job(post__fill_DOT_dump=col("x", lambda v: repr(float(v) + 0.5), every=True)),
+            "refuse",
+            ("fill.dump",),
+        ),
+        "fill-is-a-pile": (job(post__fill_DOT_dump=pile), "either", ("fill.dump",)),
+        "params-missing": (job(params_DOT_json=None), "either", ("params.json",)),
+        "params-empty": (job(params_DOT_json=b""), "either", ("params.json",)),
+        "params-not-json": (job(params_DOT_json=b"{tube_diameter: 0.05"), "either", ("params.json",)),
+        "params-a-list": (job(params_DOT_json=b"[0.05, 1271]"), "either", ("params.json",)),
+        "params-a-number": (job(params_DOT_json=b"0.05"), "either", ("params.json",)),
+        "params-no-tube": (
+            job(params_DOT_json=json.dumps({"bean_density": 1271.0}).encode()),
+            "either",
+            ("params.json",),
+        ),
+        "params-tube-text": (job(params_DOT_json=pj(tube_diameter="abc")), "either", ("params.json",)),
+        "params-tube-null": (job(params_DOT_json=pj(tube_diameter=None)), "either", ("params.json",)),
+        "params-tube-bool": (job(params_DOT_json=pj(tube_diameter=True)), "either", ("params.json",)),
+        "params-tube-negative": (job(params_DOT_json=pj(tube_diameter=-0.05)), "either", ("params.json",)),
+        "params-tube-zero": (job(params_DOT_json=pj(tube_diameter=0)), "either", ("params.json",)),
+        "params-tube-nan": (
+            job(params_DOT_json=b'{"tube_diameter": NaN, "bean_density": 1271.0}'),
+            "either",
+            ("params.json",),
+        ),
+        "params-tube-huge": (job(params_DOT_json=pj(tube_diameter=1e308)), "either", ("params.json",)),
+        "params-tube-tiny": (job(params_DOT_json=pj(tube_diameter=1e-9)), "either", ("params.json",)),
+        "params-density-zero": (job(params_DOT_json=pj(bean_density=0)), "either", ("params.json",)),
+        "params-density-negative": (job(params_DOT_json=pj(bean_density=-1271)), "either", ("params.json",)),
+        "params-density-text": (job(params_DOT_json=pj(bean_density="x")), "either", ("params.json",)),
+        "params-directory": (job(params_DOT_json=None) + [("mkdir", f"{J}/params.json")], "either", ("params.json",)),
+        "clump-missing": (job(bean_DOT_clump=None), "either", ("bean.clump",)),
+        "clump-empty": (job(bean_DOT_clump=b""), "either", ("bean.clump",)),
+        "clump-blank-lines": (job(bean_DOT_clump=b"\n\n\n"), "either", ("bean.clump",)),
+        "clump-garbage": (job(bean_DOT_clump=b"hello world\n"), "either", ("bean.clump",)),
+        "clump-binary": (job(bean_DOT_clump=bytes(rng.randrange(256) for _ in range(200))), "either", ("bean.clump",)),
+        "clump-three-values": (job(bean_DOT_clump=b"0 0 0\n"), "either", ("bean.clump",)),
+        "clump-ragged": (job(bean_DOT_clump=b"0 0 0 0.002\n0 0 0\n"), "either", ("bean.clump",)),
+        "clump-zero-radius": (job(bean_DOT_clump=b"0 0 0 0\n"), "either", ("bean.clump",)),
+        "clump-negative-radius": (job(bean_DOT_clump=b"0 0 0 -0.002825\n"), "either", ("bean.clump",)),
+        "clump-nan": (job(bean_DOT_clump=b"nan 0 0 0.002825\n"), "either", ("bean.clump",)),
+        "clump-inf": (job(bean_DOT_clump=b"0 0 0 inf\n"), "either", ("bean.clump",)),
+        "clump-huge": (job(bean_DOT_clump=b"0 0 0 1e300\n"), "either", ("bean.clump",)),
+        "clump-directory": (job(bean_DOT_clump=None) + [("mkdir", f"{J}/bean.clump")], "either", ("bean.clump",)),
+    }
+    for mut, (setup, expect, hints) in job_damage.items():
+        extra = ["--json"] if mut.endswith("-json") else []
+        add(
+            f"job final.dump {mut}",
+            ["measure", f"{{T}}/{J}/post/final.dump", *extra],
+            expect,
+            setup,
+            hints or ("final.dump",),
+            hints if expect == "refuse" else (),
+            mutation="job-" + mut,
+        )
+    for mut, (setup, expect, hints) in {
+        "valid": (job(), "accept", ()),
+        "params-tube-negative": (job(params_DOT_json=pj(tube_diameter=-0.05)), "either", ("params.json",)),
+        "clump-empty": (job(bean_DOT_clump=b""), "either", ("bean.clump",)),
+        "params-missing": (job(params_DOT_json=None), "either", ("params.json", "CASE")),
+    }.items():
+        add(
+            f"job fill.dump {mut}",
+            ["measure", f"{{T}}/{J}/post/fill.dump"],
+            expect,
+            setup,
+            hints or ("fill.dump",),
+            mutation="jobfill-" + mut,
+        )
+    # DUMP itself as a path
+    for mut, (path, setup) in {
+        "nonexistent": ("{T}/nope.dump", []),
+        "directory": ("{T}/adir", [("mkdir", "adir")]),
+        "directory-named-fill": ("{T}/fill.dump", [("mkdir", "fill.dump")]),
+        "under-a-file": ("{T}/afile/x.dump", [("write", "afile", b"x")]),
+        "fifo": ("{T}/fifo", [("fifo", "fifo")]),
+        "dev-null": ("/dev/null", []),
+        "symlink-loop": ("{T}/loop", [("symlink", "loop", "loop")]),
+        "dangling-symlink": ("{T}/dangling", [("symlink", "nowhere", "dangling")]),
+        "name-too-long": ("{T}/" + "n" * 300 + ".dump", []),
+    }.items():
+        short = path.replace("{T}/", "")[:40]
+        add(f"DUMP {mut}", ["measure", path], "refuse", setup, (short, path), (short,), mutation="path-" + mut)
+    add("DUMP none", ["measure"], "refuse", [], ("DUMP",), mutation="path-none")
+    return kinds
+
+
 # --------------------------------------------------------------------------- running
 
 _TEMPLATES: dict[str, Path] = {}
@@ -1262,6 +2192,12 @@ def _apply(setup, T: Path) -> None:
             os.mkfifo(T / op[1])
         elif op[0] == "symlink":
             os.symlink(op[1], T / op[2])
+        elif op[0] == "remove":
+            p = T / op[1]
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            elif p.exists() or p.is_symlink():
+                p.unlink()
 
 
 def _snapshot(T: Path) -> dict[str, int]:
@@ -1410,6 +2346,7 @@ def run_kind(args) -> dict:
     try:
         _apply(kind.setup, T)
         before = _snapshot(T)
+        forbidden_before = _forbidden(kind, T)
         argv = [a.replace("{T}", str(T)) for a in kind.argv]
         mark = root / "ENGINE_LAUNCHED"
         mark_before = mark.stat().st_size if mark.exists() else 0
@@ -1422,7 +2359,8 @@ def run_kind(args) -> dict:
         after = _snapshot(T)
         launched = (mark.stat().st_size if mark.exists() else 0) > mark_before
         slurm_called = (slurm.stat().st_size if slurm.exists() else 0) > slurm_before
-        verdict = judge(kind, rc, out, err, hung, launched, before, after, str(T), slurm_called)
+        leftover = sorted(_forbidden(kind, T) - forbidden_before)
+        verdict = judge(kind, rc, out, err, hung, launched, before, after, str(T), slurm_called, leftover)
         verdict.update(seconds=round(dt, 2))
         return verdict
     finally:
@@ -1439,7 +2377,12 @@ def run_kind(args) -> dict:
 WARNING_RE = re.compile(r"\b\w*Warning: ")
 
 
-def judge(kind, rc, out, err, hung, launched, before, after, T, slurm_called=False) -> dict:
+def _forbidden(kind, T: Path) -> set[str]:
+    """What of the kind's ``forbid`` globs exists under T (files and folders)."""
+    return {str(q.relative_to(T)) for pat in kind.forbid for q in T.glob(pat)}
+
+
+def judge(kind, rc, out, err, hung, launched, before, after, T, slurm_called=False, leftover=()) -> dict:
     lines = [ln for ln in err.splitlines() if ln.strip()]
     engine = NO_ENGINE in err or slurm_called  # the input passed every check: the run would start here
     classes = []
@@ -1460,7 +2403,10 @@ def judge(kind, rc, out, err, hung, launched, before, after, T, slurm_called=Fal
         else:
             line = lines[0]
             hints = [h.replace("{T}", T).replace("{T}/", "") for h in kind.hints]
+            needs = [n.replace("{T}/", "").replace("{T}", T) for n in kind.needs]
             if not any(h and h in line for h in hints) or "np.float64" in line or "np.int64" in line:
+                classes.append("UNNAMED")
+            elif any(n not in line for n in needs):
                 classes.append("UNNAMED")
     if accepted and kind.expect == "refuse" and not hung:
         classes.append("WRONG_ACCEPT")
@@ -1469,7 +2415,8 @@ def judge(kind, rc, out, err, hung, launched, before, after, T, slurm_called=Fal
     new = {k: v for k, v in after.items() if k not in before}
     tmps = [k for k in after if k.endswith(".tmp")]
     empties = [k for k, v in new.items() if v == 0 and not k.endswith((".rkbcal.lock", "stage.log"))]
-    if tmps or (rc != 0 and empties):
+    leftover = list(leftover) if not accepted else []  # what a refused kind left that its forbid globs name
+    if tmps or (rc != 0 and empties) or leftover:
         classes.append("PARTIAL")
     return {
         "group": kind.group,
@@ -1483,6 +2430,7 @@ def judge(kind, rc, out, err, hung, launched, before, after, T, slurm_called=Fal
         "stderr": "\n".join(lines[-6:])[:1500].replace(T, "{T}"),
         "tmp": tmps[:5],
         "empty": empties[:5],
+        "leftover": leftover[:5],
     }
 
 
@@ -1502,8 +2450,12 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="every kind of damage once plus a seeded sample")
     ap.add_argument("--jobs", type=int, default=2, help="parallel kinds (at most 2)")
     ap.add_argument(
-        "--only", default=None, help="comma-separated groups (case,set,results,lab,boundary,dump,option,path,wfile)"
+        "--only",
+        default=None,
+        help="comma-separated groups (case,set,results,lab,boundary,dump,option,path,wfile,experiment,bulk,"
+        "labbulk,response,measure)",
     )
+    ap.add_argument("--match", default=None, help="only the kinds whose name matches this regular expression")
     ap.add_argument("--json", default=None, help="write every verdict to this file")
     ap.add_argument("--timeout", type=float, default=TIMEOUT)
     ap.add_argument("--list", action="store_true", help="list the kinds and exit")
@@ -1542,6 +2494,12 @@ def main() -> int:
             "option": option_kinds,
             "path": path_kinds,
             "wfile": lambda: wfile_kinds(_TEMPLATES, rng),
+            # the newer groups each draw from their own generator (see the module docstring)
+            "experiment": lambda: experiment_kinds(random.Random(f"{SEED}:experiment")),
+            "bulk": lambda: bulk_kinds(random.Random(f"{SEED}:bulk")),
+            "labbulk": lambda: labbulk_kinds(random.Random(f"{SEED}:labbulk")),
+            "response": lambda: response_kinds(random.Random(f"{SEED}:response")),
+            "measure": lambda: measure_kinds(random.Random(f"{SEED}:measure")),
         }
         wanted = a.only.split(",") if a.only else list(groups)
         kinds = [k for g in wanted for k in groups[g]()]
@@ -1551,6 +2509,8 @@ def main() -> int:
             if k.name in dup:
                 names[k.name] -= 1
                 k.name += f" #{names[k.name]}"
+        if a.match:
+            kinds = [k for k in kinds if re.search(a.match, k.name)]
         if a.quick:
             kinds = quick_sample(kinds, random.Random(SEED + 1))
         if a.list:

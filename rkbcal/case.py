@@ -186,6 +186,15 @@ READINGS_SOURCES = MappingProxyType(
 )
 
 
+# the [lab] fields of each response the lab can measure: its readings and its (published) mean
+LAB_FIELDS: Mapping[str, tuple[str, str]] = MappingProxyType(
+    {
+        "repose_angle": ("lab.repose_angles", "lab.repose_angle_mean"),
+        "bulk_density": ("lab.bulk_densities", "lab.bulk_density_mean"),
+    }
+)
+
+
 @dataclass(frozen=True)
 class Lab:
     repose_angles: tuple[float, ...]  # degrees
@@ -201,6 +210,11 @@ class Lab:
     def readings(self, response: str) -> tuple[float, ...]:
         """The lab's readings of a response by its name (rkbcal.experiments), () if it has none."""
         return {"repose_angle": self.repose_angles, "bulk_density": self.bulk_densities}.get(response, ())
+
+    @staticmethod
+    def fields(response: str) -> tuple[str, str]:
+        """The [lab] fields of a response by its name: (its readings, its mean), for a message."""
+        return LAB_FIELDS.get(response, (f"lab.{response}", ""))
 
     def mean(self, response: str) -> float:
         """The lab's mean of a response by its name, NaN if it has none (the stages' default target)."""
@@ -438,9 +452,10 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, parsed
 
 
-def _get(raw: Mapping, section: str, name: str, path: str, default: Any = None):
+def _field(sec: Mapping, section: str, name: str, path: str, default: Any = None):
+    """Field ``name`` of the case section ``sec`` (named ``section``), typed by SCHEMA; ``default``
+    when absent, or an InputError if SCHEMA requires it."""
     ftype, required = SCHEMA[section][name]
-    sec = raw.get(section, {})
     if name not in sec:
         if required:
             raise InputError("missing required field", file=path, field=f"{section}.{name}")
@@ -596,10 +611,47 @@ def _check_unknown(raw: Mapping, path: str) -> None:
 
 
 def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
+    """The case of a parsed TOML table: each section parsed and checked in turn, in the order its
+    errors are reported (the [lab] tube before [geometry], the [lab] fill before [process])."""
     _check_unknown(raw, path)
+    bean = _parse_bean(raw.get("bean", {}), path)
+    wall = _parse_wall(raw.get("wall", {}), path)
+    factors = _parse_factors(raw.get("factors", {}), path)
+    rolling_model, rolling_convention, rolling_lever = _parse_contact(raw.get("contact", {}), path)
+    lab_tube = _parse_lab_tube(raw.get("lab", {}), path)
+    geometry = _parse_geometry(raw.get("geometry", {}), path, bean, lab_tube)
+    lab_fill = _parse_lab_fill(raw.get("lab", {}), path, bean)
+    process = _parse_process(raw.get("process", {}), path, bean, geometry, lab_fill)
+    numerics = _parse_numerics(raw.get("numerics", {}), path)
+    _check_timing(path, bean, factors, process, numerics, _fill_height(bean, process, geometry))
+    run = _parse_run(raw.get("run", {}), path)
+    lab = _parse_lab(raw.get("lab", {}), path, bean, lab_tube, lab_fill)
+    name = _parse_case_name(raw.get("case", {}), path)
+    kind, options = _experiment(raw.get("experiment") or {}, path)
+    return Case(
+        name=name,
+        description=_field(raw.get("case", {}), "case", "description", path, ""),
+        path=path,
+        bean=bean,
+        wall=wall,
+        factors=factors,
+        rolling_model=rolling_model,
+        rolling_convention=rolling_convention,
+        rolling_lever=rolling_lever,
+        geometry=geometry,
+        process=process,
+        numerics=numerics,
+        run=run,
+        lab=lab,
+        experiment=kind,
+        experiment_options=options,
+        raw=copy.deepcopy(dict(raw)),
+    )
 
-    # bean
-    spheres_raw = _get(raw, "bean", "spheres_mm", path)
+
+def _parse_bean(sec: Mapping, path: str) -> Bean:
+    """[bean]: the clump's spheres (mm in the file, m here) and its density."""
+    spheres_raw = _field(sec, "bean", "spheres_mm", path)
     spheres = []
     if len(spheres_raw) > MAX_SPHERES:
         raise InputError(
@@ -629,16 +681,18 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         raise InputError(
             "value [] has no spheres; allowed: 1 or more [x, y, z, r] rows", file=path, field="bean.spheres_mm"
         )
-    density = _get(raw, "bean", "density", path)
+    density = _field(sec, "bean", "density", path)
     _range(path, "bean.density", density, MIN_DENSITY, None, unit=" kg/m3")
     _at_most(path, "bean.density", density, MAX_DENSITY, " kg/m3", "denser than any material")
-    bean = Bean(spheres=tuple(spheres), density=density)
+    return Bean(spheres=tuple(spheres), density=density)
 
-    # wall
+
+def _parse_wall(sec: Mapping, path: str) -> Wall:
+    """[wall]: the tube and floor material."""
     wall = Wall(
-        poisson=_get(raw, "wall", "poisson", path),
-        shear_modulus=_get(raw, "wall", "shear_modulus", path),
-        density=_get(raw, "wall", "density", path),
+        poisson=_field(sec, "wall", "poisson", path),
+        shear_modulus=_field(sec, "wall", "shear_modulus", path),
+        density=_field(sec, "wall", "density", path),
     )
     _range(path, "wall.poisson", wall.poisson, 0.0, 0.5, lo_open=True, hi_open=True)
     _range(path, "wall.density", wall.density, MIN_DENSITY, None, unit=" kg/m3")
@@ -654,14 +708,16 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         " Pa",
         "stiffer than any wall material",
     )
+    return wall
 
-    # factors: every one of Table 2 must be present
-    fraw = raw.get("factors", {})
+
+def _parse_factors(sec: Mapping, path: str) -> tuple[Factor, ...]:
+    """[factors]: every one of Table 2 must be present, in Table 2's order."""
     factors = []
     for name, (symbol, kind, desc) in FACTOR_TABLE.items():
-        if name not in fraw:
+        if name not in sec:
             raise InputError("missing required factor", file=path, field=f"factors.{name}")
-        body = fraw[name]
+        body = sec[name]
         vals = {}
         for key in ("default", "low", "high"):
             where = f"factors.{name}.{key}"
@@ -681,46 +737,59 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
                 f"low {vals['low']:g} must be below high {vals['high']:g}", file=path, field=f"factors.{name}"
             )
         factors.append(Factor(name=name, symbol=symbol, kind=kind, description=desc, **vals))
+    return tuple(factors)
 
-    rolling_model = _get(raw, "contact", "rolling_model", path, DEFAULT_ROLLING_MODEL)
+
+def _parse_contact(sec: Mapping, path: str) -> tuple[str, str, str]:
+    """[contact]: (rolling_model, rolling_convention, rolling_lever)."""
+    rolling_model = _field(sec, "contact", "rolling_model", path, DEFAULT_ROLLING_MODEL)
     if rolling_model not in ROLLING_MODELS:
         raise InputError(
             f"value {rolling_model!r} is not allowed; allowed: {', '.join(ROLLING_MODELS)}",
             file=path,
             field="contact.rolling_model",
         )
-    rolling_convention = _get(raw, "contact", "rolling_convention", path, rolling.DEFAULT_CONVENTION)
+    rolling_convention = _field(sec, "contact", "rolling_convention", path, rolling.DEFAULT_CONVENTION)
     if rolling_convention not in rolling.CONVENTIONS:
         raise InputError(
             f"value {rolling_convention!r} is not allowed; allowed: {', '.join(rolling.CONVENTIONS)}",
             file=path,
             field="contact.rolling_convention",
         )
-    rolling_lever = _get(raw, "contact", "rolling_lever", path, rolling.DEFAULT_LEVER)
+    rolling_lever = _field(sec, "contact", "rolling_lever", path, rolling.DEFAULT_LEVER)
     if rolling_lever not in rolling.LEVERS:
         raise InputError(
             f"value {rolling_lever!r} is not allowed; allowed: {', '.join(rolling.LEVERS)}",
             file=path,
             field="contact.rolling_lever",
         )
+    return rolling_model, rolling_convention, rolling_lever
 
-    # geometry
-    lab_d = _get(raw, "lab", "tube_diameter", path)
-    lab_h = _get(raw, "lab", "tube_height", path)
+
+def _parse_lab_tube(sec: Mapping, path: str) -> tuple[float | None, float | None]:
+    """[lab]'s tube: (tube_diameter, tube_height), None for those it does not give."""
+    lab_d = _field(sec, "lab", "tube_diameter", path)
+    lab_h = _field(sec, "lab", "tube_height", path)
     for where, v in (("lab.tube_diameter", lab_d), ("lab.tube_height", lab_h)):
         if v is not None:
             _range(path, where, v, 0.0, None, lo_open=True, unit=" m")
             _at_most(path, where, v, MAX_LENGTH, " m")
-    tube, floor_mesh, cyl_d, cyl_h = _user_meshes(raw, path, bean)
+    return lab_d, lab_h
+
+
+def _parse_geometry(sec: Mapping, path: str, bean: Bean, lab_tube: tuple[float | None, float | None]) -> Geometry:
+    """[geometry]: the tube (its size from here, [lab] or a user mesh) and the floor."""
+    lab_d, lab_h = lab_tube
+    tube, floor_mesh, cyl_d, cyl_h = _user_meshes(sec, path, bean, lab_d)
     geometry = Geometry(
         cylinder_diameter=_tube_size(
-            path, "geometry.cylinder_diameter", cyl_d, "inner diameter", "lab.tube_diameter", lab_d, raw
+            path, "geometry.cylinder_diameter", cyl_d, "inner diameter", "lab.tube_diameter", lab_d, sec
         ),
-        cylinder_height=_tube_size(path, "geometry.cylinder_height", cyl_h, "height", "lab.tube_height", lab_h, raw),
-        wall_segments=_get(raw, "geometry", "wall_segments", path, 48),
-        wall_rings=_get(raw, "geometry", "wall_rings", path, 1),
-        floor=_get(raw, "geometry", "floor", path, "mesh" if floor_mesh is not None else "plane"),
-        floor_radius=_get(raw, "geometry", "floor_radius", path, 0.0),
+        cylinder_height=_tube_size(path, "geometry.cylinder_height", cyl_h, "height", "lab.tube_height", lab_h, sec),
+        wall_segments=_field(sec, "geometry", "wall_segments", path, 48),
+        wall_rings=_field(sec, "geometry", "wall_rings", path, 1),
+        floor=_field(sec, "geometry", "floor", path, "mesh" if floor_mesh is not None else "plane"),
+        floor_radius=_field(sec, "geometry", "floor_radius", path, 0.0),
         cylinder_mesh=tube,
         floor_mesh=floor_mesh,
     )
@@ -767,11 +836,13 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             file=path,
             field="geometry.floor_radius",
         )
+    return geometry
 
-    # process
-    proc = raw.get("process", {})
-    lab_n = _get(raw, "lab", "bean_count", path)
-    lab_mass = _get(raw, "lab", "fill_mass", path)
+
+def _parse_lab_fill(sec: Mapping, path: str, bean: Bean) -> tuple[int | None, float | None]:
+    """[lab]'s fill: (bean_count, fill_mass); a fill mass gives the bean count it makes."""
+    lab_n = _field(sec, "lab", "bean_count", path)
+    lab_mass = _field(sec, "lab", "fill_mass", path)
     if lab_n is not None and lab_mass is not None:
         raise InputError(
             "the fill is given twice; allowed: lab.bean_count or lab.fill_mass, not both",
@@ -790,26 +861,32 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
                 field="lab.fill_mass",
             )
         lab_n = max(1, int(round(beans)))
+    return lab_n, lab_mass
+
+
+def _parse_process(
+    sec: Mapping, path: str, bean: Bean, geometry: Geometry, lab_fill: tuple[int | None, float | None]
+) -> Process:
+    """[process]: the fill (its bean count from here or [lab]), the lift and the stop."""
+    lab_n, lab_mass = lab_fill
     process = Process(
         bean_count=_agree(
             path,
             "process.bean_count",
-            _get(raw, "process", "bean_count", path),
+            _field(sec, "process", "bean_count", path),
             "lab.fill_mass" if lab_mass is not None else "lab.bean_count",
             lab_n,
         ),
-        lift_speed=_get(raw, "process", "lift_speed", path),
-        ke_threshold=_get(raw, "process", "ke_threshold", path),
-        hold_time=_get(raw, "process", "hold_time", path, 0.1),
-        check_interval=_get(raw, "process", "check_interval", path, 0.05),
-        max_time=_get(raw, "process", "max_time", path),
-        clearance=_get(raw, "process", "clearance", path, 0.005),
-        settle_ke_threshold=_get(raw, "process", "settle_ke_threshold", path, 1e-5),
-        fill_max_time=_get(raw, "process", "fill_max_time", path, 3.0),
-        settle_max_time=_get(raw, "process", "settle_max_time", path, 2.0),
-        measurement_moment=_get(raw, "process", "measurement_moment", path, None)
-        if "measurement_moment" in proc
-        else None,
+        lift_speed=_field(sec, "process", "lift_speed", path),
+        ke_threshold=_field(sec, "process", "ke_threshold", path),
+        hold_time=_field(sec, "process", "hold_time", path, 0.1),
+        check_interval=_field(sec, "process", "check_interval", path, 0.05),
+        max_time=_field(sec, "process", "max_time", path),
+        clearance=_field(sec, "process", "clearance", path, 0.005),
+        settle_ke_threshold=_field(sec, "process", "settle_ke_threshold", path, 1e-5),
+        fill_max_time=_field(sec, "process", "fill_max_time", path, 3.0),
+        settle_max_time=_field(sec, "process", "settle_max_time", path, 2.0),
+        measurement_moment=_field(sec, "process", "measurement_moment", path, None),
     )
     _range(path, "process.bean_count", process.bean_count, 1, 1_000_000)
     _range(path, "process.lift_speed", process.lift_speed, 0.0, 10.0, lo_open=True, unit=" m/s")
@@ -836,9 +913,7 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             lo_open=True,
             unit=" s",
         )
-    fill_height = (
-        process.bean_count * bean.volume_estimate / (FILL_PACKING * math.pi * (0.5 * geometry.cylinder_diameter) ** 2)
-    )
+    fill_height = _fill_height(bean, process, geometry)
     if fill_height > geometry.cylinder_height:
         raise InputError(
             f"value {process.bean_count} beans needs a fill of about {fill_height * 1e3:.0f} mm; allowed: a "
@@ -846,12 +921,23 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             file=path,
             field="process.bean_count",
         )
+    return process
 
+
+def _fill_height(bean: Bean, process: Process, geometry: Geometry) -> float:
+    """The fill's height in the tube at FILL_PACKING, m."""
+    return (
+        process.bean_count * bean.volume_estimate / (FILL_PACKING * math.pi * (0.5 * geometry.cylinder_diameter) ** 2)
+    )
+
+
+def _parse_numerics(sec: Mapping, path: str) -> Numerics:
+    """[numerics]: time step, skin and output intervals (checked against the process by _check_timing)."""
     numerics = Numerics(
-        timestep_fraction=_get(raw, "numerics", "timestep_fraction", path, 0.14),
-        skin=_get(raw, "numerics", "skin", path, 0.002),
-        dump_interval=_get(raw, "numerics", "dump_interval", path, 0.0),
-        ke_log_interval=_get(raw, "numerics", "ke_log_interval", path, 0.01),
+        timestep_fraction=_field(sec, "numerics", "timestep_fraction", path, 0.14),
+        skin=_field(sec, "numerics", "skin", path, 0.002),
+        dump_interval=_field(sec, "numerics", "dump_interval", path, 0.0),
+        ke_log_interval=_field(sec, "numerics", "ke_log_interval", path, 0.01),
     )
     _range(path, "numerics.timestep_fraction", numerics.timestep_fraction, 0.0, 1.0, lo_open=True)
     _range(path, "numerics.skin", numerics.skin, 0.0, None, lo_open=True, unit=" m")
@@ -860,14 +946,17 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     _at_most(path, "numerics.skin", numerics.skin, MAX_LENGTH, " m")
     for name in ("dump_interval", "ke_log_interval"):
         _at_most(path, f"numerics.{name}", getattr(numerics, name), MAX_SIM_TIME, " s", "more than a simulated day")
-    _check_timing(path, bean, factors, process, numerics, fill_height)
+    return numerics
 
+
+def _parse_run(sec: Mapping, path: str) -> Run:
+    """[run]: repeats, ranks, timeout, the statistics' alpha and the stated noise."""
     run = Run(
-        repeats=_get(raw, "run", "repeats", path, 3),
-        mpi_ranks=_get(raw, "run", "mpi_ranks", path, 1),
-        timeout=_get(raw, "run", "timeout", path, 3600.0),
-        alpha=_get(raw, "run", "alpha", path, 0.05),
-        noise_sd=_get(raw, "run", "noise_sd", path, None),
+        repeats=_field(sec, "run", "repeats", path, 3),
+        mpi_ranks=_field(sec, "run", "mpi_ranks", path, 1),
+        timeout=_field(sec, "run", "timeout", path, 3600.0),
+        alpha=_field(sec, "run", "alpha", path, 0.05),
+        noise_sd=_field(sec, "run", "noise_sd", path, None),
     )
     _range(path, "run.repeats", run.repeats, 1, MAX_REPEATS)
     _range(path, "run.mpi_ranks", run.mpi_ranks, 1, MAX_MPI_RANKS)
@@ -876,12 +965,24 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
     _range(path, "run.alpha", run.alpha, 0.0, 1.0, lo_open=True, hi_open=True)
     if run.noise_sd is not None:
         _range(path, "run.noise_sd", run.noise_sd, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
+    return run
+
+
+def _parse_lab(
+    sec: Mapping,
+    path: str,
+    bean: Bean,
+    lab_tube: tuple[float | None, float | None],
+    lab_fill: tuple[int | None, float | None],
+) -> Lab:
+    """[lab]: the readings, their measurand and source; the tube and fill as _parse_lab_tube and
+    _parse_lab_fill read them."""
 
     def angle_ok(where: str, a: float) -> None:
         _range(path, where, a, 0.0, 90.0, lo_open=True, hi_open=True, unit=" deg")
 
-    angles, mean = _lab_readings(raw, path, "repose_angles", "repose_angle_mean", angle_ok)
-    measurand = _get(raw, "lab", "measurand", path, DEFAULT_MEASURAND)
+    angles, mean = _lab_readings(sec, path, "repose_angles", "repose_angle_mean", angle_ok)
+    measurand = _field(sec, "lab", "measurand", path, DEFAULT_MEASURAND)
     if measurand not in MEASURANDS:
         raise InputError(
             f"value {shown(measurand)} is not allowed; allowed: "
@@ -889,7 +990,7 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             file=path,
             field="lab.measurand",
         )
-    source = _get(raw, "lab", "readings_source", path, "measured")
+    source = _field(sec, "lab", "readings_source", path, "measured")
     if source not in READINGS_SOURCES:
         raise InputError(
             f"value {shown(source)} is not allowed; allowed: {', '.join(map(repr, READINGS_SOURCES))}",
@@ -904,10 +1005,11 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             field="lab.repose_angle_mean",
         )
     densities, bulk_mean = _lab_readings(
-        raw, path, "bulk_densities", "bulk_density_mean", lambda where, v: _bulk_density(path, where, v, bean)
+        sec, path, "bulk_densities", "bulk_density_mean", lambda where, v: _bulk_density(path, where, v, bean)
     )
     _no_readings_with_a_published_mean(path, source, "bulk_densities", "bulk_density_mean", densities)
-    lab = Lab(
+    (lab_d, lab_h), (lab_n, lab_mass) = lab_tube, lab_fill
+    return Lab(
         repose_angles=tuple(angles),
         repose_angle_mean=mean,
         bulk_densities=tuple(densities),
@@ -919,7 +1021,10 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
         fill_mass=lab_mass,
     )
 
-    name = _get(raw, "case", "name", path)
+
+def _parse_case_name(sec: Mapping, path: str) -> str:
+    """[case] name: it names the jobs' decks (its description is read with the Case)."""
+    name = _field(sec, "case", "name", path)
     if not name.strip() or len(name) > 200 or not name.isprintable():
         why = "empty" if not name.strip() else "too long" if len(name) > 200 else "not one printable line"
         raise InputError(
@@ -928,49 +1033,28 @@ def load_case_dict(raw: Mapping[str, Any], path: str = "<case>") -> Case:
             file=path,
             field="case.name",
         )
-    kind, options = _experiment(raw, path)
-    case = Case(
-        name=name,
-        description=_get(raw, "case", "description", path, ""),
-        path=path,
-        bean=bean,
-        wall=wall,
-        factors=tuple(factors),
-        rolling_model=rolling_model,
-        rolling_convention=rolling_convention,
-        rolling_lever=rolling_lever,
-        geometry=geometry,
-        process=process,
-        numerics=numerics,
-        run=run,
-        lab=lab,
-        experiment=kind,
-        experiment_options=options,
-        raw=copy.deepcopy(dict(raw)),
-    )
-    return case
+    return name
 
 
-def _experiment(raw: Mapping, path: str) -> tuple[str, Mapping[str, Any]]:
+def _experiment(sec: Mapping, path: str) -> tuple[str, Mapping[str, Any]]:
     """[experiment]: its kind (default the raising cylinder) and the fields its own parser accepts."""
     from . import experiments
 
-    section = raw.get("experiment") or {}
-    kind = _get(raw, "experiment", "kind", path, experiments.DEFAULT_KIND)
+    kind = _field(sec, "experiment", "kind", path, experiments.DEFAULT_KIND)
     exp = experiments.get(kind, file=path, field="experiment.kind")
-    options = {k: v for k, v in section.items() if k != "kind"}
+    options = {k: v for k, v in sec.items() if k != "kind"}
     return kind, MappingProxyType(dict(exp.parse_options(options, path)))
 
 
-def _lab_readings(raw: Mapping, path: str, field: str, mean_field: str, check) -> tuple[list[float], float]:
+def _lab_readings(sec: Mapping, path: str, field: str, mean_field: str, check) -> tuple[list[float], float]:
     """A response's lab readings ([lab] ``field``, each checked by ``check(where, value)``) and their mean
     ([lab] ``mean_field`` when given, checked the same way; else the readings' mean; NaN without either)."""
     readings = []
-    for i, v in enumerate(_get(raw, "lab", field, path, [])):
+    for i, v in enumerate(_field(sec, "lab", field, path, [])):
         v = _typed(v, float, path, f"lab.{field}[{i}]")
         check(f"lab.{field}[{i}]", v)
         readings.append(v)
-    mean = _get(raw, "lab", mean_field, path, None)
+    mean = _field(sec, "lab", mean_field, path, None)
     if mean is None:
         return readings, sum(readings) / len(readings) if readings else float("nan")
     check(f"lab.{mean_field}", mean)
@@ -999,15 +1083,16 @@ def _bulk_density(path: str, where: str, value: float, bean: Bean) -> float:
     return value
 
 
-def _user_meshes(raw: Mapping, path: str, bean: Bean):
-    """(tube, floor, the tube's inner diameter, its height): the meshes [geometry] names, read and
-    checked; None for those it does not name."""
-    scale = _get(raw, "geometry", "mesh_scale", path, 1.0)
+def _user_meshes(sec: Mapping, path: str, bean: Bean, lab_d: float | None):
+    """(tube, floor, the tube's inner diameter, its height): the meshes [geometry] ``sec`` names, read
+    and checked (a floor without a tube mesh against the tube of [geometry] or [lab], ``lab_d``); None
+    for those it does not name."""
+    scale = _field(sec, "geometry", "mesh_scale", path, 1.0)
     _range(path, "geometry.mesh_scale", scale, 0.0, 1e3, lo_open=True)
     tol = 0.5 * min(s[3] for s in bean.spheres)  # a gap under half a sphere holds the beans
     tube = floor = None
     d = h = None
-    given = _get(raw, "geometry", "cylinder_mesh", path)
+    given = _field(sec, "geometry", "cylinder_mesh", path)
     if given is not None:
         tube = usermesh.read_mesh(given, case_file=path, where="geometry.cylinder_mesh", scale=scale)
         usermesh.check_tube(
@@ -1023,14 +1108,10 @@ def _user_meshes(raw: Mapping, path: str, bean: Bean):
                     file=path,
                     field="geometry.cylinder_mesh",
                 )
-    given = _get(raw, "geometry", "floor_mesh", path)
+    given = _field(sec, "geometry", "floor_mesh", path)
     if given is not None:
         floor = usermesh.read_mesh(given, case_file=path, where="geometry.floor_mesh", scale=scale)
-        d_tube = (
-            d
-            if d is not None
-            else _get(raw, "geometry", "cylinder_diameter", path) or _get(raw, "lab", "tube_diameter", path) or 0.0
-        )
+        d_tube = d if d is not None else _field(sec, "geometry", "cylinder_diameter", path) or lab_d or 0.0
         r_out = tube.outer_radius if tube is not None else 0.5 * d_tube
         usermesh.check_floor(
             floor,
@@ -1050,10 +1131,10 @@ def _user_meshes(raw: Mapping, path: str, bean: Bean):
     return tube, floor, d, h
 
 
-def _tube_size(path: str, where: str, from_mesh: float | None, what: str, lab_where: str, lab_value, raw):
+def _tube_size(path: str, where: str, from_mesh: float | None, what: str, lab_where: str, lab_value, sec: Mapping):
     """The tube's diameter or height: from [geometry] and/or [lab]; with geometry.cylinder_mesh the
     mesh's, which those, if given, must match to 1 % (a CAD tube is rarely exact to the digit)."""
-    given = _get(raw, "geometry", where.split(".")[1], path)
+    given = _field(sec, "geometry", where.split(".")[1], path)
     if from_mesh is None:
         return _agree(path, where, given, lab_where, lab_value)
     for field_, v in ((where, given), (lab_where, lab_value)):

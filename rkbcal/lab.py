@@ -443,10 +443,29 @@ def _read_density(path, kind) -> list[tuple[float, int]]:
 
 
 def _read_bulk_density(path, kind) -> list[tuple[float, int]]:
-    """Mass over the container's volume, kg/m3 (a volume in litres is 1000 ml)."""
+    """Mass over the container's volume, kg/m3 (a volume in litres is 1000 ml), each reading finite and in
+    the interval the experiment allows a bulk density (``Response.allowed``; a subnormal volume would
+    otherwise make an infinite one)."""
+    from . import experiments
+
+    resp = experiments.get(experiments.DEFAULT_KIND).response("bulk_density")
+    lo, hi = resp.allowed
     (c_m, c_v), rows = read_readings(path, kind.columns)
     per_ml = 1000.0 if c_v == "volume_l" else 1.0
-    return [(container_bulk_density(_positive(path, r, c_m), per_ml * _positive(path, r, c_v)), r.line) for r in rows]
+    out = []
+    for r in rows:
+        mass, volume = _positive(path, r, c_m), _positive(path, r, c_v)
+        value = container_bulk_density(mass, per_ml * volume)
+        if not (math.isfinite(value) and lo < value < hi):
+            raise _bad(
+                path,
+                r,
+                c_v,
+                f"value {volume:g} {c_v.rpartition('_')[2]}: {c_m} {mass:g} over it is a bulk density of "
+                f"{value:g} {resp.unit}; allowed: a bulk density in ({lo:g}, {hi:g}) {resp.unit}",
+            )
+        out.append((value, r.line))
+    return out
 
 
 def _read_tkw(path, kind) -> list[tuple[float, int]]:

@@ -228,9 +228,13 @@ def calibrate_surface_plot(
     status: str,
     path: Path,
     df: float | None = None,
+    response: str = "repose_angle",
+    unit: str = "deg",
 ) -> Path:
     """``calibrate``'s surface.png: the GP's posterior mean with the target contour (+- tolerance) and the runs
-    (the stage's observations: ``x``, ``y``, ``key``, ``row['kind']``); beside it the map of P."""
+    (the stage's observations: ``x``, ``y``, ``key``, ``row['kind']``); beside it the map of P.
+    ``response``, ``unit``: what the GP predicts (the primary target's)."""
+    words = response.replace("_", " ")
     from matplotlib.ticker import FuncFormatter
 
     k = len(symbols)
@@ -244,7 +248,7 @@ def calibrate_surface_plot(
         ax.fill_between(x, mu - 2 * sd, mu + 2 * sd, color="#9ecae1", alpha=0.6, label="posterior mean +- 2 sd")
         ax.plot(x, mu, color="#08519c", label="posterior mean")
         ax.axhspan(target - delta, target + delta, color="red", alpha=0.15)
-        ax.axhline(target, color="red", label=f"target {target:g} deg +- {delta:.3g}")
+        ax.axhline(target, color="red", label=f"target {target:g} {unit} +- {delta:.3g}")
         styles: list[tuple[Sequence, dict[str, Any]]] = [
             (reused, dict(marker="s", c="lightgrey", label="reused runs")),
             (own, dict(marker="o", c="white", label="calibrate runs")),
@@ -266,7 +270,7 @@ def calibrate_surface_plot(
         ax.set_xlabel(f"{fs[0].symbol}: {fs[0].name}")
         if box.log[0]:
             ax.set_xscale("log")
-        ax.set_ylabel("repose angle, deg")
+        ax.set_ylabel(f"{words}, {unit}")
         ax.set_title(f"GP surrogate ({status})")
         ax.legend(fontsize=8)
         return save_figure(fig, path)
@@ -286,10 +290,10 @@ def calibrate_surface_plot(
     filled = ax.contourf(XN, YN, MU, levels=20, cmap="viridis")
     lines = ax.contour(XN, YN, MU, levels=10, colors="white", linewidths=0.5, alpha=0.7)
     ax.clabel(lines, fontsize=7, fmt="%.1f")
-    fig.colorbar(filled, ax=ax, label="posterior mean repose angle, deg")
+    fig.colorbar(filled, ax=ax, label=f"posterior mean {words}, {unit}")
     if MU.min() <= target <= MU.max():
         ax.contour(XN, YN, MU, levels=[target], colors="red", linewidths=2.2)
-        ax.plot([], [], color="red", linewidth=2.2, label=f"target {target:g} deg")
+        ax.plot([], [], color="red", linewidth=2.2, label=f"target {target:g} {unit}")
     for lvl in (target - delta, target + delta):
         if MU.min() <= lvl <= MU.max():
             ax.contour(XN, YN, MU, levels=[lvl], colors="red", linewidths=0.8, linestyles="--")
@@ -299,7 +303,8 @@ def calibrate_surface_plot(
         ax.contour(XN, YN, G, levels=[0.0], colors="orange", linewidths=1.6)
         ax.plot([], [], color="orange", linewidth=1.6, label="95 % solution set")
     axes[1].contourf(XN, YN, PP, levels=np.linspace(0, 1, 11), cmap="magma")
-    fig.colorbar(axes[1].collections[0], ax=axes[1], label="P(|RPA - target| < tolerance)")
+    shown = "RPA" if response == "repose_angle" else words
+    fig.colorbar(axes[1].collections[0], ax=axes[1], label=f"P(|{shown} - target| < tolerance)")
     for a in axes:
         _calibrate_points(a, reused, own, best_x)
         a.set_xlabel(f"{fs[0].symbol}: {fs[0].name}" + (" (log scale)" if box.log[0] else ""))
@@ -315,6 +320,79 @@ def calibrate_surface_plot(
     axes[0].set_title(f"GP surrogate, {len(own)} runs ({status})" + (f"; {others}" if others else ""))
     axes[1].set_title("posterior probability of meeting the tolerance")
     axes[0].legend(loc="best", fontsize=7, framealpha=0.8)
+    return save_figure(fig, path)
+
+
+SET_COLOURS = ("#2171b5", "#cb181d", "#238b45", "#6a51a3")  # one per target response, in order
+
+
+def calibrate_sets_plot(
+    parts: Sequence[tuple[Any, Surrogate, float | None]],
+    symbols,
+    fs,
+    box: Box,
+    best_x,
+    runs: Sequence,
+    path: Path,
+    *,
+    seed: int = 0,
+) -> Path:
+    """``calibrate``'s sets.png for several targets over two factors: each response's 95 % solution set
+    (shaded, its outline and its posterior-mean level line at the target) and the joint set, where all
+    are consistent at once (dark fill), with the runs and the best point. ``parts``: (target, GP, df) per
+    response, each target with ``name``, ``unit``, ``value``, ``delta``; the other factors at the best point."""
+    from matplotlib.patches import Patch
+
+    n = 121
+    gx = np.linspace(0.0, 1.0, n)
+    GX, GY = np.meshgrid(gx, gx)
+    U = np.tile(box.unit(best_x), (n * n, 1))
+    U[:, 0], U[:, 1] = GX.ravel(), GY.ravel()
+    NAT = box.natural(U)
+    XN, YN = NAT[:, 0].reshape(GX.shape), NAT[:, 1].reshape(GX.shape)
+    fig, ax = plt.subplots(figsize=(7.6, 6.0), layout="constrained")
+    joint = np.ones(GX.shape, dtype=bool)
+    handles = []
+    for (t, sur, df), colour in zip(parts, SET_COLOURS):
+        mu, sd = sur.predict(U)
+        gap = (np.abs(mu - t.value) - t.delta - set_quantile(df) * sd).reshape(GX.shape)
+        inside = gap <= 0
+        joint &= inside
+        if inside.any():
+            ax.contourf(XN, YN, inside.astype(float), levels=[0.5, 1.5], colors=[colour], alpha=0.22)
+            if gap.min() < 0 < gap.max():
+                ax.contour(XN, YN, gap, levels=[0.0], colors=[colour], linewidths=1.2)
+        MU = np.asarray(mu).reshape(GX.shape)
+        if MU.min() <= t.value <= MU.max():
+            ax.contour(XN, YN, MU, levels=[t.value], colors=[colour], linewidths=2.0, linestyles="--")
+        share = 100 * float(inside.mean())
+        handles.append(
+            Patch(
+                facecolor=colour,
+                alpha=0.4,
+                label=f"{t.name} {t.value:g} {t.unit} +- {t.delta:.3g}: 95 % set ({share:.3g} % of the view); "
+                "dashed: posterior mean on target",
+            )
+        )
+    if joint.any():
+        ax.contourf(XN, YN, joint.astype(float), levels=[0.5, 1.5], colors=["black"], alpha=0.45)
+    handles.append(
+        Patch(facecolor="black", alpha=0.45, label=f"joint set ({100 * float(joint.mean()):.3g} % of the view)")
+    )
+    _calibrate_points(
+        ax, [o for o in runs if o.source != "calibrate"], [o for o in runs if o.source == "calibrate"], best_x
+    )
+    ax.set_xlabel(f"{fs[0].symbol}: {fs[0].name}" + (" (log scale)" if box.log[0] else ""))
+    ax.set_ylabel(f"{fs[1].symbol}: {fs[1].name}" + (" (log scale)" if box.log[1] else ""))
+    if box.log[0]:
+        ax.set_xscale("log")
+    if box.log[1]:
+        ax.set_yscale("log")
+    ax.set_xlim(box.lo[0], box.hi[0])
+    ax.set_ylim(box.lo[1], box.hi[1])
+    ax.set_title("solution sets of each target and their intersection")
+    points = ax.get_legend_handles_labels()[0]
+    ax.legend(handles=handles + points, loc="upper center", bbox_to_anchor=(0.5, -0.12), fontsize=7, ncol=1)
     return save_figure(fig, path)
 
 

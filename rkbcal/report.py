@@ -597,7 +597,11 @@ def _calibrate(s: Section, w: Path) -> None:
     best = {f: float(r[f]) for f in syms}
     box = info.get("box") or {}
     scale = info.get("scale") or {}
-    band = f"{num(r['measured_repose_angle'])} ± {num(100 * float(r['tolerance']), '.3g')} %"
+    name, unit = str(info.get("response") or "repose_angle"), str(info.get("unit") or "deg")
+    u = "°" if unit == "deg" else f" {unit}"
+    band = f"{num(r[f'measured_{name}'])} ± {num(100 * float(r['tolerance']), '.3g')} %"
+    targets = info.get("targets") or []
+    joint = info.get("joint_set") or {}
 
     def span(kind: str) -> str:
         return ", ".join(f"{f} {num(r[f'{f}_{kind}_min'])}..{num(r[f'{f}_{kind}_max'])}" for f in syms)
@@ -605,7 +609,15 @@ def _calibrate(s: Section, w: Path) -> None:
     s.facts = kv_table(
         [
             ("status", f"{r['status']}: {r['reason']}"),
-            ("target", f"{band} ({r['target_source']})"),
+            ("target", f"{name + ' ' if targets else ''}{band} ({r['target_source']})"),
+            *[
+                (
+                    "and target",
+                    f"{t['response']} {num(t['value'])} {t['unit']} ± {num(100 * float(r['tolerance']), '.3g')} % "
+                    f"({t['source']})",
+                )
+                for t in targets[1:]
+            ],
             (
                 "box",
                 ", ".join(f"{f} {num(a)}..{num(b)} ({scale.get(f, '–')})" for f, (a, b) in box.items()) or "–",
@@ -613,14 +625,23 @@ def _calibrate(s: Section, w: Path) -> None:
             ("best point", point_text(best)),
             (
                 "predicted there",
-                f"{num(r['predicted_repose_angle'])}° ± {num(r['predicted_sd'], '.2g')} (posterior sd), "
-                f"P(within the tolerance) {num(r['probability'], '.3f')}",
+                f"{num(r[f'predicted_{name}'])}{u} ± {num(r['predicted_sd'], '.2g')} (posterior sd), "
+                f"P(within the tolerance) {num(r['probability'], '.3f')}" + (" (of every target)" if targets else ""),
             ),
             (
                 "simulated there",
-                f"mean {num(r['simulated_repose_angle'])}°, sd {num(r['simulated_sd'], '.2g')}, "
-                f"n {num(r['n_at_best'])}",
+                f"mean {num(r[f'simulated_{name}'])}{u}, sd {num(r['simulated_sd'], '.2g')}, n {num(r['n_at_best'])}",
             ),
+            *[
+                (
+                    f"{t['response']} there",
+                    f"predicted {num(t['at_best'].get('mu'))} {t['unit']} ± {num(t['at_best'].get('sd'), '.2g')}, "
+                    f"P {num(t['at_best'].get('probability'), '.3f')}; simulated mean "
+                    f"{num(t['simulated'].get('mean'))} {t['unit']}, sd {num(t['simulated'].get('sd'), '.2g')}, "
+                    f"n {num(t['simulated'].get('n'))}",
+                )
+                for t in targets[1:]
+            ],
             (
                 "runs",
                 f"{num(r['runs_used'])} of a budget of {num(r['budget'])} ({num(r['runs_new'])} new, "
@@ -632,9 +653,38 @@ def _calibrate(s: Section, w: Path) -> None:
                 f"{num(r['noise_sd_repeats'], '.3g')}° (df {num(r['noise_df'])})",
             ),
             (
-                "95 % solution set",
+                "95 % solution set" + (f" of {name}" if targets else ""),
                 f"{num(r['set_points'])} grid points, {num(100 * float(r['set_fraction']), '.3g')} % of the box: "
                 + span("set"),
+            ),
+            *[
+                (
+                    f"95 % solution set of {t['response']}",
+                    f"{num(t['solution_set'].get('set_points'))} grid points, "
+                    f"{num(100 * float(t['solution_set'].get('set_fraction', math.nan)), '.3g')} % of the box: "
+                    + ", ".join(
+                        f"{f} {num(st.get(f'{f}_set_min'))}..{num(st.get(f'{f}_set_max'))}"
+                        for f in syms
+                        for st in [t["solution_set"]]
+                    ),
+                )
+                for t in targets[1:]
+            ],
+            *(
+                [
+                    (
+                        "joint solution set (in every target's set)",
+                        f"{num(joint.get('set_points'))} grid points, "
+                        f"{num(100 * float(joint.get('set_fraction', math.nan)), '.3g')} % of the box, area "
+                        f"{num(joint.get('set_area'), '.3g')} ({num(joint.get('area_against_primary'), '.3g')} of "
+                        f"{name}'s alone): "
+                        + ", ".join(
+                            f"{f} {num(joint.get(f'{f}_set_min'))}..{num(joint.get(f'{f}_set_max'))}" for f in syms
+                        ),
+                    )
+                ]
+                if joint
+                else []
             ),
             ("posterior mean within the tolerance", span("band")),
             ("kernel", str(r["kernel"])),
@@ -649,14 +699,20 @@ def _calibrate(s: Section, w: Path) -> None:
                     "iteration",
                     "runs_used",
                     *syms,
-                    "predicted_repose_angle",
+                    f"predicted_{name}",
                     "predicted_sd",
+                    *[f"predicted_{t['response']}" for t in targets[1:]],
                     "probability",
                     "n_at_best",
                     "action",
                     "confirmation",
                 ],
-                headers={"predicted_repose_angle": "GP RPA °", "predicted_sd": "sd", "n_at_best": "n there"},
+                headers={
+                    f"predicted_{name}": f"GP {name}{u}",
+                    "predicted_repose_angle": "GP RPA °",
+                    "predicted_sd": "sd",
+                    "n_at_best": "n there",
+                },
                 formats={"probability": lambda v: num(v, ".3f")},
                 caption="Iterations: the incumbent (largest P) after each batch and the next action",
             )
@@ -666,16 +722,28 @@ def _calibrate(s: Section, w: Path) -> None:
         s.tables.append(
             table(
                 runs,
-                ["iteration", "kind", *syms, "seed", "status", "repose_angle", "repose_angle_quality", "job_id"],
+                [
+                    "iteration",
+                    "kind",
+                    *syms,
+                    "seed",
+                    "status",
+                    *dict.fromkeys([name, *[t["response"] for t in targets]]),
+                    f"{name}_quality",
+                    "job_id",
+                ],
                 caption="The stage's own runs",
             )
         )
     s.notes.extend(info.get("notes") or [])
     s.key_figure = (
-        f"{r['status']}: {point_text(best)}, predicted {num(r['predicted_repose_angle'])}° "
+        f"{r['status']}: {point_text(best)}, predicted {num(r[f'predicted_{name}'])}{u} "
         f"± {num(r['predicted_sd'], '.2g')} (P {num(r['probability'], '.3f')}); {num(r['runs_used'])} runs"
+        + (f"; joint set {num(100 * float(joint.get('set_fraction', math.nan)), '.3g')} % of the box" if joint else "")
     )
     _figure(s, "GP surface, target contour and 95 % solution set", d / "surface.png")
+    if targets:
+        _figure(s, "Each target's 95 % solution set and their intersection", d / "sets.png")
 
 
 def _validate(s: Section, w: Path) -> None:

@@ -76,9 +76,14 @@ class SyntheticEngine:
             "mpi_ranks": spec.params["mpi_ranks"],
         }
         result.update(self.respond(case, spec, int(seed), d))
+        # as run_job's records: the angle once, in ``responses`` (exact: no estimator); readers see the flat view
+        angle = result.pop("repose_angle", None)
+        result["responses"] = {
+            "repose_angle": {"unit": "deg", "value": angle, "quality": None, "estimator_version": None}
+        }
         atomic_write_json(d / jobs.PARAMS_NAME, spec.params)
         atomic_write_json(d / jobs.RESULT_NAME, result)
-        return {**result, "cached": False}
+        return {**jobs.flat_view(result), "cached": False}
 
 
 def _no_engine_needed(binary=None) -> str:

@@ -167,7 +167,7 @@ def test_retried_job_whose_swap_fails_keeps_the_old_dump(smoke_run, smoke_case, 
 def test_truncated_result_is_analysed_again_not_rerun(smoke_run, smoke_case, tmp_path):
     w = tmp_path / "w"
     _, final = copy_job(smoke_run, w, smoke_case)
-    good = json.loads((final / jobs.RESULT_NAME).read_text())
+    good = jobs.load_result(final)
     text = (final / jobs.RESULT_NAME).read_text()
     (final / jobs.RESULT_NAME).write_text(text[: len(text) // 2])
     dump = (final / rcm.FINAL_DUMP).read_bytes()
@@ -196,7 +196,7 @@ def test_result_of_another_estimator_is_measured_again_from_its_dump(smoke_run, 
 
     w = tmp_path / "w"
     _, final = copy_job(smoke_run, w, smoke_case)
-    good = json.loads((final / jobs.RESULT_NAME).read_text())
+    good = jobs.load_result(final)
     assert good["estimator_version"] == pile.ESTIMATOR_VERSION
     old = {**good, "estimator_version": "old", "repose_angle": 45.0}
     (final / jobs.RESULT_NAME).write_text(json.dumps(old))

@@ -112,7 +112,7 @@ def test_measure_prints_every_response_the_dump_allows(screened):
     res = CliRunner().invoke(main, ["measure", str(job / "post" / "final.dump"), "--json"])
     assert res.exit_code == 0, res.output
     got = json.loads(res.output)
-    assert got["repose_angle"]["mean"] == pytest.approx(rec["repose_angle"], abs=1e-9)
+    assert got["repose_angle"]["mean"] == pytest.approx(rec["responses"]["repose_angle"]["value"], abs=1e-9)
     assert got["bulk_density"]["value"] == pytest.approx(rec["responses"]["bulk_density"]["value"], rel=1e-9)
     fill = ROOT / "tests" / "data" / "fill" / "smoke-seed0-fill.dump"
     res = CliRunner().invoke(main, ["measure", str(fill), str(SMOKE)])
@@ -145,7 +145,7 @@ def test_validate_tests_every_response(tmp_path):
     case.write_text(SMOKE.read_text().replace("[lab]\n", "[lab]\nbulk_densities = [760.0, 770.0, 765.0]\n", 1))
     w = tmp_path / "w"
     out = validate(w, case, runner=Runner(w, backend=TwoResponses()), at={"C": 0.1, "D": 0.03}, repeats=4, render=False)
-    rows = pd.read_csv(out.paths["responses"])
+    rows = pd.read_csv(out.files["responses"])
     assert list(rows["response"]) == ["bulk_density"] and rows["n_valid"].iloc[0] == 4
     r = rows.iloc[0]
     want = BULK["Intercept"] + BULK["C"] * 0.1 + BULK["D"] * 0.03  # 770: the stand-in reads it within 3 %
@@ -155,5 +155,5 @@ def test_validate_tests_every_response(tmp_path):
         r["relative_error_ci_low_percent"] <= r["relative_error_signed_percent"] <= r["relative_error_ci_high_percent"]
     )
     assert r["tost_verdict"] in ("equivalent within ±1 %", "not shown")
-    report = json.loads(out.paths["report"].read_text())
+    report = json.loads(out.files["report"].read_text())
     assert report["responses"][0]["response"] == "bulk_density"

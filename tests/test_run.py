@@ -70,7 +70,7 @@ def test_job_directory_is_complete(smoke_run):
         "post/final.vtk",
     ):
         assert (d / name).is_file(), name
-    stored = json.loads((d / "result.json").read_text())
+    stored = jobs.load_result(d)  # the flat view: the angle lives under responses
     assert RESULT_KEYS <= set(stored)
     assert all(stored[k] is not None for k in RESULT_KEYS)
     params = json.loads((d / "params.json").read_text())

@@ -695,8 +695,8 @@ def test_slurm_backend_matches_local_on_the_fake_engine(slurm_cluster, fake_ligg
     )
     assert p.returncode == 0, p.stderr
     assert_same_csvs(a, b, "screen")
-    ra = [json.loads(x.read_text()) for x in sorted((a / "jobs").glob("*/result.json"))]
-    rb = {r["job_id"]: r for r in (json.loads(x.read_text()) for x in (b / "jobs").glob("*/result.json"))}
+    ra = [jobs.load_result(x.parent) for x in sorted((a / "jobs").glob("*/result.json"))]
+    rb = {r["job_id"]: r for r in (jobs.load_result(x.parent) for x in (b / "jobs").glob("*/result.json"))}
     for r in ra:
         s = rb[r["job_id"]]
         assert set(s) == set(r)  # the same shape

@@ -127,7 +127,7 @@ def test_region_is_the_factorial_box_by_default_and_axial_on_request():
 def test_solution_curve_of_eq4_predicts_the_target_everywhere():
     m = table6_model()
     region = opt.make_region(m, "factorial", math.sqrt(2))
-    sols = rs.solution_set(m, region, TARGET)
+    sols = rs.surface_solution_set(m, region, TARGET)
     assert len(sols) > 100 and sols["branch"].nunique() == 1
     pred = m.predict(sols[["C", "D"]].to_numpy())  # independent of the stage's own column
     assert np.all(np.abs(pred - TARGET) <= 0.01)
@@ -148,7 +148,7 @@ def test_one_and_three_factor_solution_sets():
     f1 = [Factor("C", "static_friction_pp", 0.1, 0.3)]
     x = np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
     m1 = rsm.fit_quadratic(pd.DataFrame({"C_coded": x, "repose_angle": 20 + 2 * x + x**2}), f1)
-    s1 = rs.solution_set(m1, opt.make_region(m1, "factorial", 1.0), 21.0)
+    s1 = rs.surface_solution_set(m1, opt.make_region(m1, "factorial", 1.0), 21.0)
     assert len(s1) == 1 and s1["C_coded"].iloc[0] == pytest.approx(math.sqrt(2) - 1, abs=1e-10)
     # k = 3: a CCD of a known quadratic, level set sampled
     f3 = [
@@ -160,7 +160,7 @@ def test_one_and_three_factor_solution_sets():
     xc = d[["C_coded", "D_coded", "F_coded"]].to_numpy()
     d["repose_angle"] = 25 + 2 * xc[:, 0] + xc[:, 1] - 0.5 * xc[:, 2] + 0.3 * xc[:, 0] * xc[:, 1] + 0.4 * xc[:, 2] ** 2
     m3 = rsm.fit_quadratic(d, f3)
-    s3 = rs.solution_set(m3, opt.make_region(m3, "factorial", 1.68), 26.0)
+    s3 = rs.surface_solution_set(m3, opt.make_region(m3, "factorial", 1.68), 26.0)
     assert len(s3) > 100
     pred = m3.predict(s3[["C", "D", "F"]].to_numpy())
     assert np.max(np.abs(pred - 26.0)) < 1e-9

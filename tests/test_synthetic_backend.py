@@ -70,7 +70,7 @@ def test_a_run_is_a_real_job_directory_analysed_like_liggghts(tmp_path, case):
     assert rec["liggghts_version"] == "LIGGGHTS-PUBLIC 3.8.0"
     assert rec["beans_inserted"] == rec["bean_count"] == case.process.bean_count and rec["beans_lost"] == 0
     assert rec["stop_reason"] == "settled" and rec["ke_final"] == 5e-7 and rec["rayleigh_fraction"] == 0.14
-    assert rec["estimator_version"] == pile.ESTIMATOR_VERSION and rec["repose_angle_quality"] == "good"
+    assert rec["estimator_version"] == pile.ESTIMATOR_VERSION and rec["responses"]["repose_angle"]["quality"] == "good"
     assert rec["engine_binary"] == str(Path(testing.__file__).resolve()) and rec["backend"] == "synthetic"
     assert fake.started == 1
     # a finished job is never run again

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import click
 
 from ..errors import InputError
@@ -105,10 +107,14 @@ def measure(dump, case_path, floor_z, as_json):
         except InputError as exc:
             raise (InputError(str(exc), file=dump) if exc.file is None else exc) from None
     fill = path if is_fill else (job / "post" / "fill.dump" if job is not None else None)
-    inputs = _fill_inputs(case_path, job)
-    if fill is not None and fill.is_file() and inputs is not None:
+    has_fill = fill is not None and fill.is_file()
+    inputs = _fill_inputs(case_path, job if has_fill else None)  # a job's files are read only for its fill
+    if fill is not None and has_fill and inputs is not None:
         fill_atoms = atoms if fill == path else pile.read_dump(fill).atoms
-        bd = bulk_density.bulk_density(fill_atoms, floor_z=floor_z, **inputs)
+        try:
+            bd = bulk_density.bulk_density(fill_atoms, floor_z=floor_z, **inputs)
+        except InputError as exc:  # the measurement's own messages name no file: the fill's
+            raise (InputError(exc.message, file=str(fill), field=exc.field) if exc.file is None else exc) from None
         out["bulk_density"] = {"file": str(fill), **bd.to_dict()}
     elif is_fill:
         raise InputError(
@@ -138,26 +144,120 @@ def measure(dump, case_path, floor_z, as_json):
 
 def _fill_inputs(case_path, job) -> dict | None:
     """The tube and the beans of a fill: from CASE, else from the dump's job directory (its params.json and
-    bean.clump), else None."""
-    import json
-
+    bean.clump, each value checked as the case checks it: one line naming the file and the field), else
+    None (no job directory, or one from before params.json held the tube and the beans)."""
     from .. import bulk_density
-    from ..case import load_case
+    from ..case import MAX_DENSITY, MAX_LENGTH, MIN_DENSITY, Bean, load_case
     from ..clump import clump_union
+    from ..run.deck import CLUMP_FILE
+    from ..run.jobs import PARAMS_NAME
 
     if case_path:
         return bulk_density.case_inputs(load_case(case_path))
-    try:
-        params = json.loads((job / "params.json").read_text())
-        rows = (job / "bean.clump").read_text().split("\n")
-        spheres = tuple(tuple(float(v) for v in row.split()) for row in rows if row.strip())
-        return {
-            "tube_radius": 0.5 * float(params["tube_diameter"]),
-            "bean_volume": clump_union(spheres)[0],
-            "bean_density": float(params["bean_density"]),
-        }
-    except (TypeError, OSError, ValueError, KeyError):  # no job directory, or one from before params held these
+    if job is None or not ((job / PARAMS_NAME).is_file() and (job / CLUMP_FILE).is_file()):
         return None
+    params = _job_params(job / PARAMS_NAME)
+    if params is None:
+        return None
+    spheres = _job_clump(job / CLUMP_FILE)
+    name = str(job / PARAMS_NAME)
+    density = _job_number(name, "bean_density", params["bean_density"], MIN_DENSITY, MAX_DENSITY, " kg/m3")
+    bean = Bean(spheres=spheres, density=density)
+    d = _job_number(name, "tube_diameter", params["tube_diameter"], 0.0, MAX_LENGTH, " m", lo_open=True)
+    if d < 2.0 * bean.length:  # the case's rule: insertion needs room for a whole bean inside the tube
+        raise InputError(
+            f"value {d:g} m is smaller than the bean; allowed: >= {2.0 * bean.length:.4g} m (twice the length "
+            f"{bean.length * 1e3:.3g} mm of the bean of {CLUMP_FILE})",
+            file=name,
+            field="tube_diameter",
+        )
+    try:
+        volume = clump_union(spheres)[0]
+    except InputError as exc:
+        raise InputError(exc.message, file=str(job / CLUMP_FILE), field=exc.field) from None
+    return {"tube_radius": 0.5 * d, "bean_volume": volume, "bean_density": density}
+
+
+def _job_params(path) -> dict | None:
+    """A job's params.json as a JSON object; None when it holds no tube_diameter or bean_density (a job from
+    before params.json held them); one line naming the file when it cannot be read as one."""
+    import json
+
+    try:
+        params = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}; allowed: a JSON object", file=str(path)) from None
+    except (UnicodeDecodeError, ValueError, RecursionError):  # json.JSONDecodeError is a ValueError
+        raise InputError("not JSON text; allowed: a JSON object of the job's parameters", file=str(path)) from None
+    if not isinstance(params, dict):
+        what = "array" if isinstance(params, list) else "string" if isinstance(params, str) else "value"
+        raise InputError(
+            f"a JSON {what}, not an object; allowed: a JSON object of the job's parameters", file=str(path)
+        )
+    return params if "tube_diameter" in params and "bean_density" in params else None
+
+
+def _job_number(file: str, field: str, value, lo: float, hi: float, unit: str, lo_open: bool = False) -> float:
+    """A number of params.json in [lo, hi] (lo_open: (lo, hi]), not a bool; one line naming the file and field."""
+    import json
+
+    from ..case import range_problem
+
+    allowed = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]{unit}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        shown = json.dumps(value)  # as the file has it: null, true, "abc"
+        raise InputError(f"value {shown[:40]} is not a number; allowed: {allowed}", file=file, field=field)
+    try:
+        v = float(value)
+    except OverflowError:  # a JSON integer of 400 digits
+        v = math.inf
+    problem = range_problem(v, lo, hi, lo_open=lo_open, unit=unit)
+    if problem:
+        raise InputError(problem, file=file, field=field)
+    return v
+
+
+def _job_clump(path) -> tuple[tuple[float, float, float, float], ...]:
+    """A job's bean.clump: a sphere a line, x y z r in m, within the case's limits for a bean's spheres
+    (rkbcal.case: MIN_SPHERE_MM, MAX_SPHERE_MM, MAX_SPHERES); one line naming the file, the line and the
+    value otherwise."""
+    from ..case import MAX_SPHERE_MM, MAX_SPHERES, MIN_SPHERE_MM, range_problem
+
+    name, bound = str(path), MAX_SPHERE_MM * 1e-3
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}; allowed: lines of x y z r in m", file=name) from None
+    except UnicodeDecodeError:
+        raise InputError("not a UTF-8 text file; allowed: lines of x y z r in m", file=name) from None
+    spheres = []
+    for n, line in enumerate(text.splitlines(), start=1):
+        cells = line.split()
+        if not cells:
+            continue
+        if len(cells) != 4:
+            raise InputError(f"line {n}: {len(cells)} values; allowed: 4 (x y z r, in m)", file=name, field="spheres")
+        row = []
+        for col, cell in zip("xyzr", cells):
+            try:
+                v = float(cell)
+            except ValueError:
+                raise InputError(
+                    f"line {n}: value {cell[:40]!r} is not a number; allowed: a number in m", file=name, field=col
+                ) from None
+            if col == "r":
+                problem = range_problem(v, MIN_SPHERE_MM * 1e-3, bound, unit=" m")
+            else:
+                problem = None if abs(v) <= bound else f"value {v:g} m is out of range; allowed: |{col}| <= {bound:g} m"
+            if problem:
+                raise InputError(f"line {n}: {problem}", file=name, field=col)
+            row.append(v)
+        spheres.append((row[0], row[1], row[2], row[3]))
+    if not 1 <= len(spheres) <= MAX_SPHERES:
+        raise InputError(
+            f"{len(spheres)} spheres; allowed: 1..{MAX_SPHERES} lines of x y z r, in m", file=name, field="spheres"
+        )
+    return tuple(spheres)
 
 
 def register(main) -> None:

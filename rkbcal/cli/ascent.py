@@ -10,6 +10,7 @@ from ..util import fmt_num
 from .common import (
     Finite,
     doe_options,
+    response_option,
     run_options,
     runs_line,
     stage_footer,
@@ -18,10 +19,19 @@ from .common import (
 from .grammar import CASE, Command, case_argument, echo_json_file, json_option
 
 
+def _check_response(kwargs: dict, case) -> None:
+    """--response against the case (a known name, a lab mean of it to walk toward), before W is locked."""
+    if case is not None and kwargs.get("response") is not None:
+        from ..run.workdir import lab_value, stage_response
+        from ..stages.ascent import STAGE
+
+        lab_value(case, stage_response(case, kwargs["response"], STAGE)[0])
+
+
 @click.command("ascent", cls=Command, renamed={"--case": CASE})
 @case_argument()
 @doe_options
-@run_options("ascent")
+@run_options("ascent", check=_check_response)
 @click.option(
     "--step",
     default=DEFAULT_STEP,
@@ -53,8 +63,10 @@ from .grammar import CASE, Command, case_argument, echo_json_file, json_option
     default="auto",
     show_default=True,
     type=click.Choice(["auto", "up", "down"]),
-    help="auto: toward the measured RPA from the first-order model's prediction at the start.",
+    help="auto: toward the measured RPA (the lab's mean of --response) from the first-order model's prediction "
+    "at the start.",
 )
+@response_option
 @json_option
 def ascent_cmd(
     runner,
@@ -69,10 +81,12 @@ def ascent_cmd(
     factors,
     alpha,
     direction,
+    response,
     as_json,
 ):
     """Steepest ascent along the significant factors; writes the CCD region. CASE: the case, when W
-    holds none (W/case.toml). --json: W/ascent/summary.json.
+    holds none (W/case.toml). --json: W/ascent/summary.json. --response NAME walks the first-order model of
+    W/screen-NAME toward the lab's mean of NAME, into W/ascent-NAME.
 
     \b
     Examples:
@@ -94,28 +108,32 @@ def ascent_cmd(
         factors=factors,
         alpha=alpha,
         direction=direction,
+        response=response,
     )
     if as_json:
         echo_json_file(out.files["summary"], out.notes, out.files)
         return
+    angle = out.response == "repose_angle"
+    y, of = ("RPA", "") if angle else (out.response, f" of {out.response}")
     click.echo(runs_line("ascent", out))
     if not out.external:
         word = "ascent" if out.sign > 0 else "descent"
         coefs = ", ".join(f"{s} {fmt_num(c)}" for s, c in out.coefficients.items())
         click.echo(
-            f"direction: steepest {word} of the first-order model (coefficients {coefs}); "
+            f"direction: steepest {word} of the first-order model{of} (coefficients {coefs}); "
             f"base {out.base}, step {out.step:g} coded"
         )
-    click.echo(f"{'point':>5} " + " ".join(f"{s:>10}" for s in out.symbols) + f" {'RPA':>8} {'RE %':>7}")
+    width = max(8, len(y))
+    click.echo(f"{'point':>5} " + " ".join(f"{s:>10}" for s in out.symbols) + f" {y:>{width}} {'RE %':>7}")
     for _, r in out.path.iterrows():
         mark = "  <- best" if r["best"] else ""
         click.echo(
             f"{int(r['point']):>5} "
             + " ".join(f"{fmt_num(r[s]):>10}" for s in out.symbols)
-            + f" {fmt_num(r['repose_angle']):>8} {fmt_num(100 * r['relative_error'], '.2f'):>7}{mark}"
+            + f" {fmt_num(r[out.response]):>{width}} {fmt_num(100 * r['relative_error'], '.2f'):>7}{mark}"
         )
     click.echo(
-        f"best: point {out.best_point}, RPA {fmt_num(out.best_angle)} deg vs measured {fmt_num(out.measured)} "
+        f"best: point {out.best_point}, {y} {fmt_num(out.best_angle)} {out.unit} vs measured {fmt_num(out.measured)} "
         f"(relative error {100 * out.best_relative_error:.2f} %)"
     )
     click.echo(

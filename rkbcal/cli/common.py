@@ -419,8 +419,8 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
     """Validate what a simulating command was given before its run context takes W's lock
     (which creates W, ``W/.rkbcal.lock`` and ``W/<stage>/stage.log``): the work directory's
     path, the case (CASE or --case, with any --set; else W's own case.toml), and against it a
-    --results file and a --factors list; --speeds. The command validates them again, in
-    full, when it runs."""
+    --response NAME and a --results file (for that response) and a --factors list; --speeds. The
+    command validates them again, in full, when it runs."""
     from ..case import load_case, parse_override
     from ..run import lock
 
@@ -433,10 +433,15 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
         case = load_case(case_path, overrides)
     elif (Path(workdir) / "case.toml").is_file():
         case = load_case(Path(workdir) / "case.toml")
-    if case is not None and kwargs.get("results"):
-        from ..run.workdir import read_results
+    if case is not None:
+        from .. import experiments
 
-        read_results(kwargs["results"], case, convention=kwargs.get("results_convention"))
+        # --response NAME (None: the experiment's first) as the stage resolves it, and --results for it
+        response = experiments.of(case).response(kwargs.get("response"), file=case.path).name
+        if kwargs.get("results"):
+            from ..run.workdir import read_results
+
+            read_results(kwargs["results"], case, convention=kwargs.get("results_convention"), response=response)
     if case is not None and kwargs.get("factors"):
         from ..stages import parse_factors
 
@@ -682,18 +687,22 @@ def runs_line(stage: str, out) -> str:
     from ..case import MEASURANDS
 
     src = "external results" if out.external else "simulations"
+    response = getattr(out, "response", "repose_angle")
+    read = f"RPA by the {MEASURANDS[out.measurand]}" if response == "repose_angle" else f"response {response}"
     return (
         f"{stage}: case {out.case_name}, {len(out.design)} points, {out.n_runs} {src} "
-        f"({out.n_valid} valid, {len(out.failed)} failed); RPA by the {MEASURANDS[out.measurand]}"
+        f"({out.n_valid} valid, {len(out.failed)} failed); {read}"
     )
 
 
+# the stage checks the range, for the response it analyses (workdir.check_target)
 target_option = click.option(
     "--target",
     default=None,
-    type=Finite(0, 90, min_open=True, max_open=True),
-    metavar="DEG",
-    help="Target angle instead of the lab's (W/case.toml's lab.repose_angle_mean), deg.",
+    type=Finite(),
+    metavar="VALUE",
+    help="Target instead of the lab's mean of the response (W/case.toml's lab.repose_angle_mean), in the "
+    "response's unit: an angle in (0, 90) deg, or another response inside its range (a bulk density, kg/m^3).",
 )
 
 model_workdir_option = click.option(

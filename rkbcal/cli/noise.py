@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from ..limits import MAX_REPEATS
-from .common import dash, echo_footer, run_options
+from .common import dash, echo_footer, response_option, run_options
 from .grammar import Command, case_argument, echo_json_file, json_option
 
 
@@ -34,12 +34,14 @@ from .grammar import Command, case_argument, echo_json_file, json_option
     help="Work directory (jobs/ are shared with the stages; writes noise/).",
 )
 @click.option("--no-plot", is_flag=True, help="Do not draw noise/noise.png.")
+@response_option
 @json_option
 @run_options("noise")
-def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot, as_json):
+def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot, response, as_json):
     """Run N seeds at one point: per-run sd of the angle with its 95 % CI, the mean with its CI, the
     estimator's share of the variance and the cost per run (CASE may be left out when W holds one).
-    --json: W/noise/noise.json.
+    --json: W/noise/noise.json. --response NAME heads the printout (and the --target-se examples) with
+    that response, in its unit, from the same runs; noise.json stays one file for all of them.
 
     \b
     Examples:
@@ -50,13 +52,23 @@ def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot, as_json):
     from ..stages.noise import noise
 
     out = noise(
-        workdir, case_path, runner=runner, seeds=seeds, sets=dict(parse_override(s) for s in sets), plot=not no_plot
+        workdir,
+        case_path,
+        runner=runner,
+        seeds=seeds,
+        sets=dict(parse_override(s) for s in sets),
+        plot=not no_plot,
+        response=response,
     )
     if as_json:
-        echo_json_file(out.paths["report"], out.notes, out.paths)
+        echo_json_file(out.files["report"], out.notes, out.files)
         return
     r = out.report
     point = ", ".join(f"{s}={v:.5g}" for s, v in r["point"].items())
+    if r.get("headline_response"):
+        _echo_headline(r, r["headline_response"], seeds, point)
+        echo_footer(out.notes, out.files)
+        return
     click.echo(f"noise: case {r['case']}, {r['n']} valid of {r['n_runs']} runs (seeds 0..{seeds - 1}) at {point}")
     from ..case import MEASURANDS
 
@@ -81,25 +93,75 @@ def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot, as_json):
     else:
         click.echo("estimator: no pile.flanks in the runs' result.json; share unknown")
     for rec in (r.get("responses") or {}).values():
-        poor = f"; {rec['n_poor']} of them poor quality" if rec.get("n_poor") else ""
-        if rec.get("n", 0) >= 2:
-            click.echo(
-                f"{rec['title']}: mean {dash(rec['mean'], '.5g')} {rec['unit']}, 95 % CI "
-                f"{dash(rec['mean_ci'][0], '.5g')}..{dash(rec['mean_ci'][1], '.5g')}; "
-                f"per-run sd {dash(rec['sd'], '.3g')} {rec['unit']}, 95 % CI "
-                f"{dash(rec['sd_ci'][0], '.3g')}..{dash(rec['sd_ci'][1], '.3g')} ({rec['n']} runs{poor})"
-            )
-        else:
-            click.echo(f"{rec['title']}: read in {rec.get('n', 0)} run(s), too few for an sd{poor}")
+        click.echo(_response_line(rec))
+    click.echo(_cost_line(r))
+    ex = ", ".join(f"SE {k} deg: {v}" for k, v in r["repeats_for_target_se"].items())
+    click.echo(f"repeats per point for --target-se: {ex}")
+    echo_footer(out.notes, out.files)
+
+
+def _cost_line(r: dict) -> str:
     c = r["cost"]
     cpu, wall = c["cpu_time_s"], c["wall_time_s"]
-    click.echo(
+    return (
         f"cost per run: cpu {dash(cpu['mean'], '.4g')} s, wall {dash(wall['mean'], '.4g')} s, simulated "
         f"{dash(c['sim_time_s']['mean'], '.3g')} s (total cpu {dash(cpu['total'], '.4g')} s)"
     )
-    ex = ", ".join(f"SE {k} deg: {v}" for k, v in r["repeats_for_target_se"].items())
-    click.echo(f"repeats per point for --target-se: {ex}")
-    echo_footer(out.notes, out.paths)
+
+
+def _response_line(rec: dict) -> str:
+    """One response's mean and per-run sd with their CIs, as a line beside the headline."""
+    poor = f"; {rec['n_poor']} of them poor quality" if rec.get("n_poor") else ""
+    if rec.get("n", 0) < 2:
+        return f"{rec['title']}: read in {rec.get('n', 0)} run(s), too few for an sd{poor}"
+    return (
+        f"{rec['title']}: mean {dash(rec['mean'], '.5g')} {rec['unit']}, 95 % CI "
+        f"{dash(rec['mean_ci'][0], '.5g')}..{dash(rec['mean_ci'][1], '.5g')}; "
+        f"per-run sd {dash(rec['sd'], '.3g')} {rec['unit']}, 95 % CI "
+        f"{dash(rec['sd_ci'][0], '.3g')}..{dash(rec['sd_ci'][1], '.3g')} ({rec['n']} runs{poor})"
+    )
+
+
+def _echo_headline(r: dict, name: str, seeds: int, point: str) -> None:
+    """The printout with ``name`` (--response, not the angle) at its head, every line in its unit; the angle
+    and the other responses follow in one line each."""
+    from ..case import MEASURANDS
+
+    h = r["responses"][name]
+    u = h["unit"]
+    poor = f"; {h['n_poor']} of them poor quality" if h.get("n_poor") else ""
+    click.echo(
+        f"noise: case {r['case']}, {name} ({h['title']}), {h['n']} valid of {r['n_runs']} runs "
+        f"(seeds 0..{seeds - 1}) at {point}"
+    )
+    click.echo(f"{name}: " + ", ".join(f"{v:.5g}" for v in h["values"]) + f" {u}")
+    click.echo(
+        f"mean {dash(h['mean'], '.5g')} {u}, 95 % CI {dash(h['mean_ci'][0], '.5g')}.."
+        f"{dash(h['mean_ci'][1], '.5g')} (SE {dash(h['se_of_mean'], '.3g')})"
+    )
+    click.echo(
+        f"per-run sd {dash(h['sd'], '.3g')} {u}, 95 % CI {dash(h['sd_ci'][0], '.3g')}.."
+        f"{dash(h['sd_ci'][1], '.3g')} (chi-square, {h['n'] - 1} dof{poor})"
+    )
+    angle = {
+        "title": f"angle of repose ({MEASURANDS[r.get('measurand', 'band')]})",
+        "unit": "deg",
+        **{k: r[k] for k in ("n", "mean", "mean_ci", "sd", "sd_ci")},
+    }
+    click.echo(_response_line(angle))
+    e = r["estimator"]
+    if e["runs_with_flanks"]:
+        click.echo(
+            f"  its estimator: rms sd/sqrt(n) of the flank fits {dash(e['rms_flank_se'], '.3g')} deg over "
+            f"{e['runs_with_flanks']} runs; at most {dash(100 * e['variance_share'], '.3g')} % of the angle's "
+            f"run-to-run variance (an upper bound, docs/noise.md)"
+        )
+    for other, rec in (r.get("responses") or {}).items():
+        if other != name:
+            click.echo(_response_line(rec))
+    click.echo(_cost_line(r))
+    ex = ", ".join(f"SE {k} {u}: {v}" for k, v in (h.get("repeats_for_target_se") or {}).items())
+    click.echo(f"repeats per point for a target SE of {name}: {ex or '-'}")
 
 
 def register(main) -> None:

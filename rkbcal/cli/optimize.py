@@ -11,6 +11,7 @@ from .common import (
     dash,
     echo_footer,
     model_workdir_option,
+    response_option,
     target_option,
 )
 from .grammar import CASE, Command, case_argument, echo_json_file, json_option
@@ -56,10 +57,12 @@ from .grammar import CASE, Command, case_argument, echo_json_file, json_option
     help="Coordinates the swarms move in (GWO is faster in coded units; FPA does not care).",
 )
 @target_option
+@response_option
 @json_option
-def optimize_cmd(case_path, workdir, seeds, iterations, population, region, space, target, as_json):
+def optimize_cmd(case_path, workdir, seeds, iterations, population, region, space, target, response, as_json):
     """GWO and FPA on the CCD model (Table 7), the set of all optima, and the recommended point. CASE: the
-    case, when W holds none (W/case.toml). --json: W/optimize/optimize.json.
+    case, when W holds none (W/case.toml). --json: W/optimize/optimize.json. --response NAME optimises the
+    surface of W/ccd-NAME against the lab's mean of NAME (or --target), into W/optimize-NAME.
 
     \b
     Examples:
@@ -77,23 +80,27 @@ def optimize_cmd(case_path, workdir, seeds, iterations, population, region, spac
         region=region,
         space=space,
         target=target,
+        response=response,
     )
     if as_json:
-        echo_json_file(out.paths["report"], out.notes, out.paths)
+        echo_json_file(out.files["report"], out.notes, out.files)
         return
     from ..case import MEASURANDS
 
+    angle = out.response == "repose_angle"
+    y = "RPA" if angle else out.response
+    width = max(9, len(y))
     symbols = list(out.region.symbols)
+    of = MEASURANDS[out.measurand] if angle else f"of {out.response}"  # which angle, or which response
     click.echo(
-        f"optimize: target {out.target:g} deg ({'--target' if target is not None else 'lab'}), "
-        f"{MEASURANDS[out.measurand]}; "
+        f"optimize: target {out.target:g} {out.unit} ({'--target' if target is not None else 'lab'}), {of}; "
         f"{out.region.describe()}; "
         f"{seeds} seed(s) x {iterations} iterations x population {population}, {space} units"
     )
     click.echo(
         f"{'algorithm':<12} "
         + " ".join(f"{s:>10}" for s in symbols)
-        + f" {'RPA':>9} {'RE':>10} {'it<1e-6':>8} {'median':>7} {'min':>5} {'max':>5} {'reached':>8}"
+        + f" {y:>{width}} {'RE':>10} {'it<1e-6':>8} {'median':>7} {'min':>5} {'max':>5} {'reached':>8}"
     )
     for _, r in out.summary.iterrows():
         extra = ""
@@ -106,7 +113,7 @@ def optimize_cmd(case_path, workdir, seeds, iterations, population, region, spac
         click.echo(
             f"{r['algorithm']:<12} "
             + " ".join(f"{dash(r[s], '.5g'):>10}" for s in symbols)
-            + f" {dash(r['predicted_repose_angle'], '.5g'):>9} {dash(r['relative_error'], '.2e'):>10}"
+            + f" {dash(r['predicted_' + out.response], '.5g'):>{width}} {dash(r['relative_error'], '.2e'):>10}"
             f" {'-' if pd.isna(its) else str(int(its)):>8}" + extra
         )
     for name in (n for n in out.runs):
@@ -120,7 +127,7 @@ def optimize_cmd(case_path, workdir, seeds, iterations, population, region, spac
         )
     span = ", ".join(f"{s} {dash(lo, '.5g')}..{dash(hi, '.5g')}" for s, (lo, hi) in out.span.items())
     click.echo(
-        f"solutions: {len(out.solutions)} points with predicted RPA = {out.target:g} deg in the region "
+        f"solutions: {len(out.solutions)} points with predicted {y} = {out.target:g} {out.unit} in the region "
         f"({out.n_branches} branch(es)); span {span}"
     )
     rec = ", ".join(f"{s}={dash(v, '.5g')}" for s, v in out.recommended.items())
@@ -128,7 +135,7 @@ def optimize_cmd(case_path, workdir, seeds, iterations, population, region, spac
         f"recommended: {rec} (rule: {RULE}); the optimisers' answers differ only by where on the "
         f"solution set they landed"
     )
-    echo_footer(out.notes, out.paths)
+    echo_footer(out.notes, out.files)
 
 
 def register(main) -> None:

@@ -18,6 +18,14 @@ from .common import Finite, echo_footer, run_options
 from .grammar import Command, case_argument, echo_json, json_option
 
 
+def _check_response(kwargs: dict, case) -> None:
+    """--response against the case, before W is locked (no W, no stage.log for a refused response)."""
+    if case is not None and kwargs.get("response") is not None:
+        from ..stages.study import study_response
+
+        study_response(case, kwargs["response"])
+
+
 @click.command("study", cls=Command, renamed={"--tolerance": "--tolerance-deg"})
 @case_argument(required=True)
 @click.option(
@@ -77,10 +85,28 @@ from .grammar import Command, case_argument, echo_json, json_option
     type=Finite(0, 1, min_open=True, max_open=True),
     help="Significance level (default: the case's run.alpha).",
 )
+@click.option(
+    "--response",
+    default=None,
+    metavar="NAME",
+    help="The response to analyse, by name (default: repose_angle, the only one the study takes: the bulk density "
+    "is read from the fill before the lift, which neither the lift speed nor the moment can change).",
+)
 @json_option
-@run_options("study")
+@run_options("study", check=_check_response)
 def study_cmd(
-    runner, case_path, workdir, speeds, repeats, dump_interval, fixed_moment, tolerance, speed_rule, alpha, as_json
+    runner,
+    case_path,
+    workdir,
+    speeds,
+    repeats,
+    dump_interval,
+    fixed_moment,
+    tolerance,
+    speed_rule,
+    alpha,
+    response,
+    as_json,
 ):
     """Lift-speed sweep (Figure 8) and measurement-moment run (Figure 10); writes W/study/. --json: the
     sweep's summary rows, its ANOVA, the chosen speed, the moment, the recommendation rows, the failed
@@ -104,6 +130,7 @@ def study_cmd(
         tolerance=tolerance,
         speed_rule=speed_rule,
         alpha=alpha,
+        response=response,
     )
     n_ok = int((out.runs["status"] == "ok").sum())
     if as_json:

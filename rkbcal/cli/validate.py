@@ -11,6 +11,7 @@ from .common import (
     dash,
     echo_footer,
     model_workdir_option,
+    response_option,
     run_options,
     stage_repeats,
     target_option,
@@ -28,12 +29,49 @@ def _at(at_sets) -> list[tuple[str, object]] | None:
 
 
 def _check_at(kwargs: dict, case) -> None:
-    """--set checked against the case before W is locked (nothing written for a bad point)."""
-    from ..stages.validate import given_point
+    """--set, and --target for --response (its range, or the lab's mean of the response), checked against
+    the case before W is locked (nothing written for a bad point or target)."""
+    from ..stages.validate import given_point, validation_target
 
     at = _at(kwargs.get("at_sets"))
     if at is not None and case is not None:
         given_point(case, at, kwargs.get("point") or "recommended")
+    if case is None:
+        return  # the stage says there is no case
+    from ..run.workdir import stage_response
+
+    resp, folder = stage_response(case, kwargs.get("response"), "validate")
+    if folder == "validate":  # the angle: --target in (0, 90) deg; the lab's mean is the stage's to check
+        if kwargs.get("target") is not None:
+            validation_target(case, None, kwargs["target"])
+        return
+    validation_target(case, resp, kwargs.get("target"))  # its range, or the lab's mean of it
+    if kwargs.get("target_se") is not None:
+        from ..stages.noise import resolve_repeats
+
+        workdir = kwargs.get("workdir") or "work"
+        resolve_repeats(workdir, case, kwargs.get("repeats"), kwargs["target_se"], response=resp.name)
+
+
+def _response_repeats(workdir, case_path, repeats, target_se, response, as_json):
+    """--target-se for --response NAME: the repeats from that response's measured sd (noise.json's
+    ``responses``), in its unit, and the line that says so (on stderr with --json)."""
+    from pathlib import Path
+
+    from ..case import load_case
+    from ..errors import InputError
+    from ..stages.noise import resolve_repeats
+
+    if target_se is None:
+        return repeats
+    path = Path(workdir) / "case.toml"
+    src = case_path if case_path is not None else path if path.is_file() else None
+    if src is None:
+        raise InputError("--target-se needs the case; allowed: pass CASE", field="--target-se")
+    case = load_case(src)
+    n, line = resolve_repeats(workdir, case, repeats, target_se, floor=2, stage="validate", response=response)
+    click.echo(line, err=as_json)
+    return n
 
 
 @click.command("validate", cls=Command, renamed={"--case": CASE})
@@ -85,6 +123,7 @@ def _check_at(kwargs: dict, case) -> None:
     help="Equivalence margin of the TOST, percent of the target angle.",
 )
 @click.option("--no-render", is_flag=True, help="Do not draw validate/pile.png.")
+@response_option
 @json_option
 @run_options("validate", check=_check_at)
 def validate_cmd(
@@ -100,11 +139,13 @@ def validate_cmd(
     margin,
     alpha,
     no_render,
+    response,
     as_json,
 ):
     """Simulate the optimum and compare it with the lab angle: mean with its 95 % CI, relative error, the
     paper's t-tests with their power, an equivalence test (TOST) within +-MARGIN %; draw the pile. CASE:
-    the case, when W holds none (W/case.toml). --json: W/validate/validate.json.
+    the case, when W holds none (W/case.toml). --json: W/validate/validate.json. --response NAME tests that
+    response instead, at the optimum of W/optimize-NAME against the lab's mean of NAME, into W/validate-NAME.
 
     \b
     Examples:
@@ -113,7 +154,10 @@ def validate_cmd(
     """
     from ..stages.validate import validate
 
-    repeats = stage_repeats(workdir, case_path, repeats, target_se, floor=2, stage="validate", as_json=as_json)
+    if response is None:
+        repeats = stage_repeats(workdir, case_path, repeats, target_se, floor=2, stage="validate", as_json=as_json)
+    else:
+        repeats = _response_repeats(workdir, case_path, repeats, target_se, response, as_json)
     out = validate(
         workdir,
         case_path,
@@ -126,26 +170,32 @@ def validate_cmd(
         margin_percent=margin,
         first_seed=first_seed,
         at=_at(at_sets),
+        response=response,
     )
     if as_json:
-        echo_json_file(out.paths["report"], out.notes, out.paths)
+        echo_json_file(out.files["report"], out.notes, out.files)
         return
     symbols = [c for c in out.summary.columns if len(c) == 1 and c.isupper()]
     lab = out.case.lab
     what = "target (--target)" if target is not None else f"measured ({lab.readings_label})"
-    click.echo(
-        f"validate: {what} {out.measured:g} deg, {lab.measurand_label} (lab.measurand {lab.measurand!r}); "
-        f"{len(out.runs)} simulation(s)"
-    )
+    y, u = out.response, out.unit  # the response tested and its unit: the angle, deg, by default
+    angle = y == "repose_angle"
+    if angle:
+        click.echo(
+            f"validate: {what} {out.measured:g} deg, {lab.measurand_label} (lab.measurand {lab.measurand!r}); "
+            f"{len(out.runs)} simulation(s)"
+        )
+    else:
+        click.echo(f"validate: {y}, {what} {out.measured:g} {u}; {len(out.runs)} simulation(s)")
     for _, r in out.summary.iterrows():
         shown = ", ".join(f"{s}={dash(r[s], '.5g')}" for s in symbols)
         click.echo(
-            f"{r['label']} ({shown}): RSM {dash(r['predicted_repose_angle'], '.4g')} deg; simulated mean "
-            f"{dash(r['mean_repose_angle'], '.4g')} deg, sd {dash(r['sd_repose_angle'], '.3g')}, "
+            f"{r['label']} ({shown}): RSM {dash(r[f'predicted_{y}'], '.4g')} {u}; simulated mean "
+            f"{dash(r[f'mean_{y}'], '.4g')} {u}, sd {dash(r[f'sd_{y}'], '.3g')}, "
             f"n {int(r['n_valid'])}/{int(r['n_runs'])}"
         )
         click.echo(
-            f"  mean {dash(r['mean_repose_angle'], '.4g')} deg, 95 % CI {dash(r['mean_ci_low'], '.4g')}.."
+            f"  mean {dash(r[f'mean_{y}'], '.4g')} {u}, 95 % CI {dash(r['mean_ci_low'], '.4g')}.."
             f"{dash(r['mean_ci_high'], '.4g')}; relative error {dash(r['relative_error_signed_percent'], '+.2f')} %,"
             f" 95 % CI {dash(r['relative_error_ci_low_percent'], '+.2f')}.."
             f"{dash(r['relative_error_ci_high_percent'], '+.2f')} %"
@@ -157,25 +207,26 @@ def validate_cmd(
             f"{r['welch_verdict']}; {pw}"
         )
         click.echo(
-            f"  one-sample t-test vs {out.measured:g} deg: t {dash(r['onesample_t'], '.3g')}: "
+            f"  one-sample t-test vs {out.measured:g} {u}: t {dash(r['onesample_t'], '.3g')}: "
             f"{r['onesample_verdict']}; power {dash(r['onesample_power_margin'], '.2f')} to detect "
             f"±{r['margin_percent']:g} %"
         )
         click.echo(
-            f"  (power at sd {dash(r['power_sd'], '.3g')} deg from {r['power_sd_source']}; a t-test that finds "
+            f"  (power at sd {dash(r['power_sd'], '.3g')} {u} from {r['power_sd_source']}; a t-test that finds "
             f"no difference does not show a match)"
         )
+        margin = r["margin_deg"] if angle else r["margin"]
         click.echo(
-            f"  TOST ±{r['margin_percent']:g} % (±{dash(r['margin_deg'], '.3g')} deg) vs {out.measured:g} deg: "
+            f"  TOST ±{r['margin_percent']:g} % (±{dash(margin, '.3g')} {u}) vs {out.measured:g} {u}: "
             f"p {dash(r['tost_p'], '.3g')} (lower {dash(r['tost_p_lower'], '.3g')}, upper "
             f"{dash(r['tost_p_upper'], '.3g')}); Welch TOST vs lab readings: p {dash(r['tost_welch_p'], '.3g')}"
         )
         click.echo(f"  equivalence: {r['tost_verdict']}: {r['tost_note']}")
         click.echo(f"  verdict (paper's t-test): {r['verdict']}")
-    if "responses" in out.paths:
+    if "responses" in out.files:
         import pandas as pd
 
-        for r in pd.read_csv(out.paths["responses"]).to_dict("records"):
+        for r in pd.read_csv(out.files["responses"]).to_dict("records"):
             line = (
                 f"{r['label']}: {r['response']} mean {dash(r['mean'], '.5g')} {r['unit']} (95 % CI "
                 f"{dash(r['mean_ci_low'], '.5g')}..{dash(r['mean_ci_high'], '.5g')}), sd {dash(r['sd'], '.3g')}, "
@@ -190,8 +241,8 @@ def validate_cmd(
                 )
             click.echo(f"{line}: {r['tost_verdict']}")
     if out.render_backend:
-        click.echo(f"pile image: {out.paths['pile']} ({out.render_backend})")
-    echo_footer(out.notes, out.paths)
+        click.echo(f"pile image: {out.files['pile']} ({out.render_backend})")
+    echo_footer(out.notes, out.files)
 
 
 def register(main) -> None:

@@ -51,13 +51,25 @@ class Response:
     """One measured quantity of an experiment.
 
     ``readings``: the names of the ways one run's value can be read, when there are several (the repose
-    angle's measurands); the case chooses one. Empty: a response with one value."""
+    angle's measurands); the case chooses one. Empty: a response with one value.
+
+    ``allowed``: the open interval (lo, hi), in ``unit``, a value of the response must lie in to be taken
+    as one: a --results table's cells of it (run.workdir.read_results) are refused outside it, in one line
+    naming the interval, and so are ``rkbcal lab``'s bulk density readings (rkbcal.lab). The experiment
+    declares it from the physics (an angle of repose is in (0, 90) deg); the default, (-inf, inf), takes
+    any finite number.
+
+    ``before_process``: why the experiment's process settings (the raising cylinder's lift speed and
+    measurement moment, which ``rkbcal study`` varies) cannot change the response, when it is read before
+    them; empty for a response read after them."""
 
     name: str  # a column name: lower case, digits and underscores
     unit: str  # SI, as printed ("deg", "kg/m^3")
     title: str  # in words, for the report
     estimator_version: str
     readings: tuple[str, ...] = ()
+    allowed: tuple[float, float] = (-math.inf, math.inf)  # open interval, in ``unit``
+    before_process: str = ""
 
 
 @dataclass(frozen=True)
@@ -106,6 +118,10 @@ class Experiment:
         and detail; set ``status`` and ``message`` when the run is not usable.
         Never raises for a bad run: a status says what went wrong."""
         raise NotImplementedError
+
+    def flat_view(self, record: dict[str, Any]) -> dict[str, Any]:
+        """The record as the readers see it (run.jobs.flat_view): by default as written."""
+        return record
 
     def check_outputs(self, path: Path) -> None:
         """Raise (OSError, ValueError or InputError) if the run in ``path`` cannot be read again."""

@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -46,8 +46,27 @@ class RaisingCylinder(Experiment):
     )
 
     responses = (
-        Response("repose_angle", "deg", "angle of repose", pile.ESTIMATOR_VERSION, readings=("band", "whole")),
-        Response("bulk_density", "kg/m^3", "bulk density of the settled fill", bulk_density.ESTIMATOR_VERSION),
+        Response(
+            "repose_angle",
+            "deg",
+            "angle of repose",
+            pile.ESTIMATOR_VERSION,
+            readings=("band", "whole"),
+            allowed=(0.0, 90.0),  # a pile's flank, between the flat floor and the vertical
+        ),
+        Response(
+            "bulk_density",
+            "kg/m^3",
+            "bulk density of the settled fill",
+            bulk_density.ESTIMATOR_VERSION,
+            # a fill has voids, so it is lighter than its beans; 20000 kg/m^3 is far above any seed's own
+            # (particle) density, about 1000-1500 kg/m^3, so only a unit slip (a volume in litres taken for
+            # ml: a thousand times too dense) or a broken number exceeds it. Not the case's bean.density: a
+            # lab folder comes without a case, and a table's check needs no bean
+            allowed=(0.0, 20000.0),
+            before_process="it is read from the settled fill before the lift, which neither the lift speed nor "
+            "the measurement moment can change",
+        ),
     )
 
     # ------------------------------------------------------------------ write the input
@@ -101,13 +120,9 @@ class RaisingCylinder(Experiment):
             "stop_reason": None,
             "ke_final": None,
             "cylinder_gap": None,
-            "repose_angle": None,
-            "repose_angle_left": None,
-            "repose_angle_right": None,
-            "repose_angle_std": None,
-            "repose_angle_radial": None,
-            "fit_r2": None,
-            "repose_angle_quality": None,  # "good" or "poor: <why>" (pile.quality)
+            # each response once, in ``responses``; the angle's fits in ``pile`` (pile.PileAngle.to_dict). The
+            # angle fields of the records before (``repose_angle``, ``repose_angle_left``, ...) are the readers'
+            # flat view of these (run.jobs.flat_view)
             "pile": None,
             "responses": {},
         }
@@ -143,23 +158,13 @@ class RaisingCylinder(Experiment):
             angle = pile.repose_angle(atoms, floor_z=0.0)
         except InputError as exc:
             return fail("bad_dump", f"no repose angle: {exc}")
-        record.update(
-            {
-                "repose_angle": angle.mean,
-                "repose_angle_left": angle.left,
-                "repose_angle_right": angle.right,
-                "repose_angle_std": angle.std,
-                "repose_angle_radial": angle.radial,
-                "fit_r2": angle.r2,
-                "repose_angle_quality": angle.quality,
-                "pile": angle.to_dict(),
-            }
-        )
+        record["pile"] = angle.to_dict()  # the estimator's detail: each flank's fit, the sides, the band's R2
         record["responses"] = {
             "repose_angle": {
                 "unit": "deg",
+                "value": angle.mean,  # the band fit, as ``repose_angle`` has been since the first records
                 "readings": {"band": angle.mean, "whole": angle.whole},
-                "quality": angle.quality,
+                "quality": angle.quality,  # "good" or "poor: <why>" (pile.quality)
                 "estimator_version": pile.ESTIMATOR_VERSION,
             },
             **record["responses"],
@@ -210,6 +215,34 @@ class RaisingCylinder(Experiment):
         out.update({k: v for k, v in detail.items() if k not in ("value", "quality")})
         out["value"], out["quality"] = bd.value, bd.quality
         return out
+
+    # the flat view's fields of the angle's detail, each from its pile.PileAngle.to_dict key
+    PILE_FIELDS: ClassVar[tuple[tuple[str, str], ...]] = (
+        ("repose_angle_left", "left"),
+        ("repose_angle_right", "right"),
+        ("repose_angle_std", "std"),
+        ("repose_angle_radial", "radial"),
+        ("fit_r2", "r2"),
+    )
+
+    def flat_view(self, record: dict[str, Any]) -> dict[str, Any]:
+        """The angle's fields at the top level, as the readers use them: ``repose_angle`` and
+        ``repose_angle_quality`` from ``responses.repose_angle``, ``repose_angle_left``, ``_right``, ``_std``,
+        ``_radial`` and ``fit_r2`` from ``pile`` (None where there is none: a failed run). A record written
+        before 2026-12-22 (``repose_angle`` at the top level, as every committed record in docs/data) is its
+        own view, as written; so is a view."""
+        if "repose_angle" in record:
+            return record
+        found, pile_found = record.get("responses"), record.get("pile")
+        angle = found.get("repose_angle") if isinstance(found, dict) else None
+        resp: dict = angle if isinstance(angle, dict) else {}
+        pile_d: dict = pile_found if isinstance(pile_found, dict) else {}
+        return {
+            **record,
+            "repose_angle": resp.get("value"),
+            **{k: pile_d.get(key) for k, key in self.PILE_FIELDS},
+            "repose_angle_quality": resp.get("quality"),
+        }
 
     def check_outputs(self, path: Path) -> None:
         pile.read_dump(path / FINAL_DUMP)
@@ -276,7 +309,7 @@ class RaisingCylinder(Experiment):
 def _stand_in_fill(job_dir: Path, params: Mapping[str, Any], bulk: float, seed: int):
     """A fill of the job's beans (its clump file) at uniformly random places in the tube, as many to a
     height as make ``bulk`` kg/m^3 (every sphere centre inside the tube, so every bean counts): a stand-in
-    whose bulk density reads about ``bulk``."""
+    whose bulk density reads close to ``bulk``."""
     import math
 
     import pandas as pd
@@ -293,7 +326,11 @@ def _stand_in_fill(job_dir: Path, params: Mapping[str, Any], bulk: float, seed: 
     reach = float(np.hypot(sph[:, 0], sph[:, 1]).max())  # every sphere centre stays in the tube, so all count
     rng = np.random.default_rng([seed, 45])
     rho, phi = max(radius - reach, 0.0) * np.sqrt(rng.random(beans)), 2 * math.pi * rng.random(beans)
-    centres = np.column_stack([rho * np.cos(phi), rho * np.sin(phi), height * rng.random(beans)])
+    # heights evenly spaced (in random order): the fill's top is then as flat as a settled bed's, so the
+    # stand-in reads close to ``bulk`` for every seed, as a real fill's seed scatter is small
+    top = height - 0.3 * float((sph[:, 2] + sph[:, 3]).max())  # the bed's top at ``height`` as the estimator reads it
+    levels = top * (rng.permutation(beans) + 0.5) / beans
+    centres = np.column_stack([rho * np.cos(phi), rho * np.sin(phi), levels])
     xyz = (centres[:, None, :] + sph[None, :, :3]).reshape(-1, 3)
     n = len(xyz)
     return pd.DataFrame(

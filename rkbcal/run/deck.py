@@ -20,7 +20,7 @@ from ..case import Case
 from ..errors import InputError
 from ..limits import MAX_ENGINE_STEPS, check_seed
 from ..util import template_dir
-from .geometry import Box, layout
+from .geometry import SimulationBox, layout
 
 TEMPLATE_DIR = template_dir()
 DECK_TEMPLATE = "rcm.in.j2"
@@ -49,7 +49,7 @@ class DeckParams:
     seed_template: int
     seed_distribution: int
     seed_insert: int
-    box: Box
+    box: SimulationBox
     skin: float
     youngs_modulus_bean: float
     youngs_modulus_wall: float

@@ -14,7 +14,9 @@ from ..case import FILL_PACKING, Case
 
 
 @dataclass(frozen=True)
-class Box:
+class SimulationBox:
+    """The LIGGGHTS simulation box (the deck's ``region domain block``, ``create_box``): axis-aligned bounds, m."""
+
     xlo: float
     xhi: float
     ylo: float
@@ -27,7 +29,7 @@ class Box:
 class Layout:
     """Everything geometric the deck needs, in metres."""
 
-    box: Box
+    box: SimulationBox
     fill_height: float  # estimated height of the bean column in the tube
     lift_travel: float  # how far the cylinder is lifted before it stops moving
     insert_radius: float  # radius of the insertion region
@@ -60,7 +62,7 @@ def layout(case: Case) -> Layout:
     # the pile apex is never above the packed column, so this clears it
     lift_travel = 1.5 * h_fill + case.process.clearance + bean_len
     zhi = g.cylinder_height + lift_travel + bean_len
-    box = Box(-floor_r, floor_r, -floor_r, floor_r, -bean_len, zhi)
+    box = SimulationBox(-floor_r, floor_r, -floor_r, floor_r, -bean_len, zhi)
     ins_r = radius - case.bean.bounding_radius - 0.5e-3
     ins_zlo = min(max(h_fill, bean_len), g.cylinder_height - 2.0 * bean_len)
     ins_zhi = g.cylinder_height - case.bean.bounding_radius

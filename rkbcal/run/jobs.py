@@ -84,7 +84,8 @@ def job_dir(workdir: str | Path, job_id: str) -> Path:
 
 
 def load_result(path: str | Path) -> dict | None:
-    """result.json of a job directory, or None if the job has not finished (or it is unreadable)."""
+    """result.json of a job directory as every reader sees it (:func:`flat_view`), or None if the job has
+    not finished (or it is unreadable)."""
     return _read_result(Path(path))[0]
 
 
@@ -100,20 +101,33 @@ def _read_result(path: Path) -> tuple[dict | None, str]:
         return None, f"{RESULT_NAME} unreadable ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
     if not isinstance(data, dict) or "status" not in data:
         return None, f"{RESULT_NAME} holds no result record"
-    return data, ""
+    return flat_view(data), ""
 
 
 ANGLE_FIELDS = ("repose_angle", "repose_angle_left", "repose_angle_right", "repose_angle_std")
+
+
+def flat_view(result: dict) -> dict:
+    """A record as every reader sees it: result.json holds each response once, under ``responses``; its
+    experiment's :meth:`~rkbcal.experiments.Experiment.flat_view` adds the flat fields the readers use (the
+    raising cylinder's ``repose_angle*``). An unknown experiment's record is its own view."""
+    try:
+        exp = experiments.of_record(result)
+    except InputError:
+        return result
+    return exp.flat_view(result)
 
 
 def as_measured(result: dict, measurand: str) -> dict:
     """The record with its angle fields read by ``measurand`` (case.MEASURANDS), as every stage sees it.
 
     result.json keeps what the estimator read, whatever a case targets: the band fit in ``repose_angle*``
-    (its meaning since the first records) and the paper's whole-boundary fit in ``pile.whole*``, with
-    each flank's in ``pile.flanks``. So one job serves cases of either measurand, and the records made
-    before the measurand was a case field serve the paper's too. The copy also holds both angles by
-    name (``repose_angle_band``, ``repose_angle_whole``) and ``measurand``."""
+    of the :func:`flat_view` (its meaning since the first records) and the paper's whole-boundary fit in
+    ``pile.whole*``, with each flank's in ``pile.flanks``. So one job serves cases of either measurand, and
+    the records made before the measurand was a case field serve the paper's too. The copy also holds both
+    angles by name (``repose_angle_band``, ``repose_angle_whole``) and ``measurand``. ``result``: a record
+    as written, or its flat view."""
+    result = flat_view(result)
     found = result.get("pile")
     pile_d: dict = found if isinstance(found, dict) else {}
     band = {k: result.get(k) for k in ANGLE_FIELDS}

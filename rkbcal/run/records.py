@@ -16,14 +16,13 @@ again without its dump; :func:`restore_records` counts such jobs so that the cal
 from __future__ import annotations
 
 import filecmp
-import json
 import os
 import shutil
 from pathlib import Path
 
 from ..errors import InputError
 from ..util import swap_dir
-from .jobs import PARAMS_NAME, RESULT_NAME, stale_estimate
+from .jobs import PARAMS_NAME, RESULT_NAME, load_result, stale_estimate
 from .workdir import CASE_NAME
 
 JOB_FILES = (PARAMS_NAME, RESULT_NAME)
@@ -107,11 +106,8 @@ def restore_records(src: str | os.PathLike, workdir: str | os.PathLike) -> dict:
         shutil.copytree(job, tmp)
         os.replace(tmp, final)
         counts["jobs"] += 1
-        try:
-            rec = json.loads((final / RESULT_NAME).read_text())
-        except (OSError, ValueError):
-            continue
-        if stale_estimate(rec):
+        rec = load_result(final)  # either layout of result.json (jobs.flat_view); None: unreadable
+        if rec is not None and stale_estimate(rec):
             counts["stale"] += 1
     for f in sorted(src.rglob("*")):
         rel = f.relative_to(src)

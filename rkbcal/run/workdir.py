@@ -199,10 +199,12 @@ def read_results(
     symbols: Sequence[str] | None = None,
     convention: str | None = None,
     response: str = "repose_angle",
+    also: Sequence[str] = (),
 ) -> pd.DataFrame:
     """External results (EDEM runs, the paper's tables): one column per factor named by
     its name or symbol (natural units), the ``response`` (`repose_angle` in degrees, or another of the
-    case's experiment's responses by name, any finite number), optional seed/point.
+    case's experiment's responses by name), optional seed/point. Every response column is checked against
+    the interval its experiment allows (``Response.allowed``).
     Factors not given are taken at the case default. Returns columns by symbol.
 
     Every cell is checked before anything is analysed: factor values against the case's
@@ -214,6 +216,7 @@ def read_results(
     "liggghts" (rkbcal.rolling). It must be the case's, so that no fit mixes the two."""
     import pandas as pd
 
+    from .. import experiments
     from ..case import factor_value_problem
 
     path = Path(path)
@@ -258,17 +261,30 @@ def read_results(
                 raise InputError(f"row {int(i) + 2}: {problem}", file=str(path), field=col)
         out[f.symbol] = values
         given.append(f.symbol)
-    for col in {"repose_angle", response}:
+    for col in dict.fromkeys(("repose_angle", response, *also)):  # ``also``: other responses, kept when given
         if col in raw.columns:
             out[col] = _numeric_column(raw, col, path)
-    bad = out.index[(out["repose_angle"] <= 0) | (out["repose_angle"] >= 90)] if "repose_angle" in out else []
-    if len(bad):
-        i = int(bad[0])
-        raise InputError(
-            f"row {i + 2}: value {shown(out.loc[i, 'repose_angle'])} out of range; allowed: (0, 90) deg",
-            file=str(path),
-            field="repose_angle",
-        )
+    # every response column given, in the open interval its experiment allows (Response.allowed): those
+    # read above in every row; one not analysed where it holds a number (it may be empty, as a stage's
+    # runs.csv is for a run without that reading, but not damaged)
+    ranges = {r.name: (r.allowed, r.unit) for r in experiments.of(case).responses}
+    ranges.setdefault("repose_angle", ((0.0, 90.0), "deg"))  # the angle column is always read
+    for col, ((lo, hi), unit) in ranges.items():
+        if col in out.columns:
+            values = out[col]
+        elif col in raw.columns:
+            _number_or_empty_column(raw, col, path)
+            values = pd.to_numeric(raw[col], errors="coerce").astype(float)
+        else:
+            continue
+        bad = values.index[(values <= lo) | (values >= hi)]
+        if len(bad):
+            i = int(bad[0])
+            raise InputError(
+                f"row {i + 2}: value {shown(values.loc[i])} out of range; allowed: ({lo:g}, {hi:g}) {unit}",
+                file=str(path),
+                field=col,
+            )
     out["seed"] = _integer_column(raw, "seed", path, 0, None, seed=True) if "seed" in raw.columns else 0
     if "point" in raw.columns:
         out["point"] = _integer_column(raw, "point", path, 0, MAX_POINT)
@@ -468,15 +484,39 @@ def stage_response(case: Case, response: str | None, stage: str) -> tuple[Respon
     return resp, stage if first else f"{stage}-{resp.name}"
 
 
-def check_target(target: object, field: str = "--target") -> float:
-    """A target angle given on the command line or by a caller: a finite number in (0, 90) deg, not a bool."""
-    if (
-        isinstance(target, bool)
-        or not isinstance(target, (int, float))
-        or not (math.isfinite(target) and 0 < target < 90)
-    ):
-        raise InputError(f"value {target!r} is out of range; allowed: an angle in (0, 90) deg", field=field)
-    return float(target)
+def check_target(target: object, field: str = "--target", response: Response | None = None) -> float:
+    """A target given on the command line or by a caller: a finite number, not a bool, in the range of
+    ``response`` (None: the repose angle, (0, 90) deg): inside its ``allowed`` interval and above 0 (the
+    relative error divides by the target)."""
+    value = math.nan  # not a number: out of every range
+    if not isinstance(target, bool) and isinstance(target, (int, float)) and math.isfinite(target):
+        value = float(target)
+    if response is None or response.unit == "deg":
+        if not 0 < value < 90:
+            raise InputError(f"value {target!r} is out of range; allowed: an angle in (0, 90) deg", field=field)
+        return value
+    lo, hi = max(0.0, response.allowed[0]), response.allowed[1]
+    if not lo < value < hi:
+        raise InputError(
+            f"value {target!r} is out of range; allowed: a {response.name} in ({lo:g}, {hi:g}) {response.unit}",
+            field=field,
+        )
+    return value
+
+
+def lab_value(case: Case, response: Response, hint: str = "") -> float:
+    """The lab's mean of ``response``, a stage's default target; NaN (no lab reading of it) is one line naming
+    the [lab] fields to give (``hint``: what else would do, e.g. ``" or --target"``)."""
+    value = float(case.lab.mean(response.name))
+    if math.isnan(value):
+        readings, mean = case.lab.fields(response.name)
+        fields = f"{readings} (readings, {response.unit}) or {mean}" if mean else f"a [lab] field for {response.name}"
+        raise InputError(
+            f"missing measured {response.name.replace('_', ' ')}; allowed: {fields}{hint}",
+            file=case.path,
+            field=readings,
+        )
+    return value
 
 
 def measured_angle(case: Case) -> float:

@@ -16,6 +16,10 @@ centre, half_range, natural units) and ``summary.json``.
 
 With ``results`` (e.g. Table 5: C, D, repose_angle) the steps are the file's
 points in order and nothing is simulated.
+
+``response``: another response of the experiment (e.g. ``bulk_density``) walks its own first-order model,
+``W/screen-<response>/``, toward the lab's mean of it, and writes ``W/ascent-<response>/``; its ``path.csv``
+has the response's columns (``<response>``, ``<response>_sd``) where the angle's has ``repose_angle``.
 """
 
 from __future__ import annotations
@@ -32,13 +36,13 @@ from ..errors import InputError
 from ..limits import MAX_ASCENT_STEP, check_float
 from ..run.runner import Runner, runner_for
 from ..run.workdir import (
-    measured_angle,
-    point_means,
+    lab_value,
     read_csv,
     read_results,
     relative_error,
     require,
     stage_dir,
+    stage_response,
     valid_runs,
 )
 from ..stats import designs
@@ -75,12 +79,15 @@ class AscentOutput:
     files: dict[str, Path]
     notes: list[str] = field(default_factory=list)
     measurand: str = "band"  # which angle RPA is (case.MEASURANDS)
+    response: str = "repose_angle"  # the response walked (best_angle is its mean at the best step)
+    unit: str = "deg"
 
 
-def _screen_factors(w: Path, case, factors, alpha):
-    """Moved factors and their screening coefficients (and the intercept) from W/screen."""
-    screen = w / "screen"
-    eff_path = require(screen / "effects.csv", "screen", results_option=True)
+def _screen_factors(w: Path, case, factors, alpha, folder: str = "screen", produced_by: str = "screen"):
+    """Moved factors and their screening coefficients (and the intercept) from W/<folder> (the screen of
+    the response; ``produced_by``: the command that writes it)."""
+    screen = w / folder
+    eff_path = require(screen / "effects.csv", produced_by, results_option=True)
     eff = read_csv(eff_path, required=("symbol", "coefficient", "p"))
     cells = eff["coefficient"].copy()  # as written, for the message
     eff["coefficient"] = pd.to_numeric(eff["coefficient"], errors="coerce")
@@ -115,7 +122,7 @@ def _screen_factors(w: Path, case, factors, alpha):
                 file=str(eff_path),
             )
     else:
-        sig_path = require(screen / "significant.csv", "screen", results_option=True)
+        sig_path = require(screen / "significant.csv", produced_by, results_option=True)
         sig = read_csv(sig_path, required=("symbol",))
         chosen = [str(s) for s in sig["symbol"]]
         unknown = [s for s in chosen if s not in coef]
@@ -128,12 +135,12 @@ def _screen_factors(w: Path, case, factors, alpha):
                 file=str(sig_path),
             )
     chosen = [f.symbol for f in case.factors if f.symbol in chosen]
-    summary_path = require(screen / "summary.json", "screen", results_option=True)
+    summary_path = require(screen / "summary.json", produced_by, results_option=True)
     try:
         intercept = float(json.loads(summary_path.read_text())["intercept"])
     except (json.JSONDecodeError, KeyError, TypeError, ValueError):
         raise InputError(
-            "not a screen summary with a numeric intercept; allowed: rerun `rkbcal screen`",
+            f"not a screen summary with a numeric intercept; allowed: rerun `rkbcal {produced_by}`",
             file=str(summary_path),
             field="intercept",
         ) from None
@@ -153,6 +160,7 @@ def ascent(
     factors: str | list[str] | None = None,
     alpha: float | None = None,
     direction: str = "auto",
+    response: str | None = None,
 ) -> AscentOutput:
     """Run (or read) the steepest-ascent path and write the bracketing CCD region.
 
@@ -163,11 +171,17 @@ def ascent(
     ``step``: coded move of the base factor per step (> 0).
     ``factors``: force the moved factors (else W/screen/significant.csv, or
     with ``alpha`` those with screening p < alpha).
+    ``response``: the response walked (None: the experiment's first, from W/screen into W/ascent; another
+    from W/screen-<response> into W/ascent-<response>, toward the lab's mean of it).
     """
     w = Path(workdir)
     case, notes = stage_case(w, case)
-    measured = measured_angle(case)
-    out_dir = stage_dir(w, STAGE)
+    resp, folder = stage_response(case, response, STAGE)
+    first = folder == STAGE
+    screen_folder = "screen" if first else f"screen-{resp.name}"
+    produced_by = "screen" if first else f"screen --response {resp.name}"
+    measured = lab_value(case, resp)
+    out_dir = stage_dir(w, folder)
     fs_all = designs.as_factors(case.factors)
     fmap = {f.symbol: f for f in fs_all}
     all_symbols = [f.symbol for f in fs_all]
@@ -181,12 +195,12 @@ def ascent(
     if results is None:
         if steps < 2:
             raise InputError(f"value {steps} is out of range; allowed: >= 2 points on the path", field="--steps")
-        symbols, coef, intercept = _screen_factors(w, case, forced, alpha)
+        symbols, coef, intercept = _screen_factors(w, case, forced, alpha, screen_folder, produced_by)
         coefs = {s: coef[s] for s in symbols}
         if all(c == 0 for c in coefs.values()):
             raise InputError(
                 f"screening coefficients of {', '.join(symbols)} are all zero: no direction",
-                file=str(w / "screen" / "effects.csv"),
+                file=str(w / screen_folder / "effects.csv"),
             )
         held = {s: fmap[s].centre if s in symbols else case.factor(s).default for s in all_symbols}
         predicted = intercept + sum(c * float(fmap[s].to_coded(held[s])) for s, c in coef.items() if s in fmap)
@@ -224,21 +238,21 @@ def ascent(
         runs = runner_for(w, runner).run_points(case, design, stage=STAGE, repeats=repeats)
         notes.extend(filter(None, [poor_angle_note(runs)]))
         atomic_write_csv(runs_path, runs)
-        valid = valid_runs(runs, str(runs_path))
+        valid = valid_runs(runs, str(runs_path), resp.name)
         external = False
     else:
-        ext = read_results(results, case, symbols=forced, convention=results_convention)
+        ext = read_results(results, case, symbols=forced, convention=results_convention, response=resp.name)
         given = ext.attrs.get("given", [])
         if forced is not None:
             symbols = forced
-        elif (w / "screen" / "significant.csv").is_file():
-            sig = read_csv(w / "screen" / "significant.csv", required=("symbol",))
+        elif (w / screen_folder / "significant.csv").is_file():
+            sig = read_csv(w / screen_folder / "significant.csv", required=("symbol",))
             symbols = [f.symbol for f in case.factors if f.symbol in set(sig["symbol"].astype(str))]
             missing = [s for s in symbols if s not in given]
             if missing:
                 raise InputError(
                     f"missing column for significant factor(s) {', '.join(missing)}; allowed: "
-                    f"the factors of W/screen/significant.csv, or --factors",
+                    f"the factors of W/{screen_folder}/significant.csv, or --factors",
                     file=str(results),
                 )
         else:
@@ -247,7 +261,7 @@ def ascent(
             raise InputError(
                 "no factor varies along the path; allowed: columns named by factor symbol or name", file=str(results)
             )
-        runs = external_runs(ext, all_symbols)
+        runs = external_runs(ext, all_symbols, resp.name)
         design = runs.drop_duplicates("point").sort_values("point")[["point", *all_symbols]].reset_index(drop=True)
         design.insert(1, "step", np.arange(len(design)))
         for s in symbols:
@@ -255,16 +269,17 @@ def ascent(
         if len(design) < 2:
             raise InputError(f"a path needs at least 2 points; got {len(design)}", file=str(results))
         atomic_write_csv(runs_path, runs)
-        valid = valid_runs(runs, str(results))
+        valid = valid_runs(runs, str(results), resp.name)
         external = True
 
     # per-step means and relative errors
-    means = point_means(valid, symbols).set_index("point")
+    y = resp.name  # the path's column of the response's mean per step
+    g = pd.to_numeric(valid[y], errors="coerce").groupby(valid["point"], sort=True)
     path = design.copy()
-    path["repose_angle"] = path["point"].map(means["repose_angle"])
-    path["repose_angle_sd"] = path["point"].map(means["repose_angle_sd"])
-    path["n"] = path["point"].map(means["n"]).fillna(0).astype(int)
-    path["relative_error"] = [relative_error(a, measured) if not pd.isna(a) else math.nan for a in path["repose_angle"]]
+    path[y] = path["point"].map(g.mean())
+    path[f"{y}_sd"] = path["point"].map(g.std())
+    path["n"] = path["point"].map(g.count()).fillna(0).astype(int)
+    path["relative_error"] = [relative_error(a, measured) if not pd.isna(a) else math.nan for a in path[y]]
     if path["relative_error"].isna().all():
         raise InputError("no step has a valid run", file=str(runs_path))
     i_best = int(np.nanargmin(path["relative_error"].to_numpy()))
@@ -317,7 +332,7 @@ def ascent(
     atomic_write_csv(files["design"], design)
     atomic_write_csv(files["path"], path)
     atomic_write_csv(files["region"], region)
-    failed = failed_runs(runs)
+    failed = failed_runs(runs, resp.name)
     best = path.iloc[i_best]
     atomic_write_json(
         files["summary"],
@@ -330,10 +345,11 @@ def ascent(
                 "sign": sign,
                 "base": base,
                 "step": step if results is None else None,
-                "measured_repose_angle": measured,
+                **({} if first else {"response": resp.name, "unit": resp.unit}),
+                f"measured_{y}": measured,
                 "best_point": int(best["point"]),
                 "best_step": int(best["step"]),
-                "best_repose_angle": float(best["repose_angle"]),
+                f"best_{y}": float(best[y]),
                 "best_relative_error": float(best["relative_error"]),
                 "bracket_points": [int(path.loc[lo_i, "point"]), int(path.loc[hi_i, "point"])],
                 "n_runs": len(runs),
@@ -345,6 +361,8 @@ def ascent(
         ),
     )
     return AscentOutput(
+        response=resp.name,
+        unit=resp.unit,
         case_name=case.name,
         measurand=case.lab.measurand,
         workdir=w,
@@ -359,7 +377,7 @@ def ascent(
         runs=runs,
         region=region,
         best_point=int(best["point"]),
-        best_angle=float(best["repose_angle"]),
+        best_angle=float(best[y]),
         best_relative_error=float(best["relative_error"]),
         n_runs=len(runs),
         n_valid=len(valid),

@@ -106,6 +106,36 @@ an interruption replays the same decisions and finds every finished run in its
 job directory; with the same ``batch`` it needs no new simulation until the
 point where it was stopped.
 
+Several targets
+---------------
+One repose angle fixes a band in (C, D), not a point. Every run yields all of its
+experiment's responses, so a second lab value (the fill's bulk density) costs no
+extra run: ``targets={"repose_angle": 22.1, "bulk_density": 780}`` (``--target 22.1
+--target bulk_density=780``). By default the targets are the lab's means of every
+response the case's [lab] measured.
+
+* **One GP per response** on the same runs (the first target, in the experiment's order,
+  is the *primary*: the trace, solutions.csv and surface.png show it), each with its own
+  noise level (``noise_sds`` / ``--noise-sd NAME=SD``, else noise.json's ``responses``,
+  else fitted) and its own band, tol * T_r.
+* **P is the product** of the per-response P: the GPs are independent, and the stage
+  takes each run's seed scatter to be independent across its responses (a shared seed
+  effect would make the product conservative where both move together).
+* **Search**: the expected improvement of the worst standardised error,
+  max_r |f_r - T_r| / delta_r, over the incumbent's, by Monte Carlo over 256 fixed
+  normal draws (seeded); refine, repeat and confirm as for one target, with the joint
+  P, and a confirmation agrees when every response's mean lies in its own predictive
+  interval.
+* **Out of reach** when any one response is out of reach by the one-target rule.
+  Two responses whose sets do not cross in the box are reported (an empty joint set)
+  but do not stop the search early.
+* **First design**: 2k + 1 points per target, so that every GP learns its trend across
+  the box; the joint set is only as small as each GP is sure of its response there.
+* **The joint set**: the grid points in every response's 95 % set (joint_set.csv), with
+  its fraction of the box and its area in natural units beside each response's own set
+  (solution_set-<name>.csv): how far the second response pins what the first leaves
+  free. sets.png draws every set and the intersection.
+
 Outputs (``W/calibrate/``)
 --------------------------
 ``runs.csv``       the stage's own runs (workdir layout + iteration, kind)
@@ -122,7 +152,8 @@ Outputs (``W/calibrate/``)
                    runs used / reused, noise estimates, settings (written last)
 ``surface.png``    posterior mean with the target contour and the points run,
                    and the map of P
-``calibrate.json`` settings, kernel, notes
+``calibrate.json`` settings, kernel, notes (several targets: each target and the joint set)
+``joint_set.csv``, ``solution_set-<name>.csv``, ``sets.png``  several targets only (above)
 ``settings.json``  written before the first run: the batch size (and the other
                    settings) that a rerun without ``batch`` replays
 """
@@ -143,9 +174,29 @@ from ..errors import InputError
 from ..limits import MAX_BUDGET, check_int, check_seed
 from ..run import jobs as _jobs
 from ..run.runner import Runner, runner_for
-from ..run.workdir import check_target, measured_angle, read_csv, read_results, relative_error, run_columns, stage_dir
+from ..run.workdir import (
+    check_target,
+    lab_value,
+    measured_angle,
+    read_csv,
+    read_results,
+    relative_error,
+    run_columns,
+    stage_dir,
+)
 from ..stats.designs import Factor, coded_column
-from ..stats.gp import Box, Surrogate, log_prob_within, maximise, norm_ppf, set_grid, solution_set, target_ei
+from ..stats.gp import (
+    Box,
+    Surrogate,
+    log_prob_within,
+    maximise,
+    norm_ppf,
+    set_area,
+    set_grid,
+    set_quantile,
+    solution_set,
+    target_ei,
+)
 from ..util import atomic_write_csv, atomic_write_json, clean_json
 from . import parse_factors, stage_case
 
@@ -177,6 +228,7 @@ KINDS = ("design", "search", "refine", "repeat", "confirm")
 MIN_REPEAT_DF = 3  # degrees of freedom of exact repeats (pure error) needed before a confirmation
 REACH_RUNS = 8  # out of reach: runs near the incumbent before an empty solution set stops the search
 REACH_RADIUS = 0.05  # "near": within this distance of the incumbent in the unit box
+JOINT_EI_DRAWS = 256  # Monte Carlo draws of the joint EI (several targets)
 
 StepCallback = Callable[[dict], None]
 
@@ -190,12 +242,13 @@ StepCallback = Callable[[dict], None]
 @dataclass
 class _Obs:
     x: np.ndarray  # natural, calibrated factors
-    y: float | None  # repose angle, None when the run failed
+    y: float | None  # the primary target's response (the first), None when the run failed or lacks it
     seed: int
     job_id: str
     source: str  # stage name, "external" or "calibrate"
     status: str
     row: dict = field(default_factory=dict)  # the runs.csv row (own runs: the full record)
+    ys: dict[str, float] = field(default_factory=dict)  # every target's response the run read, by name
 
     @property
     def key(self) -> tuple:
@@ -204,6 +257,18 @@ class _Obs:
 
 def _key(x) -> tuple:
     return tuple(round(float(v), 12) for v in np.atleast_1d(x))
+
+
+def _finite(v: Any) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+
+def _values(record: Mapping[str, Any], names: Sequence[str], valid: bool) -> tuple[float | None, dict[str, float]]:
+    """(the primary response, every named response that is a finite number) of a valid run's flat record."""
+    if not valid:
+        return None, {}
+    ys = {n: v for n in names if (v := _finite(record.get(n))) is not None}
+    return ys.get(names[0]), ys
 
 
 def _held_match(case: Case, values: Mapping[str, float], symbols: Sequence[str]) -> bool:
@@ -218,7 +283,7 @@ def _held_match(case: Case, values: Mapping[str, float], symbols: Sequence[str])
 
 
 def _stage_runs(
-    w: Path, case: Case, symbols: Sequence[str], notes: list[str], ranks: int | None = None
+    w: Path, case: Case, symbols: Sequence[str], names: Sequence[str], notes: list[str], ranks: int | None = None
 ) -> tuple[list[_Obs], list[_Obs]]:
     """(valid observations, every run with this stage's MPI layout) of the other stages' runs.csv
     whose held factors are the case defaults."""
@@ -262,9 +327,8 @@ def _stage_runs(
                 skipped += 1
                 continue
             seen.add(job_id)
-            angle = result.get("repose_angle")
-            ok = result.get("status") == _jobs.VALID and isinstance(angle, (int, float)) and math.isfinite(angle)
-            y = float(angle) if ok and isinstance(angle, (int, float)) else None  # (isinstance again: for mypy)
+            y, ys = _values(result, names, result.get("status") == _jobs.VALID)
+            ok = y is not None
             o = _Obs(
                 np.array([values[s] for s in symbols]),
                 y,
@@ -273,6 +337,7 @@ def _stage_runs(
                 stage,
                 str(result.get("status")),
                 {**rec, "source": stage},
+                ys,
             )
             if int(result.get("mpi_ranks") or case.run.mpi_ranks) == own_ranks:
                 every.append(o)  # its seed is taken at this point (the job this stage would make exists)
@@ -284,22 +349,28 @@ def _stage_runs(
 
 
 def _external(
-    results: str | Path, case: Case, symbols: Sequence[str], results_convention: str | None = None
+    results: str | Path,
+    case: Case,
+    symbols: Sequence[str],
+    names: Sequence[str],
+    results_convention: str | None = None,
 ) -> list[_Obs]:
-    ext = read_results(results, case, symbols=symbols, convention=results_convention)
+    ext = read_results(results, case, symbols=symbols, convention=results_convention, response=names[0], also=names[1:])
     out = []
     for rec in ext.to_dict("records"):
         values = {f.symbol: float(rec[f.symbol]) for f in case.factors}
-        if _held_match(case, values, symbols):
+        y, ys = _values(rec, names, True)
+        if _held_match(case, values, symbols) and y is not None:
             out.append(
                 _Obs(
                     np.array([values[s] for s in symbols]),
-                    float(rec["repose_angle"]),
+                    y,
                     int(rec["seed"]),
                     "external",
                     "external",
                     _jobs.VALID,
                     {**rec, "source": "external"},
+                    ys,
                 )
             )
     if not out:
@@ -354,6 +425,12 @@ class CalibrateOutput:
     noise_source: str = "fitted"  # "fitted", or where the noise level came from
     noise: Any = None  # the NoiseLevel the GP used, None when fitted
     measurand: str = "band"  # which angle the target and the runs are (case.MEASURANDS)
+    response: str = "repose_angle"  # the primary target's response (the one above)
+    unit: str = "deg"
+    # several targets: one dict per target (response, unit, value, source, delta, noise, at_best, simulated,
+    # solution_set), the primary first; and the joint solution set's summary (set_fraction, set_area, ...)
+    targets: list[dict] = field(default_factory=list)
+    joint_set_stats: dict = field(default_factory=dict)
 
     @property
     def measurand_label(self) -> str:
@@ -459,27 +536,35 @@ def _reused_data(
     w: Path,
     case: Case,
     symbols: Sequence[str],
+    names: Sequence[str],
     notes: list[str],
     ranks: int | None,
     results: str | Path | None,
     results_convention: str | None,
 ) -> tuple[list[_Obs], dict[tuple, set[int]]]:
     """(the observations of other stages and ``results=``, the seeds already taken at each point)."""
-    reused, seen_runs = _stage_runs(w, case, symbols, notes, ranks)
+    reused, seen_runs = _stage_runs(w, case, symbols, names, notes, ranks)
     if results is not None:
-        reused += _external(results, case, symbols, results_convention)
+        reused += _external(results, case, symbols, names, results_convention)
     used_seeds: dict[tuple, set[int]] = {}
     for o in seen_runs:
         used_seeds.setdefault(o.key, set()).add(o.seed)
     return reused, used_seeds
 
 
-def _design_size(reused: list[_Obs], box: Box, k: int, initial: int | None, budget: int, notes: list[str]) -> int:
-    """Points of the first design: ``initial`` (default 2k + 1) less the distinct reused points in the box,
-    at least enough for 2 distinct points, at most the budget."""
+def _design_size(
+    reused: list[_Obs], box: Box, k: int, initial: int | None, budget: int, notes: list[str], targets: int = 1
+) -> int:
+    """Points of the first design: ``initial`` (default 2k + 1 per target) less the distinct reused points in
+    the box, at least enough for 2 distinct points, at most the budget.
+
+    Several targets: the joint set is only as small as every GP is sure across the box, and a search that
+    finds the answer spends its runs near it; a first design of 2k + 1 points per response spreads enough
+    runs over the box for each GP to learn its trend (on the test emulator 5 points left the second
+    response's set at 74 % of the box, 10 at 17 %)."""
     in_box = [o for o in reused if box.inside(o.x)]
     n_reused_points = len({o.key for o in in_box})
-    n_init = (2 * k + 1) if initial is None else int(initial)
+    n_init = (2 * k + 1) * int(targets) if initial is None else int(initial)
     n_design = max(0, n_init - n_reused_points)
     if len({o.key for o in reused}) + n_design < 2:
         n_design = 2 - len({o.key for o in reused})
@@ -496,6 +581,22 @@ def _design_size(reused: list[_Obs], box: Box, k: int, initial: int | None, budg
 
 
 @dataclass(frozen=True)
+class _Target:
+    """One response to match: its lab value (or --target), the tolerance band and the noise level of its GP."""
+
+    name: str  # the experiment's response
+    unit: str
+    value: float  # T
+    source: str  # "lab" (the case's lab mean) or "--target"
+    delta: float  # tolerance * T, in the response's unit
+    level: NoiseLevel | None  # the per-run sd its GP is fixed at; None: fitted
+    noise_df: float | str | None  # Student's t df in P: "repeats" (the exact repeats'), n - 1, None (normal)
+
+    def describe(self) -> str:
+        return f"{self.name} {self.value:.6g} {self.unit} ({self.source}) +- {self.delta:.3g}"
+
+
+@dataclass(frozen=True)
 class _Setup:
     """What one calibration is, fixed before its first run: the case, the target, the noise level,
     the factor box, the settings a resume replays (settings.json) and the data already in W."""
@@ -503,14 +604,10 @@ class _Setup:
     w: Path
     case: Case
     notes: list[str]  # for the user: appended to until calibrate.json is written
-    target: float  # the angle to match, deg
-    target_source: str  # "lab" (the case's measured angle) or "--target"
+    targets: tuple[_Target, ...]  # the responses to match, the primary first (module docstring, "Several targets")
     tolerance: float  # relative error to reach
-    delta: float  # tolerance * target, deg
     budget: int  # the stage's own runs, at most
     seed: int
-    level: NoiseLevel | None  # the noise level the GP uses; None: fitted
-    noise_df: float | str | None  # Student's t df in P: "repeats" (the exact repeats'), n - 1, None (normal)
     symbols: list[str]
     fs: list[Factor]
     box: Box
@@ -523,17 +620,52 @@ class _Setup:
     n_design: int  # points of the first design
     results: str | Path | None  # results=, for calibrate.json
 
+    # the primary target's, which the trace, the solution curve and surface.png show
+    @property
+    def primary(self) -> _Target:
+        return self.targets[0]
 
-def _noise_notes(level: NoiseLevel | None, notes: list[str]) -> float | str | None:
-    """The df of Student's t in P for the noise level (see :func:`_assess`), with a note on where it came from."""
+    @property
+    def target(self) -> float:
+        return self.targets[0].value
+
+    @property
+    def target_source(self) -> str:
+        return self.targets[0].source
+
+    @property
+    def delta(self) -> float:
+        return self.targets[0].delta
+
+    @property
+    def level(self) -> NoiseLevel | None:
+        return self.targets[0].level
+
+    @property
+    def noise_df(self) -> float | str | None:
+        return self.targets[0].noise_df
+
+    @property
+    def names(self) -> list[str]:
+        return [t.name for t in self.targets]
+
+    @property
+    def joint(self) -> bool:
+        return len(self.targets) > 1
+
+
+def _noise_notes(level: NoiseLevel | None, notes: list[str], name: str | None = None) -> float | str | None:
+    """The df of Student's t in P for the noise level (see :func:`_assess`), with a note on where it came from
+    (``name``: the response, for a calibration against several)."""
+    head = f"noise of {name}" if name else "noise"
     if level is None:
         notes.append(
-            "noise: fitted by the GP, not measured; `rkbcal noise CASE --workdir W --repeats 8` measures "
+            f"{head}: fitted by the GP, not measured; `rkbcal noise CASE --workdir W --repeats 8` measures "
             "it (or give --noise-sd, or run.noise_sd in the case)"
         )
         return "repeats"  # the exact repeats' (noise fitted)
     notes.append(
-        f"noise: {level.describe()}; the GP's white-noise level is fixed at it"
+        f"{head}: {level.describe()}; the GP's white-noise level is fixed at it"
         + (
             f" and P uses Student's t with {level.n - 1} df"
             if level.n >= 2
@@ -541,6 +673,72 @@ def _noise_notes(level: NoiseLevel | None, notes: list[str]) -> float | str | No
         )
     )
     return float(level.n - 1) if level.n >= 2 else None
+
+
+def _targets(
+    case: Case,
+    w: Path,
+    tolerance: float,
+    target: float | None,
+    targets: Mapping[str, float] | None,
+    responses: Sequence[str] | None,
+    noise_sd: Any,
+    noise_sds: Mapping[str, Any] | None,
+    notes: list[str],
+) -> tuple[_Target, ...]:
+    """The responses to match, in the experiment's order: those given a value (``target``: the first
+    response's; ``targets``: by name), those named in ``responses`` (at the lab's mean), else every response
+    the lab measured (without any, the angle's missing-reading error). Each with its noise level:
+    ``noise_sd`` (the first response's) or ``noise_sds`` by name, else the measured one (noise_level)."""
+    from .. import experiments
+    from .noise import noise_level
+
+    exp = experiments.of(case)
+    first = exp.first_response.name
+    given: dict[str, float] = {}
+    if target is not None:
+        given[first] = float(target)
+    for name, value in (targets or {}).items():
+        exp.response(name, field="--target")
+        given[name] = check_target(value, response=exp.response(name))
+    named = list(given)
+    for name in responses or ():
+        if exp.response(name).name not in named:
+            named.append(name)
+    if not named:
+        named = [r.name for r in exp.responses if math.isfinite(case.lab.mean(r.name))] or [first]
+    sds = dict(noise_sds or {})
+    if noise_sd is not None:
+        sds[first] = noise_sd
+    levels = {name: _noise_setting(case, w, sd, exp.response(name, field="--noise-sd")) for name, sd in sds.items()}
+    unused = [name for name in levels if name not in named]
+    if unused:
+        raise InputError(
+            f"value {unused[0]!r} is not a target of this calibration; allowed: a noise sd for one of "
+            + ", ".join(named),
+            field="--noise-sd",
+        )
+    out = []
+    for r in exp.responses:  # the experiment's order: its first response is the primary when it is a target
+        if r.name not in named:
+            continue
+        if r.name in given:
+            value, source = given[r.name], "--target"
+        elif r.name == first and not given and not responses:  # the one default target: the angle's message
+            value, source = float(measured_angle(case)), "lab"
+        else:
+            value, source = lab_value(case, r, f" or --target {r.name}=VALUE"), "lab"
+        if r.name in levels:
+            level = levels[r.name]
+        else:
+            level = noise_level(case, w) if r.name == first else noise_level(case, w, response=r.name)
+        df = _noise_notes(level, notes, r.name if len(named) > 1 else None)
+        out.append(_Target(r.name, r.unit, value, source, float(tolerance) * value, level, df))
+    if len(out) > 1:
+        notes.append(
+            "targets: " + "; ".join(t.describe() for t in out) + ": one GP per response, P the product of theirs"
+        )
+    return tuple(out)
 
 
 def _factor_box(case: Case, symbols: Sequence[str], scale: str) -> tuple[list[Factor], Box]:
@@ -573,17 +771,16 @@ def _setup(
     results_convention: str | None,
     scale: str,
     target: float | None,
+    targets: Mapping[str, float] | None,
+    responses: Sequence[str] | None,
     noise_sd: Any,
+    noise_sds: Mapping[str, Any] | None,
 ) -> _Setup:
-    """The case, target, noise, factor box and batch of the calibration; settings.json is written
+    """The case, targets, noise, factor box and batch of the calibration; settings.json is written
     here, before the first run, so that a resume replays the same batch."""
     case, notes = stage_case(w, case_path)
-    if target is None:
-        target_source, target = "lab", float(measured_angle(case))
-    else:
-        target_source, target = "--target", float(target)
-    level = _noise_setting(case, w, noise_sd)
-    noise_df = _noise_notes(level, notes)
+    chosen = _targets(case, w, tolerance, target, targets, responses, noise_sd, noise_sds, notes)
+    names = [t.name for t in chosen]
     symbols = _choose_symbols(w, case, factors, notes)
     fs, box = _factor_box(case, symbols, scale)
     out_dir = stage_dir(w, STAGE)
@@ -599,23 +796,27 @@ def _setup(
             "initial": initial,
             "budget": int(budget),
             "tolerance": float(tolerance),
-            "target": target,
-            "noise_sd": level.sd if level is not None else None,
+            "target": chosen[0].value,
+            "noise_sd": chosen[0].level.sd if chosen[0].level is not None else None,
+            **(
+                {
+                    "targets": {t.name: t.value for t in chosen},
+                    "noise_sds": {t.name: t.level.sd if t.level is not None else None for t in chosen},
+                }
+                if len(chosen) > 1
+                else {}
+            ),
         },
     )
-    reused, seeds_taken = _reused_data(w, case, symbols, notes, runner.ranks, results, results_convention)
+    reused, seeds_taken = _reused_data(w, case, symbols, names, notes, runner.ranks, results, results_convention)
     return _Setup(
         w=w,
         case=case,
         notes=notes,
-        target=target,
-        target_source=target_source,
+        targets=chosen,
         tolerance=tolerance,
-        delta=float(tolerance) * target,
         budget=budget,
         seed=seed,
-        level=level,
-        noise_df=noise_df,
         symbols=symbols,
         fs=fs,
         box=box,
@@ -625,7 +826,7 @@ def _setup(
         batch=q,
         reused=reused,
         seeds_taken=seeds_taken,
-        n_design=_design_size(reused, box, len(symbols), initial, budget, notes),
+        n_design=_design_size(reused, box, len(symbols), initial, budget, notes, len(chosen)),
         results=results,
     )
 
@@ -648,6 +849,9 @@ def calibrate(
     plots: bool = True,
     target: float | None = None,
     noise_sd: Any = None,
+    targets: Mapping[str, float] | None = None,
+    responses: Sequence[str] | None = None,
+    noise_sds: Mapping[str, Any] | None = None,
 ) -> CalibrateOutput:
     """Calibrate the factors on DEM runs with a GP surrogate (see the module docstring).
 
@@ -666,6 +870,11 @@ def calibrate(
     :class:`rkbcal.stages.noise.NoiseLevel`; default :func:`rkbcal.stages.noise.noise_level`
     (W/noise/noise.json of this case, else the case's run.noise_sd).  With a noise level the
     GP's WhiteKernel is fixed at it; without one it is fitted (and the output says so).
+
+    Several targets (module docstring, "Several targets"): ``targets`` gives values by response name
+    (``{"repose_angle": 22.1, "bulk_density": 780}``), ``responses`` names responses matched at the lab's
+    mean, ``noise_sds`` the per-run sds by name; without any of them (and no ``target``), every response the
+    case's [lab] measured is a target.
     """
     w = Path(workdir)
     budget, batch, initial, seed = _check_settings(
@@ -686,7 +895,10 @@ def calibrate(
         results_convention=results_convention,
         scale=scale,
         target=target,
+        targets=targets,
+        responses=responses,
         noise_sd=noise_sd,
+        noise_sds=noise_sds,
     )
     runs = _Batches(runner, setup)
     found = _search(setup, runs, on_step)
@@ -702,7 +914,7 @@ class _Batches:
 
     def __init__(self, runner: Runner, setup: _Setup):
         self.runner = runner
-        self.case, self.symbols, self.budget = setup.case, setup.symbols, setup.budget
+        self.case, self.symbols, self.budget, self.names = setup.case, setup.symbols, setup.budget, setup.names
         self.used_seeds = {key: set(seeds) for key, seeds in setup.seeds_taken.items()}
         self.own: list[_Obs] = []  # every run of this stage, in order (failed runs too)
         self.point_numbers: dict[tuple, int] = {}  # runs.csv "point": 1, 2, ... in order of first run
@@ -744,12 +956,10 @@ class _Batches:
         for col in run_columns(self.case)[3:]:
             v = r.get(col)
             row[col] = None if v is None or (isinstance(v, float) and math.isnan(v)) else v
-        angle = row.get("repose_angle")
-        ok = row.get("status") == _jobs.VALID and isinstance(angle, (int, float)) and math.isfinite(angle)
-        y = float(angle) if ok and isinstance(angle, (int, float)) else None  # (isinstance again: for mypy)
-        if not ok:
+        y, ys = _values(row, self.names, row.get("status") == _jobs.VALID)
+        if y is None:
             self.failures[key] = self.failures.get(key, 0) + 1
-        return _Obs(np.array(x, dtype=float), y, seed, str(row.get("job_id")), STAGE, str(row.get("status")), row)
+        return _Obs(np.array(x, dtype=float), y, seed, str(row.get("job_id")), STAGE, str(row.get("status")), row, ys)
 
     def _on_result(self, result: dict) -> None:
         self.reported += 1
@@ -785,7 +995,7 @@ class _Found:
     status: str  # converged | not_converged
     reason: str
     state: dict  # the incumbent (see _assess); {} when no surrogate was fitted
-    sur: Surrogate | None  # the last fit; None when fewer than 2 points had a valid run
+    joint: _Joint | None  # the last fit; None when fewer than 2 points had a valid run
     trace_rows: list[dict]
     iteration: int  # rounds of the loop: surrogate fits, and design points added after failed runs
 
@@ -824,32 +1034,29 @@ def _search(s: _Setup, runs: _Batches, on_step: StepCallback | None) -> _Found:
             extra = qmc.LatinHypercube(d=k, scramble=True, seed=seed_extra).random(1)
             runs.run([s.box.proposal(extra[0])], ["design"], iteration)
             continue
-        X = np.array([o.x for o in data])
-        yv = np.array([o.y for o in data])
-        sur = Surrogate(s.box.unit(X), yv, seed=s.seed, noise_sd=s.level.sd if s.level is not None else None)
-        state = _assess(sur, data, s.box, s.target, s.delta, runs.failures, df=s.noise_df)
-        row = _trace_row(iteration, runs.own, state, sur, s.symbols, s.target)
+        joint = _fit(s, data)
+        state = _assess(joint, data, s.box, runs.failures)
+        row = _trace_row(iteration, runs.own, state, joint, s)
         if confirming is not None:
-            agree, msg = _agreement(confirming, runs.own, state, s.box, sur, s.target, s.delta)
+            agree, msg = _agreement(confirming, runs.own, s.box, joint)
             row["confirmation"] = msg
             if agree:  # report the confirmed point, even if another has a larger P now
-                key = confirming["key"]
-                state = _assess(sur, data, s.box, s.target, s.delta, runs.failures, force_key=key, df=s.noise_df)
-                row.update(_trace_row(iteration, runs.own, state, sur, s.symbols, s.target))
+                state = _assess(joint, data, s.box, runs.failures, force_key=confirming["key"])
+                row.update(_trace_row(iteration, runs.own, state, joint, s))
                 row["confirmation"] = msg
                 row["action"] = "stop"
                 traced(row)
-                return _Found("converged", msg, state, sur, trace_rows, iteration)
+                return _Found("converged", msg, state, joint, trace_rows, iteration)
             confirming = None
             s.notes.append(f"iteration {iteration}: {msg}; search continues")
-        reach = _out_of_reach(sur, state, data, s.symbols, s.fs, s.box, s.target, s.delta, s.seed)
+        reach = _out_of_reach(joint, data, s.symbols, s.fs, s.box, s.seed)
         remaining = s.budget - len(runs.own)
         if reach or remaining <= 0:
             row["action"] = "stop"
             traced(row)
             reason = reach or _budget_reason(s, state, data)
-            return _Found("not_converged", reason, state, sur, trace_rows, iteration)
-        xs, kinds, confirming = _next_runs(s, sur, state, data, min(s.batch, remaining), runs, cands, rng_cand)
+            return _Found("not_converged", reason, state, joint, trace_rows, iteration)
+        xs, kinds, confirming = _next_runs(s, joint, state, data, min(s.batch, remaining), runs, cands, rng_cand)
         row["action"] = kinds[0] if len(set(kinds)) == 1 else "+".join(kinds)
         row["proposed"] = "; ".join(", ".join(f"{sym}={v:.6g}" for sym, v in zip(s.symbols, x)) for x in xs)
         traced(row)
@@ -858,7 +1065,7 @@ def _search(s: _Setup, runs: _Batches, on_step: StepCallback | None) -> _Found:
 
 def _next_runs(
     s: _Setup,
-    sur: Surrogate,
+    joint: _Joint,
     state: dict,
     data: list[_Obs],
     n: int,
@@ -870,28 +1077,35 @@ def _next_runs(
 
     P >= 95 % with the seed scatter not measured yet: repeats at the incumbent; P >= 95 %: a
     confirmation there; else search / refine (:func:`_propose`)."""
-    nsd, ndf = _pure_error(data)
-    if state["probability"] >= CONFIDENCE and ndf < MIN_REPEAT_DF and s.level is None:
+    _, ndf = _pure_error(data)
+    measured = all(t.level is not None for t in s.targets)
+    if state["probability"] >= CONFIDENCE and ndf < MIN_REPEAT_DF and not measured:
         # the GP's noise level (and so P) may be too small by chance; repeats at the incumbent
         # measure the scatter (not needed when the noise was measured)
         return [state["x"]] * n, ["repeat"] * n, None
     if state["probability"] >= CONFIDENCE:
-        if s.level is not None:
-            noise = s.level.sd  # the measured per-run sd
-        else:
-            noise = max(sur.noise_sd, nsd) if math.isfinite(nsd) else sur.noise_sd
+        parts = []
+        for i, (t, sur, df) in enumerate(joint.fitted()):
+            nsd, _ = _pure_error(data, None if i == 0 else t.name)
+            if t.level is not None:
+                noise = t.level.sd  # the measured per-run sd
+            else:
+                noise = max(sur.noise_sd, nsd) if math.isfinite(nsd) else sur.noise_sd
+            at = (
+                {"mu": state["mu"], "sd": state["sd"]}
+                if i == 0
+                else {k: state["parts"][t.name][k] for k in ("mu", "sd")}
+            )
+            parts.append({"name": t.name, "unit": t.unit, **at, "noise": noise, "df": df})
         confirming = {
             "key": _key(state["x"]),
             "x": state["x"],
-            "mu": state["mu"],
-            "sd": state["sd"],
-            "noise": noise,
             "start": len(runs.own),
             "n": n,
-            "df": state["df"],
+            "parts": parts,
         }
         return [state["x"]] * n, ["confirm"] * n, confirming
-    xs, kinds = _propose(sur, state, data, n, cands, rng, s.box, s.target, s.delta, runs.failures)
+    xs, kinds = _propose(joint, state, data, n, cands, rng, s.box, runs.failures, s.seed)
     return xs, kinds, None
 
 
@@ -899,7 +1113,7 @@ def _budget_reason(s: _Setup, state: dict, data: list[_Obs]) -> str:
     """Why the search stopped when the budget is spent, with what it lacked."""
     reason = f"budget of {s.budget} runs spent; best P = {state['probability']:.3f}"
     _, ndf = _pure_error(data)
-    if state["probability"] >= CONFIDENCE and ndf < MIN_REPEAT_DF and s.level is None:
+    if state["probability"] >= CONFIDENCE and ndf < MIN_REPEAT_DF and any(t.level is None for t in s.targets):
         return reason + (
             f" but the seed scatter is not measured yet ({ndf} df of repeats, needs "
             f"{MIN_REPEAT_DF}) and no confirmation ran"
@@ -920,7 +1134,8 @@ class _Answer:
     status: str
     reason: str
     state: dict  # the best point (see _assess; without a surrogate, the run closest to the target)
-    sur: Surrogate | None
+    sur: Surrogate | None  # the primary target's GP
+    joint: _Joint | None
     iteration: int
     best: dict[str, float]  # natural, by symbol
     at_best: list[float]  # the valid runs at the best point, deg
@@ -930,18 +1145,27 @@ class _Answer:
     solutions: pd.DataFrame
     set_frame: pd.DataFrame
     set_stats: dict
+    # several targets: each other response's own set (name -> (rows, summary)), and the joint set
+    response_sets: dict[str, tuple[pd.DataFrame, dict]] = field(default_factory=dict)
+    joint_frame: pd.DataFrame = field(default_factory=pd.DataFrame)
+    joint_stats: dict = field(default_factory=dict)
+    at_best_by: dict[str, list[float]] = field(default_factory=dict)  # the other responses' runs at the best point
 
 
 def _answer(s: _Setup, runs: _Batches, found: _Found) -> _Answer:
     """The search's result with the closing notes (in this order: no surrogate, noise, solution set)."""
     data = [o for o in s.reused + runs.own if o.y is not None]
-    state = found.state if found.sur is not None else _closest_run(data, runs.own, s.target, s.out_dir, s.notes)
+    sur = found.joint.sur if found.joint is not None else None
+    state = found.state if sur is not None else _closest_run(data, runs.own, s.target, s.out_dir, s.notes)
     nsd, ndf = _pure_error(data)
     reason = _closing_notes(
-        found.status, found.reason, state, found.sur, s.level, nsd, ndf, s.budget, s.delta, s.box, s.notes
+        found.status, found.reason, state, sur, s.level, nsd, ndf, s.budget, s.delta, s.box, s.notes
     )
     solutions, set_frame, set_stats = _solution_outputs(
-        found.sur, s.symbols, s.fs, s.box, s.target, s.delta, state, s.seed, s.notes
+        sur, s.symbols, s.fs, s.box, s.target, s.delta, state, s.seed, s.notes, s.primary
+    )
+    response_sets, joint_frame, joint_stats = (
+        _joint_sets(found.joint, s, set_stats) if s.joint and found.joint is not None else ({}, pd.DataFrame(), {})
     )
     failed = [
         {
@@ -954,11 +1178,13 @@ def _answer(s: _Setup, runs: _Batches, found: _Found) -> _Answer:
         for o in runs.own
         if o.y is None
     ]
+    key = _key(state["x"])
     return _Answer(
         status=found.status,
         reason=reason,
         state=state,
-        sur=found.sur,
+        sur=sur,
+        joint=found.joint,
         iteration=found.iteration,
         best={sym: float(v) for sym, v in zip(s.symbols, state["x"])},
         at_best=[cast(float, o.y) for o in data if o.key == _key(state["x"])],  # data: valid runs, y set
@@ -968,7 +1194,65 @@ def _answer(s: _Setup, runs: _Batches, found: _Found) -> _Answer:
         solutions=solutions,
         set_frame=set_frame,
         set_stats=set_stats,
+        response_sets=response_sets,
+        joint_frame=joint_frame,
+        joint_stats=joint_stats,
+        at_best_by={t.name: [o.ys[t.name] for o in data if o.key == key and t.name in o.ys] for t in s.targets[1:]},
     )
+
+
+def _joint_sets(joint: _Joint, s: _Setup, primary_stats: dict) -> tuple[dict, pd.DataFrame, dict]:
+    """Each other target's own 95 % solution set (as the primary's), and the joint set: the grid points in
+    every target's set, the settings consistent with all the lab's values at once. Its summary holds the
+    fraction of the box and the area (natural units) of each response's set and of the joint one."""
+    own: dict[str, tuple[pd.DataFrame, dict]] = {}
+    for t, sur, df in joint.fitted()[1:]:
+        own[t.name] = solution_set(
+            sur.predict, s.symbols, s.fs, s.box, t.value, t.delta, df, seed=s.seed, response=t.name
+        )
+        if own[t.name][1]["set_points"] == 0:
+            st = own[t.name][1]
+            s.notes.append(
+                f"the solution set of {t.name} is empty: the posterior mean spans {st['mean_min']:.4g}.."
+                f"{st['mean_max']:.4g} {t.unit} in the box and excludes {t.value:.4g} +- {t.delta:.3g}"
+            )
+    U = set_grid(len(s.symbols), s.seed)
+    inside = np.ones(len(U), dtype=bool)
+    cols: dict[str, np.ndarray] = {}
+    lp = np.zeros(len(U))
+    for t, sur, df in joint.fitted():
+        mu, sd = (np.asarray(v, dtype=float) for v in sur.predict(U))
+        inside &= np.abs(mu - t.value) <= t.delta + set_quantile(df) * sd
+        cols[f"predicted_{t.name}"], cols[f"posterior_sd_{t.name}"] = mu, sd
+        lp = lp + log_prob_within(mu, sd, t.value, t.delta, df)
+    X = s.box.natural(U[inside])
+    frame = pd.DataFrame({sym: X[:, j] for j, sym in enumerate(s.symbols)})
+    for j, (sym, f) in enumerate(zip(s.symbols, s.fs)):
+        frame[coded_column(sym)] = (X[:, j] - f.centre) / f.half_range
+    for name, v in cols.items():
+        frame[name] = v[inside]
+    frame["probability"] = np.exp(lp[inside])
+    stats: dict[str, Any] = {
+        "set_points": int(inside.sum()),
+        "grid_points": int(len(U)),
+        "set_fraction": float(inside.mean()),
+        "set_area": set_area(s.box, U, inside),
+        "by_response": {
+            name: {k: st.get(k) for k in ("set_points", "set_fraction", "set_area")}
+            for name, st in [(s.primary.name, primary_stats), *[(n, v[1]) for n, v in own.items()]]
+        },
+    }
+    for j, sym in enumerate(s.symbols):
+        stats[f"{sym}_set_min"] = float(X[:, j].min()) if len(X) else math.nan
+        stats[f"{sym}_set_max"] = float(X[:, j].max()) if len(X) else math.nan
+    alone = primary_stats.get("set_area") or 0.0
+    stats["area_against_primary"] = stats["set_area"] / alone if alone > 0 else math.nan
+    if not stats["set_points"]:
+        s.notes.append(
+            "the joint solution set is empty: no setting in the box is consistent with every target at once "
+            "(the responses' sets do not cross; check the targets, or widen the box)"
+        )
+    return own, frame, stats
 
 
 def _outputs(s: _Setup, runs: _Batches, found: _Found, plots: bool) -> CalibrateOutput:
@@ -979,7 +1263,14 @@ def _outputs(s: _Setup, runs: _Batches, found: _Found, plots: bool) -> Calibrate
     runs_frame, reused_frame = _runs_frame(s.case, runs.own, s.symbols), _reused_frame(s.case, s.reused)
     trace = pd.DataFrame(found.trace_rows)
     files = _write_outputs(
-        s.out_dir, runs=runs_frame, reused=reused_frame, trace=trace, solutions=a.solutions, set_frame=a.set_frame
+        s.out_dir,
+        runs=runs_frame,
+        reused=reused_frame,
+        trace=trace,
+        solutions=a.solutions,
+        set_frame=a.set_frame,
+        response_sets=a.response_sets,
+        joint_frame=a.joint_frame if s.joint else None,
     )
     if plots and a.sur is not None:
         from ..plots import calibrate_surface_plot
@@ -997,7 +1288,22 @@ def _outputs(s: _Setup, runs: _Batches, found: _Found, plots: bool) -> Calibrate
             a.status,
             s.out_dir / "surface.png",
             df=a.state["df"],
+            response=s.primary.name,
+            unit=s.primary.unit,
         )
+        if s.joint and a.joint is not None and len(s.symbols) == 2:
+            from ..plots import calibrate_sets_plot
+
+            files["sets"] = calibrate_sets_plot(
+                [(t, sur, df) for t, sur, df in a.joint.fitted()],
+                s.symbols,
+                s.fs,
+                s.box,
+                a.state["x"],
+                s.reused + runs.own,
+                s.out_dir / "sets.png",
+                seed=s.seed,
+            )
     atomic_write_json(files["report"], clean_json(_report(s, a)))
     atomic_write_csv(files["summary"], summary)  # last
     return _output(
@@ -1065,23 +1371,36 @@ def _closing_notes(
 
 
 def _solution_outputs(
-    sur: Surrogate | None, symbols, fs, box: Box, target: float, delta: float, state: dict, seed: int, notes: list[str]
+    sur: Surrogate | None,
+    symbols,
+    fs,
+    box: Box,
+    target: float,
+    delta: float,
+    state: dict,
+    seed: int,
+    notes: list[str],
+    primary: _Target,
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
-    """(solutions.csv, solution_set.csv, the solution set's summary); empty frames without a surrogate."""
+    """(solutions.csv, solution_set.csv, the solution set's summary) of the primary target; empty frames
+    without a surrogate."""
+    name = primary.name
     solutions = (
-        _solutions(sur, symbols, fs, box, target, delta, state["x"], state["df"])
+        _solutions(sur, symbols, fs, box, target, delta, state["x"], state["df"], name)
         if sur is not None
-        else _solutions_frame_empty(symbols)
+        else _solutions_frame_empty(symbols, name)
     )
     if sur is not None:
-        set_frame, set_stats = solution_set(sur.predict, symbols, fs, box, target, delta, state["df"], seed=seed)
+        set_frame, set_stats = solution_set(
+            sur.predict, symbols, fs, box, target, delta, state["df"], seed=seed, response=name
+        )
     else:
         set_frame, set_stats = (
             pd.DataFrame(
                 columns=[
                     *symbols,
                     *[coded_column(s) for s in symbols],
-                    "predicted_repose_angle",
+                    f"predicted_{name}",
                     "posterior_sd",
                     "probability",
                     "relative_error",
@@ -1093,7 +1412,8 @@ def _solution_outputs(
     if set_stats and set_stats["set_points"] == 0:
         notes.append(
             f"the solution set is empty: the posterior mean spans {set_stats['mean_min']:.4g}.."
-            f"{set_stats['mean_max']:.4g} deg in the box and excludes {target:.4g} +- {delta:.3g} deg "
+            f"{set_stats['mean_max']:.4g} {primary.unit} in the box and excludes {target:.4g} +- {delta:.3g} "
+            f"{primary.unit} "
             f"everywhere (widen the factors' low/high, or check the target)"
         )
     return solutions, set_frame, set_stats
@@ -1111,6 +1431,7 @@ def _summary_frame(s: _Setup, runs: _Batches, a: _Answer) -> pd.DataFrame:
     best, at_best, state, set_stats = a.best, a.at_best, a.state, a.set_stats
     symbols = list(best)
     sim_mean, sim_sd = _at_best_stats(at_best)
+    name = s.primary.name
     return pd.DataFrame(
         [
             {
@@ -1118,15 +1439,15 @@ def _summary_frame(s: _Setup, runs: _Batches, a: _Answer) -> pd.DataFrame:
                 "reason": a.reason,
                 **best,
                 **{coded_column(sym): float((v - f.centre) / f.half_range) for (sym, v), f in zip(best.items(), s.fs)},
-                "predicted_repose_angle": state["mu"],
+                f"predicted_{name}": state["mu"],
                 "predicted_sd": state["sd"],
                 "probability": state["probability"],
-                "simulated_repose_angle": sim_mean,
+                f"simulated_{name}": sim_mean,
                 "simulated_sd": sim_sd,
                 "n_at_best": len(at_best),
                 "relative_error": relative_error(sim_mean, s.target) if at_best else math.nan,
                 "relative_error_predicted": relative_error(state["mu"], s.target),
-                "measured_repose_angle": s.target,
+                f"measured_{name}": s.target,
                 "measurand": s.case.lab.measurand,
                 "tolerance": float(s.tolerance),
                 "confidence": CONFIDENCE,
@@ -1164,9 +1485,48 @@ def _summary_frame(s: _Setup, runs: _Batches, a: _Answer) -> pd.DataFrame:
                 "seed": int(s.seed),
                 "iterations": a.iteration,
                 "kernel": str(a.sur.kernel) if a.sur is not None else "not fitted",
+                **(_joint_columns(s, a) if s.joint else {}),
             }
         ]
     )
+
+
+def _joint_columns(s: _Setup, a: _Answer) -> dict[str, Any]:
+    """summary.csv's columns of a calibration against several targets: each other target's value, prediction,
+    runs and own set at the best point, and the joint set (its fraction of the box, area and ranges)."""
+    out: dict[str, Any] = {"targets": ",".join(s.names), "probability_primary": math.nan}
+    parts = a.state.get("parts") or {}
+    out["probability_primary"] = (parts.get(s.primary.name) or {}).get("probability", math.nan)
+    for t in s.targets[1:]:
+        part = parts.get(t.name) or {}
+        runs = a.at_best_by.get(t.name, [])
+        mean, sd = _at_best_stats(runs)
+        st = a.response_sets.get(t.name, (None, {}))[1]
+        out.update(
+            {
+                f"measured_{t.name}": t.value,
+                f"target_source_{t.name}": t.source,
+                f"predicted_{t.name}": part.get("mu", math.nan),
+                f"predicted_sd_{t.name}": part.get("sd", math.nan),
+                f"probability_{t.name}": part.get("probability", math.nan),
+                f"simulated_{t.name}": mean,
+                f"simulated_sd_{t.name}": sd,
+                f"n_at_best_{t.name}": len(runs),
+                f"relative_error_{t.name}": relative_error(mean, t.value) if runs else math.nan,
+                f"noise_sd_measured_{t.name}": t.level.sd if t.level is not None else math.nan,
+                f"set_points_{t.name}": st.get("set_points", math.nan),
+                f"set_fraction_{t.name}": st.get("set_fraction", math.nan),
+                f"set_area_{t.name}": st.get("set_area", math.nan),
+            }
+        )
+    js = a.joint_stats
+    out["set_area"] = a.set_stats.get("set_area", math.nan)
+    for key in ("set_points", "set_fraction", "set_area", "area_against_primary"):
+        out[f"joint_{key}"] = js.get(key, math.nan)
+    for sym in s.symbols:
+        for e in ("min", "max"):
+            out[f"{sym}_joint_{e}"] = js.get(f"{sym}_set_{e}", math.nan)
+    return out
 
 
 def _write_outputs(
@@ -1177,6 +1537,8 @@ def _write_outputs(
     trace: pd.DataFrame,
     solutions: pd.DataFrame,
     set_frame: pd.DataFrame,
+    response_sets: Mapping[str, tuple[pd.DataFrame, dict]] | None = None,
+    joint_frame: pd.DataFrame | None = None,
 ) -> dict[str, Path]:
     """Write the tables (the figure, calibrate.json and, last, summary.csv follow); the files by name."""
     files = {
@@ -1193,6 +1555,12 @@ def _write_outputs(
     atomic_write_csv(files["trace"], trace)
     atomic_write_csv(files["solutions"], solutions)
     atomic_write_csv(files["solution_set"], set_frame)
+    for name, (frame, _stats) in (response_sets or {}).items():
+        files[f"solution_set_{name}"] = out_dir / f"solution_set-{name}.csv"
+        atomic_write_csv(files[f"solution_set_{name}"], frame)
+    if joint_frame is not None and response_sets:
+        files["joint_set"] = out_dir / "joint_set.csv"
+        atomic_write_csv(files["joint_set"], joint_frame)
     return files
 
 
@@ -1207,7 +1575,9 @@ def _report(s: _Setup, a: _Answer) -> dict:
         "box": {sym: [float(lo), float(hi)] for sym, lo, hi in zip(s.symbols, s.box.lo, s.box.hi)},
         "held": s.held,
         "scale": {sym: "log" if g else "linear" for sym, g in zip(s.symbols, s.box.log)},
-        "measured_repose_angle": s.target,
+        "response": s.primary.name,
+        "unit": s.primary.unit,
+        f"measured_{s.primary.name}": s.target,
         "measurand": s.case.lab.measurand,
         "tolerance": s.tolerance,
         "confidence": CONFIDENCE,
@@ -1248,7 +1618,44 @@ def _report(s: _Setup, a: _Answer) -> dict:
             "batch": "kriging believer",
         },
         "external_results": str(s.results) if s.results is not None else None,
+        **(_joint_report(s, a) if s.joint else {}),
         "notes": s.notes,
+    }
+
+
+def _joint_report(s: _Setup, a: _Answer) -> dict:
+    """calibrate.json's part for several targets: each target with its noise, prediction and set, the joint set."""
+    parts = a.state.get("parts") or {}
+    targets = []
+    for t in s.targets:
+        st = a.set_stats if t is s.primary else a.response_sets.get(t.name, (None, {}))[1]
+        targets.append(
+            {
+                "response": t.name,
+                "unit": t.unit,
+                "value": t.value,
+                "source": t.source,
+                "delta": t.delta,
+                "noise": {
+                    "source": t.level.source if t.level is not None else "fitted",
+                    "sd": t.level.sd if t.level is not None else None,
+                    "n": t.level.n if t.level is not None else 0,
+                },
+                "at_best": parts.get(t.name, {}),
+                "simulated": dict(
+                    zip(("mean", "sd"), _at_best_stats(a.at_best if t is s.primary else a.at_best_by.get(t.name, [])))
+                )
+                | {"n": len(a.at_best if t is s.primary else a.at_best_by.get(t.name, []))},
+                "solution_set": dict(st),
+            }
+        )
+    return {
+        "targets": targets,
+        "joint_set": {
+            "definition": "grid points in every target's 95 % solution set (each |mu_r - T_r| <= tol*T_r + "
+            "q_r * s_r); P at a point is the product of the targets' P (independent GPs)",
+            **a.joint_stats,
+        },
     }
 
 
@@ -1315,29 +1722,105 @@ def _output(
         noise_source=s.level.source if s.level is not None else "fitted",
         noise=s.level,
         measurand=s.case.lab.measurand,
+        response=s.primary.name,
+        unit=s.primary.unit,
+        targets=_joint_report(s, a)["targets"] if s.joint else [],
+        joint_set_stats=a.joint_stats,
     )
 
 
 # --------------------------------------------------------------------------- decisions
 
 
+class _Joint:
+    """The GP of every target's response (the primary's first), fitted on the same runs. P at a point is the
+    product of the per-response P: the GPs are independent, and so is each run's seed scatter across its
+    responses as far as the stage models it (docs/calibrate.md, "Several targets"). With one target every
+    quantity is the single GP's, unchanged."""
+
+    def __init__(self, targets: Sequence[_Target], surs: Sequence[Surrogate | None], dfs: Sequence[float | None]):
+        self.targets, self.surs, self.dfs = tuple(targets), tuple(surs), tuple(dfs)
+
+    @property
+    def sur(self) -> Surrogate:
+        return cast(Surrogate, self.surs[0])  # the primary's: always fitted
+
+    def fitted(self) -> list[tuple[_Target, Surrogate, float | None]]:
+        return [(t, sur, df) for t, sur, df in zip(self.targets, self.surs, self.dfs) if sur is not None]
+
+    def log_p(self, U) -> np.ndarray:
+        total: np.ndarray | None = None
+        for t, sur, df in self.fitted():
+            mu, sd = sur.predict(U)
+            lp = log_prob_within(mu, sd, t.value, t.delta, df)
+            total = lp if total is None else total + lp
+        return cast(np.ndarray, total)
+
+    def parts(self, u) -> dict[str, dict[str, float]]:
+        """At one unit-box point: each fitted response's posterior mean, sd and P."""
+        out = {}
+        for t, sur, df in self.fitted():
+            mu, sd = sur.predict(np.asarray(u, dtype=float)[None, :])
+            lp = float(log_prob_within(mu, sd, t.value, t.delta, df)[0])
+            out[t.name] = {
+                "mu": float(mu[0]),
+                "sd": float(sd[0]),
+                "probability": math.exp(lp) if math.isfinite(lp) else 0.0,
+            }
+        return out
+
+    def fantasize(self, u) -> _Joint:
+        """Kriging believer: each GP told its own posterior mean at the unit-box point ``u``."""
+        U = np.asarray(u, dtype=float)[None, :]
+        return _Joint(
+            self.targets,
+            [sur.fantasize(U, sur.predict(U)[0]) if sur is not None else None for sur in self.surs],
+            self.dfs,
+        )
+
+    def joint_ei(self, U, eps: float, z: np.ndarray) -> np.ndarray:
+        """Expected improvement of the worst standardised error max_r |f_r - T_r| / delta_r over ``eps`` (the
+        incumbent's), by Monte Carlo over the fixed standard-normal draws ``z`` (draws x responses): the
+        target EI of one response, for several at once (no closed form for a maximum)."""
+        worst = None
+        for j, (t, sur, _df) in enumerate(self.fitted()):
+            mu, sd = sur.predict(U)
+            e = np.abs(np.asarray(mu)[:, None] + np.asarray(sd)[:, None] * z[None, :, j] - t.value) / t.delta
+            worst = e if worst is None else np.maximum(worst, e)
+        return np.maximum(eps - cast(np.ndarray, worst), 0.0).mean(axis=1)
+
+
+def _fit(s: _Setup, data: list[_Obs]) -> _Joint:
+    """One GP per target on the valid runs that read its response (a response read at fewer than 2 points
+    is left out until it is), each at its noise level; the df of Student's t of each."""
+    surs: list[Surrogate | None] = []
+    dfs: list[float | None] = []
+    for i, t in enumerate(s.targets):
+        sub = data if i == 0 else [o for o in data if t.name in o.ys]
+        if len({o.key for o in sub}) < 2:
+            surs.append(None)
+            dfs.append(None)
+            continue
+        X = np.array([o.x for o in sub])
+        yv = np.array([o.y if i == 0 else o.ys[t.name] for o in sub])
+        sd = t.level.sd if t.level is not None else None
+        surs.append(Surrogate(s.box.unit(X), yv, seed=s.seed, noise_sd=sd))
+        dfs.append(_t_df(sub, None if i == 0 else t.name) if isinstance(t.noise_df, str) else t.noise_df)
+    return _Joint(s.targets, surs, dfs)
+
+
 def _assess(
-    sur: Surrogate,
+    joint: _Joint,
     data: list[_Obs],
     box: Box,
-    target: float,
-    delta: float,
     failures: Mapping[tuple, int],
     force_key: tuple | None = None,
-    df: float | None | str = "repeats",
 ) -> dict:
-    """The incumbent: the simulated point with the largest P (ties: smaller |mu - T|, earlier).
+    """The incumbent: the simulated point with the largest P (ties: smaller |mu - T| of the primary, earlier).
 
-    ``df``: the degrees of freedom of Student's t in P: "repeats" (those of the exact repeats,
-    >= 1: the noise is fitted), a number (n - 1 of a noise measurement) or None (a noise level
-    taken as known: normal)."""
-    if isinstance(df, str):
-        df = _t_df(data)
+    P uses Student's t with each target's df: those of the exact repeats (>= 1) when its noise is fitted,
+    n - 1 of a noise measurement, or the normal for a level taken as known (see :func:`_fit`)."""
+    target = joint.targets[0].value
     pts, seen = [], set()
     for o in data:
         if o.key in seen:
@@ -1348,8 +1831,8 @@ def _assess(
     if not pts:  # nothing simulated in the box: the reused points outside it
         pts = [o.x for o in data]
     P = np.array(pts)
-    mu, sd = sur.predict(box.unit(P))
-    lp = log_prob_within(mu, sd, target, delta, df)
+    mu, sd = joint.sur.predict(box.unit(P))
+    lp = joint.log_p(box.unit(P))
     order = sorted(range(len(P)), key=lambda i: (-lp[i], abs(mu[i] - target), i))
     i = order[0]
     if force_key is not None:
@@ -1361,15 +1844,28 @@ def _assess(
         "log_p": float(lp[i]),
         "probability": float(math.exp(lp[i])) if np.isfinite(lp[i]) else 0.0,
         "n": sum(1 for o in data if o.key == _key(P[i])),
-        "df": df,
+        "df": joint.dfs[0],
+        "parts": joint.parts(box.unit(P[i])) if len(joint.targets) > 1 else {},
         "observed": P,
         "observed_mu": mu,
         "observed_lp": lp,
     }
 
 
-def _out_of_reach(
-    sur: Surrogate, state: dict, data: list[_Obs], symbols, fs, box: Box, target: float, delta: float, seed: int
+def _out_of_reach(joint: _Joint, data: list[_Obs], symbols, fs, box: Box, seed: int) -> str | None:
+    """The reason to stop when some target's response cannot meet its tolerance in the box
+    (:func:`_out_of_reach_one`), else None."""
+    for i, (t, sur, df) in enumerate(joint.fitted()):
+        pairs = [(o.x, o.y if i == 0 else o.ys.get(t.name)) for o in data]
+        pts = [(x, float(y)) for x, y in pairs if y is not None]
+        reason = _out_of_reach_one(sur, df, pts, symbols, fs, box, t, seed)
+        if reason:
+            return reason if len(joint.targets) == 1 else f"{t.name}: {reason}"
+    return None
+
+
+def _out_of_reach_one(
+    sur: Surrogate, df: float | None, pts: list[tuple[np.ndarray, float]], symbols, fs, box: Box, t: _Target, seed: int
 ) -> str | None:
     """The reason to stop when the box cannot meet the tolerance, else None.
 
@@ -1380,13 +1876,14 @@ def _out_of_reach(
     be, not only on the GP, whose mean at an edge leans towards its neighbours.  (Not the
     incumbent: when every P is ~0 the largest P can sit at a lone run whose sd is wide.)  Without
     the rule a target beyond the box spends the whole budget at its edge."""
-    _, stats = solution_set(sur.predict, symbols, fs, box, target, delta, state["df"], seed=seed)
+    target, delta, unit = t.value, t.delta, t.unit
+    _, stats = solution_set(sur.predict, symbols, fs, box, target, delta, df, seed=seed, response=t.name)
     if stats["set_points"]:
         return None
     U = set_grid(len(symbols), seed)
     mu, _sd = sur.predict(U)
     U0 = U[int(np.argmin(np.abs(np.asarray(mu) - target)))]
-    near = [o.y for o in data if np.linalg.norm(box.unit(o.x) - U0) <= REACH_RADIUS]
+    near = [y for x, y in pts if np.linalg.norm(box.unit(x) - U0) <= REACH_RADIUS]
     if len(near) < REACH_RUNS:
         return None
     ys = np.asarray(near, dtype=float)
@@ -1399,66 +1896,88 @@ def _out_of_reach(
     where = ", ".join(f"{s}={v:.5g}" for s, v in zip(symbols, box.natural(U0)))
     return (
         f"out of reach: the 95 % solution set is empty (the posterior mean spans {stats['mean_min']:.4g}.."
-        f"{stats['mean_max']:.4g} deg in the box, target {target:.4g} +- {delta:.3g}); the {len(ys)} runs "
-        f"near its closest approach ({where}) read {ys.mean():.4g} deg (95 % CI {ys.mean() - half:.4g}.."
+        f"{stats['mean_max']:.4g} {unit} in the box, target {target:.4g} +- {delta:.3g}); the {len(ys)} runs "
+        f"near its closest approach ({where}) read {ys.mean():.4g} {unit} (95 % CI {ys.mean() - half:.4g}.."
         f"{ys.mean() + half:.4g})"
     )
 
 
-def _agreement(
-    conf: dict, own: list[_Obs], state: dict, box: Box, sur: Surrogate, target: float, delta: float
-) -> tuple[bool, str]:
+def _agreement(conf: dict, own: list[_Obs], box: Box, joint: _Joint) -> tuple[bool, str]:
+    """Whether the confirmation runs agree: for each target their mean within its 95 % posterior predictive
+    interval made before they ran, and P (joint) still >= CONFIDENCE with them."""
     runs = own[conf["start"] : conf["start"] + conf["n"]]
-    ys = [o.y for o in runs if o.y is not None]
-    if not ys:
+    if not [o for o in runs if o.y is not None]:
         return False, "every confirmation run failed"
-    m = len(ys)
-    ybar = float(np.mean(ys))
     from scipy.stats import t as student
 
-    quant = float(student.ppf(AGREE_LEVEL, conf["df"])) if conf["df"] is not None else float(norm_ppf(AGREE_LEVEL))
-    half = quant * math.sqrt(conf["sd"] ** 2 + conf["noise"] ** 2 / m)
-    mu_new, sd_new = sur.predict(box.unit(conf["x"])[None, :])
-    p_new = float(np.exp(log_prob_within(mu_new, sd_new, target, delta, state["df"]))[0])
-    shown = f"{ybar:.4g}" if m == 1 else f"mean of {m} {ybar:.4g}"
-    if abs(ybar - conf["mu"]) > half:
-        return False, (f"confirmation {shown} deg outside the predicted {conf['mu']:.4g} +- {half:.3g} deg")
+    said = []
+    for i, part in enumerate(conf["parts"]):
+        ys = [o.y if i == 0 else o.ys.get(part["name"]) for o in runs]
+        ys = [y for y in ys if y is not None]
+        if not ys:
+            return False, f"no confirmation run read {part['name']}"
+        m = len(ys)
+        ybar = float(np.mean(ys))
+        df = part["df"]
+        quant = float(student.ppf(AGREE_LEVEL, df)) if df is not None else float(norm_ppf(AGREE_LEVEL))
+        half = quant * math.sqrt(part["sd"] ** 2 + part["noise"] ** 2 / m)
+        shown = f"{ybar:.4g}" if m == 1 else f"mean of {m} {ybar:.4g}"
+        unit = part["unit"] if len(conf["parts"]) == 1 else f"{part['unit']} ({part['name']})"
+        if abs(ybar - part["mu"]) > half:
+            return False, (f"confirmation {shown} {unit} outside the predicted {part['mu']:.4g} +- {half:.3g} {unit}")
+        said.append((shown, unit, part["mu"], half))
+    lp = float(joint.log_p(box.unit(conf["x"])[None, :])[0])
+    p_new = math.exp(lp) if math.isfinite(lp) else 0.0
     if p_new < CONFIDENCE:
+        shown, unit, mu, half = said[0]
         return False, (
-            f"confirmation {shown} deg agreed with {conf['mu']:.4g} +- {half:.3g} deg, but P fell to "
-            f"{p_new:.3f} with it"
+            f"confirmation {shown} {unit} agreed with {mu:.4g} +- {half:.3g} {unit}, but P fell to {p_new:.3f} with it"
         )
+    checks = "; ".join(
+        f"{shown} {unit} within its predictive {mu:.4g} +- {half:.3g} {unit}" for shown, unit, mu, half in said
+    )
     return True, (
-        f"surrogate P = {p_new:.3f} >= {CONFIDENCE:g}; check run(s) {shown} deg within its predictive "
-        f"{conf['mu']:.4g} +- {half:.3g} deg (not an equivalence test: validate with fresh seeds)"
+        f"surrogate P = {p_new:.3f} >= {CONFIDENCE:g}; check run(s) {checks} (not an equivalence test: "
+        f"validate with fresh seeds)"
     )
 
 
 def _propose(
-    sur: Surrogate,
+    joint: _Joint,
     state: dict,
     data: list[_Obs],
     n: int,
     cands: np.ndarray,
     rng,
     box: Box,
-    target: float,
-    delta: float,
     failures: Mapping[tuple, int],
+    seed: int = 0,
 ) -> tuple[list[np.ndarray], list[str]]:
-    """``n`` points by the search / refine rule, kriging believer between them."""
-    refine = abs(state["mu"] - target) <= delta
+    """``n`` points by the search / refine rule, kriging believer between them.
+
+    Refine when the incumbent's posterior mean of every target is inside its band; search otherwise: the
+    target EI of the one response, or for several the EI of their worst standardised error (:meth:`_Joint.joint_ei`,
+    Monte Carlo over draws seeded by ``seed``)."""
+    t0 = joint.targets[0]
+    target, delta = t0.value, t0.delta
+    several = len(joint.fitted()) > 1
+    parts = state.get("parts") or {}
+    if several:
+        refine = all(abs(parts[t.name]["mu"] - t.value) <= t.delta for t, _, _ in joint.fitted())
+        eps = max(abs(parts[t.name]["mu"] - t.value) / t.delta for t, _, _ in joint.fitted())
+        z = np.random.default_rng([int(seed), 11]).standard_normal((JOINT_EI_DRAWS, len(joint.fitted())))
+    else:
+        refine = abs(state["mu"] - target) <= delta
+        eps = abs(state["mu"] - target)
     observed = box.unit(state["observed"])
     bad = np.array([box.unit(o.x) for o in data if failures.get(o.key, 0) >= 2]).reshape(-1, cands.shape[1])
     xs, kinds = [], []
-    cur = sur
-    eps = abs(state["mu"] - target)
+    cur = joint
     for _ in range(n):
         if refine:
 
             def acq(U, s=cur):
-                m, sd = s.predict(U)
-                return log_prob_within(m, sd, target, delta, state["df"])
+                return s.log_p(U)
 
             u_new, v_new = maximise(acq, cands, np.empty((0, cands.shape[1])), rng, exclude=bad)
             v_obs = acq(observed)
@@ -1471,16 +1990,22 @@ def _propose(
             else:
                 x = box.proposal(u_new)
         else:
+            if several:
 
-            def acq(U, s=cur):
-                m, sd = s.predict(U)
-                return target_ei(m, sd, target, eps)
+                def acq(U, s=cur):
+                    return s.joint_ei(U, eps, z)
+
+            else:
+
+                def acq(U, s=cur):
+                    m, sd = s.sur.predict(U)
+                    return target_ei(m, sd, target, eps)
 
             u, v = maximise(acq, cands, np.empty((0, cands.shape[1])), rng, exclude=bad)
-            if not v > 1e-12:  # EI flat: the most uncertain point
+            if not v > 1e-12:  # EI flat: the most uncertain point (of the primary)
 
                 def unc(U, s=cur):
-                    return s.predict(U)[1]
+                    return s.sur.predict(U)[1]
 
                 u, _ = maximise(unc, cands, np.empty((0, cands.shape[1])), rng, exclude=bad)
             kind = "search"
@@ -1488,33 +2013,45 @@ def _propose(
         xs.append(x)
         kinds.append(kind)
         if len(xs) < n:
-            mu_x, _ = cur.predict(box.unit(x)[None, :])
-            cur = cur.fantasize(box.unit(x)[None, :], mu_x)
+            cur = cur.fantasize(box.unit(x))
     return xs, kinds
 
 
-def _trace_row(iteration: int, own: list[_Obs], state: dict, sur: Surrogate, symbols, target: float) -> dict:
+def _trace_row(iteration: int, own: list[_Obs], state: dict, joint: _Joint, s: _Setup) -> dict:
+    """One row of trace.csv: the primary's prediction at the incumbent, then (several targets) the others'."""
+    target = s.target
+    others = {}
+    for t in s.targets[1:]:
+        part = (state.get("parts") or {}).get(t.name) or {}
+        others[f"predicted_{t.name}"] = part.get("mu", math.nan)
+        others[f"predicted_sd_{t.name}"] = part.get("sd", math.nan)
+        others[f"probability_{t.name}"] = part.get("probability", math.nan)
     return {
         "iteration": iteration,
         "runs_used": len(own),
         "runs_valid": sum(o.y is not None for o in own),
-        **{s: float(v) for s, v in zip(symbols, state["x"])},
-        "predicted_repose_angle": state["mu"],
+        **{sym: float(v) for sym, v in zip(s.symbols, state["x"])},
+        f"predicted_{s.primary.name}": state["mu"],
         "predicted_sd": state["sd"],
         "relative_error_predicted": abs(state["mu"] - target) / target,
         "probability": state["probability"],
         "n_at_best": state["n"],
-        "noise_sd": sur.noise_sd,
+        "noise_sd": joint.sur.noise_sd,
+        **others,
         "action": "",
         "proposed": "",
         "confirmation": "",
     }
 
 
-def _pure_error(data: list[_Obs]) -> tuple[float, int]:
+def _pure_error(data: list[_Obs], name: str | None = None) -> tuple[float, int]:
+    """(pooled sd, df) of the exact repeats of the primary response (``name``: of that response)."""
     groups: dict[tuple, list[float]] = {}
     for o in data:
-        groups.setdefault(o.key, []).append(cast(float, o.y))  # data: valid runs, y set
+        if name is None:
+            groups.setdefault(o.key, []).append(cast(float, o.y))  # data: valid runs, y set
+        elif name in o.ys:
+            groups.setdefault(o.key, []).append(o.ys[name])
     ss, df = 0.0, 0
     for ys in groups.values():
         if len(ys) > 1:
@@ -1524,9 +2061,9 @@ def _pure_error(data: list[_Obs]) -> tuple[float, int]:
     return (math.sqrt(ss / df) if df else math.nan), df
 
 
-def _t_df(data: list[_Obs]) -> float:
+def _t_df(data: list[_Obs], name: str | None = None) -> float:
     """Degrees of freedom of the seed scatter (exact repeats), at least 1: P uses Student's t with them."""
-    return float(max(_pure_error(data)[1], 1))
+    return float(max(_pure_error(data, name)[1], 1))
 
 
 def _runs_frame(case: Case, own: list[_Obs], symbols) -> pd.DataFrame:
@@ -1552,13 +2089,13 @@ def _reused_frame(case: Case, reused: list[_Obs]) -> pd.DataFrame:
 # --------------------------------------------------------------------------- the solution set
 
 
-def _solution_columns(symbols) -> list[str]:
+def _solution_columns(symbols, name: str = "repose_angle") -> list[str]:
     return [
         "branch",
         "order",
         *symbols,
         *[coded_column(s) for s in symbols],
-        "predicted_repose_angle",
+        f"predicted_{name}",
         "posterior_sd",
         "probability",
         "relative_error",
@@ -1566,12 +2103,20 @@ def _solution_columns(symbols) -> list[str]:
     ]
 
 
-def _solutions_frame_empty(symbols) -> pd.DataFrame:
-    return pd.DataFrame(columns=_solution_columns(symbols))
+def _solutions_frame_empty(symbols, name: str = "repose_angle") -> pd.DataFrame:
+    return pd.DataFrame(columns=_solution_columns(symbols, name))
 
 
 def _solutions(
-    sur: Surrogate, symbols, fs, box: Box, target: float, delta: float, best_x: np.ndarray, df: float | None = None
+    sur: Surrogate,
+    symbols,
+    fs,
+    box: Box,
+    target: float,
+    delta: float,
+    best_x: np.ndarray,
+    df: float | None = None,
+    name: str = "repose_angle",
 ) -> pd.DataFrame:
     """Points of the box where the posterior mean equals the target (the identifiability view)."""
     k = len(symbols)
@@ -1607,7 +2152,7 @@ def _solutions(
                 pts.append(np.concatenate([c, [ti]]))
         if pts:
             branches.append(np.array(pts))
-    cols = _solution_columns(symbols)
+    cols = _solution_columns(symbols, name)
     rows = [(b, o, u) for b, pts in enumerate(branches) for o, u in enumerate(pts)]
     if not rows:
         return pd.DataFrame(columns=cols)
@@ -1621,7 +2166,7 @@ def _solutions(
         frame[s] = X[:, j]
     for j, s in enumerate(symbols):
         frame[coded_column(s)] = (X[:, j] - centre[j]) / half[j]
-    frame["predicted_repose_angle"] = mu
+    frame[f"predicted_{name}"] = mu
     frame["posterior_sd"] = sd
     frame["probability"] = np.exp(log_prob_within(mu, sd, target, delta, df))
     frame["relative_error"] = np.abs(mu - target) / target
@@ -1629,24 +2174,25 @@ def _solutions(
     return frame[cols]
 
 
-def _noise_setting(case: Case, w: Path, noise_sd: Any):
+def _noise_setting(case: Case, w: Path, noise_sd: Any, response: Any = None):
     """The noise level the GP uses: ``noise_sd`` (a number: --noise-sd; or a NoiseLevel), else the
-    measured one of this case (W/noise/noise.json, else run.noise_sd), else None (fitted)."""
+    measured one of this case (W/noise/noise.json, else run.noise_sd), else None (fitted).
+    ``response`` (an experiments.Response; None: the angle): whose sd it is, for the range check."""
     from .noise import NoiseLevel, noise_level
 
     if noise_sd is None:
         return noise_level(case, w)
     if isinstance(noise_sd, NoiseLevel):
         return noise_sd
+    angle = response is None or response.name == "repose_angle"
     if (
         isinstance(noise_sd, bool)
         or not isinstance(noise_sd, (int, float))
-        or not (math.isfinite(noise_sd) and 0 < noise_sd < 90)
+        or not (math.isfinite(noise_sd) and 0 < noise_sd and (noise_sd < 90 or not angle))
     ):
-        raise InputError(
-            f"value {noise_sd!r} is out of range; allowed: a per-run sd in (0, 90) deg", field="--noise-sd"
-        )
-    return NoiseLevel(float(noise_sd), (math.nan, math.nan), 0, "--noise-sd")
+        allowed = "a per-run sd in (0, 90) deg" if angle else f"a positive per-run sd in {response.unit}"
+        raise InputError(f"value {noise_sd!r} is out of range; allowed: {allowed}", field="--noise-sd")
+    return NoiseLevel(float(noise_sd), (math.nan, math.nan), 0, "--noise-sd", "deg" if angle else response.unit)
 
 
 def _noise_consistency(level, nsd: float, ndf: int) -> str | None:

@@ -1,6 +1,7 @@
 """Stage 3, central composite design and the quadratic response surface (paper Table 6, Eq. 4).
 
-Region and factors from ``W/ascent/region.csv`` (low/high = coded -1/+1); the
+Region and factors from ``W/ascent/region.csv`` (another response's: ``W/ascent-<NAME>/region.csv`` when its
+own ascent made one; low/high = coded -1/+1); the
 other factors at the case default.  Rotatable CCD (alpha = (2^k)^(1/4)) with
 ``center_points`` centre runs; every repeat is one observation of the OLS fit.
 
@@ -151,7 +152,8 @@ def ccd(
 
     ``alpha`` is the significance level for marking model terms (default: the case's).
     ``response``: the response fitted (None: the experiment's first, into W/ccd; another into
-    W/ccd-<response>, from the same runs over the same region).
+    W/ccd-<response>: over the region of its own ascent, W/ascent-<response>/region.csv, when there is one,
+    else over the first response's, from the same runs).
     """
     w = Path(workdir)
     case, notes = stage_case(w, case)
@@ -162,6 +164,10 @@ def ccd(
     out_dir = stage_dir(w, folder)
     all_symbols = [f.symbol for f in case.factors]
     region_path = w / "ascent" / "region.csv"
+    own_region = w / f"ascent-{resp.name}" / "region.csv"
+    if not first and own_region.is_file():
+        region_path = own_region
+        notes.append(f"region of {resp.name}'s own ascent, {own_region}")
     forced = parse_factors(case, factors)
     runs_path = out_dir / "runs.csv"
 

@@ -4,7 +4,8 @@
 ``W/noise/noise.json`` and ``W/noise/noise.png``. Every stage then reads the per-run
 sd through :func:`noise_level` (the measured one of this case first, else the case
 field ``run.noise_sd``), and with ``--target-se`` picks its repeats per design point
-with :func:`repeats_for`.
+with :func:`repeats_for`. The same runs give every other response's noise too (noise.json
+``responses``); ``--response NAME`` puts one of them at the head of the printout.
 """
 
 from __future__ import annotations
@@ -33,13 +34,15 @@ class NoiseLevel:
     ci: tuple  # 95 % CI of sd (chi-square), deg; (nan, nan) when from the case field
     n: int  # runs it was measured from (0: the case field)
     source: str  # "W/noise/noise.json" or "case run.noise_sd"
+    unit: str = "deg"  # the response's
 
     def describe(self) -> str:
+        u = self.unit
         if self.n:
             return (
-                f"sd {self.sd:.3g} deg (95 % CI {self.ci[0]:.3g}..{self.ci[1]:.3g}) from {self.n} runs, {self.source}"
+                f"sd {self.sd:.3g} {u} (95 % CI {self.ci[0]:.3g}..{self.ci[1]:.3g}) from {self.n} runs, {self.source}"
             )
-        return f"sd {self.sd:.3g} deg from {self.source}"
+        return f"sd {self.sd:.3g} {u} from {self.source}"
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -68,18 +71,20 @@ def mean_ci(values, confidence: float = CONFIDENCE) -> tuple[float, float, float
     return (m, m - half, m + half)
 
 
-def repeats_for(sd: float, target_se: float, floor: int = 1) -> int:
+def repeats_for(sd: float, target_se: float, floor: int = 1, unit: str = "deg") -> int:
     """Repeats per design point so that the standard error of the point's mean, sd/sqrt(n),
     is at most ``target_se``: n = ceil((sd/target_se)^2), at least ``floor`` (the case's
-    run.repeats), and InputError above limits.MAX_REPEATS."""
+    run.repeats), and InputError above limits.MAX_REPEATS (``unit``: the response's, for the messages)."""
     if not (target_se > 0 and math.isfinite(target_se)):
-        raise InputError(f"value {target_se!r} is out of range; allowed: a standard error > 0 deg", field="--target-se")
+        raise InputError(
+            f"value {target_se!r} is out of range; allowed: a standard error > 0 {unit}", field="--target-se"
+        )
     ratio = (sd / target_se) ** 2
     n = max(int(floor), 1, math.ceil(ratio - 1e-9))  # 1e-9: (0.6/0.3)^2 is 4.000000000000001
     if n > MAX_REPEATS:
         raise InputError(
-            f"value {target_se:g} deg needs {n} repeats per point at sd {sd:.3g} deg; allowed: "
-            f"a standard error >= {sd / math.sqrt(MAX_REPEATS):.3g} deg "
+            f"value {target_se:g} {unit} needs {n} repeats per point at sd {sd:.3g} {unit}; allowed: "
+            f"a standard error >= {sd / math.sqrt(MAX_REPEATS):.3g} {unit} "
             f"(at most {MAX_REPEATS} repeats)",
             field="--target-se",
         )
@@ -106,9 +111,12 @@ def noise_path(workdir: str | Path) -> Path:
     return Path(workdir) / STAGE / NOISE_JSON
 
 
-def noise_level(case: Case, workdir: str | Path | None) -> NoiseLevel | None:
+def noise_level(case: Case, workdir: str | Path | None, response: str | None = None) -> NoiseLevel | None:
     """The per-run sd of this case: W/noise/noise.json when it was measured on this case
-    (same :func:`case_digest`), else the case field run.noise_sd, else None."""
+    (same :func:`case_digest`), else the case field run.noise_sd, else None.
+
+    ``response``: another response than the experiment's first (the angle): its sd in noise.json's
+    ``responses`` (the case field is the angle's, so no fallback)."""
     if workdir is not None:
         path = noise_path(workdir)
         if path.is_file():
@@ -117,37 +125,66 @@ def noise_level(case: Case, workdir: str | Path | None) -> NoiseLevel | None:
             except (OSError, ValueError):
                 data = None
             if isinstance(data, dict) and data.get("case_digest") == case_digest(case):
+                if response is not None:
+                    data = (data.get("responses") or {}).get(response)
+                    data = data if isinstance(data, dict) else {}
                 sd = data.get("sd")
                 n = data.get("n")
                 ci = data.get("sd_ci") or [math.nan, math.nan]
                 if isinstance(sd, (int, float)) and math.isfinite(sd) and sd > 0 and isinstance(n, int) and n >= 2:
-                    return NoiseLevel(float(sd), (float(ci[0]), float(ci[1])), n, str(path))
+                    where = str(path) if response is None else f"{path} (responses.{response})"
+                    unit = str(data.get("unit") or "deg")
+                    return NoiseLevel(float(sd), (float(ci[0]), float(ci[1])), n, where, unit)
+    if response is not None:
+        return None
     if case.run.noise_sd is not None:
         return NoiseLevel(float(case.run.noise_sd), (math.nan, math.nan), 0, "case run.noise_sd")
     return None
 
 
 def choose_repeats(
-    case: Case, workdir: str | Path | None, target_se: float, *, floor: int = 1, stage: str = ""
+    case: Case,
+    workdir: str | Path | None,
+    target_se: float,
+    *,
+    floor: int = 1,
+    stage: str = "",
+    response: str | None = None,
 ) -> tuple[int, str]:
     """The repeats per design point for ``--target-se`` and the line that says so.
 
+    ``response``: the response whose sd sets them, ``target_se`` in its unit (None or the experiment's
+    first: the angle's, noise.json's top level or run.noise_sd; another: noise.json's ``responses``).
+
     No noise known (no noise.json of this case, no run.noise_sd): InputError telling the
     user how to get one."""
-    level = noise_level(case, workdir)
+    name, unit = None, "deg"
+    if response is not None:
+        from .. import experiments
+
+        exp = experiments.of(case)
+        resp = exp.response(response, file=case.path)
+        name, unit = (None, "deg") if resp.name == exp.first_response.name else (resp.name, resp.unit)
+    level = noise_level(case, workdir) if name is None else noise_level(case, workdir, response=name)
     if level is None:
         where = f" in {noise_path(workdir)}" if workdir is not None else ""
+        if name is not None:  # run.noise_sd is the angle's: only a measurement gives another response's sd
+            raise InputError(
+                f"value {target_se:g} {unit} needs the per-run sd of {name}, and none is known{where}; "
+                f"allowed: run `rkbcal noise CASE --repeats 8 --workdir W` first",
+                field="--target-se",
+            )
         raise InputError(
             f"value {target_se:g} deg needs the per-run sd of the angle, and none is known{where}; "
             f"allowed: run `rkbcal noise CASE --repeats 8 --workdir W` first, or set run.noise_sd "
             f"in the case",
             field="--target-se",
         )
-    n = repeats_for(level.sd, target_se, floor)
+    n = repeats_for(level.sd, target_se, floor, unit)
     upper = ""
     if level.n and math.isfinite(level.ci[1]):
         hi = max(int(floor), 1, math.ceil((level.ci[1] / target_se) ** 2 - 1e-9))
-        upper = f"; at the sd's upper 95 % bound {level.ci[1]:.3g} deg it would be {hi}"
+        upper = f"; at the sd's upper 95 % bound {level.ci[1]:.3g} {unit} it would be {hi}"
     floor_note = f", floor {floor}" if floor > 1 else ""
     who = f"{stage}: " if stage else ""
     line = (
@@ -165,15 +202,17 @@ def resolve_repeats(
     *,
     floor: int = 1,
     stage: str = "",
+    response: str | None = None,
 ) -> tuple[int | None, str | None]:
-    """--repeats / --target-se of a stage: (repeats to pass on, line to print or None)."""
+    """--repeats / --target-se of a stage: (repeats to pass on, line to print or None); ``response``: the
+    response whose noise sets them (:func:`choose_repeats`)."""
     if target_se is None:
         return repeats, None
     if repeats is not None:
         raise InputError(
             f"--repeats {repeats} and --target-se {target_se:g} both given; allowed: one of them", field="--target-se"
         )
-    return choose_repeats(case, workdir, target_se, floor=floor, stage=stage)
+    return choose_repeats(case, workdir, target_se, floor=floor, stage=stage, response=response)
 
 
 # ----------------------------------------------------------------------------- the stage
@@ -181,9 +220,11 @@ def resolve_repeats(
 class NoiseOutput:
     runs: Any  # pandas DataFrame, one row per run (valid or not)
     report: dict  # what noise.json holds
-    level: NoiseLevel
+    level: NoiseLevel  # the headline response's
     notes: list
-    paths: dict
+    files: dict
+    response: str = "repose_angle"  # the headline response (--response; the experiment's first by default)
+    unit: str = "deg"  # its unit
 
 
 def flank_spread(pile: Mapping | None, measurand: str = "band") -> dict:
@@ -244,14 +285,21 @@ def noise(
     seeds: int,
     sets: Mapping[str, Any] | None = None,
     plot: bool = True,
+    response: str | None = None,
 ) -> NoiseOutput:
     """Run seeds 0..seeds-1 at the case's point (factor defaults after ``sets``) and measure the
     run-to-run noise; writes W/noise/noise.json, runs.csv and noise.png (see docs/noise.md).
 
     ``case`` None: W's case.toml. W's case.toml is never written or replaced. ``runner``: the run
-    context (None: :class:`rkbcal.run.runner.Runner` with the library's defaults)."""
+    context (None: :class:`rkbcal.run.runner.Runner` with the library's defaults).
+
+    ``response``: the headline response (None: the experiment's first, the angle). The runs and noise.json
+    are the same whichever it is (a run yields every response; the angle's statistics stay at the top level,
+    every other response's under ``responses``); another response adds ``headline_response``, its
+    ``repeats_for_target_se`` (in its unit) and ``seeds`` to its entry, and noise.png shows it."""
     import pandas as pd
 
+    from .. import experiments
     from ..case import load_case
     from ..limits import check_int
     from ..run import jobs
@@ -272,6 +320,9 @@ def noise(
             )
         case_path = w / CASE_NAME
     case = load_case(case_path, dict(sets or {}))
+    exp = experiments.of(case)
+    resp = exp.response(response, file=case.path)  # an unknown name: one line, before any run
+    headline = None if resp.name == exp.first_response.name else resp.name
     point = {f.symbol: float(cast(float, f.default)) for f in case.factors}  # a case factor's default is set
     design = pd.DataFrame([{"point": 1, **point}])
     runs = runner_for(w, runner).run_points(case, design, stage=STAGE, repeats=seeds)
@@ -317,9 +368,21 @@ def noise(
     for se in (0.5, 0.3, 0.22, 0.1):
         n_se = math.ceil((st["sd"] / se) ** 2 - 1e-9)
         examples[f"{se:g}"] = n_se
+    if headline is not None:
+        head = others[headline]
+        if head["n"] < 2:
+            raise InputError(
+                f"{head['n']} of {len(ok)} valid runs read {headline}; allowed: at least 2 for an sd "
+                f"(see {paths['runs']})",
+                file=str(case_path),
+                field="--response",
+            )
+        head["seeds"] = [int(s) for s, v in zip(ok["seed"], ok[headline]) if _finite(v)]
+        head["repeats_for_target_se"] = se_examples(head["sd"], head["mean"])
     report = {
         "stage": STAGE,
         "case": case.name,
+        **({"headline_response": headline} if headline is not None else {}),
         "measurand": case.lab.measurand,
         "case_file": str(case_path),
         "case_digest": case_digest(case),
@@ -345,10 +408,34 @@ def noise(
         "notes": notes,
     }
     if plot:
-        paths["plot"] = noise_plot(report, out / NOISE_PNG)
+        paths["plot"] = noise_plot(report, out / NOISE_PNG, headline)
     atomic_write_json(paths["report"], report)
-    level = NoiseLevel(st["sd"], tuple(st["sd_ci"]), st["n"], str(paths["report"]))
-    return NoiseOutput(runs, report, level, notes, paths)
+    if headline is None:
+        level = NoiseLevel(st["sd"], tuple(st["sd_ci"]), st["n"], str(paths["report"]))
+    else:
+        h = others[headline]
+        level = NoiseLevel(h["sd"], tuple(h["sd_ci"]), h["n"], f"{paths['report']} (responses.{headline})", resp.unit)
+    return NoiseOutput(runs, report, level, notes, paths, resp.name, resp.unit)
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+SE_FRACTIONS = (0.02, 0.01, 0.005, 0.002)  # of the mean: a response's example standard errors
+
+
+def se_examples(sd: float, mean: float) -> dict[str, int]:
+    """Repeats per point, ceil((sd/SE)^2), for the example standard errors of a response other than the angle
+    (whose examples are 0.5, 0.3, 0.22 and 0.1 deg): 2, 1, 0.5 and 0.2 % of its mean, to 2 significant
+    figures, in its unit (keys as ``%g``); none when the mean is 0 or not finite."""
+    if not (math.isfinite(mean) and mean != 0 and math.isfinite(sd)):
+        return {}
+    out: dict[str, int] = {}
+    for f in SE_FRACTIONS:
+        se = float(f"{abs(mean) * f:.2g}")
+        out[f"{se:g}"] = math.ceil((sd / se) ** 2 - 1e-9)
+    return out
 
 
 def response_noise(ok, case: Case) -> dict[str, dict]:
@@ -359,7 +446,7 @@ def response_noise(ok, case: Case) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for r in experiments.of(case).responses[1:]:
         col = ok[r.name] if r.name in ok.columns else None
-        values = [float(v) for v in col if isinstance(v, (int, float)) and math.isfinite(v)] if col is not None else []
+        values = [float(v) for v in col if _finite(v)] if col is not None else []
         quality = ok[f"{r.name}_quality"].astype("string").fillna("") if f"{r.name}_quality" in ok.columns else None
         poor = int(quality.str.startswith("poor").sum()) if quality is not None else 0
         rec: dict = {"unit": r.unit, "title": r.title, "values": values, "n_poor": poor}
@@ -372,32 +459,35 @@ def response_noise(ok, case: Case) -> dict[str, dict]:
     return out
 
 
-def noise_plot(report: Mapping, path: str | Path) -> Path:
-    """Strip of the per-seed angles over a histogram, the mean with its 95 % CI and +-1 sd."""
+def noise_plot(report: Mapping, path: str | Path, response: str | None = None) -> Path:
+    """Strip of the per-seed angles over a histogram, the mean with its 95 % CI and +-1 sd
+    (``response``: another response's, from ``report["responses"]``, in its unit)."""
     import numpy as np
 
     from ..plots import plt, save_figure
 
-    x = np.asarray(report["angles"], dtype=float)
-    mean, (lo, hi), sd = report["mean"], report["mean_ci"], report["sd"]
+    rec = report if response is None else report["responses"][response]
+    x = np.asarray(report["angles"] if response is None else rec["values"], dtype=float)
+    mean, (lo, hi), sd = rec["mean"], rec["mean_ci"], rec["sd"]
+    u, fmt = ("°", ".2f") if response is None else (f" {rec['unit']}", ".4g")
     fig, (ax, bx) = plt.subplots(2, 1, figsize=(6.4, 4.6), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     ax.hist(x, bins=max(3, min(20, len(x) // 2)), color="#9ecae1", edgecolor="#3182bd")
-    ax.axvline(mean, color="black", label=f"mean {mean:.2f}°")
-    ax.axvspan(lo, hi, color="orange", alpha=0.35, label=f"95 % CI of the mean {lo:.2f}..{hi:.2f}°")
+    ax.axvline(mean, color="black", label=f"mean {mean:{fmt}}{u}")
+    ax.axvspan(lo, hi, color="orange", alpha=0.35, label=f"95 % CI of the mean {lo:{fmt}}..{hi:{fmt}}{u}")
     ax.axvline(mean - sd, color="grey", linestyle="--")
     ax.axvline(
         mean + sd,
         color="grey",
         linestyle="--",
-        label=f"± sd {sd:.2f}° (95 % CI {report['sd_ci'][0]:.2f}..{report['sd_ci'][1]:.2f})",
+        label=f"± sd {sd:.2f}{u} (95 % CI {rec['sd_ci'][0]:.2f}..{rec['sd_ci'][1]:.2f})",
     )
     ax.set_ylabel("runs")
     ax.legend(fontsize=7)
-    ax.set_title(f"{report['case']}: {report['n']} seeds at one point")
-    seeds = report.get("angle_seeds") or list(range(len(x)))
+    ax.set_title(f"{report['case']}: {rec['n']} seeds at one point")
+    seeds = (report.get("angle_seeds") if response is None else rec.get("seeds")) or list(range(len(x)))
     bx.scatter(x, seeds, color="#3182bd", zorder=3)
     bx.errorbar([mean], [-0.8], xerr=[[mean - lo], [hi - mean]], fmt="o", color="black", capsize=4)
     bx.set_ylabel("seed")
-    bx.set_xlabel("repose angle, deg")
+    bx.set_xlabel("repose angle, deg" if response is None else f"{rec['title']}, {rec['unit']}")
     bx.grid(True, alpha=0.3)
     return save_figure(fig, path)

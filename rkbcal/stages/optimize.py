@@ -51,6 +51,14 @@ No solution in the region (the target is outside the model's predicted range
 there): InputError naming the closest point and its RE, and nothing is
 written (an earlier summary is left alone; ``validate`` notices it no longer
 matches the model or the measured angle only if those changed).
+
+Another response
+----------------
+``response`` (``--response bulk_density``): the quadratic of ``W/ccd-<response>/model.json`` against the
+lab's mean of that response (or ``target``, in its unit), into ``W/optimize-<response>/``; the columns
+and keys named after the angle (``predicted_repose_angle``, ``measured_repose_angle``,
+``target_repose_angle``) are named after the response instead (``predicted_bulk_density``, ...).
+``validate`` reads ``W/optimize/`` only.
 """
 
 from __future__ import annotations
@@ -71,7 +79,7 @@ import pandas as pd
 from ..case import FRICTION_CEILING, YOUNGS_MODULUS_CEILING, YOUNGS_MODULUS_FLOOR, Case
 from ..errors import InputError
 from ..limits import MAX_ITERATIONS, MAX_OPT_SEEDS, MAX_POPULATION, MIN_POPULATION, check_int
-from ..run.workdir import check_target, measured_angle, require, stage_dir
+from ..run.workdir import check_target, lab_value, require, stage_dir, stage_response
 from ..stats.designs import coded_column, rotatable_alpha
 from ..stats.optimizers import OPTIMIZERS, OptimizeResult
 from ..stats.rsm import QuadraticModel
@@ -83,8 +91,8 @@ from ..stats.surface import (
     prediction_range,
     relative_error_objective,
     solution_frame,
-    solution_set,
     stationary_point,
+    surface_solution_set,
     with_recommended,
 )
 from ..util import atomic_write_csv, atomic_write_json
@@ -133,10 +141,15 @@ def model_digest(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def load_model(workdir: str | Path) -> LoadedModel:
-    """Read ``W/ccd/model.json`` tolerantly: only what QuadraticModel.to_dict writes is needed."""
-    path = Path(workdir).joinpath(*MODEL_PATH)
-    require(path, "ccd")
+def load_model(workdir: str | Path, response: str | None = None) -> LoadedModel:
+    """Read ``W/ccd/model.json`` (``response``: W/ccd-<response>/model.json, the CCD of another response)
+    tolerantly: only what QuadraticModel.to_dict writes is needed."""
+    if response is None:
+        path = Path(workdir).joinpath(*MODEL_PATH)
+        require(path, "ccd")
+    else:
+        path = Path(workdir) / f"{MODEL_PATH[0]}-{response}" / MODEL_PATH[1]
+        require(path, f"ccd --response {response}")
     data = path.read_bytes()
     try:
         raw = json.loads(data)
@@ -227,18 +240,18 @@ def make_region(model: QuadraticModel, kind: str, alpha: float, case: Case | Non
 # --------------------------------------------------------------------------- messages
 
 
-def stationary_note(surface: Surface, region: Region) -> str:
+def stationary_note(surface: Surface, region: Region, unit: str = "deg") -> str:
     """``; the surface is concave with its maximum 23.1 deg at C=.., D=.. (outside the box): no
-    target above it is reachable anywhere`` for a concave/convex model, else ""."""
+    target above it is reachable anywhere`` for a concave/convex model, else "" (``unit``: the response's)."""
     nature, xs, value = stationary_point(surface)
     if nature not in ("maximum", "minimum") or xs is None:
         return ""
     shape, side = ("concave", "above") if nature == "maximum" else ("convex", "below")
     where = "inside" if in_box(xs, region) else "outside"
     return (
-        f"; the surface is {shape} with its {nature} {value:.4g} deg at "
+        f"; the surface is {shape} with its {nature} {value:.4g} {unit} at "
         f"{_fmt_point(surface.symbols, surface.to_natural(xs))} ({where} the box): no target {side} "
-        f"{value:.4g} deg is reachable anywhere"
+        f"{value:.4g} {unit} is reachable anywhere"
     )
 
 
@@ -257,8 +270,10 @@ class OptimizeOutput:
     n_branches: int
     runs: dict[str, list[OptimizeResult]]
     notes: list[str]
-    paths: dict[str, Path] = field(default_factory=dict)
+    files: dict[str, Path] = field(default_factory=dict)
     measurand: str = "band"  # which angle the target is (case.MEASURANDS)
+    response: str = "repose_angle"  # the response whose surface was optimised (target in its unit)
+    unit: str = "deg"
 
 
 def _fmt_point(symbols, x) -> str:
@@ -277,6 +292,7 @@ def optimize(
     space: str = "coded",
     plots: bool = True,
     target: float | None = None,
+    response: str | None = None,
 ) -> OptimizeOutput:
     """Run the optimize stage on W (see the module docstring); returns what it wrote.
 
@@ -286,7 +302,11 @@ def optimize(
     step ``|C X_leader - X|`` scales with the distance from the origin), and
     in a narrow natural box far from 0 it converges much more slowly.
 
-    ``target``: the angle to reach, deg, instead of the case's lab angle (``--target``).
+    ``target``: the value to reach, in the response's unit (the angle: deg), instead of the lab's mean of the
+    response (``--target``).
+    ``response``: the response whose CCD surface is optimised (None: the experiment's first, W/ccd into
+    W/optimize; another W/ccd-<response> into W/optimize-<response>, ``target`` in its unit, by default the
+    lab's mean of it).
     """
     if space not in SPACES:
         raise InputError(f"unknown space {space!r}; allowed: {', '.join(SPACES)}", field="--space")
@@ -296,13 +316,25 @@ def optimize(
     unknown = [a for a in algorithms if a not in OPTIMIZERS]
     if unknown:
         raise InputError(f"unknown algorithm {unknown[0]!r}; allowed: {', '.join(OPTIMIZERS)}", field="--algorithms")
-    lm = load_model(workdir)
+    loaded = load_model(workdir) if response is None else None  # first, as before --response: its message
     case, notes = stage_case(workdir, case)
+    resp, folder = stage_response(case, response, STAGE)
+    first = folder == STAGE
+    lm = loaded if loaded is not None else load_model(workdir, None if first else resp.name)
+    if not first and lm.model.response != resp.name:
+        raise InputError(
+            f"a model of {lm.model.response}, not of {resp.name}; allowed: the model.json written by "
+            f"`rkbcal ccd --response {resp.name}`",
+            file=str(lm.path),
+            field="response",
+        )
+    unit = resp.unit
+    y = resp.name  # the response in the names of the columns and keys
     if target is not None:
-        target = check_target(target)
+        target = check_target(target, response=resp)
         target_source = "--target"
     else:
-        target = measured_angle(case)
+        target = lab_value(case, resp, " or --target")
         target_source = "lab"
     model = lm.model
     surface = Surface.from_model(model)
@@ -314,13 +346,13 @@ def optimize(
     (ymin, xmin), (ymax, xmax) = prediction_range(surface, reg)
     if not (ymin - 1e-9 <= target <= ymax + 1e-9):
         xc = xmin if target < ymin else xmax
-        y = ymin if target < ymin else ymax
-        stationary = stationary_note(surface, reg)
+        near = ymin if target < ymin else ymax
+        stationary = stationary_note(surface, reg, unit)
         raise InputError(
-            f"no parameter combination in the {reg.kind} region predicts {target:g} deg (the model predicts "
-            f"{ymin:.4g}..{ymax:.4g} deg over the box); closest: {_fmt_point(symbols, surface.to_natural(xc))} "
-            f"predicting {y:.4g} deg (RE {abs(y - target) / target:.3%}){stationary}; nothing written; allowed: "
-            f"a target inside the predicted range, --region axial, or a CCD region around the target",
+            f"no parameter combination in the {reg.kind} region predicts {target:g} {unit} (the model predicts "
+            f"{ymin:.4g}..{ymax:.4g} {unit} over the box); closest: {_fmt_point(symbols, surface.to_natural(xc))} "
+            f"predicting {near:.4g} {unit} (RE {abs(near - target) / target:.3%}){stationary}; nothing written; "
+            f"allowed: a target inside the predicted range, --region axial, or a CCD region around the target",
             file=str(lm.path),
         )
 
@@ -343,7 +375,7 @@ def optimize(
             rs = [dataclasses.replace(r, x=surface.to_natural(r.x)) for r in rs]
         runs[name] = rs
 
-    solutions = solution_set(model, reg, target)
+    solutions = surface_solution_set(model, reg, target)
     if solutions.empty:  # tangent to the level set: the optimisers' best point is the solution
         best = min((r for rs in runs.values() for r in rs), key=lambda r: r.fun)
         solutions = solution_frame(model, surface, [surface.to_coded(best.x)[None, :]], target)
@@ -367,8 +399,8 @@ def optimize(
     )
 
     common: dict[str, Any] = {
-        "measured_repose_angle": target,
-        "target_repose_angle": target,
+        f"measured_{y}": target,
+        f"target_{y}": target,
         "target_source": target_source,
         "region": reg.kind,
         "space": space,
@@ -387,7 +419,7 @@ def optimize(
         row: dict[str, Any] = {
             "algorithm": name,
             **{s: float(best.x[j]) for j, s in enumerate(symbols)},
-            "predicted_repose_angle": pred,
+            f"predicted_{y}": pred,
             "relative_error": abs(pred - target) / target,
             THRESHOLD_COLUMN: best.iterations_to(THRESHOLD),
             "seed": best.seed,
@@ -418,7 +450,7 @@ def optimize(
         {
             "algorithm": "recommended",
             **recommended,
-            "predicted_repose_angle": float(rec["predicted_repose_angle"]),
+            f"predicted_{y}": float(rec["predicted_repose_angle"]),
             "relative_error": float(rec["relative_error"]),
             THRESHOLD_COLUMN: None,
             "seed": None,
@@ -432,20 +464,23 @@ def optimize(
     for col in (THRESHOLD_COLUMN, "seed", "seeds_reaching_1e-6"):
         summary[col] = summary[col].astype("Int64")
 
-    out = stage_dir(workdir, STAGE)
-    paths = {
+    out = stage_dir(workdir, folder)
+    files = {
         "history": out / "history.csv",
         "summary": out / "summary.csv",
         "solutions": out / "solutions.csv",
         "report": out / "optimize.json",
     }
     if plots:
-        paths["convergence"] = convergence_plot(history, out / "convergence.png", target=target)
-        paths["surface"] = _surface_plot(model, target, solutions, summary, out / "surface.png")
+        files["convergence"] = convergence_plot(history, out / "convergence.png", target=target, unit=unit)
+        files["surface"] = _surface_plot(model, target, solutions, summary, out / "surface.png")
+    if not first:  # the solutions of another response: its name where the angle's stands
+        solutions = solutions.rename(columns={"predicted_repose_angle": f"predicted_{y}"})
     report = {
         "stage": STAGE,
-        "measured_repose_angle": target,
-        "target_repose_angle": target,
+        **({} if first else {"response": y, "unit": unit}),
+        f"measured_{y}": target,
+        f"target_{y}": target,
         "target_source": target_source,
         "model": str(lm.path),
         "model_sha256": lm.sha256,
@@ -473,17 +508,30 @@ def optimize(
         "recommended": {
             "rule": RULE,
             **recommended,
-            "predicted_repose_angle": float(rec["predicted_repose_angle"]),
+            f"predicted_{y}": float(rec["predicted_repose_angle"]),
             "distance_coded": float(rec["distance_coded"]),
         },
         "notes": notes,
     }
-    atomic_write_csv(paths["history"], history)
-    atomic_write_csv(paths["solutions"], solutions)
-    atomic_write_json(paths["report"], report)
-    atomic_write_csv(paths["summary"], summary)  # last: validate reads it
+    atomic_write_csv(files["history"], history)
+    atomic_write_csv(files["solutions"], solutions)
+    atomic_write_json(files["report"], report)
+    atomic_write_csv(files["summary"], summary)  # last: validate reads it
     return OptimizeOutput(
-        summary, history, solutions, recommended, target, reg, span, n_branches, runs, notes, paths, case.lab.measurand
+        summary,
+        history,
+        solutions,
+        recommended,
+        target,
+        reg,
+        span,
+        n_branches,
+        runs,
+        notes,
+        files,
+        case.lab.measurand,
+        response=y,
+        unit=unit,
     )
 
 
@@ -491,9 +539,15 @@ def optimize(
 
 
 def convergence_plot(
-    history: pd.DataFrame, path: str | Path, *, target: float | None = None, threshold: float = THRESHOLD
+    history: pd.DataFrame,
+    path: str | Path,
+    *,
+    target: float | None = None,
+    threshold: float = THRESHOLD,
+    unit: str = "deg",
 ) -> Path:
-    """Figure 12: best RE (%) against iteration, log-log; every seed thin, the median bold."""
+    """Figure 12: best RE (%) against iteration, log-log; every seed thin, the median bold (``unit``: the
+    target's)."""
     from ..plots import plt, save_figure
 
     colours = {"gwo": "#1f78b4", "fpa": "#d95f02"}
@@ -516,7 +570,8 @@ def convergence_plot(
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("iteration")
-    ax.set_ylabel("best relative error, %" + (f" (target {target:g}°)" if target is not None else ""))
+    shown = "°" if unit == "deg" else f" {unit}"
+    ax.set_ylabel("best relative error, %" + (f" (target {target:g}{shown})" if target is not None else ""))
     ax.set_title(f"Convergence (RE = 0 drawn at {RE_FLOOR * 100:g} %)")
     ax.grid(True, which="both", alpha=0.25)
     ax.legend(fontsize=8)

@@ -31,6 +31,12 @@ Two parts, one command (``rkbcal study CASE --workdir W``), everything under ``W
 
 ``recommendation.csv`` holds the recommended lift speed (with the rule used),
 ``t*``, the fixed moment and the adaptive stop, each with its angle.
+
+Both parts are about the pile's angle (``--response repose_angle``, the default): the lift speed and the
+moment act after the lift starts, and the raising cylinder's other response, the bulk density, is read from
+the settled fill before it (rkbcal.experiments.rcm) -- every speed fills the tube alike, so a sweep of it
+shows no effect by construction and would "recommend" the fastest speed for nothing. ``--response
+bulk_density`` is therefore refused (one line naming the allowed response) rather than swept.
 """
 
 from __future__ import annotations
@@ -52,7 +58,7 @@ from ..experiments import rcm
 from ..limits import MAX_TOLERANCE_DEG, check_float
 from ..run import jobs
 from ..run.runner import Runner, Task, runner_for
-from ..run.workdir import read_ok, stage_dir
+from ..run.workdir import read_ok, stage_dir, stage_response
 from ..util import atomic_write_csv
 from . import stage_case
 
@@ -112,6 +118,23 @@ _DUMP_NAME = re.compile(r"^dump\.(\d+)\.txt$")
 
 
 # --------------------------------------------------------------------------- cases
+def study_response(case: Case, response: str | None) -> str:
+    """The response the study analyses (None: the experiment's first); an unknown name is the experiment's
+    one line, a response the study cannot change (its ``before_process``, the experiment's reason) one line
+    naming the allowed ones."""
+    from .. import experiments
+
+    resp, _ = stage_response(case, response, STAGE)
+    if resp.before_process:
+        studied = [r.name for r in experiments.of(case).responses if not r.before_process]
+        raise InputError(
+            f"value {resp.name!r} is not a response the study analyses: {resp.before_process}; allowed: "
+            + ", ".join(studied),
+            field="--response",
+        )
+    return resp.name
+
+
 def sweep_base(case: Case) -> tuple[Case, list[str]]:
     """The case with any fixed measurement_moment removed (the sweep stops adaptively)."""
     if case.process.measurement_moment is None:
@@ -506,14 +529,19 @@ def study(
     tolerance: float = DEFAULT_TOLERANCE,
     speed_rule: str = "tolerance",
     alpha: float | None = None,
+    response: str | None = None,
 ) -> StudyOutput:
     """Run the lift-speed sweep and the measurement-moment run, write ``W/study/``.
 
     ``case``: a case file (None: W's case); ``runner``: the run context (None:
     :class:`rkbcal.run.runner.Runner` with the library's defaults). The progress lines are
-    labelled with the part and the lift speed."""
+    labelled with the part and the lift speed.
+
+    ``response``: the response studied (None: the experiment's first, the angle); one the study cannot
+    change (its ``before_process``: the bulk density) is refused in one line before anything runs."""
     w = Path(workdir)
     case, notes = stage_case(w, case)
+    study_response(case, response)
     speeds_l = parse_speeds(speeds)
     repeats = int(repeats or case.run.repeats)
     if repeats < 1:

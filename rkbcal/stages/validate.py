@@ -35,6 +35,11 @@ and ``validate.json``.
 
 A summary computed from another model.json or another measured angle than
 the current ones is refused (rerun ``optimize``).
+
+``response`` (``--response bulk_density``): that response is tested instead, the same way, at the
+optimum of ``W/optimize-<response>/summary.csv`` (or calibrate's point, or ``at``) against the lab's
+mean of it (or ``target``, in its unit), into ``W/validate-<response>/``, the columns and keys named
+after the angle named after it (docs/stages-calib.md); the angle is then one of the other responses.
 """
 
 from __future__ import annotations
@@ -53,10 +58,20 @@ from scipy import stats
 
 from ..case import Case
 from ..errors import InputError
-from ..experiments import rcm
+from ..experiments import Response, rcm
 from ..run import jobs
 from ..run.runner import Runner, runner_for
-from ..run.workdir import check_target, measured_angle, read_csv, read_ok, require, stage_dir, valid_runs
+from ..run.workdir import (
+    check_target,
+    lab_value,
+    measured_angle,
+    read_csv,
+    read_ok,
+    require,
+    stage_dir,
+    stage_response,
+    valid_runs,
+)
 from ..util import atomic_write_csv, atomic_write_json
 from . import failed_runs, stage_case
 from .optimize import MODEL_PATH, model_digest
@@ -261,13 +276,15 @@ def equivalence_statistics(
     noise_sd: float | None = None,
     noise_source: str = "",
     confidence: float = 0.95,
+    unit: str = "deg",
 ) -> dict:
     """Mean with its CI, signed relative error with its CI, the TOSTs, the t-tests' power to detect
     a difference of ``margin_percent`` and the runs the TOST would need (docs/stages-calib.md).
 
     The verdict is the one-sample TOST against ``target`` (the calibration's target); the
     two-sample Welch TOST against the lab readings is reported beside it. ``noise_sd``: the
-    per-run sd for the power and the sample size (the measured noise); None: the runs' own sd."""
+    per-run sd for the power and the sample size (the measured noise); None: the runs' own sd.
+    ``unit``: the response's, in the notes (the keys say ``repose_angle`` and ``deg`` whatever it is)."""
     x = np.asarray(sim, dtype=float)
     labx = np.asarray(lab, dtype=float)
     n, n_lab = int(x.size), int(labx.size)
@@ -332,7 +349,7 @@ def equivalence_statistics(
     if out["tost_verdict"] != "not shown":
         out["tost_note"] = (
             f"the {100 * (1 - 2 * alpha):g} % CI of the mean {out['tost_ci_low']:.3f}.."
-            f"{out['tost_ci_high']:.3f} lies inside {target:g} ± {margin:.3g} deg"
+            f"{out['tost_ci_high']:.3f} lies inside {target:g} ± {margin:.3g} {unit}"
         )
     else:
         need = out["tost_n_needed"]
@@ -342,13 +359,13 @@ def equivalence_statistics(
             runs = f"{int(need)}" if math.isfinite(need) else f"more than {MAX_SAMPLE_SIZE}"
             out["tost_note"] = (
                 f"too few runs to decide: {n} runs have TOST power {out['tost_power']:.2f} at sd "
-                f"{sd:.3g} deg ({src}); power {POWER_GOAL:g} needs {runs} runs (if the mean is "
+                f"{sd:.3g} {unit} ({src}); power {POWER_GOAL:g} needs {runs} runs (if the mean is "
                 f"on target)"
             )
         else:
             out["tost_note"] = (
                 f"the {100 * (1 - 2 * alpha):g} % CI of the mean {out['tost_ci_low']:.3f}.."
-                f"{out['tost_ci_high']:.3f} reaches outside {target:g} ± {margin:.3g} deg"
+                f"{out['tost_ci_high']:.3f} reaches outside {target:g} ± {margin:.3g} {unit}"
             )
     if n_lab >= 2:
         lab_half = float(stats.t.ppf(0.5 + confidence / 2, n_lab - 1) * labx.std(ddof=1) / math.sqrt(n_lab))
@@ -370,13 +387,15 @@ def validation_statistics(
     measured_mean: float,
     alpha: float = 0.05,
     readings_source: str = "measured",
+    readings_field: str = "lab.repose_angles",
 ) -> dict:
     """Mean, SD, Eq. 3 relative error and the two t-tests of simulated angles against the lab.
 
     ``sim``: the valid simulated angles; ``lab``: the lab readings (may be
     empty); ``measured_mean``: the measured angle (the case's mean); ``readings_source``:
     case.READINGS_SOURCES: a Welch test against illustrative readings says so, and is never the verdict.
-    Tests that cannot be run give NaN and say why in their verdict.
+    Tests that cannot be run give NaN and say why in their verdict. Another response than the angle
+    works the same (its values, readings and mean; ``readings_field``: the case field of its readings).
     """
     sim = np.asarray([float(v) for v in sim], dtype=float)
     lab = np.asarray([float(v) for v in lab], dtype=float)
@@ -433,7 +452,7 @@ def validation_statistics(
         elif readings_source == "published-mean":
             out["welch_verdict"] = "not run: the lab gives a published mean, no readings (lab.readings_source)"
         elif n_lab < 2:
-            out["welch_verdict"] = f"not run: the case has {n_lab} lab reading(s) (lab.repose_angles); needs 2"
+            out["welch_verdict"] = f"not run: the case has {n_lab} lab reading(s) ({readings_field}); needs 2"
         else:
             out["welch_verdict"] = "not run: a t-test needs at least 2 valid runs (got 1)"
     welch_ran = math.isfinite(out["welch_t"]) or out["welch_verdict"].startswith("undetermined")
@@ -446,17 +465,26 @@ def validation_statistics(
     return out
 
 
-def response_validation(runs: pd.DataFrame, design: pd.DataFrame, case, margin_percent: float, alpha: float) -> list:
-    """Each response of the case's experiment after the first (the angle has the rest of the stage), at each
-    validated point: n, mean with its 95 % t CI (noise.mean_ci) and sd; against the lab's mean of it
-    (case.lab.mean), when there is one, the relative error with its CI and the one-sample TOST at the same
-    margin. A response no run read is left out."""
+def response_validation(
+    runs: pd.DataFrame,
+    design: pd.DataFrame,
+    case,
+    margin_percent: float,
+    alpha: float,
+    headline: str | None = None,
+) -> list:
+    """Each response of the case's experiment but the headline (``headline``, None: the first, the angle,
+    which has the rest of the stage), at each validated point: n, mean with its 95 % t CI (noise.mean_ci)
+    and sd; against the lab's mean of it (case.lab.mean), when there is one, the relative error with its CI
+    and the one-sample TOST at the same margin. A response no run read is left out."""
     from .. import experiments
     from .noise import mean_ci
 
     rows = []
-    for r in experiments.of(case).responses[1:]:
-        if r.name not in runs.columns:
+    exp = experiments.of(case)
+    skip = exp.first_response.name if headline is None else headline
+    for r in exp.responses:
+        if r.name == skip or r.name not in runs.columns:
             continue
         target = case.lab.mean(r.name)
         for _, d in design.iterrows():
@@ -500,12 +528,19 @@ class ValidateOutput:
     case: Case
     render_backend: str | None
     notes: list[str]
-    paths: dict[str, Path] = field(default_factory=dict)
+    files: dict[str, Path] = field(default_factory=dict)
+    response: str = "repose_angle"  # the response tested (--response), whose columns are named after it
+    unit: str = "deg"  # its unit
 
 
-def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.DataFrame, list[str]]:
-    """``measured``: the target the validation compares with (the lab angle or --target)."""
-    path = require(workdir / "optimize" / "summary.csv", "optimize")
+def _optimum_rows(
+    workdir: Path, point: str, case, measured: float, resp: Response | None = None
+) -> tuple[pd.DataFrame, list[str]]:
+    """``measured``: the target the validation compares with (the lab angle or --target); ``resp``: another
+    response than the angle (None), whose optimum W/optimize-<name> holds (from W/ccd-<name>'s model)."""
+    y, unit, again = ("repose_angle", "deg", "") if resp is None else (resp.name, resp.unit, f" --response {resp.name}")
+    folder = "optimize" if resp is None else f"optimize-{y}"
+    path = require(workdir / folder / "summary.csv", f"optimize{again}")
     table = read_csv(path, required=("algorithm",))
     symbols = [f.symbol for f in case.factors if f.symbol in table.columns]
     if not symbols:
@@ -514,13 +549,16 @@ def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.
             f"({', '.join(f.symbol for f in case.factors)})",
             file=str(path),
         )
-    model = workdir.joinpath(*MODEL_PATH)
+    model = workdir.joinpath(*MODEL_PATH) if resp is None else workdir / f"{MODEL_PATH[0]}-{y}" / MODEL_PATH[1]
     if "model_sha256" in table.columns and model.is_file():
         recorded = {str(v) for v in table["model_sha256"].dropna()}
         if recorded and model_digest(model) not in recorded:
-            raise InputError(f"stale: computed from another {model}; allowed: rerun `rkbcal optimize`", file=str(path))
-    target_col = "target_repose_angle" if "target_repose_angle" in table.columns else "measured_repose_angle"
-    _check_target(table, target_col, measured, path, "optimised", "rerun `rkbcal optimize` (with the same --target)")
+            raise InputError(
+                f"stale: computed from another {model}; allowed: rerun `rkbcal optimize{again}`", file=str(path)
+            )
+    target_col = f"target_{y}" if f"target_{y}" in table.columns else f"measured_{y}"
+    rerun = f"rerun `rkbcal optimize{again}` (with the same --target)"
+    _check_target(table, target_col, measured, path, "optimised", rerun, unit, again)
     wanted = ["recommended", "gwo", "fpa"] if point == "all" else [point]
     have = list(table["algorithm"].astype(str))
     missing = [w for w in wanted if w not in have]
@@ -532,37 +570,55 @@ def _optimum_rows(workdir: Path, point: str, case, measured: float) -> tuple[pd.
     rows = []
     for i, label in enumerate([w for w in wanted if w in have]):
         r = table[table["algorithm"].astype(str) == label].iloc[0]
-        rows.append(_design_row(case, r, symbols, i + 1, label, path))
+        rows.append(_design_row(case, r, symbols, i + 1, label, path, y))
     return pd.DataFrame(rows), notes
 
 
-def _check_target(table: pd.DataFrame, column: str, measured: float, path: Path, what: str, rerun: str) -> None:
-    """Refuse a summary made for another target angle than this validation's (``what``: "optimised"...)."""
+def _check_target(
+    table: pd.DataFrame,
+    column: str,
+    measured: float,
+    path: Path,
+    what: str,
+    rerun: str,
+    unit: str = "deg",
+    again: str = "",
+) -> None:
+    """Refuse a summary made for another target angle than this validation's (``what``: "optimised"...;
+    ``unit``: the response's; ``again``: the options of this validation the suggested command repeats)."""
     if column not in table.columns:
         return
     used = pd.to_numeric(table[column], errors="coerce").dropna()
     if len(used) and not np.allclose(used.to_numpy(dtype=float), measured, rtol=0, atol=1e-9):
         raise InputError(
-            f"stale: {what} for a target of {float(used.iloc[0]):g} deg but this validation's "
-            f"target is {measured:g} deg; allowed: {rerun}, or `rkbcal validate --target {float(used.iloc[0]):g}`",
+            f"stale: {what} for a target of {float(used.iloc[0]):g} {unit} but this validation's "
+            f"target is {measured:g} {unit}; allowed: {rerun}, or "
+            f"`rkbcal validate{again} --target {float(used.iloc[0]):g}`",
             file=str(path),
         )
 
 
-def _design_row(case, r: pd.Series, symbols: Sequence[str], number: int, label: str, path: Path) -> dict:
+def _design_row(
+    case, r: pd.Series, symbols: Sequence[str], number: int, label: str, path: Path, y: str = "repose_angle"
+) -> dict:
     """One point of the validation design from a summary row: its factors (finite, physical) and the
-    angle predicted there."""
+    value of ``y`` (the response) predicted there, in the design's ``predicted_repose_angle`` column
+    whatever the response (validate names its outputs after it)."""
     values = {s: float(r[s]) for s in symbols}
     bad = [s for s, v in values.items() if not math.isfinite(v)]
     if bad:
         raise InputError(f"row {label!r}: no value", file=str(path), field=bad[0])
     case.point(values)  # physical check: InputError names the factor
-    pred = float(r["predicted_repose_angle"]) if "predicted_repose_angle" in r.index else math.nan
+    pred = float(r[f"predicted_{y}"]) if f"predicted_{y}" in r.index else math.nan
     return {"point": number, "label": label, **values, "predicted_repose_angle": pred}
 
 
-def _calibrate_row(workdir: Path, case, measured: float) -> tuple[pd.DataFrame, list[str]]:
-    """The point ``rkbcal calibrate`` chose (its ``best``, whatever its status), as a one-row design."""
+def _calibrate_row(
+    workdir: Path, case, measured: float, resp: Response | None = None
+) -> tuple[pd.DataFrame, list[str]]:
+    """The point ``rkbcal calibrate`` chose (its ``best``, whatever its status), as a one-row design;
+    ``resp``: another response than the angle (None), checked against calibrate's target of it, if it had one."""
+    y, unit, again = ("repose_angle", "deg", "") if resp is None else (resp.name, resp.unit, f" --response {resp.name}")
     path = require(workdir / "calibrate" / "summary.csv", "calibrate")
     table = read_csv(path, required=("status", "factors"))
     r = table.iloc[0]
@@ -575,9 +631,11 @@ def _calibrate_row(workdir: Path, case, measured: float) -> tuple[pd.DataFrame, 
             file=str(path),
             field="factors",
         )
-    _check_target(table.iloc[:1], "measured_repose_angle", measured, path, "calibrated", "rerun `rkbcal calibrate`")
+    _check_target(
+        table.iloc[:1], f"measured_{y}", measured, path, "calibrated", "rerun `rkbcal calibrate`", unit, again
+    )
     notes = [] if str(r["status"]) == "converged" else [f"calibrate's status is {r['status']}: {r.get('reason', '')}"]
-    return pd.DataFrame([_design_row(case, r, symbols, 1, "calibrate", path)]), notes
+    return pd.DataFrame([_design_row(case, r, symbols, 1, "calibrate", path, y)]), notes
 
 
 def given_point(case, at: Mapping[str, Any] | Sequence[tuple[str, Any]], point: str = "recommended") -> pd.DataFrame:
@@ -619,6 +677,7 @@ def validate(
     margin_percent: float = DEFAULT_MARGIN_PERCENT,
     first_seed: int = 0,
     at: Mapping[str, Any] | Sequence[tuple[str, Any]] | None = None,
+    response: str | None = None,
 ) -> ValidateOutput:
     """Run the validate stage on W (see the module docstring).
 
@@ -629,7 +688,13 @@ def validate(
     ``margin_percent``: the TOST's equivalence margin, percent of the target; ``first_seed``: the
     runs' seeds start here (fresh seeds at a point that calibrate, say, already ran from seed 0);
     ``at``: factor values (symbol or name -> value, or such pairs) to validate instead of a stage's point, the other
-    factors at the case defaults (``point`` must then be left at its default)."""
+    factors at the case defaults (``point`` must then be left at its default).
+
+    ``response``: the response tested (None: the experiment's first, the angle, into W/validate). Another
+    is tested the same way at the optimum of its own surface (W/optimize-<response>, or --point calibrate,
+    or ``at``) against the lab's mean of it (or ``target``, in its unit) and its lab readings, into
+    W/validate-<response>, the columns and keys named after the angle named after it; the angle is then
+    one of the other responses (responses.csv)."""
     from .. import render as render_mod
     from .noise import noise_level
 
@@ -639,7 +704,11 @@ def validate(
         raise InputError(f"value {repeats} is out of range; allowed: >= 1", field="--repeats")
     w = Path(workdir)
     case, notes = stage_case(w, case)
-    measured = check_target(target) if target is not None else measured_angle(case)
+    resp, folder = stage_response(case, response, STAGE)
+    first = folder == STAGE
+    other = None if first else resp  # another response than the angle
+    y, unit = ("repose_angle", "deg") if first else (resp.name, resp.unit)
+    measured = validation_target(case, other, target)
     if not (isinstance(margin_percent, (int, float)) and math.isfinite(margin_percent) and 0 < margin_percent < 100):
         raise InputError(
             f"value {margin_percent!r} is out of range; allowed: a margin in (0, 100) percent", field="--margin"
@@ -652,9 +721,9 @@ def validate(
         design = given_point(case, at, point)
         point = "set"
     elif point == "calibrate":
-        design, more = _calibrate_row(w, case, measured)
+        design, more = _calibrate_row(w, case, measured, other)
     else:
-        design, more = _optimum_rows(w, point, case, measured)
+        design, more = _optimum_rows(w, point, case, measured, other)
     notes += more
     symbols = [c for c in design.columns if c not in ("point", "label", "predicted_repose_angle")]
     n_rep = int(repeats or case.run.repeats)
@@ -666,26 +735,27 @@ def validate(
     )
     labels = dict(zip(design["point"], design["label"]))
     runs.insert(0, "label", runs["point"].map(labels))
-    out = stage_dir(w, STAGE)
+    out = stage_dir(w, folder)
     paths = {"runs": out / "runs.csv", "summary": out / "summary.csv", "report": out / "validate.json"}
     atomic_write_csv(paths["runs"], runs)  # the record of what ran, even if nothing came out valid
     for f in failed_runs(runs):
         notes.append(f"{labels[f['point']]} seed {f['seed']}: {f['status']} {f['message']} (job {f['job_id']})")
-    valid_runs(runs, str(paths["runs"]))  # all failed: InputError naming the first failures
+    valid_runs(runs, str(paths["runs"]), y)  # all failed: InputError naming the first failures
 
-    lab = case.lab.repose_angles if target is None else ()  # --target: no lab readings to compare
+    lab = case.lab.readings(y) if target is None else ()  # --target: no lab readings to compare
     if lab and case.lab.readings_source == "illustrative":
         notes.append(
             f"the case's {len(lab)} lab readings are ILLUSTRATIVE, not measured (lab.readings_source): the Welch "
             f"tests against them are labelled so and are not the verdict"
         )
-    level = noise_level(case, w)
+    level = noise_level(case, w) if first else noise_level(case, w, response=y)
+    readings_field = case.lab.fields(y)[0]
     rows, panels = [], []
     for _, d in design.iterrows():
         mine = runs[runs["point"] == d["point"]]
-        ok = mine[read_ok(mine)]
-        angles = ok["repose_angle"].to_numpy(dtype=float)
-        st = validation_statistics(angles, lab, measured, alpha, case.lab.readings_source)
+        ok = mine[read_ok(mine)] if first else mine[read_ok(mine, y)]
+        angles = ok[y].to_numpy(dtype=float)  # the values of the response (the angles by default)
+        st = validation_statistics(angles, lab, measured, alpha, case.lab.readings_source, readings_field)
         st.update(
             equivalence_statistics(
                 angles,
@@ -695,44 +765,48 @@ def validate(
                 alpha=alpha,
                 noise_sd=level.sd if level else None,
                 noise_source=(
-                    f"{level.source} ({level.n} runs, 95 % CI {level.ci[0]:.3g}..{level.ci[1]:.3g} deg)"
+                    f"{level.source} ({level.n} runs, 95 % CI {level.ci[0]:.3g}..{level.ci[1]:.3g} {level.unit})"
                     if level and level.n
                     else level.source
                     if level
                     else ""
                 ),
+                unit=unit,
             )
         )
         rep = None
         if len(ok):
-            rep = ok.iloc[int(np.argmin(np.abs(ok["repose_angle"].to_numpy(dtype=float) - st["mean_repose_angle"])))]
-        rows.append(
-            {
-                "label": d["label"],
-                "measurand": case.lab.measurand,
-                **{s: d[s] for s in symbols},
-                "predicted_repose_angle": d["predicted_repose_angle"],
-                "n_runs": int(len(mine)),
-                "n_failed": int(len(mine) - len(ok)),
-                **st,
-                "representative_job_id": rep["job_id"] if rep is not None else None,
-                "representative_seed": int(rep["seed"]) if rep is not None else None,
-                "representative_repose_angle": float(rep["repose_angle"]) if rep is not None else math.nan,
-            }
-        )
+            rep = ok.iloc[int(np.argmin(np.abs(ok[y].to_numpy(dtype=float) - st["mean_repose_angle"])))]
+        row = {
+            "label": d["label"],
+            "measurand": case.lab.measurand,
+            **{s: d[s] for s in symbols},
+            "predicted_repose_angle": d["predicted_repose_angle"],
+            "n_runs": int(len(mine)),
+            "n_failed": int(len(mine) - len(ok)),
+            **st,
+            "representative_job_id": rep["job_id"] if rep is not None else None,
+            "representative_seed": int(rep["seed"]) if rep is not None else None,
+            "representative_repose_angle": float(rep[y]) if rep is not None else math.nan,
+        }
+        rows.append(row if first else _named_after(row, resp))
         if rep is not None:
             dump = jobs.job_dir(w, rep["job_id"]) / rcm.FINAL_DUMP
             shown = ", ".join(f"{s}={d[s]:.4g}" for s in symbols)
-            sd = f" ± {st['sd_repose_angle']:.2f}" if math.isfinite(st["sd_repose_angle"]) else ""
-            panels.append(
-                render_mod.PilePanel(
-                    dump,
+            if first:
+                sd = f" ± {st['sd_repose_angle']:.2f}" if math.isfinite(st["sd_repose_angle"]) else ""
+                title = (
                     f"{d['label']} ({shown}): seed {int(rep['seed'])} {float(rep['repose_angle']):.1f}°; "
-                    f"mean of {st['n_valid']} {st['mean_repose_angle']:.1f}{sd}° vs lab {measured:g}°",
-                    measured,
+                    f"mean of {st['n_valid']} {st['mean_repose_angle']:.1f}{sd}° vs lab {measured:g}°"
                 )
-            )
-    others = response_validation(runs, design, case, margin_percent, alpha)
+            else:  # the pile of the run nearest the response's mean; no lab angle to draw on it
+                sd = f" ± {st['sd_repose_angle']:.3g}" if math.isfinite(st["sd_repose_angle"]) else ""
+                title = (
+                    f"{d['label']} ({shown}): seed {int(rep['seed'])} {y} {float(rep[y]):.4g} {unit}; "
+                    f"mean of {st['n_valid']} {st['mean_repose_angle']:.4g}{sd} {unit} vs lab {measured:g} {unit}"
+                )
+            panels.append(render_mod.PilePanel(dump, title, measured if first else None))
+    others = response_validation(runs, design, case, margin_percent, alpha, None if first else y)
     if others:
         paths["responses"] = out / "responses.csv"
         atomic_write_csv(paths["responses"], pd.DataFrame(others))
@@ -757,12 +831,21 @@ def validate(
             "repeats": n_rep,
             "first_seed": int(first_seed),
             "alpha": alpha,
-            "measured_repose_angle": measured,
-            "target_repose_angle": measured,
+            **({} if first else {"response": y, "unit": unit}),
+            f"measured_{y}": measured,
+            f"target_{y}": measured,
             "target_source": "--target" if target is not None else "lab",
             "margin_percent": margin_percent,
             "noise": (
-                {"sd": level.sd, "sd_ci": list(level.ci), "n": level.n, "source": level.source} if level else None
+                {
+                    "sd": level.sd,
+                    "sd_ci": list(level.ci),
+                    "n": level.n,
+                    "source": level.source,
+                    **({} if first else {"unit": level.unit}),
+                }
+                if level
+                else None
             ),
             "equivalence": {
                 "test": "one-sample TOST of the simulated mean against the target, margin +- margin_percent of it "
@@ -790,10 +873,45 @@ def validate(
             "lab_readings": list(lab),
             "lab_readings_source": case.lab.readings_source if target is None else "--target",
             "render_backend": backend,
-            "representative_run": "the valid run whose angle is nearest the mean of its point's repeats",
+            "representative_run": f"the valid run whose {'angle' if first else y} is nearest the mean of its point's "
+            "repeats",
             "responses": others,
             "notes": notes,
         },
     )
     atomic_write_csv(paths["summary"], summary)
-    return ValidateOutput(runs, summary, measured, case, backend, notes, paths)
+    return ValidateOutput(runs, summary, measured, case, backend, notes, paths, y, unit)
+
+
+def validation_target(case: Case, resp: Response | None, target: object = None) -> float:
+    """The value a validation tests against: ``target`` (--target) if given, else the lab's mean.
+
+    ``resp`` None: the angle (check_target's (0, 90) deg, else lab.repose_angle_mean); another response:
+    ``target`` a finite number inside the response's ``allowed`` interval and above 0 (the relative error
+    divides by it), else the lab's mean of it, which missing is one line naming its [lab] field."""
+    if resp is None:
+        return check_target(target) if target is not None else measured_angle(case)
+    if target is None:
+        return lab_value(case, resp, " or --target")
+    return check_target(target, response=resp)
+
+
+# the summary's columns named after the angle, for another response (its name in their place)
+_ANGLE_COLUMNS = (
+    "predicted_repose_angle",
+    "mean_repose_angle",
+    "sd_repose_angle",
+    "target_repose_angle",
+    "representative_repose_angle",
+)
+
+
+def _named_after(row: dict, resp: Response) -> dict:
+    """A summary row of another response than the angle: the columns named after the angle named after it,
+    ``margin_deg`` as ``margin`` (in its unit), and its ``response`` and ``unit`` after the label."""
+    out: dict[str, Any] = {}
+    for k, v in row.items():
+        out[k.replace("repose_angle", resp.name) if k in _ANGLE_COLUMNS else "margin" if k == "margin_deg" else k] = v
+        if k == "label":
+            out.update({"response": resp.name, "unit": resp.unit})
+    return out

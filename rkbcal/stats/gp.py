@@ -47,6 +47,7 @@ __all__ = [
     "set_quantile",
     "set_grid",
     "solution_set",
+    "set_area",
 ]
 
 GP_RESTARTS = 4
@@ -317,6 +318,7 @@ def solution_set(
     df: float | None,
     *,
     seed: int = 0,
+    response: str = "repose_angle",
 ) -> tuple[pd.DataFrame, dict]:
     """The set of factor settings consistent with the target within the noise (docs/calibrate.md).
 
@@ -332,9 +334,9 @@ def solution_set(
     rows with ``in_band`` are the point estimate of that set, |mu - T| <= delta.
 
     ``predict(U)`` gives (mu, s) at unit-box points.  Returns the rows of the set (factor values
-    natural and coded, mu, s, P, in_band) and its summary: for each factor its min and max over
-    the set and over the band, the fraction of the box (on the search scale) and the range of mu
-    over the box."""
+    natural and coded, mu as ``predicted_<response>``, s, P, in_band) and its summary: for each factor
+    its min and max over the set and over the band, the fraction of the box (on the search scale), the
+    area in natural units (:func:`set_area`) and the range of mu over the box."""
     k = len(symbols)
     U = set_grid(k, seed)
     mu, sd = predict(U)
@@ -349,7 +351,7 @@ def solution_set(
     frame = pd.DataFrame({s: X[:, j] for j, s in enumerate(symbols)})
     for j, s in enumerate(symbols):
         frame[coded_column(s)] = (X[:, j] - centre[j]) / half[j]
-    frame["predicted_repose_angle"] = mu[inside]
+    frame[f"predicted_{response}"] = mu[inside]
     frame["posterior_sd"] = sd[inside]
     frame["probability"] = np.exp(log_prob_within(mu[inside], sd[inside], target, delta, df))
     frame["relative_error"] = gap[inside] / target
@@ -359,6 +361,7 @@ def solution_set(
         "set_points": int(inside.sum()),
         "grid_points": int(len(U)),
         "set_fraction": float(inside.mean()),
+        "set_area": set_area(box, U, inside),
         "band_points": int(band.sum()),
         "band_fraction": float(band.mean()),
         "set_quantile": q,
@@ -371,3 +374,18 @@ def solution_set(
         stats[f"{s}_band_min"] = float(Xb[:, j].min()) if len(Xb) else math.nan
         stats[f"{s}_band_max"] = float(Xb[:, j].max()) if len(Xb) else math.nan
     return frame, stats
+
+
+def set_area(box: Box, U: np.ndarray, inside: np.ndarray) -> float:
+    """The natural-unit measure (for k = 2 an area in the factors' units) of the grid points ``inside``, each
+    standing for 1/len(U) of the unit box times the box's Jacobian there: hi - lo on a linear axis,
+    x ln(hi / lo) on a log one."""
+    inside = np.asarray(inside, dtype=bool)
+    if not inside.any():
+        return 0.0
+    X = box.natural(U[inside])
+    jac = np.ones(len(X))
+    for j in range(U.shape[1]):
+        lo, hi = float(box.lo[j]), float(box.hi[j])
+        jac = jac * (X[:, j] * math.log(hi / lo) if box.log[j] else np.full(len(X), hi - lo))
+    return float(jac.sum() / len(U))

@@ -5,7 +5,7 @@
 * :class:`Region`: a box of the factors (coded and natural bounds); ``optimize`` makes it from
   the model and the case's physical ranges (:func:`rkbcal.stages.optimize.make_region`).
 * :func:`prediction_range`, :func:`stationary_point`: what the surface can reach in a region.
-* :func:`solution_set`: the points of a region where the model predicts the target (RE = 0),
+* :func:`surface_solution_set`: the points of a region where the model predicts the target (RE = 0),
   :func:`closest_to_centre` the recommended one of them.
 
 Pure functions of the model: no file is read or written here.
@@ -36,7 +36,7 @@ __all__ = [
     "snap",
     "level_curve_2d",
     "level_samples",
-    "solution_set",
+    "surface_solution_set",
     "solution_frame",
     "closest_to_centre",
     "with_recommended",
@@ -287,7 +287,7 @@ def level_samples(surface: Surface, region: Region, target: float, samples: int)
     return [np.array(pts)] if pts else []
 
 
-def solution_set(
+def surface_solution_set(
     model: QuadraticModel, region: Region, target: float, *, grid: int = 401, samples: int = 2000
 ) -> pd.DataFrame:
     """Points of the region where the model predicts ``target`` (RE = 0).
@@ -313,7 +313,7 @@ def solution_frame(
     target: float,
     recommended: Sequence[bool] | None = None,
 ) -> pd.DataFrame:
-    """The solutions frame of coded ``branches`` (see :func:`solution_set`); rows off the target dropped."""
+    """The solutions frame of coded ``branches`` (see :func:`surface_solution_set`); rows off the target dropped."""
     rows = [(b, o, x) for b, pts in enumerate(branches) for o, x in enumerate(pts)]
     symbols = list(surface.symbols)
     if not rows:
