@@ -361,3 +361,17 @@ def test_validate_at_calibrates_point_for_the_bulk_density(tmp_path):
     line = one_error_line(invoke(*args, "--target", 700, backend=backend))
     assert "stale: calibrated for a target of 765 kg/m^3 but this validation's target is 700 kg/m^3" in line
     assert backend.started == 2
+
+
+def test_screen_target_se_of_the_bulk_density(noised):
+    """--target-se with --response on a stage of the chain: the same rule as validate's (cli.common.stage_repeats)."""
+    w, case, _, rep, *_ = noised
+    sd = rep["responses"]["bulk_density"]["sd"]
+    backend = NoisyBulk()
+    args = ("screen", case, "--workdir", w, "--response", "bulk_density", "--target-se", 20, "--jobs", 1)
+    res = invoke(*args, backend=backend)
+    assert res.exit_code == 0, res.output
+    n = max(1, math.ceil((sd / 20) ** 2))
+    assert f"screen: repeats {n} per point = ceil((sd {sd:.3g} / target SE 20)^2)" in res.stdout
+    assert f"noise from sd {sd:.3g} kg/m^3" in res.stdout
+    assert len(pd.read_csv(w / "screen-bulk_density" / "runs.csv")) == 13 * n

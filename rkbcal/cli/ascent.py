@@ -95,7 +95,9 @@ def ascent_cmd(
     """
     from ..stages.ascent import ascent
 
-    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ascent", results=results, as_json=as_json)
+    repeats = stage_repeats(
+        workdir, case_path, repeats, target_se, stage="ascent", results=results, as_json=as_json, response=response
+    )
     out = ascent(
         workdir,
         case_path,

@@ -68,7 +68,9 @@ def ccd_cmd(
     """
     from ..stages.ccd import ccd
 
-    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="ccd", results=results, as_json=as_json)
+    repeats = stage_repeats(
+        workdir, case_path, repeats, target_se, stage="ccd", results=results, as_json=as_json, response=response
+    )
     out = ccd(
         workdir,
         case_path,

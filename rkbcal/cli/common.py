@@ -460,7 +460,7 @@ def preflight(kwargs: dict, check: Callable[[dict, object], None] | None = None)
         if case is not None:  # no noise known, or more repeats than allowed: before W is touched
             from ..stages.noise import resolve_repeats
 
-            resolve_repeats(workdir, case, kwargs.get("repeats"), kwargs["target_se"])
+            resolve_repeats(workdir, case, kwargs.get("repeats"), kwargs["target_se"], response=response)
     if check is not None:
         check(kwargs, case)
 
@@ -611,10 +611,19 @@ target_se_option = click.option(
 
 
 def stage_repeats(
-    workdir, case_path, repeats, target_se, *, floor: int = 1, stage: str = "", results=None, as_json: bool = False
+    workdir,
+    case_path,
+    repeats,
+    target_se,
+    *,
+    floor: int = 1,
+    stage: str = "",
+    results=None,
+    as_json: bool = False,
+    response: str | None = None,
 ):
     """--repeats / --target-se of a stage command: the repeats to pass on, and the printed line (on
-    stderr with --json)."""
+    stderr with --json); ``response`` (--response): whose measured sd sets them, ``target_se`` in its unit."""
     if target_se is None:
         return repeats
     from pathlib import Path
@@ -634,7 +643,7 @@ def stage_repeats(
     src = case_path if case_path is not None else path if path.is_file() else None
     if src is None:
         raise InputError("--target-se needs the case; allowed: pass CASE", field="--target-se")
-    n, line = resolve_repeats(workdir, load_case(src), repeats, target_se, floor=floor, stage=stage)
+    n, line = resolve_repeats(workdir, load_case(src), repeats, target_se, floor=floor, stage=stage, response=response)
     click.echo(line, err=as_json)
     return n
 

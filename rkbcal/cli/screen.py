@@ -50,7 +50,9 @@ def screen_cmd(
     """
     from ..stages.screen import screen
 
-    repeats = stage_repeats(workdir, case_path, repeats, target_se, stage="screen", results=results, as_json=as_json)
+    repeats = stage_repeats(
+        workdir, case_path, repeats, target_se, stage="screen", results=results, as_json=as_json, response=response
+    )
     out = screen(
         workdir,
         case_path,

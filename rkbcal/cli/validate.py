@@ -53,27 +53,6 @@ def _check_at(kwargs: dict, case) -> None:
         resolve_repeats(workdir, case, kwargs.get("repeats"), kwargs["target_se"], response=resp.name)
 
 
-def _response_repeats(workdir, case_path, repeats, target_se, response, as_json):
-    """--target-se for --response NAME: the repeats from that response's measured sd (noise.json's
-    ``responses``), in its unit, and the line that says so (on stderr with --json)."""
-    from pathlib import Path
-
-    from ..case import load_case
-    from ..errors import InputError
-    from ..stages.noise import resolve_repeats
-
-    if target_se is None:
-        return repeats
-    path = Path(workdir) / "case.toml"
-    src = case_path if case_path is not None else path if path.is_file() else None
-    if src is None:
-        raise InputError("--target-se needs the case; allowed: pass CASE", field="--target-se")
-    case = load_case(src)
-    n, line = resolve_repeats(workdir, case, repeats, target_se, floor=2, stage="validate", response=response)
-    click.echo(line, err=as_json)
-    return n
-
-
 @click.command("validate", cls=Command, renamed={"--case": CASE})
 @case_argument()
 @model_workdir_option
@@ -154,10 +133,9 @@ def validate_cmd(
     """
     from ..stages.validate import validate
 
-    if response is None:
-        repeats = stage_repeats(workdir, case_path, repeats, target_se, floor=2, stage="validate", as_json=as_json)
-    else:
-        repeats = _response_repeats(workdir, case_path, repeats, target_se, response, as_json)
+    repeats = stage_repeats(
+        workdir, case_path, repeats, target_se, floor=2, stage="validate", as_json=as_json, response=response
+    )
     out = validate(
         workdir,
         case_path,
