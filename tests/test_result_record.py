@@ -130,3 +130,18 @@ def test_a_stage_replays_the_committed_records_in_either_layout(tmp_path, layout
     row = out.summary.iloc[0]
     assert int(row["n_valid"]) == 8 and row["mean_repose_angle"] == pytest.approx(26.89, abs=0.01)
     assert (out.runs["repose_angle"] == out.runs["repose_angle_band"]).all()
+
+
+@pytest.mark.liggghts
+def test_a_real_smoke_run_records_both_responses_once(smoke_run):
+    """The session's real LIGGGHTS smoke run: result.json holds the angle and the fill's bulk density under
+    ``responses``, each with its value, quality and estimator version, and neither anywhere else."""
+    w, result = smoke_run
+    raw = json.loads((jobs.job_dir(w, result["job_id"]) / jobs.RESULT_NAME).read_text())
+    assert raw["status"] == jobs.VALID
+    for name, unit, lo, hi in (("repose_angle", "deg", 10.0, 45.0), ("bulk_density", "kg/m^3", 500.0, 900.0)):
+        rec = raw["responses"][name]
+        assert rec["unit"] == unit and lo < rec["value"] < hi
+        assert rec["quality"] and rec["estimator_version"] == raw["estimator_versions"][name]
+        assert name not in raw  # one place
+    assert raw["responses"]["repose_angle"]["value"] == raw["pile"]["mean"]
