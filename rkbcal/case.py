@@ -191,8 +191,14 @@ LAB_FIELDS: Mapping[str, tuple[str, str]] = MappingProxyType(
     {
         "repose_angle": ("lab.repose_angles", "lab.repose_angle_mean"),
         "bulk_density": ("lab.bulk_densities", "lab.bulk_density_mean"),
+        "mass_flow_rate": ("lab.mass_flow_rates", "lab.mass_flow_rate_mean"),
     }
 )
+# The open interval, kg/s, of a hopper's steady mass flow rate, the lab's (rkbcal lab, discharge*.csv) and a
+# case's [lab] mass_flow_rates alike: the interval the hopper experiment's Response "mass_flow_rate" declares
+# (Response.allowed). Hard-coded here, not read from rkbcal.experiments, while the hopper is being written;
+# tests/test_lab_discharge.py checks the two agree.
+MASS_FLOW_RATE_ALLOWED = (0.0, 100.0)
 
 
 @dataclass(frozen=True)
@@ -201,6 +207,8 @@ class Lab:
     repose_angle_mean: float  # degrees
     bulk_densities: tuple[float, ...] = ()  # kg/m3, the fill in a container of known volume
     bulk_density_mean: float = math.nan  # kg/m3
+    mass_flow_rates: tuple[float, ...] = ()  # kg/s, the steady discharge of the lab's hopper, one per trial
+    mass_flow_rate_mean: float = math.nan  # kg/s
     measurand: str = "band"  # which angle the lab measured and the stages target (pile.MEASURANDS)
     readings_source: str = "measured"  # READINGS_SOURCES
     tube_stated: bool = False  # [lab] gives the lab's tube (inner diameter and height)
@@ -209,7 +217,11 @@ class Lab:
 
     def readings(self, response: str) -> tuple[float, ...]:
         """The lab's readings of a response by its name (rkbcal.experiments), () if it has none."""
-        return {"repose_angle": self.repose_angles, "bulk_density": self.bulk_densities}.get(response, ())
+        return {
+            "repose_angle": self.repose_angles,
+            "bulk_density": self.bulk_densities,
+            "mass_flow_rate": self.mass_flow_rates,
+        }.get(response, ())
 
     @staticmethod
     def fields(response: str) -> tuple[str, str]:
@@ -218,7 +230,11 @@ class Lab:
 
     def mean(self, response: str) -> float:
         """The lab's mean of a response by its name, NaN if it has none (the stages' default target)."""
-        return {"repose_angle": self.repose_angle_mean, "bulk_density": self.bulk_density_mean}.get(response, math.nan)
+        return {
+            "repose_angle": self.repose_angle_mean,
+            "bulk_density": self.bulk_density_mean,
+            "mass_flow_rate": self.mass_flow_rate_mean,
+        }.get(response, math.nan)
 
     @property
     def measurand_label(self) -> str:
@@ -353,6 +369,9 @@ SCHEMA: Mapping[str, dict[str, tuple[type, bool]]] = MappingProxyType(
             # the fill's bulk density, kg/m3: the mass that fills a container of known volume (rkbcal lab)
             "bulk_densities": (list, False),
             "bulk_density_mean": (float, False),
+            # the hopper's steady mass flow rate, kg/s: timed discharges, the steady-flow method (rkbcal lab)
+            "mass_flow_rates": (list, False),
+            "mass_flow_rate_mean": (float, False),
             "measurand": (str, False),  # pile.MEASURANDS
             "readings_source": (str, False),  # READINGS_SOURCES
             # the lab's own raising-cylinder set-up, which the simulation reproduces
@@ -1008,12 +1027,21 @@ def _parse_lab(
         sec, path, "bulk_densities", "bulk_density_mean", lambda where, v: _bulk_density(path, where, v, bean)
     )
     _no_readings_with_a_published_mean(path, source, "bulk_densities", "bulk_density_mean", densities)
+
+    def rate_ok(where: str, v: float) -> None:
+        lo, hi = MASS_FLOW_RATE_ALLOWED
+        _range(path, where, v, lo, hi, lo_open=True, hi_open=True, unit=" kg/s")
+
+    rates, rate_mean = _lab_readings(sec, path, "mass_flow_rates", "mass_flow_rate_mean", rate_ok)
+    _no_readings_with_a_published_mean(path, source, "mass_flow_rates", "mass_flow_rate_mean", rates)
     (lab_d, lab_h), (lab_n, lab_mass) = lab_tube, lab_fill
     return Lab(
         repose_angles=tuple(angles),
         repose_angle_mean=mean,
         bulk_densities=tuple(densities),
         bulk_density_mean=bulk_mean,
+        mass_flow_rates=tuple(rates),
+        mass_flow_rate_mean=rate_mean,
         measurand=measurand,
         readings_source=source,
         tube_stated=lab_d is not None and lab_h is not None,

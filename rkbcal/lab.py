@@ -16,6 +16,8 @@ file name                   columns                       derived value (per dat
 ``bulk_density*.csv``       ``mass_g,volume_ml``          bulk density, kg/m3: the mass of
                             (or ``volume_l``) of the      beans that fills a container of
                             container                     known volume, poured and struck off
+``discharge*.csv``          ``mass_g,time_s``             hopper mass flow rate, kg/s: the mass
+                            (one timed discharge)         collected over its time (steady flow)
 ``tkw*.csv``                ``mass_g``                    thousand-kernel weight, g
 ``dimensions*.csv``         ``L_mm,W_mm,T_mm``            length, width, thickness, mm
 ``repose*.csv``             ``side,x,y`` (one photograph) left and right flank angles, deg
@@ -32,7 +34,8 @@ of the file, the header is line 1) and data row (1-based, blank lines not
 counted), and the column.
 
 Pure functions (``restitution``, ``static_friction``, ``rolling_friction``,
-``particle_density``, ``describe``, ``suggest_levels``) carry the formulas;
+``particle_density``, ``container_bulk_density``, ``mass_flow_rate``, ``describe``,
+``suggest_levels``) carry the formulas;
 :func:`analyse_lab` reads the files and writes ``summary.csv``,
 ``readings.csv``, ``repose.csv``, ``case-fragment.toml`` and ``dimensions.png``.
 """
@@ -53,7 +56,7 @@ import numpy as np
 import pandas as pd
 
 from . import pile
-from .case import DEFAULT_MEASURAND, MEASURANDS
+from .case import DEFAULT_MEASURAND, MASS_FLOW_RATE_ALLOWED, MEASURANDS
 from .errors import InputError
 from .limits import MAX_SPREAD, check_float
 from .util import atomic_write_csv, atomic_write_text, check_columns_once, ensure_dir
@@ -64,6 +67,7 @@ __all__ = [
     "rolling_friction",
     "particle_density",
     "container_bulk_density",
+    "mass_flow_rate",
     "describe",
     "suggest_levels",
     "classify",
@@ -100,6 +104,7 @@ UNITS = MappingProxyType(
         "rolling_friction": "-",
         "density": "kg/m3",
         "bulk_density": "kg/m3",
+        "mass_flow_rate": "kg/s",
         "thousand_kernel_weight": "g",
         "length": "mm",
         "width": "mm",
@@ -156,6 +161,12 @@ def container_bulk_density(mass_g: float, volume_ml: float) -> float:
     """Bulk density in kg/m3: the mass in g of the beans that fill a container of ``volume_ml`` ml,
     poured and struck off level (the standard method)."""
     return 1000.0 * mass_g / volume_ml
+
+
+def mass_flow_rate(mass_g: float, time_s: float) -> float:
+    """A hopper's mass flow rate in kg/s: the mass in g collected in ``time_s`` s of one timed discharge
+    (the steady-flow method: the mass that passes between two marks inside the steady flow)."""
+    return 1e-3 * mass_g / time_s
 
 
 def describe(values: Iterable[float]) -> dict:
@@ -254,6 +265,7 @@ KINDS = (
         re.compile(r"^bulk_density(_.*)?$"),
         ((("mass_g",),), (("volume_ml",), ("volume_cm3",), ("volume_l",))),
     ),
+    Kind("discharge", re.compile(r"^discharge(_.*)?$"), ((("mass_g",),), (("time_s",),))),
     Kind("tkw", re.compile(r"^tkw(_.*)?$"), ((("mass_g",), ("tkw_g",)),)),
     Kind("dimensions", re.compile(r"^dimensions(_.*)?$"), ((("L_mm", "W_mm", "T_mm"), ("L", "W", "T")),)),
     Kind("repose", re.compile(r"^repose(_.*)?$")),
@@ -265,7 +277,8 @@ KINDS = (
 )
 ALLOWED_NAMES = (
     "restitution_bean, restitution_acrylic, slip_bean, slip_acrylic, rolling_bean, "
-    "rolling_acrylic, density, bulk_density, tkw, dimensions, repose_<photo>, setup (each .csv, optional _suffix)"
+    "rolling_acrylic, density, bulk_density, discharge, tkw, dimensions, repose_<photo>, setup "
+    "(each .csv, optional _suffix)"
 )
 
 
@@ -468,6 +481,28 @@ def _read_bulk_density(path, kind) -> list[tuple[float, int]]:
     return out
 
 
+def _read_discharge(path, kind) -> list[tuple[float, int]]:
+    """One timed discharge per row: the mass collected over its time, kg/s, each rate finite and in the
+    interval a hopper's mass flow rate is allowed (case.MASS_FLOW_RATE_ALLOWED; a subnormal time would
+    otherwise make an infinite one)."""
+    lo, hi = MASS_FLOW_RATE_ALLOWED
+    (c_m, c_t), rows = read_readings(path, kind.columns)
+    out = []
+    for r in rows:
+        mass, time = _positive(path, r, c_m), _positive(path, r, c_t)
+        value = mass_flow_rate(mass, time)
+        if not (math.isfinite(value) and lo < value < hi):
+            raise _bad(
+                path,
+                r,
+                c_t,
+                f"value {time:g} s: {c_m} {mass:g} over it is a mass flow rate of {value:g} kg/s; "
+                f"allowed: a mass flow rate in ({lo:g}, {hi:g}) kg/s",
+            )
+        out.append((value, r.line))
+    return out
+
+
 def _read_tkw(path, kind) -> list[tuple[float, int]]:
     (c_m,), rows = read_readings(path, kind.columns)
     return [(_positive(path, r, c_m), r.line) for r in rows]
@@ -535,6 +570,7 @@ QUANTITY_ORDER = (
     "rolling_friction",
     "density",
     "bulk_density",
+    "mass_flow_rate",
     "thousand_kernel_weight",
     "length",
     "width",
@@ -589,6 +625,8 @@ def analyse_lab(
             add("density", "bean", _read_density(path, kind), path)
         elif kind.name == "bulk_density":
             add("bulk_density", "bean", _read_bulk_density(path, kind), path)
+        elif kind.name == "discharge":
+            add("mass_flow_rate", "bean", _read_discharge(path, kind), path)
         elif kind.name == "tkw":
             add("thousand_kernel_weight", "bean", _read_tkw(path, kind), path)
         elif kind.name == "dimensions":
@@ -649,6 +687,7 @@ def analyse_lab(
         setup=setup,
         measurand=measurand,
         bulk_readings=rd.loc[rd["quantity"] == "bulk_density", "value"].tolist(),
+        flow_readings=rd.loc[rd["quantity"] == "mass_flow_rate", "value"].tolist(),
     )
     out = ensure_dir(out_dir, field="--out", hint="an output folder in a writable place")  # before any file
     paths = {"summary": out / "summary.csv", "readings": out / "readings.csv", "fragment": out / "case-fragment.toml"}
@@ -686,9 +725,11 @@ def case_fragment(
     setup: Setup | None = None,
     measurand: str = DEFAULT_MEASURAND,
     bulk_readings: Sequence[float] = (),
+    flow_readings: Sequence[float] = (),
 ) -> str:
     """TOML to paste into a case: ``[lab]`` and one ``[factors.<name>]`` per measured pair.
-    ``bulk_readings``: the bulk densities (kg/m3), one per container fill."""
+    ``bulk_readings``: the bulk densities (kg/m3), one per container fill; ``flow_readings``: the hopper's
+    mass flow rates (kg/s), one per timed discharge."""
     get = {(r.quantity, r.pair): r for r in summary.itertuples()}
     lines = [
         "# Generated by `rkbcal lab`" + (f" from {len(sources)} file(s)" if sources else "") + ".",
@@ -713,7 +754,8 @@ def case_fragment(
             hint = " (set [bean] density to this)" if q == "density" else ""
             lines.append(f"# measured {label}: {r.mean:.5g} {r.unit}{sd}, n {r.n}{hint}")
     bulk = get.get(("bulk_density", "bean"))
-    if not repose.empty or setup is not None or bulk is not None:
+    flow = get.get(("mass_flow_rate", "bean"))
+    if not repose.empty or setup is not None or bulk is not None or flow is not None:
         lines += ["", "[lab]"]
     if not repose.empty:
         angles = [float(getattr(p, side)) for p in repose.itertuples() for side in _flank_fields(measurand)]
@@ -729,6 +771,13 @@ def case_fragment(
         lines += [
             f"# bulk density: {len(values)} container fill(s), mass over the container's volume",
             "bulk_densities = [" + ", ".join(f"{v:.1f}" for v in values) + "]",
+        ]
+    if flow is not None and flow_readings:
+        rates = [float(v) for v in flow_readings]
+        lines += [
+            f"# mass flow rate: {len(rates)} timed discharge(s) of the lab's hopper, the steady-flow method: the",
+            "# mass collected between two marks inside the steady flow over the time between them (docs/lab.md)",
+            "mass_flow_rates = [" + ", ".join(_toml_float(v) for v in rates) + "]",
         ]
     if setup is not None:
         fill_mass = cast(float, setup.fill_mass)  # when bean_count is None (_read_setup sets exactly one)

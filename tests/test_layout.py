@@ -32,7 +32,7 @@ LAYERS = [
     # the experiment interface and registry sit with the case, which names its experiment; each experiment
     # (experiments.rcm) sits with the run layer it uses, loaded by the registry by name, as a plug-in is
     {"case", "rolling", "usermesh", "clump", "experiments"},
-    {"run", "pile", "bulk_density", "synthetic", "experiments.rcm"},
+    {"run", "pile", "bulk_density", "synthetic", "discharge", "experiments.rcm", "experiments.hopper"},
     {"plots", "render"},
     {"lab", "stages"},
     {"pipeline", "report", "testing"},

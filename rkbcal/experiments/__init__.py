@@ -164,7 +164,9 @@ class Experiment:
 # The experiments rkbcal ships, kind -> "module:class". Another is a plug-in: an installed package that
 # declares an entry point in this group, ``<kind> = "package.module:Class"`` (docs/experiments.md). A case
 # only names a kind; it can never make rkbcal import a module that is not installed as one of these.
-BUILTIN: Mapping[str, str] = MappingProxyType({"rcm": "rkbcal.experiments.rcm:RaisingCylinder"})
+BUILTIN: Mapping[str, str] = MappingProxyType(
+    {"rcm": "rkbcal.experiments.rcm:RaisingCylinder", "hopper": "rkbcal.experiments.hopper:Hopper"}
+)
 ENTRY_POINT_GROUP = "rkbcal.experiments"
 
 

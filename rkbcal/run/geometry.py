@@ -133,3 +133,33 @@ def floor_stl(case: Case) -> str:
 def clump_text(case: Case) -> str:
     """Sphere file for fix particletemplate/multisphere, in metres."""
     return "".join(f"{x:.9e} {y:.9e} {z:.9e} {r:.9e}\n" for x, y, z, r in case.bean.spheres)
+
+
+# --------------------------------------------------------------------------- the hopper (experiments.hopper)
+def annulus_triangles(r_in: float, r_out: float, segments: int, z: float = 0.0) -> np.ndarray:
+    """A flat ring at height z between an inner hole and an outer edge, two triangles per segment,
+    normals up. The vertices sit on the circumscribed circles, so the hole's flat edges are at r_in:
+    the hole is at least r_in wide everywhere (the orifice is exact, not narrowed by the facets)."""
+    c = 1.0 / math.cos(math.pi / segments)
+    phi = 2.0 * math.pi * np.arange(segments) / segments
+    inner = np.stack([r_in * c * np.cos(phi), r_in * c * np.sin(phi), np.full(segments, z)], axis=1)
+    outer = np.stack([r_out * c * np.cos(phi), r_out * c * np.sin(phi), np.full(segments, z)], axis=1)
+    tris = []
+    for i in range(segments):
+        j = (i + 1) % segments
+        tris.append((inner[i], outer[i], outer[j]))
+        tris.append((inner[i], outer[j], inner[j]))
+    return np.asarray(tris, dtype=float)
+
+
+def hopper_wall_stl(diameter: float, height: float, segments: int, z0: float) -> str:
+    """The hopper's cylindrical wall, one ring of tall triangles from z0 to z0 + height (inner diameter exact)."""
+    tris = cylinder_triangles(diameter, height, segments, 1)
+    tris[:, :, 2] += z0
+    return stl_text("hopper_wall", tris)
+
+
+def hopper_floor_stl(diameter: float, orifice_diameter: float, segments: int, z0: float) -> str:
+    """The hopper's flat bottom at z0: an annulus from the centred orifice out past the wall's vertices."""
+    r_out = 0.5 * diameter / math.cos(math.pi / segments) * 1.02
+    return stl_text("hopper_floor", annulus_triangles(0.5 * orifice_diameter, r_out, segments, z0))
