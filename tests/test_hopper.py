@@ -209,3 +209,30 @@ def test_the_smoke_case_discharges_on_the_real_engine(tmp_path):
     flow = rec["responses"]["mass_flow_rate"]["value"]
     if hopper._estimator() is not None:
         assert flow is not None and w / 3 < flow < 3 * w, (flow, w)
+
+
+def test_noise_of_a_hopper_case_heads_with_its_first_response(tmp_path):
+    """`rkbcal noise` on a hopper case: the per-run sd of the mass flow rate (the experiment's first response)
+    at noise.json's top level, in kg/s, no run called failed; the prescribed rates' sd recovered (the stand-in's
+    flow is linear, so the estimator reads each rate to 2 %)."""
+    from click.testing import CliRunner
+
+    from rkbcal.cli import main
+
+    rates = [0.20, 0.22, 0.25, 0.21, 0.24, 0.23]
+
+    class Flows(testing.SyntheticBackend):
+        def respond(self, point, seed, params):
+            return testing.Outcome("ok", rates[seed])
+
+    if hopper._estimator() is None:
+        pytest.skip("rkbcal.discharge (the estimator) is not installed")
+    w = tmp_path / "w"
+    res = CliRunner().invoke(
+        main, ["noise", str(CASE), "--repeats", "6", "--workdir", str(w), "--jobs", "1"], obj={"backend": Flows()}
+    )
+    assert res.exit_code == 0, res.output
+    rep = json.loads((w / "noise" / "noise.json").read_text())
+    assert rep["n"] == 6 and rep["n_failed"] == 0 and rep["sd"] == pytest.approx(float(np.std(rates, ddof=1)), rel=0.1)
+    assert "mass_flow_rate: 0.1999" in res.output and "per-run sd 0.0187 kg/s" in res.output
+    assert "note: seed" not in res.output

@@ -72,14 +72,18 @@ def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot, response, as_jso
     click.echo(f"noise: case {r['case']}, {r['n']} valid of {r['n_runs']} runs (seeds 0..{seeds - 1}) at {point}")
     from ..case import MEASURANDS
 
-    label = MEASURANDS[r.get("measurand", "band")]
-    click.echo(f"angles ({label}): " + ", ".join(f"{a:.2f}" for a in r["angles"]) + " deg")
+    u = out.unit  # the experiment's first response's
+    if u == "deg":
+        label = MEASURANDS[r.get("measurand", "band")]
+        click.echo(f"angles ({label}): " + ", ".join(f"{a:.2f}" for a in r["angles"]) + " deg")
+    else:
+        click.echo(f"{out.response}: " + ", ".join(f"{a:.5g}" for a in r["angles"]) + f" {u}")
     click.echo(
-        f"mean {dash(r['mean'], '.4g')} deg, 95 % CI {dash(r['mean_ci'][0], '.4g')}.."
+        f"mean {dash(r['mean'], '.4g')} {u}, 95 % CI {dash(r['mean_ci'][0], '.4g')}.."
         f"{dash(r['mean_ci'][1], '.4g')} (SE {dash(r['se_of_mean'], '.3g')})"
     )
     click.echo(
-        f"per-run sd {dash(r['sd'], '.3g')} deg, 95 % CI {dash(r['sd_ci'][0], '.3g')}.."
+        f"per-run sd {dash(r['sd'], '.3g')} {u}, 95 % CI {dash(r['sd_ci'][0], '.3g')}.."
         f"{dash(r['sd_ci'][1], '.3g')} (chi-square, {r['n'] - 1} dof)"
     )
     e = r["estimator"]
@@ -90,12 +94,12 @@ def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot, response, as_jso
             f"{e['runs_with_flanks']} runs; at most {dash(100 * share, '.3g')} % of the run-to-run variance "
             f"(an upper bound, docs/noise.md)"
         )
-    else:
+    elif u == "deg":
         click.echo("estimator: no pile.flanks in the runs' result.json; share unknown")
     for rec in (r.get("responses") or {}).values():
         click.echo(_response_line(rec))
     click.echo(_cost_line(r))
-    ex = ", ".join(f"SE {k} deg: {v}" for k, v in r["repeats_for_target_se"].items())
+    ex = ", ".join(f"SE {k} {u}: {v}" for k, v in r["repeats_for_target_se"].items())
     click.echo(f"repeats per point for --target-se: {ex}")
     echo_footer(out.notes, out.files)
 

@@ -326,7 +326,8 @@ def noise(
     point = {f.symbol: float(cast(float, f.default)) for f in case.factors}  # a case factor's default is set
     design = pd.DataFrame([{"point": 1, **point}])
     runs = runner_for(w, runner).run_points(case, design, stage=STAGE, repeats=seeds)
-    notes = [f"seed {f['seed']}: {f['status']} {f['message']} (job {f['job_id']})" for f in failed_runs(runs)]
+    failed = failed_runs(runs, exp.first_response.name)
+    notes = [f"seed {f['seed']}: {f['status']} {f['message']} (job {f['job_id']})" for f in failed]
     per_run = []
     for r in runs.itertuples():
         res = jobs.load_result(jobs.job_dir(w, r.job_id)) if isinstance(r.job_id, str) else None
@@ -335,7 +336,8 @@ def noise(
         per_run.append({"cpu_time": res.get("cpu_time"), "wall_time_result": res.get("wall_time"), **spread})
     extra = pd.DataFrame(per_run, index=runs.index)
     runs = pd.concat([runs, extra], axis=1)
-    ok = runs[read_ok(runs)]
+    first = exp.first_response  # noise.json's top level: the raising cylinder's angle, a hopper's flow rate
+    ok = runs[read_ok(runs, first.name)]
     out = stage_dir(w, STAGE)
     paths = {"runs": out / "runs.csv", "report": out / NOISE_JSON}
     atomic_write_csv(paths["runs"], runs)
@@ -345,7 +347,7 @@ def noise(
             file=str(case_path),
             field="--repeats",
         )
-    st = noise_statistics(ok["repose_angle"].to_numpy(dtype=float), ok["flank_se"].to_numpy(dtype=float))
+    st = noise_statistics(ok[first.name].to_numpy(dtype=float), ok["flank_se"].to_numpy(dtype=float))
     share = st["estimator"]["variance_share"]
     if math.isfinite(share) and share > 1:
         notes.append(
@@ -365,9 +367,11 @@ def noise(
     cost = {"cpu_time_s": _stat("cpu_time"), "wall_time_s": _stat("wall_time_result"), "sim_time_s": _stat("sim_time")}
     others = response_noise(ok, case)
     examples = {}
-    for se in (0.5, 0.3, 0.22, 0.1):
-        n_se = math.ceil((st["sd"] / se) ** 2 - 1e-9)
-        examples[f"{se:g}"] = n_se
+    if first.unit == "deg":  # an angle's example SEs, deg; another response's: shares of its mean
+        for se in (0.5, 0.3, 0.22, 0.1):
+            examples[f"{se:g}"] = math.ceil((st["sd"] / se) ** 2 - 1e-9)
+    else:
+        examples = se_examples(st["sd"], st["mean"])
     if headline is not None:
         head = others[headline]
         if head["n"] < 2:
@@ -391,7 +395,7 @@ def noise(
         "seeds": list(range(seeds)),
         "n_runs": int(len(runs)),
         "n_failed": int(len(runs) - len(ok)),
-        "angles": [float(a) for a in ok["repose_angle"]],
+        "angles": [float(a) for a in ok[first.name]],  # the first response's values (the name: older readers)
         "angle_seeds": [int(s) for s in ok["seed"]],
         **st,
         "cost": cost,
@@ -411,7 +415,7 @@ def noise(
         paths["plot"] = noise_plot(report, out / NOISE_PNG, headline)
     atomic_write_json(paths["report"], report)
     if headline is None:
-        level = NoiseLevel(st["sd"], tuple(st["sd_ci"]), st["n"], str(paths["report"]))
+        level = NoiseLevel(st["sd"], tuple(st["sd_ci"]), st["n"], str(paths["report"]), first.unit)
     else:
         h = others[headline]
         level = NoiseLevel(h["sd"], tuple(h["sd_ci"]), h["n"], f"{paths['report']} (responses.{headline})", resp.unit)
