@@ -462,44 +462,47 @@ def _read_bulk_density(path, kind) -> list[tuple[float, int]]:
     from . import experiments
 
     resp = experiments.get(experiments.DEFAULT_KIND).response("bulk_density")
-    lo, hi = resp.allowed
     (c_m, c_v), rows = read_readings(path, kind.columns)
     per_ml = 1000.0 if c_v == "volume_l" else 1.0
     out = []
     for r in rows:
         mass, volume = _positive(path, r, c_m), _positive(path, r, c_v)
         value = container_bulk_density(mass, per_ml * volume)
-        if not (math.isfinite(value) and lo < value < hi):
-            raise _bad(
-                path,
-                r,
-                c_v,
-                f"value {volume:g} {c_v.rpartition('_')[2]}: {c_m} {mass:g} over it is a bulk density of "
-                f"{value:g} {resp.unit}; allowed: a bulk density in ({lo:g}, {hi:g}) {resp.unit}",
-            )
-        out.append((value, r.line))
+        given = f"{volume:g} {c_v.rpartition('_')[2]}"
+        out.append(
+            (_quotient_in(path, r, c_v, given, c_m, mass, value, "bulk density", resp.allowed, resp.unit), r.line)
+        )
     return out
+
+
+def _quotient_in(path, r: Row, col: str, given: str, c_m: str, mass: float, value: float, what: str, bounds, unit):
+    """``value``, a mass over the cell ``col`` (``given``, with its unit), when it is finite and inside the open
+    interval ``bounds`` (a tiny divisor would make it infinite); else one line naming the cell."""
+    lo, hi = bounds
+    if not (math.isfinite(value) and lo < value < hi):
+        raise _bad(
+            path,
+            r,
+            col,
+            f"value {given}: {c_m} {mass:g} over it is a {what} of {value:g} {unit}; allowed: a {what} in "
+            f"({lo:g}, {hi:g}) {unit}",
+        )
+    return value
 
 
 def _read_discharge(path, kind) -> list[tuple[float, int]]:
     """One timed discharge per row: the mass collected over its time, kg/s, each rate finite and in the
     interval a hopper's mass flow rate is allowed (case.MASS_FLOW_RATE_ALLOWED; a subnormal time would
     otherwise make an infinite one)."""
-    lo, hi = MASS_FLOW_RATE_ALLOWED
     (c_m, c_t), rows = read_readings(path, kind.columns)
     out = []
     for r in rows:
         mass, time = _positive(path, r, c_m), _positive(path, r, c_t)
         value = mass_flow_rate(mass, time)
-        if not (math.isfinite(value) and lo < value < hi):
-            raise _bad(
-                path,
-                r,
-                c_t,
-                f"value {time:g} s: {c_m} {mass:g} over it is a mass flow rate of {value:g} kg/s; "
-                f"allowed: a mass flow rate in ({lo:g}, {hi:g}) kg/s",
-            )
-        out.append((value, r.line))
+        rate = _quotient_in(
+            path, r, c_t, f"{time:g} s", c_m, mass, value, "mass flow rate", MASS_FLOW_RATE_ALLOWED, "kg/s"
+        )
+        out.append((rate, r.line))
     return out
 
 

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import __version__
+from ..case import MASS_FLOW_RATE_ALLOWED
 from ..errors import InputError
 from . import Experiment, Response, RunInput
 
@@ -95,7 +96,7 @@ class Hopper(Experiment):
             "kg/s",
             "mass flow rate in steady discharge",
             _estimator_version(),
-            allowed=(0.0, 100.0),
+            allowed=MASS_FLOW_RATE_ALLOWED,  # the case's, which [lab] mass_flow_rates and rkbcal lab check too
         ),
         Response(
             "discharge_time",
@@ -464,21 +465,9 @@ class HopperParams:
     discharge_chunks: int
 
     def __post_init__(self) -> None:
-        import dataclasses
+        from ..run.deck import check_deck_values
 
-        from ..run.deck import _SAFE_WORD
-
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if f.type in ("float", float):
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                    raise TypeError(f"deck value {f.name}={v!r} is not a finite number")
-            elif f.type in ("int", int):
-                if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                    raise TypeError(f"deck value {f.name}={v!r} is not a non-negative integer")
-            elif f.type in ("str", str):
-                if not isinstance(v, str) or not _SAFE_WORD.match(v):
-                    raise TypeError(f"deck value {f.name}={v!r} is not a safe word")
+        check_deck_values(self)
 
 
 def catch_depth(case: Case) -> float:
@@ -589,13 +578,6 @@ def hopper_params(case: Case, point: Mapping[str, float], seed: int) -> HopperPa
 
 def render(hp: HopperParams) -> str:
     """The deck text: templates/hopper.in.j2 in run.deck's strict environment (StrictUndefined)."""
-    import dataclasses
-
     from ..run import deck
 
-    values: dict[str, Any] = {
-        f.name: repr(v) if isinstance(v := getattr(hp, f.name), float) else v for f in dataclasses.fields(hp)
-    }
-    values["box"] = {k: repr(float(v)) for k, v in dataclasses.asdict(hp.box).items()}
-    text = (deck.TEMPLATE_DIR / TEMPLATE).read_text()
-    return deck.render_template_text(text, values)
+    return deck.render_deck(hp, TEMPLATE)

@@ -11,6 +11,7 @@ import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import jinja2
 import numpy as np
@@ -93,17 +94,23 @@ class DeckParams:
     hold_checks: int
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if f.type in ("float", float):
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                    raise TypeError(f"deck value {f.name}={v!r} is not a finite number")
-            elif f.type in ("int", int):
-                if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                    raise TypeError(f"deck value {f.name}={v!r} is not a non-negative integer")
-            elif f.type in ("str", str):
-                if not isinstance(v, str) or not _SAFE_WORD.match(v):
-                    raise TypeError(f"deck value {f.name}={v!r} is not a safe word")
+        check_deck_values(self)
+
+
+def check_deck_values(params: Any) -> None:
+    """The typed values of a deck dataclass (every experiment's): floats finite, ints non-negative, words
+    safe (whitelisted characters), so nothing rendered into a deck can be more than a value."""
+    for f in dataclasses.fields(params):
+        v = getattr(params, f.name)
+        if f.type in ("float", float):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise TypeError(f"deck value {f.name}={v!r} is not a finite number")
+        elif f.type in ("int", int):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise TypeError(f"deck value {f.name}={v!r} is not a non-negative integer")
+        elif f.type in ("str", str):
+            if not isinstance(v, str) or not _SAFE_WORD.match(v):
+                raise TypeError(f"deck value {f.name}={v!r} is not a safe word")
 
 
 def seed_primes(seed: int, count: int = 3) -> tuple[int, ...]:
@@ -219,7 +226,8 @@ def _fmt(value):
     return value
 
 
-def render_deck(params: DeckParams, template: str = DECK_TEMPLATE) -> str:
+def render_deck(params: Any, template: str = DECK_TEMPLATE) -> str:
+    """A deck dataclass (DeckParams, or another experiment's with a ``box``) rendered into ``template``."""
     values = {f.name: _fmt(getattr(params, f.name)) for f in dataclasses.fields(params)}
     values["box"] = {k: repr(float(v)) for k, v in dataclasses.asdict(params.box).items()}
     return _env().get_template(template).render(**values)
