@@ -1304,10 +1304,19 @@ def _outputs(s: _Setup, runs: _Batches, found: _Found, plots: bool) -> Calibrate
                 s.out_dir / "sets.png",
                 seed=s.seed,
             )
-    atomic_write_json(files["report"], clean_json(_report(s, a)))
+    report = _report(s, a)
+    atomic_write_json(files["report"], clean_json(report))
     atomic_write_csv(files["summary"], summary)  # last
     return _output(
-        s, runs, a, files=files, runs_frame=runs_frame, reused_frame=reused_frame, trace=trace, summary=summary
+        s,
+        runs,
+        a,
+        files=files,
+        runs_frame=runs_frame,
+        reused_frame=reused_frame,
+        trace=trace,
+        summary=summary,
+        targets=report.get("targets", []),
     )
 
 
@@ -1669,8 +1678,9 @@ def _output(
     reused_frame: pd.DataFrame,
     trace: pd.DataFrame,
     summary: pd.DataFrame,
+    targets: list[dict],
 ) -> CalibrateOutput:
-    """What :func:`calibrate` returns."""
+    """What :func:`calibrate` returns (``targets``: calibrate.json's, several targets only)."""
     symbols, box, target, at_best = s.symbols, s.box, s.target, a.at_best
     sim_mean, sim_sd = _at_best_stats(at_best)
     box_frame = pd.DataFrame(
@@ -1724,7 +1734,7 @@ def _output(
         measurand=s.case.lab.measurand,
         response=s.primary.name,
         unit=s.primary.unit,
-        targets=_joint_report(s, a)["targets"] if s.joint else [],
+        targets=targets,
         joint_set_stats=a.joint_stats,
     )
 
