@@ -41,6 +41,11 @@ Kinds of bad input are generated, not hand-picked, from seeds in the repository:
 * response: ``--response NAME`` of ``screen`` and ``ccd`` (on the paper's tables, and on the same
             tables with a seeded bulk_density column): the two responses, unknown names, empty,
             odd characters, a reading's name; a refused NAME must leave no W/<stage>-* behind.
+* hopper:   the second experiment's inputs: ``[experiment]`` fields of cases/hopper-smoke.toml (each with
+            the case kinds' values, unknown fields, a conical bottom), ``[lab] mass_flow_rates`` and
+            ``mass_flow_rate_mean``, a ``discharge.csv`` beside the example lab files through ``rkbcal lab``,
+            and ``calibrate --target NAME=VALUE`` / ``--noise-sd NAME=SD`` values (refusals only: an
+            accepted one would calibrate).
 * measure:  ``rkbcal measure DUMP [CASE]``: the dump kinds' damage of a final dump, a generated
             settled fill (post/fill.dump) with and without CASE, damaged, a job directory whose
             fill.dump, params.json or bean.clump is damaged, path kinds of DUMP and CASE.
@@ -92,6 +97,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RKBCAL = str(ROOT / ".venv" / "bin" / "rkbcal")
 SMOKE = ROOT / "cases" / "smoke.toml"
 RKB = ROOT / "cases" / "rkb.toml"
+HOPPER = ROOT / "cases" / "hopper-smoke.toml"
 LAB = ROOT / "cases" / "lab-example"
 TABLE3 = ROOT / "tests" / "data" / "stages" / "table3_corrected_pa.csv"
 TABLE5 = ROOT / "tests" / "data" / "paper" / "table5.csv"
@@ -1632,6 +1638,102 @@ def labbulk_kinds(rng: random.Random) -> list[Kind]:
     return kinds
 
 
+HOPPER_FIELDS = ("diameter", "height", "orifice_diameter", "max_discharge_time", "sample_interval", "stall_time")
+TARGET_VALUES = {  # calibrate --target / --noise-sd value -> what the refusal names
+    "porosity=0.4": "porosity",
+    "=5": "--target",
+    "bulk_density=-5": "bulk_density",
+    "bulk_density=nan": "--target",
+    "bulk_density=1e308": "bulk_density",
+    "bulk_density=abc": "--target",
+    "repose_angle=95": "--target",
+    "mass_flow_rate=0.1": "mass_flow_rate",  # a response of another experiment
+}
+
+
+def hopper_kinds(rng: random.Random) -> list[Kind]:
+    """The hopper experiment's case fields, its lab readings and discharge.csv, and calibrate's named targets."""
+    kinds = []
+    base = tomllib.loads(HOPPER.read_text())
+    cname = HOPPER.name
+
+    def bad(mut, orig):
+        """A case kinds' bad value for a positive number ``orig``, and whether it must be refused."""
+        value = {"negative": -abs(orig), "zero": 0.0, "numeric-string": str(orig)}.get(mut, BAD_VALUES[mut])
+        return value, "either" if mut in ("huge", "tiny") else "refuse"  # range checks of their own, or none
+
+    for key in HOPPER_FIELDS:
+        for mut in BAD_VALUES:
+            value, expect = bad(mut, float(base["experiment"][key]))
+            doc = copy.deepcopy(base)
+            doc["experiment"][key] = value
+            where = f"experiment.{key}"
+            blob = tomli_w.dumps(doc).encode()
+            kinds.append(_case_kind("hopper", f"hopper {where} {mut}", cname, blob, expect, mut, (where,), (where,)))
+    for mut, section in {
+        "unknown-field": {"fuzz": 1.0},
+        "cone": {"cone_half_angle": 30.0},
+        "orifice-as-wide": {"orifice_diameter": float(base["experiment"]["diameter"])},
+        "orifice-of-one-bean": {"orifice_diameter": 0.005},
+    }.items():
+        doc = copy.deepcopy(base)
+        doc["experiment"].update(section)
+        where = f"experiment.{next(iter(section))}"
+        argv = ["run", "{T}/" + cname, "--workdir", "{T}/w"] if mut == "orifice-of-one-bean" else None
+        blob = tomli_w.dumps(doc).encode()
+        name = f"hopper [experiment] {mut}"
+        kinds.append(_case_kind("hopper", name, cname, blob, "refuse", mut, (where,), argv=argv))
+    for mut in BAD_VALUES:
+        value, expect = bad(mut, 0.12)
+        if mut == "tiny":  # a reading of 1e-308 kg/s is inside (0, 100): accepted
+            continue
+        expect = "refuse"  # (0, 100) kg/s: huge too
+        doc = copy.deepcopy(base)
+        doc.setdefault("lab", {})["mass_flow_rates"] = [0.13, value]
+        where = "lab.mass_flow_rates"
+        blob = tomli_w.dumps(doc).encode()
+        kinds.append(_case_kind("hopper", f"hopper {where} {mut}", cname, blob, expect, mut, (where,)))
+    header, rows = ["trial", "mass_g", "time_s"], [["1", "412", "3.2"], ["2", "410", "3.3"]]
+    for mut, (cell, col) in {
+        "zero-time": ("0", "time_s"),
+        "subnormal-time": ("1e-320", "time_s"),
+        "negative-mass": ("-410", "mass_g"),
+        "text-mass": ("abc", "mass_g"),
+        "inf-time": ("inf", "time_s"),
+        "huge-mass": ("1e300", "time_s"),
+    }.items():
+        r2 = [r.copy() for r in rows]
+        r2[1][header.index(col)] = cell
+        setup = [("tree", str(LAB), "lab"), ("write", "lab/discharge.csv", join_csv(header, r2))]
+        kinds.append(
+            Kind(
+                "hopper",
+                f"discharge.csv {mut}",
+                ["lab", "{T}/lab", "--out", "{T}/out"],
+                "refuse" if mut != "huge-mass" else "either",
+                hints=("discharge.csv",),
+                needs=("discharge.csv",),
+                mutation=mut,
+                setup=setup,
+                forbid=("out",),
+            )
+        )
+    for value, names in TARGET_VALUES.items():
+        for option in ("--target", "--noise-sd"):
+            kinds.append(
+                Kind(
+                    "hopper",
+                    f"calibrate {option} {value}",
+                    ["calibrate", str(SMOKE), "--workdir", "{T}/w", option, value],
+                    "refuse",
+                    hints=(option, names),
+                    mutation=f"{option} {value}",
+                    forbid=("w/calibrate/summary.csv",),
+                )
+            )
+    return kinds
+
+
 RESPONSE_NAMES = {  # mutation -> (NAME, expectation on a table without a bulk_density column)
     "repose_angle": ("repose_angle", "accept"),
     "bulk_density": ("bulk_density", "refuse"),  # the paper's tables have no such column
@@ -2453,7 +2555,7 @@ def main() -> int:
         "--only",
         default=None,
         help="comma-separated groups (case,set,results,lab,boundary,dump,option,path,wfile,experiment,bulk,"
-        "labbulk,response,measure)",
+        "labbulk,response,measure,hopper)",
     )
     ap.add_argument("--match", default=None, help="only the kinds whose name matches this regular expression")
     ap.add_argument("--json", default=None, help="write every verdict to this file")
@@ -2500,6 +2602,7 @@ def main() -> int:
             "labbulk": lambda: labbulk_kinds(random.Random(f"{SEED}:labbulk")),
             "response": lambda: response_kinds(random.Random(f"{SEED}:response")),
             "measure": lambda: measure_kinds(random.Random(f"{SEED}:measure")),
+            "hopper": lambda: hopper_kinds(random.Random(f"{SEED}:hopper")),
         }
         wanted = a.only.split(",") if a.only else list(groups)
         kinds = [k for g in wanted for k in groups[g]()]
