@@ -39,7 +39,7 @@ import numpy as np
 
 from rkbcal.errors import InputError
 
-ESTIMATOR_VERSION = "2026-12-22.window"
+ESTIMATOR_VERSION = "2026-12-22.window.heel"  # a heel: the window is of the mass that left
 
 STALL_TIME = 0.2  # s without any mass arriving at the end of the series: an arch over the orifice
 GOOD_POINTS = 30  # fewer samples in the window: the slope rests on too few points

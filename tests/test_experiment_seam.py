@@ -103,7 +103,7 @@ def toy(tmp_path, monkeypatch):
 
 
 def test_plugins_are_found_and_named(toy):
-    assert experiments.kinds() == ("rcm", "hopper", "toy_drop")
+    assert experiments.kinds() == ("rcm", "hopper", "drum", "toy_drop")
     assert isinstance(experiments.get("toy_drop"), Drop)
 
 

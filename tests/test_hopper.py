@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from rkbcal import experiments, testing
+from rkbcal import discharge, experiments, testing
 from rkbcal.case import load_case
 from rkbcal.cli import main
 from rkbcal.experiments import hopper
@@ -142,9 +142,7 @@ def test_a_synthetic_run_reads_the_prescribed_flow(tmp_path):
     rec = run_synthetic(tmp_path, testing.Outcome("ok", 0.25))
     assert rec["experiment"] == "hopper" and rec["status"] == "ok", rec.get("message")
     flow = rec["responses"]["mass_flow_rate"]
-    assert flow["unit"] == "kg/s" and flow["estimator_version"] == hopper._estimator_version()
-    if hopper._estimator() is None:
-        pytest.skip("rkbcal.discharge (the estimator) is not installed: the responses read nothing")
+    assert flow["unit"] == "kg/s" and flow["estimator_version"] == discharge.ESTIMATOR_VERSION
     assert flow["value"] == pytest.approx(0.25, rel=0.02)
     # 200 beans of 0.512 g at 0.25 kg/s: 95 % out at 0.39 s
     total = 200 * hopper.bean_mass(load_case(CASE))
@@ -171,8 +169,6 @@ def test_blocked_is_a_status_not_a_crash(tmp_path):
         returncode=0, timed_out=False, wall_time=1.0, peak_memory_mb=1.0, peak_memory_total_mb=1.0, argv=("x",)
     )
     rec = jobs.analyse(tmp_path, case, er)
-    if hopper._estimator() is None:
-        pytest.skip("rkbcal.discharge (the estimator) is not installed")
     assert rec["status"] == "blocked" and rec["responses"]["mass_flow_rate"]["value"] is None, rec
 
 
@@ -207,8 +203,7 @@ def test_the_smoke_case_discharges_on_the_real_engine(tmp_path):
     w = beverloo(case)
     assert w / 3 < slope < 3 * w, (slope, w)
     flow = rec["responses"]["mass_flow_rate"]["value"]
-    if hopper._estimator() is not None:
-        assert flow is not None and w / 3 < flow < 3 * w, (flow, w)
+    assert flow is not None and w / 3 < flow < 3 * w, (flow, w)
 
 
 def test_noise_of_a_hopper_case_heads_with_its_first_response(tmp_path):
@@ -225,8 +220,6 @@ def test_noise_of_a_hopper_case_heads_with_its_first_response(tmp_path):
         def respond(self, point, seed, params):
             return testing.Outcome("ok", rates[seed])
 
-    if hopper._estimator() is None:
-        pytest.skip("rkbcal.discharge (the estimator) is not installed")
     w = tmp_path / "w"
     res = CliRunner().invoke(
         main, ["noise", str(CASE), "--repeats", "6", "--workdir", str(w), "--jobs", "1"], obj={"backend": Flows()}

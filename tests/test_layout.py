@@ -32,7 +32,17 @@ LAYERS = [
     # the experiment interface and registry sit with the case, which names its experiment; each experiment
     # (experiments.rcm) sits with the run layer it uses, loaded by the registry by name, as a plug-in is
     {"case", "rolling", "usermesh", "clump", "experiments"},
-    {"run", "pile", "bulk_density", "synthetic", "discharge", "experiments.rcm", "experiments.hopper"},
+    {
+        "run",
+        "pile",
+        "bulk_density",
+        "synthetic",
+        "discharge",
+        "dynamic_angle",
+        "experiments.rcm",
+        "experiments.hopper",
+        "experiments.drum",
+    },
     {"plots", "render"},
     {"lab", "stages"},
     {"pipeline", "report", "testing"},

@@ -29,9 +29,12 @@ def check(case_path, sets, workdir, as_json):
       rkbcal check cases/smoke.toml --set numerics.timestep_fraction=0.15
       rkbcal check cases/rkb.toml --workdir work/rkb
     """
+    from .. import experiments
     from ..case import case_summary
 
     case = case_with_overrides(case_path, sets)
+    exp = experiments.of(case)
+    exp.write_input(case, case.defaults(), 0)  # the apparatus' checks against the bean (one line, exit 2)
     s = case_summary(case)
     if case.numerics.timestep_fraction > 0.2:
         click.echo(
@@ -39,7 +42,8 @@ def check(case_path, sets, workdir, as_json):
             f"is above 0.2 of the Rayleigh time; contacts may be under-resolved",
             err=True,
         )
-    if not case.lab.setup_stated:
+    rcm = case.experiment == experiments.DEFAULT_KIND  # the lab set-up below is the raising cylinder's
+    if rcm and not case.lab.setup_stated:
         click.echo(f"rkbcal: warning: {case_path}: lab: {s['lab_setup']}", err=True)
     from ..run.cost import case_cost
 
@@ -66,35 +70,10 @@ def check(case_path, sets, workdir, as_json):
     click.echo(f"rolling model: {s['rolling_model']}; {conv}")
     click.echo(f"target: {s['target']}")
     click.echo(f"experiment: {s['experiment']}; responses: " + "; ".join(s["responses"]))
-    if case.lab.setup_stated:  # else said once, on stderr (above): the facts are on the lines below
+    if rcm and case.lab.setup_stated:  # else said once, on stderr (above): the facts are on the lines below
         click.echo(f"lab set-up: {s['lab_setup']}")
-    from ..case import FILL_PACKING
-    from ..run.geometry import layout
-
-    g, p, lay = case.geometry, case.process, layout(case)
-    click.echo(
-        f"tube: {g.cylinder_diameter * 1e3:.4g} x {g.cylinder_height * 1e3:.4g} mm (inner diameter x height); "
-        f"fill: {p.bean_count} beans, about {lay.fill_height * 1e3:.0f} mm high "
-        f"({lay.fill_height / g.cylinder_diameter:.2g} tube diameters; packing {FILL_PACKING:g} assumed)"
-    )
-    moment = f"; measured at {p.measurement_moment:g} s" if p.measurement_moment is not None else ""
-    click.echo(
-        f"lift: {p.lift_speed:g} m/s, at most {lay.lift_travel * 1e3:.0f} mm; measured at rest (KE < "
-        f"{p.ke_threshold:g} J for {p.hold_time:g} s, tube {p.clearance * 1e3:g} mm above the top bean){moment}"
-    )
-    for what, mesh in (("tube", g.cylinder_mesh), ("floor", g.floor_mesh)):
-        if mesh is not None:
-            lo, hi = mesh.bounds
-            size = (
-                f"inner diameter {2e3 * mesh.inner_radius:.4g} mm, height {hi[2] * 1e3:.4g} mm"
-                if what == "tube"
-                else f"x {lo[0] * 1e3:.4g}..{hi[0] * 1e3:.4g} mm, y {lo[1] * 1e3:.4g}..{hi[1] * 1e3:.4g} mm, "
-                f"top z {hi[2] * 1e3:.3g} mm"
-            )
-            click.echo(
-                f"{what} mesh: {mesh.given} ({len(mesh.triangles)} triangles, scale {mesh.scale:g} m per unit, "
-                f"{size}, sha256 {mesh.sha256[:12]})"
-            )
+    for line in exp.apparatus_lines(case):
+        click.echo(line)
     click.echo(cost.text())
     for sym, f in s["factors"].items():
         click.echo(f"  {sym} {f['name']:<22} default {f['default']:<10g} levels {f['low']:g} .. {f['high']:g}")

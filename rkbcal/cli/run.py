@@ -23,8 +23,32 @@ def _n(v, fmt: str) -> str:
     return fmt_num(v, fmt) if isinstance(v, (int, float)) and not isinstance(v, bool) else "?"
 
 
+def response_lines(result: dict) -> list[str]:
+    """Each response of a run's record: its value and unit, its standard error where the estimator gave one,
+    its quality (the experiments other than the raising cylinder, whose pile gets the lines below)."""
+    out = []
+    for name, rec in (result.get("responses") or {}).items():
+        if not isinstance(rec, dict):
+            continue
+        se = rec.get("se")
+        se_text = f" (SE {_n(se, '.3g')})" if isinstance(se, (int, float)) else ""
+        out.append(
+            f"{name}: {_n(rec.get('value'), '.4g')} {rec.get('unit') or ''}{se_text} "
+            f"(quality {rec.get('quality') or '?'})"
+        )
+    return out
+
+
 def summary_lines(result: dict, measurand_label: str) -> list[str]:
     """What one run measured and cost, with units; the flanks named for what they are."""
+    if (result.get("experiment") or "rcm") != "rcm":
+        lines = response_lines(result)
+        lines.append(
+            f"run: {result.get('status')} at {_n(result.get('sim_time'), '.3g')} s simulated; "
+            f"{result.get('beans_inserted', '?')} of {result.get('beans_requested', '?')} beans inserted"
+            + (f"; {result.get('message')}" if result.get("message") else "")
+        )
+        return lines + _cost_lines(result)
     found = result.get("pile")
     p: dict = found if isinstance(found, dict) else {}
     lines = [
@@ -57,6 +81,11 @@ def summary_lines(result: dict, measurand_label: str) -> list[str]:
         f"{result.get('beans_inserted', '?')} of {result.get('beans_requested', result.get('bean_count', '?'))} "
         f"beans inserted, {result.get('beans_lost', '?')} lost"
     )
+    return lines + _cost_lines(result)
+
+
+def _cost_lines(result: dict) -> list[str]:
+    lines = []
     cost = (
         f"{_n(result.get('wall_time'), '.0f')} s wall, {_n(result.get('cpu_time'), '.0f')} CPU-s, "
         f"{_n(result.get('peak_memory_mb'), '.0f')} MB peak memory"

@@ -126,6 +126,11 @@ class Experiment:
     def check_outputs(self, path: Path) -> None:
         """Raise (OSError, ValueError or InputError) if the run in ``path`` cannot be read again."""
 
+    def apparatus_lines(self, case: Case) -> list[str]:
+        """What ``rkbcal check`` prints of the apparatus (the raising cylinder's tube, fill and lift; the
+        hopper's or the drum's sizes). Empty: check prints nothing of it."""
+        return []
+
     def estimator_versions(self) -> dict[str, str]:
         return {r.name: r.estimator_version for r in self.responses}
 
@@ -161,11 +166,108 @@ class Experiment:
         return {**ENGINE_STATUSES, **self.statuses}
 
 
+def parse_fields(
+    options: Mapping[str, Any],
+    fields: Mapping[str, tuple[type, Any, float, float, str]],
+    path: str,
+    *,
+    closed_low: frozenset[str] = frozenset(),
+) -> dict[str, Any]:
+    """An experiment's [experiment] fields checked against its table, one line per error (as rkbcal.case).
+
+    ``fields``: name -> (int or float, default (None: required), lo, hi, unit as printed). An int lies in
+    lo..hi; a float in (lo, hi], or [lo, hi] for a name in ``closed_low``. Unknown names are refused."""
+    for key in options:
+        if key not in fields:
+            raise InputError(f"unknown field; allowed: kind, {', '.join(fields)}", file=path, field=f"experiment.{key}")
+    out: dict[str, Any] = {}
+    for key, (ftype, default, lo, hi, unit) in fields.items():
+        where = f"experiment.{key}"
+        value = options.get(key, default)
+        if value is None:
+            raise InputError("missing required field", file=path, field=where)
+        if ftype is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise InputError(f"value {value!r} has the wrong type; allowed: an integer", file=path, field=where)
+            if not lo <= value <= hi:
+                raise InputError(f"value {value} out of range; allowed: {lo:g}..{hi:g}", file=path, field=where)
+        else:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise InputError(
+                    f"value {value!r} has the wrong type; allowed: a finite number", file=path, field=where
+                )
+            value = float(value)
+            closed = key in closed_low
+            if not ((value >= lo if closed else value > lo) and value <= hi):
+                raise InputError(
+                    f"value {value:g}{unit} out of range; allowed: {'[' if closed else '('}{lo:g}, {hi:g}]{unit}",
+                    file=path,
+                    field=where,
+                )
+        out[key] = value
+    return out
+
+
+def finite_or_none(v: Any) -> float | None:
+    """A record's number: ``v`` as a float when it is a finite one, else None (JSON has no NaN)."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def stand_in_log(version: str, total_spheres: int, status: str, markers: list[str]) -> list[str]:
+    """The head of a synthetic engine's log.liggghts (Experiment.stand_in): the banner, a thermo block, the
+    fill's and the settling's markers, then the experiment's own ``markers``; an ERROR line for ``failed``."""
+    lines = [
+        f"LIGGGHTS (Version {version}, synthetic engine rkbcal.testing)",
+        "Step Atoms KinEng ts[1] ",
+        f"       0 {total_spheres} 0 0.12 ",
+        f"    1000 {total_spheres} 1.2e-3 0.14 ",
+        "Loop time of 0.01 on 1 procs for 1000 steps",
+        f"RKBCAL inserted_spheres {total_spheres}",
+        "RKBCAL fill_end_time 0.5",
+        f"RKBCAL settled {0 if status == 'not_settled' else 1}",
+        "RKBCAL settle_ke 5e-7",
+        *markers,
+    ]
+    if status == "failed":
+        lines.append("ERROR: synthetic failure (rkbcal.testing)")
+    return lines
+
+
+def run_params(case: Case, point: Mapping[str, float], shared: Any, own: Mapping[str, Any]) -> dict[str, Any]:
+    """An experiment's params.json fields for one run: what every experiment records (the seeds' primes, the
+    time step, the bean, the contact model, rkbcal's version; ``shared`` the run's run.deck.DeckParams) and
+    its ``own`` fields."""
+    from .. import __version__
+
+    return {
+        "seed_primes": [shared.seed_template, shared.seed_distribution, shared.seed_insert],
+        "timestep": shared.timestep,
+        "rayleigh_time": case.rayleigh_time(case.point(point)),
+        "bean_count": case.process.bean_count,
+        "bean_density": case.bean.density,
+        "spheres_per_bean": len(case.bean.spheres),
+        **own,
+        "settle_ke_threshold": case.process.settle_ke_threshold,
+        "rolling_model": case.rolling_model,
+        "rolling_convention": case.rolling_convention,
+        "rolling_lever": case.rolling_lever,
+        "rkbcal_version": __version__,
+    }
+
+
 # The experiments rkbcal ships, kind -> "module:class". Another is a plug-in: an installed package that
 # declares an entry point in this group, ``<kind> = "package.module:Class"`` (docs/experiments.md). A case
 # only names a kind; it can never make rkbcal import a module that is not installed as one of these.
 BUILTIN: Mapping[str, str] = MappingProxyType(
-    {"rcm": "rkbcal.experiments.rcm:RaisingCylinder", "hopper": "rkbcal.experiments.hopper:Hopper"}
+    {
+        "rcm": "rkbcal.experiments.rcm:RaisingCylinder",
+        "hopper": "rkbcal.experiments.hopper:Hopper",
+        "drum": "rkbcal.experiments.drum:Drum",
+    }
 )
 ENTRY_POINT_GROUP = "rkbcal.experiments"
 

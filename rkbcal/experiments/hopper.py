@@ -7,7 +7,7 @@ checks for ``process.hold_time``) the gate is removed (``unfix``) at t0 and the 
 catching floor far below, until every bean is out, the flow stalls (an arch) or the stated time is up.
 The deck writes ``discharge.dat``: every ``sample_interval`` s the time since t0 and the number of spheres
 wholly below the orifice plane; this module turns the count into the discharged mass and hands it to the
-estimator ``rkbcal.discharge.mass_flow`` (written separately; until it exists the responses read nothing).
+estimator ``rkbcal.discharge.mass_flow``.
 
 The case: ``[experiment] kind = "hopper"`` with the hopper's fields (``FIELDS``); the bean, materials,
 factors, contact model and numerics are the case's, and so are the fill's bean count and the settling
@@ -25,10 +25,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .. import __version__
+from .. import discharge
 from ..case import MASS_FLOW_RATE_ALLOWED
 from ..errors import InputError
-from . import Experiment, Response, RunInput
+from . import Experiment, Response, RunInput, finite_or_none, parse_fields, run_params, stand_in_log
 
 if TYPE_CHECKING:
     from ..case import Case
@@ -43,20 +43,6 @@ FINAL_DUMP = "post/final.dump"
 LOST_TOLERANCE = 0.01  # fraction of the beans that may leave the box before the gate opens
 PILE_ANGLE_DEG = 40.0  # the steepest heap assumed on the catching floor (its height: the floor's depth)
 SPREAD_ANGLE_DEG = 15.0  # the shallowest heap assumed (its radius: the catching floor's width)
-
-
-def _estimator() -> Any:
-    """rkbcal.discharge, the estimator, or None while it does not exist."""
-    try:
-        from .. import discharge
-    except ImportError:
-        return None
-    return discharge
-
-
-def _estimator_version() -> str:
-    mod = _estimator()
-    return str(getattr(mod, "ESTIMATOR_VERSION", "none")) if mod is not None else "none"
 
 
 # field -> (type, default (None: required), lo, hi, unit, open at lo)
@@ -95,21 +81,20 @@ class Hopper(Experiment):
             "mass_flow_rate",
             "kg/s",
             "mass flow rate in steady discharge",
-            _estimator_version(),
+            discharge.ESTIMATOR_VERSION,
             allowed=MASS_FLOW_RATE_ALLOWED,  # the case's, which [lab] mass_flow_rates and rkbcal lab check too
         ),
         Response(
             "discharge_time",
             "s",
             "time to discharge the fill, from opening the gate",
-            _estimator_version(),
+            discharge.ESTIMATOR_VERSION,
             allowed=(0.0, 86400.0),
         ),
     )
 
     # ------------------------------------------------------------------ the case
     def parse_options(self, options: Mapping[str, Any], path: str) -> Mapping[str, Any]:
-        out: dict[str, Any] = {}
         for key in options:
             if key in NOT_YET:
                 raise InputError(
@@ -117,35 +102,7 @@ class Hopper(Experiment):
                     file=path,
                     field=f"experiment.{key}",
                 )
-            if key not in FIELDS:
-                raise InputError(
-                    f"unknown field; allowed: kind, {', '.join(FIELDS)}", file=path, field=f"experiment.{key}"
-                )
-        for key, (ftype, default, lo, hi, unit) in FIELDS.items():
-            where = f"experiment.{key}"
-            value = options.get(key, default)
-            if value is None:
-                raise InputError("missing required field", file=path, field=where)
-            if ftype is int:
-                if isinstance(value, bool) or not isinstance(value, int):
-                    raise InputError(f"value {value!r} has the wrong type; allowed: an integer", file=path, field=where)
-                if not lo <= value <= hi:
-                    raise InputError(f"value {value} out of range; allowed: {lo:g}..{hi:g}", file=path, field=where)
-            else:
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                    raise InputError(
-                        f"value {value!r} has the wrong type; allowed: a finite number", file=path, field=where
-                    )
-                value = float(value)
-                low_ok = value >= lo if key == "catch_depth" else value > lo
-                if not (low_ok and value <= hi):
-                    bracket = "[" if key == "catch_depth" else "("
-                    raise InputError(
-                        f"value {value:g}{unit} out of range; allowed: {bracket}{lo:g}, {hi:g}]{unit}",
-                        file=path,
-                        field=where,
-                    )
-            out[key] = value
+        out = parse_fields(options, FIELDS, path, closed_low=frozenset({"catch_depth"}))
         if out["orifice_diameter"] >= out["diameter"]:
             raise InputError(
                 f"value {out['orifice_diameter']:g} m is not narrower than the hopper; allowed: below "
@@ -161,6 +118,17 @@ class Hopper(Experiment):
                 field="experiment.sample_interval",
             )
         return out
+
+    def apparatus_lines(self, case: Case) -> list[str]:
+        o = case.experiment_options
+        return [
+            f"hopper: {o['diameter'] * 1e3:.4g} x {o['height'] * 1e3:.4g} mm (inner diameter x height), flat "
+            f"bottom, orifice {o['orifice_diameter'] * 1e3:.4g} mm; fill: {case.process.bean_count} beans, settled "
+            f"on the gate (KE < {case.process.settle_ke_threshold:g} J for {case.process.hold_time:g} s)",
+            f"discharge: at most {o['max_discharge_time']:g} s, sampled every {o['sample_interval']:g} s; "
+            f"stalled after {o['stall_time']:g} s without a bean out; catching floor "
+            f"{catch_depth(case) * 1e3:.0f} mm below the orifice",
+        ]
 
     # ------------------------------------------------------------------ write the input
     def write_input(self, case: Case, point: Mapping[str, float], seed: int) -> RunInput:
@@ -178,22 +146,9 @@ class Hopper(Experiment):
             ),
             deck.CLUMP_FILE: geometry.clump_text(case),
         }
-        params: dict[str, Any] = {
-            "seed_primes": [hp.seed_template, hp.seed_distribution, hp.seed_insert],
-            "timestep": hp.timestep,
-            "rayleigh_time": case.rayleigh_time(case.point(point)),
-            "bean_count": case.process.bean_count,
-            "bean_density": case.bean.density,
-            "bean_mass": bean_mass(case),
-            "spheres_per_bean": len(case.bean.spheres),
-            "hopper": dict(opts),
-            "hopper_floor_z": hp.hopper_floor_z,
-            "settle_ke_threshold": case.process.settle_ke_threshold,
-            "rolling_model": case.rolling_model,
-            "rolling_convention": case.rolling_convention,
-            "rolling_lever": case.rolling_lever,
-            "rkbcal_version": __version__,
-        }
+        params = run_params(
+            case, point, hp, {"bean_mass": bean_mass(case), "hopper": dict(opts), "hopper_floor_z": hp.hopper_floor_z}
+        )
         return RunInput(files, params)
 
     # ------------------------------------------------------------------ read the results
@@ -248,7 +203,24 @@ class Hopper(Experiment):
         mass = spheres * sphere_mass
         if len(spheres):
             record["discharged_fraction"] = float(spheres[-1] / total_spheres) if total_spheres > 0 else None
-        record["responses"] = self._responses(t, mass, total_mass, record)
+        self._final_state(path, case, record)
+        # a flow that stopped with no arch over the orifice left a heel (the flat bottom's dead zone, outside
+        # the drained angle): the steady window is then a fraction of the mass that left, not of the fill
+        heel = (
+            m.get("stop_reason") == "stalled"
+            and record.get("arch_spheres") == 0
+            and (record.get("heel_beans") or 0) > 0
+            and len(mass) > 0
+            and mass[-1] > 0
+        )
+        basis_mass = float(mass[-1]) if heel else total_mass
+        record["responses"] = self._responses(t, mass, basis_mass, record)
+        if isinstance(record.get("discharge"), dict):
+            record["discharge"]["window_basis"] = (
+                f"the discharged mass: a heel of {record['heel_beans']:g} beans stayed, with no arch"
+                if heel
+                else "the fill"
+            )
 
         bean_count = case.process.bean_count
         below = m.get("fill_below_spheres")
@@ -264,7 +236,6 @@ class Hopper(Experiment):
             )
         est = record.get("discharge") or {}
         fraction = record["discharged_fraction"] or 0.0
-        self._final_state(path, case, record)
         if m.get("stop_reason") == "stalled" and (record.get("arch_spheres") or 0) > 0:
             return fail(
                 "blocked",
@@ -303,19 +274,13 @@ class Hopper(Experiment):
 
     @staticmethod
     def _responses(t: np.ndarray, mass: np.ndarray, total_mass: float, record: dict[str, Any]) -> dict[str, Any]:
-        mod = _estimator()
-        version = _estimator_version()
-        blank: dict[str, Any] = {"value": None, "quality": None, "estimator_version": version}
+        blank: dict[str, Any] = {"value": None, "quality": None, "estimator_version": discharge.ESTIMATOR_VERSION}
         out: dict[str, dict[str, Any]] = {
             "mass_flow_rate": {"unit": "kg/s", **blank},
             "discharge_time": {"unit": "s", **blank},
         }
-        if mod is None:
-            for r in out.values():
-                r["quality"] = "not measured: rkbcal.discharge (the estimator) is not installed"
-            return out
         try:
-            d = mod.mass_flow(t, mass, total_mass)
+            d = discharge.mass_flow(t, mass, total_mass)
         except (ValueError, InputError) as exc:
             for r in out.values():
                 r["quality"] = f"poor: {str(exc).splitlines()[0][:160]}"
@@ -323,8 +288,10 @@ class Hopper(Experiment):
         detail = d.to_dict() if hasattr(d, "to_dict") else {}
         record["discharge"] = {**detail, "status": getattr(d, "status", detail.get("status"))}
         quality = getattr(d, "quality", None)
-        out["mass_flow_rate"].update(value=_finite(d.value), se=_finite(getattr(d, "se", None)), quality=quality)
-        out["discharge_time"].update(value=_finite(getattr(d, "discharge_time", None)), quality=quality)
+        out["mass_flow_rate"].update(
+            value=finite_or_none(d.value), se=finite_or_none(getattr(d, "se", None)), quality=quality
+        )
+        out["discharge_time"].update(value=finite_or_none(getattr(d, "discharge_time", None)), quality=quality)
         return out
 
     def check_outputs(self, path: Path) -> None:
@@ -352,22 +319,8 @@ class Hopper(Experiment):
         if blocked:
             n = np.minimum(n, total / 3.0)
         reason = "stalled" if blocked else "discharged"
-        lines = [
-            f"LIGGGHTS (Version {version}, synthetic engine rkbcal.testing)",
-            "Step Atoms KinEng ts[1] ",
-            f"       0 {total} 0 0.12 ",
-            f"    1000 {total} 1.2e-3 0.14 ",
-            "Loop time of 0.01 on 1 procs for 1000 steps",
-            f"RKBCAL inserted_spheres {total}",
-            "RKBCAL fill_end_time 0.5",
-            f"RKBCAL settled {0 if outcome.status == 'not_settled' else 1}",
-            "RKBCAL settle_ke 5e-7",
-            "RKBCAL fill_below_spheres 0",
-            "RKBCAL gate_time 1.0",
-        ]
-        if outcome.status == "failed":
-            lines.append("ERROR: synthetic failure (rkbcal.testing)")
-        elif outcome.status != "timeout":
+        lines = stand_in_log(version, total, outcome.status, ["RKBCAL fill_below_spheres 0", "RKBCAL gate_time 1.0"])
+        if outcome.status not in ("failed", "timeout"):
             lines += [
                 f"RKBCAL discharged_spheres {n[-1]:.0f}",
                 f"RKBCAL discharge_end {t[-1]:.6g}",
@@ -389,14 +342,6 @@ class Hopper(Experiment):
 
 
 # ---------------------------------------------------------------------------- helpers
-def _finite(v: Any) -> float | None:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return None
-    return f if math.isfinite(f) else None
-
-
 def bean_mass(case: Case) -> float:
     """One bean's mass, kg: its density times the clump's union volume."""
     return case.bean.density * case.bean.volume_estimate

@@ -103,6 +103,36 @@ class RaisingCylinder(Experiment):
                 params[key] = getattr(case.geometry, key).record()
         return RunInput(files, params)
 
+    def apparatus_lines(self, case: Case) -> list[str]:
+        from ..case import FILL_PACKING
+        from ..run.geometry import layout
+
+        g, p, lay = case.geometry, case.process, layout(case)
+        out = [
+            f"tube: {g.cylinder_diameter * 1e3:.4g} x {g.cylinder_height * 1e3:.4g} mm (inner diameter x height); "
+            f"fill: {p.bean_count} beans, about {lay.fill_height * 1e3:.0f} mm high "
+            f"({lay.fill_height / g.cylinder_diameter:.2g} tube diameters; packing {FILL_PACKING:g} assumed)"
+        ]
+        moment = f"; measured at {p.measurement_moment:g} s" if p.measurement_moment is not None else ""
+        out.append(
+            f"lift: {p.lift_speed:g} m/s, at most {lay.lift_travel * 1e3:.0f} mm; measured at rest (KE < "
+            f"{p.ke_threshold:g} J for {p.hold_time:g} s, tube {p.clearance * 1e3:g} mm above the top bean){moment}"
+        )
+        for what, mesh in (("tube", g.cylinder_mesh), ("floor", g.floor_mesh)):
+            if mesh is not None:
+                lo, hi = mesh.bounds
+                size = (
+                    f"inner diameter {2e3 * mesh.inner_radius:.4g} mm, height {hi[2] * 1e3:.4g} mm"
+                    if what == "tube"
+                    else f"x {lo[0] * 1e3:.4g}..{hi[0] * 1e3:.4g} mm, y {lo[1] * 1e3:.4g}..{hi[1] * 1e3:.4g} mm, "
+                    f"top z {hi[2] * 1e3:.3g} mm"
+                )
+                out.append(
+                    f"{what} mesh: {mesh.given} ({len(mesh.triangles)} triangles, scale {mesh.scale:g} m per unit, "
+                    f"{size}, sha256 {mesh.sha256[:12]})"
+                )
+        return out
+
     def identity_text(self, name: str, text: str) -> str:
         from ..run import deck
 

@@ -227,8 +227,15 @@ def _fmt(value):
 
 
 def render_deck(params: Any, template: str = DECK_TEMPLATE) -> str:
-    """A deck dataclass (DeckParams, or another experiment's with a ``box``) rendered into ``template``."""
-    values = {f.name: _fmt(getattr(params, f.name)) for f in dataclasses.fields(params)}
+    """A deck dataclass (DeckParams, or another experiment's with a ``box``) rendered into ``template``.
+
+    An experiment's dataclass may hold the shared part as a field ``shared`` (a DeckParams): its values are
+    the template's too, and the experiment's own fields of the same name (its ``box``) override them."""
+    values: dict[str, Any] = {}
+    shared = getattr(params, "shared", None)
+    if dataclasses.is_dataclass(shared):
+        values.update({f.name: _fmt(getattr(shared, f.name)) for f in dataclasses.fields(shared)})
+    values.update({f.name: _fmt(getattr(params, f.name)) for f in dataclasses.fields(params) if f.name != "shared"})
     values["box"] = {k: repr(float(v)) for k, v in dataclasses.asdict(params.box).items()}
     return _env().get_template(template).render(**values)
 

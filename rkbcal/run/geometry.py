@@ -163,3 +163,30 @@ def hopper_floor_stl(diameter: float, orifice_diameter: float, segments: int, z0
     """The hopper's flat bottom at z0: an annulus from the centred orifice out past the wall's vertices."""
     r_out = 0.5 * diameter / math.cos(math.pi / segments) * 1.02
     return stl_text("hopper_floor", annulus_triangles(0.5 * orifice_diameter, r_out, segments, z0))
+
+
+# --------------------------------------------------------------------------- the rotating drum (experiments.drum)
+def disc_triangles(radius: float, segments: int, z: float = 0.0) -> np.ndarray:
+    """A flat disc at height z, a fan of ``segments`` triangles about its centre; vertices on the circumscribed
+    circle, so the disc covers the circle of ``radius`` everywhere."""
+    r_v = radius / math.cos(math.pi / segments)
+    phi = 2.0 * math.pi * np.arange(segments) / segments
+    ring = np.stack([r_v * np.cos(phi), r_v * np.sin(phi), np.full(segments, z)], axis=1)
+    centre = np.array([0.0, 0.0, z])
+    return np.asarray([(centre, ring[i], ring[(i + 1) % segments]) for i in range(segments)], dtype=float)
+
+
+def drum_triangles(diameter: float, length: float, segments: int) -> np.ndarray:
+    """A closed drum with its axis along y, centred at the origin: one ring of ``segments`` long facets at the
+    inner radius (as the tube's), and the two end walls as discs reaching just past the facets' vertices."""
+    tube = cylinder_triangles(diameter, length, segments, 1)
+    tube[:, :, 2] -= 0.5 * length
+    r_cap = 0.5 * diameter / math.cos(math.pi / segments) * 1.02
+    caps = [disc_triangles(r_cap, segments, z) for z in (-0.5 * length, 0.5 * length)]
+    tris = np.concatenate([tube, *caps])
+    # a proper rotation (x, y, z) -> (x, z, -y) turns the z axis into the y axis
+    return np.stack([tris[:, :, 0], tris[:, :, 2], -tris[:, :, 1]], axis=2)
+
+
+def drum_stl(diameter: float, length: float, segments: int) -> str:
+    return stl_text("drum", drum_triangles(diameter, length, segments))
