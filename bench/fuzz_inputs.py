@@ -46,6 +46,12 @@ Kinds of bad input are generated, not hand-picked, from seeds in the repository:
             ``mass_flow_rate_mean``, a ``discharge.csv`` beside the example lab files through ``rkbcal lab``,
             and ``calibrate --target NAME=VALUE`` / ``--noise-sd NAME=SD`` values (refusals only: an
             accepted one would calibrate).
+* drum:     the rotating drum's inputs: every ``[experiment]`` field of cases/drum-smoke.toml
+            (rkbcal.experiments.drum.FIELDS, each with the case kinds' values and left out), unknown
+            and other experiments' fields, a sample interval longer than the measured revolutions;
+            ``process.bean_count`` not the fill's; ``[lab] dynamic_angles`` and ``dynamic_angle_mean``
+            (the bounds 0 and 90 deg, published-mean); a ``drum.csv`` beside the example lab files
+            through ``rkbcal lab`` (bounds, units, names).
 * measure:  ``rkbcal measure DUMP [CASE]``: the dump kinds' damage of a final dump, a generated
             settled fill (post/fill.dump) with and without CASE, damaged, a job directory whose
             fill.dump, params.json or bean.clump is damaged, path kinds of DUMP and CASE.
@@ -98,6 +104,7 @@ RKBCAL = str(ROOT / ".venv" / "bin" / "rkbcal")
 SMOKE = ROOT / "cases" / "smoke.toml"
 RKB = ROOT / "cases" / "rkb.toml"
 HOPPER = ROOT / "cases" / "hopper-smoke.toml"
+DRUM = ROOT / "cases" / "drum-smoke.toml"
 LAB = ROOT / "cases" / "lab-example"
 TABLE3 = ROOT / "tests" / "data" / "stages" / "table3_corrected_pa.csv"
 TABLE5 = ROOT / "tests" / "data" / "paper" / "table5.csv"
@@ -667,7 +674,9 @@ def results_kinds(rng: random.Random, runs_csv: bytes) -> list[Kind]:
 
 
 RESULTS_USED = {*"ABCDEFGH", *FACTOR_KIND, "repose_angle", "seed", "point"}
-LAB_INDEX = {"test", "bean"}  # reading numbers: any value is fine
+# columns the reader ignores: reading numbers and notes (docs/lab.md: "any other column is ignored"), any value
+# or none is fine
+LAB_INDEX = {"test", "bean", "trial", "run", "photo", "note"}
 LAB_SIGNED = {"x", "y"}  # traced coordinates, mm (a point left of the axis is negative)
 
 
@@ -677,6 +686,8 @@ def lab_kinds(rng: random.Random) -> list[Kind]:
         data = f.read_bytes()
         header, _ = parse_csv(data)
         for mut, blob, expect, col in csv_mutations(data, rng, extra_cells=True, text_cols=("side",)):
+            if mut == "short-row" and header[-1] in LAB_INDEX:
+                expect = "either"  # the row lacks only an ignored last cell
             if mut == "negative-cell":
                 expect = "either" if col in LAB_INDEX | LAB_SIGNED else "refuse"
             if mut in ("empty-cell", "nonnumeric-cell", "inf-cell") and col in LAB_INDEX:
@@ -1734,6 +1745,218 @@ def hopper_kinds(rng: random.Random) -> list[Kind]:
     return kinds
 
 
+DRUM_ANGLE = 30.0  # deg, a plausible dynamic angle: the seed of the [lab] values
+
+
+def drum_kinds(rng: random.Random) -> list[Kind]:
+    """The drum experiment's case fields and fill, its lab readings, and drum.csv through rkbcal lab."""
+    from rkbcal.experiments.drum import FIELDS
+
+    kinds = []
+    base = tomllib.loads(DRUM.read_text())
+    cname = DRUM.name
+
+    def add(name, doc, expect, mut, hints, needs=()):
+        blob = tomli_w.dumps(doc).encode()
+        kinds.append(_case_kind("drum", f"drum {name}", cname, blob, expect, mut, tuple(hints), tuple(needs)))
+
+    # every [experiment] field with the case kinds' values, and left out
+    for key, (ftype, default, _lo, _hi, _unit) in FIELDS.items():
+        orig = base["experiment"].get(key, default)
+        where = f"experiment.{key}"
+        for mut in BAD_VALUES:
+            value = {"negative": -abs(orig), "zero": 0 * orig, "numeric-string": str(orig)}.get(mut, BAD_VALUES[mut])
+            if mut == "huge" and ftype is int:
+                value = BIG_INT
+            doc = copy.deepcopy(base)
+            doc["experiment"][key] = value
+            if mut == "tiny" and ftype is float:
+                # inside (0, hi]: accepted by the field, then the drum holds no bean, the fill is not the bean
+                # count, or the sample interval outlasts the measured revolutions; any one named
+                add(f"{where} {mut}", doc, "either", mut, (where, "process.bean_count", "experiment."))
+            else:
+                add(f"{where} {mut}", doc, "refuse", mut, (where,), (where,))
+        if key in base["experiment"]:
+            doc = copy.deepcopy(base)
+            del doc["experiment"][key]
+            if default is None:
+                add(f"{where} missing", doc, "refuse", "missing", (where,), (where,))
+            else:
+                add(f"{where} missing", doc, "accept", "missing", (where,))
+    exp = base["experiment"]
+    period = 60.0 / exp["rotation_speed_rpm"]
+    for mut, (section, expect, where) in {
+        "unknown-field": ({"fuzz": 1.0}, "refuse", "experiment.fuzz"),
+        "hopper-field": ({"orifice_diameter": 0.02}, "refuse", "experiment.orifice_diameter"),
+        "rcm-field": ({"lift_speed": 0.05}, "refuse", "experiment.lift_speed"),
+        "upper-case-field": ({"DIAMETER": 0.08}, "refuse", "experiment.DIAMETER"),
+        "fill-above-0.6": ({"fill_fraction": 0.61}, "refuse", "experiment.fill_fraction"),
+        "speed-above-600": ({"rotation_speed_rpm": 601.0}, "refuse", "experiment.rotation_speed_rpm"),
+        "segments-below-12": ({"wall_segments": 11}, "refuse", "experiment.wall_segments"),
+        "segments-float": ({"wall_segments": 72.0}, "refuse", "experiment.wall_segments"),
+        "sample-longer-than-measuring": (
+            {"sample_interval": exp["measure_revolutions"] * period * 1.5},
+            "refuse",
+            "experiment.sample_interval",
+        ),
+        "sample-equal-to-measuring": ({"sample_interval": exp["measure_revolutions"] * period}, "accept", ""),
+        "integer-diameter": ({"diameter": 1}, "refuse", "process.bean_count"),  # a 1 m drum: another fill
+        "drum-narrower-than-a-bean": ({"diameter": 0.005}, "refuse", "experiment.diameter"),
+        "drum-shorter-than-a-bean": ({"length": 0.005}, "refuse", "experiment.length"),
+        "slab-whole-length": ({"slab_fraction": 1.0}, "accept", ""),
+        "fit-whole-chord": ({"fit_fraction": 1.0}, "accept", ""),
+        "kind-only": (None, "refuse", "experiment.diameter"),  # every required field left out
+        "kind-upper-case": ({"kind": "DRUM"}, "refuse", "experiment.kind"),
+    }.items():
+        doc = copy.deepcopy(base)
+        if section is None:
+            doc["experiment"] = {"kind": "drum"}
+        else:
+            doc["experiment"].update(section)
+        needs = (where,) if where else ()
+        add(f"[experiment] {mut}", doc, expect, mut, needs or ("experiment",), needs)
+    # process.bean_count against the fill: 77 beans fill 0.35 of the smoke drum (within 2 % or one bean)
+    for mut, (count, expect) in {
+        "fill": (77, "accept"),
+        "one-more": (78, "accept"),
+        "two-more": (79, "refuse"),
+        "one-less": (76, "accept"),
+        "far-too-many": (200, "refuse"),
+        "far-too-few": (10, "refuse"),
+        "one": (1, "refuse"),
+        "zero": (0, "refuse"),
+        "negative": (-77, "refuse"),
+        "float": (77.0, "accept"),  # the case schema takes a whole float as an int (case._typed)
+        "fractional": (77.5, "refuse"),
+        "string": ("77", "refuse"),
+        "huge": (BIG_INT, "refuse"),
+    }.items():
+        doc = copy.deepcopy(base)
+        doc["process"]["bean_count"] = count
+        add(f"process.bean_count {mut}", doc, expect, mut, ("process.bean_count",), ("process.bean_count",))
+    for mut, section in {
+        "fill-fraction-changed": {"fill_fraction": 0.45},
+        "diameter-changed": {"diameter": 0.1},
+        "length-changed": {"length": 0.064},
+    }.items():
+        doc = copy.deepcopy(base)
+        doc["experiment"].update(section)
+        add(f"process.bean_count {mut}", doc, "refuse", mut, ("process.bean_count",), ("process.bean_count",))
+    # [lab] dynamic_angles (one reading, or the list) and dynamic_angle_mean: (0, 90) deg
+    angle_values = {
+        **{mut: BAD_VALUES[mut] for mut in BAD_VALUES},
+        "negative": -DRUM_ANGLE,
+        "zero": 0.0,
+        "numeric-string": str(DRUM_ANGLE),
+        "ninety": 90.0,
+        "above-ninety": 90.000001,
+        "radians-given": 0.52,  # 30 deg in radians: inside (0, 90), a plausible if wrong unit
+        "just-below-ninety": 89.999,
+        "integer": 30,
+        "zero-int": 0,
+        "ninety-int": 90,
+        "bigint": BIG_INT,
+    }
+    accepted = {"tiny", "radians-given", "just-below-ninety", "integer"}
+    for field_name, wrap in (("dynamic_angles", lambda v: [31.0, v]), ("dynamic_angle_mean", lambda v: v)):
+        where = f"lab.{field_name}"
+        for mut, value in angle_values.items():
+            if field_name == "dynamic_angle_mean" and mut == "list":
+                value = [DRUM_ANGLE]
+            doc = copy.deepcopy(base)
+            doc.setdefault("lab", {})[field_name] = wrap(value)
+            expect = "accept" if mut in accepted else "refuse"
+            add(f"{where} {mut}", doc, expect, mut, (where,), (where,) if expect == "refuse" else ())
+    for mut, (lab_section, expect, where) in {
+        "readings-empty-list": ({"dynamic_angles": []}, "accept", ""),
+        "readings-a-number": ({"dynamic_angles": DRUM_ANGLE}, "refuse", "lab.dynamic_angles"),
+        "readings-nested": ({"dynamic_angles": [[DRUM_ANGLE]]}, "refuse", "lab.dynamic_angles"),
+        "readings-and-mean": ({"dynamic_angles": [29.0, 31.0], "dynamic_angle_mean": 30.5}, "accept", ""),
+        "published-mean-only": ({"readings_source": "published-mean", "dynamic_angle_mean": 30.0}, "accept", ""),
+        "published-mean-with-readings": (
+            {"readings_source": "published-mean", "dynamic_angle_mean": 30.0, "dynamic_angles": [30.0]},
+            "refuse",
+            "lab.dynamic_angles",
+        ),
+        "illustrative": ({"readings_source": "illustrative", "dynamic_angles": [29.5, 30.5]}, "accept", ""),
+        "singular-name": ({"dynamic_angle": [30.0]}, "refuse", "lab.dynamic_angle"),
+        "mean-plural-name": ({"dynamic_angles_mean": 30.0}, "refuse", "lab.dynamic_angles_mean"),
+    }.items():
+        doc = copy.deepcopy(base)
+        doc.setdefault("lab", {}).update(lab_section)
+        if lab_section.get("readings_source") == "published-mean":
+            doc["lab"].pop("repose_angles", None)
+            doc["lab"].setdefault("repose_angle_mean", 22.1)  # published-mean needs the repose mean too
+        needs = (where,) if where else ()
+        add(f"[lab] {mut}", doc, expect, mut, needs or ("lab",), needs)
+    # drum.csv beside the example lab files
+    seed = (LAB / "drum.csv").read_bytes()
+    header, rows = parse_csv(seed)
+    ia = header.index("angle_deg")
+
+    def cell(value, row=1):
+        r2 = [r.copy() for r in rows]
+        r2[row][ia] = value
+        return join_csv(header, r2)
+
+    def renamed(new):
+        return join_csv([new if h == "angle_deg" else h for h in header], rows)
+
+    many = [["1", str(k + 1), f"{rng.uniform(28, 33):.1f}", "fuzz"] for k in range(1000)]
+    variants = {  # mutation -> (files written into lab/, files removed, expectation, what a refusal names)
+        "zero": ({"drum.csv": cell("0")}, (), "refuse", ("angle_deg", "line 3", "(0, 90) deg")),
+        "ninety": ({"drum.csv": cell("90")}, (), "refuse", ("angle_deg", "line 3", "(0, 90) deg")),
+        "negative": ({"drum.csv": cell("-30.6")}, (), "refuse", ("angle_deg", "line 3")),
+        "negative-zero": ({"drum.csv": cell("-0")}, (), "refuse", ("angle_deg",)),
+        "above-ninety": ({"drum.csv": cell("120")}, (), "refuse", ("angle_deg", "line 3")),
+        "just-above-ninety": ({"drum.csv": cell("90.0001")}, (), "refuse", ("angle_deg",)),
+        "just-below-ninety": ({"drum.csv": cell("89.9999")}, (), "accept", ()),
+        "subnormal": ({"drum.csv": cell("1e-320")}, (), "either", ("angle_deg",)),
+        "nan": ({"drum.csv": cell("nan")}, (), "refuse", ("angle_deg", "non-finite")),
+        "inf": ({"drum.csv": cell("inf")}, (), "refuse", ("angle_deg", "non-finite")),
+        "huge": ({"drum.csv": cell("1e308")}, (), "refuse", ("angle_deg",)),
+        "text": ({"drum.csv": cell("steep")}, (), "refuse", ("angle_deg", "non-numeric")),
+        "empty": ({"drum.csv": cell("")}, (), "refuse", ("angle_deg", "empty cell")),
+        "degree-sign": ({"drum.csv": cell("30.6\u00b0")}, (), "refuse", ("angle_deg",)),
+        "comma-decimal": ({"drum.csv": cell('"30,6"')}, (), "refuse", ("angle_deg",)),
+        "hex-cell": ({"drum.csv": cell("0x1e")}, (), "refuse", ("angle_deg",)),
+        "radians-column": ({"drum.csv": renamed("angle_rad")}, (), "refuse", ("angle_deg",)),
+        "bare-angle-column": ({"drum.csv": renamed("angle")}, (), "refuse", ("angle_deg",)),
+        "upper-case-column": ({"drum.csv": renamed("ANGLE_DEG")}, (), "refuse", ("angle_deg",)),
+        "no-angle-column": ({"drum.csv": join_csv(["run", "photo"], [r[:2] for r in rows])}, (), "refuse", ()),
+        "header-only": ({"drum.csv": join_csv(header, [])}, (), "refuse", ("no data rows",)),
+        "one-row": ({"drum.csv": join_csv(header, rows[:1])}, (), "accept", ()),
+        "angle-only": ({"drum.csv": join_csv(["angle_deg"], [[r[ia]] for r in rows])}, (), "accept", ()),
+        "thousand-rows": ({"drum.csv": join_csv(header, many)}, (), "accept", ()),
+        "second-file": ({"drum_day2.csv": seed}, (), "accept", ()),
+        "second-file-bad": ({"drum_day2.csv": cell("95")}, (), "refuse", ("drum_day2.csv", "angle_deg")),
+        "upper-case-name": ({"DRUM.CSV": seed}, ("drum.csv",), "accept", ()),
+        "no-underscore-suffix": ({"drum2.csv": seed}, (), "refuse", ("drum2.csv",)),
+        "plural-name": ({"drums.csv": seed}, (), "refuse", ("drums.csv",)),
+        "discharge-columns-in-drum": ({"drum.csv": (LAB / "discharge.csv").read_bytes()}, (), "refuse", ()),
+        "drum-columns-in-discharge": ({"discharge.csv": seed}, (), "refuse", ("discharge.csv",)),
+        "no-drum-file": ({}, ("drum.csv",), "accept", ()),
+    }
+    for mut, (files, removed, expect, needs) in variants.items():
+        setup = [("tree", str(LAB), "lab")] + [("write", f"lab/{n}", b) for n, b in files.items()]
+        setup += [("remove", f"lab/{n}") for n in removed]
+        named = next(iter(files), "drum.csv")
+        kinds.append(
+            Kind(
+                "drum",
+                f"drum.csv {mut}",
+                ["lab", "{T}/lab", "--out", "{T}/out"],
+                expect,
+                hints=(named,),
+                needs=(named, *needs),
+                mutation=mut,
+                setup=setup,
+                forbid=("out",),
+            )
+        )
+    return kinds
+
+
 RESPONSE_NAMES = {  # mutation -> (NAME, expectation on a table without a bulk_density column)
     "repose_angle": ("repose_angle", "accept"),
     "bulk_density": ("bulk_density", "refuse"),  # the paper's tables have no such column
@@ -2555,7 +2778,7 @@ def main() -> int:
         "--only",
         default=None,
         help="comma-separated groups (case,set,results,lab,boundary,dump,option,path,wfile,experiment,bulk,"
-        "labbulk,response,measure,hopper)",
+        "labbulk,response,measure,hopper,drum)",
     )
     ap.add_argument("--match", default=None, help="only the kinds whose name matches this regular expression")
     ap.add_argument("--json", default=None, help="write every verdict to this file")
@@ -2603,6 +2826,7 @@ def main() -> int:
             "response": lambda: response_kinds(random.Random(f"{SEED}:response")),
             "measure": lambda: measure_kinds(random.Random(f"{SEED}:measure")),
             "hopper": lambda: hopper_kinds(random.Random(f"{SEED}:hopper")),
+            "drum": lambda: drum_kinds(random.Random(f"{SEED}:drum")),
         }
         wanted = a.only.split(",") if a.only else list(groups)
         kinds = [k for g in wanted for k in groups[g]()]

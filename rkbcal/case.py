@@ -192,6 +192,7 @@ LAB_FIELDS: Mapping[str, tuple[str, str]] = MappingProxyType(
         "repose_angle": ("lab.repose_angles", "lab.repose_angle_mean"),
         "bulk_density": ("lab.bulk_densities", "lab.bulk_density_mean"),
         "mass_flow_rate": ("lab.mass_flow_rates", "lab.mass_flow_rate_mean"),
+        "dynamic_angle": ("lab.dynamic_angles", "lab.dynamic_angle_mean"),
     }
 )
 # The open interval, kg/s, of a hopper's steady mass flow rate, the lab's (rkbcal lab, discharge*.csv) and a
@@ -199,6 +200,10 @@ LAB_FIELDS: Mapping[str, tuple[str, str]] = MappingProxyType(
 # (Response.allowed). Hard-coded here, not read from rkbcal.experiments, while the hopper is being written;
 # tests/test_lab_discharge.py checks the two agree.
 MASS_FLOW_RATE_ALLOWED = (0.0, 100.0)
+# The open interval, deg, of a rotating drum's dynamic angle of repose, the lab's (rkbcal lab, drum*.csv) and a
+# case's [lab] dynamic_angles alike: the drum experiment's Response "dynamic_angle" declares the same
+# (tests/test_lab_drum.py checks the two agree).
+DYNAMIC_ANGLE_ALLOWED = (0.0, 90.0)
 
 
 @dataclass(frozen=True)
@@ -209,6 +214,8 @@ class Lab:
     bulk_density_mean: float = math.nan  # kg/m3
     mass_flow_rates: tuple[float, ...] = ()  # kg/s, the steady discharge of the lab's hopper, one per trial
     mass_flow_rate_mean: float = math.nan  # kg/s
+    dynamic_angles: tuple[float, ...] = ()  # deg, the free surface of the lab's turning drum, one per trial
+    dynamic_angle_mean: float = math.nan  # deg
     measurand: str = "band"  # which angle the lab measured and the stages target (pile.MEASURANDS)
     readings_source: str = "measured"  # READINGS_SOURCES
     tube_stated: bool = False  # [lab] gives the lab's tube (inner diameter and height)
@@ -221,6 +228,7 @@ class Lab:
             "repose_angle": self.repose_angles,
             "bulk_density": self.bulk_densities,
             "mass_flow_rate": self.mass_flow_rates,
+            "dynamic_angle": self.dynamic_angles,
         }.get(response, ())
 
     @staticmethod
@@ -234,6 +242,7 @@ class Lab:
             "repose_angle": self.repose_angle_mean,
             "bulk_density": self.bulk_density_mean,
             "mass_flow_rate": self.mass_flow_rate_mean,
+            "dynamic_angle": self.dynamic_angle_mean,
         }.get(response, math.nan)
 
     @property
@@ -372,6 +381,9 @@ SCHEMA: Mapping[str, dict[str, tuple[type, bool]]] = MappingProxyType(
             # the hopper's steady mass flow rate, kg/s: timed discharges, the steady-flow method (rkbcal lab)
             "mass_flow_rates": (list, False),
             "mass_flow_rate_mean": (float, False),
+            # the rotating drum's dynamic angle of repose, deg: photographs of the free surface (rkbcal lab)
+            "dynamic_angles": (list, False),
+            "dynamic_angle_mean": (float, False),
             "measurand": (str, False),  # pile.MEASURANDS
             "readings_source": (str, False),  # READINGS_SOURCES
             # the lab's own raising-cylinder set-up, which the simulation reproduces
@@ -1034,6 +1046,13 @@ def _parse_lab(
 
     rates, rate_mean = _lab_readings(sec, path, "mass_flow_rates", "mass_flow_rate_mean", rate_ok)
     _no_readings_with_a_published_mean(path, source, "mass_flow_rates", "mass_flow_rate_mean", rates)
+
+    def dynamic_ok(where: str, a: float) -> None:
+        lo, hi = DYNAMIC_ANGLE_ALLOWED
+        _range(path, where, a, lo, hi, lo_open=True, hi_open=True, unit=" deg")
+
+    dynamic, dynamic_mean = _lab_readings(sec, path, "dynamic_angles", "dynamic_angle_mean", dynamic_ok)
+    _no_readings_with_a_published_mean(path, source, "dynamic_angles", "dynamic_angle_mean", dynamic)
     (lab_d, lab_h), (lab_n, lab_mass) = lab_tube, lab_fill
     return Lab(
         repose_angles=tuple(angles),
@@ -1042,6 +1061,8 @@ def _parse_lab(
         bulk_density_mean=bulk_mean,
         mass_flow_rates=tuple(rates),
         mass_flow_rate_mean=rate_mean,
+        dynamic_angles=tuple(dynamic),
+        dynamic_angle_mean=dynamic_mean,
         measurand=measurand,
         readings_source=source,
         tube_stated=lab_d is not None and lab_h is not None,

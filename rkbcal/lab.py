@@ -18,6 +18,9 @@ file name                   columns                       derived value (per dat
                             container                     known volume, poured and struck off
 ``discharge*.csv``          ``mass_g,time_s``             hopper mass flow rate, kg/s: the mass
                             (one timed discharge)         collected over its time (steady flow)
+``drum*.csv``               ``angle_deg`` (one            rotating drum's dynamic angle of repose,
+                            photograph or frame)          deg: the lab's line fitted to the free
+                                                          surface in steady rotation
 ``tkw*.csv``                ``mass_g``                    thousand-kernel weight, g
 ``dimensions*.csv``         ``L_mm,W_mm,T_mm``            length, width, thickness, mm
 ``repose*.csv``             ``side,x,y`` (one photograph) left and right flank angles, deg
@@ -56,7 +59,7 @@ import numpy as np
 import pandas as pd
 
 from . import pile
-from .case import DEFAULT_MEASURAND, MASS_FLOW_RATE_ALLOWED, MEASURANDS
+from .case import DEFAULT_MEASURAND, DYNAMIC_ANGLE_ALLOWED, MASS_FLOW_RATE_ALLOWED, MEASURANDS
 from .errors import InputError
 from .limits import MAX_SPREAD, check_float
 from .util import atomic_write_csv, atomic_write_text, check_columns_once, ensure_dir
@@ -105,6 +108,7 @@ UNITS = MappingProxyType(
         "density": "kg/m3",
         "bulk_density": "kg/m3",
         "mass_flow_rate": "kg/s",
+        "dynamic_angle": "deg",
         "thousand_kernel_weight": "g",
         "length": "mm",
         "width": "mm",
@@ -266,6 +270,7 @@ KINDS = (
         ((("mass_g",),), (("volume_ml",), ("volume_cm3",), ("volume_l",))),
     ),
     Kind("discharge", re.compile(r"^discharge(_.*)?$"), ((("mass_g",),), (("time_s",),))),
+    Kind("drum", re.compile(r"^drum(_.*)?$"), ((("angle_deg",),),)),
     Kind("tkw", re.compile(r"^tkw(_.*)?$"), ((("mass_g",), ("tkw_g",)),)),
     Kind("dimensions", re.compile(r"^dimensions(_.*)?$"), ((("L_mm", "W_mm", "T_mm"), ("L", "W", "T")),)),
     Kind("repose", re.compile(r"^repose(_.*)?$")),
@@ -277,7 +282,7 @@ KINDS = (
 )
 ALLOWED_NAMES = (
     "restitution_bean, restitution_acrylic, slip_bean, slip_acrylic, rolling_bean, "
-    "rolling_acrylic, density, bulk_density, discharge, tkw, dimensions, repose_<photo>, setup "
+    "rolling_acrylic, density, bulk_density, discharge, drum, tkw, dimensions, repose_<photo>, setup "
     "(each .csv, optional _suffix)"
 )
 
@@ -506,6 +511,21 @@ def _read_discharge(path, kind) -> list[tuple[float, int]]:
     return out
 
 
+def _read_drum(path, kind) -> list[tuple[float, int]]:
+    """One dynamic angle of repose per row, deg: the lab's line fitted to the middle of the turning drum's
+    free surface in one photograph or video frame, each finite and in case.DYNAMIC_ANGLE_ALLOWED (the
+    interval the drum experiment's response allows, so that the fragment loads back into a case)."""
+    (c_a,), rows = read_readings(path, kind.columns)
+    lo, hi = DYNAMIC_ANGLE_ALLOWED
+    out = []
+    for r in rows:
+        a = r.values[c_a]
+        if not lo < a < hi:
+            raise _bad(path, r, c_a, f"value {a:g} out of range; allowed: a dynamic angle in ({lo:g}, {hi:g}) deg")
+        out.append((a, r.line))
+    return out
+
+
 def _read_tkw(path, kind) -> list[tuple[float, int]]:
     (c_m,), rows = read_readings(path, kind.columns)
     return [(_positive(path, r, c_m), r.line) for r in rows]
@@ -574,6 +594,7 @@ QUANTITY_ORDER = (
     "density",
     "bulk_density",
     "mass_flow_rate",
+    "dynamic_angle",
     "thousand_kernel_weight",
     "length",
     "width",
@@ -630,6 +651,8 @@ def analyse_lab(
             add("bulk_density", "bean", _read_bulk_density(path, kind), path)
         elif kind.name == "discharge":
             add("mass_flow_rate", "bean", _read_discharge(path, kind), path)
+        elif kind.name == "drum":
+            add("dynamic_angle", "bean", _read_drum(path, kind), path)
         elif kind.name == "tkw":
             add("thousand_kernel_weight", "bean", _read_tkw(path, kind), path)
         elif kind.name == "dimensions":
@@ -691,6 +714,7 @@ def analyse_lab(
         measurand=measurand,
         bulk_readings=rd.loc[rd["quantity"] == "bulk_density", "value"].tolist(),
         flow_readings=rd.loc[rd["quantity"] == "mass_flow_rate", "value"].tolist(),
+        drum_readings=rd.loc[rd["quantity"] == "dynamic_angle", "value"].tolist(),
     )
     out = ensure_dir(out_dir, field="--out", hint="an output folder in a writable place")  # before any file
     paths = {"summary": out / "summary.csv", "readings": out / "readings.csv", "fragment": out / "case-fragment.toml"}
@@ -729,10 +753,12 @@ def case_fragment(
     measurand: str = DEFAULT_MEASURAND,
     bulk_readings: Sequence[float] = (),
     flow_readings: Sequence[float] = (),
+    drum_readings: Sequence[float] = (),
 ) -> str:
     """TOML to paste into a case: ``[lab]`` and one ``[factors.<name>]`` per measured pair.
     ``bulk_readings``: the bulk densities (kg/m3), one per container fill; ``flow_readings``: the hopper's
-    mass flow rates (kg/s), one per timed discharge."""
+    mass flow rates (kg/s), one per timed discharge; ``drum_readings``: the rotating drum's dynamic angles
+    (deg), one per photograph of the free surface."""
     get = {(r.quantity, r.pair): r for r in summary.itertuples()}
     lines = [
         "# Generated by `rkbcal lab`" + (f" from {len(sources)} file(s)" if sources else "") + ".",
@@ -758,7 +784,8 @@ def case_fragment(
             lines.append(f"# measured {label}: {r.mean:.5g} {r.unit}{sd}, n {r.n}{hint}")
     bulk = get.get(("bulk_density", "bean"))
     flow = get.get(("mass_flow_rate", "bean"))
-    if not repose.empty or setup is not None or bulk is not None or flow is not None:
+    drum = get.get(("dynamic_angle", "bean"))
+    if not repose.empty or setup is not None or any(r is not None for r in (bulk, flow, drum)):
         lines += ["", "[lab]"]
     if not repose.empty:
         angles = [float(getattr(p, side)) for p in repose.itertuples() for side in _flank_fields(measurand)]
@@ -781,6 +808,14 @@ def case_fragment(
             f"# mass flow rate: {len(rates)} timed discharge(s) of the lab's hopper, the steady-flow method: the",
             "# mass collected between two marks inside the steady flow over the time between them (docs/lab.md)",
             "mass_flow_rates = [" + ", ".join(_toml_float(v) for v in rates) + "]",
+        ]
+    if drum is not None and drum_readings:
+        dyn = [float(v) for v in drum_readings]
+        lines += [
+            f"# dynamic angle of repose: {len(dyn)} photograph(s) of the lab's drum in steady rotation, a line",
+            "# fitted to the middle of the free surface in the mid-section (docs/lab.md)",
+            # as read (shortest repr): a reading rounded to 90.00 or 0.00 would not load back into a case
+            "dynamic_angles = [" + ", ".join(repr(a) for a in dyn) + "]",
         ]
     if setup is not None:
         fill_mass = cast(float, setup.fill_mass)  # when bean_count is None (_read_setup sets exactly one)

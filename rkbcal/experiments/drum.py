@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import dynamic_angle
+from ..case import DYNAMIC_ANGLE_ALLOWED
 from ..errors import InputError
 from . import Experiment, Response, RunInput, finite_or_none, parse_fields, run_params, stand_in_log
 
@@ -82,7 +83,7 @@ class Drum(Experiment):
             "deg",
             "dynamic angle of repose in the drum's mid-section",
             dynamic_angle.ESTIMATOR_VERSION,
-            allowed=(0.0, 90.0),
+            allowed=DYNAMIC_ANGLE_ALLOWED,  # the case's, which [lab] dynamic_angles and rkbcal lab check too
         ),
     )
 
