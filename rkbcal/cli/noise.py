@@ -73,7 +73,8 @@ def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot, response, as_jso
     from ..case import MEASURANDS
 
     u = out.unit  # the experiment's first response's
-    if u == "deg":
+    angle = out.response == "repose_angle"  # the pile's angle, read by the case's measurand
+    if angle:
         label = MEASURANDS[r.get("measurand", "band")]
         click.echo(f"angles ({label}): " + ", ".join(f"{a:.2f}" for a in r["angles"]) + " deg")
     else:
@@ -94,7 +95,7 @@ def noise_cmd(runner, case_path, sets, seeds, workdir, no_plot, response, as_jso
             f"{e['runs_with_flanks']} runs; at most {dash(100 * share, '.3g')} % of the run-to-run variance "
             f"(an upper bound, docs/noise.md)"
         )
-    elif u == "deg":
+    elif angle:
         click.echo("estimator: no pile.flanks in the runs' result.json; share unknown")
     for rec in (r.get("responses") or {}).values():
         click.echo(_response_line(rec))
