@@ -218,3 +218,16 @@ def test_the_smoke_case_turns_on_the_real_engine(tmp_path):
         assert (z + r)[x < 0].max() > (z + r)[x > 0].max()
     value = rec["responses"]["dynamic_angle"]["value"]
     assert value is not None and 15.0 < value < 60.0, rec["responses"]
+
+
+def test_the_real_size_case_is_valid_and_rolls():
+    """cases/drum-rkb.toml: its fill matches its fill fraction, it rolls (Froude below 0.02), and it is the
+    drum of its committed records (docs/data/drum/rkb-150: the same fields but the case's name)."""
+    case = load_case(ROOT / "cases" / "drum-rkb.toml")
+    assert drum.fill_bean_count(case) == case.process.bean_count == 405
+    opts = case.experiment_options
+    assert drum.froude_number(opts["diameter"], opts["rotation_speed_rpm"]) < 0.02
+    sized = load_case(ROOT / "docs" / "data" / "drum" / "rkb-150" / "case.toml")
+    assert dict(sized.experiment_options) == dict(opts) and sized.factors == case.factors
+    res = cli("check", ROOT / "cases" / "drum-rkb.toml")
+    assert res.exit_code == 0, res.stderr

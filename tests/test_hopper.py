@@ -229,3 +229,17 @@ def test_noise_of_a_hopper_case_heads_with_its_first_response(tmp_path):
     assert rep["n"] == 6 and rep["n_failed"] == 0 and rep["sd"] == pytest.approx(float(np.std(rates, ddof=1)), rel=0.1)
     assert "mass_flow_rate: 0.1999" in res.output and "per-run sd 0.0187 kg/s" in res.output
     assert "note: seed" not in res.output
+
+
+def test_the_real_size_case_is_valid_and_is_its_records_hopper():
+    """cases/hopper-rkb.toml: valid, an orifice several equivalent-sphere diameters wide, and the hopper of its
+    committed records (docs/data/hopper/rkb-600: the same fields but the case's name)."""
+    case = load_case(ROOT / "cases" / "hopper-rkb.toml")
+    opts = case.experiment_options
+    d_eq = (6.0 * case.bean.volume_estimate / math.pi) ** (1.0 / 3.0)
+    assert opts["orifice_diameter"] / d_eq > 4.5 and case.process.bean_count == 600
+    sized = load_case(ROOT / "docs" / "data" / "hopper" / "rkb-600" / "case.toml")
+    assert dict(sized.experiment_options) == dict(opts) and sized.factors == case.factors
+    assert sized.process.bean_count == case.process.bean_count and sized.rolling_scale == case.rolling_scale
+    res = cli("check", ROOT / "cases" / "hopper-rkb.toml")
+    assert res.exit_code == 0, res.stderr
