@@ -1029,12 +1029,6 @@ def _parse_lab(
             field="lab.readings_source",
         )
     _no_readings_with_a_published_mean(path, source, "repose_angles", "repose_angle_mean", angles)
-    if source == "published-mean" and math.isnan(mean):
-        raise InputError(
-            "readings_source 'published-mean' without a mean; allowed: lab.repose_angle_mean in (0, 90) deg",
-            file=path,
-            field="lab.repose_angle_mean",
-        )
     densities, bulk_mean = _lab_readings(
         sec, path, "bulk_densities", "bulk_density_mean", lambda where, v: _bulk_density(path, where, v, bean)
     )
@@ -1053,6 +1047,14 @@ def _parse_lab(
 
     dynamic, dynamic_mean = _lab_readings(sec, path, "dynamic_angles", "dynamic_angle_mean", dynamic_ok)
     _no_readings_with_a_published_mean(path, source, "dynamic_angles", "dynamic_angle_mean", dynamic)
+    if source == "published-mean" and all(math.isnan(m) for m in (mean, bulk_mean, rate_mean, dynamic_mean)):
+        # a published mean of any response will do: a hopper's or a drum's case need not have an angle
+        raise InputError(
+            "readings_source 'published-mean' without a mean; allowed: lab.repose_angle_mean in (0, 90) deg, or "
+            "another response's: lab.bulk_density_mean, lab.mass_flow_rate_mean, lab.dynamic_angle_mean",
+            file=path,
+            field="lab.repose_angle_mean",
+        )
     (lab_d, lab_h), (lab_n, lab_mass) = lab_tube, lab_fill
     return Lab(
         repose_angles=tuple(angles),

@@ -223,3 +223,24 @@ def test_example_drum_file_is_read_and_loads_back(tmp_path):
     case = load_case_dict(with_lab(DRUM_SMOKE, **frag), "merged")
     assert case.lab.mean("dynamic_angle") == pytest.approx(273.4 / 9, abs=1e-9)
     assert out.summary.set_index("quantity").loc["dynamic_angle", "mean"] == pytest.approx(273.4 / 9, abs=1e-9)
+
+
+def test_a_published_mean_of_the_dynamic_angle_alone_is_enough(tmp_path):
+    """readings_source 'published-mean' asks for a mean, of any response: a drum case need not state an angle of
+    repose; with no mean at all it is still refused in one line."""
+    import re
+
+    from rkbcal.case import load_case
+    from rkbcal.errors import InputError
+
+    text = (ROOT / "cases" / "drum-smoke.toml").read_text()
+    text = re.sub(
+        r"^\[run\]", '[lab]\nreadings_source = "published-mean"\ndynamic_angle_mean = 36.5\n\n[run]', text, flags=re.M
+    )
+    p = tmp_path / "case.toml"
+    p.write_text(text)
+    case = load_case(p)
+    assert case.lab.mean("dynamic_angle") == 36.5 and case.lab.readings("dynamic_angle") == ()
+    p.write_text(text.replace("dynamic_angle_mean = 36.5\n", ""))
+    with pytest.raises(InputError, match="without a mean; allowed: lab.repose_angle_mean .* lab.dynamic_angle_mean"):
+        load_case(p)
