@@ -12,7 +12,7 @@ response (the repose angle by each of its readings, the bulk density, the flow r
   response's (default the repose angle, whole-boundary reading), with a 95 % interval by drawing both
   gradients from their standard errors;
 * the area of the linearised 95 % set in the coded box [-1, 1]^2 for the reference alone and for it with each
-  other response: the (C, D) where sum_k ((g_k . dx) / s_k)^2 <= chi2_{m, 0.95}, with s_k the SE of a target
+  other response: the (C, D) where sum_k ((g_k . dx) / s_k)^2 <= chi2_{2, 0.95}, with s_k the SE of a target
   matched by ``--runs`` simulation runs against a lab mean of the same SE (s_k = sd_k sqrt(2 / runs)); a
   linearisation about the centre point, so an estimate of the set's size, not the set;
 * CPU-s per run of each experiment (the median of its ok runs).
@@ -125,11 +125,13 @@ def line_angle(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def set_area(grads: list[np.ndarray], ses: list[float], at: np.ndarray, n: int = 400_000) -> float:
-    """Area, in the coded box [-1, 1]^2 (area 4), where sum_k ((g_k . (x - at)) / s_k)^2 <= chi2_{m, 0.95}: the
-    linearised set of a truth at ``at`` (coded), clipped by the box."""
+    """Area, in the coded box [-1, 1]^2 (area 4), where sum_k ((g_k . (x - at)) / s_k)^2 <= chi2_{2, 0.95}: the
+    linearised 95 % set of (C, D) for a truth at ``at`` (coded), clipped by the box. Two degrees of freedom
+    whatever the number of responses, the two parameters' (a joint set), so that another response can only
+    shrink it."""
     x = np.random.default_rng(0).uniform(-1, 1, size=(n, 2)) - at
     q = sum(((x @ g) / s) ** 2 for g, s in zip(grads, ses))
-    return 4.0 * float(np.mean(q <= stats.chi2.ppf(0.95, len(grads))))
+    return 4.0 * float(np.mean(q <= stats.chi2.ppf(0.95, 2)))
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -81,10 +81,11 @@ def test_the_angle_between_the_gradients_is_the_generated_one(study):
 
 
 def test_set_areas_are_the_linearised_formulas():
-    # one response, g = (1, 0) in a box of half-width 1: the band |x| <= 1.96 s is 2 x 3.92 s wide
+    # one response, g = (1, 0) in a box of half-width 1: the joint set of (C, D) at 95 % (chi2 on 2 df, 5.991) is
+    # the band |x| <= 2.448 s, 2 long and 4.895 s wide
     s = 0.1
     area = ident.set_area([np.array([1.0, 0.0])], [s], np.zeros(2))
-    assert area == pytest.approx(2 * 2 * 1.959964 * s, rel=0.01)
+    assert area == pytest.approx(2 * 2 * math.sqrt(5.991465) * s, rel=0.01)
     # two orthogonal unit gradients: a disc of radius s sqrt(chi2_2,0.95) = 2.448 s
     area2 = ident.set_area([np.array([1.0, 0.0]), np.array([0.0, 1.0])], [s, s], np.zeros(2))
     assert area2 == pytest.approx(math.pi * (s**2) * 5.991465, rel=0.02)
