@@ -259,6 +259,24 @@ def run_params(case: Case, point: Mapping[str, float], shared: Any, own: Mapping
     }
 
 
+def fill_markers(case: Case, markers: Mapping[str, Any]) -> tuple[float | None, int | None, bool | None]:
+    """What a deck that fills and settles (the hopper's, the drum's) logged of it: the spheres inserted, the
+    beans they make, and whether the fill settled (None each where the log has no marker)."""
+    spheres = markers.get("inserted_spheres")
+    spheres = spheres if isinstance(spheres, float) else None
+    beans = int(spheres // len(case.bean.spheres)) if spheres is not None else None
+    settled = bool(markers["settled"]) if isinstance(markers.get("settled"), float) else None
+    return spheres, beans, settled
+
+
+def not_settled_message(case: Case, markers: Mapping[str, Any]) -> str:
+    """Why a fill's status is ``not_settled``, in the case's own settling fields."""
+    return (
+        f"kinetic energy {markers.get('settle_ke')} J not below process.settle_ke_threshold "
+        f"{case.process.settle_ke_threshold} J by settle_max_time {case.process.settle_max_time} s"
+    )
+
+
 # The experiments rkbcal ships, kind -> "module:class". Another is a plug-in: an installed package that
 # declares an entry point in this group, ``<kind> = "package.module:Class"`` (docs/experiments.md). A case
 # only names a kind; it can never make rkbcal import a module that is not installed as one of these.

@@ -29,7 +29,17 @@ import numpy as np
 from .. import dynamic_angle
 from ..case import DYNAMIC_ANGLE_ALLOWED
 from ..errors import InputError
-from . import Experiment, Response, RunInput, finite_or_none, parse_fields, run_params, stand_in_log
+from . import (
+    Experiment,
+    Response,
+    RunInput,
+    fill_markers,
+    finite_or_none,
+    not_settled_message,
+    parse_fields,
+    run_params,
+    stand_in_log,
+)
 
 if TYPE_CHECKING:
     from ..case import Case
@@ -151,14 +161,12 @@ class Drum(Experiment):
 
     def read_results(self, path: Path, case: Case, info: engine.LogInfo, record: dict[str, Any]) -> None:
         m = info.markers
-        per_bean = len(case.bean.spheres)
-        inserted_spheres = m.get("inserted_spheres")
-        inserted = int(inserted_spheres // per_bean) if isinstance(inserted_spheres, float) else None
+        inserted_spheres, inserted, settled = fill_markers(case, m)
         final = m.get("final_spheres")
         record.update(
             {
                 "beans_inserted": inserted,
-                "settled": bool(m["settled"]) if isinstance(m.get("settled"), float) else None,
+                "settled": settled,
                 "spin_start": m.get("spin_start"),
                 "measure_start": m.get("measure_start"),
                 "sim_time": m.get("sim_time"),
@@ -181,11 +189,7 @@ class Drum(Experiment):
         if isinstance(lost, int) and isinstance(inserted_spheres, float) and lost > LOST_TOLERANCE * inserted_spheres:
             fail("lost_beans", f"{lost} of {inserted_spheres:.0f} spheres left the drum")
         if record["settled"] is False:
-            fail(
-                "not_settled",
-                f"kinetic energy {m.get('settle_ke')} J not below process.settle_ke_threshold "
-                f"{case.process.settle_ke_threshold} J by settle_max_time {case.process.settle_max_time} s",
-            )
+            fail("not_settled", not_settled_message(case, m))
         try:
             frames = read_frames(path / FRAMES_FILE, timestep=_job_timestep(path, case))
         except (OSError, ValueError, InputError) as exc:

@@ -28,7 +28,17 @@ import numpy as np
 from .. import discharge
 from ..case import MASS_FLOW_RATE_ALLOWED
 from ..errors import InputError
-from . import Experiment, Response, RunInput, finite_or_none, parse_fields, run_params, stand_in_log
+from . import (
+    Experiment,
+    Response,
+    RunInput,
+    fill_markers,
+    finite_or_none,
+    not_settled_message,
+    parse_fields,
+    run_params,
+    stand_in_log,
+)
 
 if TYPE_CHECKING:
     from ..case import Case
@@ -172,12 +182,11 @@ class Hopper(Experiment):
     def read_results(self, path: Path, case: Case, info: engine.LogInfo, record: dict[str, Any]) -> None:
         m = info.markers
         per_bean = len(case.bean.spheres)
-        inserted_spheres = m.get("inserted_spheres")
-        inserted = int(inserted_spheres // per_bean) if isinstance(inserted_spheres, float) else None
+        inserted_spheres, inserted, settled = fill_markers(case, m)
         record.update(
             {
                 "beans_inserted": inserted,
-                "settled": bool(m["settled"]) if isinstance(m.get("settled"), float) else None,
+                "settled": settled,
                 "gate_time": m.get("gate_time"),
                 "stop_reason": m.get("stop_reason"),
                 "discharge_end": m.get("discharge_end"),
@@ -229,11 +238,7 @@ class Hopper(Experiment):
         if isinstance(below, float) and below > LOST_TOLERANCE * total_spheres:
             fail("lost_beans", f"{below / per_bean:.0f} beans were below the orifice before the gate opened")
         if record["settled"] is False:
-            fail(
-                "not_settled",
-                f"kinetic energy {m.get('settle_ke')} J not below process.settle_ke_threshold "
-                f"{case.process.settle_ke_threshold} J by settle_max_time {case.process.settle_max_time} s",
-            )
+            fail("not_settled", not_settled_message(case, m))
         est = record.get("discharge") or {}
         fraction = record["discharged_fraction"] or 0.0
         if m.get("stop_reason") == "stalled" and (record.get("arch_spheres") or 0) > 0:
